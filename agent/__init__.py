@@ -1,0 +1,1 @@
+"""The on-board loader agent: samples -> events -> cycles -> estimates -> summaries."""

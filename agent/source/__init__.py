@@ -1,0 +1,1 @@
+"""Where samples come from: recorded logs (CSV, Parquet) and, later, live sources."""

@@ -1,0 +1,1 @@
+"""Code both halves use: signal and profile models, errors (and, later, the wire schema)."""

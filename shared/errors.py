@@ -1,0 +1,30 @@
+"""Exception tree of the project.
+
+    UsageError (ValueError)          bad input that a user can fix
+    ├── LogFormatError               a sensor log breaks SPEC section 1
+    ├── ProfileError                 a machine profile breaks SPEC section 2
+    └── PatternError                 a cycle pattern file is malformed
+
+Every message says what was expected, what was found and where
+(file, column, row / key), so the CLI can print it as ``error: ...``.
+"""
+
+from __future__ import annotations
+
+__all__ = ["UsageError", "LogFormatError", "ProfileError", "PatternError"]
+
+
+class UsageError(ValueError):
+    """Input a user can fix; the CLI prints it without a traceback."""
+
+
+class LogFormatError(UsageError):
+    """A sensor log that breaks the log contract."""
+
+
+class ProfileError(UsageError):
+    """A machine profile that breaks the profile contract."""
+
+
+class PatternError(UsageError):
+    """A cycle pattern file that cannot be compiled."""

@@ -1,0 +1,187 @@
+"""Machine profile (SPEC section 2): identity, geometry, load model, identifier settings.
+
+Every identifier parameter is physical (seconds, degrees, metres, m/s, bar,
+Hz), never a sample count, so the same defaults serve 10 Hz and 50 Hz logs
+and machines of any size. A profile may override any of them in its
+``[identifier]`` table.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import msgspec
+
+from shared.errors import ProfileError
+
+__all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "load_profile", "parse_profile"]
+
+
+class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Tuning parameters of event detection and estimation, with machine-independent defaults.
+
+    Names map to the paper's symbols as documented in the README.
+    """
+
+    #: m/s: |v| below this counts as standing still (v = 0 in rules 1-4).
+    standstill_speed: float = 0.1
+    #: s, epsilon of rule (1): stillness needed before a dormant event d.
+    dormant_time: float = 5.0
+    #: s: a sample is still when lift and tilt changed less than the tolerances over this span.
+    still_window: float = 1.0
+    #: deg: lift-angle change tolerated while still (a quantised sensor flickers by one step).
+    still_lift_tol: float = 2.0
+    #: deg: tilt-angle change tolerated while still (tilt comes in discrete levels).
+    still_tilt_tol: float = 6.0
+    #: deg, xi of rule (5): tilt below which the load slides out of the bucket.
+    unload_tilt: float = -20.0
+    #: deg: the tilt must come back above xi + this before another u (bucket shaking at dump).
+    unload_rearm: float = 10.0
+    #: deg, alpha of rule (6): lift-angle increase over the window.
+    load_lift: float = 2.0
+    #: deg, beta of rule (6): tilt-angle increase over the window.
+    load_tilt: float = 8.0
+    #: s, L of rule (6): window of the loading detector.
+    load_window: float = 1.5
+    #: s: window of the relaxed (optional) loading detector for shaken buckets; 0 disables it.
+    weak_load_window: float = 4.5
+    #: m/s: a speed dip below this with the direction selector unchanged may be an unseen
+    #: reversal (rolling back on a slope with the forward gear selected); 0 disables it.
+    reversal_dip_speed: float = 0.3
+    #: m, psi of section 4.3.1: loaded distance r above which a loading cycle is long.
+    long_distance: float = 30.0
+    #: gamma of equation (9): relative lift-rate threshold.
+    lift_rate_gamma: float = 0.65
+    #: delta of equation (10): relative pump-pressure threshold.
+    pressure_delta: float = 0.5
+    #: Hz: cut-off of the Butterworth low-pass on the lift-angle rate.
+    lift_rate_cutoff: float = 1.0
+    #: order of that Butterworth filter.
+    lift_rate_order: int = 2
+    #: "paper" = equations (9)-(12) as published; "standby" = the same samples, minus
+    #: the load-sensing margin measured online from the pump's standby pressure.
+    load_method: Literal["paper", "standby"] = "standby"
+    #: s: signal history kept on board for load estimation (bounds memory).
+    history: float = 300.0
+
+    def __post_init__(self) -> None:
+        positive = ("standstill_speed", "dormant_time", "still_window", "load_window",
+                    "long_distance", "lift_rate_cutoff", "history")
+        for name in positive:
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"identifier.{name} must be a positive number, got {v!r}")
+        for name in ("lift_rate_gamma", "pressure_delta"):
+            v = getattr(self, name)
+            if not 0.0 < v < 1.0:
+                raise ValueError(f"identifier.{name} must lie in (0, 1), got {v!r}")
+        if self.weak_load_window and self.weak_load_window <= self.load_window:
+            raise ValueError("identifier.weak_load_window must exceed load_window (or be 0)")
+        if not 1 <= self.lift_rate_order <= 8:
+            raise ValueError(f"identifier.lift_rate_order must be 1-8, got {self.lift_rate_order}")
+
+
+class LoadModel(msgspec.Struct, frozen=True, kw_only=True):
+    """Equation (8): load (t) = a * p_theta (bar) + b."""
+
+    a: float
+    b: float
+    calibration: tuple[tuple[float, float], ...] = ()
+
+    def load(self, pressure: float) -> float:
+        return self.a * pressure + self.b
+
+
+class MachineProfile(msgspec.Struct, frozen=True, kw_only=True):
+    id: str
+    model: str
+    max_load: float
+    metres_per_shaft_rad: float
+    load_model: LoadModel
+    identifier: IdentifierParams = IdentifierParams()
+
+
+class _MachineTable(msgspec.Struct, kw_only=True):
+    id: str
+    model: str
+    max_load: float
+    metres_per_shaft_rad: float
+
+
+class _LoadTable(msgspec.Struct, kw_only=True):
+    a: float | None = None
+    b: float | None = None
+    calibration: list[tuple[float, float]] = []
+
+
+class _ProfileFile(msgspec.Struct, kw_only=True):
+    machine: _MachineTable
+    load_model: _LoadTable
+    identifier: dict[str, Any] = {}
+
+
+def fit_affine(calibration: list[tuple[float, float]]) -> tuple[float, float]:
+    """Least-squares a, b of equation (8) from [pressure bar, mass t] pairs."""
+    n = len(calibration)
+    if n < 2:
+        raise ValueError("calibration needs at least two [bar, t] points to fit a and b")
+    sx = sum(p for p, _ in calibration)
+    sy = sum(m for _, m in calibration)
+    sxx = sum(p * p for p, _ in calibration)
+    sxy = sum(p * m for p, m in calibration)
+    den = n * sxx - sx * sx
+    if den == 0:
+        raise ValueError("calibration pressures are all equal; a and b cannot be fitted")
+    a = (n * sxy - sx * sy) / den
+    return a, (sy - a * sx) / n
+
+
+def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachineProfile:
+    """Validate a decoded TOML document; errors name the file and the key."""
+    try:
+        raw = msgspec.convert(data, _ProfileFile)
+    except msgspec.ValidationError as e:
+        raise ProfileError(f"{source}: {e}") from None
+    m = raw.machine
+    if not (m.max_load > 0 and math.isfinite(m.max_load)):
+        raise ProfileError(f"{source}: machine.max_load must be > 0 tonnes, got {m.max_load}")
+    if not (m.metres_per_shaft_rad > 0 and math.isfinite(m.metres_per_shaft_rad)):
+        raise ProfileError(
+            f"{source}: machine.metres_per_shaft_rad must be > 0, got {m.metres_per_shaft_rad}")
+    lm = raw.load_model
+    a, b = lm.a, lm.b
+    if a is None or b is None:
+        if (a is None) != (b is None):
+            raise ProfileError(f"{source}: load_model needs both a and b, or neither")
+        try:
+            a, b = fit_affine(lm.calibration)
+        except ValueError as e:
+            raise ProfileError(f"{source}: load_model: {e}") from None
+    try:
+        ident = msgspec.convert(raw.identifier, IdentifierParams)
+    except (msgspec.ValidationError, ValueError) as e:
+        msg = str(e).replace("$.", "identifier.")
+        raise ProfileError(f"{source}: [identifier] {msg}") from None
+    return MachineProfile(
+        id=m.id, model=m.model, max_load=m.max_load,
+        metres_per_shaft_rad=m.metres_per_shaft_rad,
+        load_model=LoadModel(a=a, b=b, calibration=tuple(map(tuple, lm.calibration))),
+        identifier=ident,
+    )
+
+
+def load_profile(path: str | Path) -> MachineProfile:
+    """Read and validate a machine-profile TOML file."""
+    p = Path(path)
+    try:
+        text = p.read_bytes()
+    except OSError as e:
+        raise ProfileError(f"{p}: cannot read machine profile: {e.strerror}") from None
+    try:
+        data = tomllib.loads(text.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ProfileError(f"{p}: not valid TOML: {e}") from None
+    return parse_profile(data, str(p))
