@@ -1,0 +1,206 @@
+"""Cycle patterns: regular expressions over events, compiled to position automata.
+
+A pattern's regular expression is compiled by Glushkov's construction: one
+automaton state per letter occurrence (plus the initial state 0), no epsilon
+moves, so "the set of states consistent with the events" (section 4.2) is a
+plain set of positions.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from shared.errors import PatternError
+
+__all__ = ["Pattern", "load_patterns", "default_patterns", "compile_regex", "ALPHABET"]
+
+ALPHABET = frozenset("abdflu")
+
+
+@dataclass(frozen=True)
+class Automaton:
+    """Position automaton: ``sym[q]`` is the letter read on entering state q (q >= 1)."""
+
+    sym: tuple[str, ...]                 # index 0 unused
+    first: frozenset[int]
+    last: frozenset[int]
+    follow: tuple[frozenset[int], ...]   # follow[q]; follow[0] == first
+    to_accept: tuple[int, ...]           # fewest letters from q to an accepting state
+
+
+@dataclass(frozen=True)
+class Pattern:
+    kind: str
+    regex: str
+    priority: int
+    max_edits: int = 0
+    edit_letters: str = "fbl"
+    pause_max: float = 0.0
+    max_duration: float = 1e9
+    split_by_distance: bool = False
+    estimate_load: bool = False
+    automaton: Automaton = field(repr=False, default=None)  # type: ignore[assignment]
+
+
+# -- regex parser -> (nullable, first, last) with follow sets, Glushkov style ------------------
+
+class _Parser:
+    def __init__(self, text: str, where: str) -> None:
+        self.s = "".join(text.split())
+        self.i = 0
+        self.where = where
+        self.sym: list[str] = [""]
+        self.follow: dict[int, set[int]] = {}
+
+    def error(self, msg: str) -> PatternError:
+        return PatternError(f"{self.where}: {msg} at character {self.i + 1} of {self.s!r}")
+
+    def peek(self) -> str:
+        return self.s[self.i] if self.i < len(self.s) else ""
+
+    def parse(self):
+        if not self.s:
+            raise self.error("empty regular expression")
+        node = self.alt()
+        if self.i != len(self.s):
+            raise self.error(f"unexpected {self.peek()!r}")
+        return node
+
+    def alt(self):
+        n, f, l = self.cat()
+        while self.peek() == "|":
+            self.i += 1
+            n2, f2, l2 = self.cat()
+            n, f, l = n or n2, f | f2, l | l2
+        return n, f, l
+
+    def cat(self):
+        if self.peek() in ("", "|", ")"):
+            raise self.error("empty alternative")
+        n, f, l = True, set(), set()
+        while self.peek() not in ("", "|", ")"):
+            n2, f2, l2 = self.rep()
+            for q in l:
+                self.follow[q] |= f2
+            f = f | f2 if n else f
+            l = l2 | l if n2 else l2
+            n = n and n2
+        return n, f, l
+
+    def rep(self):
+        n, f, l = self.atom()
+        while self.peek() in ("*", "+", "?"):
+            op = self.peek()
+            self.i += 1
+            if op in "*+":
+                for q in l:
+                    self.follow[q] |= f
+            if op in "*?":
+                n = True
+        return n, f, l
+
+    def atom(self):
+        c = self.peek()
+        if c == "(":
+            self.i += 1
+            r = self.alt()
+            if self.peek() != ")":
+                raise self.error("missing ')'")
+            self.i += 1
+            return r
+        if c in ALPHABET:
+            self.i += 1
+            q = len(self.sym)
+            self.sym.append(c)
+            self.follow[q] = set()
+            return False, {q}, {q}
+        if c in ("*", "+", "?"):
+            raise self.error(f"nothing to repeat before {c!r}")
+        raise self.error(f"{c!r} is not an event letter (expected one of a b d f l u)")
+
+
+def compile_regex(regex: str, where: str = "pattern") -> Automaton:
+    ps = _Parser(regex, where)
+    nullable, first, last = ps.parse()
+    if nullable:
+        raise PatternError(f"{where}: {regex!r} matches the empty word; a cycle needs events")
+    n = len(ps.sym)
+    follow = [frozenset(first)] + [frozenset(ps.follow[q]) for q in range(1, n)]
+    # fewest letters to acceptance, by backwards BFS over follow
+    inf = 10**9
+    dist = [inf] * n
+    for q in last:
+        dist[q] = 0
+    changed = True
+    while changed:
+        changed = False
+        for q in range(n):
+            for r in follow[q]:
+                if dist[r] + 1 < dist[q]:
+                    dist[q] = dist[r] + 1
+                    changed = True
+    return Automaton(tuple(ps.sym), frozenset(first), frozenset(last), tuple(follow), tuple(dist))
+
+
+_KEYS = {"kind", "regex", "priority", "max_edits", "edit_letters", "pause_max", "max_duration",
+         "split_by_distance", "estimate_load"}
+
+
+def parse_patterns(data: dict[str, Any], source: str) -> list[Pattern]:
+    items = data.get("pattern")
+    if not isinstance(items, list) or not items:
+        raise PatternError(f"{source}: expected one or more [[pattern]] tables")
+    out: list[Pattern] = []
+    for i, it in enumerate(items):
+        where = f"{source}: pattern[{i}]"
+        if not isinstance(it, dict):
+            raise PatternError(f"{where}: expected a table")
+        unknown = set(it) - _KEYS
+        if unknown:
+            raise PatternError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
+        for key, typ in (("kind", str), ("regex", str), ("priority", int)):
+            if not isinstance(it.get(key), typ):
+                raise PatternError(f"{where}: '{key}' must be a {typ.__name__}")
+        kw: dict[str, Any] = {k: it[k] for k in _KEYS if k in it}
+        for key in ("pause_max", "max_duration"):
+            if key in kw:
+                if not isinstance(kw[key], int | float) or kw[key] < 0:
+                    raise PatternError(f"{where}: '{key}' must be a number of seconds >= 0")
+                kw[key] = float(kw[key])
+        if not isinstance(kw.get("max_edits", 0), int) or not 0 <= kw.get("max_edits", 0) <= 2:
+            raise PatternError(f"{where}: 'max_edits' must be 0, 1 or 2")
+        el = kw.get("edit_letters", "fbl")
+        if not isinstance(el, str) or not set(el) <= ALPHABET:
+            raise PatternError(f"{where}: 'edit_letters' must be letters of a b d f l u")
+        kw["automaton"] = compile_regex(it["regex"], f"{where} ({it['kind']})")
+        out.append(Pattern(**kw))
+    kinds = [p.kind for p in out]
+    if len(set(kinds)) != len(kinds):
+        raise PatternError(f"{source}: pattern kinds must be unique, got {kinds}")
+    return sorted(out, key=lambda p: -p.priority)
+
+
+def load_patterns(path: str | Path | None = None) -> list[Pattern]:
+    """Patterns from a TOML file, or the shipped defaults when ``path`` is None."""
+    if path is None:
+        text = resources.files("agent.cycles").joinpath("patterns.toml").read_text("utf-8")
+        source = "patterns.toml (built in)"
+    else:
+        try:
+            text = Path(path).read_text("utf-8")
+        except OSError as e:
+            raise PatternError(f"{path}: cannot read pattern file: {e.strerror}") from None
+        source = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise PatternError(f"{source}: not valid TOML: {e}") from None
+    return parse_patterns(data, source)
+
+
+def default_patterns() -> list[Pattern]:
+    return load_patterns(None)

@@ -1,0 +1,116 @@
+"""Bucket load from the load-sensing pump pressure, equations (9)-(12).
+
+The estimator keeps the last ``history`` seconds of (t, lift angle, pLs) on
+board (bounded memory). For a cycle's window [t_b, t_u]:
+
+- (9)  I1: samples where the Butterworth-smoothed lift rate exceeds gamma times
+       its maximum in the window (zero-phase filtering: the window is in the past);
+- (10) I2: samples where pLs exceeds delta times its maximum in the window;
+- (11) p_theta = mean pLs over I1 and I2;
+- (12) load = a * p_theta + b.
+
+Beyond the paper (``load_method = "standby"``): a load-sensing pump delivers the
+highest load pressure *plus its margin*, so equation (11) reads the lift-cylinder
+pressure high by the margin, about 20 bar, i.e. a * 20 bar = 0.6 t on a 6 t
+machine. With no function active the pump idles at that same margin (standby),
+so the margin is measured online as the median pLs while the machine stands
+still with the hydraulics idle, and subtracted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import butter, sosfiltfilt
+
+from agent.events.preprocess import Clean
+from shared.profile import IdentifierParams, LoadModel
+
+__all__ = ["LoadEstimator", "estimate_pressure"]
+
+_BIN = 1.0       # bar per histogram bin of the standby pressure
+_NBINS = 600
+
+
+def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: float, t_u: float,
+                      params: IdentifierParams) -> float | None:
+    """p_theta estimate (bar) from equations (9)-(11), or None if the bucket is not lifted.
+
+    ``t``, ``lift`` (deg) and ``pls`` (bar) have shape (n,) and may extend beyond
+    [t_b, t_u] (padding improves the filter's edges).
+    """
+    if t.shape[0] < 8:
+        return None
+    dt = np.diff(t)
+    fs = 1.0 / float(np.median(dt))
+    wn = min(params.lift_rate_cutoff / (fs / 2), 0.95)
+    sos = butter(params.lift_rate_order, wn, output="sos")
+    padlen = min(3 * (2 * len(sos) + 1), t.shape[0] - 1)
+    smooth = sosfiltfilt(sos, lift, padlen=padlen)
+    rate = np.gradient(smooth, t)
+    win = (t >= t_b) & (t <= t_u)
+    if win.sum() < 3:
+        return None
+    rmax = rate[win].max()
+    pmax = pls[win].max()
+    if not rmax > 0 or not pmax > 0:
+        return None
+    sel = win & (rate > params.lift_rate_gamma * rmax) & (pls > params.pressure_delta * pmax)
+    if not sel.any():
+        return None
+    return float(pls[sel].mean())
+
+
+class LoadEstimator:
+    """Streaming: ``update(clean, still)``; ``estimate(t_b, t_u) -> (load t, p bar)``."""
+
+    def __init__(self, params: IdentifierParams, model: LoadModel) -> None:
+        self.p = params
+        self.model = model
+        self.reset()
+
+    def reset(self) -> None:
+        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._hist = np.zeros(_NBINS)
+        self._t_last = -np.inf
+
+    def update(self, c: Clean, still: np.ndarray) -> None:
+        if not len(c):
+            return
+        self._parts.append((c.t, c.lift, c.pls))
+        self._t_last = float(c.t[-1])
+        horizon = self._t_last - self.p.history
+        while len(self._parts) > 1 and self._parts[1][0][0] < horizon:
+            self._parts.pop(0)
+        if still.any():
+            dt = np.diff(c.t, prepend=c.t[0])
+            b = np.clip((c.pls[still] / _BIN).astype(np.int64), 0, _NBINS - 1)
+            self._hist += np.bincount(b, weights=dt[still], minlength=_NBINS)
+
+    def standby(self) -> float | None:
+        """Median pump pressure while idle (bar): the load-sensing margin."""
+        tot = self._hist.sum()
+        if tot < 5.0:  # need some seconds of idling before trusting it
+            return None
+        k = int(np.searchsorted(np.cumsum(self._hist), tot / 2))
+        return (k + 0.5) * _BIN
+
+    def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        parts = [p for p in self._parts if p[0][-1] >= t0 and p[0][0] <= t1]
+        if not parts:
+            e = np.empty(0)
+            return e, e, e
+        t = np.concatenate([p[0] for p in parts])
+        sel = (t >= t0) & (t <= t1)
+        return (t[sel], np.concatenate([p[1] for p in parts])[sel],
+                np.concatenate([p[2] for p in parts])[sel])
+
+    def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
+        t, lift, pls = self.window(t_b - 2.0, t_u + 2.0)
+        p = estimate_pressure(t, lift, pls, t_b, t_u, self.p)
+        if p is None:
+            return None, None
+        if self.p.load_method == "standby":
+            sb = self.standby()
+            if sb is not None:
+                p -= sb
+        return max(self.model.load(p), 0.0), p

@@ -1,0 +1,158 @@
+"""Score the identifier against ground truth (simulated logs), like the paper's Table 1.
+
+A true cycle is detected when an identified cycle of the same kind overlaps
+it with intersection-over-union >= 0.5 (one-to-one, greedy by IoU). An
+identified cycle that matches no true cycle of its kind is a false cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from agent.identifier import Cycle
+
+__all__ = ["Score", "score", "iou", "KINDS", "format_table"]
+
+KINDS = ("short_loading", "long_loading", "cleaning", "dormant")
+LOADING = ("short_loading", "long_loading")
+
+
+def iou(a0: float, a1: float, b0: float, b1: float) -> float:
+    inter = max(0.0, min(a1, b1) - max(a0, b0))
+    union = max(a1, b1) - min(a0, b0)
+    return inter / union if union > 0 else 0.0
+
+
+@dataclass
+class Score:
+    name: str
+    true: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    found: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    identified: dict[str, int] = field(default_factory=lambda: dict.fromkeys(KINDS, 0))
+    false: int = 0
+    invented: int = 0            # work cycles identified inside unspecified / dormant truth
+    load_err: list[float] = field(default_factory=list)   # (estimate - truth) / max_load
+    split_ok: int = 0
+    split_n: int = 0
+    missed: list[tuple[str, float, float]] = field(default_factory=list)
+
+    def merge(self, other: Score) -> None:
+        for k in KINDS:
+            self.true[k] += other.true[k]
+            self.found[k] += other.found[k]
+            self.identified[k] += other.identified[k]
+        self.false += other.false
+        self.invented += other.invented
+        self.load_err += other.load_err
+        self.split_ok += other.split_ok
+        self.split_n += other.split_n
+        self.missed += other.missed
+
+    def n_true(self, kinds=KINDS) -> int:
+        return sum(self.true[k] for k in kinds)
+
+    def detection(self, kinds=KINDS) -> float:
+        n = self.n_true(kinds)
+        return sum(self.found[k] for k in kinds) / n if n else 1.0
+
+    def false_rate(self) -> float:
+        n = self.n_true()
+        return self.false / n if n else 0.0
+
+    def load_rmse(self) -> float:
+        e = self.load_err
+        return math.sqrt(sum(x * x for x in e) / len(e)) if e else float("nan")
+
+    def split_accuracy(self) -> float:
+        return self.split_ok / self.split_n if self.split_n else 1.0
+
+
+def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float,
+          loads: dict[int, float] | None = None) -> Score:
+    """Compare identified ``cycles`` with ``truth`` records (kind, start, end[, load])."""
+    sc = Score(name)
+    for tr in truth:
+        if tr["kind"] in sc.true:
+            sc.true[tr["kind"]] += 1
+    for c in cycles:
+        if c.kind in sc.identified:
+            sc.identified[c.kind] += 1
+    # greedy one-to-one matching, same kind, best IoU first
+    pairs = []
+    for i, c in enumerate(cycles):
+        for j, tr in enumerate(truth):
+            if tr["kind"] == c.kind:
+                o = iou(c.start, c.end, tr["start"], tr["end"])
+                if o >= 0.5:
+                    pairs.append((o, i, j))
+    pairs.sort(reverse=True)
+    used_c: set[int] = set()
+    used_t: set[int] = set()
+    for _, i, j in pairs:
+        if i in used_c or j in used_t:
+            continue
+        used_c.add(i)
+        used_t.add(j)
+        sc.found[truth[j]["kind"]] += 1
+        c = cycles[i]
+        est = c.load if loads is None else loads.get(i)
+        if c.kind in LOADING and est is not None and truth[j].get("load") is not None:
+            sc.load_err.append((est - truth[j]["load"]) / max_load)
+    sc.false = len(cycles) - len(used_c)
+    for j, tr in enumerate(truth):
+        if j not in used_t and tr["kind"] in KINDS:
+            sc.missed.append((tr["kind"], tr["start"], tr["end"]))
+    # short/long split on loading cycles matched by time alone
+    for i, c in enumerate(cycles):
+        if c.kind not in LOADING:
+            continue
+        best = max(((iou(c.start, c.end, tr["start"], tr["end"]), tr) for tr in truth
+                    if tr["kind"] in LOADING), default=(0.0, None), key=lambda x: x[0])
+        if best[0] >= 0.5:
+            sc.split_n += 1
+            sc.split_ok += best[1]["kind"] == c.kind
+    # invented: work cycles lying mostly inside unspecified or dormant truth
+    for c in cycles:
+        if c.kind == "dormant":
+            continue
+        dur = max(c.end - c.start, 1e-9)
+        for tr in truth:
+            if tr["kind"] in ("unspecified", "dormant"):
+                inter = max(0.0, min(c.end, tr["end"]) - max(c.start, tr["start"]))
+                if inter / dur > 0.5:
+                    sc.invented += 1
+                    break
+    return sc
+
+
+def format_table(scores: list[Score], total: Score, paper_loads: Score | None = None) -> str:
+    head = (f"{'scenario':<28} {'short':>9} {'long':>9} {'cleaning':>9} {'dormant':>9} "
+            f"{'detect':>7} {'false':>6} {'load%':>6}")
+    lines = [head, "-" * len(head)]
+
+    def cell(s: Score, k: str) -> str:
+        return f"{s.found[k]} ({s.true[k]})"
+
+    def row(s: Score) -> str:
+        rm = s.load_rmse()
+        return (f"{s.name:<28} {cell(s, 'short_loading'):>9} {cell(s, 'long_loading'):>9} "
+                f"{cell(s, 'cleaning'):>9} {cell(s, 'dormant'):>9} {s.detection():>7.1%} "
+                f"{s.false:>6} {'-' if math.isnan(rm) else f'{rm:.1%}':>6}")
+
+    lines += [row(s) for s in scores]
+    lines.append("-" * len(head))
+    lines.append(row(total))
+    lines.append("")
+    lines.append(f"detection ratio      {total.detection():.1%} of {total.n_true()} true cycles "
+                 f"(worst scenario {min(s.detection() for s in scores):.1%})")
+    lines.append(f"false cycles         {total.false} ({total.false_rate():.1%} of true cycles); "
+                 f"invented in unspecified/dormant stretches: {total.invented}")
+    lines.append(f"bucket load RMSE     {total.load_rmse():.2%} of max_load "
+                 f"over {len(total.load_err)} loading cycles")
+    if paper_loads is not None:
+        lines.append(f"  paper eq. (9)-(12) {paper_loads.load_rmse():.2%} of max_load "
+                     "(without the standby-margin correction)")
+    lines.append(f"short/long split     {total.split_accuracy():.1%} correct "
+                 f"over {total.split_n} loading cycles")
+    return "\n".join(lines)

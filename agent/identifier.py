@@ -1,0 +1,186 @@
+"""The online identifier: samples -> events -> cycles -> estimates, in bounded memory.
+
+    Preprocessor -> EventDetector -> Matcher -> estimates -> Cycle
+
+``Identifier.update(chunk) -> list[Cycle]`` for chunks of any size (the same
+cycles whatever the chunking), ``flush()`` at the end of a stream.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from agent.cycles.matcher import Match, Matcher, ThreadState
+from agent.cycles.patterns import Pattern, default_patterns
+from agent.estimates.distance import loaded_distance, split_kind, unload_window
+from agent.estimates.load import LoadEstimator
+from agent.events.detector import Event, EventDetector
+from agent.events.preprocess import Preprocessor
+from shared.profile import MachineProfile
+from shared.signals import Samples
+
+__all__ = ["Cycle", "Identifier", "Status", "identify"]
+
+#: An approximate (edited) match of a load-carrying pattern must carry at least this
+#: share of max_load: an edit may repair a loading cycle, never invent one.
+APPROX_MIN_LOAD_SHARE = 0.25
+
+
+class Cycle(msgspec.Struct, kw_only=True, omit_defaults=False):
+    """One identified cycle (SPEC section 3 fields first)."""
+
+    kind: str
+    start: float
+    end: float
+    events: str
+    distance: float | None
+    load: float | None
+    fuel: float
+    duration: float
+    edits: int = 0
+    pressure: float | None = None   # estimated lift-cylinder pressure, bar
+    operator: str | None = None
+
+
+class Status(msgspec.Struct, kw_only=True):
+    """Live state for on-board control: what may be in progress right now."""
+
+    t: float
+    last_event: str | None
+    last_event_t: float | None
+    in_cycle_since: float | None
+    states: list[dict[str, Any]]
+
+
+class Identifier:
+    def __init__(self, profile: MachineProfile, patterns: list[Pattern] | None = None) -> None:
+        self.profile = profile
+        self.params = profile.identifier
+        self.patterns = patterns if patterns is not None else default_patterns()
+        self._pre = Preprocessor(profile.metres_per_shaft_rad)
+        self._det = EventDetector(self.params)
+        self._load = LoadEstimator(self.params, profile.load_model)
+        self._match = Matcher(self.patterns, assess=self._assess)
+        self._t_last = float("nan")
+        self._fuel_last = 0.0
+        self._last_event: Event | None = None
+        self._operators: list[tuple[float, str]] = []
+        self.n_samples = 0
+
+    def reset(self) -> None:
+        self.__init__(self.profile, self.patterns)  # type: ignore[misc]
+
+    # -- streaming -----------------------------------------------------------------------
+    def update(self, chunk: Samples) -> list[Cycle]:
+        c = self._pre.update(chunk)
+        events = self._det.update(c)
+        if len(c):
+            self._load.update(c, self._det.last_still)
+            self._t_last = float(c.t[-1])
+            self._fuel_last = float(c.fuel[-1])
+            self.n_samples += len(c)
+            if c.operator is not None:
+                self._track_operator(c.t, c.operator)
+        return self._push(events)
+
+    def flush(self) -> list[Cycle]:
+        out = self._push(self._det.flush())
+        out += [self._finish(m) for m in self._match.flush()]
+        return out
+
+    def events_seen(self) -> Event | None:
+        return self._last_event
+
+    def status(self) -> Status:
+        states = self._match.states()
+        return Status(
+            t=self._t_last,
+            last_event=self._last_event.letters if self._last_event else None,
+            last_event_t=self._last_event.t if self._last_event else None,
+            in_cycle_since=min((s.started for s in states), default=None),
+            states=[_state(s) for s in states],
+        )
+
+    # -- internals -------------------------------------------------------------------------
+    def _push(self, events: list[Event]) -> list[Cycle]:
+        out: list[Cycle] = []
+        for e in events:
+            self._last_event = e
+            out += [self._finish(m) for m in self._match.push(e)]
+        return out
+
+    def _track_operator(self, t: np.ndarray, op: np.ndarray) -> None:
+        prev = self._operators[-1][1] if self._operators else None
+        if prev is None or op[0] != prev:
+            self._operators.append((float(t[0]), str(op[0])))
+        ch = np.flatnonzero(op[1:] != op[:-1]) + 1
+        for k in ch:
+            self._operators.append((float(t[k]), str(op[k])))
+        if len(self._operators) > 64:   # bounded: only recent changes matter
+            self._operators = self._operators[-64:]
+
+    def _operator_at(self, t: float) -> str | None:
+        cur = None
+        for t0, name in self._operators:
+            if t0 > t:
+                break
+            cur = name
+        return cur or None
+
+    def _assess(self, m: Match) -> bool:
+        """Estimate the load while the signals are still on board; veto unconfirmed edits."""
+        if m.pattern.estimate_load:
+            w = unload_window(m.events, m.word)
+            load, p = self._load.estimate(*w) if w else (None, None)
+            m.extra["load"], m.extra["pressure"] = load, p
+            if m.cost > 0 and (load is None
+                               or load < APPROX_MIN_LOAD_SHARE * self.profile.max_load):
+                return False
+        return True
+
+    def _finish(self, m: Match) -> Cycle:
+        first = m.events[0]
+        if m.end is not None:
+            end_t, end_fuel = m.end.t, m.end.fuel
+        else:
+            end_t, end_fuel = self._t_last, self._fuel_last
+        kind = m.pattern.kind
+        r = None
+        if m.pattern.split_by_distance:
+            r = loaded_distance(m.events, m.word)
+            kind = split_kind(kind, r, self.params.long_distance)
+        return Cycle(
+            kind=kind, start=first.t, end=end_t, events=m.word,
+            distance=None if r is None else round(r, 3),
+            load=_round(m.extra.get("load"), 3),
+            fuel=round(end_fuel - first.fuel, 5),
+            duration=round(end_t - first.t, 3), edits=m.cost,
+            pressure=_round(m.extra.get("pressure"), 1),
+            operator=self._operator_at(first.t),
+        )
+
+
+def _round(x: float | None, nd: int) -> float | None:
+    return None if x is None else round(float(x), nd)
+
+
+def _state(s: ThreadState) -> dict[str, Any]:
+    return {"kind": s.kind, "state": s.state, "progress": round(s.progress, 3),
+            "since": s.started}
+
+
+def identify(samples: Samples, profile: MachineProfile, patterns: list[Pattern] | None = None,
+             chunk: int | None = None) -> list[Cycle]:
+    """Whole-log convenience: feed ``samples`` (in chunks of ``chunk`` rows, or at once)."""
+    ident = Identifier(profile, patterns)
+    out: list[Cycle] = []
+    if chunk is None:
+        out += ident.update(samples)
+    else:
+        for part in samples.chunks(chunk):
+            out += ident.update(part)
+    out += ident.flush()
+    return out

@@ -1,0 +1,103 @@
+"""One simulated log: machine + operator + material + mission -> columns, profile, truth."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agent.simulate.machine import FINE_HZ, MachineSpec, random_machine, render
+from agent.simulate.scenario import MATERIALS, OPERATORS, Script, build_mission
+
+__all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What to simulate. ``rate_hz`` 0 draws a rate in 10-50 Hz; ``max_load`` 0 draws 3-10 t."""
+
+    name: str
+    operator: str = "experienced"
+    material: str = "gravel"
+    mission: str = "short"
+    duration: float = 1800.0
+    rate_hz: float = 0.0
+    max_load: float = 0.0
+    slope_roll: float = 0.0      # probability of rolling back from the pile, forward selected
+    stop_prob: float = 0.25      # probability of a stop during a long carry
+    seed: int = 0
+    machine_id: str | None = None
+    operator_id: str | None = None
+
+
+#: Evaluation scenarios shaped like the paper's Table 1, plus its failure modes.
+PAPER_SCENARIOS = tuple(
+    [Scenario(f"{mat}/{op}/short", op, mat, "short") for mat in MATERIALS for op in OPERATORS]
+    + [Scenario(f"gravel/{op}/long", op, "gravel", "long") for op in OPERATORS]
+    + [Scenario("gravel/mixed", "intermediate", "gravel", "mixed"),
+       Scenario("shot_rock/slope", "intermediate", "shot_rock", "short", slope_roll=0.5),
+       Scenario("gravel/long/stops", "beginner", "gravel", "long", stop_prob=0.8)]
+)
+
+
+@dataclass
+class SimulatedLog:
+    scenario: Scenario
+    machine: MachineSpec
+    rate_hz: float
+    columns: dict[str, np.ndarray]
+    truth: list[dict]
+
+
+def simulate(sc: Scenario) -> SimulatedLog:
+    rng = np.random.default_rng(sc.seed)
+    spec = random_machine(rng, sc.machine_id, sc.max_load or None)
+    rate = sc.rate_hz or float(rng.choice([10.0, 20.0, 25.0, 50.0]))
+    script = Script(spec, OPERATORS[sc.operator], MATERIALS[sc.material], rng,
+                    slope_roll=sc.slope_roll, stop_prob=sc.stop_prob)
+    build_mission(script, sc.mission, sc.duration)
+    tracks = script.tracks()
+    cols = render(spec, tracks, rng, rate)
+    # true loaded distance r from the true velocity
+    cum = np.concatenate(([0.0], np.cumsum(tracks["v"][1:] + tracks["v"][:-1]) / (2 * FINE_HZ)))
+    for rec in script.truth:
+        if "t_fill" in rec:
+            i0, i1 = (int(rec.pop(k) * FINE_HZ) for k in ("t_fill", "t_dump"))
+            rec["distance"] = round(float(cum[min(i1, len(cum) - 1)] - cum[i0]), 2)
+        rec["start"] = round(rec["start"], 3)
+        rec["end"] = round(rec["end"], 3)
+    op_id = sc.operator_id or sc.operator
+    cols["operator"] = np.full(cols["t"].shape[0], op_id, dtype=object)
+    return SimulatedLog(sc, spec, rate, cols, script.truth)
+
+
+COLUMN_ORDER = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle",
+                "ls_pressure", "fuel_rate", "lift_pressure", "operator")
+
+
+def write_log(log: SimulatedLog, out_dir: str | Path, stem: str = "log",
+              fmt: str = "csv") -> dict[str, Path]:
+    """Write ``<stem>.csv|parquet``, ``<stem>.profile.toml`` and ``<stem>.truth.jsonl``."""
+    import duckdb
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"log": out / f"{stem}.{fmt}", "profile": out / f"{stem}.profile.toml",
+             "truth": out / f"{stem}.truth.jsonl"}
+    con = duckdb.connect()
+    try:
+        arrays = {c: log.columns[c] for c in COLUMN_ORDER}
+        arrays["operator"] = arrays["operator"].astype(str)
+        con.register("sim", arrays)  # DuckDB scans numpy columns directly
+        target = str(paths["log"]).replace("'", "''")
+        opts = "FORMAT parquet" if fmt == "parquet" else "FORMAT csv, HEADER"
+        con.execute(f"COPY (SELECT * FROM sim) TO '{target}' ({opts})")
+    finally:
+        con.close()
+    paths["profile"].write_text(log.machine.profile_toml(), encoding="utf-8")
+    with paths["truth"].open("w", encoding="utf-8") as fh:
+        for rec in log.truth:
+            fh.write(json.dumps(rec) + "\n")
+    return paths
