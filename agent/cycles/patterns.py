@@ -184,11 +184,16 @@ def parse_patterns(data: dict[str, Any], source: str) -> list[Pattern]:
     return sorted(out, key=lambda p: -p.priority)
 
 
+#: Pattern sets shipped with the package, selectable by name.
+BUILTIN = {"default": "patterns.toml", "paper": "paper.toml"}
+
+
 def load_patterns(path: str | Path | None = None) -> list[Pattern]:
-    """Patterns from a TOML file, or the shipped defaults when ``path`` is None."""
-    if path is None:
-        text = resources.files("agent.cycles").joinpath("patterns.toml").read_text("utf-8")
-        source = "patterns.toml (built in)"
+    """Patterns from a TOML file, a built-in set name ("default", "paper"), or the defaults."""
+    if path is None or str(path) in BUILTIN:
+        name = BUILTIN[str(path or "default")]
+        text = resources.files("agent.cycles").joinpath(name).read_text("utf-8")
+        source = f"{name} (built in)"
     else:
         try:
             text = Path(path).read_text("utf-8")

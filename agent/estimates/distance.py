@@ -12,13 +12,29 @@ __all__ = ["loaded_distance", "split_kind", "unload_window"]
 def loaded_distance(events: Sequence[Event], word: str) -> float | None:
     """r = integral of v from the first l to the u (m); None if the word lacks them.
 
-    Events carry the cumulative signed distance, so r is a difference.
+    Events carry the cumulative signed distance, so r is a difference. Where the
+    word reads a reversal candidate as a reversal against the selected direction
+    (rolling back with forward selected), v had the wrong sign until the next
+    opposite reversal; that span is counted with its true sign.
     """
     il = word.find("l")
     iu = word.rfind("u")
     if il < 0 or iu < il:
         return None
-    return events[iu].dist - events[il].dist
+    r = events[iu].dist - events[il].dist
+    i = il
+    while i < iu:
+        e = events[i]
+        x = word[i]
+        if e.letters == "bf" and ((x == "b" and e.sign > 0) or (x == "f" and e.sign < 0)):
+            opposite = "f" if x == "b" else "b"
+            j = word.find(opposite, i + 1, iu + 1)
+            j = iu if j < 0 else j
+            r -= 2.0 * (events[j].dist - e.dist)
+            i = j
+        else:
+            i += 1
+    return r
 
 
 def split_kind(kind: str, r: float | None, psi: float) -> str:
@@ -29,16 +45,14 @@ def split_kind(kind: str, r: float | None, psi: float) -> str:
 
 
 def unload_window(events: Sequence[Event], word: str) -> tuple[float, float] | None:
-    """(t_b, t_u) for load estimation: t_u the unloading; t_b the backward event that
-    precedes the last forward event before unloading (the reversal out of the pile,
-    or of the last repositioning toggle), so [t_b, t_u] spans the lift to the dump."""
+    """(t_b, t_u) for load estimation, section 4.3.2: t_b the first backward event after
+    the loading event (the reversal out of the pile), t_u the unloading; so repositioning
+    toggles at the receiver do not cut the lift out of the window."""
+    il = word.find("l")
     iu = word.rfind("u")
-    if iu < 0:
+    if il < 0 or iu < il:
         return None
-    jf = word.rfind("f", 0, iu)
-    jb = word.rfind("b", 0, jf) if jf >= 0 else -1
+    jb = word.find("b", il, iu)
     if jb < 0:
-        jb = word.rfind("l", 0, iu)
-        if jb < 0:
-            return None
+        jb = il
     return events[jb].t, events[iu].t

@@ -49,13 +49,16 @@ LETTER_ORDER = {"d": 0, "a": 1, "l": 2, "u": 3, "b": 4, "f": 5, "bf": 6}
 class Event(NamedTuple):
     """A time-stamped event. ``letters`` is one of a b d f l u, or 'bf' for a
     reversal candidate; ``optional`` events may be skipped by the matcher.
-    ``dist`` (m) and ``fuel`` (l) are the cumulative values at ``t``."""
+    ``dist`` (m) and ``fuel`` (l) are the cumulative values at ``t``.
+    """
 
     t: float
     letters: str
     optional: bool
     dist: float
     fuel: float
+    sign: int = 0   # reversal candidates: the selected direction, so the sign v had
+
 
     def sort_key(self) -> tuple[float, int]:
         return (self.t, LETTER_ORDER[self.letters] + (10 if self.optional else 0))
@@ -113,7 +116,13 @@ class EventDetector:
         return self._release(self._watermark())
 
     def flush(self) -> list[Event]:
-        """End of stream: release everything still held."""
+        """End of stream: release everything still held. A stream that ends while the
+        machine is dormant closes the dormant period with an a at the last sample."""
+        if self._dormant and self._hT.shape[0]:
+            self._pending.append(Event(self._t_last, "a", False, float(self._hD[-1]),
+                                       float(self._hF[-1])))
+            self._dormant = False
+            self._run = None
         return self._release(np.inf)
 
     def watermark(self) -> float:
@@ -266,8 +275,8 @@ class EventDetector:
             elif kind is False and self._dip is not None:
                 t0, d0, _, ok = self._dip
                 if (ok and d0 != 0 and dr[k] == d0 and t[k] - t0 < p.dormant_time):
-                    self._pending.append(
-                        Event(float(t[k]), "bf", True, float(c.dist[k]), float(c.fuel[k])))
+                    self._pending.append(Event(float(t[k]), "bf", True, float(c.dist[k]),
+                                               float(c.fuel[k]), int(np.sign(d0))))
                 self._dip = None
             pos = k
         if self._dip is not None and len(t) > pos:

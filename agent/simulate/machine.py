@@ -170,9 +170,9 @@ def render(spec: MachineSpec, tracks: dict[str, np.ndarray], rng: np.random.Gene
     speed = np.abs(at(v))
     shaft = np.where(speed < 0.03, 0.0, speed / k * (1 + rng.normal(0, 0.01, ts.shape[0])))
     lq = spec.lift_step
-    lift_s = np.round((at(lift) + rng.normal(0, 0.35 * lq, ts.shape[0])) / lq) * lq
+    lift_s = np.round((at(lift) + rng.normal(0, 0.15 * lq, ts.shape[0])) / lq) * lq
     tq = spec.tilt_step
-    tilt_s = np.round((at(tilt) + rng.normal(0, 0.3 * tq, ts.shape[0])) / tq) * tq
+    tilt_s = np.round((at(tilt) + rng.normal(0, 0.15 * tq, ts.shape[0])) / tq) * tq
     cols = {
         "t": np.round(ts + start_time, 4),
         "shaft_speed": np.round(shaft, 3),
