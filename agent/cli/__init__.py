@@ -1,0 +1,1 @@
+"""``loader-agent`` command line: one module per subcommand."""

@@ -1,0 +1,52 @@
+"""Shared CLI pieces: option groups, logging, progress on terminals, error handling."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+
+__all__ = ["add_logging", "setup_logging", "Progress"]
+
+
+def add_logging(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("diagnostics")
+    g.add_argument("--log-level", default="WARNING",
+                   choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+                   help="what to log on stderr (default: WARNING)")
+    g.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(level=getattr(logging, level), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
+class Progress:
+    """A one-line progress display on stderr, shown only when stderr is a terminal."""
+
+    def __init__(self, total: float, label: str, stream=None) -> None:
+        self.total = max(total, 1e-9)
+        self.label = label
+        self.stream = stream or sys.stderr
+        self.enabled = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last = 0.0
+        self._t0 = time.monotonic()
+
+    def update(self, done: float) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if now - self._last < 0.1 and done < self.total:
+            return
+        self._last = now
+        frac = min(done / self.total, 1.0)
+        bar = "#" * int(frac * 30)
+        self.stream.write(f"\r{self.label} [{bar:<30}] {frac:6.1%} {now - self._t0:6.1f}s")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.stream.write("\r" + " " * (len(self.label) + 50) + "\r")
+            self.stream.flush()

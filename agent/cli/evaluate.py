@@ -1,0 +1,120 @@
+"""``loader-agent evaluate``: score the identifier against ground truth, like Table 1."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tomllib
+from pathlib import Path
+
+import msgspec
+
+from agent.cli.common import Progress
+from agent.cycles.patterns import load_patterns
+from agent.evaluate import Score, format_table, score
+from agent.identifier import identify
+from agent.simulate.generate import PAPER_SCENARIOS, simulate
+from agent.source.logfile import read_log
+from shared.profile import IdentifierParams, load_profile, parse_profile
+from shared.signals import Samples
+
+HELP = "score the identifier against ground truth (a table like the paper's Table 1)"
+DESCRIPTION = """\
+Without DIR: simulate the evaluation scenarios (3 operators x gravel/shot rock
+short loading, 3 operators long loading, a mixed mission, a slope with roll-backs,
+long carries with stops) with --seed, identify each and score it.
+With DIR...: score logs written by `loader-agent simulate` (each DIR holding
+<name>.csv|parquet, <name>.profile.toml, <name>.truth.jsonl).
+
+A true cycle counts as detected when an identified cycle of the same kind overlaps
+it with IoU >= 0.5. Also reported: false cycles, cycles invented in unspecified
+or dormant stretches, bucket-load RMSE (% of max_load; for the paper's equations
+(9)-(12) too) and the short/long split accuracy.
+
+exit status: 0, or 1 with --check when a target is missed
+(detection >= 97% overall and >= 90% per scenario, false <= 2%, none invented,
+load RMSE <= 5%, split >= 99%).
+"""
+
+_COLS = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle", "ls_pressure",
+         "fuel_rate")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("evaluate", help=HELP, description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("dirs", nargs="*", metavar="DIR", help="simulated log directories")
+    p.add_argument("--seed", type=int, default=2026,
+                   help="seed of the simulated scenarios (default: 2026, never used in tuning)")
+    p.add_argument("--duration", type=float, default=1800.0, help="seconds per scenario")
+    p.add_argument("--rate", type=float, default=0.0, help="force a sample rate (Hz)")
+    p.add_argument("--name", default="log", help="file stem inside each DIR")
+    p.add_argument("--patterns", metavar="FILE", help="pattern file, or 'paper'")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
+    p.set_defaults(run=run)
+
+
+def _paper_loads(samples: Samples, profile, patterns):
+    """Loads by the paper's equations (9)-(12) alone, for the comparison line."""
+    prof = msgspec.structs.replace(
+        profile, identifier=msgspec.structs.replace(profile.identifier, load_method="paper"))
+    return identify(samples, prof, patterns)
+
+
+def _cases(args):
+    if args.dirs:
+        for d in args.dirs:
+            d = Path(d)
+            logf = next((d / f"{args.name}.{ext}" for ext in ("csv", "parquet")
+                         if (d / f"{args.name}.{ext}").exists()), d / f"{args.name}.csv")
+            samples = read_log(logf)
+            profile = load_profile(d / f"{args.name}.profile.toml")
+            with (d / f"{args.name}.truth.jsonl").open() as fh:
+                truth = [json.loads(line) for line in fh if line.strip()]
+            yield d.name, samples, profile, truth
+        return
+    for k, sc in enumerate(PAPER_SCENARIOS):
+        sc = dataclasses.replace(sc, seed=args.seed + k, duration=args.duration,
+                                 rate_hz=args.rate)
+        sim = simulate(sc)
+        c = sim.columns
+        samples = Samples(**{f: c[f].astype(float) for f in _COLS}, operator=c["operator"])
+        profile = parse_profile(tomllib.loads(sim.machine.profile_toml()), sc.name)
+        yield sc.name, samples, profile, sim.truth
+
+
+def run(args: argparse.Namespace) -> int:
+    patterns = load_patterns(args.patterns)
+    scores: list[Score] = []
+    total, paper = Score("all"), Score("all")
+    n = len(args.dirs) or len(PAPER_SCENARIOS)
+    prog = Progress(n, "evaluate")
+    for i, (name, samples, profile, truth) in enumerate(_cases(args)):
+        cycles = identify(samples, profile, patterns)
+        s = score(name, cycles, truth, profile.max_load)
+        scores.append(s)
+        total.merge(s)
+        pc = _paper_loads(samples, profile, patterns)
+        paper.merge(score(name, pc, truth, profile.max_load))
+        prog.update(i + 1)
+    prog.close()
+    ok = (total.detection() >= 0.97 and min(s.detection() for s in scores) >= 0.90
+          and total.false_rate() <= 0.02 and total.invented == 0
+          and total.load_rmse() <= 0.05 and total.split_accuracy() >= 0.99)
+    if args.json:
+        print(json.dumps({
+            "scenarios": [{"name": s.name, "true": s.true, "found": s.found,
+                           "detection": s.detection(), "false": s.false,
+                           "invented": s.invented, "load_rmse": s.load_rmse()} for s in scores],
+            "detection": total.detection(), "worst": min(s.detection() for s in scores),
+            "false_rate": total.false_rate(), "invented": total.invented,
+            "load_rmse": total.load_rmse(), "load_rmse_paper": paper.load_rmse(),
+            "split_accuracy": total.split_accuracy(), "targets_met": ok,
+            "defaults": msgspec.to_builtins(IdentifierParams()),
+        }, indent=2))
+    else:
+        print(format_table(scores, total, paper))
+        print(f"targets              {'met' if ok else 'MISSED'}")
+    return 1 if (args.check and not ok) else 0

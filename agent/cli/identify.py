@@ -1,0 +1,79 @@
+"""``loader-agent identify LOG --machine PROFILE``: cycles of one log as JSON Lines."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import msgspec
+
+from agent.cli.common import Progress
+from agent.cycles.patterns import load_patterns
+from agent.identifier import Identifier
+from agent.source.logfile import read_log
+from agent.summary import format_summary, summarize
+from shared.profile import load_profile
+
+HELP = "identify the work cycles in one sensor log (JSON Lines on stdout)"
+DESCRIPTION = """\
+Identify short loading, long loading, cleaning and dormant cycles in a sensor
+log (CSV or Parquet, columns as in SPEC section 1) of the machine described by
+PROFILE (TOML). Prints one JSON object per cycle, in time order:
+kind, start, end, events, distance (m), load (t), fuel (l), and extras.
+
+example:
+  loader-agent identify shift.csv --machine L120H-0042.toml
+  loader-agent identify shift.parquet --machine m.toml --summary
+"""
+
+CHUNK_ROWS = 1 << 16
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("identify", help=HELP, description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", help="sensor log, .csv or .parquet")
+    p.add_argument("--machine", required=True, metavar="PROFILE",
+                   help="machine profile TOML (id, max_load, metres_per_shaft_rad, load model)")
+    p.add_argument("--patterns", metavar="FILE",
+                   help="cycle pattern file (TOML), or 'paper' for the paper's figures 6-8 "
+                        "(default: the built-in patterns)")
+    p.add_argument("--summary", action="store_true",
+                   help="print a usage summary (time share per kind, cycles/h, t/h, t/l, "
+                        "per operator) instead of the cycles")
+    p.add_argument("--json", action="store_true", help="with --summary: print it as JSON")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    profile = load_profile(args.machine)
+    patterns = load_patterns(args.patterns)
+    samples = read_log(args.log)
+    ident = Identifier(profile, patterns)
+    enc = msgspec.json.Encoder()
+    out = sys.stdout.buffer
+    cycles = []
+    prog = Progress(len(samples), "identify")
+    done = 0
+    for part in samples.chunks(CHUNK_ROWS):
+        found = ident.update(part)
+        done += len(part)
+        prog.update(done)
+        cycles += found
+        if not args.summary:
+            for c in found:
+                out.write(enc.encode(c) + b"\n")
+    found = ident.flush()
+    prog.close()
+    cycles += found
+    if args.summary:
+        s = summarize(samples, cycles)
+        if args.json:
+            out.write(msgspec.json.format(enc.encode(s)) + b"\n")
+        else:
+            out.write((format_summary(s) + "\n").encode())
+    else:
+        for c in found:
+            out.write(enc.encode(c) + b"\n")
+    out.flush()
+    return 0

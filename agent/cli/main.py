@@ -1,0 +1,61 @@
+"""``loader-agent``: the on-board agent's command line."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from agent.cli import evaluate, identify, simulate
+from agent.cli.common import add_logging, setup_logging
+from shared.errors import UsageError
+
+DESCRIPTION = """\
+On-board wheel-loader agent: identifies work cycles (short loading, long
+loading, cleaning, dormant) online from production sensors, estimates loaded
+distance, bucket load and fuel per cycle.
+
+start here:
+  loader-agent simulate --out sim          # a simulated log with ground truth
+  loader-agent identify sim/log.csv --machine sim/log.profile.toml
+  loader-agent evaluate                    # accuracy against ground truth
+"""
+
+SUBCOMMANDS = [identify, simulate, evaluate]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="loader-agent", description=DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for mod in SUBCOMMANDS:
+        mod.add_parser(sub)
+    for sp in sub.choices.values():
+        add_logging(sp)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        return int(args.run(args) or 0)
+    except (UsageError, ValueError, OSError) as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception:  # an unexpected fault: say so, keep the trace for --debug
+        if args.debug:
+            raise
+        logging.getLogger("agent").exception("internal error")
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

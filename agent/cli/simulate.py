@@ -1,0 +1,84 @@
+"""``loader-agent simulate``: write realistic logs with ground truth."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+
+from agent.cli.common import Progress
+from agent.simulate.generate import PAPER_SCENARIOS, Scenario, simulate, write_log
+from agent.simulate.scenario import MATERIALS, MISSIONS, OPERATORS
+
+HELP = "write simulated logs with ground truth (log, profile, truth)"
+DESCRIPTION = """\
+Simulate a wheel loader at work and write, into OUT:
+  <name>.csv (or .parquet)  the sensor log (SPEC section 1, plus lift_pressure, operator)
+  <name>.profile.toml       the machine profile (SPEC section 2)
+  <name>.truth.jsonl        the true cycles: kind, start, end, load, distance
+
+examples:
+  loader-agent simulate --out sim --operator beginner --material shot_rock --mission short
+  loader-agent simulate --out sim --mission long --rate 10 --max-load 8.5 --seed 7
+  loader-agent simulate --out sim --all      # the paper-like evaluation scenarios
+"""
+
+log = logging.getLogger("agent.simulate")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("simulate", help=HELP, description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--name", default="log", help="file name stem (default: log)")
+    p.add_argument("--operator", choices=sorted(OPERATORS), default="experienced")
+    p.add_argument("--material", choices=sorted(MATERIALS), default="gravel")
+    p.add_argument("--mission", choices=MISSIONS, default="short",
+                   help="short: truck loading; long: load & carry; mixed: both")
+    p.add_argument("--duration", type=float, default=1800.0, help="seconds (default: 1800)")
+    p.add_argument("--rate", type=float, default=0.0,
+                   help="sample rate in Hz, 10-50 (default: drawn from 10/20/25/50)")
+    p.add_argument("--max-load", type=float, default=0.0,
+                   help="rated payload in tonnes, 3-10 (default: drawn)")
+    p.add_argument("--slope", type=float, default=0.0,
+                   help="probability of rolling back from the pile with forward selected")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--machine-id", help="machine id for the profile (default: drawn)")
+    p.add_argument("--operator-id", help="operator column value (default: the style name)")
+    p.add_argument("--format", choices=["csv", "parquet"], default="csv")
+    p.add_argument("--all", action="store_true",
+                   help="write every evaluation scenario, one subdirectory each")
+    p.set_defaults(run=run)
+
+
+def _check_range(name: str, v: float, lo: float, hi: float) -> None:
+    if v and not lo <= v <= hi:
+        raise ValueError(f"--{name} must lie in {lo}-{hi}, got {v}")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_range("rate", args.rate, 10, 50)
+    _check_range("max-load", args.max_load, 3, 10)
+    if args.duration <= 0:
+        raise ValueError(f"--duration must be positive, got {args.duration}")
+    if args.all:
+        prog = Progress(len(PAPER_SCENARIOS), "simulate")
+        for k, sc in enumerate(PAPER_SCENARIOS):
+            sc = dataclasses.replace(sc, seed=args.seed + k, duration=args.duration,
+                                     rate_hz=args.rate, max_load=args.max_load)
+            paths = write_log(simulate(sc), f"{args.out}/{sc.name.replace('/', '-')}",
+                              args.name, args.format)
+            log.info("wrote %s", paths["log"])
+            prog.update(k + 1)
+        prog.close()
+        return 0
+    sc = Scenario(name=args.name, operator=args.operator, material=args.material,
+                  mission=args.mission, duration=args.duration, rate_hz=args.rate,
+                  max_load=args.max_load, slope_roll=args.slope, seed=args.seed,
+                  machine_id=args.machine_id, operator_id=args.operator_id)
+    sim = simulate(sc)
+    paths = write_log(sim, args.out, args.name, args.format)
+    print(f"wrote {paths['log']} ({len(sim.columns['t'])} samples at {sim.rate_hz:g} Hz, "
+          f"{sim.machine.model} {sim.machine.max_load} t), {paths['profile']}, "
+          f"{paths['truth']} ({len(sim.truth)} truth records)")
+    return 0

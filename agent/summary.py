@@ -1,0 +1,111 @@
+"""Usage summary of one log: the paper's figure 14 (time share) and table 2 (productivity)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import msgspec
+import numpy as np
+
+from agent.identifier import Cycle
+from shared.signals import Samples
+
+__all__ = ["Summary", "summarize", "format_summary", "KIND_ORDER"]
+
+KIND_ORDER = ("short_loading", "long_loading", "cleaning", "dormant")
+
+
+class OperatorFigures(msgspec.Struct):
+    operator: str
+    hours: float
+    tonnes: float
+    fuel: float
+    tonnes_per_hour: float | None
+    tonnes_per_litre: float | None
+
+
+class Summary(msgspec.Struct):
+    hours: float
+    fuel: float
+    time_share: dict[str, float]          # kind (and "unspecified") -> share of the log's time
+    cycles: dict[str, int]
+    cycles_per_hour: dict[str, float]
+    tonnes: float
+    tonnes_per_hour: float | None
+    tonnes_per_litre: float | None
+    mean_load: float | None
+    operators: list[OperatorFigures]
+
+
+def _fuel_and_time(t: np.ndarray, fuel_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    dt = np.diff(t, prepend=t[0])
+    fr = np.nan_to_num(fuel_rate, nan=0.0)
+    return dt, fr * dt / 3600.0
+
+
+def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
+    t = samples.t
+    total_s = float(t[-1] - t[0]) if len(t) else 0.0
+    dt, fuel = _fuel_and_time(t, samples.fuel_rate)
+    hours = total_s / 3600.0
+    busy = defaultdict(float)
+    count = defaultdict(int)
+    for c in cycles:
+        busy[c.kind] += c.end - c.start
+        count[c.kind] += 1
+    kinds = list(KIND_ORDER) + sorted(k for k in busy if k not in KIND_ORDER)
+    share = {k: (busy[k] / total_s if total_s else 0.0) for k in kinds}
+    share["unspecified"] = max(0.0, 1.0 - sum(share.values()))
+    loads = [c.load for c in cycles if c.load is not None]
+    tonnes = float(sum(loads))
+    fuel_total = float(fuel.sum())
+    ops: list[OperatorFigures] = []
+    if samples.operator is not None and len(t):
+        names, inv = np.unique(samples.operator.astype(str), return_inverse=True)
+        op_hours = np.bincount(inv, weights=dt) / 3600.0
+        op_fuel = np.bincount(inv, weights=fuel)
+        op_tonnes = defaultdict(float)
+        for c in cycles:
+            if c.load is not None and c.operator is not None:
+                op_tonnes[c.operator] += c.load
+        for i, name in enumerate(names):
+            h, f, m = float(op_hours[i]), float(op_fuel[i]), op_tonnes.get(str(name), 0.0)
+            ops.append(OperatorFigures(str(name), round(h, 3), round(m, 2), round(f, 2),
+                                       round(m / h, 1) if h > 0 else None,
+                                       round(m / f, 2) if f > 0 else None))
+    return Summary(
+        hours=round(hours, 3), fuel=round(fuel_total, 2),
+        time_share={k: round(v, 4) for k, v in share.items()},
+        cycles={k: count[k] for k in kinds},
+        cycles_per_hour={k: round(count[k] / hours, 1) if hours else 0.0 for k in kinds},
+        tonnes=round(tonnes, 2),
+        tonnes_per_hour=round(tonnes / hours, 1) if hours else None,
+        tonnes_per_litre=round(tonnes / fuel_total, 2) if fuel_total > 0 else None,
+        mean_load=round(tonnes / len(loads), 2) if loads else None,
+        operators=ops,
+    )
+
+
+def format_summary(s: Summary) -> str:
+    lines = [f"Usage summary: {s.hours:.2f} h, {s.fuel:.1f} l fuel", "",
+             f"{'activity':<16} {'time share':>10} {'cycles':>7} {'per hour':>9}",
+             "-" * 45]
+    for k, v in s.time_share.items():
+        n = s.cycles.get(k)
+        lines.append(f"{k:<16} {v:>10.1%} {'' if n is None else n:>7} "
+                     f"{'' if n is None else s.cycles_per_hour[k]:>9}")
+    lines += ["", f"material moved   {s.tonnes:.1f} t"
+              + (f" (mean bucket {s.mean_load:.2f} t)" if s.mean_load else ""),
+              f"productivity     {_fmt(s.tonnes_per_hour, 't/h')}",
+              f"fuel efficiency  {_fmt(s.tonnes_per_litre, 't/l')}"]
+    if s.operators:
+        lines += ["", f"{'operator':<16} {'hours':>7} {'tonnes':>8} {'t/h':>7} {'t/l':>6}",
+                  "-" * 48]
+        for o in s.operators:
+            lines.append(f"{o.operator:<16} {o.hours:>7.2f} {o.tonnes:>8.1f} "
+                         f"{_fmt(o.tonnes_per_hour, ''):>7} {_fmt(o.tonnes_per_litre, ''):>6}")
+    return "\n".join(lines)
+
+
+def _fmt(x: float | None, unit: str) -> str:
+    return "-" if x is None else f"{x:g} {unit}".strip()

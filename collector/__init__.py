@@ -1,0 +1,1 @@
+"""The fleet collector: Zenoh endpoint -> DuckDB -> profiles, matching, reports."""

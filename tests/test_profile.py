@@ -1,0 +1,55 @@
+"""Machine profile: load model from a or b or from the calibration map; overrides."""
+
+from __future__ import annotations
+
+import pytest
+
+from shared.errors import ProfileError
+from shared.profile import IdentifierParams, fit_affine, load_profile, parse_profile
+from tests.conftest import profile_dict
+
+
+def test_fit_affine_is_least_squares():
+    a, b = fit_affine([(60.0, 0.0), (120.0, 2.0), (180.0, 4.0)])
+    assert a == pytest.approx(1 / 30) and b == pytest.approx(-2.0)
+    a, b = fit_affine([(0.0, 0.0), (1.0, 1.0), (2.0, 1.0)])
+    assert a == pytest.approx(0.5) and b == pytest.approx(1 / 6)
+
+
+def test_calibration_used_when_a_b_absent(tmp_path):
+    p = tmp_path / "m.toml"
+    p.write_text('[machine]\nid = "L120H-0042"\nmodel = "L120H"\nmax_load = 6.0\n'
+                 "metres_per_shaft_rad = 0.05\n\n[load_model]\n"
+                 "calibration = [[60.0, 0.0], [120.0, 2.0], [180.0, 4.0]]\n"
+                 "\n[identifier]\ndormant_time = 8.0\n")
+    prof = load_profile(p)
+    assert prof.load_model.load(150.0) == pytest.approx(3.0)
+    assert prof.identifier.dormant_time == 8.0
+    assert prof.identifier.load_window == IdentifierParams().load_window
+
+
+@pytest.mark.parametrize("ident,needle", [
+    ({"dormant_time": "long"}, "Expected `float`, got `str`"),
+    ({"no_such_knob": 1}, "unknown field `no_such_knob`"),
+    ({"load_window": -1.0}, "load_window must be a positive number"),
+    ({"lift_rate_gamma": 1.5}, "lift_rate_gamma must lie in (0, 1)"),
+])
+def test_bad_identifier_settings(ident, needle):
+    with pytest.raises(ProfileError, match=None) as ei:
+        parse_profile(profile_dict(**ident), "m.toml")
+    assert needle in str(ei.value) and "m.toml" in str(ei.value)
+
+
+def test_missing_keys_and_bad_toml(tmp_path):
+    d = profile_dict()
+    del d["machine"]["max_load"]
+    with pytest.raises(ProfileError, match="max_load"):
+        parse_profile(d)
+    p = tmp_path / "x.toml"
+    p.write_text("[machine\n")
+    with pytest.raises(ProfileError, match="not valid TOML"):
+        load_profile(p)
+    d = profile_dict()
+    d["load_model"] = {"a": 0.03}
+    with pytest.raises(ProfileError, match="both a and b"):
+        parse_profile(d)
