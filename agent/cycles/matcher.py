@@ -6,8 +6,9 @@ with the events since the last accepted cycle, one *thread* per
 cycle is emitted as soon as it is decided:
 
 - A thread reaching an accepting state makes a *candidate*. Where candidates
-  overlap, the preferred one wins: higher priority, then fewer edits, then
-  earlier start (longer match), as the paper orders patterns by priority.
+  overlap, the preferred one wins: higher priority (as in the paper), then fewer
+  edits, then the later start: a cycle does not swallow unexplained events
+  before it (travel legs parsed as repositioning toggles), they stay unspecified.
 - A candidate is emitted once its end is known (the next event, SPEC section 3)
   and no live thread that overlaps it could still produce a preferred one.
 - Beyond the paper: optional events (weak l, reversal candidates) may be used
@@ -53,7 +54,8 @@ class Match:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def key(self) -> tuple:
-        return (-self.pattern.priority, self.cost, self.start_idx, -self.last_idx)
+        """Preference among overlapping candidates, smallest first."""
+        return (-self.pattern.priority, self.cost, -self.start_idx, -self.last_idx)
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,7 +124,7 @@ class Matcher:
         def add(th: _Thread) -> None:
             k = (th.pat, th.pos, th.paused is not None)
             old = nxt.get(k)
-            if old is None or (th.cost, th.start) < (old.cost, old.start):
+            if old is None or (th.cost, -th.start) < (old.cost, -old.start):
                 nxt[k] = th
 
         for th in self._threads:
@@ -198,7 +200,7 @@ class Matcher:
         for th in self._threads:
             if th.start <= m.last_idx:
                 p = self.patterns[th.pat]
-                if (-p.priority, th.cost, th.start) <= mk[:3]:
+                if (-p.priority, th.cost, -th.start) <= mk[:3]:
                     return True
         return False
 

@@ -9,12 +9,14 @@ board (bounded memory). For a cycle's window [t_b, t_u]:
 - (11) p_theta = mean pLs over I1 and I2;
 - (12) load = a * p_theta + b.
 
-Beyond the paper (``load_method = "standby"``): a load-sensing pump delivers the
-highest load pressure *plus its margin*, so equation (11) reads the lift-cylinder
-pressure high by the margin, about 20 bar, i.e. a * 20 bar = 0.6 t on a 6 t
-machine. With no function active the pump idles at that same margin (standby),
-so the margin is measured online as the median pLs while the machine stands
-still with the hydraulics idle, and subtracted.
+Beyond the paper (``load_method = "standby"``, the default):
+- a load-sensing pump delivers the highest load pressure *plus its margin*, so
+  equation (11) reads the lift-cylinder pressure high by the margin, about
+  20 bar, i.e. a * 20 bar = 0.6 t on a 6 t machine. With no function active the
+  pump idles at that same margin (standby), so the margin is measured online as
+  the median pLs while the machine stands still, and subtracted;
+- the median over I1 and I2 replaces the mean of (11), so the acceleration and
+  valve-opening transients at the start of the lift do not bias it.
 """
 
 from __future__ import annotations
@@ -32,11 +34,13 @@ _NBINS = 600
 
 
 def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: float, t_u: float,
-                      params: IdentifierParams) -> float | None:
+                      params: IdentifierParams, robust: bool = False) -> float | None:
     """p_theta estimate (bar) from equations (9)-(11), or None if the bucket is not lifted.
 
     ``t``, ``lift`` (deg) and ``pls`` (bar) have shape (n,) and may extend beyond
-    [t_b, t_u] (padding improves the filter's edges).
+    [t_b, t_u] (padding improves the filter's edges). ``robust`` takes the median of
+    I1 and I2 instead of the mean of equation (11): the pressure transients of boom
+    acceleration and valve opening then do not bias it.
     """
     if t.shape[0] < 8:
         return None
@@ -57,7 +61,7 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     sel = win & (rate > params.lift_rate_gamma * rmax) & (pls > params.pressure_delta * pmax)
     if not sel.any():
         return None
-    return float(pls[sel].mean())
+    return float(np.median(pls[sel]) if robust else pls[sel].mean())
 
 
 class LoadEstimator:
@@ -106,10 +110,11 @@ class LoadEstimator:
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
         t, lift, pls = self.window(t_b - 2.0, t_u + 2.0)
-        p = estimate_pressure(t, lift, pls, t_b, t_u, self.p)
+        improved = self.p.load_method == "standby"
+        p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)
         if p is None:
             return None, None
-        if self.p.load_method == "standby":
+        if improved:
             sb = self.standby()
             if sb is not None:
                 p -= sb

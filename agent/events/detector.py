@@ -26,8 +26,8 @@ Rules, as implemented (symbols as in the paper; defaults in IdentifierParams):
 
 Extensions (optional events the cycle matcher may use or skip, see README):
 - weak l: rule (6) over weak_load_window, for buckets shaken while filling.
-- reversal candidate 'bf': a dip of |v| below reversal_dip_speed, shorter
-  than dormant_time, with the direction selector unchanged and non-zero: the
+- reversal candidate 'bf': a dip of |v| below reversal_dip_speed with the
+  direction selector unchanged and non-zero, and no dormant period inside: the
   machine may have rolled back with the forward gear selected (section 5.1).
 """
 
@@ -103,6 +103,7 @@ class EventDetector:
         self._dip: tuple[float, float, float, float] | None = None  # (start t, dir, sign, dirs-ok)
         self._prev_dir = 0.0
         self._prev_high = False
+        self._d_stamps: list[float] = []   # recent dormant stamps (a dip holding one is a stop)
         self._t_last = -np.inf
         self._pending: list[Event] = []
 
@@ -244,6 +245,7 @@ class EventDetector:
                     t0, d0, f0 = self._run
                     self._pending.append(Event(t0, "d", False, d0, f0))
                     self._dormant = True
+                    self._d_stamps.append(t0)
             if kind is True:
                 self._run = (float(t[k]), float(c.dist[k]), float(c.fuel[k]))
             elif kind is False:
@@ -274,7 +276,8 @@ class EventDetector:
                 self._dip = (float(t[k]), float(prev_dir), 0.0, 1.0 if prev_ok else 0.0)
             elif kind is False and self._dip is not None:
                 t0, d0, _, ok = self._dip
-                if (ok and d0 != 0 and dr[k] == d0 and t[k] - t0 < p.dormant_time):
+                stopped = any(t0 <= s_ <= t[k] for s_ in self._d_stamps)
+                if ok and d0 != 0 and dr[k] == d0 and not stopped:
                     self._pending.append(Event(float(t[k]), "bf", True, float(c.dist[k]),
                                                float(c.fuel[k]), int(np.sign(d0))))
                 self._dip = None
@@ -284,5 +287,7 @@ class EventDetector:
             if seg.min() != self._dip[1] or seg.max() != self._dip[1]:
                 self._dip = (self._dip[0], self._dip[1], self._dip[2], 0.0)
         self._low = bool(low[-1])
+        keep_from = self._dip[0] if self._dip is not None else float(t[-1])
+        self._d_stamps = [s_ for s_ in self._d_stamps if s_ >= keep_from]
         self._prev_dir = float(dr[-1])
         self._prev_high = not self._low

@@ -1,0 +1,100 @@
+"""Estimators: loaded distance r (7), short/long split, bucket load (9)-(12), fuel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.estimates.distance import loaded_distance, split_kind, unload_window
+from agent.estimates.load import LoadEstimator, estimate_pressure
+from agent.events.detector import Event
+from agent.events.preprocess import Clean
+from shared.profile import IdentifierParams, LoadModel
+
+
+def ev(t, letters, dist, optional=False, sign=0):
+    return Event(t, letters, optional, dist, 0.0, sign)
+
+
+def test_r_is_the_integral_from_first_l_to_u():
+    events = [ev(0, "f", 0), ev(5, "l", 10), ev(6, "l", 11), ev(8, "b", 12), ev(12, "f", 2),
+              ev(30, "u", 95), ev(31, "b", 95)]
+    assert loaded_distance(events, "fllbfub") == pytest.approx(85.0)
+    assert split_kind("loading", 85.0, 30.0) == "long_loading"
+    assert split_kind("loading", 30.0, 30.0) == "short_loading"
+    assert split_kind("loading", -3.0, 30.0) == "short_loading"
+    assert loaded_distance(events[:1], "f") is None
+
+
+def test_r_corrects_a_roll_back_misread_as_forward():
+    # rolled back 10 m with forward selected (counted +10), then 12 m forward to the hauler
+    events = [ev(0, "f", 0), ev(5, "l", 10), ev(8, "bf", 11, True, +1),
+              ev(14, "bf", 21, True, +1), ev(20, "u", 33), ev(21, "b", 33)]
+    raw = events[4].dist - events[1].dist
+    assert raw == pytest.approx(23.0)
+    assert loaded_distance(events, "flbfub") == pytest.approx(3.0)
+
+
+def test_unload_window_starts_at_the_reversal_out_of_the_pile():
+    events = [ev(0, "f", 0), ev(5, "l", 0), ev(8, "b", 0), ev(12, "f", 0), ev(14, "b", 0),
+              ev(15, "f", 0), ev(20, "u", 0), ev(21, "b", 0)]
+    assert unload_window(events, "flbfbfub") == (8, 20)
+
+
+def lift_profile(hz, p_theta, margin, accel_spike=40.0):
+    """Boom lifted from -20 to +35 deg between 10 s and 16 s; pump = lift + margin."""
+    t = np.arange(0, 25, 1 / hz)
+    lift = np.interp(t, [0, 10, 16, 25], [-20, -20, 35, 35])
+    rate = np.gradient(lift, t)
+    lifting = rate > 0.5
+    pls = np.where(lifting, p_theta + margin, margin)
+    pls = pls + np.where((t > 10) & (t < 10.4), accel_spike, 0.0)  # start-of-lift transient
+    return t, lift, pls
+
+
+@pytest.mark.parametrize("hz", [10, 20, 50])
+def test_pressure_estimate_equations_9_to_11(hz):
+    t, lift, pls = lift_profile(hz, 180.0, 20.0)
+    p = estimate_pressure(t, lift, pls, 8.0, 18.0, IdentifierParams())
+    # pLs = p_theta + margin during the lift; the mean of (11) also takes in part of
+    # the start-of-lift transient
+    assert 200.5 < p < 204.0
+    robust = estimate_pressure(t, lift, pls, 8.0, 18.0, IdentifierParams(), robust=True)
+    assert robust == pytest.approx(200.0, abs=0.01)
+
+
+def test_no_lift_gives_no_estimate():
+    t = np.arange(0, 20, 0.05)
+    assert estimate_pressure(t, np.zeros_like(t), np.full_like(t, 30.0), 2, 18,
+                             IdentifierParams()) is None
+
+
+@pytest.mark.parametrize("method,expected", [("paper", 0.031 * 202 - 1.9),
+                                             ("standby", 0.031 * 180 - 1.9)])
+def test_load_estimator_with_and_without_standby_correction(method, expected):
+    params = IdentifierParams(load_method=method)
+    est = LoadEstimator(params, LoadModel(a=0.031, b=-1.9))
+    t, lift, pls = lift_profile(20, 180.0, 20.0)
+    z = np.zeros_like(t)
+    c = Clean(t=t, v=z, direction=z, lift=lift, tilt=z, pls=pls, dist=z, fuel=z, operator=None)
+    still = (t < 9) | (t > 17)
+    # feed in pieces: the estimator is streaming
+    for i in range(0, len(t), 37):
+        sl = slice(i, i + 37)
+        est.update(Clean(t[sl], z[sl], z[sl], lift[sl], z[sl], pls[sl], z[sl], z[sl], None),
+                   still[sl])
+    del c
+    assert est.standby() == pytest.approx(20.0, abs=1.0)
+    load, p = est.estimate(8.0, 18.0)
+    assert load == pytest.approx(expected, abs=0.08)
+
+
+def test_history_is_bounded():
+    params = IdentifierParams(history=60.0)
+    est = LoadEstimator(params, LoadModel(a=0.03, b=0.0))
+    for k in range(100):
+        t = np.arange(k * 10.0, (k + 1) * 10.0, 0.02)
+        z = np.zeros_like(t)
+        est.update(Clean(t, z, z, z, z, z, z, z, None), np.zeros_like(t, dtype=bool))
+    span = est._parts[-1][0][-1] - est._parts[0][0][0]
+    assert span < 60.0 + 10.0 + 0.1
