@@ -30,6 +30,7 @@ from shared.profile import IdentifierParams, LoadModel
 __all__ = ["LoadEstimator", "estimate_pressure"]
 
 _BIN = 1.0       # bar per histogram bin of the standby pressure
+LIFT_LOOKBACK = 30.0  # s: how far before the dump the lift to dump height is looked for
 _NBINS = 600
 
 
@@ -51,6 +52,15 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     padlen = min(3 * (2 * len(sos) + 1), t.shape[0] - 1)
     smooth = sosfiltfilt(sos, lift, padlen=padlen)
     rate = np.gradient(smooth, t)
+    if robust:
+        # the lift before the dump may have begun before t_b (a cycle cut short by a
+        # repositioning toggle): start the window at the beginning of that lift
+        before = np.flatnonzero((t <= t_u) & (rate > 1.0))
+        if before.size:
+            k = int(before[-1])
+            while k > 0 and rate[k - 1] > 0.5:
+                k -= 1
+            t_b = min(t_b, float(t[k]))
     win = (t >= t_b) & (t <= t_u)
     if win.sum() < 3:
         return None
@@ -109,7 +119,7 @@ class LoadEstimator:
                 np.concatenate([p[2] for p in parts])[sel])
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
-        t, lift, pls = self.window(t_b - 2.0, t_u + 2.0)
+        t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + 2.0)
         improved = self.p.load_method == "standby"
         p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)
         if p is None:
