@@ -83,32 +83,42 @@ class LoadEstimator:
         self.reset()
 
     def reset(self) -> None:
-        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-        self._hist = np.zeros(_NBINS)
+        # ring of recent chunks: (t, lift, pls, still-bin or -1)
+        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._hist = np.zeros(_NBINS, dtype=np.int64)   # still samples per pressure bin
         self._t_last = -np.inf
 
     def update(self, c: Clean, still: np.ndarray) -> None:
         if not len(c):
             return
-        self._parts.append((c.t, c.lift, c.pls))
+        bins = np.where(still, np.clip((c.pls / _BIN).astype(np.int64), 0, _NBINS - 1), -1)
+        self._parts.append((c.t, c.lift, c.pls, bins))
         self._t_last = float(c.t[-1])
         horizon = self._t_last - self.p.history
         while len(self._parts) > 1 and self._parts[1][0][0] < horizon:
             self._parts.pop(0)
         if still.any():
-            dt = np.diff(c.t, prepend=c.t[0])
-            b = np.clip((c.pls[still] / _BIN).astype(np.int64), 0, _NBINS - 1)
-            self._hist += np.bincount(b, weights=dt[still], minlength=_NBINS)
+            self._hist += np.bincount(bins[still], minlength=_NBINS)
 
-    def standby(self) -> float | None:
-        """Median pump pressure while idle (bar): the load-sensing margin."""
-        tot = self._hist.sum()
-        if tot < 5.0:  # need some seconds of idling before trusting it
+    def standby(self, at: float = np.inf) -> float | None:
+        """Median pump pressure (bar) of the still samples up to time ``at``: the
+        load-sensing margin. Counted in whole samples, so it is exact whatever the
+        chunking (the samples after ``at`` are still in the ring and taken out)."""
+        hist = self._hist.copy()
+        for t, _, _, bins in reversed(self._parts):
+            if t[-1] <= at:
+                break
+            late = bins[(t > at) & (bins >= 0)]
+            if late.size:
+                hist -= np.bincount(late, minlength=_NBINS)
+        tot = int(hist.sum())
+        if tot < 50:  # some seconds of idling before trusting it
             return None
-        k = int(np.searchsorted(np.cumsum(self._hist), tot / 2))
+        k = int(np.searchsorted(np.cumsum(hist), tot / 2))
         return (k + 0.5) * _BIN
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Samples with t0 <= t <= t1 still on board."""
         parts = [p for p in self._parts if p[0][-1] >= t0 and p[0][0] <= t1]
         if not parts:
             e = np.empty(0)
@@ -119,13 +129,15 @@ class LoadEstimator:
                 np.concatenate([p[2] for p in parts])[sel])
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
-        t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + 2.0)
+        # only samples up to t_u: they are all on board when the cycle is decided, so the
+        # estimate does not depend on how the stream was chunked
+        t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u)
         improved = self.p.load_method == "standby"
         p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)
         if p is None:
             return None, None
         if improved:
-            sb = self.standby()
+            sb = self.standby(at=t_u)
             if sb is not None:
                 p -= sb
         return max(self.model.load(p), 0.0), p

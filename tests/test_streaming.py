@@ -1,0 +1,135 @@
+"""Streaming properties: any chunking gives the whole-log result; state is bounded,
+resettable, picklable mid-stream and deterministic."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agent.events.detector import EventDetector
+from agent.events.preprocess import Preprocessor
+from agent.identifier import Identifier
+from agent.simulate.generate import Scenario, simulate
+from tests.conftest import profile_of, samples_of
+
+
+@pytest.fixture(scope="module")
+def sim():
+    # shot rock, beginner, slope: shaking, toggles, roll-backs, all rules busy
+    return simulate(Scenario("stream", "beginner", "shot_rock", "mixed", duration=900,
+                             rate_hz=20, slope_roll=0.4, seed=5))
+
+
+def split(n: int, cuts: list[int]) -> list[tuple[int, int]]:
+    edges = sorted({0, n, *[c % (n + 1) for c in cuts]})
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def run_events(samples, profile, bounds):
+    pre, det = Preprocessor(profile.metres_per_shaft_rad), EventDetector(profile.identifier)
+    out = []
+    for a, b in bounds:
+        out += det.update(pre.update(samples.slice(a, b)))
+    return out + det.flush()
+
+
+def run_cycles(samples, profile, bounds):
+    ident = Identifier(profile)
+    out = []
+    for a, b in bounds:
+        out += ident.update(samples.slice(a, b))
+    return out + ident.flush()
+
+
+def same_events(a, b):
+    assert [(e.t, e.letters, e.optional, e.sign) for e in a] == \
+           [(e.t, e.letters, e.optional, e.sign) for e in b]
+    np.testing.assert_allclose([e.dist for e in a], [e.dist for e in b], atol=1e-6)
+    np.testing.assert_allclose([e.fuel for e in a], [e.fuel for e in b], atol=1e-9)
+
+
+def same_cycles(a, b):
+    assert [(c.kind, c.start, c.end, c.events, c.edits) for c in a] == \
+           [(c.kind, c.start, c.end, c.events, c.edits) for c in b]
+    for x, y in zip(a, b, strict=True):
+        for f in ("distance", "load", "fuel"):
+            u, v = getattr(x, f), getattr(y, f)
+            assert (u is None) == (v is None)
+            if u is not None:
+                assert u == pytest.approx(v, abs=2e-3)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=400))
+def test_any_partition_gives_the_events_of_the_whole_log(sim, cuts):
+    s, prof = samples_of(sim), profile_of(sim)
+    whole = run_events(s, prof, [(0, len(s))])
+    assert len(whole) > 100
+    same_events(run_events(s, prof, split(len(s), cuts)), whole)
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=300))
+def test_any_partition_gives_the_cycles_of_the_whole_log(sim, cuts):
+    s, prof = samples_of(sim), profile_of(sim)
+    whole = run_cycles(s, prof, [(0, len(s))])
+    assert len(whole) >= 15
+    same_cycles(run_cycles(s, prof, split(len(s), cuts)), whole)
+
+
+def test_one_sample_at_a_time_and_empty_chunks(sim):
+    s, prof = samples_of(sim), profile_of(sim)
+    s = s.slice(0, 6000)
+    whole = run_cycles(s, prof, [(0, len(s))])
+    ident = Identifier(prof)
+    out = []
+    for i in range(len(s)):
+        out += ident.update(s.slice(i, i + 1))
+        assert ident.update(s.slice(i, i)) == []     # an empty chunk changes nothing
+    out += ident.flush()
+    same_cycles(out, whole)
+
+
+def test_reset_equals_fresh_and_output_is_deterministic(sim):
+    s, prof = samples_of(sim), profile_of(sim)
+    ident = Identifier(prof)
+    first = ident.update(s) + ident.flush()
+    ident.reset()
+    again = ident.update(s) + ident.flush()
+    same_cycles(first, again)
+    assert [c.events for c in first] == [c.events for c in run_cycles(s, prof, [(0, len(s))])]
+
+
+def test_snapshot_round_trips_mid_stream(sim):
+    s, prof = samples_of(sim), profile_of(sim)
+    whole = run_cycles(s, prof, [(0, len(s))])
+    ident = Identifier(prof)
+    half = len(s) // 2
+    out = ident.update(s.slice(0, half))
+    clone = pickle.loads(pickle.dumps(ident))
+    out_clone = out + clone.update(s.slice(half, len(s))) + clone.flush()
+    same_cycles(out_clone, whole)
+
+
+def test_state_stays_bounded_on_a_long_stream():
+    """Two hours of operation in 1-s chunks: history buffers do not grow with the log."""
+    sim = simulate(Scenario("long", "experienced", "gravel", "mixed", duration=7200,
+                            rate_hz=50, seed=9))
+    s, prof = samples_of(sim), profile_of(sim)
+    ident = Identifier(prof)
+    sizes = []
+    for k, part in enumerate(s.chunks(50)):
+        ident.update(part)
+        if k % 600 == 0:
+            det, load = ident._det, ident._load
+            sizes.append((det._hT.shape[0], sum(p[0].shape[0] for p in load._parts),
+                          len(ident._match._events), len(ident._match._threads)))
+    hist, ring, events, threads = (max(x[i] for x in sizes) for i in range(4))
+    span = prof.identifier.weak_load_window + 1.0 + 0.1
+    assert hist <= span * 50 + 3
+    assert ring <= (prof.identifier.history + 1.0) * 50 + 50
+    assert events < 400 and threads < 60
