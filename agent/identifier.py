@@ -78,7 +78,7 @@ class Identifier:
         c = self._pre.update(chunk)
         events = self._det.update(c)
         if len(c):
-            self._load.update(c, self._det.last_still)
+            self._load.update(c, self._det.last_steady)
             self._t_last = float(c.t[-1])
             self._fuel_last = float(c.fuel[-1])
             self.n_samples += len(c)

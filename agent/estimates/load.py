@@ -14,7 +14,8 @@ Beyond the paper (``load_method = "standby"``, the default):
   equation (11) reads the lift-cylinder pressure high by the margin, about
   20 bar, i.e. a * 20 bar = 0.6 t on a 6 t machine. With no function active the
   pump idles at that same margin (standby), so the margin is measured online as
-  the median pLs while the machine stands still, and subtracted;
+  the 20th percentile of pLs while boom and bucket are at rest (steering raises
+  some of those samples), and subtracted;
 - the median over I1 and I2 replaces the mean of (11), so the acceleration and
   valve-opening transients at the start of the lift do not bias it.
 """
@@ -30,6 +31,9 @@ from shared.profile import IdentifierParams, LoadModel
 __all__ = ["LoadEstimator", "estimate_pressure"]
 
 _BIN = 1.0       # bar per histogram bin of the standby pressure
+#: The standby pressure is the floor of the idle pump pressure; steering lifts some idle
+#: samples above it, so a low quantile, not the median, estimates it.
+STANDBY_QUANTILE = 0.2
 LIFT_LOOKBACK = 30.0  # s: how far before the dump the lift to dump height is looked for
 _NBINS = 600
 
@@ -75,7 +79,10 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
 
 
 class LoadEstimator:
-    """Streaming: ``update(clean, still)``; ``estimate(t_b, t_u) -> (load t, p bar)``."""
+    """Streaming: ``update(clean, idle)``; ``estimate(t_b, t_u) -> (load t, p bar)``.
+
+    ``idle`` marks samples with boom and bucket at rest: the pump then idles at its
+    standby pressure (or serves the steering, which the median ignores)."""
 
     def __init__(self, params: IdentifierParams, model: LoadModel) -> None:
         self.p = params
@@ -88,20 +95,22 @@ class LoadEstimator:
         self._hist = np.zeros(_NBINS, dtype=np.int64)   # still samples per pressure bin
         self._t_last = -np.inf
 
-    def update(self, c: Clean, still: np.ndarray) -> None:
+    def update(self, c: Clean, idle: np.ndarray) -> None:
         if not len(c):
             return
+        still = idle
         bins = np.where(still, np.clip((c.pls / _BIN).astype(np.int64), 0, _NBINS - 1), -1)
         self._parts.append((c.t, c.lift, c.pls, bins))
         self._t_last = float(c.t[-1])
-        horizon = self._t_last - self.p.history
+        # relative to the chunk's start: events decided in this chunk may reach back
+        horizon = float(c.t[0]) - self.p.history
         while len(self._parts) > 1 and self._parts[1][0][0] < horizon:
             self._parts.pop(0)
         if still.any():
             self._hist += np.bincount(bins[still], minlength=_NBINS)
 
     def standby(self, at: float = np.inf) -> float | None:
-        """Median pump pressure (bar) of the still samples up to time ``at``: the
+        """Low quantile of the pump pressure (bar) of the idle samples up to ``at``: the
         load-sensing margin. Counted in whole samples, so it is exact whatever the
         chunking (the samples after ``at`` are still in the ring and taken out)."""
         hist = self._hist.copy()
@@ -114,7 +123,7 @@ class LoadEstimator:
         tot = int(hist.sum())
         if tot < 50:  # some seconds of idling before trusting it
             return None
-        k = int(np.searchsorted(np.cumsum(hist), tot / 2))
+        k = int(np.searchsorted(np.cumsum(hist), tot * STANDBY_QUANTILE))
         return (k + 0.5) * _BIN
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -129,9 +138,11 @@ class LoadEstimator:
                 np.concatenate([p[2] for p in parts])[sel])
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
-        # only samples up to t_u: they are all on board when the cycle is decided, so the
-        # estimate does not depend on how the stream was chunked
-        t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u)
+        # samples up to t_u + L only: the event detector releases u no earlier than L
+        # seconds of data after it, so these are always on board when a cycle is
+        # decided and the estimate does not depend on how the stream was chunked
+        pad = min(self.p.load_window, 2.0)
+        t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + pad)
         improved = self.p.load_method == "standby"
         p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)
         if p is None:

@@ -110,8 +110,9 @@ class EventDetector:
     # -- public -----------------------------------------------------------------
     def update(self, c: Clean) -> list[Event]:
         """Detect on one cleaned chunk; return the events now final, in time order.
-        ``last_still`` then holds the chunk's still mask (for the estimators)."""
-        self.last_still = np.zeros(len(c), dtype=bool)
+        ``last_steady`` then marks the chunk's samples with boom and bucket at rest
+        (for the estimators: the pump idles at standby unless steering)."""
+        self.last_steady = np.zeros(len(c), dtype=bool)
         if len(c):
             self._detect(c)
         return self._release(self._watermark())
@@ -200,11 +201,11 @@ class EventDetector:
 
         # rules (1), (2): still spans
         jw = np.maximum(np.searchsorted(T, t - p.still_window, "right") - 1, 0)
-        still = ((np.abs(v) < vs)
-                 & (np.abs(c.lift - TL[jw]) <= p.still_lift_tol)
-                 & (np.abs(c.tilt - TP[jw]) <= p.still_tilt_tol))
+        steady = ((np.abs(c.lift - TL[jw]) <= p.still_lift_tol)
+                  & (np.abs(c.tilt - TP[jw]) <= p.still_tilt_tol))
+        still = steady & (np.abs(v) < vs)
         self._still_spans(c, still)
-        self.last_still = still
+        self.last_steady = steady
 
         # extension: reversal candidates at speed dips with the selector unchanged
         if p.reversal_dip_speed > 0:
