@@ -15,6 +15,14 @@ from agent.identifier import Cycle
 __all__ = ["Score", "score", "iou", "KINDS", "format_table"]
 
 KINDS = ("short_loading", "long_loading", "cleaning", "dormant")
+
+#: The identifier as published: figures 6-8 (``--patterns paper``) with these settings,
+#: which switch off the detector extensions (no unload hysteresis, v > 0 for rule 6,
+#: no relaxed loading events, no reversal candidates, the mean of (11) and no margin).
+#: Only the stillness tolerance stays: with the exact equality of rule (1) a flickering
+#: sensor never lets a machine be dormant, which would flatter the paper's automata.
+PAPER_SETTINGS = {"unload_rearm": 0.0, "load_forward_leg": False, "weak_load_window": 0.0,
+                  "reversal_dip_speed": 0.0, "load_method": "paper"}
 LOADING = ("short_loading", "long_loading")
 
 

@@ -46,6 +46,9 @@ class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     load_tilt: float = 8.0
     #: s, L of rule (6): window of the loading detector.
     load_window: float = 1.5
+    #: rule (6) at the window start: true = the machine is in a forward leg (last non-zero
+    #: v positive, so a loader stalled in the pile still counts); false = v > 0 (the paper).
+    load_forward_leg: bool = True
     #: s: window of the relaxed (optional) loading detector for shaken buckets; 0 disables it.
     weak_load_window: float = 4.5
     #: m/s: a speed dip below this with the direction selector unchanged may be an unseen

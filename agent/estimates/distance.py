@@ -15,9 +15,10 @@ def loaded_distance(events: Sequence[Event], word: str) -> float | None:
     Events carry the cumulative signed distance, so r is a difference. Where the
     word reads a reversal candidate as a reversal against the selected direction
     (rolling back with forward selected), v had the wrong sign until the next
-    opposite reversal; that span is counted with its true sign.
+    opposite reversal; that span is counted with its true sign. A cycle matched with
+    its l missing starts r at the reversal out of the pile instead.
     """
-    il = word.find("l")
+    il = _fill_index(word)
     iu = word.rfind("u")
     if il < 0 or iu < il:
         return None
@@ -37,6 +38,12 @@ def loaded_distance(events: Sequence[Event], word: str) -> float | None:
     return r
 
 
+def _fill_index(word: str) -> int:
+    """Index of the first loading event, or of the first reversal when l is missing."""
+    il = word.find("l")
+    return il if il >= 0 else word.find("b")
+
+
 def split_kind(kind: str, r: float | None, psi: float) -> str:
     """short_<kind> if r <= psi, long_<kind> if r > psi (psi = 30 m by default)."""
     if r is None:
@@ -48,7 +55,7 @@ def unload_window(events: Sequence[Event], word: str) -> tuple[float, float] | N
     """(t_b, t_u) for load estimation, section 4.3.2: t_b the first backward event after
     the loading event (the reversal out of the pile), t_u the unloading; so repositioning
     toggles at the receiver do not cut the lift out of the window."""
-    il = word.find("l")
+    il = _fill_index(word)
     iu = word.rfind("u")
     if il < 0 or iu < il:
         return None

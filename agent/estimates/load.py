@@ -34,7 +34,8 @@ _BIN = 1.0       # bar per histogram bin of the standby pressure
 #: The standby pressure is the floor of the idle pump pressure; steering lifts some idle
 #: samples above it, so a low quantile, not the median, estimates it.
 STANDBY_QUANTILE = 0.2
-LIFT_LOOKBACK = 30.0  # s: how far before the dump the lift to dump height is looked for
+LIFT_LOOKBACK = 30.0
+MIN_LIFT = 10.0       # deg: less boom rise than this in [t_b, t_u] is no lift to dump height  # s: how far before the dump the lift to dump height is looked for
 _NBINS = 600
 
 
@@ -57,14 +58,16 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     smooth = sosfiltfilt(sos, lift, padlen=padlen)
     rate = np.gradient(smooth, t)
     if robust:
-        # the lift before the dump may have begun before t_b (a cycle cut short by a
-        # repositioning toggle): start the window at the beginning of that lift
-        before = np.flatnonzero((t <= t_u) & (rate > 1.0))
-        if before.size:
-            k = int(before[-1])
-            while k > 0 and rate[k - 1] > 0.5:
-                k -= 1
-            t_b = min(t_b, float(t[k]))
+        # a cycle cut short by a repositioning toggle can have the lift to dump height
+        # before t_b: when the window holds no real lift, start it where that lift began
+        inside = (t >= t_b) & (t <= t_u)
+        if inside.any() and np.ptp(smooth[inside]) < MIN_LIFT:
+            before = np.flatnonzero((t <= t_u) & (rate > 1.0))
+            if before.size:
+                k = int(before[-1])
+                while k > 0 and rate[k - 1] > 0.5:
+                    k -= 1
+                t_b = min(t_b, float(t[k]))
     win = (t >= t_b) & (t <= t_u)
     if win.sum() < 3:
         return None

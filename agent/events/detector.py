@@ -179,7 +179,7 @@ class EventDetector:
             out.append(Event(float(t[k]), "f" if s[k] > 0 else "b", False,
                              float(c.dist[k]), float(c.fuel[k])))
         self._sign = int(last[-1])
-        fwd = last > 0
+        fwd = last > 0 if p.load_forward_leg else s > 0
         TFwd = np.concatenate((self._hFwd, fwd))
 
         # rule (5): tilt below xi after being above xi + rearm

@@ -177,8 +177,15 @@ class Script:
         creep = self.u(0.2, 0.5)
         v = self.tr["v"]
         v.key(t_fill + 0.4, creep)
-        v.key(t_fill + fill_t, creep * 0.5)
-        v.key(t_fill + fill_t + self.u(0.2, 0.6), 0.0)
+        t_c = t_fill    # when the curl starts
+        if mat.name == "shot_rock" and self.rng.random() < 0.6:
+            # stuck against the rock face: the machine stalls, then breaks out by curling
+            t_stop = t_fill + self.u(0.6, 1.2)
+            v.key(t_stop, 0.0)
+            t_c = t_stop + self.u(0.3, 0.8)
+        else:
+            v.key(t_fill + fill_t, creep * 0.5)
+            v.key(t_fill + fill_t + self.u(0.2, 0.6), 0.0)
         self.move("dig", t_fill, t_fill + 0.5, mat.breakout)
         lift0 = self.tr["lift"].last
         tilt_end = self.u(38, 48)
@@ -187,7 +194,7 @@ class Script:
         if shake:
             # stepwise curl with the bucket shaken back and forth
             n = int(self.rng.integers(3, 6))
-            tt = t_fill + 0.3
+            tt = t_c + 0.3
             step_t = fill_t * 1.6 / n
             tilt = self.tr["tilt"].last
             for i in range(n):
@@ -201,13 +208,13 @@ class Script:
             self.now = max(self.now, fill_end)
             v.hold(fill_end)
         else:
-            self.move("tilt", t_fill + 0.3, t_fill + fill_t, tilt_end)
-            self.move("lift", t_fill + 0.2, t_fill + fill_t, lift_end)
-            fill_end = t_fill + fill_t
+            self.move("tilt", t_c + 0.3, t_c + fill_t, tilt_end)
+            self.move("lift", t_c + 0.2, t_c + fill_t, lift_end)
+            fill_end = t_c + fill_t
         self.now = max(self.now, fill_end, v.t[-1])
         fill = float(np.clip(self.rng.normal(op.fill * mat.fill_factor, op.fill_sd), 0.45, 1.08))
         load = fill * spec.max_load
-        self.move("load", t_fill + 0.3, fill_end, load)
+        self.move("load", t_c + 0.3, fill_end, load)
         self.move("dig", fill_end - 0.3, fill_end + 0.2, 0.0)
         self.now += self.u(0.1, 0.6)
         # 3. away from the pile: reverse, or roll back on a slope with forward selected
