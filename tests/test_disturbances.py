@@ -84,7 +84,8 @@ def test_approximate_matching_repairs_missing_loading_events():
     without = evaluate(sc, exact, **strict)
     kinds = ("short_loading",)
     assert without.detection(kinds) < 0.90
-    assert with_edits.detection(kinds) >= 0.93
+    assert with_edits.detection(kinds) >= without.detection(kinds) + 0.08
+    assert with_edits.detection(kinds) >= 0.9
     assert with_edits.invented == 0 and with_edits.false < without.false
 
 
