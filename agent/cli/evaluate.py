@@ -12,7 +12,7 @@ import msgspec
 
 from agent.cli.common import Progress
 from agent.cycles.patterns import load_patterns
-from agent.evaluate import Score, format_table, score
+from agent.evaluate import PAPER_SETTINGS, Score, format_table, score
 from agent.identifier import identify
 from agent.simulate.generate import PAPER_SCENARIOS, simulate
 from agent.source.logfile import read_log
@@ -51,6 +51,9 @@ def add_parser(sub) -> None:
     p.add_argument("--rate", type=float, default=0.0, help="force a sample rate (Hz)")
     p.add_argument("--name", default="log", help="file stem inside each DIR")
     p.add_argument("--patterns", metavar="FILE", help="pattern file, or 'paper'")
+    p.add_argument("--baseline", choices=["paper"],
+                   help="score the method as published instead: figures 6-8 and the "
+                        "detector extensions off (see agent.evaluate.PAPER_SETTINGS)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
     p.set_defaults(run=run)
@@ -85,13 +88,23 @@ def _cases(args):
         yield sc.name, samples, profile, sim.truth
 
 
+def _with(profile, overrides):
+    if not overrides:
+        return profile
+    return msgspec.structs.replace(
+        profile, identifier=msgspec.structs.replace(profile.identifier, **overrides))
+
+
 def run(args: argparse.Namespace) -> int:
-    patterns = load_patterns(args.patterns)
+    baseline = getattr(args, "baseline", None) == "paper"
+    patterns = load_patterns("paper" if baseline else args.patterns)
+    overrides = PAPER_SETTINGS if baseline else {}
     scores: list[Score] = []
     total, paper = Score("all"), Score("all")
     n = len(args.dirs) or len(PAPER_SCENARIOS)
     prog = Progress(n, "evaluate")
     for i, (name, samples, profile, truth) in enumerate(_cases(args)):
+        profile = _with(profile, overrides)
         cycles = identify(samples, profile, patterns)
         s = score(name, cycles, truth, profile.max_load)
         scores.append(s)

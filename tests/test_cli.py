@@ -1,0 +1,109 @@
+"""End to end through the real command line: simulate, identify, evaluate."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from agent.evaluate import score
+
+
+def cli(*args, check=True):
+    r = subprocess.run([sys.executable, "-m", "agent.cli.main", *args], capture_output=True,
+                       text=True, timeout=300)
+    if check and r.returncode != 0:
+        raise AssertionError(f"exit {r.returncode}: {r.stderr}")
+    return r
+
+
+@pytest.fixture(scope="module")
+def simdir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sim")
+    cli("simulate", "--out", str(d), "--operator", "intermediate", "--material", "shot_rock",
+        "--mission", "mixed", "--duration", "1200", "--seed", "77")
+    cli("simulate", "--out", str(d), "--name", "pq", "--format", "parquet", "--mission", "long",
+        "--duration", "900", "--seed", "78", "--rate", "50")
+    return d
+
+
+SPEC_FIELDS = {"kind": str, "start": float, "end": float, "events": str, "fuel": float}
+
+
+def test_help_for_every_command():
+    for args in ([], ["identify"], ["simulate"], ["evaluate"]):
+        r = cli(*args, "--help")
+        assert "usage: loader-agent" in r.stdout
+    assert "example" in cli("identify", "--help").stdout
+
+
+def test_identify_prints_spec_json_lines(simdir):
+    r = cli("identify", str(simdir / "log.csv"), "--machine", str(simdir / "log.profile.toml"))
+    lines = [json.loads(x) for x in r.stdout.splitlines()]
+    assert len(lines) > 20 and r.stderr == ""
+    for c in lines:
+        for k, typ in SPEC_FIELDS.items():
+            assert isinstance(c[k], typ), (k, c)
+        assert c["kind"] in ("short_loading", "long_loading", "cleaning", "dormant")
+        assert set(c["events"]) <= set("abdflu")
+        assert c["start"] < c["end"]
+        if c["kind"].endswith("loading"):
+            assert isinstance(c["distance"], float) and isinstance(c["load"], float)
+        else:
+            assert c["distance"] is None and c["load"] is None
+    assert [c["start"] for c in lines] == sorted(c["start"] for c in lines)
+    truth = [json.loads(x) for x in (simdir / "log.truth.jsonl").read_text().splitlines()]
+    from agent.identifier import Cycle
+    cycles = [Cycle(**c) for c in lines]
+    s = score("cli", cycles, truth, 1.0)
+    assert s.detection() >= 0.95 and s.invented == 0
+
+
+def test_parquet_and_csv_give_the_same_cycles(simdir, tmp_path):
+    import duckdb
+    csv = tmp_path / "pq.csv"
+    duckdb.sql(f"COPY (SELECT * FROM '{simdir / 'pq.parquet'}') TO '{csv}' (HEADER)")
+    prof = str(simdir / "pq.profile.toml")
+    a = cli("identify", str(simdir / "pq.parquet"), "--machine", prof).stdout
+    b = cli("identify", str(csv), "--machine", prof).stdout
+    assert a == b and a.count("long_loading") >= 5
+
+
+def test_summary(simdir):
+    r = cli("identify", str(simdir / "log.csv"), "--machine", str(simdir / "log.profile.toml"),
+            "--summary")
+    assert "time share" in r.stdout and "unspecified" in r.stdout and "t/h" in r.stdout
+    assert "intermediate" in r.stdout   # the operator table (paper's table 2)
+    j = json.loads(cli("identify", str(simdir / "log.csv"), "--machine",
+                       str(simdir / "log.profile.toml"), "--summary", "--json").stdout)
+    assert abs(sum(j["time_share"].values()) - 1.0) < 1e-3
+    assert j["tonnes_per_hour"] > 0 and j["tonnes_per_litre"] > 0
+
+
+def test_bad_inputs_exit_2_with_a_clear_message(simdir, tmp_path):
+    bad = tmp_path / "bad.csv"
+    lines = (simdir / "log.csv").read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[4] = "up"
+    lines[5] = ",".join(cells)
+    bad.write_text("\n".join(lines[:50]) + "\n")
+    r = cli("identify", str(bad), "--machine", str(simdir / "log.profile.toml"), check=False)
+    assert r.returncode == 2 and r.stdout == ""
+    assert "error:" in r.stderr and "column 'lift_angle', row 5" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = cli("identify", str(simdir / "log.csv"), "--machine", str(tmp_path / "none.toml"),
+            check=False)
+    assert r.returncode == 2 and "cannot read machine profile" in r.stderr
+    r = cli("identify", str(simdir / "log.csv"), "--machine", str(simdir / "log.profile.toml"),
+            "--patterns", str(bad), check=False)
+    assert r.returncode == 2 and "not valid TOML" in r.stderr
+    r = cli("simulate", "--out", str(tmp_path), "--rate", "400", check=False)
+    assert r.returncode == 2 and "--rate must lie in 10-50" in r.stderr
+
+
+def test_paper_patterns_selectable(simdir):
+    r = cli("identify", str(simdir / "log.csv"), "--machine", str(simdir / "log.profile.toml"),
+            "--patterns", "paper")
+    assert r.stdout.count("\n") > 5
