@@ -112,7 +112,7 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float,
         if j not in used_t and tr["kind"] in KINDS:
             sc.missed.append((tr["kind"], tr["start"], tr["end"]))
     # short/long split on loading cycles matched by time alone
-    for i, c in enumerate(cycles):
+    for c in cycles:
         if c.kind not in LOADING:
             continue
         best = max(((iou(c.start, c.end, tr["start"], tr["end"]), tr) for tr in truth

@@ -83,6 +83,9 @@ class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
                 raise ValueError(f"identifier.{name} must lie in (0, 1), got {v!r}")
         if self.weak_load_window and self.weak_load_window <= self.load_window:
             raise ValueError("identifier.weak_load_window must exceed load_window (or be 0)")
+        if self.history < 240.0:
+            raise ValueError(f"identifier.history must be >= 240 s (the load estimate looks "
+                             f"back 180 s for the pump standby), got {self.history}")
         if not 1 <= self.lift_rate_order <= 8:
             raise ValueError(f"identifier.lift_rate_order must be 1-8, got {self.lift_rate_order}")
 

@@ -84,7 +84,7 @@ def test_load_estimator_with_and_without_standby_correction(method, expected):
         est.update(Clean(t[sl], z[sl], z[sl], lift[sl], z[sl], pls[sl], z[sl], z[sl], None),
                    still[sl])
     del c
-    assert est.standby() == pytest.approx(20.0, abs=1.0)
+    assert est.standby(at=25.0) == pytest.approx(20.0, abs=1.0)
     load, p = est.estimate(8.0, 18.0)
     assert load == pytest.approx(expected, abs=0.08)
 

@@ -13,7 +13,7 @@ from agent.cli import evaluate as ev
 def measure(seed: int):
     args = argparse.Namespace(dirs=[], seed=seed, duration=1800.0, rate=0.0, name="log",
                               patterns=None, json=False, check=False)
-    scores, total, paper = [], ev.Score("all"), ev.Score("all")
+    scores, total, _paper = [], ev.Score("all"), ev.Score("all")
     patterns = ev.load_patterns(None)
     for name, samples, profile, truth in ev._cases(args):
         s = ev.score(name, ev.identify(samples, profile, patterns), truth, profile.max_load)

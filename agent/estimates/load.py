@@ -22,6 +22,8 @@ Beyond the paper (``load_method = "standby"``, the default):
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.signal import butter, sosfiltfilt
 
@@ -34,9 +36,16 @@ _BIN = 1.0       # bar per histogram bin of the standby pressure
 #: The standby pressure is the floor of the idle pump pressure; steering lifts some idle
 #: samples above it, so a low quantile, not the median, estimates it.
 STANDBY_QUANTILE = 0.2
-LIFT_LOOKBACK = 30.0
-MIN_LIFT = 10.0       # deg: less boom rise than this in [t_b, t_u] is no lift to dump height  # s: how far before the dump the lift to dump height is looked for
+STANDBY_WINDOW = 180.0  # s of idle samples before the dump; well inside ``history``
+LIFT_LOOKBACK = 30.0  # s: how far before the dump the lift to dump height is looked for
+MIN_LIFT = 10.0       # deg: less boom rise than this in [t_b, t_u] is no lift to dump height
 _NBINS = 600
+
+
+@lru_cache(maxsize=32)
+def _lowpass(order: int, cutoff: float, fs: float) -> np.ndarray:
+    """Butterworth low-pass second-order sections for a sample rate (cached)."""
+    return butter(order, min(cutoff / (fs / 2), 0.95), output="sos")
 
 
 def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: float, t_u: float,
@@ -50,10 +59,8 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     """
     if t.shape[0] < 8:
         return None
-    dt = np.diff(t)
-    fs = 1.0 / float(np.median(dt))
-    wn = min(params.lift_rate_cutoff / (fs / 2), 0.95)
-    sos = butter(params.lift_rate_order, wn, output="sos")
+    fs = round(1.0 / float(np.median(np.diff(t))), 1)
+    sos = _lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs)
     padlen = min(3 * (2 * len(sos) + 1), t.shape[0] - 1)
     smooth = sosfiltfilt(sos, lift, padlen=padlen)
     rate = np.gradient(smooth, t)
@@ -93,52 +100,53 @@ class LoadEstimator:
         self.reset()
 
     def reset(self) -> None:
-        # ring of recent chunks: (t, lift, pls, still-bin or -1)
+        # ring of recent chunks: (t, lift, pls, pressure bin of idle samples or -1)
         self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        self._hist = np.zeros(_NBINS, dtype=np.int64)   # still samples per pressure bin
         self._t_last = -np.inf
 
     def update(self, c: Clean, idle: np.ndarray) -> None:
         if not len(c):
             return
-        still = idle
-        bins = np.where(still, np.clip((c.pls / _BIN).astype(np.int64), 0, _NBINS - 1), -1)
+        bins = np.where(idle, np.clip((c.pls / _BIN).astype(np.int64), 0, _NBINS - 1), -1)
         self._parts.append((c.t, c.lift, c.pls, bins))
         self._t_last = float(c.t[-1])
         # relative to the chunk's start: events decided in this chunk may reach back
         horizon = float(c.t[0]) - self.p.history
         while len(self._parts) > 1 and self._parts[1][0][0] < horizon:
             self._parts.pop(0)
-        if still.any():
-            self._hist += np.bincount(bins[still], minlength=_NBINS)
 
-    def standby(self, at: float = np.inf) -> float | None:
-        """Low quantile of the pump pressure (bar) of the idle samples up to ``at``: the
-        load-sensing margin. Counted in whole samples, so it is exact whatever the
-        chunking (the samples after ``at`` are still in the ring and taken out)."""
-        hist = self._hist.copy()
-        for t, _, _, bins in reversed(self._parts):
-            if t[-1] <= at:
-                break
-            late = bins[(t > at) & (bins >= 0)]
-            if late.size:
-                hist -= np.bincount(late, minlength=_NBINS)
+    def _slices(self, t0: float, t1: float):
+        """(part, start, stop) index ranges of the samples with t0 <= t <= t1."""
+        for part in self._parts:
+            t = part[0]
+            if t[-1] < t0 or t[0] > t1:
+                continue
+            a = int(np.searchsorted(t, t0, "left"))
+            b = int(np.searchsorted(t, t1, "right"))
+            if b > a:
+                yield part, a, b
+
+    def standby(self, at: float) -> float | None:
+        """Low quantile of the pump pressure (bar) of the idle samples in the
+        STANDBY_WINDOW seconds up to ``at``: the load-sensing margin. Counted in whole
+        samples of a window that is always on board, so exact whatever the chunking."""
+        hist = np.zeros(_NBINS, dtype=np.int64)
+        for part, a, b in self._slices(at - STANDBY_WINDOW, at):
+            bins = part[3][a:b]
+            hist += np.bincount(bins[bins >= 0], minlength=_NBINS)
         tot = int(hist.sum())
-        if tot < 50:  # some seconds of idling before trusting it
+        if tot < 50:  # a few seconds of idling before trusting it
             return None
         k = int(np.searchsorted(np.cumsum(hist), tot * STANDBY_QUANTILE))
         return (k + 0.5) * _BIN
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Samples with t0 <= t <= t1 still on board."""
-        parts = [p for p in self._parts if p[0][-1] >= t0 and p[0][0] <= t1]
-        if not parts:
+        sl = list(self._slices(t0, t1))
+        if not sl:
             e = np.empty(0)
             return e, e, e
-        t = np.concatenate([p[0] for p in parts])
-        sel = (t >= t0) & (t <= t1)
-        return (t[sel], np.concatenate([p[1] for p in parts])[sel],
-                np.concatenate([p[2] for p in parts])[sel])
+        return tuple(np.concatenate([p[i][a:b] for p, a, b in sl]) for i in range(3))
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
         # samples up to t_u + L only: the event detector releases u no earlier than L

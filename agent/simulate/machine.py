@@ -148,7 +148,8 @@ def render(spec: MachineSpec, tracks: dict[str, np.ndarray], rng: np.random.Gene
     p_hyd = pls * np.minimum(flow, 400) / 600.0  # kW
     trac = (spec.machine_mass * 1000 * (np.abs(acc) * 0.6 + 0.04 * G) + dig * 40e3 * spec.max_load
             / 6) * np.abs(v) / 1000.0
-    fuel = spec.idle_fuel + 0.24 * (p_hyd + trac) / 0.85
+    # sfc 0.24 l/kWh at the shaft; converter, fan and transmission losses take as much again
+    fuel = spec.idle_fuel + 0.24 * (p_hyd + trac) / 0.5
 
     # ---- sample at the log rate with jitter, drops and repeats
     T_end = (v.shape[0] - 1) * dt

@@ -129,7 +129,8 @@ def validate(s: Samples, where: str) -> None:
     if back.any():
         r = _first(back) + 1
         raise LogFormatError(
-            f"{where}: column 't', row {r}: time goes backwards ({float(t[r - 1])} after {float(t[r - 2])})")
+            f"{where}: column 't', row {r}: time goes backwards "
+            f"({float(t[r - 1])} after {float(t[r - 2])})")
     with np.errstate(invalid="ignore"):
         neg = s.shaft_speed < 0
     if neg.any():
