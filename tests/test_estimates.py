@@ -90,11 +90,11 @@ def test_load_estimator_with_and_without_standby_correction(method, expected):
 
 
 def test_history_is_bounded():
-    params = IdentifierParams(history=60.0)
+    params = IdentifierParams(history=240.0)
     est = LoadEstimator(params, LoadModel(a=0.03, b=0.0))
-    for k in range(100):
+    for k in range(200):
         t = np.arange(k * 10.0, (k + 1) * 10.0, 0.02)
         z = np.zeros_like(t)
         est.update(Clean(t, z, z, z, z, z, z, z, None), np.zeros_like(t, dtype=bool))
     span = est._parts[-1][0][-1] - est._parts[0][0][0]
-    assert span < 60.0 + 2 * 10.0 + 0.1   # history before the chunk, plus the chunk
+    assert span < 240.0 + 2 * 10.0 + 0.1   # history before the chunk, plus the chunk
