@@ -17,8 +17,8 @@ from agent.cycles.matcher import Match, Matcher, ThreadState
 from agent.cycles.patterns import Pattern, default_patterns
 from agent.estimates.distance import loaded_distance, split_kind, unload_window
 from agent.estimates.load import LoadEstimator
-from agent.events.detector import Event, EventDetector
-from agent.events.preprocess import Preprocessor
+from agent.events.detector import Event
+from agent.events.frontend import make_frontend
 from shared.profile import MachineProfile
 from shared.signals import Samples
 
@@ -56,12 +56,14 @@ class Status(msgspec.Struct, kw_only=True):
 
 
 class Identifier:
-    def __init__(self, profile: MachineProfile, patterns: list[Pattern] | None = None) -> None:
+    def __init__(self, profile: MachineProfile, patterns: list[Pattern] | None = None,
+                 compiled: bool | None = None) -> None:
+        """``compiled``: use the C event detector (None: where it was built)."""
         self.profile = profile
         self.params = profile.identifier
         self.patterns = patterns if patterns is not None else default_patterns()
-        self._pre = Preprocessor(profile.metres_per_shaft_rad)
-        self._det = EventDetector(self.params)
+        self.compiled = compiled
+        self._front = make_frontend(self.params, profile.metres_per_shaft_rad, compiled)
         self._load = LoadEstimator(self.params, profile.load_model)
         self._match = Matcher(self.patterns, assess=self._assess)
         self._t_last = float("nan")
@@ -71,14 +73,13 @@ class Identifier:
         self.n_samples = 0
 
     def reset(self) -> None:
-        self.__init__(self.profile, self.patterns)  # type: ignore[misc]
+        self.__init__(self.profile, self.patterns, self.compiled)  # type: ignore[misc]
 
     # -- streaming -----------------------------------------------------------------------
     def update(self, chunk: Samples) -> list[Cycle]:
-        c = self._pre.update(chunk)
-        events = self._det.update(c)
+        c, steady, events = self._front.update(chunk)
         if len(c):
-            self._load.update(c, self._det.last_steady)
+            self._load.update(c, steady)
             self._t_last = float(c.t[-1])
             self._fuel_last = float(c.fuel[-1])
             self.n_samples += len(c)
@@ -87,7 +88,7 @@ class Identifier:
         return self._push(events)
 
     def flush(self) -> list[Cycle]:
-        out = self._push(self._det.flush())
+        out = self._push(self._front.flush())
         out += [self._finish(m) for m in self._match.flush()]
         return out
 
@@ -173,9 +174,9 @@ def _state(s: ThreadState) -> dict[str, Any]:
 
 
 def identify(samples: Samples, profile: MachineProfile, patterns: list[Pattern] | None = None,
-             chunk: int | None = None) -> list[Cycle]:
+             chunk: int | None = None, compiled: bool | None = None) -> list[Cycle]:
     """Whole-log convenience: feed ``samples`` (in chunks of ``chunk`` rows, or at once)."""
-    ident = Identifier(profile, patterns)
+    ident = Identifier(profile, patterns, compiled)
     out: list[Cycle] = []
     if chunk is None:
         out += ident.update(samples)

@@ -1,0 +1,285 @@
+/*
+ * Compiled core of the streaming event detector: the same rules, state and
+ * results as agent/events/preprocess.py + agent/events/detector.py (the
+ * reference, which the tests compare it with), one pass per sample.
+ *
+ * Called through ctypes (agent/events/fast.py). The module init below only
+ * makes the shared object a valid Python extension so setuptools builds it.
+ */
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* event codes, in the tie-break order of detector.LETTER_ORDER */
+enum { EV_D = 0, EV_A = 1, EV_L = 2, EV_U = 3, EV_B = 4, EV_F = 5, EV_BF = 6 };
+
+typedef struct {
+    /* parameters */
+    double k, vs, eps, still_w, tol_lift, tol_tilt, xi, rearm, alpha, beta, L, Lw, dip;
+    int forward_leg;
+    /* preprocess */
+    double last_t, last_shaft, last_dir, last_lift, last_tilt, last_pls, last_fr;
+    double v_prev, fr_prev, dist, fuel;
+    int started;
+    /* history ring for the windows */
+    double *T, *HL, *HP, *HD, *HF;
+    uint8_t *HFWD;
+    int64_t cap, n;           /* capacity (power of 2), samples pushed so far */
+    int64_t jL, jW, jw;       /* last sample with T <= t - window, or -1 */
+    /* rules */
+    int sign, marker, lcond, wcond, still_prev, dormant, run;
+    double run_t, run_d, run_f;
+    int low_prev, dip_on, dip_ok, dip_stopped, prev_high;
+    double dip_t0, dip_d0, prev_dir;
+} wl_state;
+
+#define IDX(s, i) ((i) & ((s)->cap - 1))
+
+static int grow(wl_state *s) {
+    int64_t ncap = s->cap ? s->cap * 2 : 1024;
+    double *arrs[5] = {s->T, s->HL, s->HP, s->HD, s->HF};
+    double *nw[5];
+    for (int a = 0; a < 5; a++) {
+        nw[a] = (double *)malloc(sizeof(double) * ncap);
+        if (!nw[a]) return -1;
+    }
+    uint8_t *nf = (uint8_t *)malloc(ncap);
+    if (!nf) return -1;
+    int64_t lo = s->n - s->cap > 0 ? s->n - s->cap : 0;
+    for (int64_t i = lo; i < s->n; i++) {
+        for (int a = 0; a < 5; a++) nw[a][i & (ncap - 1)] = arrs[a][IDX(s, i)];
+        nf[i & (ncap - 1)] = s->HFWD[IDX(s, i)];
+    }
+    for (int a = 0; a < 5; a++) free(arrs[a]);
+    free(s->HFWD);
+    s->T = nw[0]; s->HL = nw[1]; s->HP = nw[2]; s->HD = nw[3]; s->HF = nw[4];
+    s->HFWD = nf;
+    s->cap = ncap;
+    return 0;
+}
+
+wl_state *wl_new(const double *p) {
+    wl_state *s = (wl_state *)calloc(1, sizeof(wl_state));
+    if (!s) return NULL;
+    s->k = p[0]; s->vs = p[1]; s->eps = p[2]; s->still_w = p[3]; s->tol_lift = p[4];
+    s->tol_tilt = p[5]; s->xi = p[6]; s->rearm = p[7]; s->alpha = p[8]; s->beta = p[9];
+    s->L = p[10]; s->Lw = p[11]; s->dip = p[12]; s->forward_leg = p[13] != 0.0;
+    s->last_t = -INFINITY;
+    s->last_shaft = s->last_dir = s->last_lift = s->last_tilt = s->last_pls = s->last_fr = NAN;
+    s->jL = s->jW = s->jw = -1;
+    if (grow(s)) { free(s); return NULL; }
+    return s;
+}
+
+void wl_free(wl_state *s) {
+    if (!s) return;
+    free(s->T); free(s->HL); free(s->HP); free(s->HD); free(s->HF); free(s->HFWD);
+    free(s);
+}
+
+static inline double hold(double x, double *last) {
+    if (!isnan(x)) *last = x;
+    return *last;
+}
+
+static inline double z(double x) { return isnan(x) ? 0.0 : x; }
+
+typedef struct {
+    double *t, *d, *f; int8_t *code; uint8_t *opt; int8_t *sgn;
+    int64_t n, cap;
+} evbuf;
+
+static inline void emit(evbuf *e, double t, int code, int opt, double d, double f, int sg) {
+    if (e->n >= e->cap) return;   /* capacity is sized by the caller: 8 per sample */
+    e->t[e->n] = t; e->code[e->n] = (int8_t)code; e->opt[e->n] = (uint8_t)opt;
+    e->d[e->n] = d; e->f[e->n] = f; e->sgn[e->n] = (int8_t)sg; e->n++;
+}
+
+/* advance a window pointer: last sample index with T <= tt, or -1 */
+static inline int64_t advance(const wl_state *s, int64_t j, double tt) {
+    while (j + 1 < s->n && s->T[IDX(s, j + 1)] <= tt) j++;
+    return j;
+}
+
+/*
+ * Process n samples. Outputs per kept sample: t, v, dir, lift, tilt, pls, dist, fuel,
+ * steady; keep[i] marks input samples kept. Events go to the ev* arrays.
+ * Returns the number of kept samples; *n_ev the number of events; wm[0] the watermark.
+ */
+int64_t wl_update(wl_state *s, int64_t n,
+                  const double *t_in, const double *shaft_in, const double *dir_in,
+                  const double *lift_in, const double *tilt_in, const double *pls_in,
+                  const double *fr_in,
+                  uint8_t *keep, double *o_t, double *o_v, double *o_dir, double *o_lift,
+                  double *o_tilt, double *o_pls, double *o_dist, double *o_fuel,
+                  uint8_t *o_steady,
+                  double *ev_t, int8_t *ev_code, uint8_t *ev_opt, double *ev_d, double *ev_f,
+                  int8_t *ev_sgn, int64_t ev_cap, int64_t *n_ev, double *wm) {
+    evbuf e = {ev_t, ev_d, ev_f, ev_code, ev_opt, ev_sgn, 0, ev_cap};
+    int64_t m = 0;
+    for (int64_t i = 0; i < n; i++) {
+        double t = t_in[i];
+        if (!(t > s->last_t)) { keep[i] = 0; continue; }
+        keep[i] = 1;
+        double shaft = z(hold(shaft_in[i], &s->last_shaft));
+        double dir = z(hold(dir_in[i], &s->last_dir));
+        double lift = z(hold(lift_in[i], &s->last_lift));
+        double tilt = z(hold(tilt_in[i], &s->last_tilt));
+        double pls = z(hold(pls_in[i], &s->last_pls));
+        double fr = z(hold(fr_in[i], &s->last_fr));
+        double v = dir * shaft * s->k;
+        double dt = s->started ? t - s->last_t : 0.0;
+        s->dist += 0.5 * (v + s->v_prev) * dt;
+        s->fuel += 0.5 * (fr + s->fr_prev) * dt / 3600.0;
+        s->v_prev = v; s->fr_prev = fr; s->last_t = t;
+        double dist = s->dist, fuel = s->fuel;
+
+        /* rules (3), (4) */
+        int sg = (v >= s->vs) - (v <= -s->vs);
+        if (!s->started && sg == 0) s->sign = (dir > 0) - (dir < 0);
+        if (sg != 0) {
+            if (s->sign != 0 && sg != s->sign) emit(&e, t, sg > 0 ? EV_F : EV_B, 0, dist, fuel, 0);
+            s->sign = sg;
+        }
+        int fwd = s->forward_leg ? s->sign > 0 : sg > 0;
+
+        /* rule (5) */
+        if (s->marker == 0) s->marker = tilt >= s->xi ? 1 : -1;
+        int mk = tilt < s->xi ? -1 : (tilt >= s->xi + s->rearm ? 1 : 0);
+        if (mk != 0) {
+            if (mk == -1 && s->marker == 1) emit(&e, t, EV_U, 0, dist, fuel, 0);
+            s->marker = mk;
+        }
+
+        /* push into the history ring */
+        int64_t oldest = s->jw < 0 ? 0 : s->jw;
+        if (s->jL < oldest) oldest = s->jL < 0 ? 0 : s->jL;
+        if (s->Lw > 0 && s->jW < oldest) oldest = s->jW < 0 ? 0 : s->jW;
+        if (s->n - oldest + 4 >= s->cap) {
+            if (grow(s)) return -1;
+        }
+        int64_t me = s->n;
+        s->T[IDX(s, me)] = t; s->HL[IDX(s, me)] = lift; s->HP[IDX(s, me)] = tilt;
+        s->HD[IDX(s, me)] = dist; s->HF[IDX(s, me)] = fuel; s->HFWD[IDX(s, me)] = (uint8_t)fwd;
+        s->n++;
+
+        /* rule (6), strict and relaxed */
+        s->jL = advance(s, s->jL, t - s->L);
+        int c = 0;
+        if (s->jL >= 0) {
+            int64_t j = IDX(s, s->jL);
+            c = (lift - s->HL[j] > s->alpha) && (tilt - s->HP[j] > s->beta) && s->HFWD[j];
+            if (c && !s->lcond) emit(&e, s->T[j], EV_L, 0, s->HD[j], s->HF[j], 0);
+        }
+        s->lcond = c;
+        if (s->Lw > 0) {
+            s->jW = advance(s, s->jW, t - s->Lw);
+            c = 0;
+            if (s->jW >= 0) {
+                int64_t j = IDX(s, s->jW);
+                c = (lift - s->HL[j] > s->alpha) && (tilt - s->HP[j] > s->beta) && s->HFWD[j];
+                if (c && !s->wcond) emit(&e, s->T[j], EV_L, 1, s->HD[j], s->HF[j], 0);
+            }
+            s->wcond = c;
+        }
+
+        /* rules (1), (2) */
+        s->jw = advance(s, s->jw, t - s->still_w);
+        int64_t jw = IDX(s, s->jw < 0 ? 0 : s->jw);
+        int steady = fabs(lift - s->HL[jw]) <= s->tol_lift && fabs(tilt - s->HP[jw]) <= s->tol_tilt;
+        int still = steady && fabs(v) < s->vs;
+        if (still && !s->still_prev) {
+            s->run = 1; s->run_t = t; s->run_d = dist; s->run_f = fuel;
+        } else if (!still && s->still_prev) {
+            if (s->dormant) emit(&e, t, EV_A, 0, dist, fuel, 0);
+            s->dormant = 0; s->run = 0;
+        }
+        if (s->run && !s->dormant && t - s->run_t >= s->eps) {
+            emit(&e, s->run_t, EV_D, 0, s->run_d, s->run_f, 0);
+            s->dormant = 1;
+            if (s->dip_on) s->dip_stopped = 1;
+        }
+        s->still_prev = still;
+
+        /* reversal candidates */
+        if (s->dip > 0) {
+            int low = fabs(v) < s->dip;
+            if (low && !s->low_prev) {
+                s->dip_on = 1; s->dip_t0 = t; s->dip_d0 = s->prev_dir;
+                s->dip_ok = s->prev_high; s->dip_stopped = 0;
+            }
+            if (low && s->dip_on && dir != s->dip_d0) s->dip_ok = 0;
+            if (!low && s->low_prev && s->dip_on) {
+                if (s->dip_ok && s->dip_d0 != 0 && dir == s->dip_d0 && !s->dip_stopped)
+                    emit(&e, t, EV_BF, 1, dist, fuel, (s->dip_d0 > 0) - (s->dip_d0 < 0));
+                s->dip_on = 0;
+            }
+            s->low_prev = low;
+            s->prev_dir = dir;
+            s->prev_high = !low;
+        }
+        s->started = 1;
+
+        o_t[m] = t; o_v[m] = v; o_dir[m] = dir; o_lift[m] = lift; o_tilt[m] = tilt;
+        o_pls[m] = pls; o_dist[m] = dist; o_fuel[m] = fuel; o_steady[m] = (uint8_t)steady;
+        m++;
+    }
+    *n_ev = e.n;
+    /* watermark: no event stamped before it can still come */
+    double w = s->last_t;
+    if (s->started) {
+        if (s->L > 0) w = fmin(w, s->jL >= 0 ? s->T[IDX(s, s->jL)] : -INFINITY);
+        if (s->Lw > 0) w = fmin(w, s->jW >= 0 ? s->T[IDX(s, s->jW)] : -INFINITY);
+        if (s->run && !s->dormant) w = fmin(w, s->run_t);
+    } else {
+        w = -INFINITY;
+    }
+    wm[0] = w;
+    return m;
+}
+
+/* end of stream: an a for a stream that ends dormant; returns 1 if emitted */
+int wl_flush(wl_state *s, double *t, double *d, double *f) {
+    if (s->dormant && s->started) {
+        *t = s->last_t; *d = s->dist; *f = s->fuel;
+        s->dormant = 0; s->run = 0;
+        return 1;
+    }
+    return 0;
+}
+
+/* snapshots (pickling): the struct, then the ring */
+int64_t wl_snapshot_size(const wl_state *s) {
+    return (int64_t)sizeof(wl_state) + s->cap * (5 * (int64_t)sizeof(double) + 1);
+}
+
+void wl_snapshot(const wl_state *s, char *buf) {
+    memcpy(buf, s, sizeof(wl_state));
+    char *p = buf + sizeof(wl_state);
+    const double *arrs[5] = {s->T, s->HL, s->HP, s->HD, s->HF};
+    for (int a = 0; a < 5; a++) { memcpy(p, arrs[a], sizeof(double) * s->cap); p += sizeof(double) * s->cap; }
+    memcpy(p, s->HFWD, s->cap);
+}
+
+wl_state *wl_restore(const char *buf) {
+    wl_state *s = (wl_state *)malloc(sizeof(wl_state));
+    if (!s) return NULL;
+    memcpy(s, buf, sizeof(wl_state));
+    const char *p = buf + sizeof(wl_state);
+    double **arrs[5] = {&s->T, &s->HL, &s->HP, &s->HD, &s->HF};
+    for (int a = 0; a < 5; a++) {
+        *arrs[a] = (double *)malloc(sizeof(double) * s->cap);
+        if (!*arrs[a]) return NULL;
+        memcpy(*arrs[a], p, sizeof(double) * s->cap); p += sizeof(double) * s->cap;
+    }
+    s->HFWD = (uint8_t *)malloc(s->cap);
+    if (!s->HFWD) return NULL;
+    memcpy(s->HFWD, p, s->cap);
+    return s;
+}
+
+static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastdetect",
+                                    "ctypes-loaded core of the event detector", -1, NULL};
+PyMODINIT_FUNC PyInit__fastdetect(void) { return PyModule_Create(&moddef); }
