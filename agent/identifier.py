@@ -117,6 +117,8 @@ class Identifier:
         prev = self._operators[-1][1] if self._operators else None
         if prev is None or op[0] != prev:
             self._operators.append((float(t[0]), str(op[0])))
+        if op.shape[0] < 2:
+            return
         ch = np.flatnonzero(op[1:] != op[:-1]) + 1
         for k in ch:
             self._operators.append((float(t[k]), str(op[k])))

@@ -97,4 +97,5 @@ def test_history_is_bounded():
         z = np.zeros_like(t)
         est.update(Clean(t, z, z, z, z, z, z, z, None), np.zeros_like(t, dtype=bool))
     span = est._parts[-1][0][-1] - est._parts[0][0][0]
+    assert len(est._parts) == len(est._starts)
     assert span < 240.0 + 2 * 10.0 + 0.1   # history before the chunk, plus the chunk

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.events.detector import EventDetector
-from agent.events.preprocess import Preprocessor
+from agent.events import fast
+from agent.events.frontend import ReferenceFrontEnd, make_frontend
 from agent.identifier import Identifier
 from agent.simulate.generate import Scenario, simulate
 from tests.conftest import profile_of, samples_of
@@ -29,16 +29,19 @@ def split(n: int, cuts: list[int]) -> list[tuple[int, int]]:
     return list(zip(edges[:-1], edges[1:], strict=True))
 
 
-def run_events(samples, profile, bounds):
-    pre, det = Preprocessor(profile.metres_per_shaft_rad), EventDetector(profile.identifier)
+IMPLEMENTATIONS = [False] + ([True] if fast.available() else [])
+
+
+def run_events(samples, profile, bounds, compiled=False):
+    fe = make_frontend(profile.identifier, profile.metres_per_shaft_rad, compiled)
     out = []
     for a, b in bounds:
-        out += det.update(pre.update(samples.slice(a, b)))
-    return out + det.flush()
+        out += fe.update(samples.slice(a, b))[2]
+    return out + fe.flush()
 
 
-def run_cycles(samples, profile, bounds):
-    ident = Identifier(profile)
+def run_cycles(samples, profile, bounds, compiled=None):
+    ident = Identifier(profile, compiled=compiled)
     out = []
     for a, b in bounds:
         out += ident.update(samples.slice(a, b))
@@ -63,22 +66,49 @@ def same_cycles(a, b):
                 assert u == pytest.approx(v, abs=2e-3)
 
 
+@pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=400))
-def test_any_partition_gives_the_events_of_the_whole_log(sim, cuts):
+def test_any_partition_gives_the_events_of_the_whole_log(sim, compiled, cuts):
     s, prof = samples_of(sim), profile_of(sim)
-    whole = run_events(s, prof, [(0, len(s))])
+    whole = run_events(s, prof, [(0, len(s))], compiled)
     assert len(whole) > 100
-    same_events(run_events(s, prof, split(len(s), cuts)), whole)
+    same_events(run_events(s, prof, split(len(s), cuts), compiled), whole)
 
 
+@pytest.mark.skipif(not fast.available(), reason="compiled detector not built")
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=300),
+       seed=st.integers(0, 10**6))
+def test_compiled_detector_equals_the_reference(cuts, seed):
+    """Same events, same cleaned samples, same idle mask, on any log and chunking."""
+    sim = simulate(Scenario("x", "beginner", "shot_rock", "mixed", duration=300,
+                            slope_roll=0.3, seed=seed))
+    s, prof = samples_of(sim), profile_of(sim)
+    bounds = split(len(s), cuts)
+    res = []
+    for compiled in (False, True):
+        fe = make_frontend(prof.identifier, prof.metres_per_shaft_rad, compiled)
+        ev, ts, st_ = [], [], []
+        for a, b in bounds:
+            c, steady, e = fe.update(s.slice(a, b))
+            ev += e
+            ts.append(c.t)
+            st_.append(steady)
+        res.append((ev + fe.flush(), np.concatenate(ts), np.concatenate(st_)))
+    (ea, ta, sa), (eb, tb, sb) = res
+    same_events(ea, eb)
+    assert np.array_equal(ta, tb) and np.array_equal(sa, sb)
+
+
+@pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=300))
-def test_any_partition_gives_the_cycles_of_the_whole_log(sim, cuts):
+def test_any_partition_gives_the_cycles_of_the_whole_log(sim, compiled, cuts):
     s, prof = samples_of(sim), profile_of(sim)
-    whole = run_cycles(s, prof, [(0, len(s))])
+    whole = run_cycles(s, prof, [(0, len(s))], compiled)
     assert len(whole) >= 15
-    same_cycles(run_cycles(s, prof, split(len(s), cuts)), whole)
+    same_cycles(run_cycles(s, prof, split(len(s), cuts), compiled), whole)
 
 
 def test_one_sample_at_a_time_and_empty_chunks(sim):
@@ -115,21 +145,24 @@ def test_snapshot_round_trips_mid_stream(sim):
     same_cycles(out_clone, whole)
 
 
-def test_state_stays_bounded_on_a_long_stream():
+@pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
+def test_state_stays_bounded_on_a_long_stream(compiled):
     """Two hours of operation in 1-s chunks: history buffers do not grow with the log."""
     sim = simulate(Scenario("long", "experienced", "gravel", "mixed", duration=7200,
                             rate_hz=50, seed=9))
     s, prof = samples_of(sim), profile_of(sim)
-    ident = Identifier(prof)
+    ident = Identifier(prof, compiled=compiled)
     sizes = []
     for k, part in enumerate(s.chunks(50)):
         ident.update(part)
         if k % 600 == 0:
-            det, load = ident._det, ident._load
-            sizes.append((det._hT.shape[0], sum(p[0].shape[0] for p in load._parts),
+            fe, load = ident._front, ident._load
+            hist = (fe._det._hT.shape[0] if isinstance(fe, ReferenceFrontEnd)
+                    else len(pickle.dumps(fe)) // 41)   # ring: 41 bytes per sample
+            sizes.append((hist, sum(p[0].shape[0] for p in load._parts),
                           len(ident._match._events), len(ident._match._threads)))
     hist, ring, events, threads = (max(x[i] for x in sizes) for i in range(4))
     span = prof.identifier.weak_load_window + 1.0 + 0.1
-    assert hist <= span * 50 + 3
+    assert hist <= max(span * 50 + 3, 1024 + 32)   # the C ring starts at 1024 samples
     assert ring <= (prof.identifier.history + 1.0) * 50 + 50
     assert events < 400 and threads < 60

@@ -22,6 +22,7 @@ Beyond the paper (``load_method = "standby"``, the default):
 
 from __future__ import annotations
 
+import bisect
 from functools import lru_cache
 
 import numpy as np
@@ -100,29 +101,30 @@ class LoadEstimator:
         self.reset()
 
     def reset(self) -> None:
-        # ring of recent chunks: (t, lift, pls, pressure bin of idle samples or -1)
+        # ring of recent chunks (t, lift, pls, idle) and their start times
         self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        self._t_last = -np.inf
+        self._starts: list[float] = []
 
     def update(self, c: Clean, idle: np.ndarray) -> None:
         if not len(c):
             return
-        bins = np.where(idle, np.clip((c.pls / _BIN).astype(np.int64), 0, _NBINS - 1), -1)
-        self._parts.append((c.t, c.lift, c.pls, bins))
-        self._t_last = float(c.t[-1])
+        self._parts.append((c.t, c.lift, c.pls, idle))
+        self._starts.append(float(c.t[0]))
         # relative to the chunk's start: events decided in this chunk may reach back
         horizon = float(c.t[0]) - self.p.history
-        while len(self._parts) > 1 and self._parts[1][0][0] < horizon:
-            self._parts.pop(0)
+        k = bisect.bisect_left(self._starts, horizon) - 1   # parts that start too early
+        if k > 0:
+            del self._parts[:k]
+            del self._starts[:k]
 
     def _slices(self, t0: float, t1: float):
         """(part, start, stop) index ranges of the samples with t0 <= t <= t1."""
-        for part in self._parts:
+        first = max(bisect.bisect_right(self._starts, t0) - 1, 0)
+        last = bisect.bisect_right(self._starts, t1)
+        for part in self._parts[first:last]:
             t = part[0]
-            if t[-1] < t0 or t[0] > t1:
-                continue
-            a = int(np.searchsorted(t, t0, "left"))
-            b = int(np.searchsorted(t, t1, "right"))
+            a = 0 if t[0] >= t0 else int(np.searchsorted(t, t0, "left"))
+            b = t.shape[0] if t[-1] <= t1 else int(np.searchsorted(t, t1, "right"))
             if b > a:
                 yield part, a, b
 
@@ -130,14 +132,16 @@ class LoadEstimator:
         """Low quantile of the pump pressure (bar) of the idle samples in the
         STANDBY_WINDOW seconds up to ``at``: the load-sensing margin. Counted in whole
         samples of a window that is always on board, so exact whatever the chunking."""
-        hist = np.zeros(_NBINS, dtype=np.int64)
-        for part, a, b in self._slices(at - STANDBY_WINDOW, at):
-            bins = part[3][a:b]
-            hist += np.bincount(bins[bins >= 0], minlength=_NBINS)
-        tot = int(hist.sum())
-        if tot < 50:  # a few seconds of idling before trusting it
+        sl = list(self._slices(at - STANDBY_WINDOW, at))
+        if not sl:
             return None
-        k = int(np.searchsorted(np.cumsum(hist), tot * STANDBY_QUANTILE))
+        pls = np.concatenate([p[2][a:b] for p, a, b in sl])
+        idle = np.concatenate([p[3][a:b] for p, a, b in sl])
+        bins = np.clip((pls[idle] / _BIN).astype(np.int64), 0, _NBINS - 1)
+        if bins.shape[0] < 50:  # a few seconds of idling before trusting it
+            return None
+        hist = np.bincount(bins, minlength=_NBINS)
+        k = int(np.searchsorted(np.cumsum(hist), bins.shape[0] * STANDBY_QUANTILE))
         return (k + 0.5) * _BIN
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

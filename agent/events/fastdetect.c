@@ -3,8 +3,7 @@
  * results as agent/events/preprocess.py + agent/events/detector.py (the
  * reference, which the tests compare it with), one pass per sample.
  *
- * Called through ctypes (agent/events/fast.py). The module init below only
- * makes the shared object a valid Python extension so setuptools builds it.
+ * Python interface at the end of the file, used by agent/events/fast.py.
  */
 #include <Python.h>
 #include <math.h>
@@ -280,6 +279,115 @@ wl_state *wl_restore(const char *buf) {
     return s;
 }
 
+/* ---- Python interface (buffer protocol: no per-array conversion cost) ---------------- */
+
+static void capsule_free(PyObject *cap) {
+    wl_free((wl_state *)PyCapsule_GetPointer(cap, "wl_state"));
+}
+
+static wl_state *get_state(PyObject *cap) {
+    return (wl_state *)PyCapsule_GetPointer(cap, "wl_state");
+}
+
+/* new(params: 14 floats) -> state */
+static PyObject *py_new(PyObject *self, PyObject *args) {
+    Py_buffer pb;
+    if (!PyArg_ParseTuple(args, "y*", &pb)) return NULL;
+    if (pb.len < (Py_ssize_t)(14 * sizeof(double))) {
+        PyBuffer_Release(&pb);
+        PyErr_SetString(PyExc_ValueError, "expected 14 float64 parameters");
+        return NULL;
+    }
+    wl_state *s = wl_new((const double *)pb.buf);
+    PyBuffer_Release(&pb);
+    if (!s) return PyErr_NoMemory();
+    return PyCapsule_New(s, "wl_state", capsule_free);
+}
+
+/* update(state, t, shaft, dir, lift, tilt, pls, fr, keep, out[9*cap], ev_f[3*ecap], ev_i[3*ecap])
+   -> (kept, n_events, watermark); out rows: t v dir lift tilt pls dist fuel steady */
+static PyObject *py_update(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    Py_buffer b[11];
+    if (!PyArg_ParseTuple(args, "Oy*y*y*y*y*y*y*w*w*w*w*", &cap, &b[0], &b[1], &b[2], &b[3],
+                          &b[4], &b[5], &b[6], &b[7], &b[8], &b[9], &b[10]))
+        return NULL;
+    PyObject *ret = NULL;
+    wl_state *s = get_state(cap);
+    int64_t n = b[0].len / (Py_ssize_t)sizeof(double);
+    int64_t ocap = b[8].len / (Py_ssize_t)(9 * sizeof(double));
+    int64_t ecap = b[9].len / (Py_ssize_t)(3 * sizeof(double));
+    int ok = s != NULL && b[7].len >= n && ocap >= n && b[10].len >= 3 * ecap && ecap >= 8 * n;
+    for (int i = 1; i < 7; i++) ok = ok && b[i].len / (Py_ssize_t)sizeof(double) == n;
+    if (!ok) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
+        goto done;
+    }
+    double *o = (double *)b[8].buf;
+    double *evf = (double *)b[9].buf;
+    int8_t *evi = (int8_t *)b[10].buf;
+    int64_t nev = 0;
+    double wm = 0;
+    uint8_t *steady = (uint8_t *)(o + 8 * ocap);
+    int64_t m;
+    Py_BEGIN_ALLOW_THREADS
+    m = wl_update(s, n, b[0].buf, b[1].buf, b[2].buf, b[3].buf, b[4].buf, b[5].buf, b[6].buf,
+                  (uint8_t *)b[7].buf, o, o + ocap, o + 2 * ocap, o + 3 * ocap, o + 4 * ocap,
+                  o + 5 * ocap, o + 6 * ocap, o + 7 * ocap, steady,
+                  evf, evi, (uint8_t *)(evi + ecap), evf + ecap, evf + 2 * ecap,
+                  evi + 2 * ecap, ecap, &nev, &wm);
+    Py_END_ALLOW_THREADS
+    if (m < 0) { PyErr_NoMemory(); goto done; }
+    ret = Py_BuildValue("LLd", (long long)m, (long long)nev, wm);
+done:
+    for (int i = 0; i < 11; i++) PyBuffer_Release(&b[i]);
+    return ret;
+}
+
+static PyObject *py_flush(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    wl_state *s = get_state(cap);
+    if (!s) return NULL;
+    double t, d, f;
+    if (wl_flush(s, &t, &d, &f)) return Py_BuildValue("(ddd)", t, d, f);
+    Py_RETURN_NONE;
+}
+
+static PyObject *py_snapshot(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    wl_state *s = get_state(cap);
+    if (!s) return NULL;
+    PyObject *out = PyBytes_FromStringAndSize(NULL, wl_snapshot_size(s));
+    if (!out) return NULL;
+    wl_snapshot(s, PyBytes_AS_STRING(out));
+    return out;
+}
+
+static PyObject *py_restore(PyObject *self, PyObject *args) {
+    Py_buffer pb;
+    if (!PyArg_ParseTuple(args, "y*", &pb)) return NULL;
+    if (pb.len < (Py_ssize_t)sizeof(wl_state) ||
+        pb.len != wl_snapshot_size((const wl_state *)pb.buf)) {
+        PyBuffer_Release(&pb);
+        PyErr_SetString(PyExc_ValueError, "not a detector snapshot");
+        return NULL;
+    }
+    wl_state *s = wl_restore((const char *)pb.buf);
+    PyBuffer_Release(&pb);
+    if (!s) return PyErr_NoMemory();
+    return PyCapsule_New(s, "wl_state", capsule_free);
+}
+
+static PyMethodDef methods[] = {
+    {"new", py_new, METH_VARARGS, "new(params) -> state"},
+    {"update", py_update, METH_VARARGS, "update(state, 7 inputs, keep, out, ev_f, ev_i)"},
+    {"flush", py_flush, METH_VARARGS, "flush(state) -> (t, dist, fuel) or None"},
+    {"snapshot", py_snapshot, METH_VARARGS, "snapshot(state) -> bytes"},
+    {"restore", py_restore, METH_VARARGS, "restore(bytes) -> state"},
+    {NULL, NULL, 0, NULL}};
+
 static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastdetect",
-                                    "ctypes-loaded core of the event detector", -1, NULL};
+                                    "Compiled core of the event detector", -1, methods};
 PyMODINIT_FUNC PyInit__fastdetect(void) { return PyModule_Create(&moddef); }
