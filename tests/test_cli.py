@@ -33,7 +33,7 @@ SPEC_FIELDS = {"kind": str, "start": float, "end": float, "events": str, "fuel":
 
 
 def test_help_for_every_command():
-    for args in ([], ["identify"], ["simulate"], ["evaluate"]):
+    for args in ([], ["identify"], ["simulate"], ["evaluate"], ["bench"]):
         r = cli(*args, "--help")
         assert "usage: loader-agent" in r.stdout
     assert "example" in cli("identify", "--help").stdout

@@ -77,6 +77,21 @@ class Matcher:
         ``match.extra`` and veto the candidate by returning False."""
         self.patterns = sorted(patterns, key=lambda p: -p.priority)
         self.assess = assess
+        # transition tables: state -> letter -> next states; and the states reached by
+        # skipping one expected edit letter (a missing event) before reading the letter
+        self._step_tab, self._skip_tab = [], []
+        for p in self.patterns:
+            A = p.automaton
+            step = [{} for _ in A.sym]
+            skip = [{} for _ in A.sym]
+            for q0 in range(len(A.sym)):
+                for q in A.follow[q0]:
+                    step[q0].setdefault(A.sym[q], []).append(q)
+                    if A.sym[q] in p.edit_letters:
+                        for r in A.follow[q]:
+                            skip[q0].setdefault(A.sym[r], []).append(r)
+            self._step_tab.append([{k: tuple(v) for k, v in d.items()} for d in step])
+            self._skip_tab.append([{k: tuple(v) for k, v in d.items()} for d in skip])
         self.reset()
 
     def reset(self) -> None:
@@ -118,60 +133,56 @@ class Matcher:
 
     # -- internals -----------------------------------------------------------------------
     def _step(self, i: int, e: Event) -> None:
-        letters = e.letters
         nxt: dict[tuple[int, int, bool], _Thread] = {}
+        get = nxt.get
 
         def add(th: _Thread) -> None:
             k = (th.pat, th.pos, th.paused is not None)
-            old = nxt.get(k)
-            if old is None or (th.cost, -th.start) < (old.cost, -old.start):
+            old = get(k)
+            if old is None or th.cost < old.cost or (th.cost == old.cost
+                                                     and th.start > old.start):
                 nxt[k] = th
 
+        letters, t, optional, ev = e.letters, e.t, e.optional, self._events
         for th in self._threads:
             p = self.patterns[th.pat]
-            A = p.automaton
-            if e.t - self._events[th.start].t > p.max_duration:
+            if t - ev[th.start].t > p.max_duration:
                 continue
             if th.paused is not None:
-                if e.optional:
+                if optional:
                     add(th)
-                elif e.letters == "a" and e.t - th.paused <= p.pause_max:
+                elif letters == "a" and t - th.paused <= p.pause_max:
                     add(_Thread(th.pat, th.pos, th.start, th.cost, th.word + "a",
                                 th.taken + (i,)))
                 continue
+            step, skip = self._step_tab[th.pat][th.pos], self._skip_tab[th.pat][th.pos]
+            edit = th.cost < p.max_edits
             for x in letters:
-                for q in A.follow[th.pos]:
-                    if A.sym[q] == x:
-                        add(_Thread(th.pat, q, th.start, th.cost, th.word + x, th.taken + (i,)))
-                if th.cost < p.max_edits:  # one expected event missing before this one
-                    for q in A.follow[th.pos]:
-                        if A.sym[q] not in p.edit_letters:
-                            continue
-                        for r in A.follow[q]:
-                            if A.sym[r] == x:
-                                add(_Thread(th.pat, r, th.start, th.cost + 1, th.word + x,
-                                            th.taken + (i,)))
-            if e.optional:
+                for q in step.get(x, ()):
+                    add(_Thread(th.pat, q, th.start, th.cost, th.word + x, th.taken + (i,)))
+                if edit:  # one expected event missing before this one
+                    for r in skip.get(x, ()):
+                        add(_Thread(th.pat, r, th.start, th.cost + 1, th.word + x,
+                                    th.taken + (i,)))
+            if optional:
                 add(th)
             else:
-                if th.cost < p.max_edits and e.letters in p.edit_letters:  # an extra event
-                    add(_Thread(th.pat, th.pos, th.start, th.cost + 1, th.word + e.letters,
+                if edit and letters in p.edit_letters:  # an extra event
+                    add(_Thread(th.pat, th.pos, th.start, th.cost + 1, th.word + letters,
                                 th.taken + (i,)))
-                if e.letters == "d" and p.pause_max > 0:
+                if letters == "d" and p.pause_max > 0:
                     add(_Thread(th.pat, th.pos, th.start, th.cost, th.word + "d",
-                                th.taken + (i,), paused=e.t))
-        if not e.optional:  # cycles start at a real event
-            for pi, p in enumerate(self.patterns):
-                A = p.automaton
-                for q in A.first:
-                    if A.sym[q] == e.letters:
-                        add(_Thread(pi, q, i, 0, e.letters, (i,)))
+                                th.taken + (i,), paused=t))
+        if not optional:  # cycles start at a real event
+            for pi in range(len(self.patterns)):
+                for q in self._step_tab[pi][0].get(letters, ()):
+                    add(_Thread(pi, q, i, 0, letters, (i,)))
         self._threads = []
         for th in nxt.values():
             A = self.patterns[th.pat].automaton
             if th.paused is None and th.pos in A.last:
                 self._offer(Match(self.patterns[th.pat], th.word,
-                                  [self._events[j] for j in th.taken], th.cost, th.start, i))
+                                  [ev[j] for j in th.taken], th.cost, th.start, i))
                 if not A.follow[th.pos]:
                     continue
             self._threads.append(th)

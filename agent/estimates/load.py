@@ -4,7 +4,7 @@ The estimator keeps the last ``history`` seconds of (t, lift angle, pLs) on
 board (bounded memory). For a cycle's window [t_b, t_u]:
 
 - (9)  I1: samples where the Butterworth-smoothed lift rate exceeds gamma times
-       its maximum in the window (zero-phase filtering: the window is in the past);
+       its maximum in the window (filtered forward and backward: the window is past);
 - (10) I2: samples where pLs exceeds delta times its maximum in the window;
 - (11) p_theta = mean pLs over I1 and I2;
 - (12) load = a * p_theta + b.
@@ -26,9 +26,14 @@ import bisect
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
+from scipy.signal import butter, sosfilt, sosfilt_zi
 
 from agent.events.preprocess import Clean
+
+try:  # the compiled filter of the event detector's extension, where it was built
+    from agent.events import _fastdetect as _fast
+except ImportError:
+    _fast = None
 from shared.profile import IdentifierParams, LoadModel
 
 __all__ = ["LoadEstimator", "estimate_pressure"]
@@ -44,9 +49,22 @@ _NBINS = 600
 
 
 @lru_cache(maxsize=32)
-def _lowpass(order: int, cutoff: float, fs: float) -> np.ndarray:
-    """Butterworth low-pass second-order sections for a sample rate (cached)."""
-    return butter(order, min(cutoff / (fs / 2), 0.95), output="sos")
+def _lowpass(order: int, cutoff: float, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """Butterworth low-pass sections for a sample rate and their unit-step state (cached)."""
+    sos = butter(order, min(cutoff / (fs / 2), 0.95), output="sos")
+    return np.ascontiguousarray(sos), np.ascontiguousarray(sosfilt_zi(sos))
+
+
+def _filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Zero-phase: forward, then backward, each pass started in steady state."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    if _fast is not None:
+        y = np.empty_like(x)
+        _fast.sosfiltfilt(sos, zi, x, y)
+        return y
+    fwd, _ = sosfilt(sos, x, zi=zi * x[0])
+    back, _ = sosfilt(sos, fwd[::-1], zi=zi * fwd[-1])
+    return back[::-1]
 
 
 def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: float, t_u: float,
@@ -60,11 +78,12 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     """
     if t.shape[0] < 8:
         return None
-    fs = round(1.0 / float(np.median(np.diff(t))), 1)
-    sos = _lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs)
-    padlen = min(3 * (2 * len(sos) + 1), t.shape[0] - 1)
-    smooth = sosfiltfilt(sos, lift, padlen=padlen)
-    rate = np.gradient(smooth, t)
+    fs = round((t.shape[0] - 1) / float(t[-1] - t[0]), 1)   # mean rate: cheap, exact enough
+    smooth = _filtfilt(*_lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs), lift)
+    rate = np.empty_like(smooth)   # central differences (np.gradient, without its overhead)
+    rate[1:-1] = (smooth[2:] - smooth[:-2]) / (t[2:] - t[:-2])
+    rate[0] = (smooth[1] - smooth[0]) / (t[1] - t[0])
+    rate[-1] = (smooth[-1] - smooth[-2]) / (t[-1] - t[-2])
     if robust:
         # a cycle cut short by a repositioning toggle can have the lift to dump height
         # before t_b: when the window holds no real lift, start it where that lift began
@@ -104,6 +123,8 @@ class LoadEstimator:
         # ring of recent chunks (t, lift, pls, idle) and their start times
         self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self._starts: list[float] = []
+        self._last_key: tuple[float, float] | None = None
+        self._last: tuple[float | None, float | None] = (None, None)
 
     def update(self, c: Clean, idle: np.ndarray) -> None:
         if not len(c):
@@ -157,8 +178,14 @@ class LoadEstimator:
         # seconds of data after it, so these are always on board when a cycle is
         # decided and the estimate does not depend on how the stream was chunked
         pad = min(self.p.load_window, 2.0)
-        t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + pad)
         improved = self.p.load_method == "standby"
+        key = (t_b, t_u)
+        if key == self._last_key:     # the same window offered again (approximate, exact)
+            return self._last
+        t, lift, pls = self.window(t_b - 2.0, t_u + pad)
+        if improved and t.shape[0] and np.ptp(lift[t >= t_b]) < MIN_LIFT:
+            # no lift to dump height in the window: look further back for it
+            t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + pad)
         p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)
         if p is None:
             return None, None
@@ -166,4 +193,5 @@ class LoadEstimator:
             sb = self.standby(at=t_u)
             if sb is not None:
                 p -= sb
-        return max(self.model.load(p), 0.0), p
+        self._last_key, self._last = key, (max(self.model.load(p), 0.0), p)
+        return self._last

@@ -69,7 +69,7 @@ def simulate(sc: Scenario) -> SimulatedLog:
         rec["start"] = round(rec["start"], 3)
         rec["end"] = round(rec["end"], 3)
     op_id = sc.operator_id or sc.operator
-    cols["operator"] = np.full(cols["t"].shape[0], op_id, dtype=object)
+    cols["operator"] = np.full(cols["t"].shape[0], op_id)
     return SimulatedLog(sc, spec, rate, cols, script.truth)
 
 

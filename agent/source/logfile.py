@@ -101,7 +101,10 @@ def read_log(path: str | Path) -> Samples:
         arrays[c] = np.ascontiguousarray(a, dtype=np.float64)
     op = res.get("operator")
     if op is not None:
+        # a fixed-width unicode array: compares in C (operator changes are found fast)
         op = np.asarray(np.ma.filled(op, "") if np.ma.isMaskedArray(op) else op, dtype=object)
+        op[np.equal(op, None)] = ""
+        op = op.astype(str)
     s = Samples(
         t=arrays["t"], shaft_speed=arrays["shaft_speed"], direction=arrays["direction"],
         gear=arrays["gear"], lift_angle=arrays["lift_angle"], tilt_angle=arrays["tilt_angle"],

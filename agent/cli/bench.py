@@ -1,0 +1,231 @@
+"""``loader-agent bench``: speed and memory of the identifier, as reported in the README."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agent.cli.common import Progress
+from agent.events import fast
+from agent.events.frontend import make_frontend
+from agent.identifier import Identifier
+from agent.simulate.generate import COLUMN_ORDER, Scenario, simulate
+from shared.signals import Samples
+
+HELP = "measure identification speed and streaming memory (figures for the README)"
+DESCRIPTION = """\
+Measures, on one simulated hour of mixed work at 50 Hz (repeated for 10 hours):
+  - identification of an already-loaded 10-hour log (samples/s), and event
+    detection alone, compiled and numpy reference;
+  - streaming in 1-second chunks (samples/s);
+  - `loader-agent identify` on the 10-hour CSV (1.8 million rows), wall time with
+    parsing, in a child process;
+  - resident memory and identifier state after 1 and after 10 hours of streaming
+    in 1-second chunks, in a child process (neither may grow with the stream).
+Machines are shared and noisy: each figure is the best of --repeat runs.
+"""
+
+COLS = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle", "ls_pressure",
+        "fuel_rate")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", help=HELP, description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--workdir", help="where to keep the 10-hour CSV (default: a temp dir)")
+    p.add_argument("--repeat", type=int, default=3, help="runs per figure (best is kept)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.set_defaults(run=run)
+
+
+def _hour(seed: int = 1):
+    sim = simulate(Scenario("bench", "experienced", "gravel", "mixed", duration=3600,
+                            rate_hz=50, seed=seed))
+    c = sim.columns
+    s = Samples(**{f: c[f].astype(float) for f in COLS}, operator=c["operator"])
+    return sim, s
+
+
+def _repeat(s: Samples, hours: int) -> Samples:
+    span = float(s.t[-1] - s.t[0]) + 0.02
+    parts = []
+    for k in range(hours):
+        p = Samples(**{f: getattr(s, f) for f in s.__slots__})
+        p.t = s.t + k * span
+        parts.append(p)
+    return Samples.concat(parts)
+
+
+def _best(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def _rss_mb() -> float:
+    """Current resident set size (MB), from /proc where available."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _stream_child(hours: int) -> None:
+    """Child-process body: stream ``hours`` of data in 1-s chunks; print the resident
+    memory and the identifier's state size after the first hour and at the end."""
+    import gc
+    import pickle
+
+    sim, s = _hour()
+    prof = _profile(sim)
+    del sim
+    gc.collect()
+    ident = Identifier(prof)
+    span = float(s.t[-1] - s.t[0]) + 0.02
+    n = cycles = 0
+    marks = {}
+    for k in range(hours):
+        base = s.t + k * span
+        for i in range(0, len(s), 50):
+            part = s.slice(i, i + 50)
+            part.t = base[i:i + 50]
+            cycles += len(ident.update(part))
+            n += len(part)
+        if k in (0, hours - 1):
+            gc.collect()
+            marks[k + 1] = {"rss_mb": round(_rss_mb(), 1),
+                            "state_kb": round(len(pickle.dumps(ident)) / 1024, 1)}
+    cycles += len(ident.flush())
+    print(json.dumps({"samples": n, "cycles": cycles, "marks": marks}))
+
+
+def _profile(sim):
+    import tomllib
+
+    from shared.profile import parse_profile
+    return parse_profile(tomllib.loads(sim.machine.profile_toml()))
+
+
+def _write_csv(s: Samples, path: Path) -> None:
+    import duckdb
+    arrays = {c: getattr(s, c) for c in COLS}
+    arrays["lift_pressure"] = np.zeros(len(s))
+    arrays["operator"] = s.operator
+    con = duckdb.connect()
+    con.register("sim", {c: arrays[c] for c in COLUMN_ORDER})
+    con.execute(f"COPY (SELECT * FROM sim) TO '{path}' (FORMAT csv, HEADER)")
+    con.close()
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+            f"numpy {np.__version__}, compiled detector: {'yes' if fast.available() else 'no'}")
+
+
+def run(args: argparse.Namespace) -> int:
+    prog = Progress(6, "bench")
+    sim, hour = _hour()
+    prof = _profile(sim)
+    ten = _repeat(hour, 10)
+    prog.update(1)
+    res: dict[str, float | str] = {"machine": _machine()}
+
+    def whole():
+        ident = Identifier(prof)
+        ident.update(ten)
+        ident.flush()
+
+    t = _best(whole, args.repeat)
+    res["identify_loaded_msps"] = len(ten) / t / 1e6
+    for compiled in ([True] if fast.available() else []) + [False]:
+        def detect(compiled=compiled):
+            fe = make_frontend(prof.identifier, prof.metres_per_shaft_rad, compiled)
+            fe.update(ten)
+            fe.flush()
+        key = "events_compiled_msps" if compiled else "events_reference_msps"
+        res[key] = len(ten) / _best(detect, args.repeat) / 1e6
+    prog.update(2)
+    chunks = list(hour.chunks(50))
+
+    def streaming():
+        ident = Identifier(prof)
+        for c in chunks:
+            ident.update(c)
+        ident.flush()
+
+    res["stream_1s_msps"] = len(hour) / _best(streaming, args.repeat) / 1e6
+    prog.update(3)
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(args.workdir or tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        csv = work / "bench-10h-50hz.csv"
+        if not csv.exists():
+            _write_csv(ten, csv)
+        proff = work / "bench.profile.toml"
+        proff.write_text(sim.machine.profile_toml())
+        cmd = [sys.executable, "-m", "agent.cli.main", "identify", str(csv), "--machine",
+               str(proff)]
+
+        def cli():
+            subprocess.run(cmd, stdout=subprocess.DEVNULL, check=True)
+        res["identify_csv_10h_s"] = _best(cli, args.repeat)
+        res["csv_rows"] = len(ten)
+        res["csv_mb"] = round(csv.stat().st_size / 1e6, 1)
+    prog.update(4)
+    out = subprocess.run([sys.executable, "-m", "agent.cli.bench", "10"],
+                         capture_output=True, text=True, check=True).stdout
+    marks = json.loads(out)["marks"]
+    for h in ("1", "10"):
+        res[f"stream_{h}h_rss_mb"] = marks[h]["rss_mb"]
+        res[f"stream_{h}h_state_kb"] = marks[h]["state_kb"]
+    prog.update(6)
+    prog.close()
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"machine: {res['machine']}\n")
+    rows = [
+        ("identification, loaded 10-h 50 Hz log", f"{res['identify_loaded_msps']:.1f} M samples/s"),
+        ("  event detection alone, compiled",
+         f"{res.get('events_compiled_msps', 0):.1f} M samples/s"),
+        ("  event detection alone, numpy reference",
+         f"{res['events_reference_msps']:.1f} M samples/s"),
+        ("streaming in 1-s chunks (50 samples)", f"{res['stream_1s_msps']:.2f} M samples/s"),
+        (f"identify on the 10-h CSV ({res['csv_rows']:,} rows, {res['csv_mb']} MB)",
+         f"{res['identify_csv_10h_s']:.2f} s wall"),
+        ("streaming 1-s chunks: RSS after 1 hour",
+         f"{res['stream_1h_rss_mb']} MB (identifier state {res['stream_1h_state_kb']} kB)"),
+        ("streaming 1-s chunks: RSS after 10 hours",
+         f"{res['stream_10h_rss_mb']} MB (identifier state {res['stream_10h_state_kb']} kB)"),
+    ]
+    w = max(len(a) for a, _ in rows)
+    print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
+    return 0
+
+
+if __name__ == "__main__":  # child process of the memory benchmark
+    _stream_child(int(sys.argv[1]))
