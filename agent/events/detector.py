@@ -40,7 +40,7 @@ import numpy as np
 from agent.events.preprocess import Clean
 from shared.profile import IdentifierParams
 
-__all__ = ["Event", "EventDetector", "LETTER_ORDER"]
+__all__ = ["Event", "EventDetector", "LETTER_ORDER", "release"]
 
 #: Tie-break order for events with the same time stamp.
 LETTER_ORDER = {"d": 0, "a": 1, "l": 2, "u": 3, "b": 4, "f": 5, "bf": 6}
@@ -62,6 +62,18 @@ class Event(NamedTuple):
 
     def sort_key(self) -> tuple[float, int]:
         return (self.t, LETTER_ORDER[self.letters] + (10 if self.optional else 0))
+
+
+def release(pending: list[Event], wm: float) -> tuple[list[Event], list[Event]]:
+    """Split held events into those final before the watermark ``wm`` (time-ordered)
+    and those still held."""
+    if not pending:
+        return [], pending
+    pending.sort(key=Event.sort_key)
+    i = 0
+    while i < len(pending) and pending[i].t < wm:
+        i += 1
+    return pending[:i], pending[i:]
 
 
 def _ffill_nonzero(m: np.ndarray, carry: int) -> np.ndarray:
@@ -146,13 +158,7 @@ class EventDetector:
         return wm
 
     def _release(self, wm: float) -> list[Event]:
-        if not self._pending:
-            return []
-        self._pending.sort(key=Event.sort_key)
-        i = 0
-        while i < len(self._pending) and self._pending[i].t < wm:
-            i += 1
-        out, self._pending = self._pending[:i], self._pending[i:]
+        out, self._pending = release(self._pending, wm)
         return out
 
     def _detect(self, c: Clean) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.events.detector import Event
+from agent.events.detector import Event, release
 from agent.events.preprocess import Clean
 from shared.profile import IdentifierParams
 from shared.signals import Samples
@@ -105,11 +105,5 @@ class FastFrontEnd:
         return self._release(np.inf)
 
     def _release(self, wm: float) -> list[Event]:
-        if not self._pending:
-            return []
-        self._pending.sort(key=Event.sort_key)
-        i = 0
-        while i < len(self._pending) and self._pending[i].t < wm:
-            i += 1
-        out, self._pending = self._pending[:i], self._pending[i:]
+        out, self._pending = release(self._pending, wm)
         return out
