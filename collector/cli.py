@@ -1,19 +1,165 @@
-"""``fleet-collector`` command line (the office side)."""
+"""``fleet-collector``: the office side's command line."""
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
+import json
+import logging
 import sys
+from pathlib import Path
+
+import duckdb
+import zenoh
+
+from shared import wire
+from shared.errors import UsageError
+from shared.zconfig import check_endpoint, client_config
+
+DESCRIPTION = """\
+Fleet collector: receives cycle summaries from loader agents over Zenoh, stores them
+exactly once in DuckDB, and answers SQL over the fleet data.
+
+start here:
+  fleet-collector serve --db fleet.duckdb --listen tcp/127.0.0.1:7447
+  fleet-collector sql --db fleet.duckdb "SELECT kind, count(*) FROM cycles GROUP BY kind"
+"""
+
+
+def _serve(args) -> int:
+    from collector.serve import serve
+    for ep in args.listen:
+        check_endpoint(ep)
+        host = ep.split("/", 1)[1].rsplit(":", 1)[0]
+        if ep.startswith("tcp/") and host not in ("127.0.0.1", "localhost", "[::1]"):
+            logging.getLogger("collector").warning(
+                "PLAIN TCP on a non-loopback address (%s): anyone on the network can send "
+                "and read; use TLS outside the lab", ep)
+    return serve(args.db, args.listen, args.subscribe)
+
+
+def _ask_collector(db: str, sql: str, max_rows: int, timeout: float) -> wire.SqlResult:
+    from collector.serve import sidecar_path
+    side = sidecar_path(db)
+    try:
+        info = json.loads(side.read_text())
+    except (OSError, ValueError):
+        raise UsageError(f"{db}: the database is in use by another process and no running "
+                         f"collector announced itself in {side}") from None
+    eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+    with zenoh.open(client_config(eps)) as s:
+        for r in s.get(wire.keys.COLLECTOR_SQL, payload=wire.encode(
+                wire.SqlQuery(wire.SCHEMA_VERSION, sql, max_rows)), timeout=timeout):
+            if r.ok is not None:
+                msg = wire.decode(r.ok.payload.to_bytes())
+                if isinstance(msg, wire.SqlResult):
+                    return msg
+    raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
+
+
+def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0) -> wire.SqlResult:
+    """Run a read-only query: on the file directly, or through the running collector."""
+    from collector.store import Store
+    if not Path(db).exists():
+        raise UsageError(f"{db}: no such database")
+    try:
+        con = duckdb.connect(db, read_only=True)
+    except duckdb.IOException:
+        return _ask_collector(db, sql, max_rows, timeout)
+    try:
+        st = Store.__new__(Store)
+        st.con = st.reader = con
+        return st.query(sql, max_rows)
+    finally:
+        con.close()
+
+
+def format_result(res: wire.SqlResult, fmt: str) -> str:
+    if fmt == "json":
+        return "\n".join(json.dumps(dict(zip(res.columns, r, strict=True))) for r in res.rows)
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(res.columns)
+        w.writerows(res.rows)
+        return buf.getvalue().rstrip("\n")
+    cells = [[("NULL" if v is None else f"{v:.6g}" if isinstance(v, float) else str(v))
+              for v in r] for r in res.rows]
+    widths = [max([len(c)] + [len(r[i]) for r in cells]) for i, c in enumerate(res.columns)]
+    num = [t.upper() in ("BIGINT", "INTEGER", "DOUBLE", "FLOAT", "HUGEINT", "SMALLINT",
+                         "TINYINT", "UBIGINT", "DECIMAL") or t.upper().startswith("DECIMAL")
+           for t in res.types]
+
+    def line(vals):
+        return "  ".join(v.rjust(w) if n else v.ljust(w)
+                         for v, w, n in zip(vals, widths, num, strict=True)).rstrip()
+    out = [line(res.columns), "  ".join("-" * w for w in widths)]
+    out += [line(r) for r in cells]
+    out.append(f"({len(res.rows)} row{'s' if len(res.rows) != 1 else ''}"
+               f"{', truncated' if res.truncated else ''})")
+    return "\n".join(out)
+
+
+def _sql(args) -> int:
+    res = run_sql(args.db, args.query, args.max_rows, args.timeout)
+    if res.error:
+        print(f"error: {res.error}", file=sys.stderr)
+        return 2
+    fmt = "json" if args.json else "csv" if args.csv else "table"
+    text = format_result(res, fmt)
+    if text:
+        print(text)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fleet-collector", description=DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    s = sub.add_parser("serve", help="run the collector (Zenoh endpoint + DuckDB)",
+                       description="Accept Zenoh connections on ENDPOINT and store what "
+                                   "agents send in the DuckDB file. SIGTERM/SIGINT stop "
+                                   "it cleanly.")
+    s.add_argument("--db", required=True, metavar="FILE", help="DuckDB file")
+    s.add_argument("-l", "--listen", required=True, action="append", metavar="ENDPOINT",
+                   help="e.g. tcp/127.0.0.1:7447 (repeatable)")
+    s.add_argument("--subscribe", default="fleet/**", metavar="KEYS",
+                   help="the part of the key space this collector owns, e.g. 'fleet/acme/**' "
+                        "(default: all of fleet/**)")
+    s.set_defaults(run=_serve)
+    q = sub.add_parser("sql", help="run a read-only SQL query on the fleet database",
+                       description="Run a read-only query and print the result. Works while "
+                                   "`serve` runs on the same file (the query then goes "
+                                   "through the collector).")
+    q.add_argument("--db", required=True, metavar="FILE")
+    q.add_argument("query", help='e.g. "SELECT kind, count(*) FROM cycles GROUP BY 1"')
+    g = q.add_mutually_exclusive_group()
+    g.add_argument("--csv", action="store_true", help="CSV with a header row")
+    g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
+    q.add_argument("--max-rows", type=int, default=10000)
+    q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
+    q.set_defaults(run=_sql)
+    for sp in (s, q):
+        sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
+                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+        sp.add_argument("--debug", action="store_true", help="tracebacks on errors")
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="fleet-collector",
-                                description="Fleet collector: stores cycle summaries from "
-                                            "loader agents in DuckDB.")
-    p.add_subparsers(dest="command", metavar="COMMAND")
-    p.parse_args(argv)
-    p.print_help()
-    return 2
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.run(args) or 0)
+    except (UsageError, ValueError, OSError, duckdb.Error) as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -1,0 +1,167 @@
+"""``loader-agent replay LOG``: identify a log as on board, spool, send until acknowledged."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import logging
+import signal
+import sys
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from agent import __version__
+from agent.cli.common import Progress
+from agent.cycles.patterns import load_patterns
+from agent.identifier import Cycle, Identifier
+from agent.source.logfile import read_log
+from agent.spool import Spool
+from agent.uplink import Uplink
+from shared import wire
+from shared.profile import load_profile
+from shared.signals import EPOCH_THRESHOLD
+
+HELP = "identify a log as the on-board agent would and deliver it to a collector"
+DESCRIPTION = """\
+Identify LOG in bounded memory as the on-board agent does, keep every cycle summary
+in the durable spool DIR, send the summaries to the collector at ENDPOINT and exit 0
+once the collector has acknowledged all of them as committed. The collector may be
+down at the start or restart meanwhile: the replay waits and resends. Replaying the
+same log again (same spool) gives its cycles the same sequence numbers: no new rows.
+
+example:
+  loader-agent replay shift.csv --machine m.toml --customer acme \\
+      --connect tcp/127.0.0.1:7447 --spool /var/lib/loader-agent/spool
+
+exit status: 0 all acknowledged; 2 bad input; 4 --timeout ran out (the unsent
+summaries stay in the spool for the next run); 130 interrupted.
+"""
+
+log = logging.getLogger("agent.replay")
+EXIT_TIMEOUT = 4
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("replay", help=HELP, description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("log", help="sensor log, .csv or .parquet")
+    add_fleet_options(p)
+    p.add_argument("--start-time", help="ISO 8601 time of t = 0 for a log with relative time "
+                                        "(default: when the replay first ran)")
+    p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
+                   help="give up after this long without full acknowledgement (exit 4)")
+    p.set_defaults(run=run)
+
+
+def add_fleet_options(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``replay`` and ``run``."""
+    p.add_argument("--machine", required=True, metavar="PROFILE", help="machine profile TOML")
+    p.add_argument("--customer", required=True, metavar="ID", help="customer operating it")
+    p.add_argument("-e", "--connect", required=True, action="append", metavar="ENDPOINT",
+                   help="collector endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--spool", required=True, metavar="DIR", help="durable spool directory")
+    p.add_argument("--patterns", metavar="FILE", help="cycle pattern file, or 'paper'")
+    p.add_argument("--batch", type=int, default=500, help="summaries per message")
+
+
+def log_key(path: Path) -> str:
+    """Content hash: the same log gets the same sequence numbers wherever it lies."""
+    h = hashlib.blake2b(digest_size=16)
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def parse_time(text: str | None) -> float:
+    if text is None:
+        return time.time()
+    try:
+        dt = datetime.fromisoformat(text)
+    except ValueError:
+        raise ValueError(f"--start-time {text!r} is not ISO 8601 (e.g. 2026-12-14T06:00:00Z)")
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=timezone.utc)
+    return dt.timestamp()
+
+
+def to_summary(c: Cycle, seq: int, offset: float) -> wire.CycleSummary:
+    return wire.CycleSummary(seq=seq, kind=c.kind, start=c.start + offset, end=c.end + offset,
+                             events=c.events, distance=c.distance, load=c.load, fuel=c.fuel,
+                             edits=c.edits, operator=c.operator)
+
+
+def hello_for(profile, customer: str) -> wire.Hello:
+    return wire.Hello(wire.SCHEMA_VERSION, customer, profile.id, profile.model,
+                      profile.max_load, f"loader-agent {__version__}")
+
+
+def run(args: argparse.Namespace) -> int:
+    profile = load_profile(args.machine)
+    patterns = load_patterns(args.patterns)
+    wire.keys.machine(args.customer, profile.id)       # valid key chunks, or a clear error
+    path = Path(args.log)
+    samples = read_log(path)
+    spool = Spool(args.spool, profile.id, args.customer)
+    key = log_key(path)
+    first, start_time = spool.register_log(key, parse_time(args.start_time), len(samples) + 1)
+    if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
+        log.warning("this log was first replayed with start time %s; keeping it so its "
+                    "cycles keep their identity", datetime.fromtimestamp(start_time,
+                                                                         timezone.utc))
+    offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
+    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch)
+    stop = threading.Event()
+
+    def on_signal(signum, frame):
+        stop.set()
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    uplink.start()
+    uplink.ready.wait()
+    if uplink.error is not None:
+        raise ValueError(f"cannot open the fleet link: {uplink.error}")
+    deadline = None if args.timeout is None else time.monotonic() + args.timeout
+    try:
+        ident = Identifier(profile, patterns)
+        n = 0
+        prog = Progress(len(samples), "replay")
+        done = 0
+        for part in samples.chunks(1 << 15):
+            cycles = ident.update(part)
+            done += len(part)
+            if cycles:
+                spool.put([(first + n + i, wire.encode(to_summary(c, first + n + i, offset)))
+                           for i, c in enumerate(cycles)])
+                n += len(cycles)
+                uplink.wake()
+            prog.update(done)
+            if stop.is_set():
+                return 130
+        cycles = ident.flush()
+        spool.put([(first + n + i, wire.encode(to_summary(c, first + n + i, offset)))
+                   for i, c in enumerate(cycles)])
+        n += len(cycles)
+        spool.finish_log(key, n)
+        uplink.wake()
+        prog.close()
+        log.info("identified %d cycles in %s; %d to deliver", n, path, spool.pending_count())
+        while spool.pending_count():
+            if stop.is_set():
+                return 130
+            if deadline is not None and time.monotonic() > deadline:
+                print(f"error: timed out after {args.timeout:g} s: the collector at "
+                      f"{', '.join(args.connect)} did not acknowledge "
+                      f"{spool.pending_count()} of {n} summaries; they stay in the spool "
+                      f"{args.spool} for the next run", file=sys.stderr)
+                return EXIT_TIMEOUT
+            time.sleep(0.05)
+        log.info("all %d summaries acknowledged", n)
+        return 0
+    finally:
+        uplink.stop()
+        uplink.join(timeout=10)
+        spool.close()
+        for s, h in old.items():
+            signal.signal(s, h)

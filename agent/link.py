@@ -1,0 +1,106 @@
+"""The agent's side of the fleet link: Zenoh session, acknowledged sends, live status.
+
+Delivery is not storage (ZENOH-NOTES): a put can vanish silently, so summaries
+travel as the payload of a query on the machine's ingest key and the
+collector's reply, sent after its COMMIT, is the acknowledgement. A query that
+gets no reply (collector down, link broken, commit slower than the timeout) is
+simply sent again later; the collector ignores what it already has.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import msgspec
+import zenoh
+
+from shared import wire
+from shared.zconfig import agent_config
+
+__all__ = ["Link", "SendResult"]
+
+log = logging.getLogger("agent.link")
+
+
+class _RawBatch(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
+    """Encodes exactly as wire.IngestBatch, from summaries already encoded in the spool."""
+
+    v: int
+    customer: str
+    machine: str
+    cycles: list[msgspec.Raw]
+
+
+class SendResult(msgspec.Struct, frozen=True):
+    ok: bool                      # committed by the collector
+    rejected: list[tuple[int, str]] = []
+    reason: str | None = None     # why not ok (no reply, nack)
+
+
+class Link:
+    def __init__(self, connect: list[str], customer: str, machine: str, hello: wire.Hello,
+                 query_timeout: float = 5.0) -> None:
+        self.customer, self.machine = customer, machine
+        self.hello_msg = hello
+        self.timeout = query_timeout
+        self._ingest = wire.keys.ingest(customer, machine)
+        self._hello_key = wire.keys.hello(customer, machine)
+        self._enc = msgspec.msgpack.Encoder()
+        self._session = zenoh.open(agent_config(connect))
+        self._token = self._session.liveliness().declare_token(wire.keys.alive(customer, machine))
+        self._status_pub = self._session.declare_publisher(wire.keys.status(customer, machine))
+        self._hello_done = False
+        self._lock = threading.Lock()
+
+    def close(self) -> None:
+        try:
+            self._token.undeclare()
+            self._status_pub.undeclare()
+        finally:
+            self._session.close()
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _query(self, key: str, payload: bytes) -> wire.Message | None:
+        replies = self._session.get(key, payload=payload, timeout=self.timeout)
+        for r in replies:
+            if r.ok is None:
+                log.debug("error reply on %s: %s", key, r.err.payload.to_bytes()[:200])
+                continue
+            try:
+                return wire.decode(r.ok.payload.to_bytes())
+            except wire.WireError as e:
+                log.warning("unreadable reply on %s: %s", key, e)
+        return None
+
+    def hello(self) -> bool:
+        """Register the machine once per connection; True when the collector has it."""
+        if self._hello_done:
+            return True
+        reply = self._query(self._hello_key, wire.encode(self.hello_msg))
+        if isinstance(reply, wire.Ack):
+            self._hello_done = True
+            log.info("registered %s/%s with the collector", self.customer, self.machine)
+        elif isinstance(reply, wire.Nack):
+            log.error("collector refused the registration: %s", reply.reason)
+        return self._hello_done
+
+    def send(self, items: list[tuple[int, bytes]]) -> SendResult:
+        """Send (seq, encoded summary) pairs as one batch; ok once they are committed."""
+        batch = _RawBatch(wire.SCHEMA_VERSION, self.customer, self.machine,
+                          [msgspec.Raw(p) for _, p in items])
+        reply = self._query(self._ingest, self._enc.encode(batch))
+        if isinstance(reply, wire.Ack):
+            return SendResult(True, list(reply.rejected))
+        if isinstance(reply, wire.Nack):
+            return SendResult(False, reason=f"refused: {reply.reason}")
+        self._hello_done = False     # maybe a new collector: register again
+        return SendResult(False, reason="no reply")
+
+    def publish_status(self, status: wire.Status) -> None:
+        self._status_pub.put(wire.encode(status))

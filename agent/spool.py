@@ -1,0 +1,178 @@
+"""The on-board outbox: every cycle summary is durable here before it is sent, and
+leaves only when the collector has acknowledged it as committed.
+
+SQLite in WAL mode with ``synchronous=FULL``: a summary whose ``put`` returned
+survives SIGKILL and power loss. One spool belongs to one machine; its sequence
+numbers continue across restarts. A replayed log is registered by its content
+hash, so replaying it again (or after a crash) gives its cycles the same numbers.
+
+Size bound: at most ``max_rows`` unsent summaries (default 2 million, about
+200 MB at ~90 bytes each: weeks offline). Past the bound the oldest unsent
+summaries are dropped, counted in ``dropped()`` and logged, so the newest
+operation always gets through.
+"""
+
+from __future__ import annotations
+
+import logging
+import sqlite3
+import threading
+import time
+from pathlib import Path
+
+from shared.errors import UsageError
+
+__all__ = ["Spool", "SpoolError"]
+
+log = logging.getLogger("agent.spool")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS outbox (seq INTEGER PRIMARY KEY, payload BLOB NOT NULL,
+                                   created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT NULL,
+                                 start_time REAL NOT NULL, n_cycles INTEGER);
+"""
+
+
+class SpoolError(UsageError):
+    """A spool that cannot be used (wrong machine, unreadable)."""
+
+
+class Spool:
+    def __init__(self, directory: str | Path, machine: str, customer: str,
+                 max_rows: int = 2_000_000) -> None:
+        self.dir = Path(directory)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+            self.path = self.dir / "spool.sqlite3"
+            self._db = sqlite3.connect(self.path, isolation_level=None, timeout=30,
+                                       check_same_thread=False)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(_SCHEMA)
+        except (OSError, sqlite3.Error) as e:
+            raise SpoolError(f"{directory}: cannot open the spool: {e}") from None
+        self.max_rows = max_rows
+        self.machine, self.customer = machine, customer
+        self._lock = threading.RLock()   # one connection, shared by the agent's threads
+        owner = self._meta("machine")
+        if owner is None:
+            with self._tx():
+                self._set("machine", machine)
+                self._set("customer", customer)
+                self._set("next_seq", "0")
+                self._set("dropped", "0")
+        elif owner != machine or self._meta("customer") != customer:
+            raise SpoolError(
+                f"{self.dir}: this spool belongs to machine {owner!r} of customer "
+                f"{self._meta('customer')!r}, not {machine!r} of {customer!r}")
+
+    # -- bookkeeping -------------------------------------------------------------------
+    def _meta(self, key: str) -> str | None:
+        with self._lock:
+            row = self._db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        return None if row is None else row[0]
+
+    def _set(self, key: str, value: str) -> None:
+        self._db.execute("INSERT INTO meta VALUES (?, ?) ON CONFLICT(key) DO UPDATE "
+                         "SET value = excluded.value", (key, value))
+
+    def _tx(self):
+        db, lock = self._db, self._lock
+
+        class _T:
+            def __enter__(self_):
+                lock.acquire()
+                db.execute("BEGIN IMMEDIATE")
+
+            def __exit__(self_, et, ev, tb):
+                try:
+                    db.execute("COMMIT" if et is None else "ROLLBACK")
+                finally:
+                    lock.release()
+        return _T()
+
+    def next_seq(self) -> int:
+        return int(self._meta("next_seq") or 0)
+
+    def dropped(self) -> int:
+        return int(self._meta("dropped") or 0)
+
+    # -- logs and sequence numbers -------------------------------------------------------
+    def register_log(self, log_key: str, start_time: float, block: int) -> tuple[int, float]:
+        """(first_seq, start_time) for a replayed log. The first registration reserves
+        ``block`` numbers (an upper bound of its cycles: its sample count) and keeps the
+        start time; a later one, after a crash or to replay it again, returns the same,
+        so its cycles get the same numbers whatever else happened in between."""
+        with self._tx():
+            row = self._db.execute("SELECT first_seq, start_time FROM logs WHERE log_key = ?",
+                                   (log_key,)).fetchone()
+            if row:
+                return int(row[0]), float(row[1])
+            first = self.next_seq()
+            self._db.execute("INSERT INTO logs VALUES (?, ?, ?, NULL)",
+                             (log_key, first, start_time))
+            self._set("next_seq", str(first + block))
+            self._set("reserved_by", log_key)
+            return first, start_time
+
+    def finish_log(self, log_key: str, n_cycles: int) -> None:
+        """The log was identified to its end: give back the unused reserved numbers if
+        nothing was reserved after it."""
+        with self._tx():
+            first = self._db.execute("SELECT first_seq FROM logs WHERE log_key = ?",
+                                     (log_key,)).fetchone()[0]
+            self._db.execute("UPDATE logs SET n_cycles = ? WHERE log_key = ?",
+                             (n_cycles, log_key))
+            if self._meta("reserved_by") == log_key:
+                self._set("next_seq", str(max(int(first) + n_cycles, 0)))
+                self._set("reserved_by", "")
+
+    def allocate(self, n: int = 1) -> int:
+        """Reserve n sequence numbers for live operation; returns the first."""
+        with self._tx():
+            first = self.next_seq()
+            self._set("next_seq", str(first + n))
+            self._set("reserved_by", "")
+            return first
+
+    # -- the outbox ------------------------------------------------------------------------
+    def put(self, items: list[tuple[int, bytes]]) -> int:
+        """Store (seq, encoded summary) pairs durably; a seq already stored is kept.
+        Returns how many were new."""
+        if not items:
+            return 0
+        now = time.time()
+        with self._tx():
+            before = self._db.total_changes
+            self._db.executemany("INSERT OR IGNORE INTO outbox VALUES (?, ?, ?)",
+                                 [(s, p, now) for s, p in items])
+            added = self._db.total_changes - before
+            over = self.pending_count() - self.max_rows
+            if over > 0:
+                self._db.execute("DELETE FROM outbox WHERE seq IN (SELECT seq FROM outbox "
+                                 "ORDER BY seq LIMIT ?)", (over,))
+                self._set("dropped", str(self.dropped() + over))
+                log.warning("spool full (%d summaries): dropped the %d oldest unsent",
+                            self.max_rows, over)
+        return added
+
+    def pending_count(self) -> int:
+        with self._lock:
+            return int(self._db.execute("SELECT count(*) FROM outbox").fetchone()[0])
+
+    def pending(self, limit: int, after: int = -1) -> list[tuple[int, bytes]]:
+        with self._lock:
+            return self._db.execute("SELECT seq, payload FROM outbox WHERE seq > ? "
+                                    "ORDER BY seq LIMIT ?", (after, limit)).fetchall()
+
+    def ack(self, seqs: list[int]) -> None:
+        """The collector committed these: remove them."""
+        if seqs:
+            with self._tx():
+                self._db.executemany("DELETE FROM outbox WHERE seq = ?", [(s,) for s in seqs])
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()

@@ -1,0 +1,171 @@
+"""The ingest thread: decode, validate, commit, then acknowledge.
+
+Zenoh callbacks only enqueue (a slow callback stalls the link, ZENOH-NOTES); this
+thread takes what is queued, at most ``max_batch`` queries or ``linger`` seconds
+at a time, writes it all in one transaction and only after COMMIT replies to each
+query. A message that cannot be decoded, has an unsupported version, or claims
+another machine or customer than its key is recorded in ``rejected`` with the
+reason and the sender's key; the service keeps going.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+
+from collector.store import Store
+from shared import wire
+
+__all__ = ["Ingestor"]
+
+log = logging.getLogger("collector.ingest")
+
+_MAX_PAYLOAD = 4 << 20   # bytes
+
+
+class Ingestor(threading.Thread):
+    def __init__(self, store: Store, max_batch: int = 256, linger: float = 0.005) -> None:
+        super().__init__(name="ingest", daemon=True)
+        self.store = store
+        self.q: queue.Queue = queue.Queue(maxsize=100_000)
+        self.max_batch, self.linger = max_batch, linger
+        self._stop_evt = threading.Event()
+        self.stats = {"batches": 0, "stored": 0, "duplicates": 0, "rejected": 0}
+
+    # called from Zenoh's threads: enqueue only
+    def on_query(self, query) -> None:
+        try:
+            self.q.put_nowait(("query", query))
+        except queue.Full:
+            log.warning("ingest queue full: dropping a query (the agent will resend)")
+
+    def on_presence(self, sample) -> None:
+        try:
+            self.q.put_nowait(("presence", (str(sample.key_expr), str(sample.kind))))
+        except queue.Full:
+            pass
+
+    def stop(self) -> None:
+        """Finish what is queued, then end."""
+        self._stop_evt.set()
+
+    def run(self) -> None:
+        while True:
+            try:
+                first = self.q.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop_evt.is_set():
+                    return
+                continue
+            items = [first]
+            deadline = time.monotonic() + self.linger
+            while len(items) < self.max_batch:
+                try:
+                    items.append(self.q.get(timeout=max(deadline - time.monotonic(), 0)))
+                except queue.Empty:
+                    break
+            try:
+                self._process(items)
+            except Exception:
+                log.exception("ingest batch failed; its queries get no reply and are resent")
+                for kind, item in items:
+                    if kind == "query":
+                        item.drop()
+
+    def _process(self, items: list) -> None:
+        now = time.time()
+        st = self.store
+        replies: list[tuple[object, wire.Message]] = []
+        rows: list[tuple[str, str, wire.CycleSummary]] = []
+        st.begin()
+        try:
+            for kind, item in items:
+                if kind == "presence":
+                    key, skind = item
+                    try:
+                        cust, mach, _ = wire.keys.parse(key)
+                    except wire.WireError:
+                        continue
+                    online = skind.upper().endswith("PUT")
+                    st.presence(cust, mach, online, now)
+                    log.info("machine %s/%s %s", cust, mach, "online" if online else "offline")
+                    continue
+                query = item
+                key = str(query.key_expr)
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                msg, reason = self._validate(key, payload)
+                if reason is not None:
+                    st.reject(key, reason, payload, now)
+                    self.stats["rejected"] += 1
+                    log.warning("rejected a message on %s: %s", key, reason)
+                    replies.append((query, wire.Nack(wire.SCHEMA_VERSION, reason)))
+                    continue
+                if isinstance(msg, wire.Hello):
+                    st.upsert_machine(msg, now)
+                    replies.append((query, wire.Ack(wire.SCHEMA_VERSION, 0, 0)))
+                    continue
+                bad = []
+                mine = []
+                for c in msg.cycles:
+                    why = wire.check_summary(c, now)
+                    if why is None:
+                        mine.append(c)
+                    else:
+                        bad.append((c.seq, why))
+                        st.reject(key, f"seq {c.seq}: {why}", wire.encode(
+                            wire.IngestBatch(msg.v, msg.customer, msg.machine, [c])), now)
+                rows += [(msg.customer, msg.machine, c) for c in mine]
+                replies.append((query, (len(mine), bad)))
+            new = st.insert_cycles(rows, now)
+            st.commit()
+        except Exception:
+            st.rollback()
+            raise
+        # only now, after COMMIT, acknowledge
+        total = len(rows)
+        dup_left = total - new
+        for query, r in replies:
+            if isinstance(r, tuple):
+                n, bad = r
+                d = min(dup_left, n)
+                dup_left -= d
+                r = wire.Ack(wire.SCHEMA_VERSION, n, d, bad)
+                self.stats["rejected"] += len(bad)
+            try:
+                query.reply(query.key_expr, wire.encode(r))
+            except Exception as e:   # the requester may have gone: it will resend
+                log.debug("reply failed: %s", e)
+            finally:
+                query.drop()
+        self.stats["batches"] += 1
+        self.stats["stored"] += new
+        self.stats["duplicates"] += total - new
+        if total:
+            log.debug("committed %d new cycles (%d duplicates)", new, total - new)
+
+    def _validate(self, key: str, payload: bytes) -> tuple[wire.Message | None, str | None]:
+        if len(payload) > _MAX_PAYLOAD:
+            return None, f"payload of {len(payload)} bytes exceeds {_MAX_PAYLOAD}"
+        try:
+            cust, mach, leaf = wire.keys.parse(key)
+        except wire.WireError as e:
+            return None, str(e)
+        try:
+            msg = wire.decode(payload)
+        except wire.WireError as e:
+            return None, str(e)
+        expected = {"ingest": wire.IngestBatch, "hello": wire.Hello}.get(leaf)
+        if expected is None or not isinstance(msg, expected):
+            return None, f"a {type(msg).__name__} message does not belong on {key}"
+        if not wire.MIN_VERSION <= msg.v <= wire.MAX_ACCEPTED:
+            return None, f"schema version {msg.v} not accepted ({wire.MIN_VERSION}-" \
+                         f"{wire.MAX_ACCEPTED})"
+        if msg.customer != cust or msg.machine != mach:
+            return None, (f"payload names {msg.customer}/{msg.machine} but was sent on "
+                          f"{cust}/{mach}")
+        owner = self.store.machine_owner(mach)
+        if owner is not None and owner != cust:
+            return None, f"machine {mach} belongs to customer {owner}, not {cust}"
+        return msg, None

@@ -1,0 +1,114 @@
+"""``fleet-collector serve``: the office endpoint. Zenoh router on --listen, DuckDB behind.
+
+Queryables:  fleet/**/ingest (batches of summaries), fleet/**/hello (registration),
+             fleet/collector/sql (read-only SQL for ``fleet-collector sql``).
+Liveliness:  fleet/*/*/alive tokens of the agents -> the presence table.
+SIGTERM / SIGINT: stop taking queries, commit and acknowledge what is queued, close.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import signal
+import threading
+from pathlib import Path
+
+import zenoh
+
+from collector.ingest import Ingestor
+from collector.store import Store
+from shared import wire
+from shared.zconfig import collector_config
+
+__all__ = ["serve", "sidecar_path"]
+
+log = logging.getLogger("collector.serve")
+
+
+def sidecar_path(db: str | Path) -> Path:
+    """Where a running collector says how to reach it (for ``fleet-collector sql``)."""
+    return Path(str(db) + ".collector.json")
+
+
+class _SqlWorker(threading.Thread):
+    def __init__(self, store: Store) -> None:
+        super().__init__(name="sql", daemon=True)
+        self.store = store
+        self.q: queue.Queue = queue.Queue(maxsize=64)
+
+    def on_query(self, query) -> None:
+        try:
+            self.q.put_nowait(query)
+        except queue.Full:
+            query.drop()
+
+    def run(self) -> None:
+        while True:
+            query = self.q.get()
+            if query is None:
+                return
+            try:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                try:
+                    msg = wire.decode(payload)
+                    if not isinstance(msg, wire.SqlQuery):
+                        raise wire.WireError("expected an sql message")
+                    res = self.store.query(msg.sql, max(1, min(msg.max_rows, 1_000_000)))
+                except wire.WireError as e:
+                    res = wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
+                query.reply(query.key_expr, wire.encode(res))
+            except Exception:
+                log.exception("sql query failed")
+            finally:
+                query.drop()
+
+
+def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
+          ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
+    store = Store(db)
+    ingest = Ingestor(store)
+    sqlw = _SqlWorker(store)
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, lambda signum, frame: stop.set())
+    ingest.start()
+    sqlw.start()
+    side = sidecar_path(db)
+    try:
+        with zenoh.open(collector_config(listen)) as session:
+            base = subscribe.rstrip("/")
+            if not base.endswith("**"):
+                raise ValueError(f"--subscribe {subscribe!r} must end with /** "
+                                 "(e.g. fleet/acme/**)")
+            q1 = session.declare_queryable(f"{base}/ingest" if base != "fleet/**" else
+                                           "fleet/*/*/ingest", ingest.on_query)
+            q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
+                                           "fleet/*/*/hello", ingest.on_query)
+            q3 = session.declare_queryable(wire.keys.COLLECTOR_SQL, sqlw.on_query)
+            live = session.liveliness().declare_subscriber(
+                "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
+                ingest.on_presence, history=True)
+            token = session.liveliness().declare_token(wire.keys.COLLECTOR_ALIVE)
+            side.write_text(json.dumps({"pid": os.getpid(), "listen": listen}))
+            log.info("collector listening on %s, database %s", ", ".join(listen), db)
+            if ready is not None:
+                ready.set()
+            while not stop.wait(0.5):
+                pass
+            log.info("stopping: finishing queued work")
+            for d in (q1, q2, q3, live, token):
+                d.undeclare()
+            ingest.stop()
+            ingest.join()
+            sqlw.q.put(None)
+            sqlw.join(timeout=5)
+    finally:
+        side.unlink(missing_ok=True)
+        store.close()
+    log.info("stopped: %(stored)d cycles stored, %(duplicates)d duplicates, "
+             "%(rejected)d rejected", ingest.stats)
+    return 0

@@ -1,0 +1,196 @@
+"""The fleet database (DuckDB): tables, idempotent ingest, read-only queries.
+
+One writer: the ingest thread owns the write connection (DuckDB allows one writing
+process; within it, cursors share the database). Cycles are keyed by
+(machine_id, seq), so a batch sent twice adds nothing (ON CONFLICT DO NOTHING).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import decimal
+import math
+import uuid
+from pathlib import Path
+
+import duckdb
+import numpy as np
+
+from shared import wire
+
+__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only"]
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS cycles (
+    customer_id VARCHAR NOT NULL,
+    machine_id  VARCHAR NOT NULL,
+    seq         BIGINT NOT NULL,
+    kind        VARCHAR NOT NULL,
+    started_at  TIMESTAMPTZ NOT NULL,
+    ended_at    TIMESTAMPTZ NOT NULL,
+    events      VARCHAR NOT NULL,
+    distance    DOUBLE,
+    load        DOUBLE,
+    fuel        DOUBLE NOT NULL,
+    edits       INTEGER NOT NULL DEFAULT 0,
+    operator    VARCHAR,
+    received_at TIMESTAMPTZ NOT NULL,
+    PRIMARY KEY (machine_id, seq)
+);
+CREATE TABLE IF NOT EXISTS machines (
+    machine_id  VARCHAR PRIMARY KEY,
+    customer_id VARCHAR NOT NULL,
+    model       VARCHAR,
+    max_load    DOUBLE,
+    software    VARCHAR,
+    first_seen  TIMESTAMPTZ,
+    last_seen   TIMESTAMPTZ
+);
+CREATE TABLE IF NOT EXISTS rejected (
+    received_at TIMESTAMPTZ NOT NULL,
+    key         VARCHAR,
+    reason      VARCHAR NOT NULL,
+    payload     BLOB
+);
+CREATE TABLE IF NOT EXISTS presence (
+    customer_id VARCHAR,
+    machine_id  VARCHAR,
+    online      BOOLEAN,
+    seen_at     TIMESTAMPTZ
+);
+"""
+
+_READ_TYPES = {"SELECT", "EXPLAIN"}
+
+
+class ReadOnlyError(ValueError):
+    """A statement that would write, or is not a query."""
+
+
+def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
+    try:
+        stmts = con.extract_statements(sql)
+    except duckdb.Error as e:
+        raise ReadOnlyError(f"cannot parse: {e}") from None
+    if not stmts:
+        raise ReadOnlyError("no statement")
+    for s in stmts:
+        name = str(s.type).rsplit(".", 1)[-1]
+        if name not in _READ_TYPES:
+            raise ReadOnlyError(f"only queries are allowed here, not {name}")
+
+
+def _plain(x):
+    """A value msgpack can carry."""
+    if x is None or isinstance(x, bool | int | str | bytes):
+        return x
+    if isinstance(x, float):
+        return x if math.isfinite(x) else str(x)
+    if isinstance(x, dt.datetime | dt.date | dt.time):
+        return x.isoformat()
+    if isinstance(x, decimal.Decimal):
+        return float(x)
+    if isinstance(x, uuid.UUID | dt.timedelta):
+        return str(x)
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    return str(x)
+
+
+class Store:
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.con = duckdb.connect(str(self.path))
+        self.con.execute(SCHEMA).fetchall()
+        # the SQL face's own connection to the same database, used by one thread only
+        self.reader = self.con.cursor()
+
+    def close(self) -> None:
+        try:
+            self.reader.close()
+            self.con.execute("CHECKPOINT").fetchall()
+        finally:
+            self.con.close()
+
+    # -- writes (ingest thread only) -----------------------------------------------------
+    def _run(self, sql: str, params: list | None = None) -> list[tuple]:
+        """Execute and fetch to the end (DuckDB wants every result finished)."""
+        return self.con.execute(sql, params or []).fetchall()
+
+    def begin(self) -> None:
+        self._run("BEGIN TRANSACTION")
+
+    def commit(self) -> None:
+        self._run("COMMIT")
+
+    def rollback(self) -> None:
+        self._run("ROLLBACK")
+
+    def machine_owner(self, machine: str) -> str | None:
+        rows = self._run("SELECT customer_id FROM machines WHERE machine_id = ?", [machine])
+        return rows[0][0] if rows else None
+
+    def insert_cycles(self, rows: list[tuple[str, str, wire.CycleSummary]], now: float) -> int:
+        """Insert (customer, machine, summary) rows; returns how many were new."""
+        if not rows:
+            return 0
+        cols = {
+            "customer_id": np.array([r[0] for r in rows], dtype=object),
+            "machine_id": np.array([r[1] for r in rows], dtype=object),
+            "seq": np.array([r[2].seq for r in rows], dtype=np.int64),
+            "kind": np.array([r[2].kind for r in rows], dtype=object),
+            "start": np.array([r[2].start for r in rows], dtype=np.float64),
+            "end": np.array([r[2].end for r in rows], dtype=np.float64),
+            "events": np.array([r[2].events for r in rows], dtype=object),
+            "distance": np.array([np.nan if r[2].distance is None else r[2].distance
+                                  for r in rows]),
+            "load": np.array([np.nan if r[2].load is None else r[2].load for r in rows]),
+            "fuel": np.array([r[2].fuel for r in rows], dtype=np.float64),
+            "edits": np.array([r[2].edits for r in rows], dtype=np.int32),
+            "operator": np.array([r[2].operator for r in rows], dtype=object),
+        }
+        self.con.register("_batch", cols)
+        try:
+            n = self._run(
+                "INSERT INTO cycles SELECT customer_id, machine_id, seq, kind, "
+                "to_timestamp(start), to_timestamp(\"end\"), events, "
+                "CASE WHEN isnan(distance) THEN NULL ELSE distance END, "
+                "CASE WHEN isnan(load) THEN NULL ELSE load END, fuel, edits, operator, "
+                "to_timestamp(?) FROM _batch ON CONFLICT DO NOTHING", [now])[0][0]
+        finally:
+            self.con.unregister("_batch")
+        return int(n)
+
+    def upsert_machine(self, h: wire.Hello, now: float) -> None:
+        self._run(
+            "INSERT INTO machines VALUES (?, ?, ?, ?, ?, to_timestamp(?), to_timestamp(?)) "
+            "ON CONFLICT (machine_id) DO UPDATE SET model = excluded.model, "
+            "max_load = excluded.max_load, software = excluded.software, "
+            "last_seen = excluded.last_seen",
+            [h.machine, h.customer, h.model, h.max_load, h.software, now, now])
+
+    def reject(self, key: str, reason: str, payload: bytes, now: float) -> None:
+        self._run("INSERT INTO rejected VALUES (to_timestamp(?), ?, ?, ?)",
+                  [now, key, reason[:1000], payload[:65536]])
+
+    def presence(self, customer: str, machine: str, online: bool, now: float) -> None:
+        self._run("INSERT INTO presence VALUES (?, ?, ?, to_timestamp(?))",
+                  [customer, machine, online, now])
+
+    # -- reads -----------------------------------------------------------------------------
+    def query(self, sql: str, max_rows: int = 10000) -> wire.SqlResult:
+        """A read-only query on the reader connection (safe beside the ingest thread)."""
+        cur = self.reader
+        try:
+            check_read_only(cur, sql)
+            rel = cur.execute(sql)
+            cols = [d[0] for d in rel.description] if rel.description else []
+            types = [str(d[1]) for d in rel.description] if rel.description else []
+            rows = rel.fetchmany(max_rows + 1)
+            return wire.SqlResult(wire.SCHEMA_VERSION, cols, types,
+                                  [[_plain(v) for v in r] for r in rows[:max_rows]],
+                                  truncated=len(rows) > max_rows)
+        except (duckdb.Error, ReadOnlyError) as e:
+            return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))

@@ -1,0 +1,197 @@
+"""Everything that crosses the wire between loader agents and the fleet collector.
+
+MessagePack, via msgspec. Every message is a tagged, array-like Struct, so a
+message is ``[tag, field, field, ...]``: compact, and one decoder dispatches on
+the tag. Schema evolution (msgspec's rules, see README "Wire schema"):
+
+- fields are only ever appended, with defaults: an older decoder ignores the
+  trailing elements of a newer message, a newer decoder fills defaults into an
+  older one; a field's type never changes;
+- every envelope carries ``v``, the sender's schema version; the collector
+  accepts MIN_VERSION..MAX_ACCEPTED and records anything else as rejected.
+
+Golden encodings are pinned in tests/test_wire.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+
+__all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "IngestBatch",
+           "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "Message", "encode",
+           "decode", "keys", "WireError"]
+
+SCHEMA_VERSION = 1
+MIN_VERSION = 1
+#: A collector accepts messages up to this version: newer agents only append fields.
+MAX_ACCEPTED = 9
+
+
+class WireError(ValueError):
+    """A message that cannot be decoded or fails validation; says what and where."""
+
+
+class CycleSummary(msgspec.Struct, array_like=True, frozen=True):
+    """One identified cycle. Times are absolute, Unix epoch seconds."""
+
+    seq: int
+    kind: str
+    start: float
+    end: float
+    events: str
+    distance: float | None
+    load: float | None
+    fuel: float
+    edits: int = 0
+    operator: str | None = None
+
+
+class IngestBatch(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
+    """Summaries of one machine, sent as the payload of a query on its ingest key."""
+
+    v: int
+    customer: str
+    machine: str
+    cycles: list[CycleSummary]
+
+
+class Hello(msgspec.Struct, array_like=True, frozen=True, tag="hello"):
+    """Machine registration, sent (as a query) when an agent connects."""
+
+    v: int
+    customer: str
+    machine: str
+    model: str
+    max_load: float
+    software: str
+
+
+class Ack(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
+    """Reply after COMMIT: every summary of the batch is durable (new or duplicate),
+    except those listed in ``rejected`` (seq, reason), which are recorded and dropped."""
+
+    v: int
+    stored: int
+    duplicates: int
+    rejected: list[tuple[int, str]] = []
+
+
+class Nack(msgspec.Struct, array_like=True, frozen=True, tag="nack"):
+    """Reply to a message refused whole (recorded in the collector's ``rejected``)."""
+
+    v: int
+    reason: str
+
+
+class Status(msgspec.Struct, array_like=True, frozen=True, tag="status"):
+    """Live state for on-board control, published at every decided event."""
+
+    v: int
+    machine: str
+    t: float
+    last_event: str | None
+    last_event_t: float | None
+    in_cycle_since: float | None
+    states: list[tuple[str, int, float]]   # (kind, automaton state, progress 0-1)
+
+
+class SqlQuery(msgspec.Struct, array_like=True, frozen=True, tag="sql"):
+    v: int
+    sql: str
+    max_rows: int = 10000
+
+
+class SqlResult(msgspec.Struct, array_like=True, frozen=True, tag="rows"):
+    v: int
+    columns: list[str]
+    types: list[str]
+    rows: list[list[object]]
+    error: str | None = None
+    truncated: bool = False
+
+
+Message = IngestBatch | Hello | Ack | Nack | Status | SqlQuery | SqlResult
+
+_enc = msgspec.msgpack.Encoder()
+_dec = msgspec.msgpack.Decoder(Message)
+
+
+def encode(msg: Message) -> bytes:
+    return _enc.encode(msg)
+
+
+def decode(data: bytes) -> Message:
+    """Decode any message; raises WireError naming what was wrong and where."""
+    try:
+        return _dec.decode(data)
+    except msgspec.DecodeError as e:
+        raise WireError(f"undecodable message: {e}") from None
+
+
+def check_summary(c: CycleSummary, now: float) -> str | None:
+    """Why a summary is not plausible, or None. Times must lie in 2000..now+1 day."""
+    for name in ("start", "end", "fuel"):
+        x = getattr(c, name)
+        if not math.isfinite(x):
+            return f"{name} is not finite"
+    for name in ("distance", "load"):
+        x = getattr(c, name)
+        if x is not None and not math.isfinite(x):
+            return f"{name} is not finite"
+    if c.seq < 0:
+        return f"negative seq {c.seq}"
+    if not 946684800.0 <= c.start <= now + 86400.0:
+        return f"start {c.start} outside 2000-01-01 .. now + 1 day"
+    if c.end < c.start:
+        return f"end {c.end} before start {c.start}"
+    if c.end - c.start > 7 * 86400:
+        return "cycle longer than a week"
+    if c.load is not None and not 0.0 <= c.load <= 1000.0:
+        return f"load {c.load} t outside 0..1000"
+    if c.fuel < 0:
+        return f"negative fuel {c.fuel}"
+    if len(c.kind) > 64 or len(c.events) > 4096 or (c.operator and len(c.operator) > 256):
+        return "oversized text field"
+    return None
+
+
+class keys:  # noqa: N801  (a namespace)
+    """The key space (README "Key space")."""
+
+    ROOT = "fleet"
+
+    @staticmethod
+    def machine(customer: str, machine: str) -> str:
+        for part, what in ((customer, "customer"), (machine, "machine id")):
+            if not part or any(c in part for c in "/*$?#"):
+                raise ValueError(f"{what} {part!r} cannot be a key chunk (no / * $ ? #)")
+        return f"fleet/{customer}/{machine}"
+
+    @staticmethod
+    def ingest(customer: str, machine: str) -> str:
+        return keys.machine(customer, machine) + "/ingest"
+
+    @staticmethod
+    def hello(customer: str, machine: str) -> str:
+        return keys.machine(customer, machine) + "/hello"
+
+    @staticmethod
+    def status(customer: str, machine: str) -> str:
+        return keys.machine(customer, machine) + "/status"
+
+    @staticmethod
+    def alive(customer: str, machine: str) -> str:
+        return keys.machine(customer, machine) + "/alive"
+
+    @staticmethod
+    def parse(key: str) -> tuple[str, str, str]:
+        """fleet/<customer>/<machine>/<leaf> -> (customer, machine, leaf)."""
+        parts = str(key).split("/")
+        if len(parts) != 4 or parts[0] != "fleet":
+            raise WireError(f"key {key!r} is not fleet/<customer>/<machine>/<leaf>")
+        return parts[1], parts[2], parts[3]
+
+    COLLECTOR_SQL = "fleet/collector/sql"
+    COLLECTOR_ALIVE = "fleet/collector/alive"

@@ -1,0 +1,55 @@
+"""Zenoh session configuration, shared by agent and collector.
+
+Always: multicast scouting and gossip off, explicit endpoints only. Agents are
+peers that connect to the collector's endpoint: their session opens at once
+even when the collector is down and reconnects within about a second.
+"""
+
+from __future__ import annotations
+
+import json
+
+import zenoh
+
+__all__ = ["agent_config", "collector_config", "client_config", "check_endpoint"]
+
+
+def check_endpoint(ep: str) -> str:
+    """Accept tcp/HOST:PORT, tls/HOST:PORT, quic/..., udp/...; refuse anything else."""
+    proto, _, rest = ep.partition("/")
+    if proto not in ("tcp", "tls", "udp", "quic") or ":" not in rest:
+        raise ValueError(f"endpoint {ep!r} is not PROTO/HOST:PORT (for example "
+                         "tcp/127.0.0.1:7447)")
+    return ep
+
+
+def _base(mode: str) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    return c
+
+
+def collector_config(listen: list[str]) -> zenoh.Config:
+    c = _base("router")
+    c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
+    return c
+
+
+def agent_config(connect: list[str]) -> zenoh.Config:
+    c = _base("peer")
+    c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
+    # reconnect within a second of the collector coming back (ZENOH-NOTES)
+    c.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,
+                                                "period_increase_factor": 2}))
+    c.insert_json5("listen/endpoints", "[]")
+    c.insert_json5("transport/link/tx/lease", "3000")
+    return c
+
+
+def client_config(connect: list[str]) -> zenoh.Config:
+    """For short-lived tools (``fleet-collector sql``): fail at once if nobody is there."""
+    c = _base("client")
+    c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
+    return c
