@@ -9,7 +9,7 @@ import signal
 import sys
 import threading
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from agent import __version__
@@ -81,9 +81,10 @@ def parse_time(text: str | None) -> float:
     try:
         dt = datetime.fromisoformat(text)
     except ValueError:
-        raise ValueError(f"--start-time {text!r} is not ISO 8601 (e.g. 2026-12-14T06:00:00Z)")
+        raise ValueError(f"--start-time {text!r} is not ISO 8601 "
+                         "(e.g. 2026-12-14T06:00:00Z)") from None
     if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=timezone.utc)
+        dt = dt.replace(tzinfo=UTC)
     return dt.timestamp()
 
 
@@ -110,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
         log.warning("this log was first replayed with start time %s; keeping it so its "
                     "cycles keep their identity", datetime.fromtimestamp(start_time,
-                                                                         timezone.utc))
+                                                                         UTC))
     offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
     uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch)
     stop = threading.Event()

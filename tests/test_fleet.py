@@ -1,0 +1,171 @@
+"""Agent -> Zenoh -> collector -> DuckDB with real processes on 127.0.0.1, faults injected
+by killing them: everything arrives exactly once."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+import zenoh
+
+from agent.identifier import identify
+from agent.simulate.generate import Scenario, simulate, write_log
+from agent.source.logfile import read_log
+from shared import wire
+from shared.profile import load_profile
+from shared.zconfig import client_config
+from tests.fleet import Procs, free_port, sql, wait_until
+
+
+@pytest.fixture
+def procs(tmp_path):
+    p = Procs(tmp_path)
+    yield p
+    p.cleanup()
+
+
+def make_log(d: Path, machine: str, duration: float, seed: int, mission="mixed"):
+    paths = write_log(simulate(Scenario(machine, "intermediate", "gravel", mission,
+                                        duration=duration, seed=seed, machine_id=machine)),
+                      d / machine, "log")
+    n = len(identify(read_log(paths["log"]), load_profile(paths["profile"])))
+    return paths["log"], paths["profile"], n
+
+
+@pytest.fixture(scope="module")
+def long_log(tmp_path_factory):
+    return make_log(tmp_path_factory.mktemp("logs"), "M-LONG", 4 * 3600, 21)
+
+
+def count(db: Path, machine: str | None = None) -> int:
+    where = f" WHERE machine_id = '{machine}'" if machine else ""
+    return sql(db, f"SELECT count(*) FROM cycles{where}")[0][0]
+
+
+def assert_exactly_once(db: Path, machine: str, n: int) -> None:
+    rows = sql(db, "SELECT count(*), count(DISTINCT seq), min(seq), max(seq) FROM cycles "
+                   f"WHERE machine_id = '{machine}'")
+    assert rows[0] == [n, n, 0, n - 1]
+
+
+def test_collector_down_at_start_then_replay_twice(procs, tmp_path, long_log):
+    log, prof, n = long_log
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    agent = procs.replay(log, prof, "acme", port, tmp_path / "spool", "--timeout", "120")
+    time.sleep(3)
+    assert agent.poll() is None                     # waiting for the collector
+    col = procs.collector(db, port)
+    assert agent.wait(120) == 0, agent.log_path.read_text()
+    assert_exactly_once(db, "M-LONG", n)            # through the running collector
+    again = procs.replay(log, prof, "acme", port, tmp_path / "spool", "--timeout", "60")
+    assert again.wait(60) == 0
+    assert count(db) == n
+    assert procs.term(col) == 0                     # SIGTERM: clean stop
+    assert_exactly_once(db, "M-LONG", n)            # the file directly, collector gone
+    assert sql(db, "SELECT customer_id, model FROM machines") == [["acme", _model(prof)]]
+
+
+def _model(prof: Path) -> str:
+    return load_profile(prof).model
+
+
+def test_collector_killed_mid_stream(procs, tmp_path, long_log):
+    log, prof, n = long_log
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    col = procs.collector(db, port)
+    agent = procs.replay(log, prof, "acme", port, tmp_path / "spool", "--batch", "1",
+                         "--timeout", "180")
+    wait_until(lambda: count(db) >= 20, 60, "the first rows")
+    procs.kill(col)                                 # SIGKILL mid-stream
+    got = count(db)
+    assert 0 < got < n
+    time.sleep(1.5)
+    procs.collector(db, port)                       # restart on the same file
+    assert agent.wait(180) == 0, agent.log_path.read_text()
+    assert_exactly_once(db, "M-LONG", n)
+
+
+def test_agent_killed_mid_log(procs, tmp_path, long_log):
+    log, prof, n = long_log
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    spool = tmp_path / "spool"
+    agent = procs.replay(log, prof, "acme", port, spool, "--batch", "1", "--timeout", "180")
+    wait_until(lambda: count(db) >= 20, 60, "the first rows")
+    procs.kill(agent)                               # SIGKILL mid-log
+    assert count(db) < n
+    again = procs.replay(log, prof, "acme", port, spool, "--timeout", "180")
+    assert again.wait(180) == 0, again.log_path.read_text()
+    assert_exactly_once(db, "M-LONG", n)
+
+
+def test_timeout_leaves_the_summaries_in_the_spool(procs, tmp_path, long_log):
+    log, prof, n = long_log
+    port = free_port()
+    agent = procs.replay(log, prof, "acme", port, tmp_path / "spool", "--timeout", "3")
+    assert agent.wait(60) == 4
+    out = agent.log_path.read_text()
+    assert "timed out after 3 s" in out and f"{n} of {n} summaries" in out
+
+
+def _query(session, key: str, payload: bytes):
+    for r in session.get(key, payload=payload, timeout=10):
+        if r.ok is not None:
+            return wire.decode(r.ok.payload.to_bytes())
+    return None
+
+
+def test_bad_messages_are_rejected_and_recorded(procs, tmp_path):
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    col = procs.collector(db, port)
+    good = wire.CycleSummary(7, "cleaning", time.time() - 60, time.time() - 40, "fub", None,
+                             None, 0.01)
+    enc = msgspec.msgpack.encode
+    cases = [
+        ("fleet/acme/m1/ingest", b"\x00garbage\xff", "undecodable"),
+        ("fleet/acme/m1/ingest", wire.encode(wire.IngestBatch(1, "acme", "m1", [good]))[:-6],
+         "undecodable"),
+        ("fleet/acme/m1/ingest", wire.encode(wire.IngestBatch(99, "acme", "m1", [good])),
+         "schema version 99 not accepted"),
+        ("fleet/acme/m1/ingest", wire.encode(wire.IngestBatch(1, "acme", "m2", [good])),
+         "payload names acme/m2 but was sent on acme/m1"),
+        ("fleet/acme/m1/ingest", wire.encode(wire.Hello(1, "acme", "m1", "L", 5.0, "x")),
+         "a Hello message does not belong"),
+        ("fleet/acme/m1/ingest", enc(["batch", 1, "acme", "m1", [[1, "x"]]]), "undecodable"),
+    ]
+    with zenoh.open(client_config([f"tcp/127.0.0.1:{port}"])) as s:
+        for key, payload, why in cases:
+            r = _query(s, key, payload)
+            assert isinstance(r, wire.Nack) and why in r.reason, (why, r)
+        bad = msgspec.structs.replace(good, seq=8, load=float("nan"))
+        r = _query(s, "fleet/acme/m1/ingest",
+                   wire.encode(wire.IngestBatch(1, "acme", "m1", [good, bad])))
+        assert isinstance(r, wire.Ack) and r.stored == 1
+        assert r.rejected == [(8, "load is not finite")]
+        # the service keeps going
+        r = _query(s, "fleet/acme/m1/ingest", wire.encode(wire.IngestBatch(1, "acme", "m1",
+                                                                            [good])))
+        assert isinstance(r, wire.Ack) and r.duplicates == 1
+    rej = sql(db, "SELECT key, reason FROM rejected ORDER BY received_at")
+    assert len(rej) == len(cases) + 1
+    assert all(k == "fleet/acme/m1/ingest" for k, _ in rej)
+    assert count(db) == 1
+    assert procs.term(col) == 0
+
+
+def test_twenty_agents_at_once(procs, tmp_path):
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    logs = [make_log(tmp_path / "logs", f"A{i:02d}", 900, 100 + i, "short") for i in range(20)]
+    agents = [procs.replay(log, prof, "acme" if i % 2 else "gravelco", port,
+                           tmp_path / f"spool{i}", "--timeout", "180")
+              for i, (log, prof, _) in enumerate(logs)]
+    for a in agents:
+        assert a.wait(240) == 0, a.log_path.read_text()
+    for i, (_, _, n) in enumerate(logs):
+        assert_exactly_once(db, f"A{i:02d}", n)
+    per_customer = dict(sql(db, "SELECT customer_id, count(DISTINCT machine_id) FROM cycles "
+                                "GROUP BY 1"))
+    assert per_customer == {"acme": 10, "gravelco": 10}

@@ -1,0 +1,103 @@
+"""Wire schema: golden bytes, schema evolution both ways, errors that say what is wrong."""
+
+from __future__ import annotations
+
+import msgspec
+import pytest
+
+from shared import wire
+
+SUMMARY = wire.CycleSummary(seq=42, kind="short_loading", start=1765700000.5, end=1765700031.25,
+                            events="flbfub", distance=3.5, load=5.25, fuel=0.0625, edits=0,
+                            operator="anna")
+
+
+def test_golden_bytes_are_pinned():
+    """A change to these bytes is a wire-format change: bump SCHEMA_VERSION on purpose."""
+    b = wire.encode(wire.IngestBatch(1, "acme", "L120-1", [SUMMARY]))
+    assert b.hex() == GOLDEN
+    assert wire.decode(b) == wire.IngestBatch(1, "acme", "L120-1", [SUMMARY])
+
+
+# [tag "batch", v 1, "acme", "L120-1", [[42, "short_loading", start, end, "flbfub",
+#   3.5, 5.25, 0.0625, 0, "anna"]]]
+GOLDEN = ("95 a56261746368 01 a461636d65 a64c3132302d31 91 9a 2a ad73686f72745f6c6f6164696e67"
+          " cb41da4f9c68200000 cb41da4f9c6fd00000 a6666c62667562 cb400c000000000000"
+          " cb4015000000000000 cb3fb0000000000000 00 a4616e6e61").replace(" ", "")
+
+
+def test_summary_is_small():
+    assert len(msgspec.msgpack.encode(SUMMARY)) < 120
+
+
+class SummaryV2(msgspec.Struct, array_like=True, frozen=True):
+    """What a newer agent might send: one field appended, with a default."""
+
+    seq: int
+    kind: str
+    start: float
+    end: float
+    events: str
+    distance: float | None
+    load: float | None
+    fuel: float
+    edits: int = 0
+    operator: str | None = None
+    bucket_fill: float | None = None
+
+
+class BatchV2(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
+    v: int
+    customer: str
+    machine: str
+    cycles: list[SummaryV2]
+    agent_build: str = ""
+
+
+def test_newer_agent_older_collector():
+    newer = BatchV2(2, "acme", "m1", [SummaryV2(**msgspec.structs.asdict(SUMMARY),
+                                               bucket_fill=0.93)], "2.0.1")
+    got = wire.decode(msgspec.msgpack.encode(newer))
+    assert isinstance(got, wire.IngestBatch) and got.v == 2
+    assert got.cycles[0] == SUMMARY          # the appended fields are ignored
+
+
+def test_older_agent_newer_collector():
+    dec = msgspec.msgpack.Decoder(BatchV2)
+    got = dec.decode(wire.encode(wire.IngestBatch(1, "acme", "m1", [SUMMARY])))
+    assert got.cycles[0].bucket_fill is None and got.agent_build == ""
+
+
+@pytest.mark.parametrize("payload,needle", [
+    (b"\xc1\xc1\xc1", "undecodable"),
+    (wire.encode(wire.IngestBatch(1, "a", "m", [SUMMARY]))[:-5], "undecodable"),
+    (msgspec.msgpack.encode(["nonsense", 1]), "Invalid value 'nonsense'"),
+    (msgspec.msgpack.encode(["batch", 1, "a", "m", [[1, 2]]]), "Expected `array` of at least length 8, got 2 - at `$[4][0]`"),
+])
+def test_bad_messages_say_what_and_where(payload, needle):
+    with pytest.raises(wire.WireError) as ei:
+        wire.decode(payload)
+    assert needle in str(ei.value)
+
+
+def test_implausible_summaries():
+    now = 1765700100.0
+    ok = wire.check_summary(SUMMARY, now)
+    assert ok is None
+    for change, needle in [({"start": float("nan")}, "start is not finite"),
+                           ({"load": -1.0}, "load -1.0 t outside"),
+                           ({"start": 1.0e8, "end": 1.0e8 + 5}, "outside 2000-01-01"),
+                           ({"start": now + 5e6, "end": now + 5e6 + 1}, "outside 2000"),
+                           ({"end": 1765699999.0}, "before start"),
+                           ({"fuel": -0.1}, "negative fuel"),
+                           ({"seq": -3}, "negative seq")]:
+        assert needle in wire.check_summary(msgspec.structs.replace(SUMMARY, **change), now)
+
+
+def test_key_space():
+    assert wire.keys.ingest("acme", "L120-1") == "fleet/acme/L120-1/ingest"
+    assert wire.keys.parse("fleet/acme/L120-1/status") == ("acme", "L120-1", "status")
+    with pytest.raises(ValueError, match="cannot be a key chunk"):
+        wire.keys.ingest("acme/x", "m")
+    with pytest.raises(wire.WireError):
+        wire.keys.parse("fleet/acme/ingest")
