@@ -16,6 +16,7 @@ demo: setup
 	$(BIN)/python -m agent.demo
 
 test: setup
+	$(BIN)/ruff check agent collector shared tests
 	$(BIN)/python -m pytest -q
 
 bench: setup

@@ -72,7 +72,8 @@ def test_older_agent_newer_collector():
     (b"\xc1\xc1\xc1", "undecodable"),
     (wire.encode(wire.IngestBatch(1, "a", "m", [SUMMARY]))[:-5], "undecodable"),
     (msgspec.msgpack.encode(["nonsense", 1]), "Invalid value 'nonsense'"),
-    (msgspec.msgpack.encode(["batch", 1, "a", "m", [[1, 2]]]), "Expected `array` of at least length 8, got 2 - at `$[4][0]`"),
+    (msgspec.msgpack.encode(["batch", 1, "a", "m", [[1, 2]]]),
+     "Expected `array` of at least length 8, got 2 - at `$[4][0]`"),
 ])
 def test_bad_messages_say_what_and_where(payload, needle):
     with pytest.raises(wire.WireError) as ei:
