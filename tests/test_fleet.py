@@ -169,3 +169,31 @@ def test_twenty_agents_at_once(procs, tmp_path):
     per_customer = dict(sql(db, "SELECT customer_id, count(DISTINCT machine_id) FROM cycles "
                                 "GROUP BY 1"))
     assert per_customer == {"acme": 10, "gravelco": 10}
+
+
+def test_live_run_publishes_status_and_continues_its_sequence(procs, tmp_path):
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "logs", "LIVE-1", 600, 5, "short")
+    got: list[wire.Status] = []
+    with zenoh.open(client_config([f"tcp/127.0.0.1:{port}"])) as s:
+        sub = s.declare_subscriber("fleet/acme/LIVE-1/status",
+                                   lambda sample: got.append(
+                                       wire.decode(sample.payload.to_bytes())))
+        spool = tmp_path / "spool"
+        args = ("agent.cli.main", "run", "--realtime", str(log), "--speed", "60", "--machine",
+                str(prof), "--customer", "acme", "--connect", f"tcp/127.0.0.1:{port}",
+                "--spool", str(spool))
+        first = procs.start(*args, name="run")
+        assert first.wait(120) == 0, first.log_path.read_text()
+        sub.undeclare()
+    assert_exactly_once(db, "LIVE-1", n)
+    assert len(got) > 2 * n and all(isinstance(m, wire.Status) for m in got)
+    assert {m.last_event for m in got} >= {"f", "b", "l", "u"}
+    in_cycle = [m for m in got if m.states]
+    assert in_cycle and {k for m in in_cycle for k, _, _ in m.states} >= {"loading"}
+    assert all(0.0 <= p <= 1.0 for m in in_cycle for _, _, p in m.states)
+    again = procs.start(*args, name="run")          # a restarted live agent continues
+    assert again.wait(120) == 0
+    rows = sql(db, "SELECT count(*), count(DISTINCT seq), max(seq) FROM cycles")
+    assert rows[0] == [2 * n, 2 * n, 2 * n - 1]

@@ -6,7 +6,7 @@ import argparse
 import logging
 import sys
 
-from agent.cli import bench, evaluate, identify, replay, simulate
+from agent.cli import bench, evaluate, identify, replay, run, simulate
 from agent.cli.common import add_logging, setup_logging
 from shared.errors import UsageError
 
@@ -21,7 +21,7 @@ start here:
   loader-agent evaluate                    # accuracy against ground truth
 """
 
-SUBCOMMANDS = [identify, replay, simulate, evaluate, bench]
+SUBCOMMANDS = [identify, replay, run, simulate, evaluate, bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,122 @@
+"""``loader-agent run``: the live on-board mode. Source -> identifier -> spool -> collector,
+plus live status for on-board control at every decided event, until stopped."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+from agent.cli.replay import add_fleet_options, hello_for, parse_time, to_summary
+from agent.cycles.patterns import load_patterns
+from agent.identifier import Identifier
+from agent.source.live import RealtimeLog, StdinCsv
+from agent.spool import Spool
+from agent.uplink import Uplink
+from shared import wire
+from shared.profile import load_profile
+
+HELP = "live on-board mode: identify a live source, deliver, publish live status"
+DESCRIPTION = """\
+Run the agent on a live source until stopped (SIGTERM/SIGINT) or until the source
+ends. Every identified cycle is stored in the spool with the machine's next
+sequence number (continuing across restarts) and delivered to the collector; at
+every decided event the current automaton states are published on
+fleet/<customer>/<machine>/status for on-board control.
+
+sources:
+  --realtime LOG     a recorded log at its own pace (--speed N: N times faster)
+  --stdin            CSV sample lines on stdin (header first), as they arrive
+
+example:
+  loader-agent run --realtime shift.csv --machine m.toml --customer acme \\
+      --connect tcp/127.0.0.1:7447 --spool /var/lib/loader-agent/spool
+"""
+
+log = logging.getLogger("agent.run")
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("run", help=HELP, description=DESCRIPTION,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--realtime", metavar="LOG", help="replay a log at real-time pace")
+    src.add_argument("--stdin", action="store_true", help="read CSV samples from stdin")
+    p.add_argument("--speed", type=float, default=1.0, help="with --realtime: pace factor")
+    p.add_argument("--start-time", help="ISO 8601 time of t = 0 for relative time "
+                                        "(default: now)")
+    p.add_argument("--drain", type=float, default=10.0, metavar="SECONDS",
+                   help="on stop, keep delivering for up to this long (default: 10)")
+    add_fleet_options(p)
+    p.set_defaults(run=run)
+
+
+def status_of(ident: Identifier, machine: str, offset: float) -> wire.Status:
+    s = ident.status()
+
+    def ab(x):
+        return None if x is None else x + offset
+    return wire.Status(wire.SCHEMA_VERSION, machine, s.t + offset, s.last_event,
+                       ab(s.last_event_t), ab(s.in_cycle_since),
+                       [(x["kind"], x["state"], x["progress"]) for x in s.states])
+
+
+def run(args: argparse.Namespace) -> int:
+    profile = load_profile(args.machine)
+    patterns = load_patterns(args.patterns)
+    wire.keys.machine(args.customer, profile.id)
+    start = parse_time(args.start_time) if args.start_time else None
+    source = (RealtimeLog(args.realtime, args.speed, start_time=start) if args.realtime
+              else StdinCsv(sys.stdin, start_time=start))
+    spool = Spool(args.spool, profile.id, args.customer)
+    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda signum, frame: stop.set())
+           for s in (signal.SIGINT, signal.SIGTERM)}
+    uplink.start()
+    uplink.ready.wait()
+    if uplink.error is not None:
+        raise ValueError(f"cannot open the fleet link: {uplink.error}")
+    ident = Identifier(profile, patterns)
+    last_event = None
+    n = 0
+
+    def deliver(cycles) -> None:
+        nonlocal n
+        if not cycles:
+            return
+        first = spool.allocate(len(cycles))
+        spool.put([(first + i, wire.encode(to_summary(c, first + i, source.offset)))
+                   for i, c in enumerate(cycles)])
+        n += len(cycles)
+        uplink.wake()
+        for c in cycles:
+            log.info("cycle %s %s-%s %s", c.kind, c.start, c.end, c.events)
+
+    try:
+        log.info("running on %s", args.realtime or "stdin")
+        for chunk in source.chunks():
+            deliver(ident.update(chunk))
+            ev = ident.events_seen()
+            if ev is not None and ev is not last_event:   # a new event was decided
+                last_event = ev
+                uplink.link.publish_status(status_of(ident, profile.id, source.offset))
+            if stop.is_set():
+                break
+        deliver(ident.flush())
+        end = time.monotonic() + args.drain
+        while spool.pending_count() and time.monotonic() < end and not (
+                stop.is_set() and args.drain <= 0):
+            time.sleep(0.05)
+        left = spool.pending_count()
+        log.info("stopped after %d cycles; %d wait in the spool", n, left)
+        return 0
+    finally:
+        uplink.stop()
+        uplink.join(timeout=10)
+        spool.close()
+        for s, h in old.items():
+            signal.signal(s, h)

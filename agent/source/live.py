@@ -1,0 +1,109 @@
+"""Live sources for ``loader-agent run``: anything that yields sample chunks as they come.
+
+A source has ``chunks() -> Iterator[Samples]`` and ``offset`` (seconds to add to
+its ``t`` for absolute time). Shipped: a log replayed at real-time pace (for
+bench tests and demos, optionally faster) and CSV lines on stdin. A CAN-bus
+reader plugs in the same way.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from agent.source.logfile import read_log, validate
+from shared.errors import LogFormatError
+from shared.signals import EPOCH_THRESHOLD, REQUIRED_COLUMNS, Samples
+
+__all__ = ["Source", "RealtimeLog", "StdinCsv"]
+
+_NUM = [c for c in REQUIRED_COLUMNS]
+
+
+class Source(Protocol):
+    offset: float
+
+    def chunks(self) -> Iterator[Samples]: ...
+
+
+class RealtimeLog:
+    """A recorded log played back at its own pace (``speed`` times faster)."""
+
+    def __init__(self, path: str | Path, speed: float = 1.0, period: float = 0.1,
+                 start_time: float | None = None) -> None:
+        if not speed > 0:
+            raise ValueError(f"--speed must be positive, got {speed}")
+        self.samples = read_log(path)
+        self.speed, self.period = speed, period
+        t0 = float(self.samples.t[0])
+        self.offset = 0.0 if t0 > EPOCH_THRESHOLD else (start_time or time.time()) - t0
+
+    def chunks(self) -> Iterator[Samples]:
+        s = self.samples
+        t0 = float(s.t[0])
+        wall0 = time.monotonic()
+        i = 0
+        n = len(s)
+        while i < n:
+            now = t0 + (time.monotonic() - wall0) * self.speed
+            j = int(np.searchsorted(s.t, now, "right"))
+            if j > i:
+                yield s.slice(i, j)
+                i = j
+            else:
+                time.sleep(self.period / self.speed if self.speed > 1 else self.period)
+
+
+class StdinCsv:
+    """CSV sample lines on a stream (default stdin), header first, one chunk per line as
+    it arrives. Each line is validated as it comes; a bad line stops the source with an
+    error that names the line."""
+
+    def __init__(self, stream: io.TextIOBase | None = None,
+                 start_time: float | None = None) -> None:
+        self.stream = stream or sys.stdin
+        self.offset = 0.0
+        self._start_time = start_time
+
+    def chunks(self) -> Iterator[Samples]:
+        reader = csv.reader(self.stream)
+        header = next(reader, None)
+        if header is None:
+            return
+        header = [h.strip() for h in header]
+        missing = [c for c in REQUIRED_COLUMNS if c not in header]
+        if missing:
+            raise LogFormatError(f"stdin: missing required column(s) {', '.join(missing)}")
+        idx = {c: header.index(c) for c in header}
+        line = 1
+        first = True
+        for rec in reader:
+            line += 1
+            try:
+                vals = [float(rec[idx[c]]) if rec[idx[c]].strip() else math.nan for c in _NUM]
+            except (ValueError, IndexError):
+                raise LogFormatError(f"stdin: line {line}: expected numbers in columns "
+                                     f"{', '.join(_NUM)}, got {rec!r}") from None
+            if first:
+                self.offset = 0.0 if vals[0] > EPOCH_THRESHOLD else (
+                    self._start_time or time.time()) - vals[0]
+                first = False
+            # one line, one chunk: a live stream must not wait for the next line
+            yield self._chunk([vals], [rec[idx["operator"]] if "operator" in idx else ""],
+                              line)
+
+    @staticmethod
+    def _chunk(rows, ops, line) -> Samples:
+        a = np.array(rows, dtype=np.float64)
+        s = Samples(*(np.ascontiguousarray(a[:, k]) for k in range(len(_NUM))),
+                    operator=np.array(ops) if any(ops) else None)
+        validate(s, f"stdin (up to line {line})")
+        return s
