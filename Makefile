@@ -13,7 +13,7 @@ setup: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 
 demo: setup
-	$(BIN)/python -m agent.demo
+	$(BIN)/python -m collector.demo
 
 test: setup
 	$(BIN)/ruff check agent collector shared tests

@@ -36,7 +36,7 @@ def _serve(args) -> int:
             logging.getLogger("collector").warning(
                 "PLAIN TCP on a non-loopback address (%s): anyone on the network can send "
                 "and read; use TLS outside the lab", ep)
-    return serve(args.db, args.listen, args.subscribe)
+    return serve(args.db, args.listen, args.subscribe, config_file=args.config)
 
 
 def _ask_collector(db: str, sql: str, max_rows: int, timeout: float) -> wire.SqlResult:
@@ -127,6 +127,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--subscribe", default="fleet/**", metavar="KEYS",
                    help="the part of the key space this collector owns, e.g. 'fleet/acme/**' "
                         "(default: all of fleet/**)")
+    s.add_argument("-c", "--config", metavar="FILE",
+                   help="Zenoh configuration (JSON5, e.g. deploy/zenoh-collector.json5); "
+                        "--listen and disabled discovery override it")
     s.set_defaults(run=_serve)
     q = sub.add_parser("sql", help="run a read-only SQL query on the fleet database",
                        description="Run a read-only query and print the result. Works while "

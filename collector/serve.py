@@ -67,7 +67,8 @@ class _SqlWorker(threading.Thread):
 
 
 def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
-          ready: threading.Event | None = None, stop: threading.Event | None = None) -> int:
+          ready: threading.Event | None = None, stop: threading.Event | None = None,
+          config_file: str | None = None) -> int:
     store = Store(db)
     ingest = Ingestor(store)
     sqlw = _SqlWorker(store)
@@ -79,7 +80,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
     sqlw.start()
     side = sidecar_path(db)
     try:
-        with zenoh.open(collector_config(listen)) as session:
+        with zenoh.open(collector_config(listen, config_file)) as session:
             base = subscribe.rstrip("/")
             if not base.endswith("**"):
                 raise ValueError(f"--subscribe {subscribe!r} must end with /** "

@@ -23,22 +23,23 @@ def check_endpoint(ep: str) -> str:
     return ep
 
 
-def _base(mode: str) -> zenoh.Config:
-    c = zenoh.Config()
+def _base(mode: str, file: str | None = None) -> zenoh.Config:
+    """A deploy/ configuration file if given, else defaults; discovery is forced off."""
+    c = zenoh.Config.from_file(file) if file else zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")
     return c
 
 
-def collector_config(listen: list[str]) -> zenoh.Config:
-    c = _base("router")
+def collector_config(listen: list[str], file: str | None = None) -> zenoh.Config:
+    c = _base("router", file)
     c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
     return c
 
 
-def agent_config(connect: list[str]) -> zenoh.Config:
-    c = _base("peer")
+def agent_config(connect: list[str], file: str | None = None) -> zenoh.Config:
+    c = _base("peer", file)
     c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     # reconnect within a second of the collector coming back (ZENOH-NOTES)
     c.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,

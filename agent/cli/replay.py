@@ -64,6 +64,9 @@ def add_fleet_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spool", required=True, metavar="DIR", help="durable spool directory")
     p.add_argument("--patterns", metavar="FILE", help="cycle pattern file, or 'paper'")
     p.add_argument("--batch", type=int, default=500, help="summaries per message")
+    p.add_argument("-c", "--config", metavar="FILE",
+                   help="Zenoh configuration (JSON5, e.g. deploy/zenoh-agent.json5); "
+                        "--connect and disabled discovery override it")
 
 
 def log_key(path: Path) -> str:
@@ -113,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
                     "cycles keep their identity", datetime.fromtimestamp(start_time,
                                                                          UTC))
     offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
-    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch)
+    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
+                    config_file=args.config)
     stop = threading.Event()
 
     def on_signal(signum, frame):

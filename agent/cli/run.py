@@ -72,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     source = (RealtimeLog(args.realtime, args.speed, start_time=start) if args.realtime
               else StdinCsv(sys.stdin, start_time=start))
     spool = Spool(args.spool, profile.id, args.customer)
-    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch)
+    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
+                    config_file=args.config)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda signum, frame: stop.set())
            for s in (signal.SIGINT, signal.SIGTERM)}

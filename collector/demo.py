@@ -1,0 +1,136 @@
+"""The README's main job on a built-in default: a local collector, a small simulated
+fleet of two customers delivering through real agents, and the usage profiles.
+
+    python -m collector.demo [--out DIR] [--duration SECONDS]
+
+Starts ``fleet-collector serve`` on a free loopback port, simulates four machines
+(a quarry loading trucks with shot rock, a gravel pit doing load & carry), runs one
+``loader-agent replay`` per machine, then prints each machine's usage profile from
+the fleet database and stops the collector.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from agent.cli.common import Progress
+from agent.simulate.generate import Scenario, simulate, write_log
+from collector.cli import format_result, run_sql
+
+FLEET = [
+    ("acme-quarry", Scenario("acme-1", "experienced", "shot_rock", "short", seed=1,
+                             machine_id="L120-ACME-1", operator_id="anna")),
+    ("acme-quarry", Scenario("acme-2", "beginner", "shot_rock", "short", seed=2,
+                             machine_id="L120-ACME-2", operator_id="bert")),
+    ("gravel-co", Scenario("gc-1", "intermediate", "gravel", "long", seed=3,
+                           machine_id="L90-GC-1", operator_id="carl")),
+    ("gravel-co", Scenario("gc-2", "experienced", "gravel", "mixed", seed=4,
+                           machine_id="L90-GC-2", operator_id="dora")),
+]
+
+PROFILE_SQL = """
+WITH c AS (
+    SELECT customer_id, machine_id, kind, epoch(ended_at) - epoch(started_at) AS s,
+           load, fuel, started_at, ended_at FROM cycles),
+span AS (
+    SELECT machine_id, (epoch(max(ended_at)) - epoch(min(started_at))) / 3600 AS hours
+    FROM cycles GROUP BY machine_id)
+SELECT c.customer_id AS customer, c.machine_id AS machine, round(any_value(span.hours), 2) AS h,
+       coalesce(round(100 * sum(s) FILTER (kind = 'short_loading') / 3600 / any_value(span.hours), 1), 0)
+           AS "short %",
+       coalesce(round(100 * sum(s) FILTER (kind = 'long_loading') / 3600 / any_value(span.hours), 1), 0)
+           AS "long %",
+       coalesce(round(100 * sum(s) FILTER (kind = 'cleaning') / 3600 / any_value(span.hours), 1), 0)
+           AS "clean %",
+       coalesce(round(100 * sum(s) FILTER (kind = 'dormant') / 3600 / any_value(span.hours), 1), 0)
+           AS "dormant %",
+       round(count(*) FILTER (kind LIKE '%loading') / any_value(span.hours), 1)
+           AS "loads/h",
+       round(avg(load), 2) AS "bucket t",
+       round(sum(load) / any_value(span.hours), 1) AS "t/h",
+       round(sum(load) / sum(fuel), 1) AS "t/l"
+FROM c JOIN span USING (machine_id)
+GROUP BY ALL ORDER BY customer, machine
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m collector.demo", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default="demo", help="working directory (default: ./demo)")
+    ap.add_argument("--duration", type=float, default=3600.0,
+                    help="seconds of work per machine (default: one hour)")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "fleet.duckdb"
+    for f in (db, Path(str(db) + ".wal")):
+        f.unlink(missing_ok=True)
+    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    prog = Progress(len(FLEET) + 2, "demo")
+    logs = []
+    for i, (customer, sc) in enumerate(FLEET):
+        sc = Scenario(**{**sc.__dict__, "duration": args.duration})
+        logs.append((customer, write_log(simulate(sc), out / customer / sc.machine_id, "log")))
+        prog.update(i + 1)
+    col_log = (out / "collector.log").open("wb")
+    collector = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db",
+                                  str(db), "--listen", endpoint], stdout=col_log,
+                                 stderr=subprocess.STDOUT)
+    agents = []
+    try:
+        for customer, paths in logs:
+            spool = paths["log"].parent / "spool"
+            agents.append(subprocess.Popen(
+                [sys.executable, "-m", "agent.cli.main", "replay", str(paths["log"]),
+                 "--machine", str(paths["profile"]), "--customer", customer, "--connect",
+                 endpoint, "--spool", str(spool), "--timeout", "120"],
+                stdout=subprocess.DEVNULL, stderr=(out / "agents.log").open("ab")))
+        codes = [a.wait(180) for a in agents]
+        prog.update(len(FLEET) + 1)
+        if any(codes):
+            print(f"error: an agent failed (exit codes {codes}); see {out}/agents.log",
+                  file=sys.stderr)
+            return 1
+        res = run_sql(str(db), PROFILE_SQL)
+        prog.close()
+        if res.error:
+            print(f"error: {res.error}", file=sys.stderr)
+            return 1
+        n = run_sql(str(db), "SELECT count(*) FROM cycles").rows[0][0]
+        print(f"collector on {endpoint} stored {n} cycles from {len(FLEET)} machines "
+              f"in {db}\n")
+        print("usage profile per machine (share of time per activity, productivity):\n")
+        print(format_result(res, "table"))
+        print(f"\nquery it yourself:\n  fleet-collector sql --db {db} "
+              "\"SELECT kind, count(*) FROM cycles GROUP BY kind\"")
+        return 0
+    finally:
+        for a in agents:
+            if a.poll() is None:
+                os.kill(a.pid, signal.SIGKILL)
+        if collector.poll() is None:
+            os.kill(collector.pid, signal.SIGTERM)
+            try:
+                collector.wait(30)
+            except subprocess.TimeoutExpired:
+                os.kill(collector.pid, signal.SIGKILL)
+        time.sleep(0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
