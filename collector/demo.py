@@ -38,26 +38,25 @@ FLEET = [
 PROFILE_SQL = """
 WITH c AS (
     SELECT customer_id, machine_id, kind, epoch(ended_at) - epoch(started_at) AS s,
-           load, fuel, started_at, ended_at FROM cycles),
+           load, fuel FROM cycles),
 span AS (
     SELECT machine_id, (epoch(max(ended_at)) - epoch(min(started_at))) / 3600 AS hours
-    FROM cycles GROUP BY machine_id)
-SELECT c.customer_id AS customer, c.machine_id AS machine, round(any_value(span.hours), 2) AS h,
-       coalesce(round(100 * sum(s) FILTER (kind = 'short_loading') / 3600 / any_value(span.hours), 1), 0)
-           AS "short %",
-       coalesce(round(100 * sum(s) FILTER (kind = 'long_loading') / 3600 / any_value(span.hours), 1), 0)
-           AS "long %",
-       coalesce(round(100 * sum(s) FILTER (kind = 'cleaning') / 3600 / any_value(span.hours), 1), 0)
-           AS "clean %",
-       coalesce(round(100 * sum(s) FILTER (kind = 'dormant') / 3600 / any_value(span.hours), 1), 0)
-           AS "dormant %",
-       round(count(*) FILTER (kind LIKE '%loading') / any_value(span.hours), 1)
-           AS "loads/h",
-       round(avg(load), 2) AS "bucket t",
-       round(sum(load) / any_value(span.hours), 1) AS "t/h",
-       round(sum(load) / sum(fuel), 1) AS "t/l"
-FROM c JOIN span USING (machine_id)
-GROUP BY ALL ORDER BY customer, machine
+    FROM cycles GROUP BY machine_id),
+m AS (
+    SELECT c.customer_id AS customer, c.machine_id AS machine, any_value(hours) AS h,
+           coalesce(sum(s) FILTER (kind = 'short_loading'), 0) / 36 AS short_s,
+           coalesce(sum(s) FILTER (kind = 'long_loading'), 0) / 36 AS long_s,
+           coalesce(sum(s) FILTER (kind = 'cleaning'), 0) / 36 AS clean_s,
+           coalesce(sum(s) FILTER (kind = 'dormant'), 0) / 36 AS dormant_s,
+           count(*) FILTER (kind LIKE '%loading') AS loads,
+           avg(load) AS bucket, sum(load) AS tonnes, sum(fuel) AS litres
+    FROM c JOIN span USING (machine_id) GROUP BY ALL)
+SELECT customer, machine, round(h, 2) AS h, round(short_s / h, 1) AS "short %",
+       round(long_s / h, 1) AS "long %", round(clean_s / h, 1) AS "clean %",
+       round(dormant_s / h, 1) AS "dormant %", round(loads / h, 1) AS "loads/h",
+       round(bucket, 2) AS "bucket t", round(tonnes / h, 1) AS "t/h",
+       round(tonnes / litres, 1) AS "t/l"
+FROM m ORDER BY customer, machine
 """
 
 
