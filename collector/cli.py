@@ -36,7 +36,8 @@ def _serve(args) -> int:
             logging.getLogger("collector").warning(
                 "PLAIN TCP on a non-loopback address (%s): anyone on the network can send "
                 "and read; use TLS outside the lab", ep)
-    return serve(args.db, args.listen, args.subscribe, config_file=args.config)
+    return serve(args.db, args.listen, args.subscribe, config_file=args.config,
+                 connect=args.connect, export_dir=args.export, export_every=args.export_every)
 
 
 def _ask_collector(db: str, sql: str, max_rows: int, timeout: float) -> wire.SqlResult:
@@ -49,7 +50,7 @@ def _ask_collector(db: str, sql: str, max_rows: int, timeout: float) -> wire.Sql
                          f"collector announced itself in {side}") from None
     eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
     with zenoh.open(client_config(eps)) as s:
-        for r in s.get(wire.keys.COLLECTOR_SQL, payload=wire.encode(
+        for r in s.get(info["sql_key"], payload=wire.encode(
                 wire.SqlQuery(wire.SCHEMA_VERSION, sql, max_rows)), timeout=timeout):
             if r.ok is not None:
                 msg = wire.decode(r.ok.payload.to_bytes())
@@ -101,6 +102,23 @@ def format_result(res: wire.SqlResult, fmt: str) -> str:
     return "\n".join(out)
 
 
+def _export(args) -> int:
+    from collector.export import export_parquet
+    if not Path(args.db).exists():
+        raise UsageError(f"{args.db}: no such database")
+    try:
+        con = duckdb.connect(args.db, read_only=True)
+    except duckdb.IOException:
+        raise UsageError(f"{args.db}: in use by a running collector; start it with "
+                         "--export DIR to keep an export fresh") from None
+    try:
+        n = export_parquet(con, args.out)
+    finally:
+        con.close()
+    print(f"exported {n} cycles to {Path(args.out) / 'cycles'}")
+    return 0
+
+
 def _sql(args) -> int:
     res = run_sql(args.db, args.query, args.max_rows, args.timeout)
     if res.error:
@@ -127,6 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--subscribe", default="fleet/**", metavar="KEYS",
                    help="the part of the key space this collector owns, e.g. 'fleet/acme/**' "
                         "(default: all of fleet/**)")
+    s.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
+                   help="another collector's endpoint to mesh with (repeatable)")
+    s.add_argument("--export", metavar="DIR",
+                   help="keep hive-partitioned Parquet of the cycles in DIR")
+    s.add_argument("--export-every", type=float, default=300.0, metavar="SECONDS",
+                   help="how often to refresh --export (default: 300; also on stop)")
     s.add_argument("-c", "--config", metavar="FILE",
                    help="Zenoh configuration (JSON5, e.g. deploy/zenoh-collector.json5); "
                         "--listen and disabled discovery override it")
@@ -143,7 +167,20 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--max-rows", type=int, default=10000)
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
     q.set_defaults(run=_sql)
-    for sp in (s, q):
+    x = sub.add_parser("export", help="write hive-partitioned Parquet of the cycles",
+                       description="Write OUT/cycles/customer_id=*/day=*/*.parquet from a "
+                                   "database not in use (a running collector keeps its own "
+                                   "export with serve --export).")
+    x.add_argument("--db", required=True, metavar="FILE")
+    x.add_argument("--out", required=True, metavar="DIR")
+    x.set_defaults(run=_export)
+    from collector import bench
+    b = sub.add_parser("bench", help="ingest throughput from many concurrent agents",
+                       description=bench.__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    bench.add_arguments(b)
+    b.set_defaults(run=bench.run)
+    for sp in (s, q, x, b):
         sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

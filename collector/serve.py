@@ -14,10 +14,12 @@ import os
 import queue
 import signal
 import threading
+import time
 from pathlib import Path
 
 import zenoh
 
+from collector.export import export_parquet
 from collector.ingest import Ingestor
 from collector.store import Store
 from shared import wire
@@ -28,12 +30,22 @@ __all__ = ["serve", "sidecar_path"]
 log = logging.getLogger("collector.serve")
 
 
+def collector_name(db: str | Path) -> str:
+    """This collector's own key chunk: its database file name and process id, so that
+    collectors in a mesh answer only for their own database."""
+    stem = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in Path(db).stem)
+    return f"{stem}-{os.getpid()}"
+
+
 def sidecar_path(db: str | Path) -> Path:
     """Where a running collector says how to reach it (for ``fleet-collector sql``)."""
     return Path(str(db) + ".collector.json")
 
 
 class _SqlWorker(threading.Thread):
+    """Read-only SQL for ``fleet-collector sql`` and the periodic Parquet export, on the
+    store's reader connection."""
+
     def __init__(self, store: Store) -> None:
         super().__init__(name="sql", daemon=True)
         self.store = store
@@ -50,6 +62,13 @@ class _SqlWorker(threading.Thread):
             query = self.q.get()
             if query is None:
                 return
+            if isinstance(query, tuple):      # ("export", directory)
+                try:
+                    n = export_parquet(self.store.reader, query[1])
+                    log.info("exported %d cycles to %s", n, query[1])
+                except Exception:
+                    log.exception("export to %s failed", query[1])
+                continue
             try:
                 payload = query.payload.to_bytes() if query.payload is not None else b""
                 try:
@@ -68,7 +87,8 @@ class _SqlWorker(threading.Thread):
 
 def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
           ready: threading.Event | None = None, stop: threading.Event | None = None,
-          config_file: str | None = None) -> int:
+          config_file: str | None = None, connect: list[str] | None = None,
+          export_dir: str | None = None, export_every: float = 300.0) -> int:
     store = Store(db)
     ingest = Ingestor(store)
     sqlw = _SqlWorker(store)
@@ -80,7 +100,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
     sqlw.start()
     side = sidecar_path(db)
     try:
-        with zenoh.open(collector_config(listen, config_file)) as session:
+        with zenoh.open(collector_config(listen, config_file, connect)) as session:
             base = subscribe.rstrip("/")
             if not base.endswith("**"):
                 raise ValueError(f"--subscribe {subscribe!r} must end with /** "
@@ -89,22 +109,29 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                                            "fleet/*/*/ingest", ingest.on_query)
             q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
                                            "fleet/*/*/hello", ingest.on_query)
-            q3 = session.declare_queryable(wire.keys.COLLECTOR_SQL, sqlw.on_query)
+            name = collector_name(db)
+            q3 = session.declare_queryable(wire.keys.collector_sql(name), sqlw.on_query)
             live = session.liveliness().declare_subscriber(
                 "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
                 ingest.on_presence, history=True)
-            token = session.liveliness().declare_token(wire.keys.COLLECTOR_ALIVE)
-            side.write_text(json.dumps({"pid": os.getpid(), "listen": listen}))
+            token = session.liveliness().declare_token(wire.keys.collector_alive(name))
+            side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
+                                        "sql_key": wire.keys.collector_sql(name)}))
             log.info("collector listening on %s, database %s", ", ".join(listen), db)
             if ready is not None:
                 ready.set()
+            next_export = 0.0
             while not stop.wait(0.5):
-                pass
+                if export_dir and time.monotonic() >= next_export:
+                    next_export = time.monotonic() + export_every
+                    sqlw.q.put(("export", export_dir))
             log.info("stopping: finishing queued work")
             for d in (q1, q2, q3, live, token):
                 d.undeclare()
             ingest.stop()
             ingest.join()
+            if export_dir:
+                sqlw.q.put(("export", export_dir))
             sqlw.q.put(None)
             sqlw.join(timeout=5)
     finally:

@@ -193,5 +193,10 @@ class keys:  # noqa: N801  (a namespace)
             raise WireError(f"key {key!r} is not fleet/<customer>/<machine>/<leaf>")
         return parts[1], parts[2], parts[3]
 
-    COLLECTOR_SQL = "fleet/collector/sql"
-    COLLECTOR_ALIVE = "fleet/collector/alive"
+    @staticmethod
+    def collector_sql(name: str) -> str:
+        return f"fleet/collector/{name}/sql"
+
+    @staticmethod
+    def collector_alive(name: str) -> str:
+        return f"fleet/collector/{name}/alive"

@@ -32,8 +32,13 @@ def _base(mode: str, file: str | None = None) -> zenoh.Config:
     return c
 
 
-def collector_config(listen: list[str], file: str | None = None) -> zenoh.Config:
+def collector_config(listen: list[str], file: str | None = None,
+                     connect: list[str] | None = None) -> zenoh.Config:
+    """A router listening on ``listen``; ``connect``: other collectors' routers (a mesh,
+    for collectors that each own a part of the key space)."""
     c = _base("router", file)
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
     return c
 

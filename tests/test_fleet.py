@@ -197,3 +197,34 @@ def test_live_run_publishes_status_and_continues_its_sequence(procs, tmp_path):
     assert again.wait(120) == 0
     rows = sql(db, "SELECT count(*), count(DISTINCT seq), max(seq) FROM cycles")
     assert rows[0] == [2 * n, 2 * n, 2 * n - 1]
+
+
+def test_two_collectors_split_a_fleet(procs, tmp_path):
+    """Collector A owns fleet/acme/**, B owns fleet/gravelco/** and meshes with A; all
+    agents connect to A. Each database gets its customers' cycles, exactly once, and
+    the two Parquet exports form one hive-partitioned dataset."""
+    pa, pb = free_port(), free_port()
+    dba, dbb = tmp_path / "a.duckdb", tmp_path / "b.duckdb"
+    out = tmp_path / "parquet"
+    ca = procs.collector(dba, pa, "--subscribe", "fleet/acme/**", "--export", str(out))
+    cb = procs.collector(dbb, pb, "--subscribe", "fleet/gravelco/**", "--connect",
+                         f"tcp/127.0.0.1:{pa}", "--export", str(out))
+    time.sleep(1.0)
+    logs = [make_log(tmp_path / "logs", f"S{i}", 600, 300 + i, "short") for i in range(4)]
+    custs = ["acme", "gravelco", "acme", "gravelco"]
+    agents = [procs.replay(lg, pf, c, pa, tmp_path / f"sp{i}", "--timeout", "120")
+              for i, ((lg, pf, _), c) in enumerate(zip(logs, custs, strict=True))]
+    for a in agents:
+        assert a.wait(180) == 0, a.log_path.read_text()
+    for i, (_, _, n) in enumerate(logs):
+        db = dba if custs[i] == "acme" else dbb
+        other = dbb if db is dba else dba
+        assert_exactly_once(db, f"S{i}", n)
+        assert count(other, f"S{i}") == 0
+    assert procs.term(ca) == 0 and procs.term(cb) == 0
+    import duckdb
+    total = sum(n for _, _, n in logs)
+    rows = duckdb.sql(f"SELECT customer_id, count(*) FROM read_parquet('{out}/cycles/**/*.parquet',"
+                      " hive_partitioning = true) GROUP BY 1 ORDER BY 1").fetchall()
+    assert dict(rows) == {"acme": logs[0][2] + logs[2][2], "gravelco": logs[1][2] + logs[3][2]}
+    assert sum(n for _, n in rows) == total

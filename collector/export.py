@@ -1,0 +1,29 @@
+"""Hive-partitioned Parquet of the fleet data, readable by any engine (DuckDB, Spark, Trino).
+
+    OUT/cycles/customer_id=<c>/day=<YYYY-MM-DD>/data_0.parquet
+
+Each export rewrites the partitions from the database, so re-exporting is idempotent;
+with several collectors sharing the key space, each exports its own customers into
+the same tree (the partitions do not overlap).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import duckdb
+
+__all__ = ["export_parquet"]
+
+
+def export_parquet(con: duckdb.DuckDBPyConnection, out: str | Path) -> int:
+    """Write the cycles table under ``out``; returns the number of rows written."""
+    target = Path(out) / "cycles"
+    target.mkdir(parents=True, exist_ok=True)
+    t = str(target).replace("'", "''")
+    n = con.execute("SELECT count(*) FROM cycles").fetchall()[0][0]
+    con.execute(
+        "COPY (SELECT *, strftime(started_at AT TIME ZONE 'UTC', '%Y-%m-%d') AS day "
+        f"FROM cycles) TO '{t}' (FORMAT parquet, PARTITION_BY (customer_id, day), "
+        "OVERWRITE_OR_IGNORE true, FILENAME_PATTERN 'data_{i}')").fetchall()
+    return int(n)
