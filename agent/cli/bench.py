@@ -45,6 +45,8 @@ def add_parser(sub) -> None:
     p.add_argument("--workdir", help="where to keep the 10-hour CSV (default: a temp dir)")
     p.add_argument("--repeat", type=int, default=3, help="runs per figure (best is kept)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--live", type=float, default=30.0, metavar="SECONDS",
+                   help="how long to measure the live agent at 50 Hz (0: skip)")
     p.set_defaults(run=run)
 
 
@@ -113,6 +115,74 @@ def _stream_child(hours: int) -> None:
                             "state_kb": round(len(pickle.dumps(ident)) / 1024, 1)}
     cycles += len(ident.flush())
     print(json.dumps({"samples": n, "cycles": cycles, "marks": marks}))
+
+
+def _proc_stats(pid: int) -> tuple[float, float]:
+    """(resident MB, CPU seconds) of a process, from /proc."""
+    rss = 0.0
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            rss = int(line.split()[1]) / 1024
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    ticks = os.sysconf("SC_CLK_TCK")
+    return rss, (int(fields[11]) + int(fields[12])) / ticks
+
+
+def live_agent(seconds: float) -> dict:
+    """A real collector, and ``loader-agent run --stdin`` fed 50 Hz CSV lines in real
+    time for ``seconds``: the agent's peak RSS and CPU share after its start-up."""
+    import signal
+    import socket
+
+    sim, s = _hour(seed=3)
+    lines = [",".join(f"{getattr(s, c)[i]:.6g}" for c in COLS) for i in range(len(s))]
+    with tempfile.TemporaryDirectory() as tmp, socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        port = so.getsockname()[1]
+        so.close()
+        prof = Path(tmp) / "m.toml"
+        prof.write_text(sim.machine.profile_toml())
+        db = Path(tmp) / "live.duckdb"
+        col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
+                                "--listen", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"])
+        agent = subprocess.Popen(
+            [sys.executable, "-m", "agent.cli.main", "run", "--stdin", "--machine", str(prof),
+             "--customer", "bench", "--connect", f"tcp/127.0.0.1:{port}", "--spool",
+             str(Path(tmp) / "spool"), "--drain", "5"], stdin=subprocess.PIPE, text=True)
+        try:
+            agent.stdin.write(",".join(COLS) + "\n")
+            t_start = time.monotonic()
+            warm = 5.0      # start-up (imports, session) is not the steady state
+            cpu0 = None
+            peak = 0.0
+            i = 0
+            while time.monotonic() - t_start < seconds + warm and i < len(lines):
+                target = (time.monotonic() - t_start) * 50
+                while i < min(target, len(lines)):
+                    agent.stdin.write(lines[i] + "\n")
+                    i += 1
+                agent.stdin.flush()
+                rss, cpu = _proc_stats(agent.pid)
+                peak = max(peak, rss)
+                if cpu0 is None and time.monotonic() - t_start >= warm:
+                    cpu0, wall0 = cpu, time.monotonic()
+                time.sleep(0.02)
+            rss, cpu = _proc_stats(agent.pid)
+            wall = time.monotonic() - wall0
+            agent.stdin.close()
+            agent.wait(60)
+            import duckdb
+            os.kill(col.pid, signal.SIGTERM)
+            col.wait(60)
+            con = duckdb.connect(str(db), read_only=True)
+            n = con.execute("SELECT count(*) FROM cycles").fetchone()[0]
+            con.close()
+        finally:
+            for p in (agent, col):
+                if p.poll() is None:
+                    p.kill()
+    return {"live_rss_mb": round(max(peak, rss), 1),
+            "live_cpu_pct": 100 * (cpu - cpu0) / wall, "live_cycles": n}
 
 
 def _profile(sim):
@@ -203,6 +273,8 @@ def run(args: argparse.Namespace) -> int:
         res[f"stream_{h}h_rss_mb"] = marks[h]["rss_mb"]
         res[f"stream_{h}h_state_kb"] = marks[h]["state_kb"]
     prog.update(6)
+    if args.live > 0:
+        res.update(live_agent(args.live))
     prog.close()
     if args.json:
         print(json.dumps(res, indent=2))
@@ -222,6 +294,11 @@ def run(args: argparse.Namespace) -> int:
         ("streaming 1-s chunks: RSS after 10 hours",
          f"{res['stream_10h_rss_mb']} MB (identifier state {res['stream_10h_state_kb']} kB)"),
     ]
+    if "live_rss_mb" in res:
+        rows += [("live agent at 50 Hz (stdin source): peak RSS", f"{res['live_rss_mb']} MB"),
+                 ("live agent at 50 Hz: CPU", f"{res['live_cpu_pct']:.2f} % of one core"),
+                 ("live agent: cycles delivered while measured",
+                  f"{res['live_cycles']} (collector on loopback)")]
     w = max(len(a) for a, _ in rows)
     print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
     return 0

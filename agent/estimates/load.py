@@ -26,8 +26,8 @@ import bisect
 from functools import lru_cache
 
 import numpy as np
-from scipy.signal import butter, sosfilt, sosfilt_zi
 
+from agent.estimates.lowpass import butter_lowpass_sos, filtfilt_sos, sos_step_zi
 from agent.events.preprocess import Clean
 
 try:  # the compiled filter of the event detector's extension, where it was built
@@ -51,8 +51,8 @@ _NBINS = 600
 @lru_cache(maxsize=32)
 def _lowpass(order: int, cutoff: float, fs: float) -> tuple[np.ndarray, np.ndarray]:
     """Butterworth low-pass sections for a sample rate and their unit-step state (cached)."""
-    sos = butter(order, min(cutoff / (fs / 2), 0.95), output="sos")
-    return np.ascontiguousarray(sos), np.ascontiguousarray(sosfilt_zi(sos))
+    sos = butter_lowpass_sos(order, min(cutoff / (fs / 2), 0.95))
+    return np.ascontiguousarray(sos), np.ascontiguousarray(sos_step_zi(sos))
 
 
 def _filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -62,9 +62,7 @@ def _filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray) -> np.ndarray:
         y = np.empty_like(x)
         _fast.sosfiltfilt(sos, zi, x, y)
         return y
-    fwd, _ = sosfilt(sos, x, zi=zi * x[0])
-    back, _ = sosfilt(sos, fwd[::-1], zi=zi * fwd[-1])
-    return back[::-1]
+    return filtfilt_sos(sos, zi, x)
 
 
 def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: float, t_u: float,

@@ -17,7 +17,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 __all__ = ["MachineSpec", "random_machine", "render", "FINE_HZ"]
 
@@ -139,6 +138,8 @@ def render(spec: MachineSpec, tracks: dict[str, np.ndarray], rng: np.random.Gene
     req = np.maximum(req, steer * spec.p_steer)
     active = lift_up | curl | dump | (steer > 0.05)
     pls_target = np.where(active, np.minimum(req + spec.ls_margin, spec.p_relief), spec.ls_margin)
+    from scipy.signal import lfilter  # here: the simulator is no part of the agent on board
+
     # first-order pump response, tau = 0.08 s
     alpha = dt / 0.08
     pls = lfilter([alpha], [1, alpha - 1], pls_target, zi=[pls_target[0] * (1 - alpha)])[0]

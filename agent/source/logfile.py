@@ -16,7 +16,6 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-import duckdb
 import numpy as np
 
 from shared.errors import LogFormatError
@@ -27,7 +26,7 @@ __all__ = ["read_log", "validate"]
 _NUMERIC = [c for c in REQUIRED_COLUMNS] + ["lift_pressure"]
 
 
-def _columns(con: duckdb.DuckDBPyConnection, path: Path, is_parquet: bool) -> list[str]:
+def _columns(con, path: Path, is_parquet: bool) -> list[str]:
     if is_parquet:
         rel = con.sql("SELECT * FROM read_parquet(?) LIMIT 0", params=[str(path)])
         return list(rel.columns)
@@ -68,6 +67,8 @@ def _find_bad_value(con, path: Path, is_parquet: bool, present: list[str]) -> Lo
 
 def read_log(path: str | Path) -> Samples:
     """Parse and validate one log file. Raises :class:`LogFormatError`."""
+    import duckdb  # here, not at import: a live agent reading CAN or stdin never needs it
+
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
