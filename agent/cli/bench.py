@@ -134,7 +134,9 @@ def live_agent(seconds: float) -> dict:
     import signal
     import socket
 
-    sim, s = _hour(seed=3)
+    sim = simulate(Scenario("live", "experienced", "gravel", "short", duration=600,
+                            rate_hz=50, seed=12))
+    s = Samples(**{f: sim.columns[f].astype(float) for f in COLS})
     lines = [",".join(f"{getattr(s, c)[i]:.6g}" for c in COLS) for i in range(len(s))]
     with tempfile.TemporaryDirectory() as tmp, socket.socket() as so:
         so.bind(("127.0.0.1", 0))
@@ -175,14 +177,17 @@ def live_agent(seconds: float) -> dict:
             os.kill(col.pid, signal.SIGTERM)
             col.wait(60)
             con = duckdb.connect(str(db), read_only=True)
-            n = con.execute("SELECT count(*) FROM cycles").fetchone()[0]
+            n, lat = con.execute(
+                "SELECT count(*), median(epoch(received_at) - epoch(ended_at)) "
+                "FROM cycles").fetchone()
             con.close()
         finally:
             for p in (agent, col):
                 if p.poll() is None:
                     p.kill()
     return {"live_rss_mb": round(max(peak, rss), 1),
-            "live_cpu_pct": 100 * (cpu - cpu0) / wall, "live_cycles": n}
+            "live_cpu_pct": 100 * (cpu - cpu0) / wall, "live_cycles": n,
+            "live_latency_s": None if lat is None else round(float(lat), 2)}
 
 
 def _profile(sim):
@@ -298,7 +303,9 @@ def run(args: argparse.Namespace) -> int:
         rows += [("live agent at 50 Hz (stdin source): peak RSS", f"{res['live_rss_mb']} MB"),
                  ("live agent at 50 Hz: CPU", f"{res['live_cpu_pct']:.2f} % of one core"),
                  ("live agent: cycles delivered while measured",
-                  f"{res['live_cycles']} (collector on loopback)")]
+                  f"{res['live_cycles']} (collector on loopback)"),
+                 ("live: cycle end -> row committed, median",
+                  f"{res['live_latency_s']} s")]
     w = max(len(a) for a, _ in rows)
     print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
     return 0
