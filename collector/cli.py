@@ -14,6 +14,7 @@ import duckdb
 import zenoh
 
 from shared import wire
+from shared.cli import run_command
 from shared.errors import UsageError
 from shared.zconfig import check_endpoint, client_config
 
@@ -188,18 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    try:
-        return int(args.run(args) or 0)
-    except (UsageError, ValueError, OSError, duckdb.Error) as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    return run_command(build_parser().parse_args(argv), (duckdb.Error,), "collector")
 
 
 if __name__ == "__main__":

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 import time
 
-__all__ = ["add_logging", "setup_logging", "Progress"]
+__all__ = ["add_logging", "Progress"]
 
 
 def add_logging(p: argparse.ArgumentParser) -> None:
@@ -16,11 +15,6 @@ def add_logging(p: argparse.ArgumentParser) -> None:
                    choices=["DEBUG", "INFO", "WARNING", "ERROR"],
                    help="what to log on stderr (default: WARNING)")
     g.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-
-
-def setup_logging(level: str) -> None:
-    logging.basicConfig(level=getattr(logging, level), stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
 
 
 class Progress:

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 
 from agent.cli import bench, evaluate, identify, replay, run, simulate
-from agent.cli.common import add_logging, setup_logging
-from shared.errors import UsageError
+from agent.cli.common import add_logging
+from shared.cli import run_command
 
 DESCRIPTION = """\
 On-board wheel-loader agent: identifies work cycles (short loading, long
@@ -36,25 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    try:
-        return int(args.run(args) or 0)
-    except (UsageError, ValueError, OSError) as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    except BrokenPipeError:
-        return 0
-    except Exception:  # an unexpected fault: say so, keep the trace for --debug
-        if args.debug:
-            raise
-        logging.getLogger("agent").exception("internal error")
-        return 3
+    return run_command(build_parser().parse_args(argv), logger="agent")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ import signal
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -97,6 +98,38 @@ def to_summary(c: Cycle, seq: int, offset: float) -> wire.CycleSummary:
                              edits=c.edits, operator=c.operator)
 
 
+def store(spool: Spool, cycles: list[Cycle], first: int, offset: float) -> None:
+    """Put cycles into the spool as summaries numbered first, first + 1, ..."""
+    if cycles:
+        spool.put([(first + i, wire.encode(to_summary(c, first + i, offset)))
+                   for i, c in enumerate(cycles)])
+
+
+@contextmanager
+def delivering(args: argparse.Namespace, profile):
+    """The spool, a running uplink to the collector, and an event set by SIGINT/SIGTERM;
+    all torn down (signals restored) on exit."""
+    spool = Spool(args.spool, profile.id, args.customer)
+    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
+                    config_file=args.config)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda signum, frame: stop.set())
+           for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        uplink.start()
+        uplink.ready.wait()
+        if uplink.error is not None:
+            raise ValueError(f"cannot open the fleet link: {uplink.error}")
+        yield spool, uplink, stop
+    finally:
+        uplink.stop()
+        if uplink.is_alive():
+            uplink.join(timeout=10)
+        spool.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
 def hello_for(profile, customer: str) -> wire.Hello:
     return wire.Hello(wire.SCHEMA_VERSION, customer, profile.id, profile.model,
                       profile.max_load, f"loader-agent {__version__}")
@@ -108,27 +141,16 @@ def run(args: argparse.Namespace) -> int:
     wire.keys.machine(args.customer, profile.id)       # valid key chunks, or a clear error
     path = Path(args.log)
     samples = read_log(path)
-    spool = Spool(args.spool, profile.id, args.customer)
     key = log_key(path)
-    first, start_time = spool.register_log(key, parse_time(args.start_time), len(samples) + 1)
-    if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
-        log.warning("this log was first replayed with start time %s; keeping it so its "
-                    "cycles keep their identity", datetime.fromtimestamp(start_time,
-                                                                         UTC))
-    offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
-    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
-                    config_file=args.config)
-    stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    uplink.start()
-    uplink.ready.wait()
-    if uplink.error is not None:
-        raise ValueError(f"cannot open the fleet link: {uplink.error}")
-    deadline = None if args.timeout is None else time.monotonic() + args.timeout
-    try:
+    with delivering(args, profile) as (spool, uplink, stop):
+        first, start_time = spool.register_log(key, parse_time(args.start_time),
+                                               len(samples) + 1)
+        if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
+            log.warning("this log was first replayed with start time %s; keeping it so its "
+                        "cycles keep their identity",
+                        datetime.fromtimestamp(start_time, UTC))
+        offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
+        deadline = None if args.timeout is None else time.monotonic() + args.timeout
         ident = Identifier(profile, patterns)
         n = 0
         prog = Progress(len(samples), "replay")
@@ -136,17 +158,15 @@ def run(args: argparse.Namespace) -> int:
         for part in samples.chunks(1 << 15):
             cycles = ident.update(part)
             done += len(part)
+            store(spool, cycles, first + n, offset)
+            n += len(cycles)
             if cycles:
-                spool.put([(first + n + i, wire.encode(to_summary(c, first + n + i, offset)))
-                           for i, c in enumerate(cycles)])
-                n += len(cycles)
                 uplink.wake()
             prog.update(done)
             if stop.is_set():
                 return 130
         cycles = ident.flush()
-        spool.put([(first + n + i, wire.encode(to_summary(c, first + n + i, offset)))
-                   for i, c in enumerate(cycles)])
+        store(spool, cycles, first + n, offset)
         n += len(cycles)
         spool.finish_log(key, n)
         uplink.wake()
@@ -164,9 +184,3 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.05)
         log.info("all %d summaries acknowledged", n)
         return 0
-    finally:
-        uplink.stop()
-        uplink.join(timeout=10)
-        spool.close()
-        for s, h in old.items():
-            signal.signal(s, h)

@@ -5,17 +5,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 import time
 
-from agent.cli.replay import add_fleet_options, hello_for, parse_time, to_summary
+from agent.cli.replay import add_fleet_options, delivering, parse_time, store
 from agent.cycles.patterns import load_patterns
 from agent.identifier import Identifier
 from agent.source.live import RealtimeLog, StdinCsv
-from agent.spool import Spool
-from agent.uplink import Uplink
 from shared import wire
 from shared.profile import load_profile
 
@@ -71,53 +67,30 @@ def run(args: argparse.Namespace) -> int:
     start = parse_time(args.start_time) if args.start_time else None
     source = (RealtimeLog(args.realtime, args.speed, start_time=start) if args.realtime
               else StdinCsv(sys.stdin, start_time=start))
-    spool = Spool(args.spool, profile.id, args.customer)
-    uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
-                    config_file=args.config)
-    stop = threading.Event()
-    old = {s: signal.signal(s, lambda signum, frame: stop.set())
-           for s in (signal.SIGINT, signal.SIGTERM)}
-    uplink.start()
-    uplink.ready.wait()
-    if uplink.error is not None:
-        raise ValueError(f"cannot open the fleet link: {uplink.error}")
-    ident = Identifier(profile, patterns)
-    last_event = None
-    n = 0
-
-    def deliver(cycles) -> None:
-        nonlocal n
-        if not cycles:
-            return
-        first = spool.allocate(len(cycles))
-        spool.put([(first + i, wire.encode(to_summary(c, first + i, source.offset)))
-                   for i, c in enumerate(cycles)])
-        n += len(cycles)
-        uplink.wake()
-        for c in cycles:
-            log.info("cycle %s %s-%s %s", c.kind, c.start, c.end, c.events)
-
-    try:
+    with delivering(args, profile) as (spool, uplink, stop):
+        ident = Identifier(profile, patterns)
+        last_event = None
+        n = 0
         log.info("running on %s", args.realtime or "stdin")
         for chunk in source.chunks():
-            deliver(ident.update(chunk))
+            cycles = ident.update(chunk)
+            if cycles:
+                store(spool, cycles, spool.allocate(len(cycles)), source.offset)
+                n += len(cycles)
+                uplink.wake()
             ev = ident.events_seen()
             if ev is not None and ev is not last_event:   # a new event was decided
                 last_event = ev
                 uplink.link.publish_status(status_of(ident, profile.id, source.offset))
             if stop.is_set():
                 break
-        deliver(ident.flush())
+        cycles = ident.flush()
+        if cycles:
+            store(spool, cycles, spool.allocate(len(cycles)), source.offset)
+            n += len(cycles)
+            uplink.wake()
         end = time.monotonic() + args.drain
-        while spool.pending_count() and time.monotonic() < end and not (
-                stop.is_set() and args.drain <= 0):
+        while spool.pending_count() and time.monotonic() < end:
             time.sleep(0.05)
-        left = spool.pending_count()
-        log.info("stopped after %d cycles; %d wait in the spool", n, left)
+        log.info("stopped after %d cycles; %d wait in the spool", n, spool.pending_count())
         return 0
-    finally:
-        uplink.stop()
-        uplink.join(timeout=10)
-        spool.close()
-        for s, h in old.items():
-            signal.signal(s, h)
