@@ -45,7 +45,7 @@ def add_parser(sub) -> None:
     p.add_argument("--workdir", help="where to keep the 10-hour CSV (default: a temp dir)")
     p.add_argument("--repeat", type=int, default=3, help="runs per figure (best is kept)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
-    p.add_argument("--live", type=float, default=30.0, metavar="SECONDS",
+    p.add_argument("--live", type=float, default=90.0, metavar="SECONDS",
                    help="how long to measure the live agent at 50 Hz (0: skip)")
     p.set_defaults(run=run)
 
@@ -137,7 +137,7 @@ def live_agent(seconds: float) -> dict:
     sim = simulate(Scenario("live", "experienced", "gravel", "short", duration=600,
                             rate_hz=50, seed=12))
     s = Samples(**{f: sim.columns[f].astype(float) for f in COLS})
-    lines = [",".join(f"{getattr(s, c)[i]:.6g}" for c in COLS) for i in range(len(s))]
+    rest = [",".join(f"{getattr(s, c)[i]:.6g}" for c in COLS[1:]) for i in range(len(s))]
     with tempfile.TemporaryDirectory() as tmp, socket.socket() as so:
         so.bind(("127.0.0.1", 0))
         port = so.getsockname()[1]
@@ -154,6 +154,9 @@ def live_agent(seconds: float) -> dict:
         try:
             agent.stdin.write(",".join(COLS) + "\n")
             t_start = time.monotonic()
+            # absolute sample times: a sample is stamped when it is written, as a sensor's is
+            wall0 = time.time() - float(s.t[0])
+            lines = [f"{wall0 + float(s.t[i]):.3f},{rest[i]}" for i in range(len(s))]
             warm = 5.0      # start-up (imports, session) is not the steady state
             cpu0 = None
             peak = 0.0
@@ -167,10 +170,10 @@ def live_agent(seconds: float) -> dict:
                 rss, cpu = _proc_stats(agent.pid)
                 peak = max(peak, rss)
                 if cpu0 is None and time.monotonic() - t_start >= warm:
-                    cpu0, wall0 = cpu, time.monotonic()
+                    cpu0, mono0 = cpu, time.monotonic()
                 time.sleep(0.02)
             rss, cpu = _proc_stats(agent.pid)
-            wall = time.monotonic() - wall0
+            wall = time.monotonic() - mono0
             agent.stdin.close()
             agent.wait(60)
             import duckdb

@@ -42,8 +42,9 @@ from shared.profile import IdentifierParams
 
 __all__ = ["Event", "EventDetector", "LETTER_ORDER", "release"]
 
-#: Tie-break order for events with the same time stamp.
-LETTER_ORDER = {"d": 0, "a": 1, "l": 2, "u": 3, "b": 4, "f": 5, "bf": 6}
+#: Tie-break order for events with the same time stamp: a reversal before a loading
+#: event stamped at the same sample (the machine starts forward, then fills).
+LETTER_ORDER = {"d": 0, "a": 1, "f": 2, "b": 3, "l": 4, "u": 5, "bf": 6}
 
 
 class Event(NamedTuple):
@@ -64,14 +65,18 @@ class Event(NamedTuple):
         return (self.t, LETTER_ORDER[self.letters] + (10 if self.optional else 0))
 
 
-def release(pending: list[Event], wm: float) -> tuple[list[Event], list[Event]]:
-    """Split held events into those final before the watermark ``wm`` (time-ordered)
-    and those still held."""
+def release(pending: list[Event], wm_l: float, wm_d: float = np.inf
+            ) -> tuple[list[Event], list[Event]]:
+    """Split held events into those final (time-ordered) and those still held.
+
+    ``wm_l``: the earliest stamp a loading event decided later could have; ``wm_d``:
+    that of a dormant event. An event is final when it sorts before both."""
     if not pending:
         return [], pending
     pending.sort(key=Event.sort_key)
+    limit = min((wm_l, LETTER_ORDER["l"]), (wm_d, LETTER_ORDER["d"]))
     i = 0
-    while i < len(pending) and pending[i].t < wm:
+    while i < len(pending) and pending[i].sort_key() < limit:
         i += 1
     return pending[:i], pending[i:]
 
@@ -137,28 +142,31 @@ class EventDetector:
                                        float(self._hF[-1])))
             self._dormant = False
             self._run = None
-        return self._release(np.inf)
+        return self._release((np.inf, np.inf))
 
-    def watermark(self) -> float:
-        """No event stamped before this time can still be produced."""
+    def watermark(self) -> tuple[float, float]:
+        """(earliest stamp of a loading event still to come, of a dormant event)."""
         return self._watermark()
 
     # -- internals --------------------------------------------------------------
-    def _watermark(self) -> float:
+    def _watermark(self) -> tuple[float, float]:
+        """Exact: a future l is stamped at a window start at or after the current window
+        start, in a forward leg; a future d at the start of the pending still span."""
         if not np.isfinite(self._t_last):
-            return -np.inf
-        wm = self._t_last
-        T = self._hT
+            return -np.inf, -np.inf
+        wm_l = np.inf
+        T, F = self._hT, self._hFwd
         for win in (self.p.load_window, self.p.weak_load_window):
             if win > 0:
-                j = int(np.searchsorted(T, self._t_last - win, "right")) - 1
-                wm = min(wm, T[j] if j >= 0 else -np.inf)
-        if self._run is not None and not self._dormant:
-            wm = min(wm, self._run[0])
-        return wm
+                j = max(int(np.searchsorted(T, self._t_last - win, "right")) - 1, 0)
+                fwd = np.flatnonzero(F[j:])
+                if fwd.size:
+                    wm_l = min(wm_l, float(T[j + fwd[0]]))
+        wm_d = self._run[0] if self._run is not None and not self._dormant else np.inf
+        return wm_l, wm_d
 
-    def _release(self, wm: float) -> list[Event]:
-        out, self._pending = release(self._pending, wm)
+    def _release(self, wm: tuple[float, float]) -> list[Event]:
+        out, self._pending = release(self._pending, *wm)
         return out
 
     def _detect(self, c: Clean) -> None:

@@ -76,7 +76,7 @@ class FastFrontEnd:
             self._buffers(n)
         cap = max(n, 1)
         out = np.empty(9 * cap)   # fresh each call: the Clean arrays are views of it
-        m, ne, wm = _c.update(self._s, _f64(s.t), _f64(s.shaft_speed), _f64(s.direction),
+        m, ne, wm_l, wm_d = _c.update(self._s, _f64(s.t), _f64(s.shaft_speed), _f64(s.direction),
                               _f64(s.lift_angle), _f64(s.tilt_angle), _f64(s.ls_pressure),
                               _f64(s.fuel_rate), self._keep, out, self._evf, self._evi)
         if ne:
@@ -96,14 +96,14 @@ class FastFrontEnd:
         clean = Clean(t=o[0, :m], v=o[1, :m], direction=o[2, :m], lift=o[3, :m],
                       tilt=o[4, :m], pls=o[5, :m], dist=o[6, :m], fuel=o[7, :m], operator=op)
         steady = o[8].view(np.uint8)[:m].view(bool)
-        return clean, steady, self._release(wm)
+        return clean, steady, self._release(wm_l, wm_d)
 
     def flush(self) -> list[Event]:
         r = _c.flush(self._s)
         if r is not None:
             self._pending.append(Event(r[0], "a", False, r[1], r[2]))
-        return self._release(np.inf)
+        return self._release(np.inf, np.inf)
 
-    def _release(self, wm: float) -> list[Event]:
-        out, self._pending = release(self._pending, wm)
+    def _release(self, wm_l: float, wm_d: float) -> list[Event]:
+        out, self._pending = release(self._pending, wm_l, wm_d)
         return out

@@ -27,6 +27,7 @@ typedef struct {
     uint8_t *HFWD;
     int64_t cap, n;           /* capacity (power of 2), samples pushed so far */
     int64_t jL, jW, jw;       /* last sample with T <= t - window, or -1 */
+    int64_t fL, fW;           /* first sample at or after jL / jW in a forward leg */
     /* rules */
     int sign, marker, lcond, wcond, still_prev, dormant, run;
     double run_t, run_d, run_f;
@@ -226,16 +227,28 @@ int64_t wl_update(wl_state *s, int64_t n,
         m++;
     }
     *n_ev = e.n;
-    /* watermark: no event stamped before it can still come */
-    double w = s->last_t;
+    /* watermarks (exact): a future l is stamped at a window start at or after the current
+       one, in a forward leg; a future d at the start of the pending still span */
+    double wl = INFINITY, wd = INFINITY;
     if (s->started) {
-        if (s->L > 0) w = fmin(w, s->jL >= 0 ? s->T[IDX(s, s->jL)] : -INFINITY);
-        if (s->Lw > 0) w = fmin(w, s->jW >= 0 ? s->T[IDX(s, s->jW)] : -INFINITY);
-        if (s->run && !s->dormant) w = fmin(w, s->run_t);
+        if (s->L > 0) {
+            int64_t j = s->jL < 0 ? 0 : s->jL;
+            if (s->fL < j) s->fL = j;
+            while (s->fL < s->n && !s->HFWD[IDX(s, s->fL)]) s->fL++;
+            if (s->fL < s->n) wl = fmin(wl, s->T[IDX(s, s->fL)]);
+        }
+        if (s->Lw > 0) {
+            int64_t j = s->jW < 0 ? 0 : s->jW;
+            if (s->fW < j) s->fW = j;
+            while (s->fW < s->n && !s->HFWD[IDX(s, s->fW)]) s->fW++;
+            if (s->fW < s->n) wl = fmin(wl, s->T[IDX(s, s->fW)]);
+        }
+        if (s->run && !s->dormant) wd = s->run_t;
     } else {
-        w = -INFINITY;
+        wl = wd = -INFINITY;
     }
-    wm[0] = w;
+    wm[0] = wl;
+    wm[1] = wd;
     return m;
 }
 
@@ -305,7 +318,7 @@ static PyObject *py_new(PyObject *self, PyObject *args) {
 }
 
 /* update(state, t, shaft, dir, lift, tilt, pls, fr, keep, out[9*cap], ev_f[3*ecap], ev_i[3*ecap])
-   -> (kept, n_events, watermark); out rows: t v dir lift tilt pls dist fuel steady */
+   -> (kept, n_events, wm_l, wm_d); out rows: t v dir lift tilt pls dist fuel steady */
 static PyObject *py_update(PyObject *self, PyObject *args) {
     PyObject *cap;
     Py_buffer b[11];
@@ -327,7 +340,7 @@ static PyObject *py_update(PyObject *self, PyObject *args) {
     double *evf = (double *)b[9].buf;
     int8_t *evi = (int8_t *)b[10].buf;
     int64_t nev = 0;
-    double wm = 0;
+    double wm[2] = {0, 0};
     uint8_t *steady = (uint8_t *)(o + 8 * ocap);
     int64_t m;
     Py_BEGIN_ALLOW_THREADS
@@ -335,10 +348,10 @@ static PyObject *py_update(PyObject *self, PyObject *args) {
                   (uint8_t *)b[7].buf, o, o + ocap, o + 2 * ocap, o + 3 * ocap, o + 4 * ocap,
                   o + 5 * ocap, o + 6 * ocap, o + 7 * ocap, steady,
                   evf, evi, (uint8_t *)(evi + ecap), evf + ecap, evf + 2 * ecap,
-                  evi + 2 * ecap, ecap, &nev, &wm);
+                  evi + 2 * ecap, ecap, &nev, wm);
     Py_END_ALLOW_THREADS
     if (m < 0) { PyErr_NoMemory(); goto done; }
-    ret = Py_BuildValue("LLd", (long long)m, (long long)nev, wm);
+    ret = Py_BuildValue("LLdd", (long long)m, (long long)nev, wm[0], wm[1]);
 done:
     for (int i = 0; i < 11; i++) PyBuffer_Release(&b[i]);
     return ret;
