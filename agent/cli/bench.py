@@ -147,6 +147,21 @@ def live_agent(seconds: float) -> dict:
         db = Path(tmp) / "live.duckdb"
         col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
                                 "--listen", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"])
+        import zenoh
+
+        from shared import wire
+        from shared.zconfig import client_config
+        status_lag: list[float] = []
+
+        def on_status(sample) -> None:
+            m = wire.decode(sample.payload.to_bytes())
+            # f, b, u and a are decided at their own stamp: the lag is the publication's
+            if m.last_event in ("f", "b", "u", "a") and m.last_event_t is not None:
+                status_lag.append(time.time() - m.last_event_t)
+
+        time.sleep(1.0)
+        zs = zenoh.open(client_config([f"tcp/127.0.0.1:{port}"]))
+        zsub = zs.declare_subscriber("fleet/bench/*/status", on_status)
         agent = subprocess.Popen(
             [sys.executable, "-m", "agent.cli.main", "run", "--stdin", "--machine", str(prof),
              "--customer", "bench", "--connect", f"tcp/127.0.0.1:{port}", "--spool",
@@ -185,12 +200,18 @@ def live_agent(seconds: float) -> dict:
                 "FROM cycles").fetchone()
             con.close()
         finally:
+            zsub.undeclare()
+            zs.close()
             for p in (agent, col):
                 if p.poll() is None:
                     p.kill()
+    lag = sorted(status_lag)
     return {"live_rss_mb": round(max(peak, rss), 1),
             "live_cpu_pct": 100 * (cpu - cpu0) / wall, "live_cycles": n,
-            "live_latency_s": None if lat is None else round(float(lat), 2)}
+            "live_latency_s": None if lat is None else round(float(lat), 2),
+            "status_lag_ms": round(1000 * lag[len(lag) // 2], 1) if lag else None,
+            "status_lag_p95_ms": round(1000 * lag[int(len(lag) * 0.95)], 1) if lag else None,
+            "status_n": len(lag)}
 
 
 def _profile(sim):
@@ -308,7 +329,10 @@ def run(args: argparse.Namespace) -> int:
                  ("live agent: cycles delivered while measured",
                   f"{res['live_cycles']} (collector on loopback)"),
                  ("live: cycle end -> row committed, median",
-                  f"{res['live_latency_s']} s")]
+                  f"{res['live_latency_s']} s"),
+                 ("live: event -> status received, median / p95",
+                  f"{res['status_lag_ms']} / {res['status_lag_p95_ms']} ms "
+                  f"({res['status_n']} events f, b, u, a)")]
     w = max(len(a) for a, _ in rows)
     print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
     return 0
