@@ -152,12 +152,14 @@ def live_agent(seconds: float) -> dict:
         from shared import wire
         from shared.zconfig import client_config
         status_lag: list[float] = []
+        decision: list[float] = []
 
         def on_status(sample) -> None:
             m = wire.decode(sample.payload.to_bytes())
-            # f, b, u and a are decided at their own stamp: the lag is the publication's
-            if m.last_event in ("f", "b", "u", "a") and m.last_event_t is not None:
-                status_lag.append(time.time() - m.last_event_t)
+            # m.t is the sample that decided the event: received - m.t is the agent's lag
+            status_lag.append(time.time() - m.t)
+            if m.last_event_t is not None:
+                decision.append(m.t - m.last_event_t)
 
         time.sleep(1.0)
         zs = zenoh.open(client_config([f"tcp/127.0.0.1:{port}"]))
@@ -177,8 +179,8 @@ def live_agent(seconds: float) -> dict:
             peak = 0.0
             i = 0
             while time.monotonic() - t_start < seconds + warm and i < len(lines):
-                target = (time.monotonic() - t_start) * 50
-                while i < min(target, len(lines)):
+                now = time.time()
+                while i < len(lines) and wall0 + float(s.t[i]) <= now:   # at its own time
                     agent.stdin.write(lines[i] + "\n")
                     i += 1
                 agent.stdin.flush()
@@ -186,7 +188,7 @@ def live_agent(seconds: float) -> dict:
                 peak = max(peak, rss)
                 if cpu0 is None and time.monotonic() - t_start >= warm:
                     cpu0, mono0 = cpu, time.monotonic()
-                time.sleep(0.02)
+                time.sleep(0.005)
             rss, cpu = _proc_stats(agent.pid)
             wall = time.monotonic() - mono0
             agent.stdin.close()
@@ -206,12 +208,15 @@ def live_agent(seconds: float) -> dict:
                 if p.poll() is None:
                     p.kill()
     lag = sorted(status_lag)
+    dec = sorted(decision)
     return {"live_rss_mb": round(max(peak, rss), 1),
             "live_cpu_pct": 100 * (cpu - cpu0) / wall, "live_cycles": n,
             "live_latency_s": None if lat is None else round(float(lat), 2),
             "status_lag_ms": round(1000 * lag[len(lag) // 2], 1) if lag else None,
             "status_lag_p95_ms": round(1000 * lag[int(len(lag) * 0.95)], 1) if lag else None,
-            "status_n": len(lag)}
+            "status_n": len(lag),
+            "decision_delay_s": round(dec[len(dec) // 2], 2) if dec else None,
+            "decision_delay_max_s": round(dec[-1], 2) if dec else None}
 
 
 def _profile(sim):
@@ -330,9 +335,11 @@ def run(args: argparse.Namespace) -> int:
                   f"{res['live_cycles']} (collector on loopback)"),
                  ("live: cycle end -> row committed, median",
                   f"{res['live_latency_s']} s"),
-                 ("live: event -> status received, median / p95",
+                 ("live: event decided -> status received, median / p95",
                   f"{res['status_lag_ms']} / {res['status_lag_p95_ms']} ms "
-                  f"({res['status_n']} events f, b, u, a)")]
+                  f"({res['status_n']} events)"),
+                 ("live: event stamp -> decided, median / max",
+                  f"{res['decision_delay_s']} / {res['decision_delay_max_s']} s")]
     w = max(len(a) for a, _ in rows)
     print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
     return 0
