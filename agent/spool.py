@@ -5,6 +5,9 @@ SQLite in WAL mode with ``synchronous=FULL``: a summary whose ``put`` returned
 survives SIGKILL and power loss. One spool belongs to one machine; its sequence
 numbers continue across restarts. A replayed log is registered by its content
 hash, so replaying it again (or after a crash) gives its cycles the same numbers.
+A log with absolute (epoch) time numbers its cycles from its own start time in
+tenths of a second, so logs of one machine get distinct, time-ordered numbers even
+when replayed through different spools.
 
 Size bound: at most ``max_rows`` unsent summaries (default 2 million, about
 200 MB at ~90 bytes each: weeks offline). Past the bound the oldest unsent
@@ -100,20 +103,23 @@ class Spool:
         return int(self._meta("dropped") or 0)
 
     # -- logs and sequence numbers -------------------------------------------------------
-    def register_log(self, log_key: str, start_time: float, block: int) -> tuple[int, float]:
+    def register_log(self, log_key: str, start_time: float, block: int,
+                     first: int | None = None) -> tuple[int, float]:
         """(first_seq, start_time) for a replayed log. The first registration reserves
-        ``block`` numbers (an upper bound of its cycles: its sample count) and keeps the
-        start time; a later one, after a crash or to replay it again, returns the same,
-        so its cycles get the same numbers whatever else happened in between."""
+        ``block`` numbers (an upper bound of its cycles: its sample count) from
+        ``first`` if given (a number the log itself determines), else from next_seq, and
+        keeps the start time; a later one, after a crash or to replay it again, returns
+        the same, so its cycles get the same numbers whatever else happened between."""
         with self._tx():
             row = self._db.execute("SELECT first_seq, start_time FROM logs WHERE log_key = ?",
                                    (log_key,)).fetchone()
             if row:
                 return int(row[0]), float(row[1])
-            first = self.next_seq()
+            if first is None:
+                first = self.next_seq()
             self._db.execute("INSERT INTO logs VALUES (?, ?, ?, NULL)",
                              (log_key, first, start_time))
-            self._set("next_seq", str(first + block))
+            self._set("next_seq", str(max(self.next_seq(), first + block)))
             self._set("reserved_by", log_key)
             return first, start_time
 
@@ -126,7 +132,7 @@ class Spool:
             self._db.execute("UPDATE logs SET n_cycles = ? WHERE log_key = ?",
                              (n_cycles, log_key))
             if self._meta("reserved_by") == log_key:
-                self._set("next_seq", str(max(int(first) + n_cycles, 0)))
+                self._set("next_seq", str(int(first) + n_cycles))
                 self._set("reserved_by", "")
 
     def allocate(self, n: int = 1) -> int:

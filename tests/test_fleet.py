@@ -228,3 +228,33 @@ def test_two_collectors_split_a_fleet(procs, tmp_path):
                       " hive_partitioning = true) GROUP BY 1 ORDER BY 1").fetchall()
     assert dict(rows) == {"acme": logs[0][2] + logs[2][2], "gravelco": logs[1][2] + logs[3][2]}
     assert sum(n for _, n in rows) == total
+
+
+def test_start_times_and_epoch_logs_through_separate_spools(procs, tmp_path):
+    """A relative-time log lands at --start-time + t; two epoch-time logs of one machine
+    replayed through different spools keep distinct, time-ordered sequence numbers."""
+    import duckdb
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "rel", "E1", 600, 41, "short")
+    a = procs.replay(log, prof, "acme", port, tmp_path / "s0", "--start-time",
+                     "2026-03-01T08:00:00Z", "--timeout", "60")
+    assert a.wait(90) == 0
+    first = identify(read_log(log), load_profile(prof))[0]
+    got = sql(db, "SELECT epoch(min(started_at)) FROM cycles WHERE machine_id = 'E1'")[0][0]
+    assert abs(got - (1772352000.0 + first.start)) < 1e-3
+    # two consecutive epoch logs of machine E2, each replayed through a fresh spool
+    epochs = []
+    for k, t0 in enumerate((1772352000.0, 1772352000.0 + 700)):
+        lg, pf, m = make_log(tmp_path / f"ep{k}", "E2", 600, 50 + k, "short")
+        ep = lg.with_name("epoch.csv")
+        duckdb.sql(f"COPY (SELECT * REPLACE (t + {t0} AS t) FROM '{lg}') TO '{ep}' (HEADER)")
+        epochs.append((ep, pf, m))
+    for k, (ep, pf, _) in enumerate(epochs):
+        r = procs.replay(ep, pf, "acme", port, tmp_path / f"fresh{k}", "--timeout", "60")
+        assert r.wait(90) == 0, r.log_path.read_text()
+    total = epochs[0][2] + epochs[1][2]
+    rows = sql(db, "SELECT count(*), count(DISTINCT seq) FROM cycles WHERE machine_id = 'E2'")
+    assert rows[0] == [total, total]
+    ordered = sql(db, "SELECT seq FROM cycles WHERE machine_id = 'E2' ORDER BY started_at")
+    assert [r[0] for r in ordered] == sorted(r[0] for r in ordered)

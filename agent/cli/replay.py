@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import logging
+import math
 import signal
 import sys
 import threading
@@ -143,8 +144,12 @@ def run(args: argparse.Namespace) -> int:
     samples = read_log(path)
     key = log_key(path)
     with delivering(args, profile) as (spool, uplink, stop):
+        t0 = float(samples.t[0])
+        # epoch time: the log's own start (in 0.1 s) numbers its cycles, whatever the spool;
+        # a cycle lasts more than 0.1 s, so logs of one machine cannot overlap
+        own = int(math.floor(t0 * 10)) if t0 > EPOCH_THRESHOLD else None
         first, start_time = spool.register_log(key, parse_time(args.start_time),
-                                               len(samples) + 1)
+                                               len(samples) + 1, own)
         if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
             log.warning("this log was first replayed with start time %s; keeping it so its "
                         "cycles keep their identity",
