@@ -120,6 +120,54 @@ def _export(args) -> int:
     return 0
 
 
+def _match(args) -> int:
+    from collector.match import FIGURES, Recommendation, load_catalog, recommendations_sql
+    catalog = load_catalog(args.catalog)
+    esc = args.customer.replace("'", "''")
+    prof = run_sql(args.db, f"SELECT * FROM machine_profile WHERE customer_id = '{esc}' "
+                            "ORDER BY machine_id", 100000, args.timeout)
+    if prof.error:
+        raise UsageError(prof.error)
+    if not prof.rows:
+        raise UsageError(f"no cycles of customer {args.customer!r} in {args.db}")
+    recs = run_sql(args.db, f"SELECT machine_id, option_id FROM ({recommendations_sql(catalog)})"
+                            f" WHERE customer_id = '{esc}' ORDER BY machine_id, weight DESC, "
+                            "option_id", 100000, args.timeout)
+    if recs.error:
+        raise UsageError(recs.error)
+    by_id = {o.id: o for o in catalog}
+    figs = {}
+    for row in prof.rows:
+        d = dict(zip(prof.columns, row, strict=True))
+        figs[d["machine_id"]] = {f: d.get(f) for f in FIGURES}
+    out = [Recommendation(args.customer, m, by_id[o], figs[m]) for m, o in recs.rows]
+    if args.json:
+        for r in out:
+            print(json.dumps({"customer_id": r.customer_id, "machine_id": r.machine_id,
+                              "option_id": r.option.id, "option": r.option.name,
+                              "weight": r.option.weight, "because": r.explanation()}))
+        return 0
+    for m in figs:
+        mine = [r for r in out if r.machine_id == m]
+        f = figs[m]
+        print(f"{m}: {_pct(f['short_share'])} short, {_pct(f['long_share'])} long loading, "
+              f"{_pct(f['idle_share'])} idle, {_num(f['loads_per_h'])} loads/h, "
+              f"mean fill {_pct(f['fill_mean'])}")
+        if not mine:
+            print("  no option of the catalog stands out for this usage")
+        for i, r in enumerate(mine, 1):
+            print(f"  {i}. {r.explanation()}")
+    return 0
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def _num(x) -> str:
+    return "-" if x is None else f"{x:.0f}"
+
+
 def _sql(args) -> int:
     res = run_sql(args.db, args.query, args.max_rows, args.timeout)
     if res.error:
@@ -168,6 +216,18 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--max-rows", type=int, default=10000)
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
     q.set_defaults(run=_sql)
+    mt = sub.add_parser("match", help="rank configuration options for a customer's machines",
+                        description="Rank the catalog's configuration options for each "
+                                    "machine of a customer, with the usage figures that "
+                                    "drove each recommendation (the recommendations view "
+                                    "holds the same).")
+    mt.add_argument("--db", required=True, metavar="FILE")
+    mt.add_argument("--customer", required=True, metavar="ID")
+    mt.add_argument("--catalog", metavar="FILE", help="options catalog TOML "
+                                                     "(default: the built-in one)")
+    mt.add_argument("--json", action="store_true", help="JSON Lines, one recommendation each")
+    mt.add_argument("--timeout", type=float, default=30.0)
+    mt.set_defaults(run=_match)
     x = sub.add_parser("export", help="write hive-partitioned Parquet of the cycles",
                        description="Write OUT/cycles/customer_id=*/day=*/*.parquet from a "
                                    "database not in use (a running collector keeps its own "
@@ -181,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, x, b):
+    for sp in (s, q, mt, x, b):
         sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

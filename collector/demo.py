@@ -115,8 +115,15 @@ def main(argv: list[str] | None = None) -> int:
               f"in {db}\n")
         print("usage profile per machine (share of time per activity, productivity):\n")
         print(format_result(res, "table"))
+        recs = run_sql(str(db), "SELECT customer_id AS customer, machine_id AS machine, "
+                                "option FROM recommendations ORDER BY customer, machine, "
+                                "weight DESC")
+        print("\nconfiguration recommendations (fleet-collector match --customer ID explains "
+              "each):\n")
+        print(format_result(recs, "table"))
         print(f"\nquery it yourself:\n  fleet-collector sql --db {db} "
-              "\"SELECT kind, count(*) FROM cycles GROUP BY kind\"")
+              "\"SELECT * FROM machine_profile\"\n"
+              f"  fleet-collector match --db {db} --customer gravel-co")
         return 0
     finally:
         for a in agents:

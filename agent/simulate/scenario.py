@@ -51,7 +51,7 @@ MATERIALS = {
     "shot_rock": Material("shot_rock", 1.6, 1.0, 0.92),
 }
 
-MISSIONS = ("short", "long", "mixed")
+MISSIONS = ("short", "long", "mixed", "rehandle")
 
 
 class _Track:
@@ -377,6 +377,12 @@ def build_mission(script: Script, mission: str, duration: float) -> None:
     if rng.random() < 0.5:
         script.dormant(script.u(15, 40))
     while script.now < duration:
+        if mission == "rehandle":
+            # re-handling at a stockpile: a few buckets, then long waits for the next truck
+            for _ in range(int(rng.integers(2, 4))):
+                script.loading(long=False)
+            script.dormant(script.u(90, 300))
+            continue
         if mission == "short" or (mission == "mixed" and rng.random() < 0.5):
             for _ in range(int(rng.integers(3, 7))):     # one truck
                 script.loading(long=False)

@@ -1,0 +1,132 @@
+"""Configuration matching: which of a maker's options suit how each machine is used.
+
+The catalog (``collector/catalog.toml``, or ``--catalog FILE``) states each option's
+conditions over ``machine_profile`` figures; here they become SQL, so the same rules
+give ``fleet-collector match`` and the ``recommendations`` view.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import duckdb
+
+from shared.errors import UsageError
+
+__all__ = ["Option", "load_catalog", "recommendations_sql", "match", "Recommendation"]
+
+_OPS = {">=", "<=", ">", "<"}
+FIGURES = ("operating_h", "short_share", "long_share", "cleaning_share", "idle_share",
+           "long_of_loading", "loads_per_h", "tonnes_per_h", "tonnes_per_l", "fuel_per_h",
+           "load_mean", "load_p10", "load_p90", "fill_mean", "cycle_s_median", "cycle_s_p90",
+           "carry_m_median", "r_m_median", "max_load")
+
+
+@dataclass(frozen=True)
+class Condition:
+    figure: str
+    op: str
+    value: float
+    label: str
+    format: str = ".2f"
+    unit: str = ""
+
+    def sql(self) -> str:
+        return f"(coalesce({self.figure} {self.op} {float(self.value)!r}, false))"
+
+    def explain(self, v: float | None) -> str:
+        shown = "n/a" if v is None else format(v, self.format)
+        return f"{self.label} {shown}{self.unit}"
+
+
+@dataclass(frozen=True)
+class Option:
+    id: str
+    name: str
+    group: str
+    weight: int
+    why: str
+    conditions: tuple[Condition, ...]
+
+
+@dataclass(frozen=True)
+class Recommendation:
+    customer_id: str
+    machine_id: str
+    option: Option
+    figures: dict[str, float | None]
+
+    def explanation(self) -> str:
+        facts = ", ".join(c.explain(self.figures.get(c.figure)) for c in self.option.conditions)
+        return f"{facts} -> {self.option.name}: {self.option.why}"
+
+
+def load_catalog(path: str | Path | None = None) -> list[Option]:
+    if path is None:
+        text = resources.files("collector").joinpath("catalog.toml").read_text("utf-8")
+        where = "catalog.toml (built in)"
+    else:
+        try:
+            text = Path(path).read_text("utf-8")
+        except OSError as e:
+            raise UsageError(f"{path}: cannot read the catalog: {e.strerror}") from None
+        where = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise UsageError(f"{where}: not valid TOML: {e}") from None
+    out = []
+    for i, o in enumerate(data.get("option", [])):
+        at = f"{where}: option[{i}]"
+        try:
+            conds = tuple(Condition(**c) for c in o["conditions"])
+            opt = Option(o["id"], o["name"], o.get("group", ""), int(o.get("weight", 50)),
+                         o.get("why", ""), conds)
+        except (KeyError, TypeError) as e:
+            raise UsageError(f"{at}: {e}") from None
+        for c in conds:
+            if c.figure not in FIGURES:
+                raise UsageError(f"{at}: unknown figure {c.figure!r}; expected one of "
+                                 f"{', '.join(FIGURES)}")
+            if c.op not in _OPS:
+                raise UsageError(f"{at}: op must be one of {', '.join(sorted(_OPS))}")
+        if not opt.id.replace("_", "").isalnum():
+            raise UsageError(f"{at}: id {opt.id!r} must be letters, digits and _")
+        out.append(opt)
+    if not out:
+        raise UsageError(f"{where}: no [[option]] tables")
+    return out
+
+
+def recommendations_sql(catalog: list[Option]) -> str:
+    """One row per (machine, recommended option), best first."""
+    parts = []
+    for o in catalog:
+        cond = " AND ".join(c.sql() for c in o.conditions)
+        name = o.name.replace("'", "''")
+        parts.append(f"SELECT customer_id, machine_id, '{o.id}' AS option_id, '{name}' AS "
+                     f"option, {o.weight} AS weight FROM machine_profile WHERE {cond}")
+    return " UNION ALL ".join(parts)
+
+
+def match(con: duckdb.DuckDBPyConnection, catalog: list[Option],
+          customer: str | None = None) -> list[Recommendation]:
+    """Recommended options per machine, ranked by weight, with the figures that drove them."""
+    rows = con.execute(
+        "SELECT * FROM machine_profile" + (" WHERE customer_id = ?" if customer else "")
+        + " ORDER BY customer_id, machine_id", [customer] if customer else []).fetchall()
+    cols = [d[0] for d in con.description]
+    out = []
+    ids = {o.id: o for o in catalog}
+    for row in rows:
+        prof = dict(zip(cols, row, strict=True))
+        figs = {f: (None if prof.get(f) is None else float(prof[f])) for f in FIGURES}
+        got = con.execute(
+            f"SELECT option_id FROM ({recommendations_sql(catalog)}) WHERE machine_id = ? "
+            "ORDER BY weight DESC, option_id", [prof["machine_id"]]).fetchall()
+        out += [Recommendation(prof["customer_id"], prof["machine_id"], ids[r[0]], figs)
+                for r in got]
+    return out

@@ -1,0 +1,125 @@
+"""Usage profiles (views) and configuration matching on simulated fleets of distinct use."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from agent.cli.replay import to_summary
+from agent.identifier import identify
+from agent.simulate.generate import Scenario, simulate
+from collector.match import load_catalog, match
+from collector.store import Store
+from shared import wire
+from tests.conftest import profile_of, samples_of
+
+FLEET = {   # customer -> (operator, material, mission)
+    "quarry": ("experienced", "shot_rock", "short"),     # short-cycle truck loading
+    "pit": ("intermediate", "gravel", "long"),           # load & carry
+    "yard": ("intermediate", "gravel", "rehandle"),      # re-handling with much idling
+}
+
+
+@pytest.fixture(scope="module")
+def fleet_db(tmp_path_factory):
+    path = tmp_path_factory.mktemp("prof") / "fleet.duckdb"
+    st = Store(path)
+    t0 = time.time() - 3 * 86400
+    expected = {}
+    st.begin()
+    for k, (cust, (op, mat, mission)) in enumerate(FLEET.items()):
+        for j in range(2):
+            mid = f"{cust}-{j}"
+            sim = simulate(Scenario(mid, op, mat, mission, duration=3600, seed=10 * k + j,
+                                    machine_id=mid, operator_id=f"{cust}-op{j}"))
+            prof = profile_of(sim)
+            cycles = identify(samples_of(sim), prof)
+            st.upsert_machine(wire.Hello(1, cust, mid, prof.model, prof.max_load, "t"), t0)
+            st.insert_cycles([(cust, mid, to_summary(c, i, t0)) for i, c in enumerate(cycles)],
+                             time.time())
+            expected[mid] = cycles
+    st.commit()
+    st.close()
+    return path, expected
+
+
+@pytest.fixture
+def store(fleet_db):
+    path, expected = fleet_db
+    st = Store(path)
+    yield st, expected
+    st.close()
+
+
+def test_machine_profile_matches_the_cycles(store):
+    st, expected = store
+    for mid, cycles in expected.items():
+        row = st.con.execute("SELECT operating_h, short_loading_h + long_loading_h + "
+                             "cleaning_h + dormant_h + unspecified_h, loads, tonnes, "
+                             "idle_share FROM machine_profile WHERE machine_id = ?",
+                             [mid]).fetchone()
+        span = (cycles[-1].end - cycles[0].start) / 3600
+        assert row[0] == pytest.approx(span, rel=1e-6)
+        assert row[1] == pytest.approx(row[0], rel=1e-6)        # the hours add up
+        assert row[2] == sum(c.kind.endswith("loading") for c in cycles)
+        assert row[3] == pytest.approx(sum(c.load or 0 for c in cycles), abs=1e-6)
+        dormant = sum(c.end - c.start for c in cycles if c.kind == "dormant") / 3600
+        assert row[4] == pytest.approx(dormant / span, rel=1e-6)
+
+
+def test_other_views(store):
+    st, _ = store
+    n = st.con.execute("SELECT count(*) FROM cycles").fetchone()[0]
+    assert st.con.execute("SELECT count(*) FROM cycle_facts").fetchone()[0] == n
+    assert st.con.execute("SELECT count(*) FROM customer_profile").fetchone()[0] == 3
+    assert st.con.execute("SELECT count(*) FROM operator_profile").fetchone()[0] == 6
+    hist = st.con.execute("SELECT sum(cycles) FROM r_histogram").fetchone()[0]
+    assert hist == st.con.execute("SELECT count(*) FROM cycles WHERE kind LIKE '%loading'"
+                                  ).fetchone()[0]
+
+
+def test_distinct_usage_gets_distinct_recommendations(store):
+    st, _ = store
+    recs = match(st.con, load_catalog())
+    by = {}
+    for r in recs:
+        by.setdefault(r.customer_id, set()).add(r.option.id)
+    assert {"lockup_converter", "ride_control"} <= by["pit"]
+    assert "auto_shutdown" in by["yard"]
+    assert "tyres_l5_rock" in by["quarry"] and "cooling_heavy" in by["quarry"]
+    assert "eco_mode" in by["yard"] and "eco_mode" not in by["quarry"]
+    assert "auto_shutdown" not in by["pit"] | by["quarry"]
+    assert "lockup_converter" not in by["quarry"] | by["yard"]
+    lock = next(r for r in recs if r.option.id == "lockup_converter")
+    assert "median carry" in lock.explanation() and "Lock-up torque converter" in \
+        lock.explanation()
+    view = st.con.execute("SELECT machine_id, option_id FROM recommendations").fetchall()
+    assert sorted(view) == sorted((r.machine_id, r.option.id) for r in recs)
+
+
+def test_match_command(fleet_db, tmp_path):
+    import json
+    import subprocess
+    import sys
+    path, _ = fleet_db
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "match", "--db", str(path),
+                        "--customer", "pit"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "pit-0:" in r.stdout and "1. long loading" in r.stdout
+    assert "Lock-up torque converter" in r.stdout
+    j = subprocess.run([sys.executable, "-m", "collector.cli", "match", "--db", str(path),
+                        "--customer", "yard", "--json"], capture_output=True, text=True,
+                       timeout=60)
+    recs = [json.loads(x) for x in j.stdout.splitlines()]
+    assert {x["option_id"] for x in recs} >= {"auto_shutdown", "eco_mode"}
+    bad = tmp_path / "cat.toml"
+    bad.write_text('[[option]]\nid = "x"\nname = "X"\nconditions = [{ figure = "colour", '
+                   'op = ">=", value = 1, label = "c" }]\n')
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "match", "--db", str(path),
+                        "--customer", "pit", "--catalog", str(bad)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "unknown figure 'colour'" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "match", "--db", str(path),
+                        "--customer", "nobody"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "no cycles of customer 'nobody'" in r.stderr
