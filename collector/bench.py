@@ -73,6 +73,43 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--batch", type=int, default=500)
     ap.add_argument("--procs", type=int, default=5, help="sender processes")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--profiles", type=int, default=0, metavar="N",
+                   help="instead: time the profile and matching views over N synthetic "
+                        "cycles (1000 machines, 50 customers)")
+
+
+PROFILE_QUERIES = ("machine_profile", "customer_profile", "operator_profile", "machine_week",
+                   "recommendations", "r_histogram")
+
+
+def profile_bench(n: int) -> dict:
+    """Fill a fresh database with n cycles and time every profile view (best of 3)."""
+    from collector.store import Store
+    with tempfile.TemporaryDirectory() as tmp:
+        st = Store(Path(tmp) / "profiles.duckdb")
+        st.con.execute(f"""
+            INSERT INTO machines SELECT 'M' || i, 'C' || (i % 50), 'L120', 6.0, 'bench',
+                   now(), now() FROM range(1000) t(i);
+            INSERT INTO cycles
+            SELECT 'C' || (m % 50), 'M' || m, s, k, to_timestamp(1.7e9 + s * 40.0),
+                   to_timestamp(1.7e9 + s * 40.0 + 35), 'flbfub',
+                   CASE WHEN k LIKE '%loading' THEN (i % 97) * 1.0 END,
+                   CASE WHEN k LIKE '%loading' THEN 3 + (i % 300) / 100.0 END, 0.08, 0,
+                   'op' || (i % 7), now()
+            FROM (SELECT i, i % 1000 AS m, i // 1000 AS s,
+                         ['short_loading', 'short_loading', 'long_loading', 'cleaning',
+                          'dormant'][1 + i % 5] AS k FROM range({int(n)}) t(i))""").fetchall()
+        st.con.execute("CHECKPOINT").fetchall()
+        res = {"cycles": n}
+        for view in PROFILE_QUERIES:
+            best = float("inf")
+            for _ in range(3):
+                t0 = time.perf_counter()
+                st.con.execute(f"SELECT * FROM {view}").fetchall()
+                best = min(best, time.perf_counter() - t0)
+            res[view] = round(best, 3)
+        st.close()
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -82,6 +119,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.profiles:
+        res = profile_bench(args.profiles)
+        if args.json:
+            print(json.dumps(res, indent=2))
+        else:
+            print(f"profile views over {res['cycles']:,} cycles (1000 machines), best of 3:")
+            for v in PROFILE_QUERIES:
+                print(f"  SELECT * FROM {v:<18} {res[v]:.3f} s")
+        return 0
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))
         port = so.getsockname()[1]

@@ -102,14 +102,15 @@ def load_catalog(path: str | Path | None = None) -> list[Option]:
 
 
 def recommendations_sql(catalog: list[Option]) -> str:
-    """One row per (machine, recommended option), best first."""
+    """One row per (machine, recommended option); the profile is computed once."""
     parts = []
     for o in catalog:
         cond = " AND ".join(c.sql() for c in o.conditions)
         name = o.name.replace("'", "''")
         parts.append(f"SELECT customer_id, machine_id, '{o.id}' AS option_id, '{name}' AS "
-                     f"option, {o.weight} AS weight FROM machine_profile WHERE {cond}")
-    return " UNION ALL ".join(parts)
+                     f"option, {o.weight} AS weight FROM p WHERE {cond}")
+    return ("WITH p AS MATERIALIZED (SELECT * FROM machine_profile) "
+            + " UNION ALL ".join(parts))
 
 
 def match(con: duckdb.DuckDBPyConnection, catalog: list[Option],
@@ -126,7 +127,7 @@ def match(con: duckdb.DuckDBPyConnection, catalog: list[Option],
         figs = {f: (None if prof.get(f) is None else float(prof[f])) for f in FIGURES}
         got = con.execute(
             f"SELECT option_id FROM ({recommendations_sql(catalog)}) WHERE machine_id = ? "
-            "ORDER BY weight DESC, option_id", [prof["machine_id"]]).fetchall()
+            "ORDER BY weight DESC, option_id", [prof["machine_id"]]).fetchall()  # per machine
         out += [Recommendation(prof["customer_id"], prof["machine_id"], ids[r[0]], figs)
                 for r in got]
     return out
