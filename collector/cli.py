@@ -70,6 +70,11 @@ def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0) -> 
     except duckdb.IOException:
         return _ask_collector(db, sql, max_rows, timeout)
     try:
+        from collector.views import create_views
+        try:
+            create_views(con, temp=True)   # this release's views, even on an older file
+        except duckdb.Error:
+            pass                           # a file without the tables: queries will say so
         st = Store.__new__(Store)
         st.con = st.reader = con
         return st.query(sql, max_rows)
@@ -160,6 +165,14 @@ def _match(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from collector.report import build_report
+    path = build_report(lambda sql: run_sql(args.db, sql, 1_000_000, args.timeout),
+                        args.customer, args.out, args.catalog)
+    print(f"wrote {path}")
+    return 0
+
+
 def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.0f}%"
 
@@ -228,6 +241,16 @@ def build_parser() -> argparse.ArgumentParser:
     mt.add_argument("--json", action="store_true", help="JSON Lines, one recommendation each")
     mt.add_argument("--timeout", type=float, default=30.0)
     mt.set_defaults(run=_match)
+    rp = sub.add_parser("report", help="write a self-contained HTML usage report",
+                        description="Write OUT/report.html for one customer: time share per "
+                                    "activity, r and load histograms, operators, daily "
+                                    "trend, configuration recommendations.")
+    rp.add_argument("--db", required=True, metavar="FILE")
+    rp.add_argument("--customer", required=True, metavar="ID")
+    rp.add_argument("--out", required=True, metavar="DIR")
+    rp.add_argument("--catalog", metavar="FILE")
+    rp.add_argument("--timeout", type=float, default=60.0)
+    rp.set_defaults(run=_report)
     x = sub.add_parser("export", help="write hive-partitioned Parquet of the cycles",
                        description="Write OUT/cycles/customer_id=*/day=*/*.parquet from a "
                                    "database not in use (a running collector keeps its own "
@@ -241,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, mt, x, b):
+    for sp in (s, q, mt, rp, x, b):
         sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

@@ -121,6 +121,10 @@ def main(argv: list[str] | None = None) -> int:
         print("\nconfiguration recommendations (fleet-collector match --customer ID explains "
               "each):\n")
         print(format_result(recs, "table"))
+        from collector.report import build_report
+        reports = [build_report(lambda q: run_sql(str(db), q), c, out / "reports" / c)
+                   for c in sorted({c for c, _ in FLEET})]
+        print("\nreports: " + ", ".join(str(r) for r in reports))
         print(f"\nquery it yourself:\n  fleet-collector sql --db {db} "
               "\"SELECT * FROM machine_profile\"\n"
               f"  fleet-collector match --db {db} --customer gravel-co")

@@ -104,11 +104,8 @@ class Store:
         self.path = Path(path)
         self.con = duckdb.connect(str(self.path))
         self.con.execute(SCHEMA).fetchall()
-        from collector.match import load_catalog, recommendations_sql
         from collector.views import create_views
         create_views(self.con)
-        self.con.execute("CREATE OR REPLACE VIEW recommendations AS "
-                         + recommendations_sql(load_catalog())).fetchall()
         # the SQL face's own connection to the same database, used by one thread only
         self.reader = self.con.cursor()
 

@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import duckdb
 
-__all__ = ["create_views", "VIEWS"]
+__all__ = ["create_views", "VIEWS", "TRUCK_GAP"]
+
+#: s: a longer gap between two short loading cycles means the next truck
+TRUCK_GAP = 30
 
 _FIGURES = """
     sum(hours)                                                   AS operating_h,
@@ -99,6 +102,25 @@ VIEWS = {
                coalesce(sum(load), 0) / nullif(sum(fuel), 0) AS tonnes_per_l,
                avg(load) FILTER (is_loading) AS load_mean
         FROM cycle_facts GROUP BY customer_id, operator""",
+    # section 2.1: buckets into one receiver, delimited by the pause when a hauler leaves
+    # (any other cycle, or more than TRUCK_GAP seconds between two loading cycles)
+    "truck_loads": f"""
+        WITH o AS (
+            SELECT customer_id, machine_id, seq, kind, started_at, ended_at, load,
+                   lag(kind) OVER w AS prev_kind, lag(ended_at) OVER w AS prev_end
+            FROM cycles WINDOW w AS (PARTITION BY machine_id ORDER BY seq)),
+        t AS (
+            SELECT *, sum(CASE WHEN prev_kind IS DISTINCT FROM 'short_loading'
+                                 OR epoch(started_at) - epoch(prev_end) > {TRUCK_GAP}
+                               THEN 1 ELSE 0 END) OVER (PARTITION BY machine_id ORDER BY seq)
+                      AS truck
+            FROM o)
+        SELECT customer_id, machine_id, truck, min(started_at) AS first_at,
+               max(ended_at) AS last_at, count(*) AS buckets, sum(load) AS tonnes,
+               stddev_samp(load) AS bucket_sd,
+               (epoch(max(ended_at)) - epoch(min(started_at))) / 60 AS loading_min
+        FROM t WHERE kind = 'short_loading'
+        GROUP BY customer_id, machine_id, truck""",
     # figure 12: loaded distance r in 5 m bins, per machine
     "r_histogram": """
         SELECT customer_id, machine_id, 5 * floor(distance / 5) AS r_from_m,
@@ -108,6 +130,13 @@ VIEWS = {
 }
 
 
-def create_views(con: duckdb.DuckDBPyConnection) -> None:
+def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
+    """Create (or refresh) the views; ``temp`` for a read-only connection, where they
+    shadow the stored ones for this session, so a file written by an older collector
+    is read with this release's definitions."""
+    from collector.match import load_catalog, recommendations_sql
+    kind = "TEMP VIEW" if temp else "VIEW"
     for name, sql in VIEWS.items():
-        con.execute(f"CREATE OR REPLACE VIEW {name} AS {sql}").fetchall()
+        con.execute(f"CREATE OR REPLACE {kind} {name} AS {sql}").fetchall()
+    con.execute(f"CREATE OR REPLACE {kind} recommendations AS "
+                + recommendations_sql(load_catalog())).fetchall()

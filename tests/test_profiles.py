@@ -123,3 +123,40 @@ def test_match_command(fleet_db, tmp_path):
     r = subprocess.run([sys.executable, "-m", "collector.cli", "match", "--db", str(path),
                         "--customer", "nobody"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "no cycles of customer 'nobody'" in r.stderr
+
+
+def test_truck_loads(store):
+    """The quarry loads trucks of 3-6 buckets between pauses (the simulator's trucks)."""
+    st, _ = store
+    rows = st.con.execute("SELECT buckets, tonnes, loading_min FROM truck_loads "
+                          "WHERE customer_id = 'quarry'").fetchall()
+    assert len(rows) >= 10
+    buckets = sorted(r[0] for r in rows)
+    assert 3 <= buckets[len(buckets) // 2] <= 6           # median truck: 3-6 buckets
+    assert all(r[1] > 0 and r[2] > 0 for r in rows)
+    total = st.con.execute("SELECT sum(buckets) FROM truck_loads").fetchone()[0]
+    assert total == st.con.execute("SELECT count(*) FROM cycles WHERE kind = 'short_loading'"
+                                   ).fetchone()[0]
+
+
+def test_report_numbers_trace_to_the_views(fleet_db, tmp_path):
+    import re
+
+    from collector.cli import run_sql
+    from collector.report import MACHINE_COLS, OPERATOR_COLS, _fmt, build_report
+    path, _ = fleet_db
+    out = build_report(lambda q: run_sql(str(path), q), "pit", tmp_path)
+    page = out.read_text()
+    assert page.count("data:image/png;base64,") == 3
+    assert "Lock-up torque converter" in page
+    cells = re.findall(r'<td data-view="(\w+)" data-key="([^"]+)" data-col="(\w+)">([^<]*)</td>',
+                       page)
+    assert len(cells) >= 2 * len(MACHINE_COLS) + 2 * len(OPERATOR_COLS)
+    specs = {c: f for c, _, f in MACHINE_COLS + OPERATOR_COLS}
+    specs.update({"machines": "d", "operating_h": ".1f", "tonnes": ".1f", "tonnes_per_h": ".1f",
+                  "tonnes_per_l": ".1f", "idle_share": ".0%"})
+    keycol = {"machine_profile": "machine_id", "operator_profile": "operator",
+              "customer_profile": "customer_id"}
+    for view, key, col, shown in cells:
+        v = run_sql(str(path), f"SELECT {col} FROM {view} WHERE {keycol[view]} = '{key}'")
+        assert shown == _fmt(v.rows[0][0], specs[col]), (view, key, col)
