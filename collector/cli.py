@@ -173,6 +173,28 @@ def _report(args) -> int:
     return 0
 
 
+def _aemp(args) -> int:
+    from collector.aemp import write_snapshot
+    paths = write_snapshot(lambda sql: run_sql(args.db, sql, 1_000_000, args.timeout), args.out)
+    print(f"wrote {len(paths)} page(s) under {Path(args.out) / 'Fleet'}")
+    return 0
+
+
+def _representative(args) -> int:
+    from collector.representative import representative
+    r = representative(lambda sql: run_sql(args.db, sql, 10_000_000, args.timeout),
+                       args.customer, args.kind)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        load = "-" if r["load"] is None else f"{r['load']:.2f}"
+        print(f"most typical {r['kind']} cycle of {r['customer_id']} (medoid of "
+              f"{r['candidates']} on {', '.join(r['features'])}): machine {r['machine_id']} "
+              f"seq {r['seq']} at {r['started_at']}: {r['duration_s']:.1f} s, r "
+              f"{_num(r['distance'])} m, load {load} t, events {r['events']}")
+    return 0
+
+
 def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.0f}%"
 
@@ -251,6 +273,22 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--catalog", metavar="FILE")
     rp.add_argument("--timeout", type=float, default=60.0)
     rp.set_defaults(run=_report)
+    ae = sub.add_parser("aemp", help="write an ISO 15143-3 (AEMP 2.0) fleet snapshot",
+                        description="Write OUT/Fleet/1.json, 2.json, ...: equipment header "
+                                    "and cumulative counters, 100 items per page.")
+    ae.add_argument("--db", required=True, metavar="FILE")
+    ae.add_argument("--out", required=True, metavar="DIR")
+    ae.add_argument("--timeout", type=float, default=60.0)
+    ae.set_defaults(run=_aemp)
+    rv = sub.add_parser("representative", help="the most typical cycle of a customer",
+                        description="The medoid cycle on duration, loaded distance and "
+                                    "load, for driving-cycle work.")
+    rv.add_argument("--db", required=True, metavar="FILE")
+    rv.add_argument("--customer", required=True, metavar="ID")
+    rv.add_argument("--kind", required=True, help="e.g. short_loading")
+    rv.add_argument("--json", action="store_true")
+    rv.add_argument("--timeout", type=float, default=60.0)
+    rv.set_defaults(run=_representative)
     x = sub.add_parser("export", help="write hive-partitioned Parquet of the cycles",
                        description="Write OUT/cycles/customer_id=*/day=*/*.parquet from a "
                                    "database not in use (a running collector keeps its own "
@@ -264,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, mt, rp, x, b):
+    for sp in (s, q, mt, rp, ae, rv, x, b):
         sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

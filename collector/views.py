@@ -41,7 +41,7 @@ _FIGURES = """
 VIEWS = {
     # one row per cycle, with the figures profiles are made of
     "cycle_facts": """
-        SELECT c.customer_id, c.machine_id, c.seq, c.kind, c.operator,
+        SELECT c.customer_id, c.machine_id, c.seq, c.kind, c.events, c.operator,
                DATE '1970-01-01' + CAST(epoch(c.started_at) // 86400 AS INTEGER) AS day,
                CAST(date_trunc('week', timezone('UTC', c.started_at)) AS DATE) AS week,
                c.started_at, c.ended_at,

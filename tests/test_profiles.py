@@ -160,3 +160,68 @@ def test_report_numbers_trace_to_the_views(fleet_db, tmp_path):
     for view, key, col, shown in cells:
         v = run_sql(str(path), f"SELECT {col} FROM {view} WHERE {keycol[view]} = '{key}'")
         assert shown == _fmt(v.rows[0][0], specs[col]), (view, key, col)
+
+
+def test_representative_cycle_is_the_medoid(fleet_db):
+    import numpy as np
+
+    from collector.cli import run_sql
+    from collector.representative import representative
+    path, expected = fleet_db
+    r = representative(lambda q: run_sql(str(path), q), "pit", "long_loading")
+    rows = run_sql(str(path), "SELECT duration_s, distance, load FROM cycle_facts WHERE "
+                              "customer_id = 'pit' AND kind = 'long_loading'").rows
+    x = np.array(rows, dtype=float)
+    med = np.median(x, axis=0)
+    chosen = np.array([r["duration_s"], r["distance"], r["load"]])
+    # the medoid lies near the middle of every figure's distribution
+    for j in range(3):
+        lo, hi = np.percentile(x[:, j], [20, 80])
+        assert lo <= chosen[j] <= hi, (j, chosen[j], med[j])
+
+
+def test_aemp_counters_are_cumulative(tmp_path):
+    """A late cycle arriving after a snapshot raises the counters, never lowers them."""
+    import json
+
+    from collector.aemp import snapshot
+    from collector.cli import run_sql
+    st = Store(tmp_path / "a.duckdb")
+    t0 = 1765000000.0
+    st.upsert_machine(wire.Hello(1, "c", "m1", "L120", 6.0, "t"), t0)
+
+    def cyc(seq, start, kind="short_loading", load=5.0):
+        return ("c", "m1", wire.CycleSummary(seq, kind, start, start + 30, "flbfub", 2.0,
+                                             load if kind.endswith("loading") else None, 0.1))
+    st.insert_cycles([cyc(i, t0 + 40 * i) for i in range(10)], t0)
+    st.close()
+    first = snapshot(lambda q: run_sql(str(tmp_path / "a.duckdb"), q))
+    st = Store(tmp_path / "a.duckdb")
+    st.insert_cycles([cyc(3, t0 + 40 * 3), cyc(50, t0 - 3600, load=4.0),   # a duplicate, a
+                      cyc(51, t0 - 1800, "dormant")], t0 + 999)             # late pair
+    st.close()
+    second = snapshot(lambda q: run_sql(str(tmp_path / "a.duckdb"), q))
+    a, b = first[0]["Fleet"]["Equipment"][0], second[0]["Fleet"]["Equipment"][0]
+    for key, field in (("CumulativeOperatingHours", "Hour"), ("CumulativeIdleHours", "Hour"),
+                       ("FuelUsed", "FuelConsumed"), ("CumulativeLoadCount", "Count"),
+                       ("CumulativePayloadTotals", "Payload")):
+        assert b[key][field] >= a[key][field], key
+    assert b["CumulativeLoadCount"]["Count"] == 11
+    assert b["CumulativePayloadTotals"]["Payload"] == 54.0
+    assert first[0]["Fleet"]["Links"] == [{"rel": "self", "href": "Fleet/1"}]
+    json.dumps(second)   # serialisable as it is written
+
+
+def test_aemp_pages_of_one_hundred(tmp_path):
+    from collector.aemp import snapshot
+    from collector.cli import run_sql
+    st = Store(tmp_path / "p.duckdb")
+    rows = [("c", f"m{i:03d}", wire.CycleSummary(0, "cleaning", 1765000000.0 + i,
+                                                 1765000020.0 + i, "fub", None, None, 0.01))
+            for i in range(230)]
+    st.insert_cycles(rows, 1765000000.0)
+    st.close()
+    pages = snapshot(lambda q: run_sql(str(tmp_path / "p.duckdb"), q))
+    assert [len(p["Fleet"]["Equipment"]) for p in pages] == [100, 100, 30]
+    assert pages[0]["Fleet"]["Links"][1] == {"rel": "next", "href": "Fleet/2"}
+    assert len(pages[2]["Fleet"]["Links"]) == 1
