@@ -57,6 +57,9 @@ class Link:
         try:
             self._token.undeclare()
             self._status_pub.undeclare()
+            if getattr(self, "_cycle_qbl", None) is not None:
+                self._cycle_qbl.undeclare()
+                self._cycle_q.put(None)
         finally:
             self._session.close()
 
@@ -104,3 +107,41 @@ class Link:
 
     def publish_status(self, status: wire.Status) -> None:
         self._status_pub.put(wire.encode(status))
+
+    def serve_cycles(self, ring) -> None:
+        """Answer queries for recent cycles' raw signals from ``ring`` (a SignalRing).
+        The Zenoh callback only enqueues; a worker thread answers."""
+        import queue
+
+        q: queue.Queue = queue.Queue(maxsize=16)
+
+        def on_query(query) -> None:
+            try:
+                q.put_nowait(query)
+            except queue.Full:
+                query.drop()
+
+        def worker() -> None:
+            while True:
+                query = q.get()
+                if query is None:
+                    return
+                try:
+                    req = wire.decode(query.payload.to_bytes() if query.payload else b"")
+                    if not isinstance(req, wire.CycleRequest):
+                        raise wire.WireError("expected a getcycle message")
+                    sig = ring.get(self.machine, req.seq)
+                    reply = sig if sig is not None else wire.Nack(
+                        wire.SCHEMA_VERSION, f"cycle {req.seq} is no longer on board")
+                except wire.WireError as e:
+                    reply = wire.Nack(wire.SCHEMA_VERSION, str(e))
+                try:
+                    query.reply(query.key_expr, wire.encode(reply))
+                finally:
+                    query.drop()
+
+        self._cycle_q = q
+        self._cycle_worker = threading.Thread(target=worker, name="cycles", daemon=True)
+        self._cycle_worker.start()
+        self._cycle_qbl = self._session.declare_queryable(
+            wire.keys.cycle(self.customer, self.machine), on_query)

@@ -195,6 +195,39 @@ def _representative(args) -> int:
     return 0
 
 
+def _fetch_cycle(args) -> int:
+    from collector.serve import sidecar_path
+    eps = args.connect
+    if not eps:
+        try:
+            info = json.loads(sidecar_path(args.db).read_text())
+        except (OSError, ValueError, TypeError):
+            raise UsageError("give --connect ENDPOINT, or --db of a running collector") from None
+        eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+    key = f"fleet/*/{args.machine}/cycle"
+    with zenoh.open(client_config(eps)) as s:
+        reply = None
+        for r in s.get(key, payload=wire.encode(wire.CycleRequest(wire.SCHEMA_VERSION,
+                                                                  args.seq)),
+                       timeout=args.timeout):
+            if r.ok is not None:
+                reply = wire.decode(r.ok.payload.to_bytes())
+    if reply is None:
+        raise UsageError(f"machine {args.machine} did not answer (is its agent running?)")
+    if isinstance(reply, wire.Nack):
+        raise UsageError(f"machine {args.machine}: {reply.reason}")
+    import numpy as np
+    cols = {c: np.asarray(v) for c, v in zip(reply.columns, reply.values, strict=True)}
+    con = duckdb.connect()
+    con.register("sig", cols)
+    out = str(args.out).replace("'", "''")
+    con.execute(f"COPY (SELECT * FROM sig) TO '{out}' (FORMAT parquet)").fetchall()
+    con.close()
+    print(f"wrote {args.out}: cycle {reply.seq} of {args.machine}, "
+          f"{len(reply.values[0])} samples, {reply.end - reply.start:.1f} s")
+    return 0
+
+
 def _pct(x) -> str:
     return "-" if x is None else f"{100 * x:.0f}%"
 
@@ -289,6 +322,18 @@ def build_parser() -> argparse.ArgumentParser:
     rv.add_argument("--json", action="store_true")
     rv.add_argument("--timeout", type=float, default=60.0)
     rv.set_defaults(run=_representative)
+    fc = sub.add_parser("fetch-cycle", help="fetch a recent cycle's raw signals from its agent",
+                        description="Ask the live agent of MACHINE for the raw samples of "
+                                    "cycle SEQ (kept on board for --cycle-ring seconds) and "
+                                    "write them as Parquet.")
+    fc.add_argument("--machine", required=True, metavar="ID")
+    fc.add_argument("--seq", required=True, type=int)
+    fc.add_argument("--out", required=True, metavar="FILE.parquet")
+    fc.add_argument("--db", metavar="FILE", help="a running collector's database (to find "
+                                                 "its endpoint)")
+    fc.add_argument("-e", "--connect", action="append", metavar="ENDPOINT")
+    fc.add_argument("--timeout", type=float, default=10.0)
+    fc.set_defaults(run=_fetch_cycle)
     x = sub.add_parser("export", help="write hive-partitioned Parquet of the cycles",
                        description="Write OUT/cycles/customer_id=*/day=*/*.parquet from a "
                                    "database not in use (a running collector keeps its own "
@@ -302,7 +347,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, mt, rp, ae, rv, x, b):
+    for sp in (s, q, mt, rp, ae, rv, fc, x, b):
         sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

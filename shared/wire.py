@@ -20,7 +20,8 @@ import math
 import msgspec
 
 __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "IngestBatch",
-           "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "Message", "encode",
+           "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "CycleRequest",
+           "CycleSignals", "Message", "encode",
            "decode", "keys", "WireError"]
 
 SCHEMA_VERSION = 1
@@ -112,7 +113,27 @@ class SqlResult(msgspec.Struct, array_like=True, frozen=True, tag="rows"):
     truncated: bool = False
 
 
-Message = IngestBatch | Hello | Ack | Nack | Status | SqlQuery | SqlResult
+class CycleRequest(msgspec.Struct, array_like=True, frozen=True, tag="getcycle"):
+    """Ask an agent for the raw signals of one of its recent cycles."""
+
+    v: int
+    seq: int
+
+
+class CycleSignals(msgspec.Struct, array_like=True, frozen=True, tag="signals"):
+    """The raw samples of one cycle, column by column (t absolute, Unix s)."""
+
+    v: int
+    machine: str
+    seq: int
+    start: float
+    end: float
+    columns: list[str]
+    values: list[list[float]]
+
+
+Message = (IngestBatch | Hello | Ack | Nack | Status | SqlQuery | SqlResult | CycleRequest
+           | CycleSignals)
 
 _enc = msgspec.msgpack.Encoder()
 _dec = msgspec.msgpack.Decoder(Message)
@@ -180,6 +201,10 @@ class keys:  # noqa: N801  (a namespace)
     @staticmethod
     def status(customer: str, machine: str) -> str:
         return keys.machine(customer, machine) + "/status"
+
+    @staticmethod
+    def cycle(customer: str, machine: str) -> str:
+        return keys.machine(customer, machine) + "/cycle"
 
     @staticmethod
     def alive(customer: str, machine: str) -> str:

@@ -258,3 +258,32 @@ def test_start_times_and_epoch_logs_through_separate_spools(procs, tmp_path):
     assert rows[0] == [total, total]
     ordered = sql(db, "SELECT seq FROM cycles WHERE machine_id = 'E2' ORDER BY started_at")
     assert [r[0] for r in ordered] == sorted(r[0] for r in ordered)
+
+
+def test_fetch_a_recent_cycle_from_a_live_agent(procs, tmp_path):
+    import duckdb
+
+    from tests.fleet import PY
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "logs", "RING-1", 900, 8, "short")
+    agent = procs.start("agent.cli.main", "run", "--realtime", str(log), "--speed", "15",
+                        "--machine", str(prof), "--customer", "acme", "--connect",
+                        f"tcp/127.0.0.1:{port}", "--spool", str(tmp_path / "spool"),
+                        name="run")
+    wait_until(lambda: count(db, "RING-1") >= 3, 90, "three cycles")
+    out = tmp_path / "cycle1.parquet"
+    import subprocess
+    r = subprocess.run([PY, "-m", "collector.cli", "fetch-cycle", "--db", str(db), "--machine",
+                        "RING-1", "--seq", "1", "--out", str(out)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+    got = duckdb.sql(f"SELECT count(*), min(t), max(t) FROM '{out}'").fetchall()[0]
+    start, end = sql(db, "SELECT epoch(started_at), epoch(ended_at) FROM cycles WHERE "
+                         "machine_id = 'RING-1' AND seq = 1")[0]
+    assert got[0] > 50 and start - 0.1 <= got[1] and got[2] <= end + 0.1
+    r = subprocess.run([PY, "-m", "collector.cli", "fetch-cycle", "--db", str(db), "--machine",
+                        "RING-1", "--seq", "999", "--out", str(out)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 2 and "no longer on board" in r.stderr
+    assert procs.term(agent, 60) == 0

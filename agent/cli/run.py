@@ -11,6 +11,7 @@ import time
 from agent.cli.replay import add_fleet_options, delivering, parse_time, store
 from agent.cycles.patterns import load_patterns
 from agent.identifier import Identifier
+from agent.ring import SignalRing
 from agent.source.live import RealtimeLog, StdinCsv
 from shared import wire
 from shared.profile import load_profile
@@ -44,6 +45,8 @@ def add_parser(sub) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="with --realtime: pace factor")
     p.add_argument("--start-time", help="ISO 8601 time of t = 0 for relative time "
                                         "(default: now)")
+    p.add_argument("--cycle-ring", type=float, default=600.0, metavar="SECONDS",
+                   help="raw signals kept on board for fetch-cycle (default: 600)")
     p.add_argument("--drain", type=float, default=10.0, metavar="SECONDS",
                    help="on stop, keep delivering for up to this long (default: 10)")
     add_fleet_options(p)
@@ -68,14 +71,20 @@ def run(args: argparse.Namespace) -> int:
     source = (RealtimeLog(args.realtime, args.speed, start_time=start) if args.realtime
               else StdinCsv(sys.stdin, start_time=start))
     with delivering(args, profile) as (spool, uplink, stop):
+        ring = SignalRing(args.cycle_ring)
+        uplink.link.serve_cycles(ring)
         ident = Identifier(profile, patterns)
         last_event = None
         n = 0
         log.info("running on %s", args.realtime or "stdin")
         for chunk in source.chunks():
+            ring.add(chunk, source.offset)
             cycles = ident.update(chunk)
             if cycles:
-                store(spool, cycles, spool.allocate(len(cycles)), source.offset)
+                first = spool.allocate(len(cycles))
+                for i, c in enumerate(cycles):
+                    ring.cycle(first + i, c.start + source.offset, c.end + source.offset)
+                store(spool, cycles, first, source.offset)
                 n += len(cycles)
                 uplink.wake()
             ev = ident.events_seen()
