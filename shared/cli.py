@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 from shared.errors import UsageError
@@ -25,6 +26,10 @@ def run_command(args: argparse.Namespace, user_errors: tuple[type[BaseException]
     setup_logging(args.log_level)
     try:
         return int(args.run(args) or 0)
+    except BrokenPipeError:
+        # the reader went away (| head): stop quietly, and keep Python's exit flush quiet too
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (UsageError, ValueError, OSError, *user_errors) as e:
         if args.debug:
             raise
@@ -32,8 +37,6 @@ def run_command(args: argparse.Namespace, user_errors: tuple[type[BaseException]
         return 2
     except KeyboardInterrupt:
         return 130
-    except BrokenPipeError:
-        return 0
     except Exception:  # an unexpected fault: say so, keep the trace for --debug
         if args.debug:
             raise

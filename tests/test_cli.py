@@ -107,3 +107,13 @@ def test_paper_patterns_selectable(simdir):
     r = cli("identify", str(simdir / "log.csv"), "--machine", str(simdir / "log.profile.toml"),
             "--patterns", "paper")
     assert r.stdout.count("\n") > 5
+
+
+def test_a_closed_pipe_is_not_an_error(simdir):
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli.main", "identify",
+                          str(simdir / "log.csv"), "--machine", str(simdir / "log.profile.toml")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.readline()
+    p.stdout.close()          # like `| head -1`
+    assert p.wait(60) == 0
+    assert p.stderr.read() == b""
