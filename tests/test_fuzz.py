@@ -1,0 +1,70 @@
+"""The collector's decoding and validation never raise on hostile input (hypothesis)."""
+
+from __future__ import annotations
+
+import time
+
+import msgspec
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from collector.ingest import Ingestor
+from shared import wire
+
+GOOD = wire.encode(wire.IngestBatch(1, "acme", "m1", [
+    wire.CycleSummary(i, "short_loading", 1765700000.0 + 40 * i, 1765700030.0 + 40 * i,
+                      "flbfub", 2.0, 5.0, 0.08) for i in range(3)]))
+
+
+class _NoStore:
+    def machine_owner(self, machine):
+        return None
+
+
+def _validate(payload: bytes, key: str = "fleet/acme/m1/ingest"):
+    ing = Ingestor.__new__(Ingestor)
+    ing.store = _NoStore()
+    msg, reason = ing._validate(key, payload)
+    assert (msg is None) != (reason is None)
+    if msg is not None and isinstance(msg, wire.IngestBatch):
+        for c in msg.cycles:
+            why = wire.check_summary(c, time.time())
+            assert why is None or isinstance(why, str)
+    return msg, reason
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.binary(max_size=2048))
+def test_random_bytes(payload):
+    _validate(payload)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.integers(0, len(GOOD) - 1), st.integers(0, 255)), max_size=8),
+       st.integers(0, len(GOOD)))
+def test_mutated_valid_batches(flips, cut):
+    b = bytearray(GOOD)
+    for pos, val in flips:
+        b[pos] = val
+    _validate(bytes(b[:cut] if cut else b))
+
+
+values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**63, 2**63 - 1) | st.floats() | st.text(max_size=50)
+    | st.binary(max_size=50),
+    lambda children: st.lists(children, max_size=6) | st.dictionaries(st.text(max_size=5),
+                                                                      children, max_size=4),
+    max_leaves=40)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(["batch", "hello", "sql", "ack", "x"]), st.lists(values, max_size=6))
+def test_structured_garbage(tag, fields):
+    _validate(msgspec.msgpack.encode([tag, *fields]))
+
+
+def test_deep_nesting_and_huge_payloads():
+    deep = b"\x91" * 100000 + b"\x00"              # an array nested 100000 deep
+    assert _validate(deep)[1] is not None
+    huge = b"\xc6" + (5 << 20).to_bytes(4, "big") + b"\x00" * (5 << 20)
+    assert "exceeds" in _validate(huge)[1]
