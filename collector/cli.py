@@ -41,7 +41,8 @@ def _serve(args) -> int:
                  connect=args.connect, export_dir=args.export, export_every=args.export_every)
 
 
-def _ask_collector(db: str, sql: str, max_rows: int, timeout: float) -> wire.SqlResult:
+def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
+                   customer: str | None = None) -> wire.SqlResult:
     from collector.serve import sidecar_path
     side = sidecar_path(db)
     try:
@@ -52,7 +53,8 @@ def _ask_collector(db: str, sql: str, max_rows: int, timeout: float) -> wire.Sql
     eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
     with zenoh.open(client_config(eps)) as s:
         for r in s.get(info["sql_key"], payload=wire.encode(
-                wire.SqlQuery(wire.SCHEMA_VERSION, sql, max_rows)), timeout=timeout):
+                wire.SqlQuery(wire.SCHEMA_VERSION, sql, max_rows, customer, timeout)),
+                timeout=timeout + 5):
             if r.ok is not None:
                 msg = wire.decode(r.ok.payload.to_bytes())
                 if isinstance(msg, wire.SqlResult):
@@ -60,15 +62,23 @@ def _ask_collector(db: str, sql: str, max_rows: int, timeout: float) -> wire.Sql
     raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
 
 
-def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0) -> wire.SqlResult:
-    """Run a read-only query: on the file directly, or through the running collector."""
+def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0,
+            customer: str | None = None) -> wire.SqlResult:
+    """Run a read-only query: on the file directly, or through the running collector.
+    With ``customer``, the query sees only that customer's rows (collector/tenant.py)."""
     from collector.store import Store
     if not Path(db).exists():
         raise UsageError(f"{db}: no such database")
     try:
         con = duckdb.connect(db, read_only=True)
     except duckdb.IOException:
-        return _ask_collector(db, sql, max_rows, timeout)
+        return _ask_collector(db, sql, max_rows, timeout, customer)
+    if customer is not None:
+        from collector.tenant import tenant_query
+        try:
+            return tenant_query(con, customer, sql, max_rows, timeout)
+        finally:
+            con.close()
     try:
         from collector.views import create_views
         try:
@@ -237,7 +247,7 @@ def _num(x) -> str:
 
 
 def _sql(args) -> int:
-    res = run_sql(args.db, args.query, args.max_rows, args.timeout)
+    res = run_sql(args.db, args.query, args.max_rows, args.timeout, args.customer)
     if res.error:
         print(f"error: {res.error}", file=sys.stderr)
         return 2
@@ -282,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--csv", action="store_true", help="CSV with a header row")
     g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
     q.add_argument("--max-rows", type=int, default=10000)
+    q.add_argument("--customer", metavar="ID",
+                   help="tenant mode: see only this customer's rows; no file access, "
+                        "queries only, limited in rows and --timeout seconds")
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
     q.set_defaults(run=_sql)
     mt = sub.add_parser("match", help="rank configuration options for a customer's machines",

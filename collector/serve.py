@@ -75,7 +75,13 @@ class _SqlWorker(threading.Thread):
                     msg = wire.decode(payload)
                     if not isinstance(msg, wire.SqlQuery):
                         raise wire.WireError("expected an sql message")
-                    res = self.store.query(msg.sql, max(1, min(msg.max_rows, 1_000_000)))
+                    rows = max(1, min(msg.max_rows, 1_000_000))
+                    if msg.customer is not None:
+                        from collector.tenant import tenant_query
+                        res = tenant_query(self.store.reader, msg.customer, msg.sql, rows,
+                                           min(max(msg.timeout, 0.1), 300.0))
+                    else:
+                        res = self.store.query(msg.sql, rows)
                 except wire.WireError as e:
                     res = wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
                 query.reply(query.key_expr, wire.encode(res))

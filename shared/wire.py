@@ -102,6 +102,8 @@ class SqlQuery(msgspec.Struct, array_like=True, frozen=True, tag="sql"):
     v: int
     sql: str
     max_rows: int = 10000
+    customer: str | None = None      # tenant: the query sees only this customer's rows
+    timeout: float = 30.0
 
 
 class SqlResult(msgspec.Struct, array_like=True, frozen=True, tag="rows"):

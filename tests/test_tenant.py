@@ -1,0 +1,88 @@
+"""Tenant SQL: a customer's analyst sees only its rows and cannot reach anything else."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from collector.store import Store
+from shared import wire
+from tests.fleet import Procs, free_port
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory):
+    path = tmp_path_factory.mktemp("tenant") / "fleet.duckdb"
+    st = Store(path)
+    t0 = 1765000000.0
+    rows = []
+    for cust, n in (("acme", 7), ("rival", 5)):
+        st.upsert_machine(wire.Hello(1, cust, f"{cust}-m", "L120", 6.0, "t"), t0)
+        rows += [(cust, f"{cust}-m", wire.CycleSummary(i, "short_loading", t0 + 40 * i,
+                                                       t0 + 40 * i + 30, "flbfub", 2.0, 5.0,
+                                                       0.1)) for i in range(n)]
+    st.insert_cycles(rows, t0)
+    st.close()
+    return path
+
+
+def sql(db, query, customer="acme", extra=()):
+    return subprocess.run([sys.executable, "-m", "collector.cli", "sql", "--db", str(db),
+                           "--customer", customer, "--csv", *extra, query],
+                          capture_output=True, text=True, timeout=60)
+
+
+HOSTILE = [
+    ("SELECT count(*) FROM fleet.cycles", "does not exist"),
+    ("SELECT * FROM read_csv('/etc/passwd')", "Permission Error"),
+    ("SELECT * FROM read_parquet('/tmp/*.parquet')", "Permission Error"),
+    ("COPY cycles TO '/tmp/leak.csv'", "only queries are allowed"),
+    ("ATTACH '/tmp/x.duckdb' AS x", "only queries are allowed"),
+    ("INSTALL httpfs", "only queries are allowed"),
+    ("SET enable_external_access = true", "only queries are allowed"),
+    ("DELETE FROM cycles", "only queries are allowed"),
+    ("SELECT 1; DROP TABLE cycles", "only queries are allowed"),
+    ("CREATE TABLE x AS SELECT 1", "only queries are allowed"),
+]
+
+
+def test_sees_only_its_rows_offline(db):
+    r = sql(db, "SELECT customer_id, count(*) AS n FROM cycles GROUP BY 1")
+    assert r.returncode == 0 and r.stdout.splitlines() == ["customer_id,n", "acme,7"]
+    r = sql(db, "SELECT count(*) AS n FROM machine_profile")
+    assert r.stdout.splitlines() == ["n", "1"]
+    assert sql(db, "SELECT count(*) AS n FROM machines").stdout.splitlines() == ["n", "1"]
+
+
+@pytest.mark.parametrize("query,needle", HOSTILE)
+def test_hostile_queries_are_refused(db, query, needle):
+    r = sql(db, query)
+    assert r.returncode == 2 and needle in r.stderr, r.stderr
+
+
+def test_row_and_time_limits(db):
+    r = sql(db, "SELECT * FROM range(100000)", extra=("--max-rows", "10"))
+    assert r.returncode == 0 and len(r.stdout.splitlines()) == 11
+    t0 = time.monotonic()
+    r = sql(db, "SELECT sum(a.range * b.range) FROM range(300000) a, range(300000) b",
+            extra=("--timeout", "1"))
+    assert r.returncode == 2 and "limit" in r.stderr
+    assert time.monotonic() - t0 < 30
+
+
+def test_through_a_running_collector(db, tmp_path):
+    procs = Procs(tmp_path)
+    try:
+        port = free_port()
+        procs.collector(db, port)
+        r = sql(db, "SELECT customer_id, count(*) AS n FROM cycles GROUP BY 1", "rival")
+        assert r.returncode == 0 and r.stdout.splitlines() == ["customer_id,n", "rival,5"]
+        r = sql(db, "SELECT * FROM read_csv('/etc/passwd')", "rival")
+        assert r.returncode == 2 and "Permission Error" in r.stderr
+        r = sql(db, "SELECT 1", "bad/customer")
+        assert r.returncode == 2 and "not a valid key chunk" in r.stderr
+    finally:
+        procs.cleanup()
