@@ -40,14 +40,15 @@ class SendResult(msgspec.Struct, frozen=True):
 
 class Link:
     def __init__(self, connect: list[str], customer: str, machine: str, hello: wire.Hello,
-                 query_timeout: float = 5.0, config_file: str | None = None) -> None:
+                 query_timeout: float = 5.0, config_file: str | None = None,
+                 tls: tuple[str, str, str] | None = None) -> None:
         self.customer, self.machine = customer, machine
         self.hello_msg = hello
         self.timeout = query_timeout
         self._ingest = wire.keys.ingest(customer, machine)
         self._hello_key = wire.keys.hello(customer, machine)
         self._enc = msgspec.msgpack.Encoder()
-        self._session = zenoh.open(agent_config(connect, config_file))
+        self._session = zenoh.open(agent_config(connect, config_file, tls))
         self._token = self._session.liveliness().declare_token(wire.keys.alive(customer, machine))
         self._status_pub = self._session.declare_publisher(wire.keys.status(customer, machine))
         self._hello_done = False

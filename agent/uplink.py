@@ -23,9 +23,11 @@ log = logging.getLogger("agent.uplink")
 class Uplink(threading.Thread):
     def __init__(self, spool: Spool, connect: list[str], hello: wire.Hello, batch: int = 500,
                  backoff_min: float = 0.1, backoff_max: float = 5.0,
-                 query_timeout: float = 5.0, config_file: str | None = None) -> None:
+                 query_timeout: float = 5.0, config_file: str | None = None,
+                 tls: tuple[str, str, str] | None = None) -> None:
         super().__init__(name="uplink", daemon=True)
         self.config_file = config_file
+        self.tls = tls
         self.spool, self.connect, self.hello_msg = spool, connect, hello
         self.batch = batch
         self.backoff_min, self.backoff_max = backoff_min, backoff_max
@@ -48,7 +50,7 @@ class Uplink(threading.Thread):
     def run(self) -> None:
         try:
             self.link = Link(self.connect, self.hello_msg.customer, self.hello_msg.machine,
-                             self.hello_msg, self.query_timeout, self.config_file)
+                             self.hello_msg, self.query_timeout, self.config_file, self.tls)
         except Exception as e:   # a bad endpoint or config: report to the main thread
             self.error = e
             self.ready.set()

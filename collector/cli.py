@@ -33,12 +33,16 @@ def _serve(args) -> int:
     for ep in args.listen:
         check_endpoint(ep)
         host = ep.split("/", 1)[1].rsplit(":", 1)[0]
+        if ep.startswith("tls/") and not args.tls_dir:
+            raise UsageError(f"{ep}: a tls/ endpoint needs --tls-dir (see `fleet-collector "
+                             "pki init`)")
         if ep.startswith("tcp/") and host not in ("127.0.0.1", "localhost", "[::1]"):
             logging.getLogger("collector").warning(
                 "PLAIN TCP on a non-loopback address (%s): anyone on the network can send "
                 "and read; use TLS outside the lab", ep)
     return serve(args.db, args.listen, args.subscribe, config_file=args.config,
-                 connect=args.connect, export_dir=args.export, export_every=args.export_every)
+                 connect=args.connect, export_dir=args.export, export_every=args.export_every,
+                 tls_dir=args.tls_dir)
 
 
 def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
@@ -51,7 +55,7 @@ def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
         raise UsageError(f"{db}: the database is in use by another process and no running "
                          f"collector announced itself in {side}") from None
     eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
-    with zenoh.open(client_config(eps)) as s:
+    with zenoh.open(client_config(eps, _tls_of(info))) as s:
         for r in s.get(info["sql_key"], payload=wire.encode(
                 wire.SqlQuery(wire.SCHEMA_VERSION, sql, max_rows, customer, timeout)),
                 timeout=timeout + 5):
@@ -60,6 +64,15 @@ def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
                 if isinstance(msg, wire.SqlResult):
                     return msg
     raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
+
+
+def _tls_of(info: dict) -> tuple[str, str, str] | None:
+    """The office tools speak TLS with the collector's own certificate."""
+    d = info.get("tls_dir")
+    if not d:
+        return None
+    return (str(Path(d) / "ca.pem"), str(Path(d) / "collector.pem"),
+            str(Path(d) / "collector.key"))
 
 
 def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0,
@@ -208,6 +221,7 @@ def _representative(args) -> int:
 def _fetch_cycle(args) -> int:
     from collector.serve import sidecar_path
     eps = args.connect
+    info = {}
     if not eps:
         try:
             info = json.loads(sidecar_path(args.db).read_text())
@@ -215,7 +229,7 @@ def _fetch_cycle(args) -> int:
             raise UsageError("give --connect ENDPOINT, or --db of a running collector") from None
         eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
     key = f"fleet/*/{args.machine}/cycle"
-    with zenoh.open(client_config(eps)) as s:
+    with zenoh.open(client_config(eps, _tls_of(info))) as s:
         reply = None
         for r in s.get(key, payload=wire.encode(wire.CycleRequest(wire.SCHEMA_VERSION,
                                                                   args.seq)),
@@ -244,6 +258,21 @@ def _pct(x) -> str:
 
 def _num(x) -> str:
     return "-" if x is None else f"{x:.0f}"
+
+
+def _pki(args) -> int:
+    from collector import pki
+    if args.pki_command == "init":
+        pki.init(args.dir, args.host or ["127.0.0.1", "localhost"])
+        print(f"fleet CA and collector certificate written to {args.dir} (keys mode 0600)")
+    elif args.pki_command == "issue":
+        pem = pki.issue_machine(args.dir, args.customer, args.machine)
+        print(f"issued {pem} (common name {args.customer}/{args.machine}) and its key")
+    else:
+        serial = pki.revoke(args.dir, args.customer, args.machine)
+        print(f"revoked {args.customer}/{args.machine} (serial {serial:x}); its key pair is "
+              "removed from the PKI directory")
+    return 0
 
 
 def _sql(args) -> int:
@@ -278,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep hive-partitioned Parquet of the cycles in DIR")
     s.add_argument("--export-every", type=float, default=300.0, metavar="SECONDS",
                    help="how often to refresh --export (default: 300; also on stop)")
+    s.add_argument("--tls-dir", metavar="PKI",
+                   help="mutual TLS with the fleet CA in PKI (fleet-collector pki init): "
+                        "listen on tls/HOST:PORT; agents need a machine certificate")
     s.add_argument("-c", "--config", metavar="FILE",
                    help="Zenoh configuration (JSON5, e.g. deploy/zenoh-collector.json5); "
                         "--listen and disabled discovery override it")
@@ -297,6 +329,22 @@ def build_parser() -> argparse.ArgumentParser:
                         "queries only, limited in rows and --timeout seconds")
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
     q.set_defaults(run=_sql)
+    pk = sub.add_parser("pki", help="the fleet CA: init, issue and revoke certificates",
+                        description="Manage the fleet's certificate authority for mutual TLS "
+                                    "(serve --tls-dir, loader-agent --tls-dir).")
+    pks = pk.add_subparsers(dest="pki_command", required=True, metavar="ACTION")
+    pi = pks.add_parser("init", help="create the CA and the collector's certificate")
+    pi.add_argument("--dir", required=True, metavar="PKI")
+    pi.add_argument("--host", action="append", help="collector host name or IP for the "
+                                                    "certificate (repeatable; default "
+                                                    "127.0.0.1, localhost)")
+    for name, hlp in (("issue", "issue a machine certificate"),
+                      ("revoke", "take a machine certificate out")):
+        px = pks.add_parser(name, help=hlp)
+        px.add_argument("--dir", required=True, metavar="PKI")
+        px.add_argument("--customer", required=True)
+        px.add_argument("--machine", required=True)
+    pk.set_defaults(run=_pki)
     mt = sub.add_parser("match", help="rank configuration options for a customer's machines",
                         description="Rank the catalog's configuration options for each "
                                     "machine of a customer, with the usage figures that "
@@ -360,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, mt, rp, ae, rv, fc, x, b):
+    for sp in (s, q, pk, mt, rp, ae, rv, fc, x, b):
         sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

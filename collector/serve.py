@@ -94,7 +94,8 @@ class _SqlWorker(threading.Thread):
 def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
           ready: threading.Event | None = None, stop: threading.Event | None = None,
           config_file: str | None = None, connect: list[str] | None = None,
-          export_dir: str | None = None, export_every: float = 300.0) -> int:
+          export_dir: str | None = None, export_every: float = 300.0,
+          tls_dir: str | None = None) -> int:
     store = Store(db)
     ingest = Ingestor(store)
     sqlw = _SqlWorker(store)
@@ -106,7 +107,15 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
     sqlw.start()
     side = sidecar_path(db)
     try:
-        with zenoh.open(collector_config(listen, config_file, connect)) as session:
+        tls = None
+        if tls_dir:
+            d = Path(tls_dir)
+            tls = (str(d / "ca.pem"), str(d / "collector.pem"), str(d / "collector.key"))
+            for f in tls:
+                if not Path(f).exists():
+                    raise ValueError(f"{f}: missing; run `fleet-collector pki init --dir "
+                                     f"{tls_dir}`")
+        with zenoh.open(collector_config(listen, config_file, connect, tls)) as session:
             base = subscribe.rstrip("/")
             if not base.endswith("**"):
                 raise ValueError(f"--subscribe {subscribe!r} must end with /** "
@@ -122,7 +131,9 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                 ingest.on_presence, history=True)
             token = session.liveliness().declare_token(wire.keys.collector_alive(name))
             side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
-                                        "sql_key": wire.keys.collector_sql(name)}))
+                                        "sql_key": wire.keys.collector_sql(name),
+                                        "tls_dir": str(Path(tls_dir).resolve())
+                                        if tls_dir else None}))
             log.info("collector listening on %s, database %s", ", ".join(listen), db)
             if ready is not None:
                 ready.set()

@@ -32,19 +32,35 @@ def _base(mode: str, file: str | None = None) -> zenoh.Config:
     return c
 
 
+def tls_settings(c: zenoh.Config, ca: str, cert: str, key: str, listen: bool) -> None:
+    """Mutual TLS: present ``cert``/``key`` and accept only peers signed by ``ca``."""
+    role = "listen" if listen else "connect"
+    c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(ca)))
+    c.insert_json5(f"transport/link/tls/{role}_certificate", json.dumps(str(cert)))
+    c.insert_json5(f"transport/link/tls/{role}_private_key", json.dumps(str(key)))
+    c.insert_json5("transport/link/tls/enable_mtls", "true")
+
+
 def collector_config(listen: list[str], file: str | None = None,
-                     connect: list[str] | None = None) -> zenoh.Config:
+                     connect: list[str] | None = None,
+                     tls: tuple[str, str, str] | None = None) -> zenoh.Config:
     """A router listening on ``listen``; ``connect``: other collectors' routers (a mesh,
-    for collectors that each own a part of the key space)."""
+    for collectors that each own a part of the key space); ``tls``: (ca, cert, key)."""
     c = _base("router", file)
+    if tls:
+        tls_settings(c, *tls, listen=True)
+        tls_settings(c, *tls, listen=False)
     if connect:
         c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
     return c
 
 
-def agent_config(connect: list[str], file: str | None = None) -> zenoh.Config:
+def agent_config(connect: list[str], file: str | None = None,
+                 tls: tuple[str, str, str] | None = None) -> zenoh.Config:
     c = _base("peer", file)
+    if tls:
+        tls_settings(c, *tls, listen=False)
     c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     # reconnect within a second of the collector coming back (ZENOH-NOTES)
     c.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,
@@ -54,8 +70,10 @@ def agent_config(connect: list[str], file: str | None = None) -> zenoh.Config:
     return c
 
 
-def client_config(connect: list[str]) -> zenoh.Config:
+def client_config(connect: list[str], tls: tuple[str, str, str] | None = None) -> zenoh.Config:
     """For short-lived tools (``fleet-collector sql``): fail at once if nobody is there."""
     c = _base("client")
+    if tls:
+        tls_settings(c, *tls, listen=False)
     c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
     return c

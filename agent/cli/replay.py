@@ -69,6 +69,9 @@ def add_fleet_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("-c", "--config", metavar="FILE",
                    help="Zenoh configuration (JSON5, e.g. deploy/zenoh-agent.json5); "
                         "--connect and disabled discovery override it")
+    p.add_argument("--tls-dir", metavar="PKI",
+                   help="mutual TLS: PKI/ca.pem and this machine's certificate "
+                        "PKI/machines/<customer>/<machine>.pem and .key")
 
 
 def log_key(path: Path) -> str:
@@ -111,8 +114,19 @@ def delivering(args: argparse.Namespace, profile):
     """The spool, a running uplink to the collector, and an event set by SIGINT/SIGTERM;
     all torn down (signals restored) on exit."""
     spool = Spool(args.spool, profile.id, args.customer)
+    tls = None
+    if args.tls_dir:
+        from pathlib import Path as _P
+        base = _P(args.tls_dir)
+        tls = (str(base / "ca.pem"),
+               str(base / "machines" / args.customer / f"{profile.id}.pem"),
+               str(base / "machines" / args.customer / f"{profile.id}.key"))
+        for f in tls:
+            if not _P(f).exists():
+                raise ValueError(f"{f}: missing (issue it with `fleet-collector pki issue`; "
+                                 "a revoked machine has none)")
     uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
-                    config_file=args.config)
+                    config_file=args.config, tls=tls)
     stop = threading.Event()
     old = {s: signal.signal(s, lambda signum, frame: stop.set())
            for s in (signal.SIGINT, signal.SIGTERM)}

@@ -1,0 +1,141 @@
+"""The fleet's certificate authority: mutual TLS between agents and the collector.
+
+    PKI/ca.pem, ca.key               the fleet CA (EC P-256), key mode 0600
+    PKI/collector.pem, .key          the collector's server certificate (SANs: hosts)
+    PKI/machines/<customer>/<machine>.pem, .key
+                                     a machine certificate; common name customer/machine
+    PKI/revoked.txt                  serial numbers taken out (one per line)
+
+Revocation: `pki revoke` records the serial and removes the machine's key pair from
+the PKI directory. Zenoh's TLS has no revocation lists, so a revoked key that was copied
+elsewhere still passes the TLS handshake until the CA is rotated; keep machine keys on
+the machines only, and rotate the CA (`pki init` in a new directory, re-issue) when one
+is compromised.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import ipaddress
+import os
+from pathlib import Path
+
+from shared.errors import UsageError
+
+__all__ = ["init", "issue_machine", "revoke", "revoked_serials", "machine_paths"]
+
+
+def _x():
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    return x509, hashes, serialization, ec, NameOID, ExtendedKeyUsageOID
+
+
+def _write_key(path: Path, key) -> None:
+    _, _, serialization, _, _, _ = _x()
+    data = key.private_bytes(serialization.Encoding.PEM,
+                             serialization.PrivateFormat.PKCS8,
+                             serialization.NoEncryption())
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+    os.chmod(path, 0o600)
+
+
+def _write_cert(path: Path, cert) -> None:
+    _, _, serialization, _, _, _ = _x()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    os.chmod(path, 0o644)
+
+
+def _load(d: Path):
+    x509, _, serialization, _, _, _ = _x()
+    try:
+        ca = x509.load_pem_x509_certificate((d / "ca.pem").read_bytes())
+        key = serialization.load_pem_private_key((d / "ca.key").read_bytes(), None)
+    except OSError:
+        raise UsageError(f"{d}: no fleet CA here; run `fleet-collector pki init --dir {d}`") \
+            from None
+    return ca, key
+
+
+def _sign(subject_cn: str, issuer, issuer_key, days: int, *, ca: bool = False,
+          hosts: list[str] | None = None, client: bool = False):
+    x509, hashes, _, ec, NameOID, EKU = _x()
+    key = ec.generate_private_key(ec.SECP256R1())
+    now = dt.datetime.now(dt.UTC)
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject_cn)])
+    b = (x509.CertificateBuilder().subject_name(name)
+         .issuer_name(issuer.subject if issuer is not None else name)
+         .public_key(key.public_key()).serial_number(x509.random_serial_number())
+         .not_valid_before(now - dt.timedelta(minutes=5))
+         .not_valid_after(now + dt.timedelta(days=days))
+         .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+    if hosts:
+        sans = []
+        for h in hosts:
+            try:
+                sans.append(x509.IPAddress(ipaddress.ip_address(h)))
+            except ValueError:
+                sans.append(x509.DNSName(h))
+        b = b.add_extension(x509.SubjectAlternativeName(sans), critical=False)
+    if not ca:
+        b = b.add_extension(x509.ExtendedKeyUsage(
+            [EKU.CLIENT_AUTH] if client else [EKU.SERVER_AUTH, EKU.CLIENT_AUTH]),
+            critical=False)
+    cert = b.sign(issuer_key or key, hashes.SHA256())
+    return cert, key
+
+
+def init(d: str | Path, hosts: list[str], days: int = 3650) -> None:
+    """A new fleet CA and the collector's certificate for ``hosts``."""
+    d = Path(d)
+    if (d / "ca.key").exists():
+        raise UsageError(f"{d}: a fleet CA exists already; refusing to overwrite it")
+    ca, ca_key = _sign("fleet CA", None, None, days, ca=True)
+    _write_key(d / "ca.key", ca_key)
+    _write_cert(d / "ca.pem", ca)
+    srv, srv_key = _sign("fleet collector", ca, ca_key, min(days, 825), hosts=hosts)
+    _write_key(d / "collector.key", srv_key)
+    _write_cert(d / "collector.pem", srv)
+
+
+def machine_paths(d: str | Path, customer: str, machine: str) -> tuple[Path, Path]:
+    base = Path(d) / "machines" / customer
+    return base / f"{machine}.pem", base / f"{machine}.key"
+
+
+def issue_machine(d: str | Path, customer: str, machine: str, days: int = 825) -> Path:
+    from shared import wire
+    wire.keys.machine(customer, machine)        # valid key chunks
+    ca, ca_key = _load(Path(d))
+    cert, key = _sign(f"{customer}/{machine}", ca, ca_key, days, client=True)
+    pem, keyf = machine_paths(d, customer, machine)
+    _write_key(keyf, key)
+    _write_cert(pem, cert)
+    return pem
+
+
+def revoke(d: str | Path, customer: str, machine: str) -> int:
+    x509, *_ = _x()
+    pem, keyf = machine_paths(d, customer, machine)
+    try:
+        cert = x509.load_pem_x509_certificate(pem.read_bytes())
+    except OSError:
+        raise UsageError(f"no certificate of {customer}/{machine} in {d}") from None
+    with (Path(d) / "revoked.txt").open("a") as fh:
+        fh.write(f"{cert.serial_number:x} {customer}/{machine}\n")
+    pem.rename(pem.with_suffix(".pem.revoked"))
+    keyf.unlink(missing_ok=True)
+    return cert.serial_number
+
+
+def revoked_serials(d: str | Path) -> set[int]:
+    f = Path(d) / "revoked.txt"
+    if not f.exists():
+        return set()
+    return {int(line.split()[0], 16) for line in f.read_text().splitlines() if line.strip()}
