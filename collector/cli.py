@@ -287,6 +287,15 @@ def _sql(args) -> int:
     return 0
 
 
+def _office(p: argparse.ArgumentParser, customer: bool = True, timeout: float = 60.0) -> None:
+    """The options every office query command shares."""
+    p.add_argument("--db", required=True, metavar="FILE", help="fleet database (DuckDB)")
+    if customer:
+        p.add_argument("--customer", required=True, metavar="ID")
+    p.add_argument("--timeout", type=float, default=timeout,
+                   help="seconds to wait for a running collector")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet-collector", description=DESCRIPTION,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -350,38 +359,31 @@ def build_parser() -> argparse.ArgumentParser:
                                     "machine of a customer, with the usage figures that "
                                     "drove each recommendation (the recommendations view "
                                     "holds the same).")
-    mt.add_argument("--db", required=True, metavar="FILE")
-    mt.add_argument("--customer", required=True, metavar="ID")
+    _office(mt, timeout=30.0)
     mt.add_argument("--catalog", metavar="FILE", help="options catalog TOML "
                                                      "(default: the built-in one)")
     mt.add_argument("--json", action="store_true", help="JSON Lines, one recommendation each")
-    mt.add_argument("--timeout", type=float, default=30.0)
     mt.set_defaults(run=_match)
     rp = sub.add_parser("report", help="write a self-contained HTML usage report",
                         description="Write OUT/report.html for one customer: time share per "
                                     "activity, r and load histograms, operators, daily "
                                     "trend, configuration recommendations.")
-    rp.add_argument("--db", required=True, metavar="FILE")
-    rp.add_argument("--customer", required=True, metavar="ID")
+    _office(rp)
     rp.add_argument("--out", required=True, metavar="DIR")
     rp.add_argument("--catalog", metavar="FILE")
-    rp.add_argument("--timeout", type=float, default=60.0)
     rp.set_defaults(run=_report)
     ae = sub.add_parser("aemp", help="write an ISO 15143-3 (AEMP 2.0) fleet snapshot",
                         description="Write OUT/Fleet/1.json, 2.json, ...: equipment header "
                                     "and cumulative counters, 100 items per page.")
-    ae.add_argument("--db", required=True, metavar="FILE")
+    _office(ae, customer=False)
     ae.add_argument("--out", required=True, metavar="DIR")
-    ae.add_argument("--timeout", type=float, default=60.0)
     ae.set_defaults(run=_aemp)
     rv = sub.add_parser("representative", help="the most typical cycle of a customer",
                         description="The medoid cycle on duration, loaded distance and "
                                     "load, for driving-cycle work.")
-    rv.add_argument("--db", required=True, metavar="FILE")
-    rv.add_argument("--customer", required=True, metavar="ID")
+    _office(rv)
     rv.add_argument("--kind", required=True, help="e.g. short_loading")
     rv.add_argument("--json", action="store_true")
-    rv.add_argument("--timeout", type=float, default=60.0)
     rv.set_defaults(run=_representative)
     fc = sub.add_parser("fetch-cycle", help="fetch a recent cycle's raw signals from its agent",
                         description="Ask the live agent of MACHINE for the raw samples of "

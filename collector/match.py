@@ -7,14 +7,13 @@ give ``fleet-collector match`` and the ``recommendations`` view.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 import duckdb
 
 from shared.errors import UsageError
+from shared.tomlfile import read_toml
 
 __all__ = ["Option", "load_catalog", "recommendations_sql", "match", "Recommendation"]
 
@@ -65,19 +64,7 @@ class Recommendation:
 
 
 def load_catalog(path: str | Path | None = None) -> list[Option]:
-    if path is None:
-        text = resources.files("collector").joinpath("catalog.toml").read_text("utf-8")
-        where = "catalog.toml (built in)"
-    else:
-        try:
-            text = Path(path).read_text("utf-8")
-        except OSError as e:
-            raise UsageError(f"{path}: cannot read the catalog: {e.strerror}") from None
-        where = str(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise UsageError(f"{where}: not valid TOML: {e}") from None
+    data, where = read_toml(path, "collector", "catalog.toml", "the catalog", UsageError)
     out = []
     for i, o in enumerate(data.get("option", [])):
         at = f"{where}: option[{i}]"

@@ -8,13 +8,12 @@ plain set of positions.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from shared.errors import PatternError
+from shared.tomlfile import read_toml
 
 __all__ = ["Pattern", "load_patterns", "default_patterns", "compile_regex", "ALPHABET"]
 
@@ -190,20 +189,10 @@ BUILTIN = {"default": "patterns.toml", "paper": "paper.toml"}
 
 def load_patterns(path: str | Path | None = None) -> list[Pattern]:
     """Patterns from a TOML file, a built-in set name ("default", "paper"), or the defaults."""
-    if path is None or str(path) in BUILTIN:
-        name = BUILTIN[str(path or "default")]
-        text = resources.files("agent.cycles").joinpath(name).read_text("utf-8")
-        source = f"{name} (built in)"
-    else:
-        try:
-            text = Path(path).read_text("utf-8")
-        except OSError as e:
-            raise PatternError(f"{path}: cannot read pattern file: {e.strerror}") from None
-        source = str(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise PatternError(f"{source}: not valid TOML: {e}") from None
+    builtin = path is None or str(path) in BUILTIN
+    data, source = read_toml(None if builtin else path, "agent.cycles",
+                             BUILTIN[str(path or "default")] if builtin else "",
+                             "pattern file", PatternError)
     return parse_patterns(data, source)
 
 
