@@ -6,11 +6,14 @@
                                      a machine certificate; common name customer/machine
     PKI/revoked.txt                  serial numbers taken out (one per line)
 
-Revocation: `pki revoke` records the serial and removes the machine's key pair from
-the PKI directory. Zenoh's TLS has no revocation lists, so a revoked key that was copied
-elsewhere still passes the TLS handshake until the CA is rotated; keep machine keys on
-the machines only, and rotate the CA (`pki init` in a new directory, re-issue) when one
-is compromised.
+Access: `serve --tls-dir` derives Zenoh access control from the issued certificates:
+each machine's common name may use only fleet/<customer>/<machine>/**.
+
+Revocation: `pki revoke` records the serial, renames the certificate to *.revoked and
+removes the key pair; at its next start the collector's access control no longer lists
+that common name, so even a copied key can do nothing (Zenoh reads TLS and access
+settings when the session opens: restart the collector to apply a revocation or a new
+machine).
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ from pathlib import Path
 
 from shared.errors import UsageError
 
-__all__ = ["init", "issue_machine", "revoke", "revoked_serials", "machine_paths"]
+__all__ = ["init", "issue_machine", "revoke", "revoked_serials", "machine_paths", "machines",
+           "access_control", "OFFICE_CN"]
 
 
 def _x():
@@ -99,7 +103,7 @@ def init(d: str | Path, hosts: list[str], days: int = 3650) -> None:
     ca, ca_key = _sign("fleet CA", None, None, days, ca=True)
     _write_key(d / "ca.key", ca_key)
     _write_cert(d / "ca.pem", ca)
-    srv, srv_key = _sign("fleet collector", ca, ca_key, min(days, 825), hosts=hosts)
+    srv, srv_key = _sign(OFFICE_CN, ca, ca_key, min(days, 825), hosts=hosts)
     _write_key(d / "collector.key", srv_key)
     _write_cert(d / "collector.pem", srv)
 
@@ -132,6 +136,35 @@ def revoke(d: str | Path, customer: str, machine: str) -> int:
     pem.rename(pem.with_suffix(".pem.revoked"))
     keyf.unlink(missing_ok=True)
     return cert.serial_number
+
+
+OFFICE_CN = "fleet collector"
+_MACHINE_MESSAGES = ["put", "query", "reply", "liveliness_token", "declare_queryable",
+                     "declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"]
+
+
+def machines(d: str | Path) -> list[tuple[str, str]]:
+    """(customer, machine) of every issued, not revoked machine certificate."""
+    base = Path(d) / "machines"
+    return sorted((p.parent.name, p.stem) for p in base.glob("*/*.pem")) if base.exists() else []
+
+
+def access_control(d: str | Path) -> dict:
+    """Zenoh access control for the collector's router, derived from the PKI: each machine
+    certificate may use only its own keys fleet/<customer>/<machine>/**; the office's
+    certificate (the collector's) may use all of fleet/**; everything else is denied."""
+    ms = machines(d)
+    rules = [{"id": f"m{i}", "messages": _MACHINE_MESSAGES, "flows": ["ingress", "egress"],
+              "permission": "allow", "key_exprs": [f"fleet/{c}/{m}/**"]}
+             for i, (c, m) in enumerate(ms)]
+    subjects = [{"id": f"s{i}", "cert_common_names": [f"{c}/{m}"]} for i, (c, m) in enumerate(ms)]
+    policies = [{"rules": [f"m{i}"], "subjects": [f"s{i}"]} for i in range(len(ms))]
+    rules.append({"id": "office", "messages": _MACHINE_MESSAGES, "flows": ["ingress", "egress"],
+                  "permission": "allow", "key_exprs": ["fleet/**"]})
+    subjects.append({"id": "office", "cert_common_names": [OFFICE_CN]})
+    policies.append({"rules": ["office"], "subjects": ["office"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
 
 
 def revoked_serials(d: str | Path) -> set[int]:

@@ -115,7 +115,14 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                 if not Path(f).exists():
                     raise ValueError(f"{f}: missing; run `fleet-collector pki init --dir "
                                      f"{tls_dir}`")
-        with zenoh.open(collector_config(listen, config_file, connect, tls)) as session:
+        zconf = collector_config(listen, config_file, connect, tls)
+        if tls_dir:
+            from collector.pki import access_control
+            acl = access_control(tls_dir)
+            zconf.insert_json5("access_control", json.dumps(acl))
+            log.info("access control: %d machine certificates, each on its own keys",
+                     len(acl["subjects"]) - 1)
+        with zenoh.open(zconf) as session:
             base = subscribe.rstrip("/")
             if not base.endswith("**"):
                 raise ValueError(f"--subscribe {subscribe!r} must end with /** "

@@ -68,3 +68,63 @@ def test_tls_endpoint_needs_the_pki(tmp_path):
                         str(tmp_path / "x.duckdb"), "--listen", "tls/127.0.0.1:1"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "needs --tls-dir" in r.stderr
+
+
+def test_machines_use_only_their_own_keys(procs, tmp_path):
+    """With the PKI's access control, machine T2 cannot write as T1, a machine of another
+    customer receives nothing of acme's, and a revoked key (even a copy) is shut out."""
+    import shutil
+    import time
+
+    import zenoh
+
+    from shared import wire
+    from shared.zconfig import client_config
+    good = tmp_path / "pki"
+    pki("init", "--dir", str(good))
+    for c, m in (("acme", "T1"), ("acme", "T2"), ("rival", "R1")):
+        pki("issue", "--dir", str(good), "--customer", c, "--machine", m)
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+
+    def start():
+        p = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
+                        f"tls/127.0.0.1:{port}", "--tls-dir", str(good), name="collector")
+        wait_until(lambda: (tmp_path / "fleet.duckdb.collector.json").exists() or p.poll(),
+                   20, "the collector")
+        time.sleep(0.5)
+        return p
+
+    col = start()
+
+    def tls(c, m, base=good):
+        return (str(good / "ca.pem"), str(base / "machines" / c / f"{m}.pem"),
+                str(base / "machines" / c / f"{m}.key"))
+
+    now = time.time()
+    batch = wire.IngestBatch(1, "acme", "T1", [wire.CycleSummary(
+        0, "cleaning", now - 60, now - 30, "fub", None, None, 0.01)])
+
+    def ask(cred, key, payload):
+        with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], cred)) as s:
+            return [r for r in s.get(key, payload=wire.encode(payload), timeout=3)
+                    if r.ok is not None]
+
+    assert ask(tls("acme", "T2"), "fleet/acme/T1/ingest", batch) == []     # not T2's key
+    seen = []
+    with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], tls("rival", "R1"))) as spy:
+        spy.declare_subscriber("fleet/**", lambda s: seen.append(str(s.key_expr)))
+        time.sleep(0.5)
+        assert len(ask(tls("acme", "T1"), "fleet/acme/T1/ingest", batch)) == 1   # its own
+        with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], tls("acme", "T1"))) as t1:
+            t1.put("fleet/acme/T1/status", b"x")
+            time.sleep(0.5)
+    assert seen == []                                   # rival saw nothing of acme
+    assert sql(db, "SELECT count(*) FROM cycles")[0][0] == 1
+    copy = tmp_path / "stolen"
+    shutil.copytree(good / "machines", copy / "machines")
+    pki("revoke", "--dir", str(good), "--customer", "acme", "--machine", "T1")
+    assert procs.term(col) == 0
+    start()                                             # revocation applies at restart
+    assert ask(tls("acme", "T1", copy), "fleet/acme/T1/ingest", batch) == []
+    assert len(ask(tls("acme", "T2"), "fleet/acme/T2/ingest",
+                   wire.IngestBatch(1, "acme", "T2", batch.cycles))) == 1
