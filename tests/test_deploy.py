@@ -34,3 +34,34 @@ def test_systemd_units_are_sandboxed(unit):
     assert svc["DynamicUser"] == "yes" and svc["NoNewPrivileges"] == "yes"
     assert svc["ProtectSystem"] == "strict" and svc["ReadWritePaths"].startswith("/var/lib/")
     assert "--config /etc/" in svc["ExecStart"]
+    assert "--tls-dir /etc/" in svc["ExecStart"] and "tls" in svc["ExecStart"]
+
+
+@pytest.mark.parametrize("name,mode", [("zenoh-collector-tls.json5", "router"),
+                                       ("zenoh-agent-tls.json5", "peer")])
+def test_hardened_configs_have_security_on(name, mode):
+    c = zenoh.Config.from_file(str(DEPLOY / name))
+    assert c.get_json("scouting/multicast/enabled") == "false"
+    assert c.get_json("scouting/gossip/enabled") == "false"
+    assert c.get_json("transport/link/tls/enable_mtls") == "true"
+    assert c.get_json("transport/link/tls/root_ca_certificate").startswith('"/etc/')
+    eps = c.get_json("listen/endpoints" if mode == "router" else "connect/endpoints")
+    assert "tcp/" not in eps and "tls/" in eps          # TLS only
+    lease = int(c.get_json("transport/link/tx/lease"))
+    assert 1000 <= lease <= 10000
+    if mode == "router":
+        assert c.get_json("access_control/enabled") == "true"
+        assert c.get_json("access_control/default_permission") == '"deny"'
+
+
+def test_generated_access_control_is_default_deny(tmp_path):
+    from collector import pki
+    pki.init(tmp_path, ["127.0.0.1"])
+    pki.issue_machine(tmp_path, "acme", "m1")
+    acl = pki.access_control(tmp_path)
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert {"id": "s0", "cert_common_names": ["acme/m1"]} in acl["subjects"]
+    assert acl["rules"][0]["key_exprs"] == ["fleet/acme/m1/**"]
+    c = zenoh.Config()
+    import json
+    c.insert_json5("access_control", json.dumps(acl))   # Zenoh accepts it

@@ -110,6 +110,8 @@ def test_machines_use_only_their_own_keys(procs, tmp_path):
                     if r.ok is not None]
 
     assert ask(tls("acme", "T2"), "fleet/acme/T1/ingest", batch) == []     # not T2's key
+    other = wire.IngestBatch(1, "rival", "R1", batch.cycles)
+    assert ask(tls("acme", "T1"), "fleet/rival/R1/ingest", other) == []    # nor another's
     seen = []
     with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], tls("rival", "R1"))) as spy:
         spy.declare_subscriber("fleet/**", lambda s: seen.append(str(s.key_expr)))
