@@ -68,3 +68,42 @@ def test_deep_nesting_and_huge_payloads():
     assert _validate(deep)[1] is not None
     huge = b"\xc6" + (5 << 20).to_bytes(4, "big") + b"\x00" * (5 << 20)
     assert "exceeds" in _validate(huge)[1]
+
+
+def test_a_live_collector_survives_garbage_and_keeps_its_data(tmp_path):
+    """300 random and mutated payloads at a running collector: it keeps serving, and the
+    data it had accepted is unchanged."""
+    import random
+
+    import zenoh
+
+    from shared.zconfig import client_config
+    from tests.fleet import Procs, free_port, sql
+    procs = Procs(tmp_path)
+    try:
+        port, db = free_port(), tmp_path / "fleet.duckdb"
+        procs.collector(db, port)
+        rng = random.Random(7)
+        with zenoh.open(client_config([f"tcp/127.0.0.1:{port}"])) as s:
+            def ask(payload):
+                return [r for r in s.get("fleet/acme/m1/ingest", payload=payload, timeout=5)
+                        if r.ok is not None]
+            assert len(ask(GOOD)) == 1
+            for i in range(300):
+                if i % 2:
+                    b = bytearray(GOOD)
+                    for _ in range(rng.randint(1, 6)):
+                        b[rng.randrange(len(b))] = rng.randrange(256)
+                    payload = bytes(b[:rng.randrange(1, len(b) + 1)])
+                else:
+                    payload = rng.randbytes(rng.randrange(0, 400))
+                replies = ask(payload)
+                assert len(replies) == 1               # always an answer, never a hang
+            assert len(ask(GOOD)) == 1                 # still serving
+        rows = sql(db, "SELECT seq, kind, events, load FROM cycles ORDER BY seq")
+        ok = [r for r in rows if r[:3] in ([0, "short_loading", "flbfub"],
+                                           [1, "short_loading", "flbfub"],
+                                           [2, "short_loading", "flbfub"])]
+        assert len(ok) == 3 and all(r[3] == 5.0 for r in ok)
+    finally:
+        procs.cleanup()
