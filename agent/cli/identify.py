@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
     p.add_argument("--patterns", metavar="FILE",
                    help="cycle pattern file (TOML), or 'paper' for the paper's figures 6-8 "
                         "(default: the built-in patterns)")
+    add_can_options(p)
     p.add_argument("--summary", action="store_true",
                    help="print a usage summary (time share per kind, cycles/h, t/h, t/l, "
                         "per operator) instead of the cycles")
@@ -45,10 +46,30 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def add_can_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("CAN logs (.log, .asc, .blf)")
+    g.add_argument("--dbc", metavar="FILE", help="DBC of the bus (e.g. deploy/loader.dbc)")
+    g.add_argument("--can-map", metavar="FILE",
+                   help="DBC signals -> log columns (e.g. deploy/can-mapping.toml)")
+
+
+def load_samples(args: argparse.Namespace):
+    """A sensor log, or a CAN log decoded with --dbc and --can-map."""
+    from pathlib import Path
+
+    from agent.source.can import CAN_SUFFIXES
+    if Path(args.log).suffix.lower() in CAN_SUFFIXES:
+        if not (args.dbc and args.can_map):
+            raise ValueError(f"{args.log}: a CAN log needs --dbc and --can-map")
+        from agent.source.can import CanMapping, read_can_log
+        return read_can_log(args.log, CanMapping.load(args.dbc, args.can_map))
+    return read_log(args.log)
+
+
 def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
-    samples = read_log(args.log)
+    samples = load_samples(args)
     ident = Identifier(profile, patterns)
     enc = msgspec.json.Encoder()
     out = sys.stdout.buffer

@@ -18,7 +18,6 @@ from agent import __version__
 from agent.cli.common import Progress
 from agent.cycles.patterns import load_patterns
 from agent.identifier import Cycle, Identifier
-from agent.source.logfile import read_log
 from agent.spool import Spool
 from agent.uplink import Uplink
 from shared import wire
@@ -52,6 +51,8 @@ def add_parser(sub) -> None:
     add_fleet_options(p)
     p.add_argument("--start-time", help="ISO 8601 time of t = 0 for a log with relative time "
                                         "(default: when the replay first ran)")
+    from agent.cli.identify import add_can_options
+    add_can_options(p)
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
                    help="give up after this long without full acknowledgement (exit 4)")
     p.set_defaults(run=run)
@@ -154,8 +155,9 @@ def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
     wire.keys.machine(args.customer, profile.id)       # valid key chunks, or a clear error
+    from agent.cli.identify import load_samples
     path = Path(args.log)
-    samples = read_log(path)
+    samples = load_samples(args)
     key = log_key(path)
     with delivering(args, profile) as (spool, uplink, stop):
         t0 = float(samples.t[0])

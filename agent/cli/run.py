@@ -27,6 +27,7 @@ fleet/<customer>/<machine>/status for on-board control.
 sources:
   --realtime LOG     a recorded log at its own pace (--speed N: N times faster)
   --stdin            CSV sample lines on stdin (header first), as they arrive
+  --can CHANNEL      a live CAN bus (J1939 + DBC: --dbc, --can-map)
 
 example:
   loader-agent run --realtime shift.csv --machine m.toml --customer acme \\
@@ -42,6 +43,12 @@ def add_parser(sub) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--realtime", metavar="LOG", help="replay a log at real-time pace")
     src.add_argument("--stdin", action="store_true", help="read CSV samples from stdin")
+    src.add_argument("--can", metavar="CHANNEL", help="a live CAN bus (e.g. can0), decoded "
+                                                     "with --dbc and --can-map")
+    p.add_argument("--can-interface", default="socketcan",
+                   help="python-can interface of --can (default: socketcan)")
+    p.add_argument("--dbc", metavar="FILE", help="with --can: the bus DBC")
+    p.add_argument("--can-map", metavar="FILE", help="with --can: signal mapping TOML")
     p.add_argument("--speed", type=float, default=1.0, help="with --realtime: pace factor")
     p.add_argument("--start-time", help="ISO 8601 time of t = 0 for relative time "
                                         "(default: now)")
@@ -68,15 +75,23 @@ def run(args: argparse.Namespace) -> int:
     patterns = load_patterns(args.patterns)
     wire.keys.machine(args.customer, profile.id)
     start = parse_time(args.start_time) if args.start_time else None
-    source = (RealtimeLog(args.realtime, args.speed, start_time=start) if args.realtime
-              else StdinCsv(sys.stdin, start_time=start))
+    if args.can:
+        if not (args.dbc and args.can_map):
+            raise ValueError("--can needs --dbc and --can-map")
+        from agent.source.can import CanBusSource, CanMapping
+        source = CanBusSource(CanMapping.load(args.dbc, args.can_map), args.can,
+                              args.can_interface)
+    elif args.realtime:
+        source = RealtimeLog(args.realtime, args.speed, start_time=start)
+    else:
+        source = StdinCsv(sys.stdin, start_time=start)
     with delivering(args, profile) as (spool, uplink, stop):
         ring = SignalRing(args.cycle_ring)
         uplink.link.serve_cycles(ring)
         ident = Identifier(profile, patterns)
         last_event = None
         n = 0
-        log.info("running on %s", args.realtime or "stdin")
+        log.info("running on %s", args.can or args.realtime or "stdin")
         for chunk in source.chunks():
             ring.add(chunk, source.offset)
             cycles = ident.update(chunk)

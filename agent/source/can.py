@@ -1,0 +1,275 @@
+"""CAN inputs: J1939 frames decoded with a DBC, resampled onto one time base.
+
+Signals arrive at different rates and out of step; the :class:`Resampler` turns them
+into samples on a fixed grid (``rate_hz``) in bounded memory. Policy: each column takes
+its latest value; a value older than ``hold`` seconds is a gap (NaN, which the
+identifier treats as a data gap), never held forever; a bus that goes silent makes
+every column a gap. Silence, a signal that stops updating, undecodable frames and
+unknown identifiers are counted and logged once per episode.
+
+Sources: :func:`read_can_log` for recorded candump ``.log``, ``.asc`` and ``.blf``
+files (python-can's readers), :class:`CanBusSource` for a live bus (SocketCAN on the
+machine, python-can's virtual bus in tests). Install with the ``[can]`` extra.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import tomllib
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from shared.errors import LogFormatError, UsageError
+from shared.signals import EPOCH_THRESHOLD, REQUIRED_COLUMNS, Samples
+
+__all__ = ["CanMapping", "Resampler", "read_can_log", "CanBusSource", "CAN_SUFFIXES"]
+
+log = logging.getLogger("agent.can")
+
+CAN_SUFFIXES = (".log", ".asc", ".blf")
+_COLS = [c for c in REQUIRED_COLUMNS if c != "t"]
+
+
+def _cantools():
+    try:
+        import cantools
+    except ImportError:
+        raise UsageError("CAN inputs need the [can] extra: pip install 'wheel-loader-usage[can]'"
+                         ) from None
+    return cantools
+
+
+@dataclass
+class CanMapping:
+    """Which DBC signal feeds which column; from the DBC and the mapping TOML."""
+
+    db: object
+    by_id: dict[int, tuple[object, list[tuple[str, str, float, float]]]]
+    gear: tuple[str, str]
+    rate_hz: float = 50.0
+    hold: float = 0.5
+
+    @staticmethod
+    def load(dbc: str | Path, mapping: str | Path) -> CanMapping:
+        cantools = _cantools()
+        try:
+            db = cantools.database.load_file(str(dbc))
+        except (OSError, ValueError, Exception) as e:  # cantools raises several kinds
+            raise UsageError(f"{dbc}: cannot load the DBC: {e}") from None
+        try:
+            m = tomllib.loads(Path(mapping).read_text("utf-8"))
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise UsageError(f"{mapping}: cannot read the CAN mapping: {e}") from None
+        by_id: dict[int, tuple[object, list]] = {}
+
+        def add(col: str, msg_name: str, sig: str, scale: float, offset: float) -> None:
+            try:
+                msg = db.get_message_by_name(msg_name)
+            except KeyError:
+                raise UsageError(f"{mapping}: {col}: no message {msg_name!r} in {dbc}") from None
+            if sig not in [s.name for s in msg.signals]:
+                raise UsageError(f"{mapping}: {col}: no signal {sig!r} in {msg_name}")
+            by_id.setdefault(msg.frame_id, (msg, []))[1].append((col, sig, scale, offset))
+
+        cols = m.get("columns", {})
+        for col in ("shaft_speed", "fuel_rate", "lift_angle", "tilt_angle", "ls_pressure"):
+            spec = cols.get(col)
+            if spec is None:
+                raise UsageError(f"{mapping}: [columns] has no {col}")
+            add(col, spec["message"], spec["signal"], float(spec.get("scale", 1.0)),
+                float(spec.get("offset", 0.0)))
+        g = m.get("gear", {})
+        if "message" not in g or "signal" not in g:
+            raise UsageError(f"{mapping}: [gear] needs message and signal")
+        add("_gear", g["message"], g["signal"], 1.0, 0.0)
+        r = m.get("resample", {})
+        return CanMapping(db, by_id, (g["message"], g["signal"]), float(r.get("rate_hz", 50.0)),
+                          float(r.get("hold", 0.5)))
+
+
+@dataclass
+class Resampler:
+    """Frames in (time order), samples out on a fixed grid; bounded state.
+
+    Before a frame at time t is applied, every grid time before t is emitted with the
+    values then known, so each sample holds the latest value at its own time."""
+
+    mapping: CanMapping
+    _last: dict[str, tuple[float, float]] = field(default_factory=dict)   # col -> (t, value)
+    _next: float | None = None
+    _last_frame: float = -math.inf
+    _rows: list[tuple[float, ...]] = field(default_factory=list)
+    stats: dict[str, int] = field(default_factory=lambda: {
+        "frames": 0, "unknown": 0, "bad": 0, "silences": 0, "stale": 0})
+    _silent: bool = False
+    _stale: set[str] = field(default_factory=set)
+
+    _ORDER = ("shaft_speed", "_gear", "lift_angle", "tilt_angle", "ls_pressure", "fuel_rate")
+
+    def _emit_until(self, t: float, inclusive: bool) -> None:
+        if self._next is None:
+            return
+        period = 1.0 / self.mapping.rate_hz
+        hold = self.mapping.hold
+        while self._next < t or (inclusive and self._next <= t):
+            g = self._next
+            row = [g]
+            for col in self._ORDER:
+                tv = self._last.get(col)
+                fresh = tv is not None and g - tv[0] <= hold
+                if tv is not None and not fresh and col not in self._stale:
+                    self._stale.add(col)
+                    self.stats["stale"] += 1
+                    log.warning("%s stopped updating at %.3f: marked as a gap", col, tv[0])
+                elif fresh:
+                    self._stale.discard(col)
+                row.append(tv[1] if fresh else math.nan)
+            silent = g - self._last_frame > hold
+            if silent and not self._silent:
+                self.stats["silences"] += 1
+                log.warning("CAN bus silent since %.3f: samples are gaps", self._last_frame)
+            self._silent = silent
+            self._rows.append(tuple(row))
+            self._next = g + period
+
+    def feed(self, t: float, arbitration_id: int, data: bytes) -> None:
+        self.stats["frames"] += 1
+        self._emit_until(t, inclusive=False)
+        self._last_frame = t
+        entry = self.mapping.by_id.get(arbitration_id)
+        if entry is None:
+            self.stats["unknown"] += 1
+            return
+        msg, cols = entry
+        try:
+            values = msg.decode(bytes(data), decode_choices=False)
+        except Exception:
+            self.stats["bad"] += 1
+            if self.stats["bad"] == 1:
+                log.warning("undecodable frame 0x%x at %.3f (counting further ones)",
+                            arbitration_id, t)
+            return
+        for col, sig, scale, offset in cols:
+            self._last[col] = (t, float(values[sig]) * scale + offset)
+        if self._next is None:
+            period = 1.0 / self.mapping.rate_hz
+            self._next = math.ceil(t / period) * period
+
+    def samples_until(self, t_now: float) -> Samples | None:
+        """The grid samples up to ``t_now`` not handed out yet."""
+        self._emit_until(t_now, inclusive=True)
+        if not self._rows:
+            return None
+        a = np.array(self._rows, dtype=np.float64)
+        self._rows = []
+        g = a[:, 2]
+        return Samples(t=np.ascontiguousarray(a[:, 0]),
+                       shaft_speed=np.ascontiguousarray(a[:, 1]),
+                       direction=np.sign(g), gear=np.abs(g),
+                       lift_angle=np.ascontiguousarray(a[:, 3]),
+                       tilt_angle=np.ascontiguousarray(a[:, 4]),
+                       ls_pressure=np.ascontiguousarray(a[:, 5]),
+                       fuel_rate=np.ascontiguousarray(a[:, 6]))
+
+
+def read_can_log(path: str | Path, mapping: CanMapping) -> Samples:
+    """A recorded CAN log (candump .log, .asc, .blf) as resampled samples."""
+    try:
+        import can
+    except ImportError:
+        raise UsageError("CAN logs need the [can] extra: pip install 'wheel-loader-usage[can]'"
+                         ) from None
+    path = Path(path)
+    if not path.is_file():
+        raise LogFormatError(f"{path}: no such log file")
+    rs = Resampler(mapping)
+    parts = []
+    last_t = -math.inf
+    try:
+        for msg in can.LogReader(str(path)):
+            if msg.timestamp < last_t:
+                raise LogFormatError(f"{path}: frame at {msg.timestamp} goes back in time")
+            last_t = msg.timestamp
+            rs.feed(msg.timestamp, msg.arbitration_id, msg.data)
+            if rs.stats["frames"] % 5000 == 0:
+                s = rs.samples_until(last_t)
+                if s is not None:
+                    parts.append(s)
+    except (ValueError, OSError) as e:
+        raise LogFormatError(f"{path}: cannot read CAN log: {e}") from None
+    s = rs.samples_until(last_t)
+    if s is not None:
+        parts.append(s)
+    if not parts:
+        raise LogFormatError(f"{path}: no decodable frames of the mapping's messages")
+    log.info("%s: %d frames (%d unknown ids, %d undecodable), %d silences", path,
+             rs.stats["frames"], rs.stats["unknown"], rs.stats["bad"], rs.stats["silences"])
+    return Samples.concat(parts)
+
+
+class CanBusSource:
+    """A live bus for ``loader-agent run --can CHANNEL``: chunks every ``period`` s."""
+
+    def __init__(self, mapping: CanMapping, channel: str, interface: str = "socketcan",
+                 period: float = 0.1, bus=None) -> None:
+        import can
+        self.mapping = mapping
+        self.bus = bus or can.Bus(channel=channel, interface=interface)
+        self.period = period
+        self.offset = 0.0
+        self.resampler = Resampler(mapping)
+
+    def chunks(self, until: float | None = None) -> Iterator[Samples]:
+        end = None if until is None else time.monotonic() + until
+        next_out = time.time() + self.period
+        while end is None or time.monotonic() < end:
+            msg = self.bus.recv(timeout=max(next_out - time.time(), 0.0))
+            if msg is not None:
+                ts = msg.timestamp if msg.timestamp > EPOCH_THRESHOLD else time.time()
+                self.resampler.feed(ts, msg.arbitration_id, msg.data)
+            now = time.time()
+            if now >= next_out:
+                next_out = now + self.period
+                s = self.resampler.samples_until(now)
+                if s is not None and len(s):
+                    yield s
+
+
+def encode_frames(samples: Samples, mapping: CanMapping,
+                  rates: dict[str, float] | None = None) -> Iterable[tuple[float, int, bytes]]:
+    """The frames a machine would send for ``samples`` (for tests and simulation):
+    each message at its own rate (Hz)."""
+    rates = rates or {}
+    db = mapping.db
+    inv = {}
+    for fid, (msg, cols) in mapping.by_id.items():
+        inv[msg.name] = (fid, msg, cols)
+    out = []
+    t = samples.t
+    for name, (fid, msg, cols) in inv.items():
+        rate = rates.get(name, 50.0)
+        grid = np.arange(t[0], t[-1], 1.0 / rate)
+        idx = np.clip(np.searchsorted(t, grid, "right") - 1, 0, len(t) - 1)
+        for g, i in zip(grid.tolist(), idx.tolist(), strict=True):
+            sig = {s.name: 0 for s in msg.signals}
+            gap = False
+            for col, sname, scale, offset in cols:
+                if col == "_gear":
+                    d, gr = samples.direction[i], samples.gear[i]
+                    gap |= bool(np.isnan(d) or np.isnan(gr))
+                    val = 0 if gap or d == 0 else int(d) * max(int(gr), 1)
+                else:
+                    x = getattr(samples, col)[i]
+                    gap |= bool(np.isnan(x))
+                    val = 0.0 if gap else (x - offset) / scale
+                sig[sname] = val
+            if not gap:   # a sensor with no value sends nothing (the receiver sees a gap)
+                out.append((float(g), fid, msg.encode(sig, scaling=True, strict=False)))
+    del db
+    out.sort(key=lambda x: x[0])
+    return out

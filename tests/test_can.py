@@ -1,0 +1,147 @@
+"""CAN inputs: the same log as J1939 frames (candump file, virtual bus) gives the same
+cycles as its CSV; bus faults become gaps and invent nothing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+can = pytest.importorskip("can")
+pytest.importorskip("cantools")
+
+from agent.identifier import identify  # noqa: E402
+from agent.simulate.generate import Scenario, simulate  # noqa: E402
+from agent.source.can import CanMapping, encode_frames, read_can_log  # noqa: E402
+from tests.conftest import profile_of, samples_of  # noqa: E402
+
+DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
+RATES = {"ETC1": 50.0, "LOADER_HYD": 50.0, "ETC2": 10.0, "LFE": 20.0}
+
+
+@pytest.fixture(scope="module")
+def mapping():
+    return CanMapping.load(DEPLOY / "loader.dbc", DEPLOY / "can-mapping.toml")
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = simulate(Scenario("can", "intermediate", "gravel", "mixed", duration=1200, rate_hz=50,
+                          seed=4))
+    c = s.columns
+    c["t"] = c["t"] + 1765700000.0          # CAN logs carry absolute times
+    return s
+
+
+def write_candump(frames, path: Path) -> Path:
+    with can.Logger(str(path)) as w:
+        for t, fid, data in frames:
+            w.on_message_received(can.Message(timestamp=t, arbitration_id=fid, data=data,
+                                              is_extended_id=True))
+    return path
+
+
+def same_cycles(a, b, t0a, t0b, tol=0.5):   # the resampling tolerance: the 0.5 s hold
+    """Same kinds, times within tol on each log's own time base (ASC is relative)."""
+    assert [c.kind for c in a] == [c.kind for c in b]
+    for x, y in zip(a, b, strict=True):
+        assert abs((x.start - t0a) - (y.start - t0b)) < tol
+        assert abs((x.end - t0a) - (y.end - t0b)) < tol
+        if x.load is not None:
+            assert y.load == pytest.approx(x.load, abs=0.05 * 10)
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_can_log_gives_the_cycles_of_the_csv(sim, mapping, tmp_path, suffix):
+    s, prof = samples_of(sim), profile_of(sim)
+    ref = identify(s, prof)
+    path = write_candump(encode_frames(s, mapping, RATES), tmp_path / f"bus{suffix}")
+    bus = read_can_log(path, mapping)
+    got = identify(bus, prof)
+    assert len(ref) > 20
+    first = encode_frames(s, mapping, RATES)[0][0]
+    same_cycles(ref, got, first, first if bus.t[0] > 1e9 else 0.0)   # ASC times are relative
+
+
+def test_bus_faults_are_gaps_and_invent_nothing(sim, mapping, tmp_path, caplog):
+    s, prof = samples_of(sim), profile_of(sim)
+    frames = encode_frames(s, mapping, RATES)
+    t0 = frames[0][0]
+    kept = []
+    for t, fid, data in frames:
+        if t0 + 300 <= t < t0 + 330:
+            continue                                     # 30 s of silence
+        if t0 + 500 <= t < t0 + 520 and fid == mapping.db.get_message_by_name(
+                "LOADER_HYD").frame_id:
+            continue                                     # one message stops
+        kept.append((t, fid, data))
+    kept += [(t0 + 100.0 + i, 0x18AABB00, b"\x01\x02") for i in range(50)]   # unknown ids
+    kept += [(t0 + 200.0 + i, mapping.db.get_message_by_name("ETC1").frame_id, b"\x00")
+             for i in range(20)]                                             # bad frames
+    kept.sort(key=lambda x: x[0])
+    with caplog.at_level("WARNING", logger="agent.can"):
+        samples = read_can_log(write_candump(kept, tmp_path / "faulty.log"), mapping)
+    assert "silent" in caplog.text and "stopped updating" in caplog.text
+    assert "undecodable" in caplog.text
+    gap = (samples.t >= t0 + 301) & (samples.t < t0 + 329)
+    assert np.isnan(samples.lift_angle[gap]).all() and np.isnan(samples.shaft_speed[gap]).all()
+    got = identify(samples, prof)
+    ref = identify(s, prof)
+    # nothing is identified inside the silence, and no more cycles than the clean log
+    assert not any(t0 + 301 < c.start < t0 + 329 for c in got)
+    assert len(got) <= len(ref)
+
+
+def test_live_virtual_bus(sim, mapping):
+    from agent.source.can import CanBusSource
+    bus_tx = can.Bus(interface="virtual", channel="loader-test", receive_own_messages=False)
+    bus_rx = can.Bus(interface="virtual", channel="loader-test")
+    try:
+        src = CanBusSource(mapping, "loader-test", bus=bus_rx, period=0.05)
+        import threading
+        import time
+        frames = [f for f in encode_frames(samples_of(sim), mapping, RATES)][:4000]
+        t_first = frames[0][0]
+
+        def send():
+            start = time.time()
+            for t, fid, data in frames:
+                delay = (t - t_first) / 20 - (time.time() - start)   # 20x real time
+                if delay > 0:
+                    time.sleep(delay)
+                bus_tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=True))
+        th = threading.Thread(target=send)
+        th.start()
+        chunks = list(src.chunks(until=(frames[-1][0] - t_first) / 20 + 1.0))
+        th.join()
+    finally:
+        bus_tx.shutdown()
+        bus_rx.shutdown()
+    n = sum(len(c) for c in chunks)
+    assert n > 50
+    ok = np.concatenate([c.lift_angle for c in chunks])
+    assert np.isfinite(ok).mean() > 0.6            # values while the bus talks
+    assert np.isnan(ok[-10:]).all()               # and gaps once it falls silent
+
+
+def test_identify_command_reads_a_candump_file(sim, mapping, tmp_path):
+    import json
+    import subprocess
+    import sys
+    s, prof = samples_of(sim), profile_of(sim)
+    path = write_candump(encode_frames(s, mapping, RATES), tmp_path / "bus.log")
+    pf = tmp_path / "m.toml"
+    pf.write_text(sim.machine.profile_toml())
+    r = subprocess.run([sys.executable, "-m", "agent.cli.main", "identify", str(path),
+                        "--machine", str(pf), "--dbc", str(DEPLOY / "loader.dbc"), "--can-map",
+                        str(DEPLOY / "can-mapping.toml")], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    kinds = [json.loads(x)["kind"] for x in r.stdout.splitlines()]
+    assert kinds == [c.kind for c in identify(s, prof)]
+    bad = subprocess.run([sys.executable, "-m", "agent.cli.main", "identify", str(path),
+                          "--machine", str(pf), "--dbc", str(tmp_path / "none.dbc"),
+                          "--can-map", str(DEPLOY / "can-mapping.toml")],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "cannot load the DBC" in bad.stderr
