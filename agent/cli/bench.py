@@ -219,6 +219,34 @@ def live_agent(seconds: float) -> dict:
             "decision_delay_max_s": round(dec[-1], 2) if dec else None}
 
 
+def can_bench() -> dict:
+    """Decode and resample a 500 kbit/s bus at full load: our J1939 messages at their
+    rates plus other ECUs' traffic filling the bus (8-byte extended frames)."""
+    import numpy as np
+
+    from agent.source.can import CanMapping, Resampler, encode_frames
+    deploy = Path(__file__).resolve().parents[2] / "deploy"
+    m = CanMapping.load(deploy / "loader.dbc", deploy / "can-mapping.toml")
+    sim = simulate(Scenario("can", "experienced", "gravel", "short", duration=60, rate_hz=50,
+                            seed=1))
+    s = Samples(**{f: sim.columns[f].astype(float) for f in COLS})
+    ours = encode_frames(s, m, {"ETC1": 50.0, "LOADER_HYD": 50.0, "ETC2": 10.0, "LFE": 20.0})
+    span = ours[-1][0] - ours[0][0]
+    other = int(500_000 / 130 * span) - len(ours)
+    ts = np.sort(np.random.default_rng(0).uniform(ours[0][0], ours[-1][0], other))
+    frames = sorted(ours + [(float(t), 0x18F00400 + i % 50, b"\0" * 8)
+                            for i, t in enumerate(ts.tolist())])
+    r = Resampler(m)
+    t0 = time.perf_counter()
+    for t, fid, d in frames:
+        r.feed(t, fid, d)
+        if r.stats["frames"] % 400 == 0:
+            r.samples_until(t)
+    r.samples_until(frames[-1][0])
+    el = time.perf_counter() - t0
+    return {"can_frames_per_s": round(len(frames) / span), "can_cpu_pct": 100 * el / span}
+
+
 def _profile(sim):
     import tomllib
 
@@ -309,6 +337,10 @@ def run(args: argparse.Namespace) -> int:
     prog.update(6)
     if args.live > 0:
         res.update(live_agent(args.live))
+    try:
+        res.update(can_bench())
+    except ImportError:
+        pass                                  # without the [can] extra
     prog.close()
     if args.json:
         print(json.dumps(res, indent=2))
@@ -340,6 +372,10 @@ def run(args: argparse.Namespace) -> int:
                   f"({res['status_n']} events)"),
                  ("live: event stamp -> decided, median / max",
                   f"{res['decision_delay_s']} / {res['decision_delay_max_s']} s")]
+    if "can_cpu_pct" in res:
+        rows.append((f"CAN decode + resample, full 500 kbit/s bus "
+                     f"({res['can_frames_per_s']} frames/s)",
+                     f"{res['can_cpu_pct']:.2f} % of one core"))
     w = max(len(a) for a, _ in rows)
     print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
     return 0
