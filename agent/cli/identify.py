@@ -51,13 +51,23 @@ def add_can_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--dbc", metavar="FILE", help="DBC of the bus (e.g. deploy/loader.dbc)")
     g.add_argument("--can-map", metavar="FILE",
                    help="DBC signals -> log columns (e.g. deploy/can-mapping.toml)")
+    m = p.add_argument_group("MDF4 measurement files (.mf4)")
+    m.add_argument("--mdf-map", metavar="FILE",
+                   help="MDF channels -> log columns (e.g. deploy/mdf-mapping.toml)")
 
 
 def load_samples(args: argparse.Namespace):
-    """A sensor log, or a CAN log decoded with --dbc and --can-map."""
+    """A sensor log, a CAN log decoded with --dbc and --can-map, or an MDF4 file read
+    with --mdf-map."""
     from pathlib import Path
 
     from agent.source.can import CAN_SUFFIXES
+    from agent.source.mdf import MDF_SUFFIXES
+    if Path(args.log).suffix.lower() in MDF_SUFFIXES:
+        if not args.mdf_map:
+            raise ValueError(f"{args.log}: an MDF file needs --mdf-map")
+        from agent.source.mdf import read_mdf
+        return read_mdf(args.log, args.mdf_map)
     if Path(args.log).suffix.lower() in CAN_SUFFIXES:
         if not (args.dbc and args.can_map):
             raise ValueError(f"{args.log}: a CAN log needs --dbc and --can-map")

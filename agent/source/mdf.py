@@ -1,0 +1,63 @@
+"""ASAM MDF4 measurement files, as engineers record them, read through a channel mapping.
+
+``identify LOG.mf4 --mdf-map deploy/mdf-mapping.toml``: each log column names the MDF
+channel it comes from (with scale and offset); channels recorded at different rates
+are brought onto the time base of the ``t`` reference channel's group by last value
+(zero-order hold), so the result is an ordinary sensor log. Install with ``[mdf]``.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from shared.errors import LogFormatError, UsageError
+from shared.signals import REQUIRED_COLUMNS, Samples
+
+__all__ = ["read_mdf", "MDF_SUFFIXES"]
+
+MDF_SUFFIXES = (".mf4", ".mdf")
+
+
+def read_mdf(path: str | Path, mapping: str | Path) -> Samples:
+    try:
+        from asammdf import MDF
+    except ImportError:
+        raise UsageError("MDF4 files need the [mdf] extra: pip install 'wheel-loader-usage[mdf]'"
+                         ) from None
+    path = Path(path)
+    if not path.is_file():
+        raise LogFormatError(f"{path}: no such log file")
+    try:
+        spec = tomllib.loads(Path(mapping).read_text("utf-8"))["channels"]
+    except (OSError, KeyError, tomllib.TOMLDecodeError) as e:
+        raise UsageError(f"{mapping}: cannot read the MDF channel mapping: {e}") from None
+    cols = [c for c in REQUIRED_COLUMNS if c != "t"]
+    missing = [c for c in cols if c not in spec]
+    if missing:
+        raise UsageError(f"{mapping}: [channels] lacks {', '.join(missing)}")
+    try:
+        mdf = MDF(str(path))
+    except Exception as e:   # asammdf raises many kinds on a bad file
+        raise LogFormatError(f"{path}: not a readable MDF file: {e}") from None
+    try:
+        ref = mdf.get(spec[cols[0]]["channel"])
+        t = np.asarray(ref.timestamps, dtype=np.float64)
+        out: dict[str, np.ndarray] = {}
+        for c in cols:
+            ch = spec[c]
+            try:
+                sig = mdf.get(ch["channel"])
+            except Exception:
+                raise LogFormatError(f"{path}: no channel {ch['channel']!r} (for {c})") from None
+            ts = np.asarray(sig.timestamps, dtype=np.float64)
+            v = np.asarray(sig.samples, dtype=np.float64) * float(ch.get("scale", 1.0)) \
+                + float(ch.get("offset", 0.0))
+            i = np.searchsorted(ts, t, "right") - 1
+            vals = np.where(i >= 0, v[np.clip(i, 0, len(v) - 1)], np.nan)
+            out[c] = vals
+    finally:
+        mdf.close()
+    return Samples(t=t, **out)

@@ -1,0 +1,62 @@
+"""MDF4 measurement files: the same log as an MDF4 file (channels at their own rates)
+gives the cycles of its CSV."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+asammdf = pytest.importorskip("asammdf")
+
+from agent.identifier import identify  # noqa: E402
+from agent.simulate.generate import Scenario, simulate  # noqa: E402
+from agent.source.mdf import read_mdf  # noqa: E402
+from tests.conftest import profile_of, samples_of  # noqa: E402
+
+DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
+CHANNELS = {"shaft_speed": ("TransOutputShaftSpeed", 1 / 0.10471975511965977, 1),
+            "direction": ("Direction", 1.0, 5), "gear": ("Gear", 1.0, 5),
+            "lift_angle": ("LiftAngle", 1.0, 1), "tilt_angle": ("TiltAngle", 1.0, 1),
+            "ls_pressure": ("LSPressure", 1.0, 1), "fuel_rate": ("EngFuelRate", 1.0, 2)}
+
+
+def write_mf4(s, path: Path) -> Path:
+    from asammdf import MDF, Signal
+    mdf = MDF(version="4.10")
+    sigs = []
+    for col, (name, factor, every) in CHANNELS.items():
+        v, t = getattr(s, col)[::every] * factor, s.t[::every]
+        ok = np.isfinite(v)          # a recorder stores the values it got
+        sigs.append(Signal(v[ok], t[ok], name=name))
+    for sig in sigs:
+        mdf.append([sig])          # one group per channel: each at its own rate
+    mdf.save(str(path), overwrite=True)
+    mdf.close()
+    return path
+
+
+def test_mdf4_gives_the_cycles_of_the_csv(tmp_path):
+    sim = simulate(Scenario("mdf", "intermediate", "gravel", "mixed", duration=1200,
+                            rate_hz=50, seed=6))
+    s, prof = samples_of(sim), profile_of(sim)
+    path = write_mf4(s, tmp_path / "meas.mf4")
+    got = identify(read_mdf(path, DEPLOY / "mdf-mapping.toml"), prof)
+    ref = identify(s, prof)
+    assert len(ref) > 20
+    assert [c.kind for c in got] == [c.kind for c in ref]
+    assert max(abs(a.start - b.start) for a, b in zip(got, ref, strict=True)) < 0.5
+    pf = tmp_path / "m.toml"
+    pf.write_text(sim.machine.profile_toml())
+    r = subprocess.run([sys.executable, "-m", "agent.cli.main", "identify", str(path),
+                        "--machine", str(pf), "--mdf-map", str(DEPLOY / "mdf-mapping.toml")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert [json.loads(x)["kind"] for x in r.stdout.splitlines()] == [c.kind for c in got]
+    bad = subprocess.run([sys.executable, "-m", "agent.cli.main", "identify", str(path),
+                          "--machine", str(pf)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "needs --mdf-map" in bad.stderr
