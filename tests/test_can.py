@@ -93,36 +93,49 @@ def test_bus_faults_are_gaps_and_invent_nothing(sim, mapping, tmp_path, caplog):
     assert len(got) <= len(ref)
 
 
-def test_live_virtual_bus(sim, mapping):
+def test_live_virtual_bus_gives_the_cycles_of_the_csv(mapping):
+    """Frames sent onto python-can's virtual bus (10x real time) and read live. At that
+    pace a scheduling hiccup of the sender stretches in data time, so this test holds
+    values for 2 s of data time instead of 0.5 s."""
+    import dataclasses
+    import threading
+    import time
+
     from agent.source.can import CanBusSource
-    bus_tx = can.Bus(interface="virtual", channel="loader-test", receive_own_messages=False)
+    from shared.signals import Samples
+    sim = simulate(Scenario("live", "experienced", "gravel", "short", duration=240,
+                            rate_hz=50, seed=21))
+    s, prof = samples_of(sim), profile_of(sim)
+    frames = encode_frames(s, mapping, RATES)
+    speed = 10.0
+    mapping = dataclasses.replace(mapping, hold=2.0)
+    bus_tx = can.Bus(interface="virtual", channel="loader-test")
     bus_rx = can.Bus(interface="virtual", channel="loader-test")
     try:
-        src = CanBusSource(mapping, "loader-test", bus=bus_rx, period=0.05)
-        import threading
-        import time
-        frames = [f for f in encode_frames(samples_of(sim), mapping, RATES)][:4000]
+        src = CanBusSource(mapping, "loader-test", bus=bus_rx, period=0.02, speed=speed)
         t_first = frames[0][0]
 
         def send():
             start = time.time()
             for t, fid, data in frames:
-                delay = (t - t_first) / 20 - (time.time() - start)   # 20x real time
+                delay = (t - t_first) / speed - (time.time() - start)
                 if delay > 0:
                     time.sleep(delay)
                 bus_tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=True))
         th = threading.Thread(target=send)
         th.start()
-        chunks = list(src.chunks(until=(frames[-1][0] - t_first) / 20 + 1.0))
+        chunks = list(src.chunks(until=(frames[-1][0] - t_first) / speed + 1.0))
         th.join()
     finally:
         bus_tx.shutdown()
         bus_rx.shutdown()
-    n = sum(len(c) for c in chunks)
-    assert n > 50
-    ok = np.concatenate([c.lift_angle for c in chunks])
-    assert np.isfinite(ok).mean() > 0.6            # values while the bus talks
-    assert np.isnan(ok[-10:]).all()               # and gaps once it falls silent
+    live = Samples.concat(chunks)
+    assert np.isnan(live.lift_angle[-5:]).all()         # gaps once the bus falls silent
+    got, ref = identify(live, prof), identify(s, prof)
+    assert len(ref) >= 6
+    assert [c.kind for c in got] == [c.kind for c in ref]
+    d0 = got[0].start - ref[0].start                    # the live time base is the bus's
+    assert all(abs((g.start - r.start) - d0) < 1.0 for g, r in zip(got, ref, strict=True))
 
 
 def test_identify_command_reads_a_candump_file(sim, mapping, tmp_path):

@@ -216,13 +216,22 @@ class CanBusSource:
     """A live bus for ``loader-agent run --can CHANNEL``: chunks every ``period`` s."""
 
     def __init__(self, mapping: CanMapping, channel: str, interface: str = "socketcan",
-                 period: float = 0.1, bus=None) -> None:
+                 period: float = 0.1, bus=None, speed: float = 1.0) -> None:
+        """``speed``: data time runs this many times faster than receive time (for
+        playing recorded traffic onto a bus faster than real time; 1 on a machine)."""
         import can
         self.mapping = mapping
         self.bus = bus or can.Bus(channel=channel, interface=interface)
         self.period = period
+        self.speed = speed
         self.offset = 0.0
         self.resampler = Resampler(mapping)
+        self._t0: float | None = None
+
+    def _data_time(self, t: float) -> float:
+        if self._t0 is None:
+            self._t0 = t
+        return self._t0 + (t - self._t0) * self.speed
 
     def chunks(self, until: float | None = None) -> Iterator[Samples]:
         end = None if until is None else time.monotonic() + until
@@ -231,11 +240,11 @@ class CanBusSource:
             msg = self.bus.recv(timeout=max(next_out - time.time(), 0.0))
             if msg is not None:
                 ts = msg.timestamp if msg.timestamp > EPOCH_THRESHOLD else time.time()
-                self.resampler.feed(ts, msg.arbitration_id, msg.data)
+                self.resampler.feed(self._data_time(ts), msg.arbitration_id, msg.data)
             now = time.time()
             if now >= next_out:
                 next_out = now + self.period
-                s = self.resampler.samples_until(now)
+                s = self.resampler.samples_until(self._data_time(now))
                 if s is not None and len(s):
                     yield s
 
