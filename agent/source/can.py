@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import LogFormatError, UsageError
+from shared.extras import existing_log, need
 from shared.signals import EPOCH_THRESHOLD, REQUIRED_COLUMNS, Samples
 
 __all__ = ["CanMapping", "Resampler", "read_can_log", "CanBusSource", "CAN_SUFFIXES"]
@@ -36,12 +37,7 @@ _COLS = [c for c in REQUIRED_COLUMNS if c != "t"]
 
 
 def _cantools():
-    try:
-        import cantools
-    except ImportError:
-        raise UsageError("CAN inputs need the [can] extra: pip install 'wheel-loader-usage[can]'"
-                         ) from None
-    return cantools
+    return need("cantools", "can", "CAN inputs")
 
 
 @dataclass
@@ -179,14 +175,8 @@ class Resampler:
 
 def read_can_log(path: str | Path, mapping: CanMapping) -> Samples:
     """A recorded CAN log (candump .log, .asc, .blf) as resampled samples."""
-    try:
-        import can
-    except ImportError:
-        raise UsageError("CAN logs need the [can] extra: pip install 'wheel-loader-usage[can]'"
-                         ) from None
-    path = Path(path)
-    if not path.is_file():
-        raise LogFormatError(f"{path}: no such log file")
+    can = need("can", "can", "CAN logs")
+    path = existing_log(path)
     rs = Resampler(mapping)
     parts = []
     last_t = -math.inf

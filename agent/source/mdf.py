@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import LogFormatError, UsageError
+from shared.extras import existing_log, need
 from shared.signals import REQUIRED_COLUMNS, Samples
 
 __all__ = ["read_mdf", "MDF_SUFFIXES"]
@@ -22,14 +23,8 @@ MDF_SUFFIXES = (".mf4", ".mdf")
 
 
 def read_mdf(path: str | Path, mapping: str | Path) -> Samples:
-    try:
-        from asammdf import MDF
-    except ImportError:
-        raise UsageError("MDF4 files need the [mdf] extra: pip install 'wheel-loader-usage[mdf]'"
-                         ) from None
-    path = Path(path)
-    if not path.is_file():
-        raise LogFormatError(f"{path}: no such log file")
+    MDF = need("asammdf", "mdf", "MDF4 files").MDF
+    path = existing_log(path)
     try:
         spec = tomllib.loads(Path(mapping).read_text("utf-8"))["channels"]
     except (OSError, KeyError, tomllib.TOMLDecodeError) as e:
