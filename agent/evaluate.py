@@ -76,8 +76,7 @@ class Score:
         return self.split_ok / self.split_n if self.split_n else 1.0
 
 
-def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float,
-          loads: dict[int, float] | None = None) -> Score:
+def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) -> Score:
     """Compare identified ``cycles`` with ``truth`` records (kind, start, end[, load])."""
     sc = Score(name)
     for tr in truth:
@@ -104,9 +103,8 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float,
         used_t.add(j)
         sc.found[truth[j]["kind"]] += 1
         c = cycles[i]
-        est = c.load if loads is None else loads.get(i)
-        if c.kind in LOADING and est is not None and truth[j].get("load") is not None:
-            sc.load_err.append((est - truth[j]["load"]) / max_load)
+        if c.kind in LOADING and c.load is not None and truth[j].get("load") is not None:
+            sc.load_err.append((c.load - truth[j]["load"]) / max_load)
     sc.false = len(cycles) - len(used_c)
     for j, tr in enumerate(truth):
         if j not in used_t and tr["kind"] in KINDS:

@@ -149,26 +149,11 @@ def _export(args) -> int:
 
 
 def _match(args) -> int:
-    from collector.match import FIGURES, Recommendation, load_catalog, recommendations_sql
-    catalog = load_catalog(args.catalog)
-    esc = args.customer.replace("'", "''")
-    prof = run_sql(args.db, f"SELECT * FROM machine_profile WHERE customer_id = '{esc}' "
-                            "ORDER BY machine_id", 100000, args.timeout)
-    if prof.error:
-        raise UsageError(prof.error)
-    if not prof.rows:
+    from collector.match import load_catalog, match
+    figs, out = match(lambda sql: run_sql(args.db, sql, 100000, args.timeout),
+                      load_catalog(args.catalog), args.customer)
+    if not figs:
         raise UsageError(f"no cycles of customer {args.customer!r} in {args.db}")
-    recs = run_sql(args.db, f"SELECT machine_id, option_id FROM ({recommendations_sql(catalog)})"
-                            f" WHERE customer_id = '{esc}' ORDER BY machine_id, weight DESC, "
-                            "option_id", 100000, args.timeout)
-    if recs.error:
-        raise UsageError(recs.error)
-    by_id = {o.id: o for o in catalog}
-    figs = {}
-    for row in prof.rows:
-        d = dict(zip(prof.columns, row, strict=True))
-        figs[d["machine_id"]] = {f: d.get(f) for f in FIGURES}
-    out = [Recommendation(args.customer, m, by_id[o], figs[m]) for m, o in recs.rows]
     if args.json:
         for r in out:
             print(json.dumps({"customer_id": r.customer_id, "machine_id": r.machine_id,

@@ -7,15 +7,16 @@ give ``fleet-collector match`` and the ``recommendations`` view.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import duckdb
-
+from shared import wire
 from shared.errors import UsageError
 from shared.tomlfile import read_toml
 
-__all__ = ["Option", "load_catalog", "recommendations_sql", "match", "Recommendation"]
+__all__ = ["Option", "load_catalog", "recommendations_sql", "match", "Recommendation",
+           "rows_of"]
 
 _OPS = {">=", "<=", ">", "<"}
 FIGURES = ("operating_h", "short_share", "long_share", "cleaning_share", "idle_share",
@@ -100,21 +101,27 @@ def recommendations_sql(catalog: list[Option]) -> str:
             + " UNION ALL ".join(parts))
 
 
-def match(con: duckdb.DuckDBPyConnection, catalog: list[Option],
-          customer: str | None = None) -> list[Recommendation]:
-    """Recommended options per machine, ranked by weight, with the figures that drove them."""
-    rows = con.execute(
-        "SELECT * FROM machine_profile" + (" WHERE customer_id = ?" if customer else "")
-        + " ORDER BY customer_id, machine_id", [customer] if customer else []).fetchall()
-    cols = [d[0] for d in con.description]
-    out = []
-    ids = {o.id: o for o in catalog}
-    for row in rows:
-        prof = dict(zip(cols, row, strict=True))
-        figs = {f: (None if prof.get(f) is None else float(prof[f])) for f in FIGURES}
-        got = con.execute(
-            f"SELECT option_id FROM ({recommendations_sql(catalog)}) WHERE machine_id = ? "
-            "ORDER BY weight DESC, option_id", [prof["machine_id"]]).fetchall()  # per machine
-        out += [Recommendation(prof["customer_id"], prof["machine_id"], ids[r[0]], figs)
-                for r in got]
-    return out
+def rows_of(res: wire.SqlResult) -> list[dict]:
+    """The rows of a query result as dicts; a failed query raises ValueError."""
+    if res.error:
+        raise ValueError(res.error)
+    return [dict(zip(res.columns, r, strict=True)) for r in res.rows]
+
+
+def match(query: Callable[[str], wire.SqlResult], catalog: list[Option],
+          customer: str | None = None
+          ) -> tuple[dict[str, dict[str, float | None]], list[Recommendation]]:
+    """(figures per machine, recommendations ranked by weight within each machine), for
+    one customer or all. ``query`` runs SQL (offline file or running collector)."""
+    where = "" if customer is None else \
+        " WHERE customer_id = '" + customer.replace("'", "''") + "'"
+    profiles = rows_of(query(f"SELECT * FROM machine_profile{where} "
+                             "ORDER BY customer_id, machine_id"))
+    recs = rows_of(query("SELECT customer_id, machine_id, option_id FROM ("
+                         f"{recommendations_sql(catalog)}){where} "
+                         "ORDER BY customer_id, machine_id, weight DESC, option_id"))
+    figs = {p["machine_id"]: {f: None if p.get(f) is None else float(p[f]) for f in FIGURES}
+            for p in profiles}
+    by_id = {o.id: o for o in catalog}
+    return figs, [Recommendation(r["customer_id"], r["machine_id"], by_id[r["option_id"]],
+                                 figs[r["machine_id"]]) for r in recs]

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 
-from collector.match import FIGURES, Recommendation, load_catalog, recommendations_sql
+from collector.match import load_catalog, match, rows_of
 from shared import wire
 
 __all__ = ["build_report"]
@@ -32,12 +32,6 @@ OPERATOR_COLS = [("loads", "loads", "d"), ("tonnes", "tonnes", ".1f"),
                  ("tonnes_per_l", "t/l", ".1f"), ("load_mean", "bucket t", ".2f")]
 KIND_COLORS = {"short_loading": "#4c72b0", "long_loading": "#55a868", "cleaning": "#c44e52",
                "dormant": "#8c8c8c", "unspecified": "#dddddd"}
-
-
-def _rows(res: wire.SqlResult) -> list[dict]:
-    if res.error:
-        raise ValueError(res.error)
-    return [dict(zip(res.columns, r, strict=True)) for r in res.rows]
 
 
 def _fmt(v, spec: str) -> str:
@@ -72,28 +66,22 @@ def build_report(query: Query, customer: str, out: str | Path,
     import matplotlib.pyplot as plt
 
     esc = customer.replace("'", "''")
-    machines = _rows(query(f"SELECT * FROM machine_profile WHERE customer_id = '{esc}' "
+    machines = rows_of(query(f"SELECT * FROM machine_profile WHERE customer_id = '{esc}' "
                            "ORDER BY machine_id"))
     if not machines:
         raise ValueError(f"no cycles of customer {customer!r}")
-    cust = _rows(query(f"SELECT * FROM customer_profile WHERE customer_id = '{esc}'"))[0]
-    operators = _rows(query(f"SELECT * FROM operator_profile WHERE customer_id = '{esc}' "
+    cust = rows_of(query(f"SELECT * FROM customer_profile WHERE customer_id = '{esc}'"))[0]
+    operators = rows_of(query(f"SELECT * FROM operator_profile WHERE customer_id = '{esc}' "
                             "ORDER BY operator"))
-    rhist = _rows(query(f"SELECT * FROM r_histogram WHERE customer_id = '{esc}'"))
-    loads = _rows(query(f"SELECT machine_id, load FROM cycle_facts WHERE customer_id = '{esc}'"
+    rhist = rows_of(query(f"SELECT * FROM r_histogram WHERE customer_id = '{esc}'"))
+    loads = rows_of(query(f"SELECT machine_id, load FROM cycle_facts WHERE customer_id = '{esc}'"
                         " AND is_loading AND load IS NOT NULL"))
-    daily = _rows(query(f"SELECT day, sum(tonnes) AS tonnes, sum(hours) AS hours FROM "
+    daily = rows_of(query(f"SELECT day, sum(tonnes) AS tonnes, sum(hours) AS hours FROM "
                         f"machine_day WHERE customer_id = '{esc}' GROUP BY day ORDER BY day"))
-    trucks = _rows(query(f"SELECT count(*) AS trucks, avg(buckets) AS buckets, avg(tonnes) AS "
+    trucks = rows_of(query(f"SELECT count(*) AS trucks, avg(buckets) AS buckets, avg(tonnes) AS "
                          f"tonnes, stddev_samp(tonnes) AS tonnes_sd, avg(loading_min) AS "
                          f"loading_min FROM truck_loads WHERE customer_id = '{esc}'"))[0]
-    catalog = load_catalog(catalog_path)
-    by_id = {o.id: o for o in catalog}
-    rec_rows = _rows(query(f"SELECT machine_id, option_id FROM ({recommendations_sql(catalog)})"
-                           f" WHERE customer_id = '{esc}' ORDER BY machine_id, weight DESC"))
-    figs = {m["machine_id"]: {f: m.get(f) for f in FIGURES} for m in machines}
-    recs = [Recommendation(customer, r["machine_id"], by_id[r["option_id"]],
-                           figs[r["machine_id"]]) for r in rec_rows]
+    _, recs = match(query, load_catalog(catalog_path), customer)
 
     # time share per kind (figure 14), per machine
     fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * len(machines)))

@@ -81,7 +81,7 @@ def test_other_views(store):
 
 def test_distinct_usage_gets_distinct_recommendations(store):
     st, _ = store
-    recs = match(st.con, load_catalog())
+    _, recs = match(st.query, load_catalog())
     by = {}
     for r in recs:
         by.setdefault(r.customer_id, set()).add(r.option.id)

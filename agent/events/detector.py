@@ -144,10 +144,6 @@ class EventDetector:
             self._run = None
         return self._release((np.inf, np.inf))
 
-    def watermark(self) -> tuple[float, float]:
-        """(earliest stamp of a loading event still to come, of a dormant event)."""
-        return self._watermark()
-
     # -- internals --------------------------------------------------------------
     def _watermark(self) -> tuple[float, float]:
         """Exact: a future l is stamped at a window start at or after the current window

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import LogFormatError
-from shared.signals import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Samples
+from shared.signals import REQUIRED_COLUMNS, Samples
 
 __all__ = ["read_log", "validate"]
 
@@ -155,7 +155,3 @@ def validate(s: Samples, where: str) -> None:
         if inf.any():
             r = _first(inf)
             raise LogFormatError(f"{where}: column '{name}', row {r}: infinite value")
-
-
-# Re-exported for the docs: what the reader accepts besides the required columns.
-ACCEPTED_OPTIONAL = tuple(OPTIONAL_COLUMNS)
