@@ -117,13 +117,12 @@ def delivering(args: argparse.Namespace, profile):
     spool = Spool(args.spool, profile.id, args.customer)
     tls = None
     if args.tls_dir:
-        from pathlib import Path as _P
-        base = _P(args.tls_dir)
+        base = Path(args.tls_dir)
         tls = (str(base / "ca.pem"),
                str(base / "machines" / args.customer / f"{profile.id}.pem"),
                str(base / "machines" / args.customer / f"{profile.id}.key"))
         for f in tls:
-            if not _P(f).exists():
+            if not Path(f).exists():
                 raise ValueError(f"{f}: missing (issue it with `fleet-collector pki issue`; "
                                  "a revoked machine has none)")
     uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
