@@ -11,7 +11,6 @@ from __future__ import annotations
 from typing import Any
 
 import msgspec
-import numpy as np
 
 from agent.cycles.matcher import Match, Matcher, ThreadState
 from agent.cycles.patterns import Pattern, default_patterns
@@ -19,6 +18,7 @@ from agent.estimates.distance import loaded_distance, split_kind, unload_window
 from agent.estimates.load import LoadEstimator
 from agent.events.detector import Event
 from agent.events.frontend import make_frontend
+from agent.operators import OperatorTrack
 from shared.profile import MachineProfile
 from shared.signals import Samples
 
@@ -69,7 +69,7 @@ class Identifier:
         self._t_last = float("nan")
         self._fuel_last = 0.0
         self._last_event: Event | None = None
-        self._operators: list[tuple[float, str]] = []
+        self._operators = OperatorTrack()
         self.n_samples = 0
 
     def reset(self) -> None:
@@ -77,14 +77,14 @@ class Identifier:
 
     # -- streaming -----------------------------------------------------------------------
     def update(self, chunk: Samples) -> list[Cycle]:
-        c, steady, events = self._front.update(chunk)
-        if len(c):
-            self._load.update(c, steady)
-            self._t_last = float(c.t[-1])
-            self._fuel_last = float(c.fuel[-1])
-            self.n_samples += len(c)
-            if c.operator is not None:
-                self._track_operator(c.t, c.operator)
+        k, events = self._front.update(chunk)
+        if len(k):
+            self._load.update(k.t, k.lift, k.pls, k.steady)
+            self._t_last = float(k.t[-1])
+            self._fuel_last = k.fuel_end
+            self.n_samples += len(k)
+        if chunk.operator is not None:
+            self._operators.update(chunk.t, chunk.operator)
         return self._push(events)
 
     def flush(self) -> list[Cycle]:
@@ -112,26 +112,6 @@ class Identifier:
             self._last_event = e
             out += [self._finish(m) for m in self._match.push(e)]
         return out
-
-    def _track_operator(self, t: np.ndarray, op: np.ndarray) -> None:
-        prev = self._operators[-1][1] if self._operators else None
-        if prev is None or op[0] != prev:
-            self._operators.append((float(t[0]), str(op[0])))
-        if op.shape[0] < 2:
-            return
-        ch = np.flatnonzero(op[1:] != op[:-1]) + 1
-        for k in ch:
-            self._operators.append((float(t[k]), str(op[k])))
-        if len(self._operators) > 64:   # bounded: only recent changes matter
-            self._operators = self._operators[-64:]
-
-    def _operator_at(self, t: float) -> str | None:
-        cur = None
-        for t0, name in self._operators:
-            if t0 > t:
-                break
-            cur = name
-        return cur or None
 
     def _assess(self, m: Match) -> bool:
         """Estimate the load while the signals are still on board; veto unconfirmed edits."""
@@ -162,7 +142,7 @@ class Identifier:
             fuel=round(end_fuel - first.fuel, 5),
             duration=round(end_t - first.t, 3), edits=m.cost,
             pressure=_round(m.extra.get("pressure"), 1),
-            operator=self._operator_at(first.t),
+            operator=self._operators.at(first.t),
         )
 
 

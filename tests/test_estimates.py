@@ -8,7 +8,6 @@ import pytest
 from agent.estimates.distance import loaded_distance, split_kind, unload_window
 from agent.estimates.load import LoadEstimator, estimate_pressure
 from agent.events.detector import Event
-from agent.events.preprocess import Clean
 from shared.profile import IdentifierParams, LoadModel
 
 
@@ -75,15 +74,11 @@ def test_load_estimator_with_and_without_standby_correction(method, expected):
     params = IdentifierParams(load_method=method)
     est = LoadEstimator(params, LoadModel(a=0.031, b=-1.9))
     t, lift, pls = lift_profile(20, 180.0, 20.0)
-    z = np.zeros_like(t)
-    c = Clean(t=t, v=z, direction=z, lift=lift, tilt=z, pls=pls, dist=z, fuel=z, operator=None)
     still = (t < 9) | (t > 17)
     # feed in pieces: the estimator is streaming
     for i in range(0, len(t), 37):
         sl = slice(i, i + 37)
-        est.update(Clean(t[sl], z[sl], z[sl], lift[sl], z[sl], pls[sl], z[sl], z[sl], None),
-                   still[sl])
-    del c
+        est.update(t[sl], lift[sl], pls[sl], still[sl])
     assert est.standby(at=25.0) == pytest.approx(20.0, abs=1.0)
     load, p = est.estimate(8.0, 18.0)
     assert load == pytest.approx(expected, abs=0.08)
@@ -95,7 +90,7 @@ def test_history_is_bounded():
     for k in range(200):
         t = np.arange(k * 10.0, (k + 1) * 10.0, 0.02)
         z = np.zeros_like(t)
-        est.update(Clean(t, z, z, z, z, z, z, z, None), np.zeros_like(t, dtype=bool))
+        est.update(t, z, z, np.zeros_like(t, dtype=bool))
     span = est._parts[-1][0][-1] - est._parts[0][0][0]
     assert len(est._parts) == len(est._starts)
     assert span < 240.0 + 2 * 10.0 + 0.1   # history before the chunk, plus the chunk

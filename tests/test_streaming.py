@@ -36,7 +36,7 @@ def run_events(samples, profile, bounds, compiled=False):
     fe = make_frontend(profile.identifier, profile.metres_per_shaft_rad, compiled)
     out = []
     for a, b in bounds:
-        out += fe.update(samples.slice(a, b))[2]
+        out += fe.update(samples.slice(a, b))[1]
     return out + fe.flush()
 
 
@@ -81,7 +81,7 @@ def test_any_partition_gives_the_events_of_the_whole_log(sim, compiled, cuts):
 @given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=300),
        seed=st.integers(0, 10**6))
 def test_compiled_detector_equals_the_reference(cuts, seed):
-    """Same events, same cleaned samples, same idle mask, on any log and chunking."""
+    """Same events, same kept samples, idle mask and fuel, on any log and chunking."""
     sim = simulate(Scenario("x", "beginner", "shot_rock", "mixed", duration=300,
                             slope_roll=0.3, seed=seed))
     s, prof = samples_of(sim), profile_of(sim)
@@ -91,10 +91,10 @@ def test_compiled_detector_equals_the_reference(cuts, seed):
         fe = make_frontend(prof.identifier, prof.metres_per_shaft_rad, compiled)
         ev, ts, st_ = [], [], []
         for a, b in bounds:
-            c, steady, e = fe.update(s.slice(a, b))
+            k, e = fe.update(s.slice(a, b))
             ev += e
-            ts.append(c.t)
-            st_.append(steady)
+            ts.append(k.t)
+            st_.append(k.steady)
         res.append((ev + fe.flush(), np.concatenate(ts), np.concatenate(st_)))
     (ea, ta, sa), (eb, tb, sb) = res
     same_events(ea, eb)

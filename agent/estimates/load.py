@@ -28,7 +28,6 @@ from functools import lru_cache
 import numpy as np
 
 from agent.estimates.lowpass import butter_lowpass_sos, filtfilt_sos, sos_step_zi
-from agent.events.preprocess import Clean
 
 try:  # the compiled filter of the event detector's extension, where it was built
     from agent.events import _fastdetect as _fast
@@ -107,7 +106,7 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
 
 
 class LoadEstimator:
-    """Streaming: ``update(clean, idle)``; ``estimate(t_b, t_u) -> (load t, p bar)``.
+    """Streaming: ``update(t, lift, pls, idle)``; ``estimate(t_b, t_u) -> (load t, p bar)``.
 
     ``idle`` marks samples with boom and bucket at rest: the pump then idles at its
     standby pressure (or serves the steering, which the median ignores)."""
@@ -124,13 +123,14 @@ class LoadEstimator:
         self._last_key: tuple[float, float] | None = None
         self._last: tuple[float | None, float | None] = (None, None)
 
-    def update(self, c: Clean, idle: np.ndarray) -> None:
-        if not len(c):
+    def update(self, t: np.ndarray, lift: np.ndarray, pls: np.ndarray, idle: np.ndarray) -> None:
+        """A cleaned chunk: times (s), lift angle (deg), pump pressure (bar), idle mask."""
+        if not t.shape[0]:
             return
-        self._parts.append((c.t, c.lift, c.pls, idle))
-        self._starts.append(float(c.t[0]))
+        self._parts.append((t, lift, pls, idle))
+        self._starts.append(float(t[0]))
         # relative to the chunk's start: events decided in this chunk may reach back
-        horizon = float(c.t[0]) - self.p.history
+        horizon = float(t[0]) - self.p.history
         k = bisect.bisect_left(self._starts, horizon) - 1   # parts that start too early
         if k > 0:
             del self._parts[:k]

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.events.detector import Event, release
-from agent.events.preprocess import Clean
+from agent.events.preprocess import Kept
 from shared.profile import IdentifierParams
 from shared.signals import Samples
 
@@ -35,7 +35,7 @@ def _f64(a: np.ndarray) -> np.ndarray:
 
 
 class FastFrontEnd:
-    """``update(samples) -> (clean, steady, events)``; ``flush() -> events``."""
+    """``update(samples) -> (kept, events)``; ``flush() -> events``."""
 
     def __init__(self, params: IdentifierParams, metres_per_shaft_rad: float) -> None:
         if _c is None:
@@ -70,33 +70,35 @@ class FastFrontEnd:
         self._evi = np.empty(3 * (8 * cap + 8), dtype=np.int8)
         self._cap = cap
 
-    def update(self, s: Samples) -> tuple[Clean, np.ndarray, list[Event]]:
+    def update(self, s: Samples) -> tuple[Kept, list[Event]]:
         n = len(s)
         if n > self._cap:
             self._buffers(n)
         cap = max(n, 1)
-        out = np.empty(9 * cap)   # fresh each call: the Clean arrays are views of it
-        m, ne, wm_l, wm_d = _c.update(self._s, _f64(s.t), _f64(s.shaft_speed), _f64(s.direction),
-                              _f64(s.lift_angle), _f64(s.tilt_angle), _f64(s.ls_pressure),
-                              _f64(s.fuel_rate), self._keep, out, self._evf, self._evi)
+        # fresh each call, as the kept arrays are views of them; the C core writes the
+        # cleaned t, lift, pls only where they differ from the input (dropped samples,
+        # held gaps), so a clean log is passed through without a copy
+        out = np.empty(3 * cap)
+        steady = np.empty(cap, dtype=bool)
+        t, lift, pls = _f64(s.t), _f64(s.lift_angle), _f64(s.ls_pressure)
+        m, ne, wm_l, wm_d, copied, fuel = _c.update(
+            self._s, t, _f64(s.shaft_speed), _f64(s.direction), lift, _f64(s.tilt_angle), pls,
+            _f64(s.fuel_rate), self._keep, out, steady.view(np.uint8), self._evf, self._evi)
         if ne:
             ecap = self._evf.shape[0] // 3
-            t = self._evf[:ne].tolist()
+            t_ = self._evf[:ne].tolist()
             d = self._evf[ecap:ecap + ne].tolist()
             f = self._evf[2 * ecap:2 * ecap + ne].tolist()
             code = self._evi[:ne].tolist()
             opt = self._evi[ecap:ecap + ne].tolist()
             sg = self._evi[2 * ecap:2 * ecap + ne].tolist()
-            self._pending += [Event(t[i], _CODES[code[i]], opt[i] != 0, d[i], f[i], sg[i])
+            self._pending += [Event(t_[i], _CODES[code[i]], opt[i] != 0, d[i], f[i], sg[i])
                               for i in range(ne)]
-        op = s.operator
-        if op is not None and m != n:
-            op = op[self._keep[:n].view(bool)]
-        o = out.reshape(9, cap)
-        clean = Clean(t=o[0, :m], v=o[1, :m], direction=o[2, :m], lift=o[3, :m],
-                      tilt=o[4, :m], pls=o[5, :m], dist=o[6, :m], fuel=o[7, :m], operator=op)
-        steady = o[8].view(np.uint8)[:m].view(bool)
-        return clean, steady, self._release(wm_l, wm_d)
+        if copied:
+            o = out.reshape(3, cap)
+            t, lift, pls = o[0, :m], o[1, :m], o[2, :m]
+        kept = Kept(t, lift, pls, steady[:m], fuel if m else float("nan"))
+        return kept, self._release(wm_l, wm_d)
 
     def flush(self) -> list[Event]:
         r = _c.flush(self._s)

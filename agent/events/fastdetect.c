@@ -97,6 +97,14 @@ static inline void emit(evbuf *e, double t, int code, int opt, double d, double 
     e->d[e->n] = d; e->f[e->n] = f; e->sgn[e->n] = (int8_t)sg; e->n++;
 }
 
+/* the first m samples were passed through unchanged: copy them to the outputs */
+static void pass_to(double *o_t, double *o_lift, double *o_pls, const double *t,
+                    const double *lift, const double *pls, int64_t m) {
+    memcpy(o_t, t, sizeof(double) * m);
+    memcpy(o_lift, lift, sizeof(double) * m);
+    memcpy(o_pls, pls, sizeof(double) * m);
+}
+
 /* advance a window pointer: last sample index with T <= tt, or -1 */
 static inline int64_t advance(const wl_state *s, int64_t j, double tt) {
     while (j + 1 < s->n && s->T[IDX(s, j + 1)] <= tt) j++;
@@ -104,25 +112,37 @@ static inline int64_t advance(const wl_state *s, int64_t j, double tt) {
 }
 
 /*
- * Process n samples. Outputs per kept sample: t, v, dir, lift, tilt, pls, dist, fuel,
+ * Process n samples. Outputs per kept sample: t, lift, pls (o_*, written only once the
+ * chunk stops being a pass-through: a dropped sample or a held NaN; *copied tells) and
  * steady; keep[i] marks input samples kept. Events go to the ev* arrays.
- * Returns the number of kept samples; *n_ev the number of events; wm[0] the watermark.
+ * Returns the number of kept samples; *n_ev the number of events; wm[0..1] the
+ * watermarks.
  */
-int64_t wl_update(wl_state *s, int64_t n,
-                  const double *t_in, const double *shaft_in, const double *dir_in,
-                  const double *lift_in, const double *tilt_in, const double *pls_in,
-                  const double *fr_in,
-                  uint8_t *keep, double *o_t, double *o_v, double *o_dir, double *o_lift,
-                  double *o_tilt, double *o_pls, double *o_dist, double *o_fuel,
-                  uint8_t *o_steady,
-                  double *ev_t, int8_t *ev_code, uint8_t *ev_opt, double *ev_d, double *ev_f,
-                  int8_t *ev_sgn, int64_t ev_cap, int64_t *n_ev, double *wm) {
+int64_t wl_update(wl_state *restrict s, int64_t n,
+                  const double *restrict t_in, const double *restrict shaft_in,
+                  const double *restrict dir_in, const double *restrict lift_in,
+                  const double *restrict tilt_in, const double *restrict pls_in,
+                  const double *restrict fr_in,
+                  uint8_t *restrict keep, double *restrict o_t, double *restrict o_lift,
+                  double *restrict o_pls, uint8_t *restrict o_steady, int *copied,
+                  double *restrict ev_t, int8_t *restrict ev_code, uint8_t *restrict ev_opt,
+                  double *restrict ev_d, double *restrict ev_f,
+                  int8_t *restrict ev_sgn, int64_t ev_cap, int64_t *n_ev, double *wm) {
     evbuf e = {ev_t, ev_d, ev_f, ev_code, ev_opt, ev_sgn, 0, ev_cap};
     int64_t m = 0;
+    int copy = 0;   /* outputs differ from the inputs from here on: write them */
     for (int64_t i = 0; i < n; i++) {
         double t = t_in[i];
-        if (!(t > s->last_t)) { keep[i] = 0; continue; }
+        if (!(t > s->last_t)) {
+            if (!copy) { pass_to(o_t, o_lift, o_pls, t_in, lift_in, pls_in, m); copy = 1; }
+            keep[i] = 0;
+            continue;
+        }
         keep[i] = 1;
+        if (!copy && (isnan(lift_in[i]) || isnan(pls_in[i]))) {
+            pass_to(o_t, o_lift, o_pls, t_in, lift_in, pls_in, m);
+            copy = 1;
+        }
         double shaft = z(hold(shaft_in[i], &s->last_shaft));
         double dir = z(hold(dir_in[i], &s->last_dir));
         double lift = z(hold(lift_in[i], &s->last_lift));
@@ -222,10 +242,11 @@ int64_t wl_update(wl_state *s, int64_t n,
         }
         s->started = 1;
 
-        o_t[m] = t; o_v[m] = v; o_dir[m] = dir; o_lift[m] = lift; o_tilt[m] = tilt;
-        o_pls[m] = pls; o_dist[m] = dist; o_fuel[m] = fuel; o_steady[m] = (uint8_t)steady;
+        if (copy) { o_t[m] = t; o_lift[m] = lift; o_pls[m] = pls; }
+        o_steady[m] = (uint8_t)steady;
         m++;
     }
+    *copied = copy;
     *n_ev = e.n;
     /* watermarks (exact): a future l is stamped at a window start at or after the current
        one, in a forward leg; a future d at the start of the pending still span */
@@ -317,43 +338,45 @@ static PyObject *py_new(PyObject *self, PyObject *args) {
     return PyCapsule_New(s, "wl_state", capsule_free);
 }
 
-/* update(state, t, shaft, dir, lift, tilt, pls, fr, keep, out[9*cap], ev_f[3*ecap], ev_i[3*ecap])
-   -> (kept, n_events, wm_l, wm_d); out rows: t v dir lift tilt pls dist fuel steady */
+/* update(state, t, shaft, dir, lift, tilt, pls, fr, keep, out[3*cap], steady[cap],
+          ev_f[3*ecap], ev_i[3*ecap]) -> (kept, n_events, wm_l, wm_d, copied, fuel)
+   out rows: t lift pls, written only if copied (else the kept samples are the inputs);
+   fuel: the cumulative fuel (l) at the last kept sample */
 static PyObject *py_update(PyObject *self, PyObject *args) {
     PyObject *cap;
-    Py_buffer b[11];
-    if (!PyArg_ParseTuple(args, "Oy*y*y*y*y*y*y*w*w*w*w*", &cap, &b[0], &b[1], &b[2], &b[3],
-                          &b[4], &b[5], &b[6], &b[7], &b[8], &b[9], &b[10]))
+    Py_buffer b[12];
+    if (!PyArg_ParseTuple(args, "Oy*y*y*y*y*y*y*w*w*w*w*w*", &cap, &b[0], &b[1], &b[2], &b[3],
+                          &b[4], &b[5], &b[6], &b[7], &b[8], &b[9], &b[10], &b[11]))
         return NULL;
     PyObject *ret = NULL;
     wl_state *s = get_state(cap);
     int64_t n = b[0].len / (Py_ssize_t)sizeof(double);
-    int64_t ocap = b[8].len / (Py_ssize_t)(9 * sizeof(double));
-    int64_t ecap = b[9].len / (Py_ssize_t)(3 * sizeof(double));
-    int ok = s != NULL && b[7].len >= n && ocap >= n && b[10].len >= 3 * ecap && ecap >= 8 * n;
+    int64_t ocap = b[8].len / (Py_ssize_t)(3 * sizeof(double));
+    int64_t ecap = b[10].len / (Py_ssize_t)(3 * sizeof(double));
+    int ok = s != NULL && b[7].len >= n && ocap >= n && b[9].len >= n &&
+             b[11].len >= 3 * ecap && ecap >= 8 * n;
     for (int i = 1; i < 7; i++) ok = ok && b[i].len / (Py_ssize_t)sizeof(double) == n;
     if (!ok) {
         if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
         goto done;
     }
     double *o = (double *)b[8].buf;
-    double *evf = (double *)b[9].buf;
-    int8_t *evi = (int8_t *)b[10].buf;
+    double *evf = (double *)b[10].buf;
+    int8_t *evi = (int8_t *)b[11].buf;
     int64_t nev = 0;
     double wm[2] = {0, 0};
-    uint8_t *steady = (uint8_t *)(o + 8 * ocap);
+    int copied = 0;
     int64_t m;
     Py_BEGIN_ALLOW_THREADS
     m = wl_update(s, n, b[0].buf, b[1].buf, b[2].buf, b[3].buf, b[4].buf, b[5].buf, b[6].buf,
-                  (uint8_t *)b[7].buf, o, o + ocap, o + 2 * ocap, o + 3 * ocap, o + 4 * ocap,
-                  o + 5 * ocap, o + 6 * ocap, o + 7 * ocap, steady,
+                  (uint8_t *)b[7].buf, o, o + ocap, o + 2 * ocap, (uint8_t *)b[9].buf, &copied,
                   evf, evi, (uint8_t *)(evi + ecap), evf + ecap, evf + 2 * ecap,
                   evi + 2 * ecap, ecap, &nev, wm);
     Py_END_ALLOW_THREADS
     if (m < 0) { PyErr_NoMemory(); goto done; }
-    ret = Py_BuildValue("LLdd", (long long)m, (long long)nev, wm[0], wm[1]);
+    ret = Py_BuildValue("LLddid", (long long)m, (long long)nev, wm[0], wm[1], copied, s->fuel);
 done:
-    for (int i = 0; i < 11; i++) PyBuffer_Release(&b[i]);
+    for (int i = 0; i < 12; i++) PyBuffer_Release(&b[i]);
     return ret;
 }
 
@@ -439,10 +462,35 @@ static PyObject *py_sosfiltfilt(PyObject *self, PyObject *args) {
     return ret;
 }
 
+/* changes(rows, itemsize) -> [k, ...]: the indices k >= 1 where fixed-width row k of the
+   buffer differs from row k - 1 (operator names: a fixed-width string column) */
+static PyObject *py_changes(PyObject *self, PyObject *args) {
+    Py_buffer b;
+    Py_ssize_t w;
+    if (!PyArg_ParseTuple(args, "y*n", &b, &w)) return NULL;
+    PyObject *out = NULL;
+    if (w <= 0 || b.len % w) {
+        PyErr_SetString(PyExc_ValueError, "buffer is not a whole number of rows");
+    } else if ((out = PyList_New(0)) != NULL) {
+        const char *p = (const char *)b.buf;
+        Py_ssize_t n = b.len / w;
+        for (Py_ssize_t k = 1; k < n; k++) {
+            if (memcmp(p + (k - 1) * w, p + k * w, (size_t)w) != 0) {
+                PyObject *i = PyLong_FromSsize_t(k);
+                if (!i || PyList_Append(out, i) < 0) { Py_XDECREF(i); Py_CLEAR(out); break; }
+                Py_DECREF(i);
+            }
+        }
+    }
+    PyBuffer_Release(&b);
+    return out;
+}
+
 static PyMethodDef methods[] = {
+    {"changes", py_changes, METH_VARARGS, "changes(rows, itemsize) -> indices of changed rows"},
     {"sosfiltfilt", py_sosfiltfilt, METH_VARARGS, "sosfiltfilt(sos, zi, x, y): y = zero-phase"},
     {"new", py_new, METH_VARARGS, "new(params) -> state"},
-    {"update", py_update, METH_VARARGS, "update(state, 7 inputs, keep, out, ev_f, ev_i)"},
+    {"update", py_update, METH_VARARGS, "update(state, 7 inputs, keep, out, steady, ev_f, ev_i)"},
     {"flush", py_flush, METH_VARARGS, "flush(state) -> (t, dist, fuel) or None"},
     {"snapshot", py_snapshot, METH_VARARGS, "snapshot(state) -> bytes"},
     {"restore", py_restore, METH_VARARGS, "restore(bytes) -> state"},

@@ -1,4 +1,4 @@
-"""The identifier's front end: samples -> (cleaned chunk, idle mask, events).
+"""The identifier's front end: samples -> (kept signals and idle mask, events).
 
 ``make_frontend`` returns the compiled core where it was built, else the numpy
 reference (``Preprocessor`` + ``EventDetector``); both give the same events.
@@ -6,11 +6,9 @@ reference (``Preprocessor`` + ``EventDetector``); both give the same events.
 
 from __future__ import annotations
 
-import numpy as np
-
 from agent.events import fast
 from agent.events.detector import Event, EventDetector
-from agent.events.preprocess import Clean, Preprocessor
+from agent.events.preprocess import Kept, Preprocessor
 from shared.profile import IdentifierParams
 from shared.signals import Samples
 
@@ -28,10 +26,11 @@ class ReferenceFrontEnd:
         self._pre.reset()
         self._det.reset()
 
-    def update(self, s: Samples) -> tuple[Clean, np.ndarray, list[Event]]:
+    def update(self, s: Samples) -> tuple[Kept, list[Event]]:
         c = self._pre.update(s)
         events = self._det.update(c)
-        return c, self._det.last_steady, events
+        fuel = float(c.fuel[-1]) if len(c) else float("nan")
+        return Kept(c.t, c.lift, c.pls, self._det.last_steady, fuel), events
 
     def flush(self) -> list[Event]:
         return self._det.flush()

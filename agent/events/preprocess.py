@@ -16,7 +16,7 @@ import numpy as np
 
 from shared.signals import Samples
 
-__all__ = ["Clean", "Preprocessor"]
+__all__ = ["Clean", "Kept", "Preprocessor"]
 
 _CHANNELS = ("shaft_speed", "direction", "lift_angle", "tilt_angle", "ls_pressure", "fuel_rate")
 
@@ -34,6 +34,22 @@ class Clean:
     dist: np.ndarray
     fuel: np.ndarray
     operator: np.ndarray | None
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+@dataclass(slots=True)
+class Kept:
+    """What the identifier keeps of a cleaned chunk (the front ends' output): the load
+    estimator's signals, the idle mask of rules (1)-(2) and the cumulative fuel (l) at
+    the chunk's last sample (NaN for an empty chunk)."""
+
+    t: np.ndarray
+    lift: np.ndarray
+    pls: np.ndarray
+    steady: np.ndarray
+    fuel_end: float
 
     def __len__(self) -> int:
         return int(self.t.shape[0])

@@ -1,0 +1,77 @@
+"""The operator column: each cycle names who drove, whatever the chunking."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agent.operators import KEEP, OperatorTrack
+
+
+def shift(n_a: int, n_b: int, dtype=None) -> tuple[np.ndarray, np.ndarray]:
+    t = np.arange(n_a + n_b) * 0.02
+    names = np.array(["anna"] * n_a + ["bertil"] * n_b, dtype=dtype)
+    return t, names
+
+
+def test_a_shift_change_is_found_at_its_sample():
+    t, names = shift(500, 700)
+    tr = OperatorTrack()
+    tr.update(t, names)
+    assert tr.at(0.0) == "anna" and tr.at(9.98) == "anna"
+    assert tr.at(10.0) == "bertil" and tr.at(1e6) == "bertil"
+    assert tr.at(-1.0) is None   # before the log
+    assert OperatorTrack().at(5.0) is None
+
+
+def test_fixed_width_and_object_columns_agree():
+    t, names = shift(300, 300)
+    names[100:120] = "carl"
+    a, b = OperatorTrack(), OperatorTrack()
+    a.update(t, names.astype("U11"))
+    b.update(t, names.astype(object))
+    assert a._log == b._log == [(0.0, "anna"), (2.0, "carl"), (2.4, "anna"), (6.0, "bertil")]
+
+
+def test_empty_names_mean_no_operator():
+    t = np.arange(10.0)
+    tr = OperatorTrack()
+    tr.update(t, np.array([""] * 10))
+    assert tr.at(5.0) is None
+
+
+def test_repeated_and_backward_times_keep_the_record_ordered():
+    t = np.array([0.0, 1.0, 1.0, 2.0, 1.5, 3.0, np.nan, 4.0])
+    names = np.array(["a", "a", "b", "b", "c", "c", "d", "d"])
+    tr = OperatorTrack()
+    tr.update(t, names)
+    stamps = [s for s, _ in tr._log]
+    assert stamps == sorted(stamps)
+    assert tr.at(0.5) == "a" and tr.at(3.5) == "d"
+
+
+def test_memory_is_bounded_by_the_last_changes():
+    t = np.arange(10_000) * 0.1
+    names = np.array([f"op{k // 10}" for k in range(10_000)])
+    tr = OperatorTrack()
+    for i in range(0, len(t), 333):
+        tr.update(t[i:i + 333], names[i:i + 333])
+    assert len(tr._log) == KEEP
+    assert tr.at(t[-1]) == "op999"
+
+
+@settings(max_examples=40, deadline=None)
+@given(cuts=st.lists(st.integers(0, 2000), max_size=30),
+       runs=st.lists(st.tuples(st.sampled_from(["anna", "bo", "carl"]), st.integers(1, 80)),
+                     min_size=1, max_size=40))
+def test_any_chunking_gives_the_record_of_the_whole(cuts, runs):
+    names = np.array([n for n, k in runs for _ in range(k)])
+    t = np.arange(names.shape[0]) * 0.05
+    whole = OperatorTrack()
+    whole.update(t, names)
+    parts = OperatorTrack()
+    edges = sorted({0, len(t), *[c % (len(t) + 1) for c in cuts]})
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        parts.update(t[a:b], names[a:b])
+    assert parts._log == whole._log
