@@ -29,13 +29,13 @@ import numpy as np
 
 from agent.estimates.lowpass import butter_lowpass_sos, filtfilt_sos, sos_step_zi
 
-try:  # the compiled filter of the event detector's extension, where it was built
-    from agent.events import _fastdetect as _fast
+try:  # the compiled core (same results as the numpy code below), where it was built
+    from agent.estimates import _fastload as _fast
 except ImportError:
     _fast = None
 from shared.profile import IdentifierParams, LoadModel
 
-__all__ = ["LoadEstimator", "estimate_pressure"]
+__all__ = ["LoadEstimator", "estimate_pressure", "standby_pressure"]
 
 _BIN = 1.0       # bar per histogram bin of the standby pressure
 #: The standby pressure is the floor of the idle pump pressure; steering lifts some idle
@@ -44,7 +44,41 @@ STANDBY_QUANTILE = 0.2
 STANDBY_WINDOW = 180.0  # s of idle samples before the dump; well inside ``history``
 LIFT_LOOKBACK = 30.0  # s: how far before the dump the lift to dump height is looked for
 MIN_LIFT = 10.0       # deg: less boom rise than this in [t_b, t_u] is no lift to dump height
+LIFT_RATE_START = 1.0     # deg/s: the boom is rising (the last such sample before the dump)
+LIFT_RATE_CONTINUE = 0.5  # deg/s: ... and the lift began where the rate last fell below this
+MIN_IDLE = 50         # idle samples (a few seconds) before the standby pressure is trusted
 _NBINS = 600
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return a if a.dtype == np.float64 and a.flags.c_contiguous else \
+        np.ascontiguousarray(a, dtype=np.float64)
+
+
+@lru_cache(maxsize=32)
+def _gates_cached(gamma: float, delta: float) -> np.ndarray:
+    return np.array([gamma, delta, MIN_LIFT, LIFT_RATE_START, LIFT_RATE_CONTINUE])
+
+
+def _gates(gamma: float, delta: float) -> np.ndarray:
+    return _gates_cached(float(gamma), float(delta))
+
+
+def standby_pressure(pls: np.ndarray, idle: np.ndarray,
+                     compiled: bool | None = None) -> float | None:
+    """STANDBY_QUANTILE of ``pls`` (bar) over the ``idle`` samples, to the histogram bin
+    (None with fewer than MIN_IDLE idle samples). ``compiled`` as in estimate_pressure."""
+    if compiled is None:
+        compiled = _fast is not None
+    if compiled:
+        return _fast.standby(_f64(pls), np.ascontiguousarray(idle, dtype=bool).view(np.uint8),
+                             _BIN, _NBINS, STANDBY_QUANTILE, MIN_IDLE)
+    bins = np.clip((pls[idle] / _BIN).astype(np.int64), 0, _NBINS - 1)
+    if bins.shape[0] < MIN_IDLE:
+        return None
+    hist = np.bincount(bins, minlength=_NBINS)
+    k = int(np.searchsorted(np.cumsum(hist), bins.shape[0] * STANDBY_QUANTILE))
+    return (k + 0.5) * _BIN
 
 
 @lru_cache(maxsize=32)
@@ -65,18 +99,26 @@ def _filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: float, t_u: float,
-                      params: IdentifierParams, robust: bool = False) -> float | None:
+                      params: IdentifierParams, robust: bool = False,
+                      compiled: bool | None = None) -> float | None:
     """p_theta estimate (bar) from equations (9)-(11), or None if the bucket is not lifted.
 
     ``t``, ``lift`` (deg) and ``pls`` (bar) have shape (n,) and may extend beyond
     [t_b, t_u] (padding improves the filter's edges). ``robust`` takes the median of
     I1 and I2 instead of the mean of equation (11): the pressure transients of boom
-    acceleration and valve opening then do not bias it.
+    acceleration and valve opening then do not bias it. ``compiled``: the C core (None:
+    where it was built) or the numpy code; both give the same result.
     """
     if t.shape[0] < 8:
         return None
     fs = round((t.shape[0] - 1) / float(t[-1] - t[0]), 1)   # mean rate: cheap, exact enough
-    smooth = _filtfilt(*_lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs), lift)
+    sos, zi = _lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs)
+    if compiled is None:
+        compiled = _fast is not None
+    if compiled:
+        return _fast.pressure(_f64(t), _f64(lift), _f64(pls), sos, zi, float(t_b), float(t_u),
+                              _gates(params.lift_rate_gamma, params.pressure_delta), robust)
+    smooth = _filtfilt(sos, zi, lift)
     rate = np.empty_like(smooth)   # central differences (np.gradient, without its overhead)
     rate[1:-1] = (smooth[2:] - smooth[:-2]) / (t[2:] - t[:-2])
     rate[0] = (smooth[1] - smooth[0]) / (t[1] - t[0])
@@ -86,10 +128,10 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
         # before t_b: when the window holds no real lift, start it where that lift began
         inside = (t >= t_b) & (t <= t_u)
         if inside.any() and np.ptp(smooth[inside]) < MIN_LIFT:
-            before = np.flatnonzero((t <= t_u) & (rate > 1.0))
+            before = np.flatnonzero((t <= t_u) & (rate > LIFT_RATE_START))
             if before.size:
                 k = int(before[-1])
-                while k > 0 and rate[k - 1] > 0.5:
+                while k > 0 and rate[k - 1] > LIFT_RATE_CONTINUE:
                     k -= 1
                 t_b = min(t_b, float(t[k]))
     win = (t >= t_b) & (t <= t_u)
@@ -151,25 +193,22 @@ class LoadEstimator:
         """Low quantile of the pump pressure (bar) of the idle samples in the
         STANDBY_WINDOW seconds up to ``at``: the load-sensing margin. Counted in whole
         samples of a window that is always on board, so exact whatever the chunking."""
-        sl = list(self._slices(at - STANDBY_WINDOW, at))
-        if not sl:
-            return None
-        pls = np.concatenate([p[2][a:b] for p, a, b in sl])
-        idle = np.concatenate([p[3][a:b] for p, a, b in sl])
-        bins = np.clip((pls[idle] / _BIN).astype(np.int64), 0, _NBINS - 1)
-        if bins.shape[0] < 50:  # a few seconds of idling before trusting it
-            return None
-        hist = np.bincount(bins, minlength=_NBINS)
-        k = int(np.searchsorted(np.cumsum(hist), bins.shape[0] * STANDBY_QUANTILE))
-        return (k + 0.5) * _BIN
+        pls, idle = self._gather(at - STANDBY_WINDOW, at, (2, 3))
+        return standby_pressure(pls, idle) if pls.shape[0] else None
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Samples with t0 <= t <= t1 still on board."""
+        """Samples (t, lift, pls) with t0 <= t <= t1 still on board."""
+        return self._gather(t0, t1, (0, 1, 2))
+
+    def _gather(self, t0: float, t1: float, cols: tuple[int, ...]) -> tuple[np.ndarray, ...]:
+        """Columns of the samples with t0 <= t <= t1: views where they lie in one chunk."""
         sl = list(self._slices(t0, t1))
+        if len(sl) == 1:
+            p, a, b = sl[0]
+            return tuple(p[i][a:b] for i in cols)
         if not sl:
-            e = np.empty(0)
-            return e, e, e
-        return tuple(np.concatenate([p[i][a:b] for p, a, b in sl]) for i in range(3))
+            return tuple(np.empty(0, dtype=bool if i == 3 else np.float64) for i in cols)
+        return tuple(np.concatenate([p[i][a:b] for p, a, b in sl]) for i in cols)
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
         # samples up to t_u + L only: the event detector releases u no earlier than L
@@ -181,7 +220,8 @@ class LoadEstimator:
         if key == self._last_key:     # the same window offered again (approximate, exact)
             return self._last
         t, lift, pls = self.window(t_b - 2.0, t_u + pad)
-        if improved and t.shape[0] and np.ptp(lift[t >= t_b]) < MIN_LIFT:
+        k = int(np.searchsorted(t, t_b))
+        if improved and k < t.shape[0] and np.ptp(lift[k:]) < MIN_LIFT:
             # no lift to dump height in the window: look further back for it
             t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + pad)
         p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)

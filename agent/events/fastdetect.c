@@ -416,52 +416,6 @@ static PyObject *py_restore(PyObject *self, PyObject *args) {
     return PyCapsule_New(s, "wl_state", capsule_free);
 }
 
-/* sosfiltfilt(sos[6*ns], zi[2*ns], x, y): zero-phase cascade of biquads, each pass started
-   in steady state from its first input (as scipy's sosfilt with zi * x[0]) */
-static void sos_pass(const double *sos, const double *zi, int ns, const double *x, double *y,
-                     int64_t n, int reverse) {
-    for (int64_t i = 0; i < n; i++) y[i] = x[reverse ? n - 1 - i : i];
-    for (int k = 0; k < ns; k++) {
-        const double *c = sos + 6 * k;
-        double b0 = c[0] / c[3], b1 = c[1] / c[3], b2 = c[2] / c[3];
-        double a1 = c[4] / c[3], a2 = c[5] / c[3];
-        double z1 = zi[2 * k] * y[0], z2 = zi[2 * k + 1] * y[0];
-        for (int64_t i = 0; i < n; i++) {
-            double xi = y[i];
-            double yi = b0 * xi + z1;
-            z1 = b1 * xi - a1 * yi + z2;
-            z2 = b2 * xi - a2 * yi;
-            y[i] = yi;
-        }
-    }
-}
-
-static PyObject *py_sosfiltfilt(PyObject *self, PyObject *args) {
-    Py_buffer bs, bz, bx, by;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*", &bs, &bz, &bx, &by)) return NULL;
-    int ns = (int)(bs.len / (Py_ssize_t)(6 * sizeof(double)));
-    int64_t n = bx.len / (Py_ssize_t)sizeof(double);
-    PyObject *ret = NULL;
-    if (bz.len < (Py_ssize_t)(2 * ns * sizeof(double)) || by.len < bx.len || n < 1) {
-        PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
-    } else {
-        double *tmp = (double *)malloc(sizeof(double) * n);
-        if (!tmp) {
-            PyErr_NoMemory();
-        } else {
-            sos_pass(bs.buf, bz.buf, ns, bx.buf, tmp, n, 0);
-            sos_pass(bs.buf, bz.buf, ns, tmp, by.buf, n, 1);
-            /* by holds the backward pass reversed: flip it in place */
-            double *y = (double *)by.buf;
-            for (int64_t i = 0; i < n / 2; i++) { double t = y[i]; y[i] = y[n - 1 - i]; y[n - 1 - i] = t; }
-            free(tmp);
-            ret = Py_None; Py_INCREF(ret);
-        }
-    }
-    PyBuffer_Release(&bs); PyBuffer_Release(&bz); PyBuffer_Release(&bx); PyBuffer_Release(&by);
-    return ret;
-}
-
 /* changes(rows, itemsize) -> [k, ...]: the indices k >= 1 where fixed-width row k of the
    buffer differs from row k - 1 (operator names: a fixed-width string column) */
 static PyObject *py_changes(PyObject *self, PyObject *args) {
@@ -488,7 +442,6 @@ static PyObject *py_changes(PyObject *self, PyObject *args) {
 
 static PyMethodDef methods[] = {
     {"changes", py_changes, METH_VARARGS, "changes(rows, itemsize) -> indices of changed rows"},
-    {"sosfiltfilt", py_sosfiltfilt, METH_VARARGS, "sosfiltfilt(sos, zi, x, y): y = zero-phase"},
     {"new", py_new, METH_VARARGS, "new(params) -> state"},
     {"update", py_update, METH_VARARGS, "update(state, 7 inputs, keep, out, steady, ev_f, ev_i)"},
     {"flush", py_flush, METH_VARARGS, "flush(state) -> (t, dist, fuel) or None"},

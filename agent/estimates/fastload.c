@@ -1,0 +1,215 @@
+/*
+ * Compiled core of the bucket-load estimator: the same computations and results as
+ * the numpy reference in agent/estimates/load.py (which the tests compare it with),
+ * without numpy's per-call overhead: a cycle's estimate is a few microseconds.
+ *
+ *   sosfiltfilt  zero-phase Butterworth smoothing (forward, backward, steady-state start)
+ *   pressure     equations (9)-(11) on one window: smoothed lift rate, I1, I2, p_theta
+ *   standby      low quantile of the idle pump pressure (the load-sensing margin)
+ */
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+/* one pass of a cascade of biquads (transposed direct form II), each section started in
+   steady state from its first input (as scipy's sosfilt with zi * x[0]) */
+static void sos_pass(const double *sos, const double *zi, int ns, const double *x, double *y,
+                     int64_t n, int reverse) {
+    for (int64_t i = 0; i < n; i++) y[i] = x[reverse ? n - 1 - i : i];
+    for (int k = 0; k < ns; k++) {
+        const double *c = sos + 6 * k;
+        double b0 = c[0] / c[3], b1 = c[1] / c[3], b2 = c[2] / c[3];
+        double a1 = c[4] / c[3], a2 = c[5] / c[3];
+        double z1 = zi[2 * k] * y[0], z2 = zi[2 * k + 1] * y[0];
+        for (int64_t i = 0; i < n; i++) {
+            double xi = y[i];
+            double yi = b0 * xi + z1;
+            z1 = b1 * xi - a1 * yi + z2;
+            z2 = b2 * xi - a2 * yi;
+            y[i] = yi;
+        }
+    }
+}
+
+/* y = zero-phase filtered x; tmp: n doubles of scratch */
+static void filtfilt(const double *sos, const double *zi, int ns, const double *x, double *y,
+                     double *tmp, int64_t n) {
+    sos_pass(sos, zi, ns, x, tmp, n, 0);
+    sos_pass(sos, zi, ns, tmp, y, n, 1);
+    /* y holds the backward pass reversed: flip it in place */
+    for (int64_t i = 0; i < n / 2; i++) { double t = y[i]; y[i] = y[n - 1 - i]; y[n - 1 - i] = t; }
+}
+
+static int cmp_double(const void *a, const void *b) {
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* first index with t[i] >= x (side 0) or t[i] > x (side 1); t ascending */
+static int64_t bisect(const double *t, int64_t n, double x, int side) {
+    int64_t lo = 0, hi = n;
+    while (lo < hi) {
+        int64_t mid = (lo + hi) / 2;
+        if (side ? t[mid] <= x : t[mid] < x) lo = mid + 1; else hi = mid;
+    }
+    return lo;
+}
+
+/* Equations (9)-(11) on one window; returns p_theta or NaN when the bucket is not lifted.
+   t ascending. g = {gamma, delta, min_lift, rate_start, rate_continue}. */
+static double pressure(const double *t, const double *lift, const double *pls, int64_t n,
+                       const double *sos, const double *zi, int ns, double t_b, double t_u,
+                       const double *g, int robust, double *work) {
+    double gamma = g[0], delta = g[1], min_lift = g[2], r_start = g[3], r_cont = g[4];
+    double *smooth = work, *rate = work + n, *tmp = work + 2 * n;
+    if (n < 8) return NAN;
+    filtfilt(sos, zi, ns, lift, smooth, tmp, n);
+    for (int64_t i = 1; i + 1 < n; i++) rate[i] = (smooth[i + 1] - smooth[i - 1]) / (t[i + 1] - t[i - 1]);
+    rate[0] = (smooth[1] - smooth[0]) / (t[1] - t[0]);
+    rate[n - 1] = (smooth[n - 1] - smooth[n - 2]) / (t[n - 1] - t[n - 2]);
+    if (robust) {
+        /* no real lift inside [t_b, t_u]: start where the last lift before t_u began */
+        int64_t a = bisect(t, n, t_b, 0), b = bisect(t, n, t_u, 1);
+        if (b > a) {
+            double lo = smooth[a], hi = smooth[a];
+            for (int64_t i = a; i < b; i++) { lo = fmin(lo, smooth[i]); hi = fmax(hi, smooth[i]); }
+            if (hi - lo < min_lift) {
+                int64_t k = -1;
+                for (int64_t i = b - 1; i >= 0; i--) if (rate[i] > r_start) { k = i; break; }
+                if (k >= 0) {
+                    while (k > 0 && rate[k - 1] > r_cont) k--;
+                    if (t[k] < t_b) t_b = t[k];
+                }
+            }
+        }
+    }
+    int64_t a = bisect(t, n, t_b, 0), b = bisect(t, n, t_u, 1);
+    if (b - a < 3) return NAN;
+    double rmax = rate[a], pmax = pls[a];
+    for (int64_t i = a; i < b; i++) {
+        if (rate[i] > rmax || isnan(rate[i])) rmax = rate[i];
+        if (pls[i] > pmax || isnan(pls[i])) pmax = pls[i];
+        if (isnan(rmax) || isnan(pmax)) return NAN;
+    }
+    if (!(rmax > 0) || !(pmax > 0)) return NAN;
+    double *sel = tmp;
+    int64_t m = 0;
+    double sum = 0.0;
+    for (int64_t i = a; i < b; i++)
+        if (rate[i] > gamma * rmax && pls[i] > delta * pmax) { sel[m++] = pls[i]; sum += pls[i]; }
+    if (m == 0) return NAN;
+    if (!robust) return sum / (double)m;
+    qsort(sel, (size_t)m, sizeof(double), cmp_double);
+    return m % 2 ? sel[m / 2] : 0.5 * (sel[m / 2 - 1] + sel[m / 2]);
+}
+
+/* ---- Python interface (buffer protocol) ----------------------------------------------- */
+
+/* sosfiltfilt(sos[6*ns], zi[2*ns], x, y): y = zero-phase filtered x */
+static PyObject *py_sosfiltfilt(PyObject *self, PyObject *args) {
+    Py_buffer bs, bz, bx, by;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*", &bs, &bz, &bx, &by)) return NULL;
+    int ns = (int)(bs.len / (Py_ssize_t)(6 * sizeof(double)));
+    int64_t n = bx.len / (Py_ssize_t)sizeof(double);
+    PyObject *ret = NULL;
+    if (bz.len < (Py_ssize_t)(2 * ns * sizeof(double)) || by.len < bx.len || n < 1) {
+        PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
+    } else {
+        double *tmp = (double *)malloc(sizeof(double) * n);
+        if (!tmp) {
+            PyErr_NoMemory();
+        } else {
+            filtfilt(bs.buf, bz.buf, ns, bx.buf, by.buf, tmp, n);
+            free(tmp);
+            ret = Py_None; Py_INCREF(ret);
+        }
+    }
+    PyBuffer_Release(&bs); PyBuffer_Release(&bz); PyBuffer_Release(&bx); PyBuffer_Release(&by);
+    return ret;
+}
+
+/* pressure(t, lift, pls, sos, zi, t_b, t_u, params[5], robust) -> p_theta or None */
+static PyObject *py_pressure(PyObject *self, PyObject *args) {
+    Py_buffer b[6];
+    double t_b, t_u;
+    int robust;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*ddy*p", &b[0], &b[1], &b[2], &b[3], &b[4], &t_b, &t_u,
+                          &b[5], &robust))
+        return NULL;
+    PyObject *ret = NULL;
+    int64_t n = b[0].len / (Py_ssize_t)sizeof(double);
+    int ns = (int)(b[3].len / (Py_ssize_t)(6 * sizeof(double)));
+    if (b[1].len != b[0].len || b[2].len != b[0].len || ns < 1 ||
+        b[4].len < (Py_ssize_t)(2 * ns * sizeof(double)) ||
+        b[5].len < (Py_ssize_t)(5 * sizeof(double))) {
+        PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
+        goto done;
+    }
+    double *work = (double *)malloc(sizeof(double) * (3 * n + 1));
+    if (!work) { PyErr_NoMemory(); goto done; }
+    double p = pressure(b[0].buf, b[1].buf, b[2].buf, n, b[3].buf, b[4].buf, ns, t_b, t_u,
+                        b[5].buf, robust, work);
+    free(work);
+    if (isnan(p)) { ret = Py_None; Py_INCREF(ret); }
+    else ret = PyFloat_FromDouble(p);
+done:
+    for (int i = 0; i < 6; i++) PyBuffer_Release(&b[i]);
+    return ret;
+}
+
+/* standby(pls, idle, bin, nbins, quantile, min_count) -> (k + 0.5) * bin or None: the bin
+   where the cumulative histogram of the idle samples' pressure reaches the quantile
+   (as numpy's clipped integer cast: NaN, infinite and negative pressures count in
+   bin 0, the highest bin takes the rest) */
+static PyObject *py_standby(PyObject *self, PyObject *args) {
+    Py_buffer bp, bi;
+    double bin, q;
+    int nbins;
+    Py_ssize_t min_count;
+    if (!PyArg_ParseTuple(args, "y*y*didn", &bp, &bi, &bin, &nbins, &q, &min_count)) return NULL;
+    PyObject *ret = NULL;
+    int64_t n = bp.len / (Py_ssize_t)sizeof(double);
+    int64_t *hist = NULL;
+    if (bi.len != n || nbins < 1 || !(bin > 0)) {
+        PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
+        goto done;
+    }
+    hist = (int64_t *)calloc((size_t)nbins, sizeof(int64_t));
+    if (!hist) { PyErr_NoMemory(); goto done; }
+    const double *pls = bp.buf;
+    const uint8_t *idle = bi.buf;
+    int64_t count = 0;
+    for (int64_t i = 0; i < n; i++) {
+        if (!idle[i]) continue;
+        double x = pls[i] / bin;
+        int64_t k = isnan(x) || isinf(x) || x < 1.0 ? 0 : (x >= (double)nbins ? nbins - 1 : (int64_t)x);
+        hist[k]++;
+        count++;
+    }
+    if (count < min_count) { ret = Py_None; Py_INCREF(ret); goto done; }
+    double need = (double)count * q;
+    int64_t cum = 0, k = 0;
+    for (k = 0; k < nbins; k++) {
+        cum += hist[k];
+        if ((double)cum >= need) break;
+    }
+    ret = PyFloat_FromDouble(((double)k + 0.5) * bin);
+done:
+    free(hist);
+    PyBuffer_Release(&bp); PyBuffer_Release(&bi);
+    return ret;
+}
+
+static PyMethodDef methods[] = {
+    {"sosfiltfilt", py_sosfiltfilt, METH_VARARGS, "sosfiltfilt(sos, zi, x, y): y = zero-phase"},
+    {"pressure", py_pressure, METH_VARARGS,
+     "pressure(t, lift, pls, sos, zi, t_b, t_u, params, robust) -> p_theta or None"},
+    {"standby", py_standby, METH_VARARGS,
+     "standby(pls, idle, bin, nbins, quantile, min_count) -> bar or None"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastload",
+                                    "Compiled core of the bucket-load estimator", -1, methods};
+PyMODINIT_FUNC PyInit__fastload(void) { return PyModule_Create(&moddef); }
