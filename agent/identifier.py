@@ -24,6 +24,11 @@ from shared.signals import Samples
 
 __all__ = ["Cycle", "Identifier", "Status", "identify"]
 
+#: A long chunk (a whole log) is identified in blocks of this many samples: the same
+#: cycles (any chunking gives the same result), with working memory bounded by the block
+#: instead of the log, and cycles decided while the log is still being read.
+BLOCK = 32768
+
 #: An approximate (edited) match of a load-carrying pattern must carry at least this
 #: share of max_load: an edit may repair a loading cycle, never invent one.
 APPROX_MIN_LOAD_SHARE = 0.25
@@ -58,14 +63,14 @@ class Status(msgspec.Struct, kw_only=True):
 class Identifier:
     def __init__(self, profile: MachineProfile, patterns: list[Pattern] | None = None,
                  compiled: bool | None = None) -> None:
-        """``compiled``: use the C event detector (None: where it was built)."""
+        """``compiled``: use the C event detector and matcher (None: where built)."""
         self.profile = profile
         self.params = profile.identifier
         self.patterns = patterns if patterns is not None else default_patterns()
         self.compiled = compiled
         self._front = make_frontend(self.params, profile.metres_per_shaft_rad, compiled)
         self._load = LoadEstimator(self.params, profile.load_model)
-        self._match = Matcher(self.patterns, assess=self._assess)
+        self._match = Matcher(self.patterns, assess=self._assess, compiled=compiled)
         self._t_last = float("nan")
         self._fuel_last = 0.0
         self._last_event: Event | None = None
@@ -77,6 +82,14 @@ class Identifier:
 
     # -- streaming -----------------------------------------------------------------------
     def update(self, chunk: Samples) -> list[Cycle]:
+        if len(chunk) <= BLOCK:
+            return self._update(chunk)
+        out: list[Cycle] = []
+        for part in chunk.chunks(BLOCK):
+            out += self._update(part)
+        return out
+
+    def _update(self, chunk: Samples) -> list[Cycle]:
         k, events = self._front.update(chunk)
         if len(k):
             self._load.update(k.t, k.lift, k.pls, k.steady)

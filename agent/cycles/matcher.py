@@ -26,18 +26,12 @@ from typing import Any
 from agent.cycles.patterns import Pattern
 from agent.events.detector import Event
 
-__all__ = ["Match", "Matcher", "ThreadState"]
+try:
+    from agent.cycles import _fastmatch as _fm
+except ImportError:  # not built on this platform
+    _fm = None
 
-
-@dataclass(slots=True)
-class _Thread:
-    pat: int
-    pos: int
-    start: int            # absolute index of the first event
-    cost: int
-    word: str
-    taken: tuple[int, ...]  # absolute indices of the events in the word
-    paused: float | None = None  # time of the absorbed d, while waiting for its a
+__all__ = ["Match", "Matcher", "ThreadState", "PyThreads", "CThreads", "make_threads"]
 
 
 @dataclass(slots=True)
@@ -68,36 +62,231 @@ class ThreadState:
     started: float        # time of the thread's first event
 
 
+#: The event codes of the compiled thread set: one letter each, 'bf' a reversal candidate.
+CODES = {"a": 0, "b": 1, "d": 2, "f": 3, "l": 4, "u": 5, "bf": 6}
+
+#: An accepted thread: (pattern index, word, event indices of the word, edits, first index)
+Accepted = tuple[int, str, tuple[int, ...], int, int]
+
+
+@dataclass(slots=True)
+class _Thread:
+    pat: int
+    pos: int
+    start: int            # absolute index of the first event
+    start_t: float        # its time
+    cost: int
+    word: str
+    taken: tuple[int, ...]  # absolute indices of the events in the word
+    paused: float | None = None  # time of the absorbed d, while waiting for its a
+
+
+class PyThreads:
+    """The set of live threads, one per (pattern, state, paused), in Python: the
+    reference for the compiled ``agent.cycles._fastmatch`` (same interface, same
+    results, compared in the tests)."""
+
+    def __init__(self, patterns: list[Pattern]) -> None:
+        self.patterns = patterns
+        # transition tables: state -> letter -> next states; and the states reached by
+        # skipping one expected edit letter (a missing event) before reading the letter
+        self._step_tab, self._skip_tab = transition_tables(patterns)
+        self._threads: list[_Thread] = []
+
+    def __len__(self) -> int:
+        return len(self._threads)
+
+    def step(self, i: int, e: Event) -> list[Accepted]:
+        """Advance every thread over event ``i``; start new ones; return the accepted."""
+        nxt: dict[tuple[int, int, bool], _Thread] = {}
+        get = nxt.get
+
+        def add(th: _Thread) -> None:
+            k = (th.pat, th.pos, th.paused is not None)
+            old = get(k)
+            if old is None or th.cost < old.cost or (th.cost == old.cost
+                                                     and th.start > old.start):
+                nxt[k] = th
+
+        letters, t, optional = e.letters, e.t, e.optional
+        for th in self._threads:
+            p = self.patterns[th.pat]
+            if t - th.start_t > p.max_duration:
+                continue
+            if th.paused is not None:
+                if optional:
+                    add(th)
+                elif letters == "a" and t - th.paused <= p.pause_max:
+                    add(_Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "a",
+                                th.taken + (i,)))
+                continue
+            step, skip = self._step_tab[th.pat][th.pos], self._skip_tab[th.pat][th.pos]
+            edit = th.cost < p.max_edits
+            for x in letters:
+                for q in step.get(x, ()):
+                    add(_Thread(th.pat, q, th.start, th.start_t, th.cost, th.word + x,
+                                th.taken + (i,)))
+                if edit:  # one expected event missing before this one
+                    for r in skip.get(x, ()):
+                        add(_Thread(th.pat, r, th.start, th.start_t, th.cost + 1, th.word + x,
+                                    th.taken + (i,)))
+            if optional:
+                add(th)
+            else:
+                if edit and letters in p.edit_letters:  # an extra event
+                    add(_Thread(th.pat, th.pos, th.start, th.start_t, th.cost + 1,
+                                th.word + letters, th.taken + (i,)))
+                if letters == "d" and p.pause_max > 0:
+                    add(_Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "d",
+                                th.taken + (i,), paused=t))
+        if not optional:  # cycles start at a real event
+            for pi in range(len(self.patterns)):
+                for q in self._step_tab[pi][0].get(letters, ()):
+                    add(_Thread(pi, q, i, t, 0, letters, (i,)))
+        self._threads = []
+        out: list[Accepted] = []
+        for th in nxt.values():
+            A = self.patterns[th.pat].automaton
+            if th.paused is None and th.pos in A.last:
+                out.append((th.pat, th.word, th.taken, th.cost, th.start))
+                if not A.follow[th.pos]:
+                    continue
+            self._threads.append(th)
+        return out
+
+    def drop_upto(self, idx: int) -> None:
+        """Forget the threads that started at or before event ``idx``."""
+        self._threads = [th for th in self._threads if th.start > idx]
+
+    def blocked(self, last_idx: int, key: tuple[int, int, int]) -> bool:
+        """Could a live thread started at or before ``last_idx`` still end in a candidate
+        preferred to one of ``key`` = (-priority, edits, -start)?"""
+        for th in self._threads:
+            if th.start <= last_idx:
+                if (-self.patterns[th.pat].priority, th.cost, -th.start) <= key:
+                    return True
+        return False
+
+    def min_start(self) -> int | None:
+        return min((th.start for th in self._threads), default=None)
+
+    def states(self) -> list[tuple[int, int, int, float]]:
+        """(pattern, state, letters read, start time) of each live thread."""
+        return [(th.pat, th.pos, len(th.word), th.start_t) for th in self._threads]
+
+    def clear(self) -> None:
+        self._threads = []
+
+    def export(self) -> list[tuple]:
+        """The threads as plain tuples (pickling, comparing implementations)."""
+        return [(th.pat, th.pos, th.start, th.start_t, th.cost, th.word, th.taken, th.paused)
+                for th in self._threads]
+
+    def load(self, threads: list[tuple]) -> None:
+        self._threads = [_Thread(*th) for th in threads]
+
+
+def transition_tables(patterns: list[Pattern]) -> tuple[list, list]:
+    """Per pattern and state: letter -> next states, and letter -> states reached by
+    skipping one expected edit letter before reading the letter."""
+    step_tab, skip_tab = [], []
+    for p in patterns:
+        A = p.automaton
+        step = [{} for _ in A.sym]
+        skip = [{} for _ in A.sym]
+        for q0 in range(len(A.sym)):
+            for q in A.follow[q0]:
+                step[q0].setdefault(A.sym[q], []).append(q)
+                if A.sym[q] in p.edit_letters:
+                    for r in A.follow[q]:
+                        skip[q0].setdefault(A.sym[r], []).append(r)
+        step_tab.append([{k: tuple(v) for k, v in d.items()} for d in step])
+        skip_tab.append([{k: tuple(v) for k, v in d.items()} for d in skip])
+    return step_tab, skip_tab
+
+
+class CThreads(PyThreads):
+    """The compiled thread set (``agent.cycles._fastmatch``)."""
+
+    def __init__(self, patterns: list[Pattern]) -> None:
+        if _fm is None:
+            raise RuntimeError("the compiled matcher is not available")
+        self.patterns = patterns
+        step_tab, skip_tab = transition_tables(patterns)
+        letters = sorted(CODES, key=CODES.get)
+        tabs = []
+        for pi, p in enumerate(patterns):
+            A = p.automaton
+            tabs.append((p.priority, p.max_edits, float(p.pause_max), float(p.max_duration),
+                         [c for c, x in enumerate(letters) if x in p.edit_letters],
+                         [q in A.last for q in range(len(A.sym))],
+                         [bool(A.follow[q]) for q in range(len(A.sym))],
+                         [[list(step_tab[pi][q].get(x, ())) for x in letters[:6]]
+                          for q in range(len(A.sym))],
+                         [[list(skip_tab[pi][q].get(x, ())) for x in letters[:6]]
+                          for q in range(len(A.sym))]))
+        self._h = _fm.new(tabs)
+
+    def __len__(self) -> int:
+        return _fm.count(self._h)
+
+    def step(self, i: int, e: Event) -> list[Accepted]:
+        return _fm.step(self._h, i, CODES[e.letters], e.t, e.optional)
+
+    def drop_upto(self, idx: int) -> None:
+        _fm.drop_upto(self._h, idx)
+
+    def blocked(self, last_idx: int, key: tuple[int, int, int]) -> bool:
+        return _fm.blocked(self._h, last_idx, *key)
+
+    def min_start(self) -> int | None:
+        return _fm.min_start(self._h)
+
+    def states(self) -> list[tuple[int, int, int, float]]:
+        return _fm.states(self._h)
+
+    def clear(self) -> None:
+        _fm.clear(self._h)
+
+    def export(self) -> list[tuple]:
+        return _fm.export(self._h)
+
+    def load(self, threads: list[tuple]) -> None:
+        _fm.load(self._h, threads)
+
+    def __getstate__(self):
+        return {"patterns": self.patterns, "threads": self.export()}
+
+    def __setstate__(self, st) -> None:
+        self.__init__(st["patterns"])
+        self.load(st["threads"])
+
+
+def make_threads(patterns: list[Pattern], compiled: bool | None = None) -> PyThreads:
+    """The compiled thread set where it was built (``compiled`` None), else Python."""
+    if compiled is None:
+        compiled = _fm is not None
+    return CThreads(patterns) if compiled else PyThreads(patterns)
+
+
 class Matcher:
     """``push(event) -> list[Match]``; ``flush(end_t) -> list[Match]``."""
 
     def __init__(self, patterns: list[Pattern],
-                 assess: Callable[[Match], bool] | None = None) -> None:
+                 assess: Callable[[Match], bool] | None = None,
+                 compiled: bool | None = None) -> None:
         """``assess(match)`` is called on every candidate: it may attach estimates to
-        ``match.extra`` and veto the candidate by returning False."""
+        ``match.extra`` and veto the candidate by returning False. ``compiled``: the C
+        thread set (None: where it was built) or the Python reference."""
         self.patterns = sorted(patterns, key=lambda p: -p.priority)
         self.assess = assess
-        # transition tables: state -> letter -> next states; and the states reached by
-        # skipping one expected edit letter (a missing event) before reading the letter
-        self._step_tab, self._skip_tab = [], []
-        for p in self.patterns:
-            A = p.automaton
-            step = [{} for _ in A.sym]
-            skip = [{} for _ in A.sym]
-            for q0 in range(len(A.sym)):
-                for q in A.follow[q0]:
-                    step[q0].setdefault(A.sym[q], []).append(q)
-                    if A.sym[q] in p.edit_letters:
-                        for r in A.follow[q]:
-                            skip[q0].setdefault(A.sym[r], []).append(r)
-            self._step_tab.append([{k: tuple(v) for k, v in d.items()} for d in step])
-            self._skip_tab.append([{k: tuple(v) for k, v in d.items()} for d in skip])
+        self.compiled = compiled
         self.reset()
 
     def reset(self) -> None:
         self._events: dict[int, Event] = {}
         self._n = 0
-        self._threads: list[_Thread] = []
+        self._threads = make_threads(self.patterns, self.compiled)
         self._cands: list[Match] = []
 
     # -- public ------------------------------------------------------------------------
@@ -123,69 +312,18 @@ class Matcher:
 
     def states(self) -> list[ThreadState]:
         out = []
-        for th in self._threads:
-            p = self.patterns[th.pat]
-            need = p.automaton.to_accept[th.pos]
-            got = len(th.word)
-            out.append(ThreadState(p.kind, th.pos, got / (got + need) if got + need else 1.0,
-                                   self._events[th.start].t))
+        for pat, pos, got, started in self._threads.states():
+            p = self.patterns[pat]
+            need = p.automaton.to_accept[pos]
+            out.append(ThreadState(p.kind, pos, got / (got + need) if got + need else 1.0,
+                                   started))
         return out
 
     # -- internals -----------------------------------------------------------------------
     def _step(self, i: int, e: Event) -> None:
-        nxt: dict[tuple[int, int, bool], _Thread] = {}
-        get = nxt.get
-
-        def add(th: _Thread) -> None:
-            k = (th.pat, th.pos, th.paused is not None)
-            old = get(k)
-            if old is None or th.cost < old.cost or (th.cost == old.cost
-                                                     and th.start > old.start):
-                nxt[k] = th
-
-        letters, t, optional, ev = e.letters, e.t, e.optional, self._events
-        for th in self._threads:
-            p = self.patterns[th.pat]
-            if t - ev[th.start].t > p.max_duration:
-                continue
-            if th.paused is not None:
-                if optional:
-                    add(th)
-                elif letters == "a" and t - th.paused <= p.pause_max:
-                    add(_Thread(th.pat, th.pos, th.start, th.cost, th.word + "a",
-                                th.taken + (i,)))
-                continue
-            step, skip = self._step_tab[th.pat][th.pos], self._skip_tab[th.pat][th.pos]
-            edit = th.cost < p.max_edits
-            for x in letters:
-                for q in step.get(x, ()):
-                    add(_Thread(th.pat, q, th.start, th.cost, th.word + x, th.taken + (i,)))
-                if edit:  # one expected event missing before this one
-                    for r in skip.get(x, ()):
-                        add(_Thread(th.pat, r, th.start, th.cost + 1, th.word + x,
-                                    th.taken + (i,)))
-            if optional:
-                add(th)
-            else:
-                if edit and letters in p.edit_letters:  # an extra event
-                    add(_Thread(th.pat, th.pos, th.start, th.cost + 1, th.word + letters,
-                                th.taken + (i,)))
-                if letters == "d" and p.pause_max > 0:
-                    add(_Thread(th.pat, th.pos, th.start, th.cost, th.word + "d",
-                                th.taken + (i,), paused=t))
-        if not optional:  # cycles start at a real event
-            for pi in range(len(self.patterns)):
-                for q in self._step_tab[pi][0].get(letters, ()):
-                    add(_Thread(pi, q, i, 0, letters, (i,)))
-        self._threads = []
-        for th in nxt.values():
-            A = self.patterns[th.pat].automaton
-            if th.paused is None and th.pos in A.last:
-                self._offer(Match(self.patterns[th.pat], th.word,
-                                  [ev[j] for j in th.taken], th.cost, th.start, i))
-                if not A.follow[th.pos]:
-                    continue
-            self._threads.append(th)
+        ev = self._events
+        for pat, word, taken, cost, start in self._threads.step(i, e):
+            self._offer(Match(self.patterns[pat], word, [ev[j] for j in taken], cost, start, i))
 
     def _offer(self, m: Match) -> None:
         if self.assess is not None and not self.assess(m):
@@ -202,21 +340,16 @@ class Matcher:
             if not final and (m.end is None or self._blocked(m)):
                 break
             out.append(self._cands.pop(0))
-            self._threads = [th for th in self._threads if th.start > m.last_idx]
+            self._threads.drop_upto(m.last_idx)
             self._cands = [c for c in self._cands if c.start_idx > m.last_idx]
         return out
 
     def _blocked(self, m: Match) -> bool:
-        mk = m.key()
-        for th in self._threads:
-            if th.start <= m.last_idx:
-                p = self.patterns[th.pat]
-                if (-p.priority, th.cost, -th.start) <= mk[:3]:
-                    return True
-        return False
+        return self._threads.blocked(m.last_idx, m.key()[:3])
 
     def _prune(self) -> None:
-        keep = min([th.start for th in self._threads] + [c.start_idx for c in self._cands]
-                   + [self._n - 1])
+        first = self._threads.min_start()
+        keep = min([c.start_idx for c in self._cands] + [self._n - 1]
+                   + ([] if first is None else [first]))
         for j in [j for j in self._events if j < keep]:
             del self._events[j]

@@ -42,9 +42,34 @@ static void filtfilt(const double *sos, const double *zi, int ns, const double *
     for (int64_t i = 0; i < n / 2; i++) { double t = y[i]; y[i] = y[n - 1 - i]; y[n - 1 - i] = t; }
 }
 
-static int cmp_double(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
+/* the k-th smallest of a[0..n) (0-based), partially reordering a: quickselect with a
+   median-of-three pivot, O(n) on average */
+static double select_kth(double *a, int64_t n, int64_t k) {
+    int64_t lo = 0, hi = n - 1;
+    while (hi > lo) {
+        int64_t mid = lo + (hi - lo) / 2;
+        double x = a[lo], y = a[mid], z = a[hi];
+        double pivot = x < y ? (y < z ? y : (x < z ? z : x)) : (x < z ? x : (y < z ? z : y));
+        int64_t i = lo, j = hi;
+        while (i <= j) {
+            while (a[i] < pivot) i++;
+            while (a[j] > pivot) j--;
+            if (i <= j) { double t = a[i]; a[i] = a[j]; a[j] = t; i++; j--; }
+        }
+        if (k <= j) hi = j;
+        else if (k >= i) lo = i;
+        else return a[k];
+    }
+    return a[k];
+}
+
+/* median as numpy's: the middle value, or the mean of the two middle values */
+static double median(double *a, int64_t m) {
+    double hi = select_kth(a, m, m / 2);
+    if (m % 2) return hi;
+    double lo = a[0];   /* the largest of the lower half a[0 .. m/2) */
+    for (int64_t i = 1; i < m / 2; i++) if (a[i] > lo) lo = a[i];
+    return 0.5 * (lo + hi);
 }
 
 /* first index with t[i] >= x (side 0) or t[i] > x (side 1); t ascending */
@@ -101,8 +126,7 @@ static double pressure(const double *t, const double *lift, const double *pls, i
         if (rate[i] > gamma * rmax && pls[i] > delta * pmax) { sel[m++] = pls[i]; sum += pls[i]; }
     if (m == 0) return NAN;
     if (!robust) return sum / (double)m;
-    qsort(sel, (size_t)m, sizeof(double), cmp_double);
-    return m % 2 ? sel[m / 2] : 0.5 * (sel[m / 2 - 1] + sel[m / 2]);
+    return median(sel, m);
 }
 
 /* ---- Python interface (buffer protocol) ----------------------------------------------- */

@@ -46,6 +46,7 @@ LIFT_LOOKBACK = 30.0  # s: how far before the dump the lift to dump height is lo
 MIN_LIFT = 10.0       # deg: less boom rise than this in [t_b, t_u] is no lift to dump height
 LIFT_RATE_START = 1.0     # deg/s: the boom is rising (the last such sample before the dump)
 LIFT_RATE_CONTINUE = 0.5  # deg/s: ... and the lift began where the rate last fell below this
+CACHE = 16            # windows whose estimates are kept (a cycle's candidates share them)
 MIN_IDLE = 50         # idle samples (a few seconds) before the standby pressure is trusted
 _NBINS = 600
 
@@ -162,8 +163,8 @@ class LoadEstimator:
         # ring of recent chunks (t, lift, pls, idle) and their start times
         self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self._starts: list[float] = []
-        self._last_key: tuple[float, float] | None = None
-        self._last: tuple[float | None, float | None] = (None, None)
+        # the last CACHE windows estimated: candidates of one cycle share windows
+        self._cache: dict[tuple[float, float], tuple[float | None, float | None]] = {}
 
     def update(self, t: np.ndarray, lift: np.ndarray, pls: np.ndarray, idle: np.ndarray) -> None:
         """A cleaned chunk: times (s), lift angle (deg), pump pressure (bar), idle mask."""
@@ -217,8 +218,8 @@ class LoadEstimator:
         pad = min(self.p.load_window, 2.0)
         improved = self.p.load_method == "standby"
         key = (t_b, t_u)
-        if key == self._last_key:     # the same window offered again (approximate, exact)
-            return self._last
+        if key in self._cache:   # the same window offered again (approximate, exact, ...)
+            return self._cache[key]
         t, lift, pls = self.window(t_b - 2.0, t_u + pad)
         k = int(np.searchsorted(t, t_b))
         if improved and k < t.shape[0] and np.ptp(lift[k:]) < MIN_LIFT:
@@ -226,10 +227,14 @@ class LoadEstimator:
             t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + pad)
         p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)
         if p is None:
-            return None, None
-        if improved:
-            sb = self.standby(at=t_u)
-            if sb is not None:
-                p -= sb
-        self._last_key, self._last = key, (max(self.model.load(p), 0.0), p)
-        return self._last
+            res: tuple[float | None, float | None] = (None, None)
+        else:
+            if improved:
+                sb = self.standby(at=t_u)
+                if sb is not None:
+                    p -= sb
+            res = (max(self.model.load(p), 0.0), p)
+        self._cache[key] = res
+        if len(self._cache) > CACHE:
+            del self._cache[next(iter(self._cache))]
+        return res

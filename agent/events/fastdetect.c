@@ -42,7 +42,7 @@ static int grow(wl_state *s) {
     double *arrs[5] = {s->T, s->HL, s->HP, s->HD, s->HF};
     double *nw[5];
     for (int a = 0; a < 5; a++) {
-        nw[a] = (double *)malloc(sizeof(double) * ncap);
+        nw[a] = (double *)calloc((size_t)ncap, sizeof(double));  /* read ahead by advance() */
         if (!nw[a]) return -1;
     }
     uint8_t *nf = (uint8_t *)malloc(ncap);
@@ -105,9 +105,13 @@ static void pass_to(double *o_t, double *o_lift, double *o_pls, const double *t,
     memcpy(o_pls, pls, sizeof(double) * m);
 }
 
-/* advance a window pointer: last sample index with T <= tt, or -1 */
-static inline int64_t advance(const wl_state *s, int64_t j, double tt) {
-    while (j + 1 < s->n && s->T[IDX(s, j + 1)] <= tt) j++;
+/* advance a window pointer: last sample index with T <= tt, or -1. At a steady rate it
+   moves by one sample per sample, jitter makes it 0 or 2: two steps without branches,
+   then a loop for gaps */
+static inline int64_t advance(const double *T, int64_t mask, int64_t n, int64_t j, double tt) {
+    j += (j + 1 < n) & (T[(j + 1) & mask] <= tt);
+    j += (j + 1 < n) & (T[(j + 1) & mask] <= tt);
+    while (j + 1 < n && T[(j + 1) & mask] <= tt) j++;
     return j;
 }
 
@@ -131,9 +135,24 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
     evbuf e = {ev_t, ev_d, ev_f, ev_code, ev_opt, ev_sgn, 0, ev_cap};
     int64_t m = 0;
     int copy = 0;   /* outputs differ from the inputs from here on: write them */
+    /* the state in locals (registers) for the loop, written back at the end */
+    const double k = s->k, vs = s->vs, eps = s->eps, still_w = s->still_w;
+    const double tol_lift = s->tol_lift, tol_tilt = s->tol_tilt, xi = s->xi, rearm = s->rearm;
+    const double alpha = s->alpha, beta = s->beta, L = s->L, Lw = s->Lw, dip = s->dip;
+    const int forward_leg = s->forward_leg;
+    double last_t = s->last_t, l_shaft = s->last_shaft, l_dir = s->last_dir;
+    double l_lift = s->last_lift, l_tilt = s->last_tilt, l_pls = s->last_pls, l_fr = s->last_fr;
+    double v_prev = s->v_prev, fr_prev = s->fr_prev, dist = s->dist, fuel = s->fuel;
+    int started = s->started, sign = s->sign, marker = s->marker, lcond = s->lcond;
+    int wcond = s->wcond, still_prev = s->still_prev, low_prev = s->low_prev;
+    int prev_high = s->prev_high;
+    double prev_dir = s->prev_dir;
+    int64_t hn = s->n, jL = s->jL, jW = s->jW, jw = s->jw, mask = s->cap - 1;
+    double *T = s->T, *HL = s->HL, *HP = s->HP, *HD = s->HD, *HF = s->HF;
+    uint8_t *HFWD = s->HFWD;
     for (int64_t i = 0; i < n; i++) {
         double t = t_in[i];
-        if (!(t > s->last_t)) {
+        if (!(t > last_t)) {
             if (!copy) { pass_to(o_t, o_lift, o_pls, t_in, lift_in, pls_in, m); copy = 1; }
             keep[i] = 0;
             continue;
@@ -143,109 +162,120 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
             pass_to(o_t, o_lift, o_pls, t_in, lift_in, pls_in, m);
             copy = 1;
         }
-        double shaft = z(hold(shaft_in[i], &s->last_shaft));
-        double dir = z(hold(dir_in[i], &s->last_dir));
-        double lift = z(hold(lift_in[i], &s->last_lift));
-        double tilt = z(hold(tilt_in[i], &s->last_tilt));
-        double pls = z(hold(pls_in[i], &s->last_pls));
-        double fr = z(hold(fr_in[i], &s->last_fr));
-        double v = dir * shaft * s->k;
-        double dt = s->started ? t - s->last_t : 0.0;
-        s->dist += 0.5 * (v + s->v_prev) * dt;
-        s->fuel += 0.5 * (fr + s->fr_prev) * dt / 3600.0;
-        s->v_prev = v; s->fr_prev = fr; s->last_t = t;
-        double dist = s->dist, fuel = s->fuel;
+        double shaft = z(hold(shaft_in[i], &l_shaft));
+        double dir = z(hold(dir_in[i], &l_dir));
+        double lift = z(hold(lift_in[i], &l_lift));
+        double tilt = z(hold(tilt_in[i], &l_tilt));
+        double pls = z(hold(pls_in[i], &l_pls));
+        double fr = z(hold(fr_in[i], &l_fr));
+        double v = dir * shaft * k;
+        double dt = started ? t - last_t : 0.0;
+        dist += 0.5 * (v + v_prev) * dt;
+        fuel += 0.5 * (fr + fr_prev) * dt / 3600.0;
+        v_prev = v; fr_prev = fr; last_t = t;
 
         /* rules (3), (4) */
-        int sg = (v >= s->vs) - (v <= -s->vs);
-        if (!s->started && sg == 0) s->sign = (dir > 0) - (dir < 0);
+        int sg = (v >= vs) - (v <= -vs);
+        if (!started && sg == 0) sign = (dir > 0) - (dir < 0);
         if (sg != 0) {
-            if (s->sign != 0 && sg != s->sign) emit(&e, t, sg > 0 ? EV_F : EV_B, 0, dist, fuel, 0);
-            s->sign = sg;
+            if (sign != 0 && sg != sign) emit(&e, t, sg > 0 ? EV_F : EV_B, 0, dist, fuel, 0);
+            sign = sg;
         }
-        int fwd = s->forward_leg ? s->sign > 0 : sg > 0;
+        int fwd = forward_leg ? sign > 0 : sg > 0;
 
         /* rule (5) */
-        if (s->marker == 0) s->marker = tilt >= s->xi ? 1 : -1;
-        int mk = tilt < s->xi ? -1 : (tilt >= s->xi + s->rearm ? 1 : 0);
+        if (marker == 0) marker = tilt >= xi ? 1 : -1;
+        int mk = tilt < xi ? -1 : (tilt >= xi + rearm ? 1 : 0);
         if (mk != 0) {
-            if (mk == -1 && s->marker == 1) emit(&e, t, EV_U, 0, dist, fuel, 0);
-            s->marker = mk;
+            if (mk == -1 && marker == 1) emit(&e, t, EV_U, 0, dist, fuel, 0);
+            marker = mk;
         }
 
         /* push into the history ring */
-        int64_t oldest = s->jw < 0 ? 0 : s->jw;
-        if (s->jL < oldest) oldest = s->jL < 0 ? 0 : s->jL;
-        if (s->Lw > 0 && s->jW < oldest) oldest = s->jW < 0 ? 0 : s->jW;
-        if (s->n - oldest + 4 >= s->cap) {
+        int64_t oldest = jw < 0 ? 0 : jw;
+        if (jL < oldest) oldest = jL < 0 ? 0 : jL;
+        if (Lw > 0 && jW < oldest) oldest = jW < 0 ? 0 : jW;
+        if (hn - oldest + 4 >= mask + 1) {
+            s->n = hn;
             if (grow(s)) return -1;
+            T = s->T; HL = s->HL; HP = s->HP; HD = s->HD; HF = s->HF; HFWD = s->HFWD;
+            mask = s->cap - 1;
         }
-        int64_t me = s->n;
-        s->T[IDX(s, me)] = t; s->HL[IDX(s, me)] = lift; s->HP[IDX(s, me)] = tilt;
-        s->HD[IDX(s, me)] = dist; s->HF[IDX(s, me)] = fuel; s->HFWD[IDX(s, me)] = (uint8_t)fwd;
-        s->n++;
+        int64_t me = hn & mask;
+        T[me] = t; HL[me] = lift; HP[me] = tilt; HD[me] = dist; HF[me] = fuel;
+        HFWD[me] = (uint8_t)fwd;
+        hn++;
 
         /* rule (6), strict and relaxed */
-        s->jL = advance(s, s->jL, t - s->L);
+        jL = advance(T, mask, hn, jL, t - L);
         int c = 0;
-        if (s->jL >= 0) {
-            int64_t j = IDX(s, s->jL);
-            c = (lift - s->HL[j] > s->alpha) && (tilt - s->HP[j] > s->beta) && s->HFWD[j];
-            if (c && !s->lcond) emit(&e, s->T[j], EV_L, 0, s->HD[j], s->HF[j], 0);
+        if (jL >= 0) {
+            int64_t j = jL & mask;
+            c = (lift - HL[j] > alpha) && (tilt - HP[j] > beta) && HFWD[j];
+            if (c && !lcond) emit(&e, T[j], EV_L, 0, HD[j], HF[j], 0);
         }
-        s->lcond = c;
-        if (s->Lw > 0) {
-            s->jW = advance(s, s->jW, t - s->Lw);
+        lcond = c;
+        if (Lw > 0) {
+            jW = advance(T, mask, hn, jW, t - Lw);
             c = 0;
-            if (s->jW >= 0) {
-                int64_t j = IDX(s, s->jW);
-                c = (lift - s->HL[j] > s->alpha) && (tilt - s->HP[j] > s->beta) && s->HFWD[j];
-                if (c && !s->wcond) emit(&e, s->T[j], EV_L, 1, s->HD[j], s->HF[j], 0);
+            if (jW >= 0) {
+                int64_t j = jW & mask;
+                c = (lift - HL[j] > alpha) && (tilt - HP[j] > beta) && HFWD[j];
+                if (c && !wcond) emit(&e, T[j], EV_L, 1, HD[j], HF[j], 0);
             }
-            s->wcond = c;
+            wcond = c;
         }
 
         /* rules (1), (2) */
-        s->jw = advance(s, s->jw, t - s->still_w);
-        int64_t jw = IDX(s, s->jw < 0 ? 0 : s->jw);
-        int steady = fabs(lift - s->HL[jw]) <= s->tol_lift && fabs(tilt - s->HP[jw]) <= s->tol_tilt;
-        int still = steady && fabs(v) < s->vs;
-        if (still && !s->still_prev) {
-            s->run = 1; s->run_t = t; s->run_d = dist; s->run_f = fuel;
-        } else if (!still && s->still_prev) {
-            if (s->dormant) emit(&e, t, EV_A, 0, dist, fuel, 0);
-            s->dormant = 0; s->run = 0;
+        jw = advance(T, mask, hn, jw, t - still_w);
+        int64_t j0 = (jw < 0 ? 0 : jw) & mask;
+        int steady = fabs(lift - HL[j0]) <= tol_lift && fabs(tilt - HP[j0]) <= tol_tilt;
+        int still = steady && fabs(v) < vs;
+        if (still != still_prev) {
+            if (still) {
+                s->run = 1; s->run_t = t; s->run_d = dist; s->run_f = fuel;
+            } else {
+                if (s->dormant) emit(&e, t, EV_A, 0, dist, fuel, 0);
+                s->dormant = 0; s->run = 0;
+            }
         }
-        if (s->run && !s->dormant && t - s->run_t >= s->eps) {
+        if (still && s->run && !s->dormant && t - s->run_t >= eps) {
             emit(&e, s->run_t, EV_D, 0, s->run_d, s->run_f, 0);
             s->dormant = 1;
             if (s->dip_on) s->dip_stopped = 1;
         }
-        s->still_prev = still;
+        still_prev = still;
 
         /* reversal candidates */
-        if (s->dip > 0) {
-            int low = fabs(v) < s->dip;
-            if (low && !s->low_prev) {
-                s->dip_on = 1; s->dip_t0 = t; s->dip_d0 = s->prev_dir;
-                s->dip_ok = s->prev_high; s->dip_stopped = 0;
+        if (dip > 0) {
+            int low = fabs(v) < dip;
+            if (low && !low_prev) {
+                s->dip_on = 1; s->dip_t0 = t; s->dip_d0 = prev_dir;
+                s->dip_ok = prev_high; s->dip_stopped = 0;
             }
             if (low && s->dip_on && dir != s->dip_d0) s->dip_ok = 0;
-            if (!low && s->low_prev && s->dip_on) {
+            if (!low && low_prev && s->dip_on) {
                 if (s->dip_ok && s->dip_d0 != 0 && dir == s->dip_d0 && !s->dip_stopped)
                     emit(&e, t, EV_BF, 1, dist, fuel, (s->dip_d0 > 0) - (s->dip_d0 < 0));
                 s->dip_on = 0;
             }
-            s->low_prev = low;
-            s->prev_dir = dir;
-            s->prev_high = !low;
+            low_prev = low;
+            prev_dir = dir;
+            prev_high = !low;
         }
-        s->started = 1;
+        started = 1;
 
         if (copy) { o_t[m] = t; o_lift[m] = lift; o_pls[m] = pls; }
         o_steady[m] = (uint8_t)steady;
         m++;
     }
+    s->last_t = last_t; s->last_shaft = l_shaft; s->last_dir = l_dir; s->last_lift = l_lift;
+    s->last_tilt = l_tilt; s->last_pls = l_pls; s->last_fr = l_fr;
+    s->v_prev = v_prev; s->fr_prev = fr_prev; s->dist = dist; s->fuel = fuel;
+    s->started = started; s->sign = sign; s->marker = marker; s->lcond = lcond;
+    s->wcond = wcond; s->still_prev = still_prev; s->low_prev = low_prev;
+    s->prev_high = prev_high; s->prev_dir = prev_dir;
+    s->n = hn; s->jL = jL; s->jW = jW; s->jw = jw;
     *copied = copy;
     *n_ev = e.n;
     /* watermarks (exact): a future l is stamped at a window start at or after the current

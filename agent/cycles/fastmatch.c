@@ -1,0 +1,528 @@
+/*
+ * Compiled thread set of the online cycle matcher: the same steps and results as
+ * PyThreads in agent/cycles/matcher.py (the reference, which the tests compare it
+ * with). One thread per (pattern, automaton state, paused); a thread's word and the
+ * indices of its events are a chain of nodes in an arena shared by all threads
+ * (threads derived from one another share their prefix), compacted when it grows.
+ *
+ * Python interface at the end of the file, used by matcher.CThreads.
+ */
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+enum { L_A = 0, L_B = 1, L_D = 2, L_F = 3, L_L = 4, L_U = 5, L_BF = 6, NLET = 6 };
+static const char LETTER[7] = {'a', 'b', 'd', 'f', 'l', 'u', '?'};
+
+typedef struct {
+    int pat, pos, cost, len;   /* len: letters in the word */
+    int64_t start;             /* absolute index of the first event */
+    double start_t, paused;    /* paused: time of the absorbed d, NAN when not paused */
+    int32_t hist;              /* last node of the word, -1 for none */
+} thread_t;
+
+typedef struct {
+    int32_t parent;
+    int8_t letter;
+    int64_t ev;
+} node_t;
+
+typedef struct {
+    int np, nstates;           /* patterns; automaton states of all patterns */
+    int *base;                 /* first global state of each pattern */
+    int *priority, *max_edits;
+    double *pause_max, *max_dur;
+    uint8_t *edit_mask;        /* per pattern: bit c set if event code c may be an edit */
+    uint8_t *accept, *follows; /* per global state */
+    int *soff, *stgt, *koff, *ktgt;   /* CSR (global state * NLET + letter) -> states */
+    thread_t *th, *nx;         /* live threads, next step's; at most 2 * nstates each */
+    int nth, nnx;
+    int *slot;                 /* (global state, paused) -> index in nx, or -1 */
+    node_t *nodes;
+    int32_t nn, cap_n, compact_at;
+} fm_state;
+
+static void fm_free(fm_state *s) {
+    if (!s) return;
+    free(s->base); free(s->priority); free(s->max_edits); free(s->pause_max); free(s->max_dur);
+    free(s->edit_mask); free(s->accept); free(s->follows);
+    free(s->soff); free(s->stgt); free(s->koff); free(s->ktgt);
+    free(s->th); free(s->nx); free(s->slot); free(s->nodes);
+    free(s);
+}
+
+static int32_t node(fm_state *s, int32_t parent, int letter, int64_t ev) {
+    if (s->nn >= s->cap_n) {
+        int32_t ncap = s->cap_n ? s->cap_n * 2 : 4096;
+        node_t *nw = (node_t *)realloc(s->nodes, sizeof(node_t) * (size_t)ncap);
+        if (!nw) return -2;
+        s->nodes = nw;
+        s->cap_n = ncap;
+    }
+    s->nodes[s->nn] = (node_t){parent, (int8_t)letter, ev};
+    return s->nn++;
+}
+
+/* keep only the nodes the live threads reach (parents precede children) */
+static int compact(fm_state *s) {
+    uint8_t *mark = (uint8_t *)calloc((size_t)s->nn + 1, 1);
+    int32_t *to = (int32_t *)malloc(sizeof(int32_t) * ((size_t)s->nn + 1));
+    if (!mark || !to) { free(mark); free(to); return -1; }
+    for (int k = 0; k < s->nth; k++)
+        for (int32_t h = s->th[k].hist; h >= 0 && !mark[h]; h = s->nodes[h].parent) mark[h] = 1;
+    int32_t j = 0;
+    for (int32_t i = 0; i < s->nn; i++) {
+        if (!mark[i]) continue;
+        node_t nd = s->nodes[i];
+        nd.parent = nd.parent >= 0 ? to[nd.parent] : -1;
+        s->nodes[j] = nd;
+        to[i] = j++;
+    }
+    for (int k = 0; k < s->nth; k++)
+        if (s->th[k].hist >= 0) s->th[k].hist = to[s->th[k].hist];
+    s->nn = j;
+    s->compact_at = j * 4 > 65536 ? j * 4 : 65536;
+    free(mark); free(to);
+    return 0;
+}
+
+/* as PyThreads.add: one thread per key; fewer edits, then the later start, wins */
+static void add(fm_state *s, const thread_t *t) {
+    int key = (s->base[t->pat] + t->pos) * 2 + (isnan(t->paused) ? 0 : 1);
+    int k = s->slot[key];
+    if (k < 0) {
+        s->slot[key] = s->nnx;
+        s->nx[s->nnx++] = *t;
+    } else {
+        thread_t *o = &s->nx[k];
+        if (t->cost < o->cost || (t->cost == o->cost && t->start > o->start)) *o = *t;
+    }
+}
+
+/* th extended by one event: new state, edits, letter; -1 if out of memory */
+static int derive(fm_state *s, const thread_t *th, int pos, int cost, int letter, int64_t i,
+                  double paused) {
+    thread_t d = *th;
+    d.pos = pos; d.cost = cost; d.len = th->len + 1; d.paused = paused;
+    d.hist = node(s, th->hist, letter, i);
+    if (d.hist < -1) return -1;
+    add(s, &d);
+    return 0;
+}
+
+/* one event (index i, code, time t, optional): advance, start, and list accepted threads
+   (indices into s->th after the step) in acc; returns their number or -1 (memory) */
+static int step(fm_state *s, int64_t i, int code, double t, int optional, int *acc) {
+    if (s->nn > s->compact_at && compact(s)) return -1;
+    int letters[2], nl = 0;
+    if (code == L_BF) { letters[0] = L_B; letters[1] = L_F; nl = 2; }
+    else { letters[0] = code; nl = 1; }
+    s->nnx = 0;
+    for (int k = 0; k < s->nth; k++) {
+        const thread_t *th = &s->th[k];
+        int P = th->pat;
+        if (t - th->start_t > s->max_dur[P]) continue;
+        if (!isnan(th->paused)) {
+            if (optional) add(s, th);
+            else if (code == L_A && t - th->paused <= s->pause_max[P]) {
+                if (derive(s, th, th->pos, th->cost, L_A, i, NAN)) return -1;
+            }
+            continue;
+        }
+        int g = s->base[P] + th->pos;
+        int edit = th->cost < s->max_edits[P];
+        for (int x = 0; x < nl; x++) {
+            int c = g * NLET + letters[x];
+            for (int j = s->soff[c]; j < s->soff[c + 1]; j++)
+                if (derive(s, th, s->stgt[j], th->cost, letters[x], i, NAN)) return -1;
+            if (edit)  /* one expected event missing before this one */
+                for (int j = s->koff[c]; j < s->koff[c + 1]; j++)
+                    if (derive(s, th, s->ktgt[j], th->cost + 1, letters[x], i, NAN)) return -1;
+        }
+        if (optional) {
+            add(s, th);
+        } else {
+            if (edit && (s->edit_mask[P] >> code & 1))  /* an extra event */
+                if (derive(s, th, th->pos, th->cost + 1, code, i, NAN)) return -1;
+            if (code == L_D && s->pause_max[P] > 0)
+                if (derive(s, th, th->pos, th->cost, L_D, i, t)) return -1;
+        }
+    }
+    if (!optional && code != L_BF) {  /* cycles start at a real event */
+        for (int P = 0; P < s->np; P++) {
+            int c = s->base[P] * NLET + code;
+            for (int j = s->soff[c]; j < s->soff[c + 1]; j++) {
+                int32_t h = node(s, -1, code, i);
+                if (h < -1) return -1;
+                thread_t n = {P, s->stgt[j], 0, 1, i, t, NAN, h};
+                add(s, &n);
+            }
+        }
+    }
+    int na = 0;
+    s->nth = 0;
+    for (int k = 0; k < s->nnx; k++) {
+        thread_t *th = &s->nx[k];
+        int g = s->base[th->pat] + th->pos;
+        s->slot[g * 2 + (isnan(th->paused) ? 0 : 1)] = -1;
+        if (isnan(th->paused) && s->accept[g]) {
+            acc[na++] = s->nth;
+            s->th[s->nth++] = *th;
+            if (!s->follows[g]) { acc[na - 1] = -1 - (s->nth - 1); }  /* accepted, ends here */
+            continue;
+        }
+        s->th[s->nth++] = *th;
+    }
+    return na;
+}
+
+/* ---- Python interface ----------------------------------------------------------------- */
+
+static fm_state *get(PyObject *cap) { return (fm_state *)PyCapsule_GetPointer(cap, "fm_state"); }
+
+static void capsule_free(PyObject *cap) { fm_free(get(cap)); }
+
+static int int_list(PyObject *o, int *out, int n, const char *what) {
+    if (!PyList_Check(o) || PyList_GET_SIZE(o) != n) {
+        PyErr_Format(PyExc_ValueError, "%s: expected a list of %d", what, n);
+        return -1;
+    }
+    for (int i = 0; i < n; i++) {
+        long v = PyLong_AsLong(PyList_GET_ITEM(o, i));
+        if (v == -1 && PyErr_Occurred()) return -1;
+        out[i] = (int)v;
+    }
+    return 0;
+}
+
+/* CSR of one table (per state, per letter: list of states) for pattern P into off/tgt */
+static int csr(PyObject *tab, fm_state *s, int P, int nq, int *off, int **tgt, int *nt, int *cap) {
+    if (!PyList_Check(tab) || PyList_GET_SIZE(tab) != nq) {
+        PyErr_SetString(PyExc_ValueError, "transition table: one entry per state");
+        return -1;
+    }
+    for (int q = 0; q < nq; q++) {
+        PyObject *row = PyList_GET_ITEM(tab, q);
+        if (!PyList_Check(row) || PyList_GET_SIZE(row) != NLET) {
+            PyErr_SetString(PyExc_ValueError, "transition table: one list per letter");
+            return -1;
+        }
+        for (int x = 0; x < NLET; x++) {
+            PyObject *to = PyList_GET_ITEM(row, x);
+            Py_ssize_t m = PyList_Check(to) ? PyList_GET_SIZE(to) : -1;
+            if (m < 0) { PyErr_SetString(PyExc_ValueError, "transition table: lists"); return -1; }
+            off[(s->base[P] + q) * NLET + x] = *nt;
+            if (*nt + m > *cap) {
+                *cap = (*nt + (int)m) * 2 + 16;
+                int *nw = (int *)realloc(*tgt, sizeof(int) * (size_t)*cap);
+                if (!nw) { PyErr_NoMemory(); return -1; }
+                *tgt = nw;
+            }
+            for (Py_ssize_t j = 0; j < m; j++) {
+                long v = PyLong_AsLong(PyList_GET_ITEM(to, j));
+                if (v < 0 || v >= nq) {
+                    if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "state out of range");
+                    return -1;
+                }
+                (*tgt)[(*nt)++] = (int)v;
+            }
+        }
+    }
+    return 0;
+}
+
+/* new([(priority, max_edits, pause_max, max_duration, edit_codes, accept[nq], follows[nq],
+        step[nq][6][...], skip[nq][6][...]), ...]) -> handle */
+static PyObject *py_new(PyObject *self, PyObject *args) {
+    PyObject *pats;
+    if (!PyArg_ParseTuple(args, "O!", &PyList_Type, &pats)) return NULL;
+    int np = (int)PyList_GET_SIZE(pats);
+    fm_state *s = (fm_state *)calloc(1, sizeof(fm_state));
+    if (!s) return PyErr_NoMemory();
+    s->np = np;
+    s->base = (int *)calloc((size_t)np + 1, sizeof(int));
+    s->priority = (int *)calloc((size_t)np + 1, sizeof(int));
+    s->max_edits = (int *)calloc((size_t)np + 1, sizeof(int));
+    s->pause_max = (double *)calloc((size_t)np + 1, sizeof(double));
+    s->max_dur = (double *)calloc((size_t)np + 1, sizeof(double));
+    s->edit_mask = (uint8_t *)calloc((size_t)np + 1, 1);
+    if (!s->base || !s->priority || !s->max_edits || !s->pause_max || !s->max_dur ||
+        !s->edit_mask) goto nomem;
+    for (int P = 0; P < np; P++) {
+        PyObject *it = PyList_GET_ITEM(pats, P);
+        PyObject *codes, *acc, *fol, *st, *sk;
+        if (!PyArg_ParseTuple(it, "iiddOOOOO", &s->priority[P], &s->max_edits[P],
+                              &s->pause_max[P], &s->max_dur[P], &codes, &acc, &fol, &st, &sk))
+            goto fail;
+        if (!PyList_Check(acc)) { PyErr_SetString(PyExc_ValueError, "accept: a list"); goto fail; }
+        s->base[P + 1] = s->base[P] + (int)PyList_GET_SIZE(acc);
+        if (!PyList_Check(codes)) { PyErr_SetString(PyExc_ValueError, "edit codes: a list"); goto fail; }
+        for (Py_ssize_t j = 0; j < PyList_GET_SIZE(codes); j++) {
+            long c = PyLong_AsLong(PyList_GET_ITEM(codes, j));
+            if (c < 0 || c > 7) {
+                if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "edit code out of range");
+                goto fail;
+            }
+            s->edit_mask[P] |= (uint8_t)(1u << c);
+        }
+    }
+    int ns = s->nstates = s->base[np];
+    s->accept = (uint8_t *)calloc((size_t)ns + 1, 1);
+    s->follows = (uint8_t *)calloc((size_t)ns + 1, 1);
+    s->soff = (int *)calloc((size_t)ns * NLET + 1, sizeof(int));
+    s->koff = (int *)calloc((size_t)ns * NLET + 1, sizeof(int));
+    s->th = (thread_t *)calloc((size_t)ns * 2 + 1, sizeof(thread_t));
+    s->nx = (thread_t *)calloc((size_t)ns * 2 + 1, sizeof(thread_t));
+    s->slot = (int *)malloc(sizeof(int) * ((size_t)ns * 2 + 1));
+    if (!s->accept || !s->follows || !s->soff || !s->koff || !s->th || !s->nx || !s->slot)
+        goto nomem;
+    for (int k = 0; k < ns * 2; k++) s->slot[k] = -1;
+    int nst = 0, cst = 0, nkt = 0, ckt = 0;
+    for (int P = 0; P < np; P++) {
+        PyObject *it = PyList_GET_ITEM(pats, P);
+        int nq = s->base[P + 1] - s->base[P];
+        int *tmp = (int *)malloc(sizeof(int) * ((size_t)nq + 1));
+        if (!tmp) goto nomem;
+        int bad = int_list(PyTuple_GET_ITEM(it, 5), tmp, nq, "accept");
+        for (int q = 0; !bad && q < nq; q++) s->accept[s->base[P] + q] = tmp[q] != 0;
+        bad = bad || int_list(PyTuple_GET_ITEM(it, 6), tmp, nq, "follows");
+        for (int q = 0; !bad && q < nq; q++) s->follows[s->base[P] + q] = tmp[q] != 0;
+        free(tmp);
+        if (bad) goto fail;
+        if (csr(PyTuple_GET_ITEM(it, 7), s, P, nq, s->soff, &s->stgt, &nst, &cst)) goto fail;
+        if (csr(PyTuple_GET_ITEM(it, 8), s, P, nq, s->koff, &s->ktgt, &nkt, &ckt)) goto fail;
+    }
+    s->soff[ns * NLET] = nst;
+    s->koff[ns * NLET] = nkt;
+    s->compact_at = 65536;
+    return PyCapsule_New(s, "fm_state", capsule_free);
+nomem:
+    PyErr_NoMemory();
+fail:
+    fm_free(s);
+    return NULL;
+}
+
+static PyObject *word_of(fm_state *s, const thread_t *th, PyObject **taken) {
+    PyObject *w = PyUnicode_New(th->len, 127);
+    PyObject *tk = PyTuple_New(th->len);
+    if (!w || !tk) { Py_XDECREF(w); Py_XDECREF(tk); return NULL; }
+    Py_UCS1 *d = PyUnicode_1BYTE_DATA(w);
+    int32_t h = th->hist;
+    for (int k = th->len - 1; k >= 0; k--) {
+        node_t *nd = &s->nodes[h];
+        d[k] = (Py_UCS1)LETTER[nd->letter];
+        PyObject *e = PyLong_FromLongLong(nd->ev);
+        if (!e) { Py_DECREF(w); Py_DECREF(tk); return NULL; }
+        PyTuple_SET_ITEM(tk, k, e);
+        h = nd->parent;
+    }
+    *taken = tk;
+    return w;
+}
+
+/* step(handle, i, code, t, optional) -> [(pattern, word, taken, edits, start), ...] */
+static PyObject *py_step(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    long long i;
+    int code, optional;
+    double t;
+    if (!PyArg_ParseTuple(args, "OLidp", &cap, &i, &code, &t, &optional)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    if (code < 0 || code > L_BF) { PyErr_SetString(PyExc_ValueError, "bad event code"); return NULL; }
+    int acc[2 * 64 + 8];
+    int *a = s->nstates * 2 + 1 <= (int)(sizeof(acc) / sizeof(int)) ? acc :
+             (int *)malloc(sizeof(int) * ((size_t)s->nstates * 2 + 1));
+    if (!a) return PyErr_NoMemory();
+    int na = step(s, (int64_t)i, code, t, optional, a);
+    PyObject *out = NULL;
+    if (na < 0) { PyErr_NoMemory(); goto done; }
+    out = PyList_New(na);
+    if (!out) goto done;
+    int drop = 0;
+    for (int k = 0; k < na; k++) {
+        int idx = a[k] >= 0 ? a[k] : -1 - a[k];
+        thread_t *th = &s->th[idx];
+        PyObject *taken = NULL;
+        PyObject *w = word_of(s, th, &taken);
+        if (!w) { Py_CLEAR(out); goto done; }
+        PyObject *tup = Py_BuildValue("(iNNiL)", th->pat, w, taken, th->cost,
+                                      (long long)th->start);
+        if (!tup) { Py_CLEAR(out); goto done; }
+        PyList_SET_ITEM(out, k, tup);
+        if (a[k] < 0) { th->pat = -1; drop = 1; }   /* accepted, no way on */
+    }
+    if (drop) {
+        int j = 0;
+        for (int k = 0; k < s->nth; k++) if (s->th[k].pat >= 0) s->th[j++] = s->th[k];
+        s->nth = j;
+    }
+done:
+    if (a != acc) free(a);
+    return out;
+}
+
+static PyObject *py_drop_upto(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    long long idx;
+    if (!PyArg_ParseTuple(args, "OL", &cap, &idx)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    int j = 0;
+    for (int k = 0; k < s->nth; k++) if (s->th[k].start > idx) s->th[j++] = s->th[k];
+    s->nth = j;
+    Py_RETURN_NONE;
+}
+
+/* blocked(handle, last_idx, -priority, edits, -start) -> bool */
+static PyObject *py_blocked(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    long long last, nstart;
+    int nprio, cost;
+    if (!PyArg_ParseTuple(args, "OLiiL", &cap, &last, &nprio, &cost, &nstart)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    for (int k = 0; k < s->nth; k++) {
+        const thread_t *th = &s->th[k];
+        if (th->start > last) continue;
+        int np = -s->priority[th->pat];
+        long long ns = -(long long)th->start;
+        if (np < nprio || (np == nprio && (th->cost < cost || (th->cost == cost && ns <= nstart))))
+            Py_RETURN_TRUE;
+    }
+    Py_RETURN_FALSE;
+}
+
+static PyObject *py_min_start(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    if (!s->nth) Py_RETURN_NONE;
+    int64_t m = s->th[0].start;
+    for (int k = 1; k < s->nth; k++) if (s->th[k].start < m) m = s->th[k].start;
+    return PyLong_FromLongLong(m);
+}
+
+static PyObject *py_count(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    return PyLong_FromLong(s->nth);
+}
+
+static PyObject *py_states(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    PyObject *out = PyList_New(s->nth);
+    if (!out) return NULL;
+    for (int k = 0; k < s->nth; k++) {
+        const thread_t *th = &s->th[k];
+        PyObject *tup = Py_BuildValue("(iiid)", th->pat, th->pos, th->len, th->start_t);
+        if (!tup) { Py_DECREF(out); return NULL; }
+        PyList_SET_ITEM(out, k, tup);
+    }
+    return out;
+}
+
+static PyObject *py_clear(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    s->nth = 0;
+    s->nn = 0;
+    Py_RETURN_NONE;
+}
+
+/* export(handle) -> [(pat, pos, start, start_t, cost, word, taken, paused or None), ...] */
+static PyObject *py_export(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    PyObject *out = PyList_New(s->nth);
+    if (!out) return NULL;
+    for (int k = 0; k < s->nth; k++) {
+        const thread_t *th = &s->th[k];
+        PyObject *taken = NULL;
+        PyObject *w = word_of(s, th, &taken);
+        if (!w) { Py_DECREF(out); return NULL; }
+        PyObject *paused = isnan(th->paused) ? (Py_INCREF(Py_None), Py_None)
+                                             : PyFloat_FromDouble(th->paused);
+        PyObject *tup = paused ? Py_BuildValue("(iiLdiNNN)", th->pat, th->pos,
+                                               (long long)th->start, th->start_t, th->cost, w,
+                                               taken, paused) : NULL;
+        if (!tup) { Py_DECREF(out); return NULL; }
+        PyList_SET_ITEM(out, k, tup);
+    }
+    return out;
+}
+
+/* load(handle, threads as from export): replaces the live threads */
+static PyObject *py_load(PyObject *self, PyObject *args) {
+    PyObject *cap, *list;
+    if (!PyArg_ParseTuple(args, "OO!", &cap, &PyList_Type, &list)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    Py_ssize_t n = PyList_GET_SIZE(list);
+    if (n > 2 * s->nstates) { PyErr_SetString(PyExc_ValueError, "too many threads"); return NULL; }
+    s->nth = 0;
+    s->nn = 0;
+    for (Py_ssize_t k = 0; k < n; k++) {
+        thread_t th;
+        long long start;
+        PyObject *word, *taken, *paused;
+        if (!PyArg_ParseTuple(PyList_GET_ITEM(list, k), "iiLdiUO!O", &th.pat, &th.pos, &start,
+                              &th.start_t, &th.cost, &word, &PyTuple_Type, &taken, &paused))
+            return NULL;
+        Py_ssize_t len = PyUnicode_GET_LENGTH(word);
+        if (th.pat < 0 || th.pat >= s->np || th.pos < 0 ||
+            th.pos >= s->base[th.pat + 1] - s->base[th.pat] || PyTuple_GET_SIZE(taken) != len) {
+            PyErr_SetString(PyExc_ValueError, "not a thread of these patterns");
+            return NULL;
+        }
+        th.start = start;
+        th.len = (int)len;
+        th.paused = paused == Py_None ? NAN : PyFloat_AsDouble(paused);
+        if (PyErr_Occurred()) return NULL;
+        th.hist = -1;
+        for (Py_ssize_t j = 0; j < len; j++) {
+            Py_UCS4 c = PyUnicode_READ_CHAR(word, j);
+            int code = -1;
+            for (int x = 0; x < NLET; x++) if ((Py_UCS4)LETTER[x] == c) code = x;
+            long long ev = PyLong_AsLongLong(PyTuple_GET_ITEM(taken, j));
+            if (code < 0 || (ev == -1 && PyErr_Occurred())) {
+                if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "not an event letter");
+                return NULL;
+            }
+            th.hist = node(s, th.hist, code, ev);
+            if (th.hist < -1) return PyErr_NoMemory();
+        }
+        s->th[s->nth++] = th;
+    }
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"new", py_new, METH_VARARGS, "new(pattern tables) -> handle"},
+    {"step", py_step, METH_VARARGS, "step(handle, i, code, t, optional) -> accepted threads"},
+    {"drop_upto", py_drop_upto, METH_VARARGS, "drop_upto(handle, idx)"},
+    {"blocked", py_blocked, METH_VARARGS, "blocked(handle, last_idx, -prio, edits, -start)"},
+    {"min_start", py_min_start, METH_VARARGS, "min_start(handle) -> int or None"},
+    {"count", py_count, METH_VARARGS, "count(handle) -> live threads"},
+    {"states", py_states, METH_VARARGS, "states(handle) -> [(pat, pos, len, start_t)]"},
+    {"clear", py_clear, METH_VARARGS, "clear(handle)"},
+    {"export", py_export, METH_VARARGS, "export(handle) -> threads"},
+    {"load", py_load, METH_VARARGS, "load(handle, threads)"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastmatch",
+                                    "Compiled thread set of the cycle matcher", -1, methods};
+PyMODINIT_FUNC PyInit__fastmatch(void) { return PyModule_Create(&moddef); }
