@@ -7,23 +7,31 @@ import itertools
 import numpy as np
 import pytest
 
+from agent.cycles import matcher
 from agent.cycles.matcher import Matcher
 from agent.cycles.patterns import compile_regex, default_patterns, load_patterns
 from agent.events.detector import Event
 from shared.errors import PatternError
 
+IMPLEMENTATIONS = [False] + ([True] if matcher._fm is not None else [])
+
 
 def run(word, patterns=None, optional=(), times=None, letters=None):
-    """Feed a word; returns [(kind, word, edits)] and the live states before the flush."""
-    m = Matcher(patterns or default_patterns())
-    out = []
-    for i, x in enumerate(word):
-        t = float(i) if times is None else times[i]
-        lt = x if letters is None or letters[i] is None else letters[i]
-        out += m.push(Event(t, lt, i in optional, float(i), 0.0))
-    states = m.states()
-    out += m.flush()
-    return [(o.pattern.kind, o.word, o.cost) for o in out], states
+    """Feed a word; returns [(kind, word, edits)] and the live states before the flush,
+    after checking that the compiled matcher and the Python reference agree."""
+    res = []
+    for compiled in IMPLEMENTATIONS:
+        m = Matcher(patterns or default_patterns(), compiled=compiled)
+        out = []
+        for i, x in enumerate(word):
+            t = float(i) if times is None else times[i]
+            lt = x if letters is None or letters[i] is None else letters[i]
+            out += m.push(Event(t, lt, i in optional, float(i), 0.0))
+        states = m.states()
+        out += m.flush()
+        res.append(([(o.pattern.kind, o.word, o.cost) for o in out], states))
+    assert all(r == res[0] for r in res)
+    return res[0]
 
 
 def accepts(A, word):

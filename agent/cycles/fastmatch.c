@@ -42,6 +42,7 @@ typedef struct {
     int *slot;                 /* (global state, paused) -> index in nx, or -1 */
     node_t *nodes;
     int32_t nn, cap_n, compact_at;
+    int64_t compactions;
 } fm_state;
 
 static void fm_free(fm_state *s) {
@@ -84,6 +85,7 @@ static int compact(fm_state *s) {
         if (s->th[k].hist >= 0) s->th[k].hist = to[s->th[k].hist];
     s->nn = j;
     s->compact_at = j * 4 > 65536 ? j * 4 : 65536;
+    s->compactions++;
     free(mark); free(to);
     return 0;
 }
@@ -431,6 +433,15 @@ static PyObject *py_states(PyObject *self, PyObject *args) {
     return out;
 }
 
+/* stats(handle) -> (nodes in the arena, compactions so far) */
+static PyObject *py_stats(PyObject *self, PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    fm_state *s = get(cap);
+    if (!s) return NULL;
+    return Py_BuildValue("(iL)", (int)s->nn, (long long)s->compactions);
+}
+
 static PyObject *py_clear(PyObject *self, PyObject *args) {
     PyObject *cap;
     if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
@@ -518,6 +529,7 @@ static PyMethodDef methods[] = {
     {"min_start", py_min_start, METH_VARARGS, "min_start(handle) -> int or None"},
     {"count", py_count, METH_VARARGS, "count(handle) -> live threads"},
     {"states", py_states, METH_VARARGS, "states(handle) -> [(pat, pos, len, start_t)]"},
+    {"stats", py_stats, METH_VARARGS, "stats(handle) -> (nodes, compactions)"},
     {"clear", py_clear, METH_VARARGS, "clear(handle)"},
     {"export", py_export, METH_VARARGS, "export(handle) -> threads"},
     {"load", py_load, METH_VARARGS, "load(handle, threads)"},
