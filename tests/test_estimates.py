@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from agent.estimates import load
 from agent.estimates.distance import loaded_distance, split_kind, unload_window
-from agent.estimates.load import LoadEstimator, estimate_pressure
+from agent.estimates.load import LoadEstimator, estimate_pressure, standby_pressure
 from agent.events.detector import Event
 from shared.profile import IdentifierParams, LoadModel
 
@@ -94,3 +97,28 @@ def test_history_is_bounded():
     span = est._parts[-1][0][-1] - est._parts[0][0][0]
     assert len(est._parts) == len(est._starts)
     assert span < 240.0 + 2 * 10.0 + 0.1   # history before the chunk, plus the chunk
+
+
+@pytest.mark.skipif(load._fast is None, reason="compiled load estimator not built")
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 3000), robust=st.booleans(),
+       rate=st.sampled_from([10.0, 20.0, 50.0]), decimals=st.integers(0, 2))
+def test_compiled_load_estimate_equals_the_reference(seed, n, robust, rate, decimals):
+    """Equations (9)-(11) and the standby quantile: the C core and numpy agree on any
+    window (jittered times, lifts or none, quantised pressures with ties)."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.5, 1.5, n) / rate)
+    lift = np.cumsum(rng.normal(0, 0.5, n)) + rng.uniform() * np.linspace(0, 40, n)
+    pls = np.round(rng.uniform(0, 250, n), decimals)
+    t_b = float(rng.uniform(t[0] - 1, t[-1]))
+    t_u = float(rng.uniform(t_b, t[-1] + 1))
+    params = IdentifierParams()
+    a = estimate_pressure(t, lift, pls, t_b, t_u, params, robust, compiled=True)
+    b = estimate_pressure(t, lift, pls, t_b, t_u, params, robust, compiled=False)
+    assert (a is None) == (b is None)
+    if a is not None:
+        assert a == pytest.approx(b, rel=1e-12, abs=1e-9)
+    idle = rng.uniform(size=n) < 0.7
+    pls[rng.uniform(size=n) < 0.01] = -3.0
+    assert standby_pressure(pls, idle, compiled=True) == \
+        standby_pressure(pls, idle, compiled=False)

@@ -89,16 +89,17 @@ def test_compiled_detector_equals_the_reference(cuts, seed):
     res = []
     for compiled in (False, True):
         fe = make_frontend(prof.identifier, prof.metres_per_shaft_rad, compiled)
-        ev, ts, st_ = [], [], []
+        ev, kept, fuel = [], [], []
         for a, b in bounds:
             k, e = fe.update(s.slice(a, b))
             ev += e
-            ts.append(k.t)
-            st_.append(k.steady)
-        res.append((ev + fe.flush(), np.concatenate(ts), np.concatenate(st_)))
-    (ea, ta, sa), (eb, tb, sb) = res
+            kept.append(np.vstack([k.t, k.lift, k.pls, k.steady]))
+            fuel.append(k.fuel_end)
+        res.append((ev + fe.flush(), np.hstack(kept), np.array(fuel)))
+    (ea, ka, fa), (eb, kb, fb) = res
     same_events(ea, eb)
-    assert np.array_equal(ta, tb) and np.array_equal(sa, sb)
+    assert np.array_equal(ka, kb)
+    np.testing.assert_allclose(fa, fb, atol=1e-9, equal_nan=True)
 
 
 @pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
