@@ -16,9 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from agent.cli.common import Progress
+from agent.cycles import matcher
+from agent.estimates import load
 from agent.events import fast
 from agent.events.frontend import make_frontend
-from agent.identifier import Identifier
+from agent.identifier import BLOCK, Identifier
 from agent.simulate.generate import COLUMN_ORDER, Scenario, simulate
 from shared.signals import Samples
 
@@ -274,8 +276,11 @@ def _machine() -> str:
                 break
     except OSError:
         pass
+    cores = [name for name, ok in (("detector", fast.available()),
+                                   ("matcher", matcher._fm is not None),
+                                   ("load", load._fast is not None)) if ok]
     return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"numpy {np.__version__}, compiled detector: {'yes' if fast.available() else 'no'}")
+            f"numpy {np.__version__}, compiled cores: {', '.join(cores) or 'none'}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -293,10 +298,12 @@ def run(args: argparse.Namespace) -> int:
 
     t = _best(whole, args.repeat)
     res["identify_loaded_msps"] = len(ten) / t / 1e6
+    blocks = list(ten.chunks(BLOCK))   # as the identifier feeds its front end
     for compiled in ([True] if fast.available() else []) + [False]:
         def detect(compiled=compiled):
             fe = make_frontend(prof.identifier, prof.metres_per_shaft_rad, compiled)
-            fe.update(ten)
+            for b in blocks:
+                fe.update(b)
             fe.flush()
         key = "events_compiled_msps" if compiled else "events_reference_msps"
         res[key] = len(ten) / _best(detect, args.repeat) / 1e6

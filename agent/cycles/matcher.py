@@ -284,8 +284,9 @@ class Matcher:
         self.reset()
 
     def reset(self) -> None:
-        self._events: dict[int, Event] = {}
+        self._events: dict[int, Event] = {}   # events self._lo .. self._n - 1
         self._n = 0
+        self._lo = 0
         self._threads = make_threads(self.patterns, self.compiled)
         self._cands: list[Match] = []
 
@@ -348,8 +349,15 @@ class Matcher:
         return self._threads.blocked(m.last_idx, m.key()[:3])
 
     def _prune(self) -> None:
+        """Forget the events no thread or candidate can still use."""
+        keep = self._n - 1
         first = self._threads.min_start()
-        keep = min([c.start_idx for c in self._cands] + [self._n - 1]
-                   + ([] if first is None else [first]))
-        for j in [j for j in self._events if j < keep]:
-            del self._events[j]
+        if first is not None and first < keep:
+            keep = first
+        for c in self._cands:
+            if c.start_idx < keep:
+                keep = c.start_idx
+        ev = self._events
+        while self._lo < keep:
+            del ev[self._lo]
+            self._lo += 1

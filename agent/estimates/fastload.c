@@ -6,6 +6,7 @@
  *   sosfiltfilt  zero-phase Butterworth smoothing (forward, backward, steady-state start)
  *   pressure     equations (9)-(11) on one window: smoothed lift rate, I1, I2, p_theta
  *   standby      low quantile of the idle pump pressure (the load-sensing margin)
+ *   estimate     both, and the choice of windows, in one call: LoadEstimator.estimate
  */
 #include <Python.h>
 #include <math.h>
@@ -99,7 +100,10 @@ static double pressure(const double *t, const double *lift, const double *pls, i
         int64_t a = bisect(t, n, t_b, 0), b = bisect(t, n, t_u, 1);
         if (b > a) {
             double lo = smooth[a], hi = smooth[a];
-            for (int64_t i = a; i < b; i++) { lo = fmin(lo, smooth[i]); hi = fmax(hi, smooth[i]); }
+            for (int64_t i = a; i < b; i++) {
+                if (smooth[i] < lo) lo = smooth[i];
+                if (smooth[i] > hi) hi = smooth[i];
+            }
             if (hi - lo < min_lift) {
                 int64_t k = -1;
                 for (int64_t i = b - 1; i >= 0; i--) if (rate[i] > r_start) { k = i; break; }
@@ -127,6 +131,33 @@ static double pressure(const double *t, const double *lift, const double *pls, i
     if (m == 0) return NAN;
     if (!robust) return sum / (double)m;
     return median(sel, m);
+}
+
+/* the STANDBY quantile bin of the idle samples' pressure, or -1 with fewer than min_count
+   (as numpy's clipped integer cast: NaN, infinite and negative pressures count in bin 0,
+   the highest bin takes the rest) */
+static int64_t standby_bin(const double *pls, const uint8_t *idle, int64_t n, double bin,
+                           int nbins, double q, int64_t min_count, int64_t *hist) {
+    memset(hist, 0, sizeof(int64_t) * (size_t)nbins);
+    int64_t count = 0;
+    int e2;
+    /* a power-of-two bin: multiplying by its inverse is exact, and cheaper than dividing */
+    double inv = frexp(bin, &e2) == 0.5 ? 1.0 / bin : 0.0;
+    for (int64_t i = 0; i < n; i++) {
+        if (!idle[i]) continue;
+        double x = inv != 0.0 ? pls[i] * inv : pls[i] / bin;
+        int64_t k = isnan(x) || isinf(x) || x < 1.0 ? 0 : (x >= (double)nbins ? nbins - 1 : (int64_t)x);
+        hist[k]++;
+        count++;
+    }
+    if (count < min_count) return -1;
+    double need = (double)count * q;
+    int64_t cum = 0, k = 0;
+    for (k = 0; k < nbins; k++) {
+        cum += hist[k];
+        if ((double)cum >= need) break;
+    }
+    return k;
 }
 
 /* ---- Python interface (buffer protocol) ----------------------------------------------- */
@@ -184,9 +215,7 @@ done:
 }
 
 /* standby(pls, idle, bin, nbins, quantile, min_count) -> (k + 0.5) * bin or None: the bin
-   where the cumulative histogram of the idle samples' pressure reaches the quantile
-   (as numpy's clipped integer cast: NaN, infinite and negative pressures count in
-   bin 0, the highest bin takes the rest) */
+   where the cumulative histogram of the idle samples' pressure reaches the quantile */
 static PyObject *py_standby(PyObject *self, PyObject *args) {
     Py_buffer bp, bi;
     double bin, q;
@@ -200,29 +229,94 @@ static PyObject *py_standby(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
         goto done;
     }
-    hist = (int64_t *)calloc((size_t)nbins, sizeof(int64_t));
+    hist = (int64_t *)malloc(sizeof(int64_t) * (size_t)nbins);
     if (!hist) { PyErr_NoMemory(); goto done; }
-    const double *pls = bp.buf;
-    const uint8_t *idle = bi.buf;
-    int64_t count = 0;
-    for (int64_t i = 0; i < n; i++) {
-        if (!idle[i]) continue;
-        double x = pls[i] / bin;
-        int64_t k = isnan(x) || isinf(x) || x < 1.0 ? 0 : (x >= (double)nbins ? nbins - 1 : (int64_t)x);
-        hist[k]++;
-        count++;
-    }
-    if (count < min_count) { ret = Py_None; Py_INCREF(ret); goto done; }
-    double need = (double)count * q;
-    int64_t cum = 0, k = 0;
-    for (k = 0; k < nbins; k++) {
-        cum += hist[k];
-        if ((double)cum >= need) break;
-    }
-    ret = PyFloat_FromDouble(((double)k + 0.5) * bin);
+    int64_t k = standby_bin(bp.buf, bi.buf, n, bin, nbins, q, min_count, hist);
+    if (k < 0) { ret = Py_None; Py_INCREF(ret); }
+    else ret = PyFloat_FromDouble(((double)k + 0.5) * bin);
 done:
     free(hist);
     PyBuffer_Release(&bp); PyBuffer_Release(&bi);
+    return ret;
+}
+
+/* estimate(t, lift, pls, idle, sos, zi, fs, exact, c[15]) -> (done, p_theta, standby, fs_raw)
+   A whole LoadEstimator.estimate on one span of samples (t ascending) that covers every
+   window it uses; c = {t_b, t_u, pad, lookback, standby_window, gamma, delta, min_lift,
+   rate_start, rate_continue, bin, quantile, min_idle, nbins, improved}.
+   The filter (sos, zi) is designed for the window's mean rate rounded to 0.1 Hz: if
+   ``fs`` is not clearly that rate and not ``exact``, nothing is estimated (done False)
+   and fs_raw (the window's rate) is returned for the caller to design the filter and
+   call again.
+   p_theta None: the bucket was not lifted; standby None: too few idle samples (or not
+   asked for). */
+static PyObject *py_estimate(PyObject *self, PyObject *args) {
+    Py_buffer b[7];
+    double fs;
+    int exact;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*y*dpy*", &b[0], &b[1], &b[2], &b[3], &b[4], &b[5], &fs,
+                          &exact, &b[6]))
+        return NULL;
+    PyObject *ret = NULL;
+    double *work = NULL;
+    int64_t *hist = NULL;
+    int64_t n = b[0].len / (Py_ssize_t)sizeof(double);
+    int ns = (int)(b[4].len / (Py_ssize_t)(6 * sizeof(double)));
+    if (b[1].len != b[0].len || b[2].len != b[0].len || b[3].len != n || ns < 1 ||
+        b[5].len < (Py_ssize_t)(2 * ns * sizeof(double)) ||
+        b[6].len < (Py_ssize_t)(15 * sizeof(double))) {
+        PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
+        goto done;
+    }
+    const double *t = b[0].buf, *lift = b[1].buf, *pls = b[2].buf, *c = b[6].buf;
+    const uint8_t *idle = b[3].buf;
+    double t_b = c[0], t_u = c[1], pad = c[2], lookback = c[3], sbw = c[4];
+    int improved = c[14] != 0.0;
+    /* the window of equation (9), padded for the filter's edges */
+    int64_t a = bisect(t, n, t_b - 2.0, 0), e = bisect(t, n, t_u + pad, 1);
+    if (improved && e > a) {
+        /* no lift to dump height in the window: look further back for it */
+        int64_t k = a + bisect(t + a, e - a, t_b, 0);
+        if (k < e) {
+            double lo = lift[k], hi = lift[k];
+            for (int64_t i = k; i < e; i++) {
+                if (lift[i] < lo) lo = lift[i];
+                if (lift[i] > hi) hi = lift[i];
+            }
+            if (hi - lo < c[7]) a = bisect(t, n, fmin(t_b, t_u - lookback) - 2.0, 0);
+        }
+    }
+    double p = NAN, sb = NAN, fs_raw = NAN;
+    int64_t m = e - a;
+    if (m >= 8) {
+        fs_raw = (double)(m - 1) / (t[e - 1] - t[a]);
+        /* fs is round(fs_raw, 1) unless fs_raw lies within rounding noise of a .x5 */
+        if (!exact && !(fabs(fs_raw - fs) < 0.05 - 1e-9)) {
+            ret = Py_BuildValue("(OOOd)", Py_False, Py_None, Py_None, fs_raw);
+            goto done;
+        }
+        work = (double *)malloc(sizeof(double) * (3 * (size_t)m + 1));
+        if (!work) { PyErr_NoMemory(); goto done; }
+        p = pressure(t + a, lift + a, pls + a, m, b[4].buf, b[5].buf, ns, t_b, t_u, c + 5,
+                     improved, work);
+    }
+    if (!isnan(p) && improved) {
+        int nbins = (int)c[13];
+        hist = (int64_t *)malloc(sizeof(int64_t) * (size_t)(nbins > 0 ? nbins : 1));
+        if (!hist) { PyErr_NoMemory(); goto done; }
+        int64_t s0 = bisect(t, n, t_u - sbw, 0), s1 = bisect(t, n, t_u, 1);
+        int64_t k = s1 > s0 ? standby_bin(pls + s0, idle + s0, s1 - s0, c[10], nbins, c[11],
+                                          (int64_t)c[12], hist) : -1;
+        if (k >= 0) sb = ((double)k + 0.5) * c[10];
+    }
+    PyObject *pp = isnan(p) ? (Py_INCREF(Py_None), Py_None) : PyFloat_FromDouble(p);
+    PyObject *ps = isnan(sb) ? (Py_INCREF(Py_None), Py_None) : PyFloat_FromDouble(sb);
+    ret = (pp && ps) ? Py_BuildValue("(ONNd)", Py_True, pp, ps, fs_raw) : NULL;
+    if (!ret) { Py_XDECREF(pp); Py_XDECREF(ps); }
+done:
+    free(work);
+    free(hist);
+    for (int i = 0; i < 7; i++) PyBuffer_Release(&b[i]);
     return ret;
 }
 
@@ -232,6 +326,8 @@ static PyMethodDef methods[] = {
      "pressure(t, lift, pls, sos, zi, t_b, t_u, params, robust) -> p_theta or None"},
     {"standby", py_standby, METH_VARARGS,
      "standby(pls, idle, bin, nbins, quantile, min_count) -> bar or None"},
+    {"estimate", py_estimate, METH_VARARGS,
+     "estimate(t, lift, pls, idle, sos, zi, fs, exact, consts) -> (done, p, standby, fs)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastload",

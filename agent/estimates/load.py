@@ -165,6 +165,9 @@ class LoadEstimator:
         self._starts: list[float] = []
         # the last CACHE windows estimated: candidates of one cycle share windows
         self._cache: dict[tuple[float, float], tuple[float | None, float | None]] = {}
+        # the sample rate (Hz) the compiled estimate last designed its filter for; a first
+        # guess only: a window of another rate has its filter designed for that rate
+        self._fs = 50.0
 
     def update(self, t: np.ndarray, lift: np.ndarray, pls: np.ndarray, idle: np.ndarray) -> None:
         """A cleaned chunk: times (s), lift angle (deg), pump pressure (bar), idle mask."""
@@ -216,25 +219,58 @@ class LoadEstimator:
         # seconds of data after it, so these are always on board when a cycle is
         # decided and the estimate does not depend on how the stream was chunked
         pad = min(self.p.load_window, 2.0)
-        improved = self.p.load_method == "standby"
         key = (t_b, t_u)
         if key in self._cache:   # the same window offered again (approximate, exact, ...)
             return self._cache[key]
+        if _fast is not None:
+            res = self._estimate_compiled(t_b, t_u, pad)
+        else:
+            res = self._estimate(t_b, t_u, pad)
+        self._cache[key] = res
+        if len(self._cache) > CACHE:
+            del self._cache[next(iter(self._cache))]
+        return res
+
+    def _estimate_compiled(self, t_b: float, t_u: float, pad: float
+                           ) -> tuple[float | None, float | None]:
+        """As _estimate, in one call of the C core on one span covering every window."""
+        prm = self.p
+        improved = prm.load_method == "standby"
+        t0 = min(t_b, t_u - LIFT_LOOKBACK, t_u - STANDBY_WINDOW) - 2.0
+        t, lift, pls, idle = self._gather(t0, t_u + pad, (0, 1, 2, 3))
+        if not t.shape[0]:
+            return None, None
+        t, lift, pls = _f64(t), _f64(lift), _f64(pls)
+        idle = np.ascontiguousarray(idle, dtype=bool).view(np.uint8)
+        consts = np.array([t_b, t_u, pad, LIFT_LOOKBACK, STANDBY_WINDOW, prm.lift_rate_gamma,
+                           prm.pressure_delta, MIN_LIFT, LIFT_RATE_START, LIFT_RATE_CONTINUE,
+                           _BIN, STANDBY_QUANTILE, MIN_IDLE, _NBINS, float(improved)])
+        fs, exact = self._fs, False
+        while True:
+            sos, zi = _lowpass(prm.lift_rate_order, prm.lift_rate_cutoff, fs)
+            done, p, sb, fs_raw = _fast.estimate(t, lift, pls, idle, sos, zi, fs, exact, consts)
+            if done:
+                break
+            fs, exact = round(fs_raw, 1), True   # another sample rate: design for it
+        self._fs = fs
+        if p is None:
+            return None, None
+        if sb is not None:
+            p -= sb
+        return max(self.model.load(p), 0.0), p
+
+    def _estimate(self, t_b: float, t_u: float, pad: float) -> tuple[float | None, float | None]:
+        improved = self.p.load_method == "standby"
         t, lift, pls = self.window(t_b - 2.0, t_u + pad)
         k = int(np.searchsorted(t, t_b))
         if improved and k < t.shape[0] and np.ptp(lift[k:]) < MIN_LIFT:
             # no lift to dump height in the window: look further back for it
             t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + pad)
-        p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved)
+        p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved, compiled=False)
         if p is None:
-            res: tuple[float | None, float | None] = (None, None)
-        else:
-            if improved:
-                sb = self.standby(at=t_u)
-                if sb is not None:
-                    p -= sb
-            res = (max(self.model.load(p), 0.0), p)
-        self._cache[key] = res
-        if len(self._cache) > CACHE:
-            del self._cache[next(iter(self._cache))]
-        return res
+            return None, None
+        if improved:
+            sb = self.standby(at=t_u)
+            if sb is not None:
+                p -= sb
+        return max(self.model.load(p), 0.0), p
