@@ -27,7 +27,7 @@ __all__ = ["Cycle", "Identifier", "Status", "identify"]
 #: A long chunk (a whole log) is identified in blocks of this many samples: the same
 #: cycles (any chunking gives the same result), with working memory bounded by the block
 #: instead of the log, and cycles decided while the log is still being read.
-BLOCK = 32768
+BLOCK = 65536
 
 #: An approximate (edited) match of a load-carrying pattern must carry at least this
 #: share of max_load: an edit may repair a loading cycle, never invent one.

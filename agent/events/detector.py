@@ -33,6 +33,7 @@ Extensions (optional events the cycle matcher may use or skip, see README):
 
 from __future__ import annotations
 
+import bisect
 from typing import NamedTuple
 
 import numpy as np
@@ -65,19 +66,19 @@ class Event(NamedTuple):
         return (self.t, LETTER_ORDER[self.letters] + (10 if self.optional else 0))
 
 
-def release(pending: list[Event], wm_l: float, wm_d: float = np.inf
+def release(pending: list[Event], wm_l: float, wm_d: float = np.inf, presorted: bool = False
             ) -> tuple[list[Event], list[Event]]:
     """Split held events into those final (time-ordered) and those still held.
 
     ``wm_l``: the earliest stamp a loading event decided later could have; ``wm_d``:
-    that of a dormant event. An event is final when it sorts before both."""
+    that of a dormant event. An event is final when it sorts before both.
+    ``presorted``: ``pending`` is already in Event.sort_key order."""
     if not pending:
         return [], pending
-    pending.sort(key=Event.sort_key)
+    if not presorted:
+        pending.sort(key=Event.sort_key)
     limit = min((wm_l, LETTER_ORDER["l"]), (wm_d, LETTER_ORDER["d"]))
-    i = 0
-    while i < len(pending) and pending[i].sort_key() < limit:
-        i += 1
+    i = bisect.bisect_left(pending, limit, key=Event.sort_key)
     return pending[:i], pending[i:]
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.events.detector import Event, release
+from agent.events.detector import LETTER_ORDER, Event, release
 from agent.events.preprocess import Kept
 from shared.profile import IdentifierParams
 from shared.signals import Samples
@@ -22,6 +22,8 @@ except ImportError:  # not built on this platform
 __all__ = ["FastFrontEnd", "available"]
 
 _CODES = ("d", "a", "l", "u", "b", "f", "bf")
+#: LETTER_ORDER of each code, for sorting events as Event.sort_key does
+_RANK = np.array([LETTER_ORDER[c] for c in _CODES], dtype=np.int64)
 
 
 def available() -> bool:
@@ -84,21 +86,27 @@ class FastFrontEnd:
         m, ne, wm_l, wm_d, copied, fuel = _c.update(
             self._s, t, _f64(s.shaft_speed), _f64(s.direction), lift, _f64(s.tilt_angle), pls,
             _f64(s.fuel_rate), self._keep, out, steady.view(np.uint8), self._evf, self._evi)
+        presorted = True
         if ne:
             ecap = self._evf.shape[0] // 3
-            t_ = self._evf[:ne].tolist()
-            d = self._evf[ecap:ecap + ne].tolist()
-            f = self._evf[2 * ecap:2 * ecap + ne].tolist()
-            code = self._evi[:ne].tolist()
-            opt = self._evi[ecap:ecap + ne].tolist()
-            sg = self._evi[2 * ecap:2 * ecap + ne].tolist()
-            self._pending += [Event(t_[i], _CODES[code[i]], opt[i] != 0, d[i], f[i], sg[i])
-                              for i in range(ne)]
+            t_, code, opt = self._evf[:ne], self._evi[:ne], self._evi[ecap:ecap + ne]
+            # in Event.sort_key order (lexsort is stable, as list.sort)
+            order = np.lexsort((_RANK[code] + 10 * opt, t_))
+            t_ = t_[order].tolist()
+            d = self._evf[ecap:ecap + ne][order].tolist()
+            f = self._evf[2 * ecap:2 * ecap + ne][order].tolist()
+            code = code[order].tolist()
+            opt = opt[order].tolist()
+            sg = self._evi[2 * ecap:2 * ecap + ne][order].tolist()
+            new = [Event(t_[i], _CODES[code[i]], opt[i] != 0, d[i], f[i], sg[i])
+                   for i in range(ne)]
+            presorted = not self._pending
+            self._pending += new
         if copied:
             o = out.reshape(3, cap)
             t, lift, pls = o[0, :m], o[1, :m], o[2, :m]
         kept = Kept(t, lift, pls, steady[:m], fuel if m else float("nan"))
-        return kept, self._release(wm_l, wm_d)
+        return kept, self._release(wm_l, wm_d, presorted)
 
     def flush(self) -> list[Event]:
         r = _c.flush(self._s)
@@ -106,6 +114,6 @@ class FastFrontEnd:
             self._pending.append(Event(r[0], "a", False, r[1], r[2]))
         return self._release(np.inf, np.inf)
 
-    def _release(self, wm_l: float, wm_d: float) -> list[Event]:
-        out, self._pending = release(self._pending, wm_l, wm_d)
+    def _release(self, wm_l: float, wm_d: float, presorted: bool = False) -> list[Event]:
+        out, self._pending = release(self._pending, wm_l, wm_d, presorted)
         return out
