@@ -1,18 +1,20 @@
 """A bounded on-board ring of raw signals, so the office can fetch a recent cycle's
 samples (driving cycles for development, the paper's second motivation).
 
-Keeps the last ``seconds`` of cleaned samples and the time span of each recent cycle;
-memory is bounded by ``seconds`` times the sample rate (10 minutes at 50 Hz: about
-2 MB). Thread-safe: the Zenoh worker reads while the main loop writes.
+Keeps the last ``seconds`` of raw samples (in blocks, so a live source's one-sample
+chunks cost no more than their values) and the time span of each recent cycle; memory
+is bounded by ``seconds`` times the sample rate (10 minutes at 50 Hz: about 2 MB).
+Thread-safe: the Zenoh worker reads while the main loop writes.
 """
 
 from __future__ import annotations
 
 import threading
-from collections import OrderedDict, deque
+from collections import OrderedDict
 
 import numpy as np
 
+from agent.history import History
 from shared import wire
 from shared.signals import Samples
 
@@ -26,7 +28,7 @@ class SignalRing:
     def __init__(self, seconds: float = 600.0, max_cycles: int = 1000) -> None:
         self.seconds = seconds
         self.max_cycles = max_cycles
-        self._chunks: deque[tuple[float, float, dict[str, np.ndarray]]] = deque()
+        self._hist = History(dict.fromkeys(COLUMNS, np.float64))
         self._cycles: OrderedDict[int, tuple[float, float]] = OrderedDict()
         self._lock = threading.Lock()
 
@@ -37,10 +39,8 @@ class SignalRing:
         cols = {c: np.asarray(getattr(s, c), dtype=np.float64) for c in COLUMNS}
         cols["t"] = cols["t"] + offset
         with self._lock:
-            self._chunks.append((float(cols["t"][0]), float(cols["t"][-1]), cols))
-            horizon = float(cols["t"][-1]) - self.seconds
-            while self._chunks and self._chunks[0][1] < horizon:
-                self._chunks.popleft()
+            self._hist.append(cols)
+            self._hist.drop_before(float(cols["t"][-1]) - self.seconds)
 
     def cycle(self, seq: int, start: float, end: float) -> None:
         with self._lock:
@@ -52,11 +52,10 @@ class SignalRing:
         """The samples of cycle ``seq`` if they are all still on board."""
         with self._lock:
             span = self._cycles.get(seq)
-            if span is None or not self._chunks or self._chunks[0][0] > span[0]:
+            first = self._hist.first_t()
+            if span is None or first is None or first > span[0]:
                 return None
             start, end = span
-            parts = [c for t0, t1, c in self._chunks if t1 >= start and t0 <= end]
-        cols = {k: np.concatenate([p[k] for p in parts]) for k in COLUMNS}
-        sel = (cols["t"] >= start) & (cols["t"] <= end)
+            cols = self._hist.columns(start, end, COLUMNS)
         return wire.CycleSignals(wire.SCHEMA_VERSION, machine, seq, start, end, list(COLUMNS),
-                                 [cols[k][sel].tolist() for k in COLUMNS])
+                                 [c.tolist() for c in cols])

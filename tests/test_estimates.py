@@ -94,9 +94,10 @@ def test_history_is_bounded():
         t = np.arange(k * 10.0, (k + 1) * 10.0, 0.02)
         z = np.zeros_like(t)
         est.update(t, z, z, np.zeros_like(t, dtype=bool))
-    span = est._parts[-1][0][-1] - est._parts[0][0][0]
-    assert len(est._parts) == len(est._starts)
-    assert span < 240.0 + 2 * 10.0 + 0.1   # history before the chunk, plus the chunk
+    # history before the chunk, plus the chunk (500 samples: kept as one block of its own)
+    assert est.samples() * 0.02 <= 240.0 + 2 * 10.0 + 0.1
+    t, _, _ = est.window(0.0, 1e9)
+    assert t[0] >= 1990.0 - 240.0 - 10.0
 
 
 @pytest.mark.skipif(load._fast is None, reason="compiled load estimator not built")

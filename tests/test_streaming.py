@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from agent.events import fast
 from agent.events.frontend import ReferenceFrontEnd, make_frontend
+from agent.history import History
 from agent.identifier import Identifier
 from agent.simulate.generate import Scenario, simulate
 from tests.conftest import profile_of, samples_of
@@ -160,10 +161,10 @@ def test_state_stays_bounded_on_a_long_stream(compiled):
             fe, load = ident._front, ident._load
             hist = (fe._det._hT.shape[0] if isinstance(fe, ReferenceFrontEnd)
                     else len(pickle.dumps(fe)) // 41)   # ring: 41 bytes per sample
-            sizes.append((hist, sum(p[0].shape[0] for p in load._parts),
+            sizes.append((hist, load.samples(),
                           len(ident._match._events), len(ident._match._threads)))
     hist, ring, events, threads = (max(x[i] for x in sizes) for i in range(4))
     span = prof.identifier.weak_load_window + 1.0 + 0.1
     assert hist <= max(span * 50 + 3, 1024 + 32)   # the C ring starts at 1024 samples
-    assert ring <= (prof.identifier.history + 1.0) * 50 + 50
+    assert ring <= (prof.identifier.history + 1.0) * 50 + History(dict(t=float)).block
     assert events < 400 and threads < 60

@@ -22,12 +22,12 @@ Beyond the paper (``load_method = "standby"``, the default):
 
 from __future__ import annotations
 
-import bisect
 from functools import lru_cache
 
 import numpy as np
 
 from agent.estimates.lowpass import butter_lowpass_sos, filtfilt_sos, sos_step_zi
+from agent.history import History
 
 try:  # the compiled core (same results as the numpy code below), where it was built
     from agent.estimates import _fastload as _fast
@@ -160,9 +160,9 @@ class LoadEstimator:
         self.reset()
 
     def reset(self) -> None:
-        # ring of recent chunks (t, lift, pls, idle) and their start times
-        self._parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        self._starts: list[float] = []
+        # the recent cleaned samples, ``history`` seconds of them
+        self._hist = History({"t": np.float64, "lift": np.float64, "pls": np.float64,
+                              "idle": np.bool_})
         # the last CACHE windows estimated: candidates of one cycle share windows
         self._cache: dict[tuple[float, float], tuple[float | None, float | None]] = {}
         # the sample rate (Hz) the compiled estimate last designed its filter for; a first
@@ -173,46 +173,24 @@ class LoadEstimator:
         """A cleaned chunk: times (s), lift angle (deg), pump pressure (bar), idle mask."""
         if not t.shape[0]:
             return
-        self._parts.append((t, lift, pls, idle))
-        self._starts.append(float(t[0]))
+        self._hist.append({"t": t, "lift": lift, "pls": pls, "idle": idle})
         # relative to the chunk's start: events decided in this chunk may reach back
-        horizon = float(t[0]) - self.p.history
-        k = bisect.bisect_left(self._starts, horizon) - 1   # parts that start too early
-        if k > 0:
-            del self._parts[:k]
-            del self._starts[:k]
+        self._hist.drop_before(float(t[0]) - self.p.history)
 
-    def _slices(self, t0: float, t1: float):
-        """(part, start, stop) index ranges of the samples with t0 <= t <= t1."""
-        first = max(bisect.bisect_right(self._starts, t0) - 1, 0)
-        last = bisect.bisect_right(self._starts, t1)
-        for part in self._parts[first:last]:
-            t = part[0]
-            a = 0 if t[0] >= t0 else int(np.searchsorted(t, t0, "left"))
-            b = t.shape[0] if t[-1] <= t1 else int(np.searchsorted(t, t1, "right"))
-            if b > a:
-                yield part, a, b
+    def samples(self) -> int:
+        """Samples on board (bounded by ``history`` seconds and a block)."""
+        return len(self._hist)
 
     def standby(self, at: float) -> float | None:
         """Low quantile of the pump pressure (bar) of the idle samples in the
         STANDBY_WINDOW seconds up to ``at``: the load-sensing margin. Counted in whole
         samples of a window that is always on board, so exact whatever the chunking."""
-        pls, idle = self._gather(at - STANDBY_WINDOW, at, (2, 3))
+        pls, idle = self._hist.columns(at - STANDBY_WINDOW, at, ("pls", "idle"))
         return standby_pressure(pls, idle) if pls.shape[0] else None
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Samples (t, lift, pls) with t0 <= t <= t1 still on board."""
-        return self._gather(t0, t1, (0, 1, 2))
-
-    def _gather(self, t0: float, t1: float, cols: tuple[int, ...]) -> tuple[np.ndarray, ...]:
-        """Columns of the samples with t0 <= t <= t1: views where they lie in one chunk."""
-        sl = list(self._slices(t0, t1))
-        if len(sl) == 1:
-            p, a, b = sl[0]
-            return tuple(p[i][a:b] for i in cols)
-        if not sl:
-            return tuple(np.empty(0, dtype=bool if i == 3 else np.float64) for i in cols)
-        return tuple(np.concatenate([p[i][a:b] for p, a, b in sl]) for i in cols)
+        return self._hist.columns(t0, t1, ("t", "lift", "pls"))
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
         # samples up to t_u + L only: the event detector releases u no earlier than L
@@ -237,7 +215,7 @@ class LoadEstimator:
         prm = self.p
         improved = prm.load_method == "standby"
         t0 = min(t_b, t_u - LIFT_LOOKBACK, t_u - STANDBY_WINDOW) - 2.0
-        t, lift, pls, idle = self._gather(t0, t_u + pad, (0, 1, 2, 3))
+        t, lift, pls, idle = self._hist.columns(t0, t_u + pad, ("t", "lift", "pls", "idle"))
         if not t.shape[0]:
             return None, None
         t, lift, pls = _f64(t), _f64(lift), _f64(pls)
