@@ -132,7 +132,7 @@ def _proc_stats(pid: int) -> tuple[float, float]:
 
 def live_agent(seconds: float) -> dict:
     """A real collector, and ``loader-agent run --stdin`` fed 50 Hz CSV lines in real
-    time for ``seconds``: the agent's peak RSS and CPU share after its start-up."""
+    time for ``seconds``: the agent's peak RSS, its growth and CPU share after start-up."""
     import signal
     import socket
 
@@ -189,7 +189,7 @@ def live_agent(seconds: float) -> dict:
                 rss, cpu = _proc_stats(agent.pid)
                 peak = max(peak, rss)
                 if cpu0 is None and time.monotonic() - t_start >= warm:
-                    cpu0, mono0 = cpu, time.monotonic()
+                    cpu0, mono0, rss0 = cpu, time.monotonic(), rss
                 time.sleep(0.005)
             rss, cpu = _proc_stats(agent.pid)
             wall = time.monotonic() - mono0
@@ -212,6 +212,7 @@ def live_agent(seconds: float) -> dict:
     lag = sorted(status_lag)
     dec = sorted(decision)
     return {"live_rss_mb": round(max(peak, rss), 1),
+            "live_rss_growth_mb_per_min": round((rss - rss0) / wall * 60, 2),
             "live_cpu_pct": 100 * (cpu - cpu0) / wall, "live_cycles": n,
             "live_latency_s": None if lat is None else round(float(lat), 2),
             "status_lag_ms": round(1000 * lag[len(lag) // 2], 1) if lag else None,
@@ -369,6 +370,8 @@ def run(args: argparse.Namespace) -> int:
     ]
     if "live_rss_mb" in res:
         rows += [("live agent at 50 Hz (stdin source): peak RSS", f"{res['live_rss_mb']} MB"),
+                 ("live agent: RSS growth after start-up",
+                  f"{res['live_rss_growth_mb_per_min']:+.2f} MB/min"),
                  ("live agent at 50 Hz: CPU", f"{res['live_cpu_pct']:.2f} % of one core"),
                  ("live agent: cycles delivered while measured",
                   f"{res['live_cycles']} (collector on loopback)"),
