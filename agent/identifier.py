@@ -1,9 +1,12 @@
 """The online identifier: samples -> events -> cycles -> estimates, in bounded memory.
 
-    Preprocessor -> EventDetector -> Matcher -> estimates -> Cycle
+    front end (clean, rules 1-6) -> Matcher -> estimates -> Cycle
+    (the cleaned signals go to the load estimator's history; operator changes to an
+    OperatorTrack)
 
 ``Identifier.update(chunk) -> list[Cycle]`` for chunks of any size (the same
-cycles whatever the chunking), ``flush()`` at the end of a stream.
+cycles whatever the chunking; a long chunk is fed through in blocks of BLOCK
+samples), ``flush()`` at the end of a stream.
 """
 
 from __future__ import annotations

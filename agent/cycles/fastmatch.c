@@ -186,6 +186,13 @@ static fm_state *get(PyObject *cap) { return (fm_state *)PyCapsule_GetPointer(ca
 
 static void capsule_free(PyObject *cap) { fm_free(get(cap)); }
 
+/* the state of a call whose only argument is the handle */
+static fm_state *only_handle(PyObject *args) {
+    PyObject *cap;
+    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
+    return get(cap);
+}
+
 static int int_list(PyObject *o, int *out, int n, const char *what) {
     if (!PyList_Check(o) || PyList_GET_SIZE(o) != n) {
         PyErr_Format(PyExc_ValueError, "%s: expected a list of %d", what, n);
@@ -399,9 +406,7 @@ static PyObject *py_blocked(PyObject *self, PyObject *args) {
 }
 
 static PyObject *py_min_start(PyObject *self, PyObject *args) {
-    PyObject *cap;
-    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    fm_state *s = get(cap);
+    fm_state *s = only_handle(args);
     if (!s) return NULL;
     if (!s->nth) Py_RETURN_NONE;
     int64_t m = s->th[0].start;
@@ -410,17 +415,13 @@ static PyObject *py_min_start(PyObject *self, PyObject *args) {
 }
 
 static PyObject *py_count(PyObject *self, PyObject *args) {
-    PyObject *cap;
-    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    fm_state *s = get(cap);
+    fm_state *s = only_handle(args);
     if (!s) return NULL;
     return PyLong_FromLong(s->nth);
 }
 
 static PyObject *py_states(PyObject *self, PyObject *args) {
-    PyObject *cap;
-    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    fm_state *s = get(cap);
+    fm_state *s = only_handle(args);
     if (!s) return NULL;
     PyObject *out = PyList_New(s->nth);
     if (!out) return NULL;
@@ -435,17 +436,13 @@ static PyObject *py_states(PyObject *self, PyObject *args) {
 
 /* stats(handle) -> (nodes in the arena, compactions so far) */
 static PyObject *py_stats(PyObject *self, PyObject *args) {
-    PyObject *cap;
-    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    fm_state *s = get(cap);
+    fm_state *s = only_handle(args);
     if (!s) return NULL;
     return Py_BuildValue("(iL)", (int)s->nn, (long long)s->compactions);
 }
 
 static PyObject *py_clear(PyObject *self, PyObject *args) {
-    PyObject *cap;
-    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    fm_state *s = get(cap);
+    fm_state *s = only_handle(args);
     if (!s) return NULL;
     s->nth = 0;
     s->nn = 0;
@@ -454,9 +451,7 @@ static PyObject *py_clear(PyObject *self, PyObject *args) {
 
 /* export(handle) -> [(pat, pos, start, start_t, cost, word, taken, paused or None), ...] */
 static PyObject *py_export(PyObject *self, PyObject *args) {
-    PyObject *cap;
-    if (!PyArg_ParseTuple(args, "O", &cap)) return NULL;
-    fm_state *s = get(cap);
+    fm_state *s = only_handle(args);
     if (!s) return NULL;
     PyObject *out = PyList_New(s->nth);
     if (!out) return NULL;

@@ -15,6 +15,10 @@ cycle is emitted as soon as it is decided:
   or skipped at no cost; ``max_edits`` tolerates extra or missing events inside
   a cycle; a stop d ... a shorter than ``pause_max`` is absorbed by a cycle in
   progress; ``max_duration`` bounds every thread, so memory stays bounded.
+
+The threads live in a *thread set*: ``PyThreads`` (Python, the reference) or
+``CThreads`` (the compiled ``_fastmatch``, same steps and results); the candidates
+and decisions above stay here, in Python, as they are few.
 """
 
 from __future__ import annotations
