@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime as dt
 import io
 import json
 import logging
@@ -251,13 +252,38 @@ def _pki(args) -> int:
         pki.init(args.dir, args.host or ["127.0.0.1", "localhost"])
         print(f"fleet CA and collector certificate written to {args.dir} (keys mode 0600)")
     elif args.pki_command == "issue":
-        pem = pki.issue_machine(args.dir, args.customer, args.machine)
-        print(f"issued {pem} (common name {args.customer}/{args.machine}) and its key")
+        pem = pki.issue_machine(args.dir, args.customer, args.machine, days=args.days)
+        print(f"issued {pem} (common name {args.customer}/{args.machine}, valid "
+              f"{args.days} days) and its key")
+    elif args.pki_command == "status":
+        return _pki_status(pki, args)
     else:
         serial = pki.revoke(args.dir, args.customer, args.machine)
         print(f"revoked {args.customer}/{args.machine} (serial {serial:x}); its key pair is "
               "removed from the PKI directory")
     return 0
+
+
+def _pki_status(pki, args) -> int:
+    """The certificates with their expiry; exit 1 if one expires within --warn-days."""
+    now = dt.datetime.now(dt.UTC)
+    certs = pki.status(args.dir)
+    rows = []
+    soon = 0
+    for c in certs:
+        left = c.days_left(now)
+        state = "expired" if left <= 0 else "expires soon" if left <= args.warn_days else "ok"
+        soon += state != "ok"
+        rows.append((c.role, c.name, f"{c.serial:x}", c.not_after.strftime("%Y-%m-%d"),
+                     f"{left:.0f}", state))
+    head = ("role", "common name", "serial", "expires", "days left", "state")
+    w = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    for r in [head, *rows]:
+        print("  ".join(x.ljust(w[i]) for i, x in enumerate(r)).rstrip())
+    if soon:
+        print(f"{soon} certificate(s) expired or expiring within {args.warn_days} days",
+              file=sys.stderr)
+    return 1 if soon else 0
 
 
 def _sql(args) -> int:
@@ -323,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "queries only, limited in rows and --timeout seconds")
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
     q.set_defaults(run=_sql)
-    pk = sub.add_parser("pki", help="the fleet CA: init, issue and revoke certificates",
+    pk = sub.add_parser("pki", help="the fleet CA: init, issue, revoke certificates, status",
                         description="Manage the fleet's certificate authority for mutual TLS "
                                     "(serve --tls-dir, loader-agent --tls-dir).")
     pks = pk.add_subparsers(dest="pki_command", required=True, metavar="ACTION")
@@ -338,6 +364,17 @@ def build_parser() -> argparse.ArgumentParser:
         px.add_argument("--dir", required=True, metavar="PKI")
         px.add_argument("--customer", required=True)
         px.add_argument("--machine", required=True)
+        if name == "issue":
+            px.add_argument("--days", type=int, default=825,
+                            help="validity in days (default: 825)")
+    ps = pks.add_parser("status", help="list the certificates and when they expire",
+                        description="List the CA's, the collector's and every machine's "
+                                    "certificate with its expiry. Exit status 1 if one is "
+                                    "expired or expires within --warn-days (for a "
+                                    "monitoring job), 0 otherwise.")
+    ps.add_argument("--dir", required=True, metavar="PKI")
+    ps.add_argument("--warn-days", type=int, default=30, metavar="DAYS",
+                    help="warn about certificates expiring within DAYS (default: 30)")
     pk.set_defaults(run=_pki)
     mt = sub.add_parser("match", help="rank configuration options for a customer's machines",
                         description="Rank the catalog's configuration options for each "

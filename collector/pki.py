@@ -9,6 +9,10 @@
 Access: `serve --tls-dir` derives Zenoh access control from the issued certificates:
 each machine's common name may use only fleet/<customer>/<machine>/**.
 
+Expiry: `pki status` lists every certificate with its expiry (exit 1 when one expires
+within --warn-days, for a monitoring job); `serve --tls-dir` logs a warning for each
+one expiring within EXPIRY_WARN_DAYS at its start and daily.
+
 Revocation: `pki revoke` records the serial, renames the certificate to *.revoked and
 removes the key pair; at its next start the collector's access control no longer lists
 that common name, so even a copied key can do nothing (Zenoh reads TLS and access
@@ -21,12 +25,17 @@ from __future__ import annotations
 import datetime as dt
 import ipaddress
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 from shared.errors import UsageError
 
 __all__ = ["init", "issue_machine", "revoke", "revoked_serials", "machine_paths", "machines",
-           "access_control", "OFFICE_CN"]
+           "access_control", "status", "expiry_warnings", "CertStatus", "OFFICE_CN",
+           "EXPIRY_WARN_DAYS"]
+
+#: certificates expiring within this many days are warned about
+EXPIRY_WARN_DAYS = 30
 
 
 def _x():
@@ -172,3 +181,54 @@ def revoked_serials(d: str | Path) -> set[int]:
     if not f.exists():
         return set()
     return {int(line.split()[0], 16) for line in f.read_text().splitlines() if line.strip()}
+
+
+@dataclass(frozen=True)
+class CertStatus:
+    """One certificate of the PKI: role (ca, collector, machine), common name, serial
+    number, end of validity (UTC) and its file."""
+
+    role: str
+    name: str
+    serial: int
+    not_after: dt.datetime
+    path: Path
+
+    def days_left(self, now: dt.datetime) -> float:
+        return (self.not_after - now).total_seconds() / 86400.0
+
+
+def status(d: str | Path) -> list[CertStatus]:
+    """Every certificate in use: the CA, the collector's and each machine's not revoked,
+    soonest to expire first."""
+    x509, *_ = _x()
+    d = Path(d)
+    if not (d / "ca.pem").exists():
+        raise UsageError(f"{d}: no fleet CA here; run `fleet-collector pki init --dir {d}`")
+    files = [("ca", d / "ca.pem"), ("collector", d / "collector.pem")]
+    files += [("machine", machine_paths(d, c, m)[0]) for c, m in machines(d)]
+    out = []
+    for role, f in files:
+        try:
+            cert = x509.load_pem_x509_certificate(f.read_bytes())
+        except (OSError, ValueError) as e:
+            raise UsageError(f"{f}: not a readable certificate ({e})") from None
+        cn = cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)
+        out.append(CertStatus(role, cn[0].value if cn else "", cert.serial_number,
+                              cert.not_valid_after_utc, f))
+    return sorted(out, key=lambda c: c.not_after)
+
+
+def expiry_warnings(d: str | Path, now: dt.datetime | None = None,
+                    days: float = EXPIRY_WARN_DAYS) -> list[str]:
+    """One line for each certificate expired or expiring within ``days``."""
+    now = now or dt.datetime.now(dt.UTC)
+    out = []
+    for c in status(d):
+        left = c.days_left(now)
+        if left <= days:
+            when = c.not_after.strftime("%Y-%m-%d %H:%M UTC")
+            state = "EXPIRED on" if left <= 0 else f"expires in {left:.0f} days, on"
+            out.append(f"{c.role} certificate {c.name!r} (serial {c.serial:x}) {state} {when}"
+                       f"{'; renew it' if left > 0 else '; TLS sessions with it fail'}")
+    return out

@@ -21,6 +21,7 @@ import zenoh
 
 from collector.export import export_parquet
 from collector.ingest import Ingestor
+from collector.pki import access_control, expiry_warnings
 from collector.store import Store
 from shared import wire
 from shared.zconfig import collector_config
@@ -117,7 +118,6 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                                      f"{tls_dir}`")
         zconf = collector_config(listen, config_file, connect, tls)
         if tls_dir:
-            from collector.pki import access_control
             acl = access_control(tls_dir)
             zconf.insert_json5("access_control", json.dumps(acl))
             log.info("access control: %d machine certificates, each on its own keys",
@@ -145,7 +145,12 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
             if ready is not None:
                 ready.set()
             next_export = 0.0
+            next_expiry = 0.0
             while not stop.wait(0.5):
+                if tls_dir and time.monotonic() >= next_expiry:
+                    next_expiry = time.monotonic() + 86400.0     # at the start, then daily
+                    for line in expiry_warnings(tls_dir):
+                        log.warning("%s", line)
                 if export_dir and time.monotonic() >= next_export:
                     next_export = time.monotonic() + export_every
                     sqlw.q.put(("export", export_dir))

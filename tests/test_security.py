@@ -30,7 +30,7 @@ def test_mutual_tls(procs, tmp_path):
     good, evil = tmp_path / "pki", tmp_path / "evil"
     pki("init", "--dir", str(good))
     pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T1")
-    pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T2")
+    pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T2", "--days", "10")
     pki("init", "--dir", str(evil))
     pki("issue", "--dir", str(evil), "--customer", "acme", "--machine", "T1")
     for f in ("ca.key", "collector.key", "machines/acme/T1.key"):
@@ -52,6 +52,10 @@ def test_mutual_tls(procs, tmp_path):
 
     ok = replay(good)
     assert ok.wait(90) == 0, ok.log_path.read_text()
+    # the collector warned of the certificate about to expire, and of no other
+    warned = [x for x in p.log_path.read_text().splitlines() if "certificate" in x
+              and "expires in" in x]
+    assert len(warned) == 1 and "'acme/T2'" in warned[0], warned
     assert_exactly_once(db, "T1", n)                  # sql goes through TLS too
     for tls_dir, proto, spool in ((evil, "tls", "e1"), (None, "tcp", "e2"),
                                   (None, "tls", "e3")):
@@ -130,3 +134,32 @@ def test_machines_use_only_their_own_keys(procs, tmp_path):
     assert ask(tls("acme", "T1", copy), "fleet/acme/T1/ingest", batch) == []
     assert len(ask(tls("acme", "T2"), "fleet/acme/T2/ingest",
                    wire.IngestBatch(1, "acme", "T2", batch.cycles))) == 1
+
+
+def test_certificate_expiry_is_reported(tmp_path):
+    import datetime as dt
+
+    from collector import pki as ca
+    d = tmp_path / "pki"
+    pki("init", "--dir", str(d))
+    pki("issue", "--dir", str(d), "--customer", "acme", "--machine", "T1", "--days", "10")
+    pki("issue", "--dir", str(d), "--customer", "acme", "--machine", "T2")
+    now = dt.datetime.now(dt.UTC)
+    assert [c.name for c in ca.status(d)][:1] == ["acme/T1"]      # soonest first
+    warned = ca.expiry_warnings(d, now)
+    assert len(warned) == 1 and "'acme/T1'" in warned[0] and "expires in 10 days" in warned[0]
+    later = ca.expiry_warnings(d, now + dt.timedelta(days=11))
+    assert len(later) == 1 and "EXPIRED" in later[0]
+    assert len(ca.expiry_warnings(d, now + dt.timedelta(days=4000))) == 4  # CA, collector, 2
+    pki("revoke", "--dir", str(d), "--customer", "acme", "--machine", "T1")
+    assert ca.expiry_warnings(d, now) == []          # a revoked machine is not in use
+
+    def status(*extra):
+        return subprocess.run([sys.executable, "-m", "collector.cli", "pki", "status", "--dir",
+                               str(d), *extra], capture_output=True, text=True, timeout=60)
+    r = status()
+    assert r.returncode == 0 and "acme/T2" in r.stdout and "acme/T1" not in r.stdout
+    r = status("--warn-days", "900")
+    assert r.returncode == 1 and "expires soon" in r.stdout and "2 certificate(s)" in r.stderr
+    r = status("--dir", str(tmp_path / "none"))
+    assert r.returncode == 2 and "no fleet CA here" in r.stderr
