@@ -253,8 +253,8 @@ def _pki(args) -> int:
         print(f"fleet CA and collector certificate written to {args.dir} (keys mode 0600)")
     elif args.pki_command == "issue":
         pem = pki.issue_machine(args.dir, args.customer, args.machine, days=args.days)
-        print(f"issued {pem} (common name {args.customer}/{args.machine}, valid "
-              f"{args.days} days) and its key")
+        print(f"issued {pem} (common name {pki.common_name(pem)}, valid {args.days} days) "
+              "and its key; restart the collector to admit it")
     elif args.pki_command == "status":
         return _pki_status(pki, args)
     else:

@@ -3,11 +3,13 @@
     PKI/ca.pem, ca.key               the fleet CA (EC P-256), key mode 0600
     PKI/collector.pem, .key          the collector's server certificate (SANs: hosts)
     PKI/machines/<customer>/<machine>.pem, .key
-                                     a machine certificate; common name customer/machine
+                                     a machine certificate; common name
+                                     customer/machine#<tag of its serial>
     PKI/revoked.txt                  serial numbers taken out (one per line)
 
 Access: `serve --tls-dir` derives Zenoh access control from the issued certificates:
-each machine's common name may use only fleet/<customer>/<machine>/**.
+each machine's current certificate (by its common name) may use only
+fleet/<customer>/<machine>/**.
 
 Expiry: `pki status` lists every certificate with its expiry (exit 1 when one expires
 within --warn-days, for a monitoring job); `serve --tls-dir` logs a warning for each
@@ -30,9 +32,9 @@ from pathlib import Path
 
 from shared.errors import UsageError
 
-__all__ = ["init", "issue_machine", "revoke", "revoked_serials", "machine_paths", "machines",
-           "access_control", "status", "expiry_warnings", "CertStatus", "OFFICE_CN",
-           "EXPIRY_WARN_DAYS"]
+__all__ = ["init", "issue_machine", "machine_cn", "common_name", "revoke", "revoked_serials",
+           "machine_paths", "machines", "access_control", "status", "expiry_warnings",
+           "CertStatus", "OFFICE_CN", "EXPIRY_WARN_DAYS"]
 
 #: certificates expiring within this many days are warned about
 EXPIRY_WARN_DAYS = 30
@@ -77,14 +79,15 @@ def _load(d: Path):
 
 
 def _sign(subject_cn: str, issuer, issuer_key, days: int, *, ca: bool = False,
-          hosts: list[str] | None = None, client: bool = False):
+          hosts: list[str] | None = None, client: bool = False, serial: int | None = None):
     x509, hashes, _, ec, NameOID, EKU = _x()
     key = ec.generate_private_key(ec.SECP256R1())
     now = dt.datetime.now(dt.UTC)
     name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject_cn)])
     b = (x509.CertificateBuilder().subject_name(name)
          .issuer_name(issuer.subject if issuer is not None else name)
-         .public_key(key.public_key()).serial_number(x509.random_serial_number())
+         .public_key(key.public_key())
+         .serial_number(serial if serial is not None else x509.random_serial_number())
          .not_valid_before(now - dt.timedelta(minutes=5))
          .not_valid_after(now + dt.timedelta(days=days))
          .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
@@ -122,11 +125,26 @@ def machine_paths(d: str | Path, customer: str, machine: str) -> tuple[Path, Pat
     return base / f"{machine}.pem", base / f"{machine}.key"
 
 
+def machine_cn(customer: str, machine: str, serial: int) -> str:
+    """A machine certificate's common name: customer/machine and a tag of its serial.
+    Zenoh's access control matches common names, not serials: the tag is what keeps a
+    revoked certificate (or a stolen copy) out once the machine has a new one."""
+    return f"{customer}/{machine}#{serial & 0xFFFFFFFF:08x}"
+
+
 def issue_machine(d: str | Path, customer: str, machine: str, days: int = 825) -> Path:
+    """A new certificate and key for the machine (replacing any it had)."""
+    x509, *_ = _x()
     from shared import wire
     wire.keys.machine(customer, machine)        # valid key chunks
+    serial = x509.random_serial_number()
+    cn = machine_cn(customer, machine, serial)
+    if len(cn) > 64:
+        raise UsageError(f"{customer}/{machine}: customer and machine id together must be "
+                         f"at most {64 - len(cn) + len(customer) + len(machine)} characters "
+                         "(a certificate's common name has at most 64)")
     ca, ca_key = _load(Path(d))
-    cert, key = _sign(f"{customer}/{machine}", ca, ca_key, days, client=True)
+    cert, key = _sign(cn, ca, ca_key, days, client=True, serial=serial)
     pem, keyf = machine_paths(d, customer, machine)
     _write_key(keyf, key)
     _write_cert(pem, cert)
@@ -166,7 +184,10 @@ def access_control(d: str | Path) -> dict:
     rules = [{"id": f"m{i}", "messages": _MACHINE_MESSAGES, "flows": ["ingress", "egress"],
               "permission": "allow", "key_exprs": [f"fleet/{c}/{m}/**"]}
              for i, (c, m) in enumerate(ms)]
-    subjects = [{"id": f"s{i}", "cert_common_names": [f"{c}/{m}"]} for i, (c, m) in enumerate(ms)]
+    # each machine's current certificate by its own common name (with its serial's tag):
+    # an older certificate of the same machine, revoked or replaced, matches no subject
+    subjects = [{"id": f"s{i}", "cert_common_names": [common_name(machine_paths(d, c, m)[0])]}
+                for i, (c, m) in enumerate(ms)]
     policies = [{"rules": [f"m{i}"], "subjects": [f"s{i}"]} for i in range(len(ms))]
     rules.append({"id": "office", "messages": _MACHINE_MESSAGES, "flows": ["ingress", "egress"],
                   "permission": "allow", "key_exprs": ["fleet/**"]})
@@ -174,6 +195,16 @@ def access_control(d: str | Path) -> dict:
     policies.append({"rules": ["office"], "subjects": ["office"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
+
+
+def common_name(pem: Path) -> str:
+    x509, *_ = _x()
+    try:
+        cert = x509.load_pem_x509_certificate(pem.read_bytes())
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{pem}: not a readable certificate ({e})") from None
+    cn = cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)
+    return str(cn[0].value) if cn else ""
 
 
 def revoked_serials(d: str | Path) -> set[int]:

@@ -60,7 +60,9 @@ def test_generated_access_control_is_default_deny(tmp_path):
     pki.issue_machine(tmp_path, "acme", "m1")
     acl = pki.access_control(tmp_path)
     assert acl["enabled"] and acl["default_permission"] == "deny"
-    assert {"id": "s0", "cert_common_names": ["acme/m1"]} in acl["subjects"]
+    cn = pki.common_name(tmp_path / "machines" / "acme" / "m1.pem")
+    assert cn.startswith("acme/m1#") and len(cn) == len("acme/m1#") + 8
+    assert {"id": "s0", "cert_common_names": [cn]} in acl["subjects"]
     assert acl["rules"][0]["key_exprs"] == ["fleet/acme/m1/**"]
     c = zenoh.Config()
     import json

@@ -55,7 +55,7 @@ def test_mutual_tls(procs, tmp_path):
     # the collector warned of the certificate about to expire, and of no other
     warned = [x for x in p.log_path.read_text().splitlines() if "certificate" in x
               and "expires in" in x]
-    assert len(warned) == 1 and "'acme/T2'" in warned[0], warned
+    assert len(warned) == 1 and "'acme/T2#" in warned[0], warned
     assert_exactly_once(db, "T1", n)                  # sql goes through TLS too
     for tls_dir, proto, spool in ((evil, "tls", "e1"), (None, "tcp", "e2"),
                                   (None, "tls", "e3")):
@@ -76,7 +76,8 @@ def test_tls_endpoint_needs_the_pki(tmp_path):
 
 def test_machines_use_only_their_own_keys(procs, tmp_path):
     """With the PKI's access control, machine T2 cannot write as T1, a machine of another
-    customer receives nothing of acme's, and a revoked key (even a copy) is shut out."""
+    customer receives nothing of acme's, and a revoked key (even a copy) is shut out, also
+    after the machine is issued a new certificate."""
     import shutil
     import time
 
@@ -130,10 +131,19 @@ def test_machines_use_only_their_own_keys(procs, tmp_path):
     shutil.copytree(good / "machines", copy / "machines")
     pki("revoke", "--dir", str(good), "--customer", "acme", "--machine", "T1")
     assert procs.term(col) == 0
-    start()                                             # revocation applies at restart
+    col = start()                                       # revocation applies at restart
     assert ask(tls("acme", "T1", copy), "fleet/acme/T1/ingest", batch) == []
     assert len(ask(tls("acme", "T2"), "fleet/acme/T2/ingest",
                    wire.IngestBatch(1, "acme", "T2", batch.cycles))) == 1
+    # T1 gets a new certificate (its key was stolen): the new one works, the copy of the
+    # revoked one still does not, though both name acme/T1
+    pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T1")
+    assert procs.term(col) == 0
+    start()
+    assert ask(tls("acme", "T1", copy), "fleet/acme/T1/ingest", batch) == []
+    again = wire.IngestBatch(1, "acme", "T1", [wire.CycleSummary(
+        1, "cleaning", now - 20, now - 10, "fub", None, None, 0.01)])
+    assert len(ask(tls("acme", "T1"), "fleet/acme/T1/ingest", again)) == 1
 
 
 def test_certificate_expiry_is_reported(tmp_path):
@@ -145,9 +155,9 @@ def test_certificate_expiry_is_reported(tmp_path):
     pki("issue", "--dir", str(d), "--customer", "acme", "--machine", "T1", "--days", "10")
     pki("issue", "--dir", str(d), "--customer", "acme", "--machine", "T2")
     now = dt.datetime.now(dt.UTC)
-    assert [c.name for c in ca.status(d)][:1] == ["acme/T1"]      # soonest first
+    assert ca.status(d)[0].name.startswith("acme/T1#")              # soonest first
     warned = ca.expiry_warnings(d, now)
-    assert len(warned) == 1 and "'acme/T1'" in warned[0] and "expires in 10 days" in warned[0]
+    assert len(warned) == 1 and "'acme/T1#" in warned[0] and "expires in 10 days" in warned[0]
     later = ca.expiry_warnings(d, now + dt.timedelta(days=11))
     assert len(later) == 1 and "EXPIRED" in later[0]
     assert len(ca.expiry_warnings(d, now + dt.timedelta(days=4000))) == 4  # CA, collector, 2
