@@ -41,7 +41,8 @@ class OperatorTrack:
         idx = [0] if last is None or names[0] != last else []
         idx += _changes(names)
         for k in idx[-KEEP:]:
-            self._add(float(t[k]), str(names[k]))
+            name = names[k]
+            self._add(float(t[k]), "" if name is None else str(name))
 
     def _add(self, t: float, name: str) -> None:
         if self._log and not t > self._log[-1][0]:   # NaN, repeated or backward time

@@ -39,6 +39,9 @@ def test_empty_names_mean_no_operator():
     tr = OperatorTrack()
     tr.update(t, np.array([""] * 10))
     assert tr.at(5.0) is None
+    tr = OperatorTrack()
+    tr.update(t, np.array([None] * 5 + ["anna"] * 5, dtype=object))
+    assert tr.at(2.0) is None and tr.at(7.0) == "anna"
 
 
 def test_repeated_and_backward_times_keep_the_record_ordered():

@@ -113,11 +113,13 @@ def test_any_partition_gives_the_cycles_of_the_whole_log(sim, compiled, cuts):
     same_cycles(run_cycles(s, prof, split(len(s), cuts), compiled), whole)
 
 
-def test_one_sample_at_a_time_and_empty_chunks(sim):
+@pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
+def test_one_sample_at_a_time_and_empty_chunks(sim, compiled):
     s, prof = samples_of(sim), profile_of(sim)
     s = s.slice(0, 6000)
     whole = run_cycles(s, prof, [(0, len(s))])
-    ident = Identifier(prof)
+    ident = Identifier(prof, compiled=compiled)
+    assert ident.update(s.slice(0, 0)) == []       # an empty first chunk, too
     out = []
     for i in range(len(s)):
         out += ident.update(s.slice(i, i + 1))

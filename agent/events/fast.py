@@ -74,7 +74,7 @@ class FastFrontEnd:
 
     def update(self, s: Samples) -> tuple[Kept, list[Event]]:
         n = len(s)
-        if n > self._cap:
+        if n > self._cap or not self._cap:   # (none yet: a first chunk may be empty)
             self._buffers(n)
         cap = max(n, 1)
         # fresh each call, as the kept arrays are views of them; the C core writes the
