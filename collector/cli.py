@@ -183,9 +183,30 @@ def _report(args) -> int:
 
 
 def _aemp(args) -> int:
-    from collector.aemp import write_snapshot
-    paths = write_snapshot(lambda sql: run_sql(args.db, sql, 1_000_000, args.timeout), args.out)
-    print(f"wrote {len(paths)} page(s) under {Path(args.out) / 'Fleet'}")
+    from collector.aemp import serve_snapshot, snapshot, write_snapshot
+
+    def query(sql: str) -> wire.SqlResult:
+        return run_sql(args.db, sql, 1_000_000, args.timeout, args.customer)
+    if args.out:
+        paths = write_snapshot(query, args.out)
+        print(f"wrote {len(paths)} page(s) under {Path(args.out) / 'Fleet'}")
+        return 0
+    host, _, port = args.serve.rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) < 65536:
+        raise UsageError(f"--serve {args.serve!r}: expected HOST:PORT, e.g. 127.0.0.1:8015")
+    try:
+        snapshot(query)                    # a bad database or customer fails now, exit 2
+    except ValueError as e:
+        raise UsageError(f"{args.db}: {e}") from None
+    import signal
+    import threading
+    stop = threading.Event()
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda signum, frame: stop.set())
+    try:
+        serve_snapshot(query, host.strip("[]"), int(port), stop, args.refresh)
+    except OSError as e:
+        raise UsageError(f"--serve {args.serve}: {e.strerror or e}") from None
     return 0
 
 
@@ -394,11 +415,23 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", required=True, metavar="DIR")
     rp.add_argument("--catalog", metavar="FILE")
     rp.set_defaults(run=_report)
-    ae = sub.add_parser("aemp", help="write an ISO 15143-3 (AEMP 2.0) fleet snapshot",
-                        description="Write OUT/Fleet/1.json, 2.json, ...: equipment header "
-                                    "and cumulative counters, 100 items per page.")
+    ae = sub.add_parser("aemp", help="ISO 15143-3 (AEMP 2.0) fleet snapshot: files or HTTP",
+                        description="Write OUT/Fleet/1.json, 2.json, ... (--out), or serve "
+                                    "the same pages read-only over HTTP at /Fleet/1, "
+                                    "/Fleet/2, ... (--serve, until SIGTERM/SIGINT): "
+                                    "equipment header and cumulative counters, 100 items "
+                                    "per page with self/next links.")
     _office(ae, customer=False)
-    ae.add_argument("--out", required=True, metavar="DIR")
+    where = ae.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", metavar="DIR", help="write the pages as files")
+    where.add_argument("--serve", metavar="HOST:PORT",
+                       help="serve them over HTTP, e.g. 127.0.0.1:8015 (no authentication: "
+                            "loopback, or behind the office's reverse proxy)")
+    ae.add_argument("--customer", metavar="ID",
+                    help="only this customer's machines (through the tenant sandbox)")
+    ae.add_argument("--refresh", type=float, default=10.0, metavar="SECONDS",
+                    help="with --serve: recompute the snapshot at most this often "
+                         "(default: 10)")
     ae.set_defaults(run=_aemp)
     rv = sub.add_parser("representative", help="the most typical cycle of a customer",
                         description="The medoid cycle on duration, loaded distance and "
@@ -433,7 +466,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
     for sp in (s, q, pk, mt, rp, ae, rv, fc, x, b):
-        sp.add_argument("--log-level", default="INFO" if sp is s else "WARNING",
+        sp.add_argument("--log-level", default="INFO" if sp in (s, ae) else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")
     return p

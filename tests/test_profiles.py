@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 
 import pytest
@@ -225,3 +227,76 @@ def test_aemp_pages_of_one_hundred(tmp_path):
     assert [len(p["Fleet"]["Equipment"]) for p in pages] == [100, 100, 30]
     assert pages[0]["Fleet"]["Links"][1] == {"rel": "next", "href": "Fleet/2"}
     assert len(pages[2]["Fleet"]["Links"]) == 1
+
+
+def test_aemp_snapshot_served_over_http(tmp_path):
+    """A real `fleet-collector aemp --serve` process: the pages over HTTP equal the
+    snapshot, other paths and methods are refused, a late cycle shows after the refresh,
+    a customer sees only its machines, SIGTERM stops it with status 0."""
+    import json
+    import signal
+    import urllib.error
+    import urllib.request
+
+    from collector.aemp import snapshot
+    from collector.cli import run_sql
+    from tests.fleet import free_port, wait_until
+    db = tmp_path / "h.duckdb"
+    st = Store(db)
+    rows = [(c, f"{c}-m{i:03d}", wire.CycleSummary(0, "short_loading", 1765000000.0 + i,
+                                                   1765000030.0 + i, "flbfub", 3.0, 5.0, 0.1))
+            for c, n in (("acme", 150), ("rival", 3)) for i in range(n)]
+    st.insert_cycles(rows, 1765000000.0)
+    st.close()
+    port = free_port()
+
+    def serve(*extra):
+        return subprocess.Popen([sys.executable, "-m", "collector.cli", "aemp", "--db", str(db),
+                                 "--serve", f"127.0.0.1:{port}", "--refresh", "0.5", *extra],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def get(path, method="GET"):
+        req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=10) as r:
+                return r.status, json.loads(r.read() or b"null")
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"null")
+
+    def up():
+        try:
+            return get("/Fleet/1")[0] == 200
+        except OSError:
+            return False
+
+    p = serve()
+    try:
+        wait_until(lambda: up() or p.poll() is not None, 30, "the AEMP server")
+        want = snapshot(lambda q: run_sql(str(db), q), base_url="/Fleet")
+        assert [get(f"/Fleet/{k}") for k in (1, 2)] == [(200, want[0]), (200, want[1])]
+        assert get("/Fleet") == (200, want[0])
+        assert want[0]["Fleet"]["Links"][1] == {"rel": "next", "href": "/Fleet/2"}
+        assert get("/Fleet/3")[0] == 404 and get("/machines")[0] == 404
+        assert get("/Fleet/1", "POST")[0] == 405 and get("/Fleet/1", "HEAD")[0] == 200
+        st = Store(db)        # a late cycle, while the server runs (it reads read-only)
+        st.insert_cycles([("acme", "acme-m000", wire.CycleSummary(
+            1, "short_loading", 1765000100.0, 1765000130.0, "flbfub", 3.0, 4.0, 0.1))],
+            1765000200.0)
+        st.close()
+        wait_until(lambda: get("/Fleet/1")[1]["Fleet"]["Equipment"][0]
+                   ["CumulativeLoadCount"]["Count"] == 2, 20, "the refreshed snapshot")
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(30) == 0
+        out = p.stdout.read()
+        assert "AEMP snapshot served at http://127.0.0.1:" in out and "AEMP server stopped" in out
+        p = serve("--customer", "rival")
+        wait_until(lambda: up() or p.poll() is not None, 30, "the AEMP server")
+        items = get("/Fleet/1")[1]["Fleet"]["Equipment"]
+        assert [i["EquipmentHeader"]["CustomerID"] for i in items] == ["rival"] * 3
+    finally:
+        if p.poll() is None:
+            p.kill()
+        p.wait(10)
+    bad = subprocess.run([sys.executable, "-m", "collector.cli", "aemp", "--db", str(db),
+                          "--serve", "127.0.0.1"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "expected HOST:PORT" in bad.stderr
