@@ -43,7 +43,7 @@ def _serve(args) -> int:
                 "and read; use TLS outside the lab", ep)
     return serve(args.db, args.listen, args.subscribe, config_file=args.config,
                  connect=args.connect, export_dir=args.export, export_every=args.export_every,
-                 tls_dir=args.tls_dir)
+                 tls_dir=args.tls_dir, pki_poll=args.pki_poll)
 
 
 def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
@@ -275,13 +275,14 @@ def _pki(args) -> int:
     elif args.pki_command == "issue":
         pem = pki.issue_machine(args.dir, args.customer, args.machine, days=args.days)
         print(f"issued {pem} (common name {pki.common_name(pem)}, valid {args.days} days) "
-              "and its key; restart the collector to admit it")
+              "and its key; a running collector admits it at its next PKI check")
     elif args.pki_command == "status":
         return _pki_status(pki, args)
     else:
         serial = pki.revoke(args.dir, args.customer, args.machine)
         print(f"revoked {args.customer}/{args.machine} (serial {serial:x}); its key pair is "
-              "removed from the PKI directory")
+              "removed from the PKI directory; a running collector shuts it out at its next "
+              "PKI check")
     return 0
 
 
@@ -351,6 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tls-dir", metavar="PKI",
                    help="mutual TLS with the fleet CA in PKI (fleet-collector pki init): "
                         "listen on tls/HOST:PORT; agents need a machine certificate")
+    s.add_argument("--pki-poll", type=float, default=10.0, metavar="SECONDS",
+                   help="with --tls-dir: how often to look for machines issued or revoked "
+                        "since; a change reopens the Zenoh session with the new access "
+                        "control (default: 10; 0: only at start)")
     s.add_argument("-c", "--config", metavar="FILE",
                    help="Zenoh configuration (JSON5, e.g. deploy/zenoh-collector.json5); "
                         "--listen and disabled discovery override it")

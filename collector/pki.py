@@ -16,10 +16,10 @@ within --warn-days, for a monitoring job); `serve --tls-dir` logs a warning for 
 one expiring within EXPIRY_WARN_DAYS at its start and daily.
 
 Revocation: `pki revoke` records the serial, renames the certificate to *.revoked and
-removes the key pair; at its next start the collector's access control no longer lists
-that common name, so even a copied key can do nothing (Zenoh reads TLS and access
-settings when the session opens: restart the collector to apply a revocation or a new
-machine).
+removes the key pair; the collector's access control then no longer lists that common
+name, so even a copied key can do nothing. Zenoh reads TLS and access settings when a
+session opens: `serve` watches this directory and reopens its session when a machine
+is issued or revoked (``--pki-poll``).
 """
 
 from __future__ import annotations

@@ -4,6 +4,8 @@ Queryables:  fleet/**/ingest (batches of summaries), fleet/**/hello (registratio
              fleet/collector/sql (read-only SQL for ``fleet-collector sql``).
 Liveliness:  fleet/*/*/alive tokens of the agents -> the presence table.
 SIGTERM / SIGINT: stop taking queries, commit and acknowledge what is queued, close.
+With --tls-dir: access control from the PKI, reloaded (the session reopened) when a
+machine is issued or revoked; certificate expiry warned at start and daily.
 """
 
 from __future__ import annotations
@@ -29,6 +31,21 @@ from shared.zconfig import collector_config
 __all__ = ["serve", "sidecar_path"]
 
 log = logging.getLogger("collector.serve")
+
+
+def _open(zconf, stop: threading.Event, patience: float = 15.0):
+    """zenoh.open, retried for a while when the listen port is still held by the
+    session just closed (reopening after a PKI change)."""
+    end = time.monotonic() + patience
+    while True:
+        try:
+            return zenoh.open(zconf)
+        except zenoh.ZError as e:
+            if time.monotonic() >= end or stop.is_set() or "bind" not in str(e).lower() \
+                    and "in use" not in str(e).lower():
+                raise
+            log.info("listen port still held; retrying (%s)", e)
+            time.sleep(0.2)
 
 
 def collector_name(db: str | Path) -> str:
@@ -92,11 +109,33 @@ class _SqlWorker(threading.Thread):
                 query.drop()
 
 
+def pki_state(tls_dir: str | Path) -> tuple:
+    """What the access control is made of: the certificate files and the revocation
+    list, by name, size and modification time (cheap to poll)."""
+    d = Path(tls_dir)
+    files = [d / "ca.pem", d / "collector.pem", d / "revoked.txt",
+             *sorted((d / "machines").glob("*/*.pem"))]
+    out = []
+    for f in files:
+        try:
+            st = f.stat()
+            out.append((str(f.relative_to(d)), st.st_size, st.st_mtime_ns))
+        except OSError:
+            out.append((str(f.relative_to(d)), None, None))
+    return tuple(out)
+
+
 def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
           ready: threading.Event | None = None, stop: threading.Event | None = None,
           config_file: str | None = None, connect: list[str] | None = None,
           export_dir: str | None = None, export_every: float = 300.0,
-          tls_dir: str | None = None) -> int:
+          tls_dir: str | None = None, pki_poll: float = 10.0) -> int:
+    """Run until ``stop``. With ``tls_dir``, the PKI is checked every ``pki_poll``
+    seconds (0: never): a machine issued or revoked since reopens the Zenoh session with
+    the new access control (agents reconnect and resend; nothing acknowledged is lost)."""
+    base = subscribe.rstrip("/")
+    if not base.endswith("**"):
+        raise ValueError(f"--subscribe {subscribe!r} must end with /** (e.g. fleet/acme/**)")
     store = Store(db)
     ingest = Ingestor(store)
     sqlw = _SqlWorker(store)
@@ -107,6 +146,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
     ingest.start()
     sqlw.start()
     side = sidecar_path(db)
+    name = collector_name(db)
     try:
         tls = None
         if tls_dir:
@@ -116,53 +156,70 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                 if not Path(f).exists():
                     raise ValueError(f"{f}: missing; run `fleet-collector pki init --dir "
                                      f"{tls_dir}`")
-        zconf = collector_config(listen, config_file, connect, tls)
-        if tls_dir:
-            acl = access_control(tls_dir)
-            zconf.insert_json5("access_control", json.dumps(acl))
-            log.info("access control: %d machine certificates, each on its own keys",
-                     len(acl["subjects"]) - 1)
-        with zenoh.open(zconf) as session:
-            base = subscribe.rstrip("/")
-            if not base.endswith("**"):
-                raise ValueError(f"--subscribe {subscribe!r} must end with /** "
-                                 "(e.g. fleet/acme/**)")
-            q1 = session.declare_queryable(f"{base}/ingest" if base != "fleet/**" else
-                                           "fleet/*/*/ingest", ingest.on_query)
-            q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
-                                           "fleet/*/*/hello", ingest.on_query)
-            name = collector_name(db)
-            q3 = session.declare_queryable(wire.keys.collector_sql(name), sqlw.on_query)
-            live = session.liveliness().declare_subscriber(
-                "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
-                ingest.on_presence, history=True)
-            token = session.liveliness().declare_token(wire.keys.collector_alive(name))
-            side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
-                                        "sql_key": wire.keys.collector_sql(name),
-                                        "tls_dir": str(Path(tls_dir).resolve())
-                                        if tls_dir else None}))
-            log.info("collector listening on %s, database %s", ", ".join(listen), db)
-            if ready is not None:
-                ready.set()
-            next_export = 0.0
-            next_expiry = 0.0
-            while not stop.wait(0.5):
-                if tls_dir and time.monotonic() >= next_expiry:
-                    next_expiry = time.monotonic() + 86400.0     # at the start, then daily
-                    for line in expiry_warnings(tls_dir):
-                        log.warning("%s", line)
-                if export_dir and time.monotonic() >= next_export:
-                    next_export = time.monotonic() + export_every
-                    sqlw.q.put(("export", export_dir))
-            log.info("stopping: finishing queued work")
-            for d in (q1, q2, q3, live, token):
-                d.undeclare()
-            ingest.stop()
-            ingest.join()
-            if export_dir:
-                sqlw.q.put(("export", export_dir))
-            sqlw.q.put(None)
-            sqlw.join(timeout=5)
+        next_export = 0.0
+        next_expiry = 0.0
+        state = pki_state(tls_dir) if tls_dir else None
+        while True:
+            zconf = collector_config(listen, config_file, connect, tls)
+            if tls_dir:
+                acl = access_control(tls_dir)
+                zconf.insert_json5("access_control", json.dumps(acl))
+                log.info("access control: %d machine certificates, each on its own keys",
+                         len(acl["subjects"]) - 1)
+            reload = False
+            with _open(zconf, stop) as session:
+                q1 = session.declare_queryable(f"{base}/ingest" if base != "fleet/**" else
+                                               "fleet/*/*/ingest", ingest.on_query)
+                q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
+                                               "fleet/*/*/hello", ingest.on_query)
+                q3 = session.declare_queryable(wire.keys.collector_sql(name), sqlw.on_query)
+                live = session.liveliness().declare_subscriber(
+                    "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
+                    ingest.on_presence, history=True)
+                token = session.liveliness().declare_token(wire.keys.collector_alive(name))
+                side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
+                                            "sql_key": wire.keys.collector_sql(name),
+                                            "tls_dir": str(Path(tls_dir).resolve())
+                                            if tls_dir else None}))
+                log.info("collector listening on %s, database %s", ", ".join(listen), db)
+                if ready is not None:
+                    ready.set()
+                next_pki = time.monotonic() + pki_poll
+                while not stop.wait(0.5):
+                    now = time.monotonic()
+                    if export_dir and now >= next_export:
+                        next_export = now + export_every
+                        sqlw.q.put(("export", export_dir))
+                    if tls_dir and now >= next_expiry:
+                        next_expiry = now + 86400.0     # at the start, then daily
+                        for line in expiry_warnings(tls_dir):
+                            log.warning("%s", line)
+                    if tls_dir and pki_poll > 0 and now >= next_pki:
+                        next_pki = now + pki_poll
+                        new = pki_state(tls_dir)
+                        if new != state:
+                            state, reload = new, True
+                            break
+                for h in (q1, q2, q3, live, token):
+                    h.undeclare()
+                # answer what is queued while the session is still open
+                if reload:
+                    end = time.monotonic() + 5.0
+                    while not ingest.q.empty() and time.monotonic() < end:
+                        time.sleep(0.02)
+                    time.sleep(0.1)            # the batch being committed
+                else:
+                    log.info("stopping: finishing queued work")
+                    ingest.stop()
+                    ingest.join()
+            if not reload:
+                break
+            log.info("the PKI changed (a machine issued or revoked): reopening the Zenoh "
+                     "session with the new access control")
+        if export_dir:
+            sqlw.q.put(("export", export_dir))
+        sqlw.q.put(None)
+        sqlw.join(timeout=5)
     finally:
         side.unlink(missing_ok=True)
         store.close()

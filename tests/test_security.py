@@ -173,3 +173,57 @@ def test_certificate_expiry_is_reported(tmp_path):
     assert r.returncode == 1 and "expires soon" in r.stdout and "2 certificate(s)" in r.stderr
     r = status("--dir", str(tmp_path / "none"))
     assert r.returncode == 2 and "no fleet CA here" in r.stderr
+
+
+def test_machines_issued_and_revoked_while_the_collector_runs(procs, tmp_path):
+    """No restart: the collector notices the PKI change and applies it."""
+    import time
+
+    import zenoh
+
+    from shared import wire
+    from shared.zconfig import client_config
+    good = tmp_path / "pki"
+    pki("init", "--dir", str(good))
+    pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T1")
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    col = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
+                      f"tls/127.0.0.1:{port}", "--tls-dir", str(good), "--pki-poll", "0.5",
+                      name="collector")
+    wait_until(lambda: (tmp_path / "fleet.duckdb.collector.json").exists() or col.poll(), 20,
+               "the collector")
+
+    def tls(m):
+        return (str(good / "ca.pem"), str(good / "machines" / "acme" / f"{m}.pem"),
+                str(good / "machines" / "acme" / f"{m}.key"))
+
+    def ingest(cred, m, seq):
+        now = time.time()
+        batch = wire.IngestBatch(1, "acme", m, [wire.CycleSummary(
+            seq, "cleaning", now - 60, now - 30, "fub", None, None, 0.01)])
+        try:
+            with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], cred)) as s:
+                return any(r.ok is not None for r in s.get(
+                    f"fleet/acme/{m}/ingest", payload=wire.encode(batch), timeout=3))
+        except zenoh.ZError:
+            return False
+
+    assert wait_until(lambda: ingest(tls("T1"), "T1", 0), 20, "T1 in")
+    pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T3")
+    assert wait_until(lambda: ingest(tls("T3"), "T3", 0), 30, "T3 admitted without restart")
+    stolen = tmp_path / "stolen"
+    stolen.mkdir()
+    for f in ("T1.pem", "T1.key"):
+        (stolen / f).write_bytes((good / "machines" / "acme" / f).read_bytes())
+    pki("revoke", "--dir", str(good), "--customer", "acme", "--machine", "T1")
+    copy = (str(good / "ca.pem"), str(stolen / "T1.pem"), str(stolen / "T1.key"))
+    assert wait_until(lambda: not ingest(copy, "T1", 1), 30, "T1 shut out without restart")
+    time.sleep(1.5)                                  # and it stays out
+    assert not ingest(copy, "T1", 2)
+    assert ingest(tls("T3"), "T3", 1)
+    assert col.poll() is None
+    rows = {tuple(r) for r in sql(db, "SELECT machine_id, seq FROM cycles")}
+    # (T1, 1) may have got in before the collector noticed the revocation; (T1, 2) not
+    assert {("T1", 0), ("T3", 0), ("T3", 1)} <= rows and ("T1", 2) not in rows
+    assert "reopening the Zenoh session" in col.log_path.read_text()
+    assert procs.term(col) == 0
