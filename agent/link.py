@@ -30,6 +30,7 @@ class _RawBatch(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
     customer: str
     machine: str
     cycles: list[msgspec.Raw]
+    operating: list[wire.OperatingHour] = []
 
 
 class SendResult(msgspec.Struct, frozen=True):
@@ -94,10 +95,12 @@ class Link:
             log.error("collector refused the registration: %s", reply.reason)
         return self._hello_done
 
-    def send(self, items: list[tuple[int, bytes]]) -> SendResult:
-        """Send (seq, encoded summary) pairs as one batch; ok once they are committed."""
+    def send(self, items: list[tuple[int, bytes]],
+             operating: list[wire.OperatingHour] | None = None) -> SendResult:
+        """Send (seq, encoded summary) pairs and operating hours as one batch; ok once
+        they are committed."""
         batch = _RawBatch(wire.SCHEMA_VERSION, self.customer, self.machine,
-                          [msgspec.Raw(p) for _, p in items])
+                          [msgspec.Raw(p) for _, p in items], operating or [])
         reply = self._query(self._ingest, self._enc.encode(batch))
         if isinstance(reply, wire.Ack):
             return SendResult(True, list(reply.rejected))

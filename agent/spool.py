@@ -9,6 +9,10 @@ A log with absolute (epoch) time numbers its cycles from its own start time in
 tenths of a second, so logs of one machine get distinct, time-ordered numbers even
 when replayed through different spools.
 
+Operating hours (per source and UTC hour: seconds logged, seconds with the engine
+running, fuel) wait in their own table until acknowledged; a newer report of an hour
+replaces the older one, so the collector always ends up with the latest.
+
 Size bound: at most ``max_rows`` unsent summaries (default 2 million, about
 200 MB at ~90 bytes each: weeks offline). Past the bound the oldest unsent
 summaries are dropped, counted in ``dropped()`` and logged, so the newest
@@ -35,6 +39,10 @@ CREATE TABLE IF NOT EXISTS outbox (seq INTEGER PRIMARY KEY, payload BLOB NOT NUL
                                    created REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT NULL,
                                  start_time REAL NOT NULL, n_cycles INTEGER);
+CREATE TABLE IF NOT EXISTS operating (source TEXT NOT NULL, hour INTEGER NOT NULL,
+                                      logged_s REAL NOT NULL, engine_s REAL NOT NULL,
+                                      fuel_l REAL NOT NULL, rev INTEGER NOT NULL,
+                                      PRIMARY KEY (source, hour));
 """
 
 
@@ -178,6 +186,37 @@ class Spool:
         if seqs:
             with self._tx():
                 self._db.executemany("DELETE FROM outbox WHERE seq = ?", [(s,) for s in seqs])
+
+    # -- operating hours -------------------------------------------------------------------
+    def put_operating(self, source: str, rows: list[tuple[int, float, float, float]]) -> None:
+        """Store (hour, logged_s, engine_s, fuel_l) of ``source`` durably: a row replaces
+        the one of the same (source, hour) and is then due to be sent (again)."""
+        if not rows:
+            return
+        with self._tx():
+            self._db.executemany(
+                "INSERT INTO operating VALUES (?, ?, ?, ?, ?, 1) ON CONFLICT(source, hour) "
+                "DO UPDATE SET logged_s = excluded.logged_s, engine_s = excluded.engine_s, "
+                "fuel_l = excluded.fuel_l, rev = operating.rev + 1",
+                [(source, h, a, b, c) for h, a, b, c in rows])
+            over = self._db.execute("SELECT count(*) FROM operating").fetchone()[0] \
+                - self.max_rows
+            if over > 0:   # weeks offline: the oldest hours go first, as summaries do
+                self._db.execute("DELETE FROM operating WHERE rowid IN (SELECT rowid FROM "
+                                 "operating ORDER BY hour LIMIT ?)", (over,))
+
+    def pending_operating(self, limit: int) -> list[tuple[str, int, float, float, float, int]]:
+        """(source, hour, logged_s, engine_s, fuel_l, rev) not yet acknowledged."""
+        with self._lock:
+            return self._db.execute("SELECT source, hour, logged_s, engine_s, fuel_l, rev "
+                                    "FROM operating ORDER BY hour LIMIT ?", (limit,)).fetchall()
+
+    def ack_operating(self, rows: list[tuple[str, int, float, float, float, int]]) -> None:
+        """The collector committed these: remove each unless it changed since it was read."""
+        if rows:
+            with self._tx():
+                self._db.executemany("DELETE FROM operating WHERE source = ? AND hour = ? "
+                                     "AND rev = ?", [(r[0], r[1], r[5]) for r in rows])
 
     def close(self) -> None:
         with self._lock:

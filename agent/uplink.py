@@ -1,7 +1,8 @@
 """Spool -> collector: a thread that sends what the spool holds until it is acknowledged.
 
-Batches of up to ``batch`` summaries, oldest first; a batch leaves the spool only
-when the collector's acknowledgement (sent after its COMMIT) arrives. Failures back
+Batches of up to ``batch`` summaries (and as many operating hours), oldest first; a
+batch leaves the spool only when the collector's acknowledgement (sent after its
+COMMIT) arrives. Failures back
 off exponentially from ``backoff_min`` to ``backoff_max`` seconds; summaries the
 collector rejected as implausible are dropped from the spool and logged.
 """
@@ -60,16 +61,18 @@ class Uplink(threading.Thread):
         try:
             while not self._stop_evt.is_set():
                 items = self.spool.pending(self.batch)
-                if not items:
+                ops = self.spool.pending_operating(self.batch)
+                if not items and not ops:
                     self._wake.wait(0.2)
                     self._wake.clear()
                     continue
                 if self.link.hello():
-                    r = self.link.send(items)
+                    r = self.link.send(items, [wire.OperatingHour(*o[:5]) for o in ops])
                 else:
                     r = None
                 if r is not None and r.ok:
                     self.spool.ack([s for s, _ in items])
+                    self.spool.ack_operating(ops)
                     self.sent += len(items)
                     for seq, why in r.rejected:
                         log.warning("collector rejected summary %d: %s", seq, why)

@@ -32,7 +32,7 @@ OEM = "Wheel-loader usage (simulated fleet)"
 
 _SQL = """
 SELECT p.machine_id, p.customer_id, coalesce(m.model, p.model) AS model,
-       p.operating_h, p.dormant_h, p.fuel_l, p.loads, p.tonnes,
+       p.operating_h, p.dormant_h, p.fuel_total_l AS fuel_l, p.loads, p.tonnes,
        strftime(timezone('UTC', t.last_end), '%Y-%m-%dT%H:%M:%SZ') AS at
 FROM machine_profile p
 JOIN (SELECT machine_id, max(ended_at) AS last_end FROM cycles GROUP BY 1) t USING (machine_id)

@@ -79,6 +79,7 @@ class Ingestor(threading.Thread):
         st = self.store
         replies: list[tuple[object, wire.Message]] = []
         rows: list[tuple[str, str, wire.CycleSummary]] = []
+        ops: list[tuple[str, str, wire.OperatingHour]] = []
         st.begin()
         try:
             for kind, item in items:
@@ -117,8 +118,19 @@ class Ingestor(threading.Thread):
                         st.reject(key, f"seq {c.seq}: {why}", wire.encode(
                             wire.IngestBatch(msg.v, msg.customer, msg.machine, [c])), now)
                 rows += [(msg.customer, msg.machine, c) for c in mine]
+                for h in msg.operating:
+                    why = wire.check_operating(h, now)
+                    if why is None:
+                        ops.append((msg.customer, msg.machine, h))
+                    else:
+                        self.stats["rejected"] += 1
+                        log.warning("rejected an operating hour of %s/%s: %s", msg.customer,
+                                    msg.machine, why)
+                        st.reject(key, f"operating hour {h.hour}: {why}", wire.encode(
+                            wire.IngestBatch(msg.v, msg.customer, msg.machine, [], [h])), now)
                 replies.append((query, (len(mine), bad)))
             new = st.insert_cycles(rows, now)
+            st.upsert_operating(ops, now)
             st.commit()
         except Exception:
             st.rollback()

@@ -18,7 +18,7 @@ import numpy as np
 
 from shared import wire
 
-__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only"]
+__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only", "table_ddl"]
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS cycles (
@@ -52,6 +52,17 @@ CREATE TABLE IF NOT EXISTS rejected (
     reason      VARCHAR NOT NULL,
     payload     BLOB
 );
+CREATE TABLE IF NOT EXISTS operating (
+    customer_id VARCHAR NOT NULL,
+    machine_id  VARCHAR NOT NULL,
+    source      VARCHAR NOT NULL,
+    hour        TIMESTAMPTZ NOT NULL,
+    logged_s    DOUBLE NOT NULL,
+    engine_s    DOUBLE NOT NULL,
+    fuel_l      DOUBLE NOT NULL,
+    received_at TIMESTAMPTZ NOT NULL,
+    PRIMARY KEY (machine_id, source, hour)
+);
 CREATE TABLE IF NOT EXISTS presence (
     customer_id VARCHAR,
     machine_id  VARCHAR,
@@ -59,6 +70,15 @@ CREATE TABLE IF NOT EXISTS presence (
     seen_at     TIMESTAMPTZ
 );
 """
+
+def table_ddl() -> dict[str, str]:
+    """Each table's CREATE statement, by table name."""
+    out = {}
+    for stmt in SCHEMA.split(";"):
+        if stmt.strip():
+            out[stmt.split()[5]] = stmt.strip()
+    return out
+
 
 _READ_TYPES = {"SELECT", "EXPLAIN"}
 
@@ -164,6 +184,29 @@ class Store:
         finally:
             self.con.unregister("_batch")
         return int(n)
+
+    def upsert_operating(self, rows: list[tuple[str, str, wire.OperatingHour]],
+                         now: float) -> None:
+        """Store (customer, machine, operating hour) rows; a later report of the same
+        (machine, source, hour) replaces the earlier one."""
+        if not rows:
+            return
+        cols = {
+            "customer_id": np.array([r[0] for r in rows], dtype=object),
+            "machine_id": np.array([r[1] for r in rows], dtype=object),
+            "source": np.array([r[2].source for r in rows], dtype=object),
+            "hour": np.array([r[2].hour for r in rows], dtype=np.float64),
+            "logged_s": np.array([r[2].logged_s for r in rows], dtype=np.float64),
+            "engine_s": np.array([r[2].engine_s for r in rows], dtype=np.float64),
+            "fuel_l": np.array([r[2].fuel_l for r in rows], dtype=np.float64),
+        }
+        self.con.register("_ops", cols)
+        try:
+            self._run("INSERT OR REPLACE INTO operating SELECT customer_id, machine_id, source, "
+                      "to_timestamp(hour), logged_s, engine_s, fuel_l, to_timestamp(?) "
+                      "FROM _ops", [now])
+        finally:
+            self.con.unregister("_ops")
 
     def upsert_machine(self, h: wire.Hello, now: float) -> None:
         self._run(

@@ -19,7 +19,7 @@ from shared import wire
 
 __all__ = ["tenant_query", "TENANT_TABLES"]
 
-TENANT_TABLES = ("cycles", "machines", "presence")
+TENANT_TABLES = ("cycles", "machines", "presence", "operating")
 _CUSTOMER = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
 
 
@@ -37,7 +37,13 @@ def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
             check_read_only(box, sql)
         except ReadOnlyError as e:
             return fail(str(e))
+        from collector.store import table_ddl
+        have = {r[0] for r in source.execute(
+            "SELECT table_name FROM information_schema.tables").fetchall()}
         for table in TENANT_TABLES:
+            if table not in have:           # a file of an older collector: none of these
+                box.execute(table_ddl()[table]).fetchall()
+                continue
             cols = source.execute(f"SELECT * FROM {table} WHERE customer_id = ?",
                                   [customer]).fetchnumpy()
             schema = source.execute(f"DESCRIBE {table}").fetchall()

@@ -1,10 +1,11 @@
 """Usage profiles as DuckDB views over ``cycles`` (and ``machines`` for max_load).
 
-Operating time is taken as the span from the first cycle's start to the last cycle's
-end, per machine and day; ``unspecified`` is what the identified cycles leave of it.
-(Agents report cycles only; time the machine ran outside any day's first and last cycle
-is not counted.) All durations in hours, loads in tonnes, fuel in litres, distances in
-metres. Every view is documented in the README, column by column.
+Operating time per machine and day is what the agents measured (``operating``: seconds
+with samples, i.e. ignition on, reported per hour), or, for days without such reports
+(older agents), the span from the first cycle's start to the last cycle's end;
+``unspecified`` is what the identified cycles leave of it. All durations in hours,
+loads in tonnes, fuel in litres, distances in metres. Every view is documented in the
+README, column by column.
 """
 
 from __future__ import annotations
@@ -35,7 +36,9 @@ _FIGURES = """
     sum(fuel) / nullif(sum(hours), 0)                            AS fuel_per_h,
     sum(tonnes)                                                  AS tonnes,
     sum(fuel)                                                    AS fuel_l,
-    CAST(sum(loads) AS BIGINT)                                   AS loads
+    CAST(sum(loads) AS BIGINT)                                   AS loads,
+    sum(engine_h)                                                AS engine_h,
+    sum(fuel_total)                                              AS fuel_total_l
 """
 
 VIEWS = {
@@ -57,17 +60,30 @@ VIEWS = {
             SELECT customer_id, machine_id, kind, load, fuel,
                    epoch(started_at) AS s, epoch(ended_at) AS e,
                    CAST(epoch(started_at) // 86400 AS INTEGER) AS d
-            FROM cycles)
-        SELECT customer_id, machine_id, DATE '1970-01-01' + d AS day,
-               CAST(date_trunc('week', DATE '1970-01-01' + d) AS DATE) AS week,
-               (max(e) - min(s)) / 3600 AS hours,
+            FROM cycles),
+        cd AS (
+            SELECT customer_id, machine_id, d, (max(e) - min(s)) / 3600 AS span_h,
                coalesce(sum(e - s) FILTER (kind = 'short_loading'), 0) / 3600 AS short_h,
                coalesce(sum(e - s) FILTER (kind = 'long_loading'), 0) / 3600 AS long_h,
                coalesce(sum(e - s) FILTER (kind = 'cleaning'), 0) / 3600 AS cleaning_h,
                coalesce(sum(e - s) FILTER (kind = 'dormant'), 0) / 3600 AS dormant_h,
                count(*) FILTER (kind LIKE '%loading') AS loads,
                coalesce(sum(load), 0) AS tonnes, sum(fuel) AS fuel
-        FROM c GROUP BY customer_id, machine_id, d""",
+            FROM c GROUP BY customer_id, machine_id, d),
+        od AS (
+            SELECT customer_id, machine_id, CAST(epoch(hour) // 86400 AS INTEGER) AS d,
+                   sum(logged_s) / 3600 AS logged_h, sum(engine_s) / 3600 AS engine_h,
+                   sum(fuel_l) AS fuel_total
+            FROM operating GROUP BY customer_id, machine_id, d)
+        SELECT customer_id, machine_id, DATE '1970-01-01' + d AS day,
+               CAST(date_trunc('week', DATE '1970-01-01' + d) AS DATE) AS week,
+               coalesce(logged_h, span_h) AS hours,
+               coalesce(short_h, 0) AS short_h, coalesce(long_h, 0) AS long_h,
+               coalesce(cleaning_h, 0) AS cleaning_h, coalesce(dormant_h, 0) AS dormant_h,
+               coalesce(loads, 0) AS loads, coalesce(tonnes, 0) AS tonnes,
+               coalesce(fuel, 0) AS fuel, engine_h, coalesce(fuel_total, fuel) AS fuel_total,
+               logged_h IS NOT NULL AS measured
+        FROM cd FULL OUTER JOIN od USING (customer_id, machine_id, d)""",
     # per machine over all its data, with distributions of the loading cycles
     "machine_profile": f"""
         WITH d AS (SELECT customer_id, machine_id, {_FIGURES} FROM machine_day
@@ -133,8 +149,15 @@ VIEWS = {
 def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
     """Create (or refresh) the views; ``temp`` for a read-only connection, where they
     shadow the stored ones for this session, so a file written by an older collector
-    is read with this release's definitions."""
+    is read with this release's definitions (a table it lacks reads as empty)."""
     from collector.match import load_catalog, recommendations_sql
+    from collector.store import table_ddl
+    if temp:
+        have = {r[0] for r in con.execute(
+            "SELECT table_name FROM information_schema.tables").fetchall()}
+        for name, ddl in table_ddl().items():
+            if name not in have and name != "cycles":
+                con.execute(ddl.replace("CREATE TABLE", "CREATE TEMP TABLE", 1)).fetchall()
     kind = "TEMP VIEW" if temp else "VIEW"
     for name, sql in VIEWS.items():
         con.execute(f"CREATE OR REPLACE {kind} {name} AS {sql}").fetchall()

@@ -20,11 +20,12 @@ import math
 import msgspec
 
 __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "IngestBatch",
+           "OperatingHour", "check_operating",
            "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "CycleRequest",
            "CycleSignals", "Message", "encode",
            "decode", "keys", "WireError"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2   # 2: IngestBatch.operating appended
 MIN_VERSION = 1
 #: A collector accepts messages up to this version: newer agents only append fields.
 MAX_ACCEPTED = 9
@@ -49,13 +50,31 @@ class CycleSummary(msgspec.Struct, array_like=True, frozen=True):
     operator: str | None = None
 
 
+class OperatingHour(msgspec.Struct, array_like=True, frozen=True):
+    """One machine's operating time in one UTC hour, as measured by one source (a
+    replayed log, by its content hash, or a live run): a later report of the same
+    (source, hour) replaces the earlier, so a report is idempotent. ``hour`` is the
+    hour's start (Unix s, a multiple of 3600); ``logged_s`` the seconds with samples
+    (ignition on), ``engine_s`` those with the engine running (fuel flowing),
+    ``fuel_l`` the fuel used in the hour, litres."""
+
+    source: str
+    hour: int
+    logged_s: float
+    engine_s: float
+    fuel_l: float
+
+
 class IngestBatch(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
-    """Summaries of one machine, sent as the payload of a query on its ingest key."""
+    """Summaries of one machine, sent as the payload of a query on its ingest key, and
+    its operating hours (appended in schema 2, with a default: a schema-1 collector
+    ignores them, a schema-1 agent's batch has none)."""
 
     v: int
     customer: str
     machine: str
     cycles: list[CycleSummary]
+    operating: list[OperatingHour] = []
 
 
 class Hello(msgspec.Struct, array_like=True, frozen=True, tag="hello"):
@@ -177,6 +196,22 @@ def check_summary(c: CycleSummary, now: float) -> str | None:
         return f"negative fuel {c.fuel}"
     if len(c.kind) > 64 or len(c.events) > 4096 or (c.operator and len(c.operator) > 256):
         return "oversized text field"
+    return None
+
+
+def check_operating(h: OperatingHour, now: float) -> str | None:
+    """Why an operating-hour report is not plausible, or None."""
+    for name in ("logged_s", "engine_s", "fuel_l"):
+        if not math.isfinite(getattr(h, name)) or getattr(h, name) < 0:
+            return f"{name} {getattr(h, name)} is not a finite number >= 0"
+    if h.hour % 3600 or not 946684800 <= h.hour <= now + 86400:
+        return f"hour {h.hour} is not the start of an hour in 2000-01-01 .. now + 1 day"
+    if h.logged_s > 3601.0 or h.engine_s > h.logged_s + 1.0:
+        return f"{h.logged_s} s logged, {h.engine_s} s running do not fit in an hour"
+    if h.fuel_l > 1000.0:
+        return f"{h.fuel_l} l of fuel in an hour"
+    if not 0 < len(h.source) <= 200:
+        return "source must be 1..200 characters"
     return None
 
 

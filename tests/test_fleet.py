@@ -287,3 +287,42 @@ def test_fetch_a_recent_cycle_from_a_live_agent(procs, tmp_path):
                        text=True, timeout=60)
     assert r.returncode == 2 and "no longer on board" in r.stderr
     assert procs.term(agent, 60) == 0
+
+
+def test_operating_hours_make_profiles_exact(procs, tmp_path):
+    """The agent measures operating time per hour; the collector stores it once however
+    often the log is replayed, and machine_day uses it: unspecified time is what the
+    log holds outside cycles, and the total fuel includes the fuel outside cycles."""
+    from agent.operating import OperatingMeter
+    log, prof, n = make_log(tmp_path / "logs", "T-OP", 5400, 7)
+    s = read_log(log)
+    start = 1765699200.0 + 1234.0          # 20 minutes into a UTC hour
+    meter = OperatingMeter()
+    meter.update(s.t + start, s.fuel_rate)
+    want = {h: (a, b, c) for h, a, b, c in meter.report()}
+    assert len(want) == 2                  # 1.5 h from 20 minutes past: two hours
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    for spool in ("s1", "s2"):             # a second replay (another spool) adds nothing
+        r = procs.replay(log, prof, "acme", port, tmp_path / spool, "--start-time",
+                         "2025-12-14T08:20:34Z", "--timeout", "60")
+        assert r.wait(120) == 0, r.log_path.read_text()
+    rows = sql(db, "SELECT epoch(hour), logged_s, engine_s, fuel_l, source FROM operating "
+                   "WHERE machine_id = 'T-OP' ORDER BY 1")
+    assert len(rows) == 2 and len({r[4] for r in rows}) == 1
+    for h, logged, engine, fuel, _ in rows:
+        assert (logged, engine, fuel) == pytest.approx(want[int(h)], abs=1e-3)
+    logged_h = sum(r[1] for r in rows) / 3600
+    assert logged_h == pytest.approx((s.t[-1] - s.t[0]) / 3600, rel=0.01)
+    day = sql(db, "SELECT hours, short_h + long_h + cleaning_h + dormant_h, fuel, fuel_total, "
+                  "measured FROM machine_day WHERE machine_id = 'T-OP'")
+    assert len(day) == 1
+    hours, in_cycles, fuel_cycles, fuel_total, measured = day[0]
+    assert measured and hours == pytest.approx(logged_h)
+    assert 0 < in_cycles < hours
+    assert fuel_total == pytest.approx(sum(r[3] for r in rows)) and fuel_total > fuel_cycles
+    prof_row = sql(db, "SELECT operating_h, unspecified_h, fuel_total_l FROM machine_profile "
+                       "WHERE machine_id = 'T-OP'")[0]
+    assert prof_row[0] == pytest.approx(hours)
+    assert prof_row[1] == pytest.approx(hours - in_cycles)
+    assert_exactly_once(db, "T-OP", n)

@@ -70,3 +70,21 @@ def test_sigkill_after_put_loses_nothing(tmp_path):
     sp = Spool(tmp_path, "M1", "acme")
     seqs = [s for s, _ in sp.pending(10**6)]
     assert seqs[: last + 1] == list(range(last + 1))
+
+
+def test_operating_hours_wait_until_acknowledged_and_latest_wins(tmp_path):
+    sp = Spool(tmp_path / "s", "m1", "acme")
+    H = 1765699200
+    sp.put_operating("log:a", [(H, 100.0, 90.0, 1.5), (H + 3600, 10.0, 10.0, 0.1)])
+    sent = sp.pending_operating(10)
+    assert [(r[0], r[1], r[2]) for r in sent] == [("log:a", H, 100.0), ("log:a", H + 3600, 10.0)]
+    sp.put_operating("log:a", [(H + 3600, 3600.0, 3000.0, 20.0)])   # the hour went on
+    sp.ack_operating(sent)              # the ack is for what was sent: the newer stays
+    left = sp.pending_operating(10)
+    assert [(r[1], r[2]) for r in left] == [(H + 3600, 3600.0)]
+    sp.close()
+    sp = Spool(tmp_path / "s", "m1", "acme")                        # durable
+    assert sp.pending_operating(10) == left
+    sp.ack_operating(left)
+    assert sp.pending_operating(10) == []
+    sp.close()

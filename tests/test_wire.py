@@ -14,16 +14,31 @@ SUMMARY = wire.CycleSummary(seq=42, kind="short_loading", start=1765700000.5, en
 
 def test_golden_bytes_are_pinned():
     """A change to these bytes is a wire-format change: bump SCHEMA_VERSION on purpose."""
-    b = wire.encode(wire.IngestBatch(1, "acme", "L120-1", [SUMMARY]))
+    b = wire.encode(wire.IngestBatch(2, "acme", "L120-1", [SUMMARY], [HOUR]))
     assert b.hex() == GOLDEN
-    assert wire.decode(b) == wire.IngestBatch(1, "acme", "L120-1", [SUMMARY])
+    assert wire.decode(b) == wire.IngestBatch(2, "acme", "L120-1", [SUMMARY], [HOUR])
 
 
-# [tag "batch", v 1, "acme", "L120-1", [[42, "short_loading", start, end, "flbfub",
-#   3.5, 5.25, 0.0625, 0, "anna"]]]
-GOLDEN = ("95 a56261746368 01 a461636d65 a64c3132302d31 91 9a 2a ad73686f72745f6c6f6164696e67"
+HOUR = wire.OperatingHour("log:ab12", 1765699200, 3540.5, 3100.25, 21.5)
+
+# [tag "batch", v 2, "acme", "L120-1", [[42, "short_loading", start, end, "flbfub",
+#   3.5, 5.25, 0.0625, 0, "anna"]], [["log:ab12", 1765699200, 3540.5, 3100.25, 21.5]]]
+GOLDEN = ("96 a56261746368 02 a461636d65 a64c3132302d31 91 9a 2a ad73686f72745f6c6f6164696e67"
           " cb41da4f9c68200000 cb41da4f9c6fd00000 a6666c62667562 cb400c000000000000"
-          " cb4015000000000000 cb3fb0000000000000 00 a4616e6e61").replace(" ", "")
+          " cb4015000000000000 cb3fb0000000000000 00 a4616e6e61"
+          " 91 95 a86c6f673a61623132 ce693e6e80 cb40aba90000000000 cb40a8388000000000"
+          " cb4035800000000000").replace(" ", "")
+
+#: what a schema-1 agent sent (no operating hours): still decoded, with none
+GOLDEN_V1 = ("95 a56261746368 01 a461636d65 a64c3132302d31 91 9a 2a"
+             " ad73686f72745f6c6f6164696e67 cb41da4f9c68200000 cb41da4f9c6fd00000"
+             " a6666c62667562 cb400c000000000000 cb4015000000000000 cb3fb0000000000000 00"
+             " a4616e6e61").replace(" ", "")
+
+
+def test_schema_1_batches_still_decode():
+    got = wire.decode(bytes.fromhex(GOLDEN_V1))
+    assert got == wire.IngestBatch(1, "acme", "L120-1", [SUMMARY]) and got.operating == []
 
 
 def test_summary_is_small():
@@ -51,14 +66,15 @@ class BatchV2(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
     customer: str
     machine: str
     cycles: list[SummaryV2]
+    operating: list[wire.OperatingHour] = []
     agent_build: str = ""
 
 
 def test_newer_agent_older_collector():
-    newer = BatchV2(2, "acme", "m1", [SummaryV2(**msgspec.structs.asdict(SUMMARY),
-                                               bucket_fill=0.93)], "2.0.1")
+    newer = BatchV2(3, "acme", "m1", [SummaryV2(**msgspec.structs.asdict(SUMMARY),
+                                               bucket_fill=0.93)], [HOUR], "3.0.1")
     got = wire.decode(msgspec.msgpack.encode(newer))
-    assert isinstance(got, wire.IngestBatch) and got.v == 2
+    assert isinstance(got, wire.IngestBatch) and got.v == 3 and got.operating == [HOUR]
     assert got.cycles[0] == SUMMARY          # the appended fields are ignored
 
 
@@ -102,3 +118,19 @@ def test_key_space():
         wire.keys.ingest("acme/x", "m")
     with pytest.raises(wire.WireError):
         wire.keys.parse("fleet/acme/ingest")
+
+
+@pytest.mark.parametrize("hour,why", [
+    (wire.OperatingHour("log:a", 1765699200, 3600.0, 3000.0, 20.0), None),
+    (wire.OperatingHour("log:a", 1765699201, 10.0, 10.0, 0.1), "not the start of an hour"),
+    (wire.OperatingHour("log:a", 1765699200, 4000.0, 10.0, 0.1), "do not fit"),
+    (wire.OperatingHour("log:a", 1765699200, 100.0, 200.0, 0.1), "do not fit"),
+    (wire.OperatingHour("log:a", 1765699200, float("nan"), 0.0, 0.1), "finite"),
+    (wire.OperatingHour("log:a", 1765699200, 10.0, 10.0, -1.0), "finite number >= 0"),
+    (wire.OperatingHour("log:a", 1765699200, 10.0, 10.0, 5000.0), "l of fuel"),
+    (wire.OperatingHour("", 1765699200, 10.0, 10.0, 1.0), "source"),
+    (wire.OperatingHour("log:a", 4_000_000_000, 10.0, 10.0, 1.0), "now + 1 day"),
+])
+def test_implausible_operating_hours_are_named(hour, why):
+    got = wire.check_operating(hour, 1765700000.0)
+    assert got is None if why is None else why in got

@@ -18,6 +18,7 @@ from agent import __version__
 from agent.cli.common import Progress
 from agent.cycles.patterns import load_patterns
 from agent.identifier import Cycle, Identifier
+from agent.operating import OperatingMeter
 from agent.spool import Spool
 from agent.uplink import Uplink
 from shared import wire
@@ -172,11 +173,13 @@ def run(args: argparse.Namespace) -> int:
         offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         ident = Identifier(profile, patterns)
+        meter = OperatingMeter()
         n = 0
         prog = Progress(len(samples), "replay")
         done = 0
         for part in samples.chunks(1 << 15):
             cycles = ident.update(part)
+            meter.update(part.t + offset, part.fuel_rate)
             done += len(part)
             store(spool, cycles, first + n, offset)
             n += len(cycles)
@@ -189,16 +192,20 @@ def run(args: argparse.Namespace) -> int:
         store(spool, cycles, first + n, offset)
         n += len(cycles)
         spool.finish_log(key, n)
+        hours = meter.report()
+        spool.put_operating(f"log:{key}", hours)   # the log's own: a replay replaces them
         uplink.wake()
         prog.close()
-        log.info("identified %d cycles in %s; %d to deliver", n, path, spool.pending_count())
-        while spool.pending_count():
+        log.info("identified %d cycles and %d operating hours in %s; %d cycles to deliver",
+                 n, len(hours), path, spool.pending_count())
+        while spool.pending_count() or spool.pending_operating(1):
             if stop.is_set():
                 return 130
             if deadline is not None and time.monotonic() > deadline:
                 print(f"error: timed out after {args.timeout:g} s: the collector at "
                       f"{', '.join(args.connect)} did not acknowledge "
-                      f"{spool.pending_count()} of {n} summaries; they stay in the spool "
+                      f"{spool.pending_count()} of {n} summaries (or the operating hours); "
+                      "they stay in the spool "
                       f"{args.spool} for the next run", file=sys.stderr)
                 return EXIT_TIMEOUT
             time.sleep(0.05)

@@ -11,10 +11,14 @@ import time
 from agent.cli.replay import add_fleet_options, delivering, parse_time, store
 from agent.cycles.patterns import load_patterns
 from agent.identifier import Identifier
+from agent.operating import OperatingMeter
 from agent.ring import SignalRing
 from agent.source.live import RealtimeLog, StdinCsv
 from shared import wire
 from shared.profile import load_profile
+
+#: s of wall time between operating-hour reports to the spool (the hour so far)
+OPERATING_REPORT = 60.0
 
 HELP = "live on-board mode: identify a live source, deliver, publish live status"
 DESCRIPTION = """\
@@ -89,12 +93,20 @@ def run(args: argparse.Namespace) -> int:
         ring = SignalRing(args.cycle_ring)
         uplink.link.serve_cycles(ring)
         ident = Identifier(profile, patterns)
+        meter = OperatingMeter()
+        run_id = f"run:{time.time():.3f}"       # this run's operating hours
+        next_report = time.monotonic() + OPERATING_REPORT
         last_event = None
         n = 0
         log.info("running on %s", args.can or args.realtime or "stdin")
         for chunk in source.chunks():
             ring.add(chunk, source.offset)
             cycles = ident.update(chunk)
+            meter.update(chunk.t + source.offset, chunk.fuel_rate)
+            if time.monotonic() >= next_report:
+                next_report = time.monotonic() + OPERATING_REPORT
+                spool.put_operating(run_id, meter.report())
+                uplink.wake()
             if cycles:
                 first = spool.allocate(len(cycles))
                 for i, c in enumerate(cycles):
@@ -112,9 +124,10 @@ def run(args: argparse.Namespace) -> int:
         if cycles:
             store(spool, cycles, spool.allocate(len(cycles)), source.offset)
             n += len(cycles)
-            uplink.wake()
+        spool.put_operating(run_id, meter.report())
+        uplink.wake()
         end = time.monotonic() + args.drain
-        while spool.pending_count() and time.monotonic() < end:
+        while (spool.pending_count() or spool.pending_operating(1)) and time.monotonic() < end:
             time.sleep(0.05)
         log.info("stopped after %d cycles; %d wait in the spool", n, spool.pending_count())
         return 0
