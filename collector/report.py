@@ -140,7 +140,8 @@ text-align:right}}th{{background:#f4f4f4}}h2{{border-bottom:1px solid #ddd}}
 .note{{color:#666;font-size:90%}}</style></head><body>
 <h1>Usage report: {html.escape(customer)}</h1>
 <p class="note">Made {made} from the fleet database. Each figure names the view it comes
-from (README, "Usage profiles"); operating time is first to last cycle per day.</p>
+from (README, "Usage profiles"); operating time is what the machines measured (ignition
+on), or first to last cycle of a day an older agent reported.</p>
 <h2>Fleet</h2>{summary}{truck}
 <h2>Time per activity</h2><img src="{share_png}" alt="time share per kind">
 <h2>Machines</h2>{_table("machine_profile", "machine_id", machines, MACHINE_COLS)}
