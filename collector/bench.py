@@ -83,7 +83,8 @@ PROFILE_QUERIES = ("machine_profile", "customer_profile", "operator_profile", "m
 
 
 def profile_bench(n: int) -> dict:
-    """Fill a fresh database with n cycles and time every profile view (best of 3)."""
+    """Fill a fresh database with n cycles (and their machines' operating hours) and
+    time every profile view (best of 3)."""
     from collector.store import Store
     with tempfile.TemporaryDirectory() as tmp:
         st = Store(Path(tmp) / "profiles.duckdb")
@@ -99,6 +100,12 @@ def profile_bench(n: int) -> dict:
             FROM (SELECT i, i % 1000 AS m, i // 1000 AS s,
                          ['short_loading', 'short_loading', 'long_loading', 'cleaning',
                           'dormant'][1 + i % 5] AS k FROM range({int(n)}) t(i))""").fetchall()
+        # and every machine's operating hours over its span, as schema-2 agents report
+        h0, h1 = int(1.7e9 // 3600), int((1.7e9 + n / 1000 * 40.0) // 3600) + 1
+        st.con.execute(f"""
+            INSERT INTO operating SELECT 'C' || (m % 50), 'M' || m, 'bench',
+                   to_timestamp(h * 3600), 3600.0, 3400.0, 20.0, now()
+            FROM range(1000) t(m), range({h0}, {h1}) u(h)""").fetchall()
         st.con.execute("CHECKPOINT").fetchall()
         res = {"cycles": n}
         for view in PROFILE_QUERIES:
