@@ -88,22 +88,23 @@ VIEWS = {
     "machine_profile": f"""
         WITH d AS (SELECT customer_id, machine_id, {_FIGURES} FROM machine_day
                    GROUP BY customer_id, machine_id),
-        dist AS (
+        dist AS (   -- loading cycles only (a machine without any gets NULLs)
             SELECT machine_id,
-                   avg(load) FILTER (lo) AS load_mean,
-                   quantile_cont(load, [0.1, 0.9]) FILTER (lo) AS load_q,
-                   quantile_cont(e - s, [0.5, 0.9]) FILTER (lo) AS cycle_q,
+                   avg(load) AS load_mean,
+                   quantile_cont(load, [0.1, 0.9]) AS load_q,
+                   quantile_cont(dur, [0.5, 0.9]) AS cycle_q,
                    median(distance) FILTER (kind = 'long_loading') AS carry_m_median,
-                   median(distance) FILTER (lo) AS r_m_median
-            FROM (SELECT machine_id, kind, load, distance, kind LIKE '%loading' AS lo,
-                         epoch(started_at) AS s, epoch(ended_at) AS e FROM cycles)
+                   median(distance) AS r_m_median
+            FROM (SELECT machine_id, kind, load, distance,
+                         epoch(ended_at) - epoch(started_at) AS dur
+                  FROM cycles WHERE kind LIKE '%loading')
             GROUP BY machine_id)
         SELECT d.*, dist.load_mean, dist.load_q[1] AS load_p10, dist.load_q[2] AS load_p90,
                dist.load_mean / nullif(m.max_load, 0) AS fill_mean,
                dist.cycle_q[1] AS cycle_s_median, dist.cycle_q[2] AS cycle_s_p90,
                dist.carry_m_median, dist.r_m_median,
                m.model, m.max_load
-        FROM d JOIN dist USING (machine_id) LEFT JOIN machines m USING (machine_id)""",
+        FROM d LEFT JOIN dist USING (machine_id) LEFT JOIN machines m USING (machine_id)""",
     "customer_profile": f"""
         SELECT customer_id, count(DISTINCT machine_id) AS machines, {_FIGURES}
         FROM machine_day GROUP BY customer_id""",
