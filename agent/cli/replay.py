@@ -32,6 +32,8 @@ in the durable spool DIR, send the summaries to the collector at ENDPOINT and ex
 once the collector has acknowledged all of them as committed. The collector may be
 down at the start or restart meanwhile: the replay waits and resends. Replaying the
 same log again (same spool) gives its cycles the same sequence numbers: no new rows.
+The log's operating hours (per UTC hour: time logged, engine running, fuel) go along,
+keyed by the log's content, so they too are stored once.
 
 example:
   loader-agent replay shift.csv --machine m.toml --customer acme \\

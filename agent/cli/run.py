@@ -26,7 +26,9 @@ Run the agent on a live source until stopped (SIGTERM/SIGINT) or until the sourc
 ends. Every identified cycle is stored in the spool with the machine's next
 sequence number (continuing across restarts) and delivered to the collector; at
 every decided event the current automaton states are published on
-fleet/<customer>/<machine>/status for on-board control.
+fleet/<customer>/<machine>/status for on-board control. Operating hours (per UTC
+hour: time with samples, engine running, fuel) are spooled every minute and sent
+with the summaries.
 
 sources:
   --realtime LOG     a recorded log at its own pace (--speed N: N times faster)
