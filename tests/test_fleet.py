@@ -197,6 +197,12 @@ def test_live_run_publishes_status_and_continues_its_sequence(procs, tmp_path):
     assert again.wait(120) == 0
     rows = sql(db, "SELECT count(*), count(DISTINCT seq), max(seq) FROM cycles")
     assert rows[0] == [2 * n, 2 * n, 2 * n - 1]
+    # each run reported its operating time: together twice the log's span
+    ops = sql(db, "SELECT count(DISTINCT source), sum(logged_s), min(source) FROM operating "
+                  "WHERE machine_id = 'LIVE-1'")[0]
+    span = float(read_log(log).t[-1] - read_log(log).t[0])
+    assert ops[0] == 2 and ops[2].startswith("run:")
+    assert ops[1] == pytest.approx(2 * span, rel=0.02)
 
 
 def test_two_collectors_split_a_fleet(procs, tmp_path):
