@@ -29,6 +29,8 @@ __all__ = ["OperatingMeter", "MAX_GAP"]
 
 #: s: a longer interval without samples is not operating time (logger or ignition off)
 MAX_GAP = 5.0
+#: chunks of at most this many samples are integrated sample by sample (same result)
+SMALL = 16
 
 
 class OperatingMeter:
@@ -44,6 +46,10 @@ class OperatingMeter:
         if not t.shape[0]:
             return
         fr = np.asarray(fuel_rate, dtype=np.float64)
+        if t.shape[0] <= SMALL:      # a live source's sample or few: no numpy overhead
+            for ti, fi in zip(t.tolist(), fr.tolist(), strict=True):
+                self._sample(ti, fi)
+            return
         prev = np.fmax.accumulate(np.concatenate(([self._t], t[:-1])))   # NaN: skipped
         keep = t > prev
         if not keep.all():
@@ -72,6 +78,20 @@ class OperatingMeter:
             acc[0] += float(logged[k])
             acc[1] += float(engine[k])
             acc[2] += float(fuel[k])
+
+    def _sample(self, t: float, fr: float) -> None:
+        """One sample, as update() does for many."""
+        if not t > self._t:           # repeated, backward or NaN time: dropped
+            return
+        f0 = 0.0 if math.isnan(self._fr) else self._fr
+        f1 = f0 if math.isnan(fr) else fr
+        dt = t - self._t
+        if math.isfinite(self._t) and dt <= self.max_gap:
+            acc = self._hours.setdefault(int(math.floor(self._t / 3600.0) * 3600), [0.0, 0.0, 0.0])
+            acc[0] += dt
+            acc[1] += dt if f0 > 0 else 0.0
+            acc[2] += 0.5 * (f0 + f1) * dt / 3600.0
+        self._t, self._fr = t, f1
 
     def report(self) -> list[tuple[int, float, float, float]]:
         """(hour, logged_s, engine_s, fuel_l) of the hours touched since the last report,

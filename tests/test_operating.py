@@ -74,3 +74,19 @@ def test_any_chunking_gives_the_hours_of_the_whole(cuts, seed):
     assert got.keys() == want.keys()
     for h in want:
         assert got[h] == pytest.approx(want[h], abs=1e-5)
+
+
+def test_one_sample_at_a_time_gives_the_hours_of_the_whole():
+    rng = np.random.default_rng(3)
+    n = 5000
+    t = H - 30.0 + np.cumsum(rng.choice([0.02, 0.0, 6.0], size=n, p=[0.97, 0.02, 0.01]))
+    fr = np.where(rng.uniform(size=n) < 0.05, np.nan, rng.choice([0.0, 9.0], size=n))
+    fr[:3] = np.nan
+    whole, single = OperatingMeter(), OperatingMeter()
+    whole.update(t, fr)
+    for i in range(n):
+        single.update(t[i:i + 1], fr[i:i + 1])
+    a, b = whole.report(), single.report()
+    assert [r[0] for r in a] == [r[0] for r in b] and len(a) == 2
+    for x, y in zip(a, b, strict=True):
+        assert x[1:] == pytest.approx(y[1:], abs=1e-6)
