@@ -26,6 +26,7 @@ from collector.ingest import Ingestor
 from collector.pki import access_control, expiry_warnings
 from collector.store import Store
 from shared import wire
+from shared.errors import UsageError
 from shared.zconfig import collector_config
 
 __all__ = ["serve", "sidecar_path"]
@@ -159,10 +160,11 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
         next_export = 0.0
         next_expiry = 0.0
         state = pki_state(tls_dir) if tls_dir else None
+        acl_next = None
         while True:
             zconf = collector_config(listen, config_file, connect, tls)
             if tls_dir:
-                acl = access_control(tls_dir)
+                acl = acl_next if acl_next is not None else access_control(tls_dir)
                 zconf.insert_json5("access_control", json.dumps(acl))
                 log.info("access control: %d machine certificates, each on its own keys",
                          len(acl["subjects"]) - 1)
@@ -192,12 +194,21 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                         sqlw.q.put(("export", export_dir))
                     if tls_dir and now >= next_expiry:
                         next_expiry = now + 86400.0     # at the start, then daily
-                        for line in expiry_warnings(tls_dir):
-                            log.warning("%s", line)
+                        try:
+                            for line in expiry_warnings(tls_dir):
+                                log.warning("%s", line)
+                        except UsageError as e:
+                            log.warning("cannot check certificate expiry: %s", e)
                     if tls_dir and pki_poll > 0 and now >= next_pki:
                         next_pki = now + pki_poll
                         new = pki_state(tls_dir)
                         if new != state:
+                            try:      # a certificate being written is unreadable for now
+                                acl_next = access_control(tls_dir)
+                            except UsageError as e:
+                                log.warning("PKI changed but cannot be read yet (%s); "
+                                            "keeping the current access control", e)
+                                continue
                             state, reload = new, True
                             break
                 for h in (q1, q2, q3, live, token):

@@ -209,6 +209,11 @@ def test_machines_issued_and_revoked_while_the_collector_runs(procs, tmp_path):
             return False
 
     assert wait_until(lambda: ingest(tls("T1"), "T1", 0), 20, "T1 in")
+    bad = good / "machines" / "acme" / "HALF.pem"     # a certificate still being written
+    bad.write_text("-----BEGIN CERTIFICATE-----\nMIIB")
+    wait_until(lambda: "cannot be read yet" in col.log_path.read_text(), 20, "the warning")
+    assert col.poll() is None and ingest(tls("T1"), "T1", 0)     # it carries on
+    bad.unlink()
     pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T3")
     assert wait_until(lambda: ingest(tls("T3"), "T3", 0), 30, "T3 admitted without restart")
     stolen = tmp_path / "stolen"
