@@ -123,3 +123,38 @@ def test_compiled_load_estimate_equals_the_reference(seed, n, robust, rate, deci
     pls[rng.uniform(size=n) < 0.01] = -3.0
     assert standby_pressure(pls, idle, compiled=True) == \
         standby_pressure(pls, idle, compiled=False)
+
+
+@pytest.mark.skipif(load._fast is None, reason="compiled load estimator not built")
+@pytest.mark.parametrize("method,rate", [("standby", 20), ("standby", 50), ("paper", 10)])
+def test_compiled_load_estimator_chooses_the_windows_of_the_reference(method, rate):
+    """The whole LoadEstimator.estimate, window choice included (the look back for the
+    lift when [t_b, t_u] holds none, the standby window), in C and in numpy, on the
+    signals of a simulated log and windows anywhere in its on-board history."""
+    from agent.events.frontend import make_frontend
+    from agent.simulate.generate import Scenario, simulate
+    from tests.conftest import profile_of, samples_of
+    sim = simulate(Scenario("w", "beginner", "shot_rock", "mixed", duration=400,
+                            rate_hz=rate, slope_roll=0.3, seed=rate))
+    s, prof = samples_of(sim), profile_of(sim)
+    params = IdentifierParams(load_method=method)
+    fe = make_frontend(params, prof.metres_per_shaft_rad)
+    est = LoadEstimator(params, prof.load_model)
+    for part in s.chunks(37):
+        k, _ = fe.update(part)
+        est.update(k.t, k.lift, k.pls, k.steady)
+    t1 = float(s.t[-1]) - 3.0
+    t0 = t1 - params.history + 40.0
+    rng = np.random.default_rng(rate)
+    looked_back = 0
+    for _ in range(300):
+        t_b = float(rng.uniform(t0, t1 - 1.0))
+        t_u = float(min(t_b + rng.exponential(8.0), t1))
+        a = est._estimate_compiled(t_b, t_u, 2.0)
+        b = est._estimate(t_b, t_u, 2.0)
+        assert (a[0] is None) == (b[0] is None), (t_b, t_u)
+        if a[0] is not None:
+            assert a == pytest.approx(b, rel=1e-12, abs=1e-9), (t_b, t_u)
+        _, lift, _ = est.window(t_b, t_u + 2.0)
+        looked_back += bool(lift.shape[0]) and np.ptp(lift) < load.MIN_LIFT and a[0] is not None
+    assert method == "paper" or looked_back > 5     # the look back was exercised
