@@ -197,14 +197,22 @@ def access_control(d: str | Path) -> dict:
             "subjects": subjects, "policies": policies}
 
 
-def common_name(pem: Path) -> str:
+def _read_cert(pem: Path):
     x509, *_ = _x()
     try:
-        cert = x509.load_pem_x509_certificate(pem.read_bytes())
+        return x509.load_pem_x509_certificate(pem.read_bytes())
     except (OSError, ValueError) as e:
         raise UsageError(f"{pem}: not a readable certificate ({e})") from None
+
+
+def _cn(cert) -> str:
+    x509, *_ = _x()
     cn = cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)
     return str(cn[0].value) if cn else ""
+
+
+def common_name(pem: Path) -> str:
+    return _cn(_read_cert(pem))
 
 
 def revoked_serials(d: str | Path) -> set[int]:
@@ -232,7 +240,6 @@ class CertStatus:
 def status(d: str | Path) -> list[CertStatus]:
     """Every certificate in use: the CA, the collector's and each machine's not revoked,
     soonest to expire first."""
-    x509, *_ = _x()
     d = Path(d)
     if not (d / "ca.pem").exists():
         raise UsageError(f"{d}: no fleet CA here; run `fleet-collector pki init --dir {d}`")
@@ -240,13 +247,8 @@ def status(d: str | Path) -> list[CertStatus]:
     files += [("machine", machine_paths(d, c, m)[0]) for c, m in machines(d)]
     out = []
     for role, f in files:
-        try:
-            cert = x509.load_pem_x509_certificate(f.read_bytes())
-        except (OSError, ValueError) as e:
-            raise UsageError(f"{f}: not a readable certificate ({e})") from None
-        cn = cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)
-        out.append(CertStatus(role, cn[0].value if cn else "", cert.serial_number,
-                              cert.not_valid_after_utc, f))
+        cert = _read_cert(f)
+        out.append(CertStatus(role, _cn(cert), cert.serial_number, cert.not_valid_after_utc, f))
     return sorted(out, key=lambda c: c.not_after)
 
 

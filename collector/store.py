@@ -18,7 +18,8 @@ import numpy as np
 
 from shared import wire
 
-__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only", "table_ddl"]
+__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only", "table_ddl",
+           "table_names"]
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS cycles (
@@ -70,6 +71,12 @@ CREATE TABLE IF NOT EXISTS presence (
     seen_at     TIMESTAMPTZ
 );
 """
+
+def table_names(con: duckdb.DuckDBPyConnection) -> set[str]:
+    """The tables (and views) a connection sees."""
+    return {r[0] for r in con.execute(
+        "SELECT table_name FROM information_schema.tables").fetchall()}
+
 
 def table_ddl() -> dict[str, str]:
     """Each table's CREATE statement, by table name."""

@@ -37,9 +37,8 @@ def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
             check_read_only(box, sql)
         except ReadOnlyError as e:
             return fail(str(e))
-        from collector.store import table_ddl
-        have = {r[0] for r in source.execute(
-            "SELECT table_name FROM information_schema.tables").fetchall()}
+        from collector.store import table_ddl, table_names
+        have = table_names(source)
         for table in TENANT_TABLES:
             if table not in have:           # a file of an older collector: none of these
                 box.execute(table_ddl()[table]).fetchall()

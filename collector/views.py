@@ -152,10 +152,9 @@ def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
     shadow the stored ones for this session, so a file written by an older collector
     is read with this release's definitions (a table it lacks reads as empty)."""
     from collector.match import load_catalog, recommendations_sql
-    from collector.store import table_ddl
+    from collector.store import table_ddl, table_names
     if temp:
-        have = {r[0] for r in con.execute(
-            "SELECT table_name FROM information_schema.tables").fetchall()}
+        have = table_names(con)
         for name, ddl in table_ddl().items():
             if name not in have and name != "cycles":
                 con.execute(ddl.replace("CREATE TABLE", "CREATE TEMP TABLE", 1)).fetchall()
