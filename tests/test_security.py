@@ -19,6 +19,17 @@ def pki(*args):
     return r.stdout
 
 
+def ask_collector(port, cred, key, payload):
+    """The collector's positive replies to a query with TLS credentials ``cred``."""
+    import zenoh
+
+    from shared import wire
+    from shared.zconfig import client_config
+    with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], cred)) as s:
+        return [r for r in s.get(key, payload=wire.encode(payload), timeout=3)
+                if r.ok is not None]
+
+
 @pytest.fixture
 def procs(tmp_path):
     p = Procs(tmp_path)
@@ -110,9 +121,7 @@ def test_machines_use_only_their_own_keys(procs, tmp_path):
         0, "cleaning", now - 60, now - 30, "fub", None, None, 0.01)])
 
     def ask(cred, key, payload):
-        with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], cred)) as s:
-            return [r for r in s.get(key, payload=wire.encode(payload), timeout=3)
-                    if r.ok is not None]
+        return ask_collector(port, cred, key, payload)
 
     assert ask(tls("acme", "T2"), "fleet/acme/T1/ingest", batch) == []     # not T2's key
     other = wire.IngestBatch(1, "rival", "R1", batch.cycles)
@@ -182,7 +191,6 @@ def test_machines_issued_and_revoked_while_the_collector_runs(procs, tmp_path):
     import zenoh
 
     from shared import wire
-    from shared.zconfig import client_config
     good = tmp_path / "pki"
     pki("init", "--dir", str(good))
     pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T1")
@@ -202,9 +210,7 @@ def test_machines_issued_and_revoked_while_the_collector_runs(procs, tmp_path):
         batch = wire.IngestBatch(1, "acme", m, [wire.CycleSummary(
             seq, "cleaning", now - 60, now - 30, "fub", None, None, 0.01)])
         try:
-            with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], cred)) as s:
-                return any(r.ok is not None for r in s.get(
-                    f"fleet/acme/{m}/ingest", payload=wire.encode(batch), timeout=3))
+            return bool(ask_collector(port, cred, f"fleet/acme/{m}/ingest", batch))
         except zenoh.ZError:
             return False
 
