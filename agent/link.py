@@ -37,6 +37,9 @@ class SendResult(msgspec.Struct, frozen=True):
     ok: bool                      # committed by the collector
     rejected: list[tuple[int, str]] = []
     reason: str | None = None     # why not ok (no reply, nack)
+    refused: bool = False         # not ok because the collector refused it (a Nack)
+    conflicts: list[int] = []     # seqs the collector holds with other content
+    instance: str = ""            # the collector's instance (changes at its restart)
 
 
 class Link:
@@ -52,8 +55,6 @@ class Link:
         self._session = zenoh.open(agent_config(connect, config_file, tls))
         self._token = self._session.liveliness().declare_token(wire.keys.alive(customer, machine))
         self._status_pub = self._session.declare_publisher(wire.keys.status(customer, machine))
-        self._hello_done = False
-        self._lock = threading.Lock()
 
     def close(self) -> None:
         try:
@@ -83,17 +84,16 @@ class Link:
                 log.warning("unreadable reply on %s: %s", key, e)
         return None
 
-    def hello(self) -> bool:
-        """Register the machine once per connection; True when the collector has it."""
-        if self._hello_done:
-            return True
-        reply = self._query(self._hello_key, wire.encode(self.hello_msg))
+    def hello(self, msg: wire.Hello) -> wire.Ack | None:
+        """Register the machine; the collector's Ack (its sequence high-water mark for
+        the machine, what it lacks of ``msg.acked``), or None (no reply, refused)."""
+        reply = self._query(self._hello_key, wire.encode(msg))
         if isinstance(reply, wire.Ack):
-            self._hello_done = True
             log.info("registered %s/%s with the collector", self.customer, self.machine)
-        elif isinstance(reply, wire.Nack):
+            return reply
+        if isinstance(reply, wire.Nack):
             log.error("collector refused the registration: %s", reply.reason)
-        return self._hello_done
+        return None
 
     def send(self, items: list[tuple[int, bytes]],
              operating: list[wire.OperatingHour] | None = None) -> SendResult:
@@ -103,10 +103,10 @@ class Link:
                           [msgspec.Raw(p) for _, p in items], operating or [])
         reply = self._query(self._ingest, self._enc.encode(batch))
         if isinstance(reply, wire.Ack):
-            return SendResult(True, list(reply.rejected))
+            return SendResult(True, list(reply.rejected), conflicts=list(reply.conflicts),
+                              instance=reply.instance)
         if isinstance(reply, wire.Nack):
-            return SendResult(False, reason=f"refused: {reply.reason}")
-        self._hello_done = False     # maybe a new collector: register again
+            return SendResult(False, reason=f"refused: {reply.reason}", refused=True)
         return SendResult(False, reason="no reply")
 
     def publish_status(self, status: wire.Status) -> None:

@@ -17,6 +17,18 @@ Size bound: at most ``max_rows`` unsent summaries (default 2 million, about
 200 MB at ~90 bytes each: weeks offline). Past the bound the oldest unsent
 summaries are dropped, counted in ``dropped()`` and logged, so the newest
 operation always gets through.
+
+Acknowledged summaries are kept for ``retain_days`` (default 7), at most
+``retain_max`` of them (the newest): a collector that lost its tail (a restored
+backup, a torn WAL) says which of them it no longer has, and they are sent again.
+
+Numbering: a new spool learns where its machine's sequence stands from the collector
+(``sync``, the answer to the first hello) before it numbers anything, so a replaced
+storage card or a reinstalled agent never reuses a number the collector holds.
+
+Quarantine: a summary that cannot be read back, or that the collector refuses for good
+(implausible, or a number it holds with other content), leaves the outbox for the
+``quarantine`` table with its reason, so it never blocks the ones behind it.
 """
 
 from __future__ import annotations
@@ -36,7 +48,9 @@ log = logging.getLogger("agent.spool")
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS outbox (seq INTEGER PRIMARY KEY, payload BLOB NOT NULL,
-                                   created REAL NOT NULL);
+                                   created REAL NOT NULL, acked REAL);
+CREATE TABLE IF NOT EXISTS quarantine (seq INTEGER NOT NULL, payload BLOB,
+                                       reason TEXT NOT NULL, at REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT NULL,
                                  start_time REAL NOT NULL, n_cycles INTEGER);
 CREATE TABLE IF NOT EXISTS operating (source TEXT NOT NULL, hour INTEGER NOT NULL,
@@ -46,13 +60,23 @@ CREATE TABLE IF NOT EXISTS operating (source TEXT NOT NULL, hour INTEGER NOT NUL
 """
 
 
+_INDEXES = """
+CREATE INDEX IF NOT EXISTS outbox_unsent ON outbox (seq) WHERE acked IS NULL;
+CREATE INDEX IF NOT EXISTS outbox_acked ON outbox (acked) WHERE acked IS NOT NULL;
+"""
+
+#: s between two trims of the acknowledged summaries kept for resending
+_TRIM_EVERY = 30.0
+
+
 class SpoolError(UsageError):
     """A spool that cannot be used (wrong machine, unreadable)."""
 
 
 class Spool:
     def __init__(self, directory: str | Path, machine: str, customer: str,
-                 max_rows: int = 2_000_000) -> None:
+                 max_rows: int = 2_000_000, retain_days: float = 7.0,
+                 retain_max: int = 200_000) -> None:
         self.dir = Path(directory)
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
@@ -62,9 +86,15 @@ class Spool:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.executescript(_SCHEMA)
+            cols = {r[1] for r in self._db.execute("PRAGMA table_info(outbox)")}
+            if "acked" not in cols:        # a spool written before acknowledged retention
+                self._db.execute("ALTER TABLE outbox ADD COLUMN acked REAL")
+            self._db.executescript(_INDEXES)
         except (OSError, sqlite3.Error) as e:
             raise SpoolError(f"{directory}: cannot open the spool: {e}") from None
         self.max_rows = max_rows
+        self.retain_s, self.retain_max = retain_days * 86400.0, retain_max
+        self._trimmed = 0.0
         self.machine, self.customer = machine, customer
         self._lock = threading.RLock()   # one connection, shared by the agent's threads
         owner = self._meta("machine")
@@ -153,20 +183,20 @@ class Spool:
 
     # -- the outbox ------------------------------------------------------------------------
     def put(self, items: list[tuple[int, bytes]]) -> int:
-        """Store (seq, encoded summary) pairs durably; a seq already stored is kept.
-        Returns how many were new."""
+        """Store (seq, encoded summary) pairs durably; a seq already stored (unsent, or
+        acknowledged and still retained) is kept. Returns how many were new."""
         if not items:
             return 0
         now = time.time()
         with self._tx():
             before = self._db.total_changes
-            self._db.executemany("INSERT OR IGNORE INTO outbox VALUES (?, ?, ?)",
+            self._db.executemany("INSERT OR IGNORE INTO outbox VALUES (?, ?, ?, NULL)",
                                  [(s, p, now) for s, p in items])
             added = self._db.total_changes - before
             over = self.pending_count() - self.max_rows
             if over > 0:
                 self._db.execute("DELETE FROM outbox WHERE seq IN (SELECT seq FROM outbox "
-                                 "ORDER BY seq LIMIT ?)", (over,))
+                                 "WHERE acked IS NULL ORDER BY seq LIMIT ?)", (over,))
                 self._set("dropped", str(self.dropped() + over))
                 log.warning("spool full (%d summaries): dropped the %d oldest unsent",
                             self.max_rows, over)
@@ -174,18 +204,95 @@ class Spool:
 
     def pending_count(self) -> int:
         with self._lock:
-            return int(self._db.execute("SELECT count(*) FROM outbox").fetchone()[0])
+            return int(self._db.execute(
+                "SELECT count(*) FROM outbox WHERE acked IS NULL").fetchone()[0])
 
     def pending(self, limit: int, after: int = -1) -> list[tuple[int, bytes]]:
         with self._lock:
-            return self._db.execute("SELECT seq, payload FROM outbox WHERE seq > ? "
-                                    "ORDER BY seq LIMIT ?", (after, limit)).fetchall()
+            return self._db.execute("SELECT seq, payload FROM outbox WHERE acked IS NULL "
+                                    "AND seq > ? ORDER BY seq LIMIT ?",
+                                    (after, limit)).fetchall()
 
     def ack(self, seqs: list[int]) -> None:
-        """The collector committed these: remove them."""
-        if seqs:
-            with self._tx():
-                self._db.executemany("DELETE FROM outbox WHERE seq = ?", [(s,) for s in seqs])
+        """The collector committed these: keep them as acknowledged for the retention
+        (durably: a restart never sends them as new, nor forgets they were sent)."""
+        if not seqs:
+            return
+        now = time.time()
+        with self._tx():
+            self._db.executemany("UPDATE outbox SET acked = ? WHERE seq = ?",
+                                 [(now, s) for s in seqs])
+            if now - self._trimmed >= _TRIM_EVERY:
+                self._trim(now)
+
+    def _trim(self, now: float) -> None:
+        """Forget acknowledged summaries past the retention (age, then count)."""
+        self._trimmed = now
+        self._db.execute("DELETE FROM outbox WHERE acked IS NOT NULL AND acked < ?",
+                         (now - self.retain_s,))
+        over = self.acked_count() - self.retain_max
+        if over > 0:
+            self._db.execute("DELETE FROM outbox WHERE seq IN (SELECT seq FROM outbox "
+                             "WHERE acked IS NOT NULL ORDER BY acked, seq LIMIT ?)", (over,))
+
+    def acked_count(self) -> int:
+        with self._lock:
+            return int(self._db.execute(
+                "SELECT count(*) FROM outbox WHERE acked IS NOT NULL").fetchone()[0])
+
+    def acked_ranges(self) -> list[tuple[int, int]]:
+        """The retained acknowledged seqs as inclusive ranges [lo, hi], ascending."""
+        with self._lock:
+            return [(int(a), int(b)) for a, b in self._db.execute(
+                "SELECT min(seq), max(seq) FROM (SELECT seq, seq - row_number() OVER "
+                "(ORDER BY seq) AS g FROM outbox WHERE acked IS NOT NULL) "
+                "GROUP BY g ORDER BY 1")]
+
+    def resend(self, ranges: list[tuple[int, int]]) -> int:
+        """The collector no longer has these acknowledged summaries: send them again.
+        Returns how many of them the spool still held."""
+        if not ranges:
+            return 0
+        with self._tx():
+            before = self._db.total_changes
+            self._db.executemany("UPDATE outbox SET acked = NULL WHERE acked IS NOT NULL "
+                                 "AND seq BETWEEN ? AND ?", ranges)
+            return self._db.total_changes - before
+
+    # -- numbering against the collector ---------------------------------------------------
+    def synced(self) -> bool:
+        """Has a collector told this spool where its machine's sequence stands?"""
+        return self._meta("synced") == "1"
+
+    def sync(self, collector_max_seq: int) -> bool:
+        """The collector holds numbers up to ``collector_max_seq`` for this machine:
+        number after it from now on. True when that moved the next number up."""
+        with self._tx():
+            moved = collector_max_seq + 1 > self.next_seq()
+            if moved:
+                self._set("next_seq", str(collector_max_seq + 1))
+                self._set("reserved_by", "")
+            self._set("synced", "1")
+        if moved:
+            log.info("the collector holds this machine's cycles up to seq %d: numbering "
+                     "from %d", collector_max_seq, collector_max_seq + 1)
+        return moved
+
+    # -- quarantine ------------------------------------------------------------------------
+    def quarantine(self, seq: int, reason: str) -> None:
+        """Move an unsendable summary out of the outbox, with why."""
+        with self._tx():
+            row = self._db.execute("SELECT payload FROM outbox WHERE seq = ?",
+                                   (seq,)).fetchone()
+            self._db.execute("DELETE FROM outbox WHERE seq = ?", (seq,))
+            self._db.execute("INSERT INTO quarantine VALUES (?, ?, ?, ?)",
+                             (seq, row[0] if row else None, reason, time.time()))
+
+    def quarantined(self) -> list[tuple[int, str]]:
+        """(seq, reason) of every quarantined summary, oldest first."""
+        with self._lock:
+            return [(int(a), b) for a, b in self._db.execute(
+                "SELECT seq, reason FROM quarantine ORDER BY rowid")]
 
     # -- operating hours -------------------------------------------------------------------
     def put_operating(self, source: str, rows: list[tuple[int, float, float, float]]) -> None:

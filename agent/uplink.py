@@ -1,10 +1,18 @@
 """Spool -> collector: a thread that sends what the spool holds until it is acknowledged.
 
-Batches of up to ``batch`` summaries (and as many operating hours), oldest first; a
-batch leaves the spool only when the collector's acknowledgement (sent after its
-COMMIT) arrives. Failures back
-off exponentially from ``backoff_min`` to ``backoff_max`` seconds; summaries the
-collector rejected as implausible are dropped from the spool and logged.
+First, and again whenever the collector may have changed (no reply, or an
+acknowledgement from a new collector instance), a hello: the collector answers with
+the highest sequence number it holds for the machine (a new spool numbers after it)
+and with which of the spool's retained acknowledged summaries it no longer has
+(they are sent again).
+
+Then batches of up to ``batch`` summaries (and as many operating hours), oldest
+first; a batch leaves the outbox only when the collector's acknowledgement (sent
+after its COMMIT) arrives. Failures back off exponentially from ``backoff_min`` to
+``backoff_max`` seconds. Nothing unsendable blocks the summaries behind it: one that
+cannot be read back, one the collector rejects as implausible, one whose number it
+holds with other content, and, when it refuses a batch whole, each summary it still
+refuses when sent alone, go to the spool's quarantine with the reason (an error line).
 """
 
 from __future__ import annotations
@@ -12,13 +20,31 @@ from __future__ import annotations
 import logging
 import threading
 
-from agent.link import Link
+import msgspec
+
+from agent.link import Link, SendResult
 from agent.spool import Spool
 from shared import wire
 
 __all__ = ["Uplink"]
 
 log = logging.getLogger("agent.uplink")
+
+#: the newest acknowledged ranges a hello lists (the collector checks those)
+_HELLO_RANGES = 10_000
+
+_summary = msgspec.msgpack.Decoder(wire.CycleSummary)
+
+
+def unreadable(seq: int, payload: bytes) -> str | None:
+    """Why a spooled summary cannot be sent as it is, or None."""
+    try:
+        c = _summary.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        return f"unreadable in the spool: {e}"
+    if c.seq != seq:
+        return f"the spool entry {seq} holds summary {c.seq}"
+    return None
 
 
 class Uplink(threading.Thread):
@@ -36,9 +62,13 @@ class Uplink(threading.Thread):
         self._stop_evt = threading.Event()
         self._wake = threading.Event()
         self.sent = 0
+        self.quarantined = 0          # by this uplink: unreadable, refused, conflicting
+        self.resent = 0               # acknowledged before, sent again on request
         self.error: BaseException | None = None
         self.link: Link | None = None
         self.ready = threading.Event()
+        self.synced = threading.Event()   # the collector told where the sequence stands
+        self._instance = ""
 
     def wake(self) -> None:
         """New summaries are in the spool."""
@@ -58,29 +88,101 @@ class Uplink(threading.Thread):
             return
         self.ready.set()
         delay = self.backoff_min
+        need_hello = True
         try:
             while not self._stop_evt.is_set():
-                items = self.spool.pending(self.batch)
+                if need_hello:
+                    if self._hello():
+                        need_hello, delay = False, self.backoff_min
+                        continue
+                    delay = self._back_off(delay, "no registration")
+                    continue
+                items = self._readable(self.spool.pending(self.batch))
                 ops = self.spool.pending_operating(self.batch)
                 if not items and not ops:
                     self._wake.wait(0.2)
                     self._wake.clear()
                     continue
-                if self.link.hello():
-                    r = self.link.send(items, [wire.OperatingHour(*o[:5]) for o in ops])
-                else:
-                    r = None
-                if r is not None and r.ok:
-                    self.spool.ack([s for s, _ in items])
-                    self.spool.ack_operating(ops)
-                    self.sent += len(items)
-                    for seq, why in r.rejected:
-                        log.warning("collector rejected summary %d: %s", seq, why)
+                r = self.link.send(items, [wire.OperatingHour(*o[:5]) for o in ops])
+                if r.ok:
+                    self._acknowledged(items, ops, r)
+                    need_hello = bool(r.instance) and r.instance != self._instance
                     delay = self.backoff_min
-                    continue
-                log.info("collector not reached (%s); retrying in %.1f s",
-                         r.reason if r else "no registration", delay)
-                self._stop_evt.wait(delay)
-                delay = min(delay * 2, self.backoff_max)
+                elif r.refused:
+                    if not self._isolate(items, ops, r):
+                        need_hello = True
+                        delay = self._back_off(delay, "no reply")
+                else:
+                    need_hello = True     # maybe a new collector: register again
+                    delay = self._back_off(delay, r.reason)
         finally:
             self.link.close()
+
+    def _back_off(self, delay: float, why: str | None) -> float:
+        log.info("collector not reached (%s); retrying in %.1f s", why, delay)
+        self._stop_evt.wait(delay)
+        return min(delay * 2, self.backoff_max)
+
+    def _hello(self) -> bool:
+        ranges = self.spool.acked_ranges()[-_HELLO_RANGES:]
+        ack = self.link.hello(msgspec.structs.replace(self.hello_msg, acked=ranges))
+        if ack is None:
+            return False
+        self.spool.sync(ack.max_seq)
+        if ack.missing:
+            n = self.spool.resend([(int(a), int(b)) for a, b in ack.missing])
+            self.resent += n
+            if n:
+                log.warning("the collector no longer has %d summaries it had acknowledged "
+                            "(a restored or damaged database): sending them again", n)
+                self._wake.set()
+        self._instance = ack.instance
+        self.synced.set()
+        return True
+
+    def _readable(self, items: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
+        good = []
+        for seq, payload in items:
+            why = unreadable(seq, payload)
+            if why is None:
+                good.append((seq, payload))
+            else:
+                self._quarantine(seq, why)
+        return good
+
+    def _quarantine(self, seq: int, why: str) -> None:
+        self.spool.quarantine(seq, why)
+        self.quarantined += 1
+        log.error("summary %d quarantined in the spool: %s", seq, why)
+
+    def _acknowledged(self, items, ops, r: SendResult) -> None:
+        keep = {s for s, _ in r.rejected} | set(r.conflicts)
+        self.spool.ack([s for s, _ in items if s not in keep])
+        self.spool.ack_operating(ops)
+        self.sent += len(items) - len(keep)
+        for seq, why in r.rejected:
+            self._quarantine(seq, f"refused by the collector: {why}")
+        for seq in r.conflicts:
+            self._quarantine(seq, "the collector holds another cycle under this number "
+                                  "(both kept in its quarantine table)")
+
+    def _isolate(self, items, ops, r: SendResult) -> bool:
+        """The collector refused a batch whole: find what it refuses by sending each
+        part alone; quarantine those. False when the link failed meanwhile."""
+        if len(items) + len(ops) == 1:
+            if items:
+                self._quarantine(items[0][0], r.reason or "refused")
+            else:
+                log.error("operating hour %s refused by the collector: %s; dropped",
+                          ops[0][:2], r.reason)
+                self.spool.ack_operating(ops)
+            return True
+        for part in [([i], []) for i in items] + [([], [o]) for o in ops]:
+            one = self.link.send(part[0], [wire.OperatingHour(*o[:5]) for o in part[1]])
+            if one.ok:
+                self._acknowledged(*part, one)
+            elif one.refused:
+                self._isolate(*part, one)
+            else:
+                return False
+        return True

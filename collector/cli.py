@@ -43,7 +43,8 @@ def _serve(args) -> int:
                 "and read; use TLS outside the lab", ep)
     return serve(args.db, args.listen, args.subscribe, config_file=args.config,
                  connect=args.connect, export_dir=args.export, export_every=args.export_every,
-                 tls_dir=args.tls_dir, pki_poll=args.pki_poll)
+                 tls_dir=args.tls_dir, pki_poll=args.pki_poll,
+                 checkpoint_every=args.checkpoint_every)
 
 
 def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
@@ -356,6 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --tls-dir: how often to look for machines issued or revoked "
                         "since; a change reopens the Zenoh session with the new access "
                         "control (default: 10; 0: only at start)")
+    s.add_argument("--checkpoint-every", type=float, default=60.0, metavar="SECONDS",
+                   help="write DuckDB's WAL into the database file this often, so the WAL "
+                        "never holds more than that much data (default: 60)")
     s.add_argument("-c", "--config", metavar="FILE",
                    help="Zenoh configuration (JSON5, e.g. deploy/zenoh-collector.json5); "
                         "--listen and disabled discovery override it")

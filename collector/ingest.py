@@ -23,16 +23,21 @@ __all__ = ["Ingestor"]
 log = logging.getLogger("collector.ingest")
 
 _MAX_PAYLOAD = 4 << 20   # bytes
+_MAX_RANGES = 100_000    # acknowledged ranges of a hello the collector looks at
 
 
 class Ingestor(threading.Thread):
-    def __init__(self, store: Store, max_batch: int = 256, linger: float = 0.005) -> None:
+    def __init__(self, store: Store, max_batch: int = 256, linger: float = 0.005,
+                 checkpoint_every: float = 60.0) -> None:
         super().__init__(name="ingest", daemon=True)
         self.store = store
         self.q: queue.Queue = queue.Queue(maxsize=100_000)
         self.max_batch, self.linger = max_batch, linger
         self._stop_evt = threading.Event()
-        self.stats = {"batches": 0, "stored": 0, "duplicates": 0, "rejected": 0}
+        self.stats = {"batches": 0, "stored": 0, "duplicates": 0, "rejected": 0,
+                      "conflicts": 0}
+        self.checkpoint_every = checkpoint_every
+        self._checkpointed = time.monotonic()
 
     # called from Zenoh's threads: enqueue only
     def on_query(self, query) -> None:
@@ -53,6 +58,7 @@ class Ingestor(threading.Thread):
 
     def run(self) -> None:
         while True:
+            self._maybe_checkpoint()
             try:
                 first = self.q.get(timeout=0.1)
             except queue.Empty:
@@ -73,6 +79,17 @@ class Ingestor(threading.Thread):
                 for kind, item in items:
                     if kind == "query":
                         item.drop()
+
+    def _maybe_checkpoint(self) -> None:
+        """Bound what lives only in DuckDB's WAL (a WAL cut short is dropped silently at
+        the next start): write it into the database file every ``checkpoint_every`` s."""
+        if time.monotonic() - self._checkpointed < self.checkpoint_every:
+            return
+        self._checkpointed = time.monotonic()
+        try:
+            self.store.checkpoint()
+        except Exception:
+            log.exception("checkpoint failed; the WAL keeps the data")
 
     def _process(self, items: list) -> None:
         now = time.time()
@@ -105,7 +122,10 @@ class Ingestor(threading.Thread):
                     continue
                 if isinstance(msg, wire.Hello):
                     st.upsert_machine(msg, now)
-                    replies.append((query, wire.Ack(wire.SCHEMA_VERSION, 0, 0)))
+                    acked = [(int(a), int(b)) for a, b in msg.acked[:_MAX_RANGES] if a <= b]
+                    replies.append((query, wire.Ack(
+                        wire.SCHEMA_VERSION, 0, 0, max_seq=st.machine_seq(msg.machine),
+                        missing=st.missing(msg.machine, acked), instance=st.instance)))
                     continue
                 bad = []
                 mine = []
@@ -117,6 +137,7 @@ class Ingestor(threading.Thread):
                         bad.append((c.seq, why))
                         st.reject(key, f"seq {c.seq}: {why}", wire.encode(
                             wire.IngestBatch(msg.v, msg.customer, msg.machine, [c])), now)
+                first = len(rows)
                 rows += [(msg.customer, msg.machine, c) for c in mine]
                 for h in msg.operating:
                     why = wire.check_operating(h, now)
@@ -128,34 +149,40 @@ class Ingestor(threading.Thread):
                                     msg.machine, why)
                         st.reject(key, f"operating hour {h.hour}: {why}", wire.encode(
                             wire.IngestBatch(msg.v, msg.customer, msg.machine, [], [h])), now)
-                replies.append((query, (len(mine), bad)))
-            new = st.insert_cycles(rows, now)
+                replies.append((query, (first, len(rows), bad)))
+            status = st.insert_cycles(rows, now)
             st.upsert_operating(ops, now)
             st.commit()
         except Exception:
             st.rollback()
             raise
         # only now, after COMMIT, acknowledge
-        total = len(rows)
-        dup_left = total - new
         for query, r in replies:
             if isinstance(r, tuple):
-                n, bad = r
-                d = min(dup_left, n)
-                dup_left -= d
-                r = wire.Ack(wire.SCHEMA_VERSION, n, d, bad)
+                a, b, bad = r
+                mine_st = status[a:b]
+                conflicts = [rows[a + k][2].seq for k, x in enumerate(mine_st)
+                             if x == "conflict"]
+                for seq in conflicts:
+                    log.error("machine %s sent seq %d with other content than the cycle "
+                              "stored under it: kept in the quarantine table", rows[a][1], seq)
+                r = wire.Ack(wire.SCHEMA_VERSION, mine_st.count("new"),
+                             mine_st.count("duplicate"), bad, conflicts=conflicts,
+                             instance=st.instance)
                 self.stats["rejected"] += len(bad)
+                self.stats["conflicts"] += len(conflicts)
             try:
                 query.reply(query.key_expr, wire.encode(r))
             except Exception as e:   # the requester may have gone: it will resend
                 log.debug("reply failed: %s", e)
             finally:
                 query.drop()
+        new = status.count("new")
         self.stats["batches"] += 1
         self.stats["stored"] += new
-        self.stats["duplicates"] += total - new
-        if total:
-            log.debug("committed %d new cycles (%d duplicates)", new, total - new)
+        self.stats["duplicates"] += status.count("duplicate")
+        if rows:
+            log.debug("committed %d new cycles (%d duplicates)", new, len(rows) - new)
 
     def _validate(self, key: str, payload: bytes) -> tuple[wire.Message | None, str | None]:
         if len(payload) > _MAX_PAYLOAD:

@@ -130,7 +130,8 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
           ready: threading.Event | None = None, stop: threading.Event | None = None,
           config_file: str | None = None, connect: list[str] | None = None,
           export_dir: str | None = None, export_every: float = 300.0,
-          tls_dir: str | None = None, pki_poll: float = 10.0) -> int:
+          tls_dir: str | None = None, pki_poll: float = 10.0,
+          checkpoint_every: float = 60.0) -> int:
     """Run until ``stop``. With ``tls_dir``, the PKI is checked every ``pki_poll``
     seconds (0: never): a machine issued or revoked since reopens the Zenoh session with
     the new access control (agents reconnect and resend; nothing acknowledged is lost)."""
@@ -138,7 +139,12 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
     if not base.endswith("**"):
         raise ValueError(f"--subscribe {subscribe!r} must end with /** (e.g. fleet/acme/**)")
     store = Store(db)
-    ingest = Ingestor(store)
+    if store.lost_commits:
+        log.warning("%s holds %d fewer ingest transactions than this collector committed "
+                    "(a WAL cut short, or a database restored from a backup): rows may be "
+                    "missing; agents send again what they still hold (their retention)",
+                    db, store.lost_commits)
+    ingest = Ingestor(store, checkpoint_every=checkpoint_every)
     sqlw = _SqlWorker(store)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():

@@ -64,6 +64,20 @@ CREATE TABLE IF NOT EXISTS operating (
     received_at TIMESTAMPTZ NOT NULL,
     PRIMARY KEY (machine_id, source, hour)
 );
+CREATE TABLE IF NOT EXISTS quarantine (
+    received_at TIMESTAMPTZ NOT NULL,
+    customer_id VARCHAR NOT NULL,
+    machine_id  VARCHAR NOT NULL,
+    seq         BIGINT NOT NULL,
+    reason      VARCHAR NOT NULL,
+    stored      VARCHAR,
+    received    VARCHAR,
+    payload     BLOB
+);
+CREATE TABLE IF NOT EXISTS collector_state (
+    key   VARCHAR PRIMARY KEY,
+    value BIGINT NOT NULL
+);
 CREATE TABLE IF NOT EXISTS presence (
     customer_id VARCHAR,
     machine_id  VARCHAR,
@@ -126,22 +140,48 @@ def _plain(x):
     return str(x)
 
 
+def mark_path(db: str | Path) -> Path:
+    """Where the collector notes how many ingest transactions it has committed."""
+    return Path(str(db) + ".commits")
+
+
 class Store:
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        self._mark = mark_path(self.path)
+        try:
+            noted = int(self._mark.read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            noted = None
         self.con = duckdb.connect(str(self.path))
         self.con.execute(SCHEMA).fetchall()
         from collector.views import create_views
         create_views(self.con)
         # the SQL face's own connection to the same database, used by one thread only
         self.reader = self.con.cursor()
+        self.instance = uuid.uuid4().hex[:12]    # changes at every start: agents re-hello
+        rows = self._run("SELECT value FROM collector_state WHERE key = 'commits'")
+        self.commits = int(rows[0][0]) if rows else 0
+        #: transactions this collector had committed that the file no longer holds
+        self.lost_commits = max(noted - self.commits, 0) if noted is not None else 0
+        self._note()
 
     def close(self) -> None:
         try:
             self.reader.close()
-            self.con.execute("CHECKPOINT").fetchall()
+            self.checkpoint()
         finally:
             self.con.close()
+
+    def checkpoint(self) -> None:
+        """Write the WAL into the database file, so it holds no more than since now."""
+        self._run("CHECKPOINT")
+
+    def _note(self) -> None:
+        """Note the commit count beside the file (compared at the next start)."""
+        tmp = self._mark.with_name(self._mark.name + ".tmp")
+        tmp.write_text(f"{self.commits}\n")
+        tmp.replace(self._mark)
 
     # -- writes (ingest thread only) -----------------------------------------------------
     def _run(self, sql: str, params: list | None = None) -> list[tuple]:
@@ -152,7 +192,13 @@ class Store:
         self._run("BEGIN TRANSACTION")
 
     def commit(self) -> None:
+        """Commit an ingest transaction, counted in the file and noted beside it, so a
+        file that lost committed transactions (a torn WAL, a restored backup) shows."""
+        self._run("INSERT INTO collector_state VALUES ('commits', ?) ON CONFLICT (key) "
+                  "DO UPDATE SET value = excluded.value", [self.commits + 1])
         self._run("COMMIT")
+        self.commits += 1
+        self._note()
 
     def rollback(self) -> None:
         self._run("ROLLBACK")
@@ -161,11 +207,63 @@ class Store:
         rows = self._run("SELECT customer_id FROM machines WHERE machine_id = ?", [machine])
         return rows[0][0] if rows else None
 
-    def insert_cycles(self, rows: list[tuple[str, str, wire.CycleSummary]], now: float) -> int:
-        """Insert (customer, machine, summary) rows; returns how many were new."""
+    def insert_cycles(self, rows: list[tuple[str, str, wire.CycleSummary]],
+                      now: float) -> list[str]:
+        """Insert (customer, machine, summary) rows. Per row: "new"; "duplicate" when the
+        collector already holds that cycle (same machine, start and event word, under
+        this or another number: a replay, a new spool sending it again); "conflict" when
+        it holds another cycle under the same (machine, seq): the new one goes to the
+        ``quarantine`` table beside the stored one, nothing is overwritten."""
+        status = ["new"] * len(rows)
         if not rows:
-            return 0
+            return status
+        seen: dict[tuple, int] = {}
+        for i, (_, m, c) in enumerate(rows):          # repeats within the batch
+            for k in ((m, "seq", c.seq), (m, "cycle", c.start, c.events)):
+                j = seen.setdefault(k, i)
+                if j != i and status[i] == "new":
+                    same = rows[j][2].start == c.start and rows[j][2].events == c.events
+                    status[i] = "duplicate" if same else "conflict"
+        cand = [i for i, st in enumerate(status) if st == "new"]
+        conflicts = [i for i, st in enumerate(status) if st == "conflict"]
+        if cand:
+            self._register_batch([rows[i] for i in cand])
+            try:
+                lo = min(rows[i][2].start for i in cand)
+                hi = max(rows[i][2].start for i in cand)
+                # the cycle already held (zone maps keep this to the batch's time span)
+                held = self._run(
+                    "SELECT b.i FROM _batch b JOIN (SELECT machine_id, started_at, events "
+                    "FROM cycles WHERE started_at BETWEEN to_timestamp(?) AND to_timestamp(?) "
+                    "AND machine_id IN (SELECT machine_id FROM _batch)) c "
+                    "ON c.machine_id = b.machine_id AND c.started_at = to_timestamp(b.start) "
+                    "AND c.events = b.events", [lo, hi])
+                dup = {int(r[0]) for r in held}
+                put = self._run(
+                    "INSERT INTO cycles SELECT customer_id, machine_id, seq, kind, "
+                    "to_timestamp(start), to_timestamp(\"end\"), events, "
+                    "CASE WHEN isnan(distance) THEN NULL ELSE distance END, "
+                    "CASE WHEN isnan(load) THEN NULL ELSE load END, fuel, edits, operator, "
+                    "to_timestamp(?) FROM _batch WHERE NOT list_contains(?, i) "
+                    "ON CONFLICT DO NOTHING RETURNING machine_id, seq",
+                    [now, sorted(dup)])
+            finally:
+                self.con.unregister("_batch")
+            inserted = {(m, int(q)) for m, q in put}
+            for k, i in enumerate(cand):
+                m, c = rows[i][1], rows[i][2]
+                if k in dup:
+                    status[i] = "duplicate"
+                elif (m, c.seq) not in inserted:     # the number holds another cycle
+                    status[i] = "conflict"
+                    conflicts.append(i)
+        for i in conflicts:
+            self._quarantine(*rows[i], now)
+        return status
+
+    def _register_batch(self, rows: list[tuple[str, str, wire.CycleSummary]]) -> None:
         cols = {
+            "i": np.arange(len(rows), dtype=np.int64),
             "customer_id": np.array([r[0] for r in rows], dtype=object),
             "machine_id": np.array([r[1] for r in rows], dtype=object),
             "seq": np.array([r[2].seq for r in rows], dtype=np.int64),
@@ -181,16 +279,57 @@ class Store:
             "operator": np.array([r[2].operator for r in rows], dtype=object),
         }
         self.con.register("_batch", cols)
-        try:
-            n = self._run(
-                "INSERT INTO cycles SELECT customer_id, machine_id, seq, kind, "
-                "to_timestamp(start), to_timestamp(\"end\"), events, "
-                "CASE WHEN isnan(distance) THEN NULL ELSE distance END, "
-                "CASE WHEN isnan(load) THEN NULL ELSE load END, fuel, edits, operator, "
-                "to_timestamp(?) FROM _batch ON CONFLICT DO NOTHING", [now])[0][0]
-        finally:
-            self.con.unregister("_batch")
-        return int(n)
+
+    def _quarantine(self, customer: str, machine: str, c: wire.CycleSummary,
+                    now: float) -> None:
+        """Keep a summary whose number holds another cycle, beside the stored one."""
+        import json
+
+        import msgspec
+        held = self._run("SELECT seq, kind, epoch(started_at), epoch(ended_at), events, "
+                         "distance, load, fuel, edits, operator FROM cycles "
+                         "WHERE machine_id = ? AND seq = ?", [machine, c.seq])
+        stored = None
+        if held:
+            stored = json.dumps(dict(zip(wire.CycleSummary.__struct_fields__, held[0],
+                                         strict=True)))
+        received = msgspec.json.encode(msgspec.structs.asdict(c)).decode()
+        self._run("INSERT INTO quarantine SELECT to_timestamp(?), ?, ?, ?, ?, ?, ?, ? "
+                  "WHERE NOT EXISTS (SELECT 1 FROM quarantine WHERE machine_id = ? "
+                  "AND seq = ? AND received = ?)",
+                  [now, customer, machine, c.seq,
+                   "a summary with this number arrived with other content", stored,
+                   received, wire.encode(wire.IngestBatch(wire.SCHEMA_VERSION, customer,
+                                                          machine, [c])),
+                   machine, c.seq, received])
+
+    def machine_seq(self, machine: str) -> int:
+        """The highest seq held for the machine (cycles or quarantine), -1 for none."""
+        rows = self._run("SELECT max(m) FROM (SELECT max(seq) AS m FROM cycles WHERE "
+                         "machine_id = ? UNION ALL SELECT max(seq) FROM quarantine WHERE "
+                         "machine_id = ?)", [machine, machine])
+        return -1 if rows[0][0] is None else int(rows[0][0])
+
+    def missing(self, machine: str, ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """Of the inclusive seq ranges, those the collector does not hold, as ranges."""
+        if not ranges:
+            return []
+        lo, hi = min(a for a, _ in ranges), max(b for _, b in ranges)
+        have = np.array(sorted(r[0] for r in self._run(
+            "SELECT seq FROM cycles WHERE machine_id = ? AND seq BETWEEN ? AND ? UNION "
+            "SELECT seq FROM quarantine WHERE machine_id = ? AND seq BETWEEN ? AND ?",
+            [machine, lo, hi, machine, lo, hi])), dtype=np.int64)
+        out: list[tuple[int, int]] = []
+        for a, b in ranges:
+            i, j = np.searchsorted(have, a), np.searchsorted(have, b, "right")
+            cur = a
+            for h in have[i:j]:
+                if h > cur:
+                    out.append((cur, int(h) - 1))
+                cur = int(h) + 1
+            if cur <= b:
+                out.append((cur, b))
+        return out
 
     def upsert_operating(self, rows: list[tuple[str, str, wire.OperatingHour]],
                          now: float) -> None:

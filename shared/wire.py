@@ -25,7 +25,8 @@ __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "Ing
            "CycleSignals", "Message", "encode",
            "decode", "keys", "WireError"]
 
-SCHEMA_VERSION = 2   # 2: IngestBatch.operating appended
+#: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance
+SCHEMA_VERSION = 3
 MIN_VERSION = 1
 #: A collector accepts messages up to this version: newer agents only append fields.
 MAX_ACCEPTED = 9
@@ -86,16 +87,31 @@ class Hello(msgspec.Struct, array_like=True, frozen=True, tag="hello"):
     model: str
     max_load: float
     software: str
+    #: (schema 3) inclusive seq ranges the agent still holds as acknowledged (its
+    #: retention): the collector answers with those it no longer has
+    acked: list[tuple[int, int]] = []
 
 
 class Ack(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
     """Reply after COMMIT: every summary of the batch is durable (new or duplicate),
-    except those listed in ``rejected`` (seq, reason), which are recorded and dropped."""
+    except those listed in ``rejected`` (seq, reason), which are recorded and dropped,
+    and those in ``conflicts``: a seq the collector already holds with other content,
+    kept in its ``quarantine`` table beside the stored one.
+
+    Appended in schema 3: ``max_seq``, in the reply to a Hello, is the highest seq the
+    collector holds for the machine (-1: none), so a new spool numbers after it;
+    ``missing`` the ranges of the Hello's ``acked`` that the collector no longer has
+    (a restored backup, a lost WAL tail), to be sent again; ``instance`` changes
+    whenever the collector restarts, so an agent says hello again to compare."""
 
     v: int
     stored: int
     duplicates: int
     rejected: list[tuple[int, str]] = []
+    max_seq: int = -1
+    missing: list[tuple[int, int]] = []
+    conflicts: list[int] = []
+    instance: str = ""
 
 
 class Nack(msgspec.Struct, array_like=True, frozen=True, tag="nack"):

@@ -13,6 +13,7 @@ import zenoh
 from agent.identifier import identify
 from agent.simulate.generate import Scenario, simulate, write_log
 from agent.source.logfile import read_log
+from agent.spool import Spool
 from shared import wire
 from shared.profile import load_profile
 from shared.zconfig import client_config
@@ -104,10 +105,20 @@ def test_agent_killed_mid_log(procs, tmp_path, long_log):
 def test_timeout_leaves_the_summaries_in_the_spool(procs, tmp_path, long_log):
     log, prof, n = long_log
     port = free_port()
+    # a new spool numbers nothing before a collector said where the sequence stands
+    agent = procs.replay(log, prof, "acme", port, tmp_path / "new", "--timeout", "3")
+    assert agent.wait(60) == 4
+    out = agent.log_path.read_text()
+    assert "waiting for the collector at tcp/127.0.0.1:" in out
+    assert "timed out after 3 s: no collector answered" in out
+    assert Spool(tmp_path / "new", "M-LONG", "acme").pending_count() == 0
+    # a spool that met the collector before identifies and keeps everything
+    Spool(tmp_path / "spool", "M-LONG", "acme").sync(-1)
     agent = procs.replay(log, prof, "acme", port, tmp_path / "spool", "--timeout", "3")
     assert agent.wait(60) == 4
     out = agent.log_path.read_text()
     assert "timed out after 3 s" in out and f"{n} of {n} summaries" in out
+    assert Spool(tmp_path / "spool", "M-LONG", "acme").pending_count() == n
 
 
 def _query(session, key: str, payload: bytes):
@@ -193,16 +204,38 @@ def test_live_run_publishes_status_and_continues_its_sequence(procs, tmp_path):
     in_cycle = [m for m in got if m.states]
     assert in_cycle and {k for m in in_cycle for k, _, _ in m.states} >= {"loading"}
     assert all(0.0 <= p <= 1.0 for m in in_cycle for _, _, p in m.states)
-    again = procs.start(*args, name="run")          # a restarted live agent continues
+    again = procs.start(*args, name="run")   # the same recorded log again: nothing new
     assert again.wait(120) == 0
-    rows = sql(db, "SELECT count(*), count(DISTINCT seq), max(seq) FROM cycles")
-    assert rows[0] == [2 * n, 2 * n, 2 * n - 1]
-    # each run reported its operating time: together twice the log's span
+    assert_exactly_once(db, "LIVE-1", n)
+    # another log through the same spool continues the machine's sequence
+    log2, _, n2 = make_log(tmp_path / "logs2", "LIVE-1", 600, 6, "short")
+    other = procs.start(*[str(log2) if a == str(log) else a for a in args], name="run")
+    assert other.wait(120) == 0, other.log_path.read_text()
+    assert_exactly_once(db, "LIVE-1", n + n2)
+    # each log's operating time counted once, however often it ran
     ops = sql(db, "SELECT count(DISTINCT source), sum(logged_s), min(source) FROM operating "
                   "WHERE machine_id = 'LIVE-1'")[0]
-    span = float(read_log(log).t[-1] - read_log(log).t[0])
-    assert ops[0] == 2 and ops[2].startswith("run:")
-    assert ops[1] == pytest.approx(2 * span, rel=0.02)
+    span = sum(float(read_log(lg).t[-1] - read_log(lg).t[0]) for lg in (log, log2))
+    assert ops[0] == 2 and ops[2].startswith("log:")
+    assert ops[1] == pytest.approx(span, rel=0.02)
+
+
+def test_run_killed_and_restarted_stores_each_cycle_once(procs, tmp_path):
+    """run --realtime SIGKILLed mid-log and restarted re-reads its log: the cycles it had
+    already delivered keep their numbers and are not stored twice."""
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "logs", "LIVE-2", 900, 8, "short")
+    args = ("agent.cli.main", "run", "--realtime", str(log), "--speed", "60", "--machine",
+            str(prof), "--customer", "acme", "--connect", f"tcp/127.0.0.1:{port}",
+            "--spool", str(tmp_path / "spool"))
+    first = procs.start(*args, name="run")
+    wait_until(lambda: count(db, "LIVE-2") >= n // 3, 60, "a third of the cycles")
+    procs.kill(first)
+    assert 0 < count(db, "LIVE-2") < n
+    again = procs.start(*args, name="run")
+    assert again.wait(120) == 0, again.log_path.read_text()
+    assert_exactly_once(db, "LIVE-2", n)
 
 
 def test_two_collectors_split_a_fleet(procs, tmp_path):

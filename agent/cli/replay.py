@@ -39,12 +39,24 @@ example:
   loader-agent replay shift.csv --machine m.toml --customer acme \\
       --connect tcp/127.0.0.1:7447 --spool /var/lib/loader-agent/spool
 
+A new spool first asks the collector where the machine's sequence stands and
+numbers after it, so a replaced spool never reuses a number the collector holds.
+Acknowledged summaries stay in the spool for --retain-days: a collector that lost
+them (restored from a backup, WAL cut short) gets them again at the next hello. A
+summary that cannot be read back or that the collector refuses for good (implausible,
+or its number holds another cycle there) is quarantined in the spool with its reason
+and never blocks the others.
+
 exit status: 0 all acknowledged; 2 bad input; 4 --timeout ran out (the unsent
-summaries stay in the spool for the next run); 130 interrupted.
+summaries stay in the spool for the next run); 5 all delivered but some summaries
+were quarantined (listed on stderr); 130 interrupted.
 """
 
 log = logging.getLogger("agent.replay")
 EXIT_TIMEOUT = 4
+EXIT_QUARANTINED = 5
+#: s between two "waiting for the collector" lines
+WAIT_NOTICE = 30.0
 
 
 def add_parser(sub) -> None:
@@ -76,6 +88,12 @@ def add_fleet_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tls-dir", metavar="PKI",
                    help="mutual TLS: PKI/ca.pem and this machine's certificate "
                         "PKI/machines/<customer>/<machine>.pem and .key")
+    p.add_argument("--retain-days", type=float, default=7.0, metavar="DAYS",
+                   help="keep acknowledged summaries this long, to send again to a "
+                        "collector that lost them (default: 7)")
+    p.add_argument("--retain-max", type=int, default=200_000, metavar="N",
+                   help="and at most this many of them, the newest (default: 200000, "
+                        "about 20 MB)")
 
 
 def log_key(path: Path) -> str:
@@ -117,7 +135,8 @@ def store(spool: Spool, cycles: list[Cycle], first: int, offset: float) -> None:
 def delivering(args: argparse.Namespace, profile):
     """The spool, a running uplink to the collector, and an event set by SIGINT/SIGTERM;
     all torn down (signals restored) on exit."""
-    spool = Spool(args.spool, profile.id, args.customer)
+    spool = Spool(args.spool, profile.id, args.customer, retain_days=args.retain_days,
+                  retain_max=args.retain_max)
     tls = None
     if args.tls_dir:
         base = Path(args.tls_dir)
@@ -148,6 +167,37 @@ def delivering(args: argparse.Namespace, profile):
             signal.signal(s, h)
 
 
+def wait_synced(uplink: Uplink, spool: Spool, stop: threading.Event, connect: list[str],
+                deadline: float | None = None) -> bool:
+    """Before numbering anything, a spool that never met a collector learns where the
+    machine's sequence stands there. Says so once, then every WAIT_NOTICE s. False when
+    stopped or past ``deadline`` (time.monotonic)."""
+    if spool.synced():
+        return True
+    where = ", ".join(connect)
+    log.warning("new spool %s: waiting for the collector at %s to learn where this "
+                "machine's sequence stands", spool.dir, where)
+    notice = time.monotonic() + WAIT_NOTICE
+    while not uplink.synced.wait(0.05):
+        if stop.is_set() or (deadline is not None and time.monotonic() > deadline):
+            return False
+        if time.monotonic() >= notice:
+            notice += WAIT_NOTICE
+            log.warning("still waiting for the collector at %s", where)
+    return True
+
+
+def report_quarantine(spool: Spool, before: int) -> int:
+    """Name the summaries quarantined since ``before`` on stderr; how many there were."""
+    new = spool.quarantined()[before:]
+    if new:
+        shown = "; ".join(f"seq {q}: {why}" for q, why in new[:5])
+        more = f" (and {len(new) - 5} more)" if len(new) > 5 else ""
+        print(f"error: {len(new)} summaries could not be delivered and are quarantined in "
+              f"the spool {spool.dir}: {shown}{more}", file=sys.stderr)
+    return len(new)
+
+
 def hello_for(profile, customer: str) -> wire.Hello:
     return wire.Hello(wire.SCHEMA_VERSION, customer, profile.id, profile.model,
                       profile.max_load, f"loader-agent {__version__}")
@@ -162,6 +212,15 @@ def run(args: argparse.Namespace) -> int:
     samples = load_samples(args)
     key = log_key(path)
     with delivering(args, profile) as (spool, uplink, stop):
+        deadline = None if args.timeout is None else time.monotonic() + args.timeout
+        quarantined = len(spool.quarantined())
+        if not wait_synced(uplink, spool, stop, args.connect, deadline):
+            if stop.is_set():
+                return 130
+            print(f"error: timed out after {args.timeout:g} s: no collector answered at "
+                  f"{', '.join(args.connect)}; nothing was identified or spooled",
+                  file=sys.stderr)
+            return EXIT_TIMEOUT
         t0 = float(samples.t[0])
         # epoch time: the log's own start (in 0.1 s) numbers its cycles, whatever the spool;
         # a cycle lasts more than 0.1 s, so logs of one machine cannot overlap
@@ -173,7 +232,6 @@ def run(args: argparse.Namespace) -> int:
                         "cycles keep their identity",
                         datetime.fromtimestamp(start_time, UTC))
         offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
-        deadline = None if args.timeout is None else time.monotonic() + args.timeout
         ident = Identifier(profile, patterns)
         meter = OperatingMeter()
         n = 0
@@ -200,9 +258,14 @@ def run(args: argparse.Namespace) -> int:
         prog.close()
         log.info("identified %d cycles and %d operating hours in %s; %d cycles to deliver",
                  n, len(hours), path, spool.pending_count())
+        notice = time.monotonic() + WAIT_NOTICE
         while spool.pending_count() or spool.pending_operating(1):
             if stop.is_set():
                 return 130
+            if time.monotonic() >= notice:
+                notice += WAIT_NOTICE
+                log.warning("waiting for the collector at %s: %d summaries spooled",
+                            ", ".join(args.connect), spool.pending_count())
             if deadline is not None and time.monotonic() > deadline:
                 print(f"error: timed out after {args.timeout:g} s: the collector at "
                       f"{', '.join(args.connect)} did not acknowledge "
@@ -211,5 +274,7 @@ def run(args: argparse.Namespace) -> int:
                       f"{args.spool} for the next run", file=sys.stderr)
                 return EXIT_TIMEOUT
             time.sleep(0.05)
+        if report_quarantine(spool, quarantined):
+            return EXIT_QUARANTINED
         log.info("all %d summaries acknowledged", n)
         return 0

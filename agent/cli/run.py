@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import time
+from pathlib import Path
 
-from agent.cli.replay import add_fleet_options, delivering, parse_time, store
+from agent.cli.replay import add_fleet_options, delivering, log_key, parse_time, store, wait_synced
 from agent.cycles.patterns import load_patterns
 from agent.identifier import Identifier
 from agent.operating import OperatingMeter
@@ -16,6 +18,7 @@ from agent.ring import SignalRing
 from agent.source.live import RealtimeLog, StdinCsv
 from shared import wire
 from shared.profile import load_profile
+from shared.signals import EPOCH_THRESHOLD
 
 #: s of wall time between operating-hour reports to the spool (the hour so far)
 OPERATING_REPORT = 60.0
@@ -76,6 +79,16 @@ def status_of(ident: Identifier, machine: str, offset: float) -> wire.Status:
                        [(x["kind"], x["state"], x["progress"]) for x in s.states])
 
 
+def _number(spool, numbers, n: int) -> int:
+    """The first of n sequence numbers: the log's own block, or the spool's next."""
+    if numbers is None:
+        return spool.allocate(n)
+    first = next(numbers)
+    for _ in range(n - 1):
+        next(numbers)
+    return first
+
+
 def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
@@ -92,11 +105,24 @@ def run(args: argparse.Namespace) -> int:
     else:
         source = StdinCsv(sys.stdin, start_time=start)
     with delivering(args, profile) as (spool, uplink, stop):
+        if not wait_synced(uplink, spool, stop, args.connect):
+            return 0
+        numbers = None
+        if args.realtime:
+            # a recorded log keeps its numbers and start time across restarts, as in replay
+            key = log_key(Path(args.realtime))
+            t0 = float(source.samples.t[0])
+            own = int(math.floor(t0 * 10)) if t0 > EPOCH_THRESHOLD else None
+            first, start_time = spool.register_log(key, start or time.time(),
+                                                   len(source.samples) + 1, own)
+            source.offset = 0.0 if own is not None else start_time - t0
+            numbers = iter(range(first, first + len(source.samples) + 1))
         ring = SignalRing(args.cycle_ring)
         uplink.link.serve_cycles(ring)
         ident = Identifier(profile, patterns)
         meter = OperatingMeter()
-        run_id = f"run:{time.time():.3f}"       # this run's operating hours
+        # this run's operating hours (a recorded log's: the same source at every restart)
+        run_id = f"log:{key}" if numbers is not None else f"run:{time.time():.3f}"
         next_report = time.monotonic() + OPERATING_REPORT
         last_event = None
         n = 0
@@ -110,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
                 spool.put_operating(run_id, meter.report())
                 uplink.wake()
             if cycles:
-                first = spool.allocate(len(cycles))
+                first = _number(spool, numbers, len(cycles))
                 for i, c in enumerate(cycles):
                     ring.cycle(first + i, c.start + source.offset, c.end + source.offset)
                 store(spool, cycles, first, source.offset)
@@ -124,8 +150,10 @@ def run(args: argparse.Namespace) -> int:
                 break
         cycles = ident.flush()
         if cycles:
-            store(spool, cycles, spool.allocate(len(cycles)), source.offset)
+            store(spool, cycles, _number(spool, numbers, len(cycles)), source.offset)
             n += len(cycles)
+        if numbers is not None and not stop.is_set():
+            spool.finish_log(key, n)
         spool.put_operating(run_id, meter.report())
         uplink.wake()
         end = time.monotonic() + args.drain
