@@ -48,9 +48,10 @@ class Procs:
         return p
 
     def collector(self, db: Path, port: int, *extra: str) -> subprocess.Popen:
+        side = Path(str(db) + ".collector.json")
+        side.unlink(missing_ok=True)      # a killed collector's: wait for the new one's
         p = self.start("collector.cli", "serve", "--db", str(db), "--listen",
                        f"tcp/127.0.0.1:{port}", *extra, name="collector")
-        side = Path(str(db) + ".collector.json")
         wait_until(lambda: side.exists() or p.poll() is not None, 20, "the collector")
         if p.poll() is not None:
             raise AssertionError(f"collector died: {p.log_path.read_text()}")

@@ -88,3 +88,82 @@ def test_operating_hours_wait_until_acknowledged_and_latest_wins(tmp_path):
     sp.ack_operating(left)
     assert sp.pending_operating(10) == []
     sp.close()
+
+
+def test_acknowledged_summaries_are_kept_for_resending(tmp_path):
+    sp = Spool(tmp_path, "M1", "acme")
+    sp.put([(i, b"s%d" % i) for i in range(10)])
+    sp.ack([0, 1, 2, 3, 5, 6, 9])
+    assert sp.pending_count() == 3 and [s for s, _ in sp.pending(10)] == [4, 7, 8]
+    assert sp.acked_ranges() == [(0, 3), (5, 6), (9, 9)]
+    assert sp.put([(2, b"again"), (10, b"s10")]) == 1    # a replay adds nothing it holds
+    assert sp.resend([(2, 5), (9, 12)]) == 4              # 2, 3, 5 and 9; 4 is unsent
+    assert [s for s, _ in sp.pending(20)] == [2, 3, 4, 5, 7, 8, 9, 10]
+    assert sp.pending(1, after=4) == [(5, b"s5")]
+    assert sp.acked_ranges() == [(0, 1), (6, 6)]
+
+
+def test_retention_forgets_by_age_then_by_count(tmp_path, monkeypatch):
+    import agent.spool as spool_mod
+    sp = Spool(tmp_path, "M1", "acme", retain_days=1.0, retain_max=5)
+    clock = [1_000_000.0]
+    monkeypatch.setattr(spool_mod.time, "time", lambda: clock[0])
+    sp.put([(i, b"x") for i in range(20)])
+    sp.ack(list(range(8)))                     # trims at once: 5 newest acked kept
+    assert sp.acked_ranges() == [(3, 7)]
+    clock[0] += 10.0                           # inside _TRIM_EVERY: no trim yet
+    sp.ack([8, 9])
+    assert sp.acked_count() == 7
+    clock[0] += 86400.0 + 31.0                 # a day later the old ones are past retention
+    sp.ack([10])
+    assert sp.acked_ranges() == [(10, 10)] and sp.pending_count() == 9
+
+
+def test_a_new_spool_numbers_after_the_collector(tmp_path):
+    sp = Spool(tmp_path, "M1", "acme")
+    assert not sp.synced()
+    assert sp.sync(41) and sp.synced() and sp.next_seq() == 42
+    assert sp.allocate(2) == 42
+    assert not sp.sync(10) and sp.next_seq() == 44       # never moves back
+    first, _ = sp.register_log("log-a", 0.0, block=100)
+    assert first == 44
+    assert sp.sync(500)                                   # a reservation is given up
+    sp.finish_log("log-a", 3)
+    assert sp.next_seq() == 501
+    sp.close()
+    assert Spool(tmp_path, "M1", "acme").synced()         # durable
+
+
+def test_quarantine_takes_a_summary_out_of_the_way(tmp_path):
+    sp = Spool(tmp_path, "M1", "acme")
+    sp.put([(0, b"a"), (1, b"b"), (2, b"c")])
+    sp.quarantine(1, "unreadable")
+    assert [s for s, _ in sp.pending(10)] == [0, 2] and sp.pending_count() == 2
+    assert sp.quarantined() == [(1, "unreadable")]
+    sp.close()
+    assert Spool(tmp_path, "M1", "acme").quarantined() == [(1, "unreadable")]
+
+
+def test_durability_settings_are_pinned(tmp_path):
+    """WAL with synchronous=FULL: a commit (a put, an acknowledgement) is on disk when it
+    returns. NORMAL or OFF would lose acknowledged state at a power cut."""
+    sp = Spool(tmp_path, "M1", "acme")
+    assert sp._db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert sp._db.execute("PRAGMA synchronous").fetchone()[0] == 2     # FULL
+
+
+def test_a_spool_written_before_retention_still_opens(tmp_path):
+    import sqlite3
+    con = sqlite3.connect(tmp_path / "spool.sqlite3")
+    con.executescript(
+        "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);"
+        "CREATE TABLE outbox (seq INTEGER PRIMARY KEY, payload BLOB NOT NULL, "
+        "created REAL NOT NULL);"
+        "INSERT INTO meta VALUES ('machine', 'M1'), ('customer', 'acme'), "
+        "('next_seq', '2'), ('dropped', '0');"
+        "INSERT INTO outbox VALUES (0, x'01', 1.0), (1, x'02', 1.0);")
+    con.close()
+    sp = Spool(tmp_path, "M1", "acme")
+    assert sp.pending(10) == [(0, b"\x01"), (1, b"\x02")] and not sp.synced()
+    sp.ack([0])
+    assert sp.acked_ranges() == [(0, 0)] and sp.next_seq() == 2

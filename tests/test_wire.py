@@ -134,3 +134,28 @@ def test_key_space():
 def test_implausible_operating_hours_are_named(hour, why):
     got = wire.check_operating(hour, 1765700000.0)
     assert got is None if why is None else why in got
+
+
+class AckV2(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
+    """The acknowledgement as a schema-2 agent decodes it."""
+
+    v: int
+    stored: int
+    duplicates: int
+    rejected: list[tuple[int, str]] = []
+
+
+def test_schema_3_hello_and_ack_both_ways():
+    new = wire.Ack(3, 0, 0, max_seq=41, missing=[(5, 9)], conflicts=[3], instance="ab")
+    assert msgspec.msgpack.decode(wire.encode(new), type=AckV2) == AckV2(3, 0, 0)
+    old = msgspec.msgpack.encode(AckV2(2, 4, 1, [(7, "load is not finite")]))
+    got = wire.decode(old)       # an older collector's reply: no high-water mark
+    assert got == wire.Ack(2, 4, 1, [(7, "load is not finite")])
+    assert (got.max_seq, got.missing, got.conflicts, got.instance) == (-1, [], [], "")
+    hello2 = bytes.fromhex("97 a568656c6c6f 02 a461636d65 a26d31 a14c cb4018000000000000"
+                           " a178".replace(" ", ""))       # a schema-2 agent's hello
+    h = wire.decode(hello2)
+    assert h == wire.Hello(2, "acme", "m1", "L", 6.0, "x") and h.acked == []
+    h3 = wire.Hello(3, "acme", "m1", "L", 6.0, "x", [(0, 41), (50, 50)])
+    assert wire.encode(h3).hex() == ("98a568656c6c6f03a461636d65a26d31a14ccb4018000000000000"
+                                     "a178929200299232 32".replace(" ", ""))
