@@ -89,8 +89,10 @@ def profile_bench(n: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         st = Store(Path(tmp) / "profiles.duckdb")
         st.con.execute(f"""
-            INSERT INTO machines SELECT 'M' || i, 'C' || (i % 50), 'L120', 6.0, 'bench',
-                   now(), now() FROM range(1000) t(i);
+            INSERT INTO machines (machine_id, customer_id, model, max_load, software,
+                                  first_seen, last_seen)
+            SELECT 'M' || i, 'C' || (i % 50), 'L120', 6.0, 'bench', now(), now()
+            FROM range(1000) t(i);
             INSERT INTO cycles
             SELECT 'C' || (m % 50), 'M' || m, s, k, to_timestamp(1.7e9 + s * 40.0),
                    to_timestamp(1.7e9 + s * 40.0 + 35), 'flbfub',

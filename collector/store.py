@@ -18,8 +18,8 @@ import numpy as np
 
 from shared import wire
 
-__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only", "table_ddl",
-           "table_names"]
+__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only", "check_zone",
+           "table_ddl", "table_names"]
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS cycles (
@@ -45,7 +45,8 @@ CREATE TABLE IF NOT EXISTS machines (
     max_load    DOUBLE,
     software    VARCHAR,
     first_seen  TIMESTAMPTZ,
-    last_seen   TIMESTAMPTZ
+    last_seen   TIMESTAMPTZ,
+    tz          VARCHAR      -- IANA time zone of the machine's days, NULL for UTC
 );
 CREATE TABLE IF NOT EXISTS rejected (
     received_at TIMESTAMPTZ NOT NULL,
@@ -107,6 +108,23 @@ def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
             raise ReadOnlyError(f"only queries are allowed here, not {name}")
 
 
+def check_zone(name: str) -> str:
+    """``name`` if it is an IANA time zone that both Python (zoneinfo) and DuckDB (ICU)
+    know; ValueError otherwise (a zone the views cannot read would break them all)."""
+    import zoneinfo
+    try:
+        if name not in zoneinfo.available_timezones():
+            raise ValueError
+        zoneinfo.ZoneInfo(name)
+        with duckdb.connect() as con:
+            con.execute("SELECT timezone(?, TIMESTAMPTZ '2000-01-01 00:00:00+00')",
+                        [name]).fetchall()
+    except (ValueError, duckdb.Error):
+        raise ValueError(f"unknown time zone {name!r} (an IANA name, e.g. Europe/Stockholm "
+                         "or America/Chicago)") from None
+    return name
+
+
 def _plain(x):
     """A value msgpack can carry."""
     if x is None or isinstance(x, bool | int | str | bytes):
@@ -131,6 +149,8 @@ class Store:
         self.path = Path(path)
         self.con = duckdb.connect(str(self.path))
         self.con.execute(SCHEMA).fetchall()
+        # a file from before time zones: the column at the end, as in SCHEMA
+        self.con.execute("ALTER TABLE machines ADD COLUMN IF NOT EXISTS tz VARCHAR").fetchall()
         from collector.views import create_views
         create_views(self.con)
         # the SQL face's own connection to the same database, used by one thread only
@@ -216,12 +236,24 @@ class Store:
             self.con.unregister("_ops")
 
     def upsert_machine(self, h: wire.Hello, now: float) -> None:
+        """Register a machine from its hello; an existing row keeps its customer, first
+        sighting and time zone (set by the office, not by the agent)."""
         self._run(
-            "INSERT INTO machines VALUES (?, ?, ?, ?, ?, to_timestamp(?), to_timestamp(?)) "
+            "INSERT INTO machines (machine_id, customer_id, model, max_load, software, "
+            "first_seen, last_seen) VALUES (?, ?, ?, ?, ?, to_timestamp(?), to_timestamp(?)) "
             "ON CONFLICT (machine_id) DO UPDATE SET model = excluded.model, "
             "max_load = excluded.max_load, software = excluded.software, "
             "last_seen = excluded.last_seen",
             [h.machine, h.customer, h.model, h.max_load, h.software, now, now])
+
+    def set_machine_tz(self, machine: str, tz: str) -> None:
+        """Set a registered machine's time zone (its days in the views); ValueError for
+        an unknown zone or machine."""
+        check_zone(tz)
+        if not self._run("SELECT 1 FROM machines WHERE machine_id = ?", [machine]):
+            raise ValueError(f"no machine {machine!r} in the registry (it registers with "
+                             "its first hello)")
+        self._run("UPDATE machines SET tz = ? WHERE machine_id = ?", [tz, machine])
 
     def reject(self, key: str, reason: str, payload: bytes, now: float) -> None:
         self._run("INSERT INTO rejected VALUES (to_timestamp(?), ?, ?, ?)",

@@ -6,6 +6,12 @@ with samples, i.e. ignition on, reported per hour), or, for days without such re
 ``unspecified`` is what the identified cycles leave of it. All durations in hours,
 loads in tonnes, fuel in litres, distances in metres. Every view is documented in the
 README, column by column.
+
+Days and weeks are the machine's local ones: its time zone is ``machines.tz`` (an IANA
+name; NULL means UTC). A cycle counts on the local calendar day it started, an
+operating hour on the local day of the hour's start; a week starts on the local Monday.
+Days are floored, never rounded (``CAST`` of a DOUBLE rounds, ``//`` on a DOUBLE is
+plain division: tests/test_sql_semantics.py pins both).
 """
 
 from __future__ import annotations
@@ -16,6 +22,15 @@ __all__ = ["create_views", "VIEWS", "TRUCK_GAP"]
 
 #: s: a longer gap between two short loading cycles means the next truck
 TRUCK_GAP = 30
+
+
+def _local_day(ts: str, tz: str = "m.tz") -> str:
+    """SQL: the local calendar day of the instant ``ts`` in zone ``tz`` (NULL or 'UTC':
+    UTC), as INTEGER days since 1970-01-01. UTC machines take a fast path on the epoch
+    seconds, floored; the others go through ICU (``timezone()``: DST-aware)."""
+    return (f"CASE WHEN {tz} IS NULL OR {tz} = 'UTC' "
+            f"THEN CAST(floor(epoch({ts}) / 86400) AS INTEGER) "
+            f"ELSE CAST(CAST(timezone({tz}, {ts}) AS DATE) - DATE '1970-01-01' AS INTEGER) END")
 
 _FIGURES = """
     sum(hours)                                                   AS operating_h,
@@ -43,24 +58,28 @@ _FIGURES = """
 
 VIEWS = {
     # one row per cycle, with the figures profiles are made of
-    "cycle_facts": """
-        SELECT c.customer_id, c.machine_id, c.seq, c.kind, c.events, c.operator,
-               DATE '1970-01-01' + CAST(epoch(c.started_at) // 86400 AS INTEGER) AS day,
-               CAST(date_trunc('week', timezone('UTC', c.started_at)) AS DATE) AS week,
-               c.started_at, c.ended_at,
-               (epoch(c.ended_at) - epoch(c.started_at)) AS duration_s,
-               c.kind LIKE '%loading' AS is_loading,
-               c.load, c.fuel, c.distance,
-               c.load / nullif(m.max_load, 0) AS fill
-        FROM cycles c LEFT JOIN machines m USING (machine_id)""",
-    # per machine and day (UTC): the building block of every profile. Computed from the
-    # epoch seconds directly: over 10 million cycles this is 3x faster than via dates.
-    "machine_day": """
+    "cycle_facts": f"""
+        SELECT customer_id, machine_id, seq, kind, events, operator,
+               DATE '1970-01-01' + d AS day,
+               CAST(date_trunc('week', DATE '1970-01-01' + d) AS DATE) AS week,
+               started_at, ended_at, duration_s, is_loading, load, fuel, distance, fill
+        FROM (SELECT c.customer_id, c.machine_id, c.seq, c.kind, c.events, c.operator,
+                     {_local_day("c.started_at")} AS d,
+                     c.started_at, c.ended_at,
+                     (epoch(c.ended_at) - epoch(c.started_at)) AS duration_s,
+                     c.kind LIKE '%loading' AS is_loading,
+                     c.load, c.fuel, c.distance,
+                     c.load / nullif(m.max_load, 0) AS fill
+              FROM cycles c LEFT JOIN machines m USING (machine_id))""",
+    # per machine and local day: the building block of every profile. Computed from the
+    # epoch seconds directly (days as integers): over 10 million cycles this is 3x faster
+    # than via dates.
+    "machine_day": f"""
         WITH c AS (
-            SELECT customer_id, machine_id, kind, load, fuel,
-                   epoch(started_at) AS s, epoch(ended_at) AS e,
-                   CAST(epoch(started_at) // 86400 AS INTEGER) AS d
-            FROM cycles),
+            SELECT c.customer_id, c.machine_id, c.kind, c.load, c.fuel,
+                   epoch(c.started_at) AS s, epoch(c.ended_at) AS e,
+                   {_local_day("c.started_at")} AS d
+            FROM cycles c LEFT JOIN machines m USING (machine_id)),
         cd AS (
             SELECT customer_id, machine_id, d, (max(e) - min(s)) / 3600 AS span_h,
                coalesce(sum(e - s) FILTER (kind = 'short_loading'), 0) / 3600 AS short_h,
@@ -71,10 +90,11 @@ VIEWS = {
                coalesce(sum(load), 0) AS tonnes, sum(fuel) AS fuel
             FROM c GROUP BY customer_id, machine_id, d),
         od AS (
-            SELECT customer_id, machine_id, CAST(epoch(hour) // 86400 AS INTEGER) AS d,
-                   sum(logged_s) / 3600 AS logged_h, sum(engine_s) / 3600 AS engine_h,
-                   sum(fuel_l) AS fuel_total
-            FROM operating GROUP BY customer_id, machine_id, d)
+            SELECT o.customer_id, o.machine_id, {_local_day("o.hour")} AS d,
+                   sum(o.logged_s) / 3600 AS logged_h, sum(o.engine_s) / 3600 AS engine_h,
+                   sum(o.fuel_l) AS fuel_total
+            FROM operating o LEFT JOIN machines m USING (machine_id)
+            GROUP BY o.customer_id, o.machine_id, d)
         SELECT customer_id, machine_id, DATE '1970-01-01' + d AS day,
                CAST(date_trunc('week', DATE '1970-01-01' + d) AS DATE) AS week,
                coalesce(logged_h, span_h) AS hours,
@@ -150,7 +170,8 @@ VIEWS = {
 def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
     """Create (or refresh) the views; ``temp`` for a read-only connection, where they
     shadow the stored ones for this session, so a file written by an older collector
-    is read with this release's definitions (a table it lacks reads as empty)."""
+    is read with this release's definitions (a table it lacks reads as empty; a
+    ``machines`` table without ``tz``, from before time zones, reads as all UTC)."""
     from collector.match import load_catalog, recommendations_sql
     from collector.store import table_ddl, table_names
     if temp:
@@ -158,8 +179,12 @@ def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
         for name, ddl in table_ddl().items():
             if name not in have and name != "cycles":
                 con.execute(ddl.replace("CREATE TABLE", "CREATE TEMP TABLE", 1)).fetchall()
+    has_tz = con.execute("SELECT count(*) FROM information_schema.columns WHERE "
+                         "table_name = 'machines' AND column_name = 'tz'").fetchall()[0][0]
     kind = "TEMP VIEW" if temp else "VIEW"
     for name, sql in VIEWS.items():
+        if not has_tz:
+            sql = sql.replace("m.tz", "CAST(NULL AS VARCHAR)")
         con.execute(f"CREATE OR REPLACE {kind} {name} AS {sql}").fetchall()
     con.execute(f"CREATE OR REPLACE {kind} recommendations AS "
                 + recommendations_sql(load_catalog())).fetchall()
