@@ -46,8 +46,9 @@ def _serve(args) -> int:
                  tls_dir=args.tls_dir, pki_poll=args.pki_poll)
 
 
-def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
-                   customer: str | None = None) -> wire.SqlResult:
+def _running_collector(db: str) -> tuple[dict, list[str]]:
+    """What the collector holding ``db`` announced in its sidecar file, and its
+    endpoints as seen from this host."""
     from collector.serve import sidecar_path
     side = sidecar_path(db)
     try:
@@ -55,7 +56,12 @@ def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
     except (OSError, ValueError):
         raise UsageError(f"{db}: the database is in use by another process and no running "
                          f"collector announced itself in {side}") from None
-    eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+    return info, [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+
+
+def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
+                   customer: str | None = None) -> wire.SqlResult:
+    info, eps = _running_collector(db)
     with zenoh.open(client_config(eps, _tls_of(info))) as s:
         for r in s.get(info["sql_key"], payload=wire.encode(
                 wire.SqlQuery(wire.SCHEMA_VERSION, sql, max_rows, customer, timeout)),
@@ -64,6 +70,24 @@ def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
                 msg = wire.decode(r.ok.payload.to_bytes())
                 if isinstance(msg, wire.SqlResult):
                     return msg
+    raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
+
+
+def _ask_admin(db: str, request: dict, timeout: float) -> str:
+    """An admin request to the running collector that holds ``db`` (collector/admin.py);
+    what it did, or UsageError with its refusal."""
+    info, eps = _running_collector(db)
+    if not info.get("admin_key"):
+        raise UsageError(f"{db}: in use by a collector that takes no admin requests (an "
+                         "older release): stop it, run this again, then start it")
+    with zenoh.open(client_config(eps, _tls_of(info))) as s:
+        for r in s.get(info["admin_key"], payload=json.dumps(request).encode(),
+                       timeout=timeout):
+            if r.ok is not None:
+                reply = json.loads(r.ok.payload.to_bytes())
+                if "error" in reply:
+                    raise UsageError(reply["error"])
+                return str(reply["ok"])
     raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
 
 
@@ -308,6 +332,45 @@ def _pki_status(pki, args) -> int:
     return 1 if soon else 0
 
 
+MACHINE_COLS = ("machine_id", "customer_id", "model", "max_load", "tz", "first_seen",
+                "last_seen")
+
+
+def _machines(args) -> int:
+    """List the machine registry, or set a machine's time zone (--tz MACHINE ZONE):
+    directly in the file, or through the running collector that holds it."""
+    from collector.store import Store, check_zone
+    if not Path(args.db).exists():
+        raise UsageError(f"{args.db}: no such database")
+    if args.tz:
+        machine, zone = args.tz
+        check_zone(zone)
+        try:
+            st = Store(args.db)
+        except duckdb.IOException:            # held by a running collector: ask it
+            print(_ask_admin(args.db, {"op": "set_tz", "machine": machine, "tz": zone},
+                             args.timeout))
+            return 0
+        try:
+            st.set_machine_tz(machine, zone)
+        finally:
+            st.close()
+        print(f"machine {machine}: time zone {zone}")
+        return 0
+    res = run_sql(args.db, "SELECT * FROM machines ORDER BY machine_id", 1_000_000,
+                  args.timeout)
+    if res.error:
+        raise UsageError(res.error)
+    rows = [dict(zip(res.columns, r, strict=True)) for r in res.rows]
+    for r in rows:                      # a file from before time zones has no tz: UTC
+        r["tz"] = r.get("tz") or "UTC"
+    out = wire.SqlResult(wire.SCHEMA_VERSION, list(MACHINE_COLS),
+                         ["DOUBLE" if c == "max_load" else "VARCHAR" for c in MACHINE_COLS],
+                         [[r.get(c) for c in MACHINE_COLS] for r in rows])
+    print(format_result(out, "json" if args.json else "csv" if args.csv else "table"))
+    return 0
+
+
 def _sql(args) -> int:
     res = run_sql(args.db, args.query, args.max_rows, args.timeout, args.customer)
     if res.error:
@@ -375,6 +438,24 @@ def build_parser() -> argparse.ArgumentParser:
                         "queries only, limited in rows and --timeout seconds")
     q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
     q.set_defaults(run=_sql)
+    ms = sub.add_parser("machines", help="list the machine registry; set a machine's time zone",
+                        description="List the registered machines (from their agents' "
+                                    "hellos) with customer, model, max load, time zone and "
+                                    "first/last seen; or set a machine's time zone with "
+                                    "--tz. Days and weeks in the views are the calendar "
+                                    "days of the machine's zone (UTC unless set). Works "
+                                    "while `serve` runs on the same file (the change then "
+                                    "goes through the collector).")
+    ms.add_argument("--db", required=True, metavar="FILE")
+    ms.add_argument("--tz", nargs=2, metavar=("MACHINE", "ZONE"),
+                    help="set MACHINE's time zone to ZONE, an IANA name such as "
+                         "Europe/Stockholm or America/Chicago (UTC for UTC)")
+    g = ms.add_mutually_exclusive_group()
+    g.add_argument("--csv", action="store_true", help="CSV with a header row")
+    g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
+    ms.add_argument("--timeout", type=float, default=30.0,
+                    help="seconds to wait for a running collector")
+    ms.set_defaults(run=_machines)
     pk = sub.add_parser("pki", help="the fleet CA: init, issue, revoke certificates, status",
                         description="Manage the fleet's certificate authority for mutual TLS "
                                     "(serve --tls-dir, loader-agent --tls-dir).")
@@ -470,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, pk, mt, rp, ae, rv, fc, x, b):
+    for sp in (s, q, ms, pk, mt, rp, ae, rv, fc, x, b):
         sp.add_argument("--log-level", default="INFO" if sp in (s, ae) else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

@@ -1,7 +1,9 @@
 """``fleet-collector serve``: the office endpoint. Zenoh router on --listen, DuckDB behind.
 
 Queryables:  fleet/**/ingest (batches of summaries), fleet/**/hello (registration),
-             fleet/collector/sql (read-only SQL for ``fleet-collector sql``).
+             fleet/collector/<name>/sql (read-only SQL for ``fleet-collector sql``),
+             fleet/collector/<name>/admin (``fleet-collector machines --tz``, applied by
+             the ingest thread: collector/admin.py).
 Liveliness:  fleet/*/*/alive tokens of the agents -> the presence table.
 SIGTERM / SIGINT: stop taking queries, commit and acknowledge what is queued, close.
 With --tls-dir: access control from the PKI, reloaded (the session reopened) when a
@@ -21,8 +23,8 @@ from pathlib import Path
 
 import zenoh
 
+from collector.admin import AdminIngestor, admin_key
 from collector.export import export_parquet
-from collector.ingest import Ingestor
 from collector.pki import access_control, expiry_warnings
 from collector.store import Store
 from shared import wire
@@ -138,7 +140,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
     if not base.endswith("**"):
         raise ValueError(f"--subscribe {subscribe!r} must end with /** (e.g. fleet/acme/**)")
     store = Store(db)
-    ingest = Ingestor(store)
+    ingest = AdminIngestor(store)
     sqlw = _SqlWorker(store)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -175,12 +177,14 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                 q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
                                                "fleet/*/*/hello", ingest.on_query)
                 q3 = session.declare_queryable(wire.keys.collector_sql(name), sqlw.on_query)
+                q4 = session.declare_queryable(admin_key(name), ingest.on_admin)
                 live = session.liveliness().declare_subscriber(
                     "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
                     ingest.on_presence, history=True)
                 token = session.liveliness().declare_token(wire.keys.collector_alive(name))
                 side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
                                             "sql_key": wire.keys.collector_sql(name),
+                                            "admin_key": admin_key(name),
                                             "tls_dir": str(Path(tls_dir).resolve())
                                             if tls_dir else None}))
                 log.info("collector listening on %s, database %s", ", ".join(listen), db)
@@ -211,7 +215,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                                 continue
                             state, reload = new, True
                             break
-                for h in (q1, q2, q3, live, token):
+                for h in (q1, q2, q3, q4, live, token):
                     h.undeclare()
                 # answer what is queued while the session is still open
                 if reload:

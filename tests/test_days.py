@@ -241,3 +241,70 @@ def test_export_partitions_by_utc_day(tmp_path):
                       "ORDER BY seq", [str(tmp_path / "out/cycles/*/*/*.parquet")]).fetchall()
     assert [(s, str(d)) for s, d in got] == [(0, "2026-03-02"), (1, "2026-03-02"),
                                              (2, "2026-03-03")]
+
+
+def machines_cli(db, *args: str):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "collector.cli", "machines", "--db", str(db),
+                           *args], capture_output=True, text=True, timeout=60)
+
+
+def test_machines_command(tmp_path):
+    """`machines` lists the registry and sets a zone; an unknown zone or machine is a
+    one-line error with exit status 2; an old file lists its machines as UTC."""
+    import json
+    db = tmp_path / "f.duckdb"
+    fleet(db, None, [cycle(0, at("UTC", 2026, 3, 2, 23, 30))]).close()
+    r = machines_cli(db)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0].split() == ["machine_id", "customer_id", "model", "max_load", "tz",
+                                "first_seen", "last_seen"]
+    assert lines[2].split()[:5] == ["m1", "c", "L120", "6", "UTC"] and lines[3] == "(1 row)"
+    r = machines_cli(db, "--tz", "m1", "America/Chicago")
+    assert (r.returncode, r.stdout.strip()) == (0, "machine m1: time zone America/Chicago")
+    row = json.loads(machines_cli(db, "--json").stdout)
+    assert row["tz"] == "America/Chicago" and row["first_seen"].startswith("2026-")
+    from collector.cli import run_sql
+    assert run_sql(str(db), "SELECT day FROM machine_day").rows == [["2026-03-02"]]
+    for args, msg in ((("m1", "Europe/Stokholm"), "error: unknown time zone 'Europe/Stokholm'"),
+                      (("m1", "localtime"), "error: unknown time zone 'localtime'"),
+                      (("m9", "UTC"), "error: no machine 'm9' in the registry")):
+        r = machines_cli(db, "--tz", *args)
+        assert r.returncode == 2 and r.stderr.startswith(msg), r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert json.loads(machines_cli(db, "--json").stdout)["tz"] == "America/Chicago"
+    r = machines_cli(tmp_path / "none.duckdb")
+    assert r.returncode == 2 and "no such database" in r.stderr
+    old_file(tmp_path / "old.duckdb")
+    row = json.loads(machines_cli(tmp_path / "old.duckdb", "--json").stdout)
+    assert (row["machine_id"], row["tz"]) == ("m1", "UTC")
+
+
+def test_machines_command_through_a_running_collector(tmp_path):
+    """While `serve` holds the file, `machines --tz` goes through the collector (its
+    ingest thread writes it); the views follow at once, and errors come back as such."""
+    import json
+
+    from tests.fleet import Procs, free_port, sql
+    db = tmp_path / "f.duckdb"
+    fleet(db, None, [cycle(0, at("UTC", 2026, 3, 2, 23, 30))]).close()
+    procs = Procs(tmp_path)
+    try:
+        col = procs.collector(db, free_port())
+        r = machines_cli(db, "--tz", "m1", "Europe/Stockholm")
+        assert (r.returncode, r.stdout.strip()) == (0, "machine m1: time zone Europe/Stockholm"), \
+            r.stderr
+        assert json.loads(machines_cli(db, "--json").stdout)["tz"] == "Europe/Stockholm"
+        assert sql(db, "SELECT day FROM machine_day") == [["2026-03-03"]]
+        r = machines_cli(db, "--tz", "m9", "UTC")
+        assert r.returncode == 2 and r.stderr.startswith("error: no machine 'm9'"), r.stderr
+        assert procs.term(col) == 0
+    finally:
+        procs.cleanup()
+    st = Store(db)
+    try:
+        assert st.con.execute("SELECT tz FROM machines").fetchall() == [("Europe/Stockholm",)]
+    finally:
+        st.close()

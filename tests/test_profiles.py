@@ -27,7 +27,9 @@ FLEET = {   # customer -> (operator, material, mission)
 def fleet_db(tmp_path_factory):
     path = tmp_path_factory.mktemp("prof") / "fleet.duckdb"
     st = Store(path)
-    t0 = time.time() - 3 * 86400
+    # 08:00 UTC three days ago: the simulated hour stays within one day (a day's hours
+    # without operating reports are its first-to-last cycle span)
+    t0 = (time.time() // 86400 - 3) * 86400 + 8 * 3600
     expected = {}
     st.begin()
     for k, (cust, (op, mat, mission)) in enumerate(FLEET.items()):

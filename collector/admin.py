@@ -1,0 +1,76 @@
+"""Registry changes while ``serve`` runs: the office's admin requests, written by the
+collector's single writer.
+
+DuckDB admits one writing process, so ``fleet-collector machines --tz`` cannot open a
+file a collector holds. It asks the collector instead, on its own key
+``fleet/collector/<name>/admin`` (announced in the sidecar file, reachable only by the
+office's certificate under TLS); the request is queued to the ingest thread and applied
+on its connection between batches, so it never races an ingest transaction.
+
+Request and reply are small JSON objects: ``{"op": "set_tz", "machine": M, "tz": Z}``
+answered by ``{"ok": TEXT}`` or ``{"error": TEXT}``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+
+import duckdb
+
+from collector.ingest import Ingestor
+
+__all__ = ["AdminIngestor", "admin_key", "apply"]
+
+log = logging.getLogger("collector.admin")
+
+
+def admin_key(name: str) -> str:
+    return f"fleet/collector/{name}/admin"
+
+
+def apply(store, req: dict) -> str:
+    """Apply one admin request to ``store``; what was done, or ValueError."""
+    if not isinstance(req, dict) or req.get("op") != "set_tz":
+        raise ValueError("unknown admin request (expected op set_tz)")
+    machine, tz = req.get("machine"), req.get("tz")
+    if not isinstance(machine, str) or not isinstance(tz, str):
+        raise ValueError("set_tz needs a machine and a tz (strings)")
+    store.set_machine_tz(machine, tz)
+    return f"machine {machine}: time zone {tz}"
+
+
+class AdminIngestor(Ingestor):
+    """The ingest thread, also taking admin requests (each applied on the ingest
+    connection, before the batch it arrived with)."""
+
+    def on_admin(self, query) -> None:
+        try:
+            self.q.put_nowait(("admin", query))
+        except queue.Full:
+            query.drop()
+
+    def _process(self, items: list) -> None:
+        rest = []
+        for kind, item in items:
+            if kind == "admin":
+                self._admin(item)
+            else:
+                rest.append((kind, item))
+        if rest:
+            super()._process(rest)
+
+    def _admin(self, query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            try:
+                reply = {"ok": apply(self.store, json.loads(payload))}
+                log.info("admin: %s", reply["ok"])
+            except (ValueError, duckdb.Error) as e:   # JSONDecodeError is a ValueError
+                reply = {"error": str(e)}
+            query.reply(query.key_expr, json.dumps(reply).encode())
+        except Exception:
+            log.exception("admin request failed")
+        finally:
+            query.drop()
