@@ -2,7 +2,10 @@
 
     OUT/cycles/customer_id=<c>/day=<YYYY-MM-DD>/data_0.parquet
 
-Each export rewrites the partitions from the database, so re-exporting is idempotent;
+``day`` is the UTC calendar day of the cycle's start (floored: strftime of the UTC wall
+time), not the machine's local day of the views: setting a machine's time zone moves no
+file between partitions. Each export rewrites the partitions from the database, so
+re-exporting is idempotent;
 with several collectors sharing the key space, each exports its own customers into
 the same tree (the partitions do not overlap).
 """
