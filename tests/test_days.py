@@ -292,7 +292,8 @@ def test_machines_command_through_a_running_collector(tmp_path):
     fleet(db, None, [cycle(0, at("UTC", 2026, 3, 2, 23, 30))]).close()
     procs = Procs(tmp_path)
     try:
-        col = procs.collector(db, free_port())
+        port = free_port()
+        col = procs.collector(db, port)
         r = machines_cli(db, "--tz", "m1", "Europe/Stockholm")
         assert (r.returncode, r.stdout.strip()) == (0, "machine m1: time zone Europe/Stockholm"), \
             r.stderr
@@ -300,6 +301,24 @@ def test_machines_command_through_a_running_collector(tmp_path):
         assert sql(db, "SELECT day FROM machine_day") == [["2026-03-03"]]
         r = machines_cli(db, "--tz", "m9", "UTC")
         assert r.returncode == 2 and r.stderr.startswith("error: no machine 'm9'"), r.stderr
+        # the agent's hello and a batch through the same collector: the zone stays, and
+        # the new cycle (00:30 in Stockholm, 23:30 UTC) counts on its local day
+        import zenoh
+
+        from shared.zconfig import agent_config
+        with zenoh.open(agent_config([f"tcp/127.0.0.1:{port}"])) as s:
+            for key, msg in ((wire.keys.hello("c", "m1"),
+                              wire.Hello(1, "c", "m1", "L150", 7.0, "t2")),
+                             (wire.keys.ingest("c", "m1"), wire.IngestBatch(
+                                 1, "c", "m1", [cycle(1, at("UTC", 2026, 3, 9, 23, 30))]))):
+                replies = [wire.decode(r.ok.payload.to_bytes())
+                           for r in s.get(key, payload=wire.encode(msg), timeout=10)
+                           if r.ok is not None]
+                assert [type(r) for r in replies] == [wire.Ack], replies
+        row = json.loads(machines_cli(db, "--json").stdout)
+        assert (row["model"], row["tz"]) == ("L150", "Europe/Stockholm")
+        assert sql(db, "SELECT day FROM machine_day ORDER BY day") == [["2026-03-03"],
+                                                                     ["2026-03-10"]]
         assert procs.term(col) == 0
     finally:
         procs.cleanup()
