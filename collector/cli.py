@@ -9,11 +9,14 @@ import io
 import json
 import logging
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import duckdb
 import zenoh
 
+from collector.store import QueryError
 from shared import wire
 from shared.cli import run_command
 from shared.errors import UsageError
@@ -26,6 +29,19 @@ exactly once in DuckDB, and answers SQL over the fleet data.
 start here:
   fleet-collector serve --db fleet.duckdb --listen tcp/127.0.0.1:7447
   fleet-collector sql --db fleet.duckdb "SELECT kind, count(*) FROM cycles GROUP BY kind"
+"""
+
+
+SQL_EPILOG = """\
+rows: --csv and --json print every row, streamed in bounded memory (also through a
+running collector, which sends the result in parts). The table holds at most 10000
+rows. With --max-rows N (or the table's cap) the rows after the first N are counted
+(for up to half of --timeout; past that "at least") and a note on stderr, and the
+table's footer, say how many were left out; the exit status is still 0.
+
+exit status: 0 the rows were printed (all of them, or the first N with the note);
+2 bad input, a refused or failed query, or no complete answer from the collector (what
+was printed before the error line is incomplete); 3 internal error; 130 interrupted.
 """
 
 
@@ -46,25 +62,116 @@ def _serve(args) -> int:
                  tls_dir=args.tls_dir, pki_poll=args.pki_poll)
 
 
-def _ask_collector(db: str, sql: str, max_rows: int, timeout: float,
-                   customer: str | None = None) -> wire.SqlResult:
+#: SqlQuery.max_rows for "no cap" (a collector of an earlier release caps it at a million)
+ALL_ROWS = 2**62
+#: rows per reply when a result streams from a running collector
+STREAM_CHUNK = 5000
+#: the table format's default cap (it aligns columns, so it holds what it shows)
+TABLE_ROWS = 10000
+
+
+def _collector_info(db: str) -> dict:
     from collector.serve import sidecar_path
     side = sidecar_path(db)
     try:
-        info = json.loads(side.read_text())
+        return json.loads(side.read_text())
     except (OSError, ValueError):
         raise UsageError(f"{db}: the database is in use by another process and no running "
                          f"collector announced itself in {side}") from None
-    eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
-    with zenoh.open(client_config(eps, _tls_of(info))) as s:
-        for r in s.get(info["sql_key"], payload=wire.encode(
-                wire.SqlQuery(wire.SCHEMA_VERSION, sql, max_rows, customer, timeout)),
-                timeout=timeout + 5):
-            if r.ok is not None:
-                msg = wire.decode(r.ok.payload.to_bytes())
-                if isinstance(msg, wire.SqlResult):
-                    return msg
-    raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
+
+
+class _CollectorRows:
+    """A query's rows through the running collector, part by part (the ``?stream``
+    protocol of collector/serve.py), in memory bounded by a few parts. The same face as
+    collector.store.Rows: ``columns``, ``types``, ``chunks()``, then ``left_out`` and
+    ``exact``. A part missing, or the end marker not arriving, is an error (UsageError),
+    never a shorter result."""
+
+    def __init__(self, db: str, sql: str, max_rows: int | None, timeout: float,
+                 customer: str | None = None) -> None:
+        info = _collector_info(db)
+        self.eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+        self.timeout = timeout
+        self.shown, self.left_out, self.exact = 0, 0, True
+        self._session = zenoh.open(client_config(self.eps, _tls_of(info)))
+        try:
+            q = wire.SqlQuery(wire.SCHEMA_VERSION, sql, ALL_ROWS if max_rows is None
+                              else max_rows, customer, timeout)
+            self._replies = iter(self._session.get(
+                f"{info['sql_key']}?stream={STREAM_CHUNK}", payload=wire.encode(q),
+                timeout=timeout + 5, consolidation=zenoh.ConsolidationMode.NONE,
+                handler=zenoh.handlers.FifoChannel(8)))
+            self._part = 0
+            self._done = False
+            self._first = self._next()
+            if self._first is None:
+                raise UsageError(f"the collector at {', '.join(self.eps)} did not answer "
+                                 f"within {timeout:g} s")
+        except BaseException:
+            self.close()
+            raise
+        res = self._first[0]
+        if res.error:
+            self.close()
+            raise QueryError(res.error)
+        self.columns, self.types = res.columns, res.types
+
+    def _next(self) -> tuple[wire.SqlResult, dict | None] | None:
+        """The next part: (result, its attachment or None from an older collector)."""
+        for r in self._replies:
+            if r.ok is None:
+                continue
+            msg = wire.decode(r.ok.payload.to_bytes())
+            if not isinstance(msg, wire.SqlResult):
+                continue
+            meta = None
+            if r.ok.attachment is not None:
+                meta = json.loads(r.ok.attachment.to_bytes())
+                if meta.get("part") != self._part:
+                    raise UsageError(f"the collector at {', '.join(self.eps)} sent part "
+                                     f"{meta.get('part')} of the result where part "
+                                     f"{self._part} was due; the output is incomplete")
+                self._part += 1
+            return msg, meta
+        return None
+
+    def chunks(self) -> Iterator[list[list]]:
+        part = self._first
+        while True:
+            res, meta = part
+            if res.error:
+                raise QueryError(res.error)
+            if res.rows:
+                self.shown += len(res.rows)
+                yield res.rows
+            if meta is None:                   # an older collector: one capped reply
+                self.left_out, self.exact = int(res.truncated), not res.truncated
+                return
+            if meta.get("last"):
+                self.left_out, self.exact = int(meta["left_out"]), bool(meta["exact"])
+                if meta.get("rows") != self.shown:
+                    raise UsageError(f"the collector sent {meta.get('rows')} rows, "
+                                     f"{self.shown} arrived; the output is incomplete")
+                return
+            part = self._next()
+            if part is None:
+                raise UsageError(f"the answer of the collector at {', '.join(self.eps)} "
+                                 f"broke off after {self.shown} rows (within --timeout "
+                                 f"{self.timeout:g} s?); the output is incomplete")
+
+    def result(self) -> wire.SqlResult:
+        rows = [r for part in self.chunks() for r in part]
+        return wire.SqlResult(wire.SCHEMA_VERSION, self.columns, self.types, rows,
+                              truncated=self.left_out > 0)
+
+    def close(self) -> None:
+        self._session.close()
+
+    def __enter__(self) -> _CollectorRows:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 def _tls_of(info: dict) -> tuple[str, str, str] | None:
@@ -76,39 +183,63 @@ def _tls_of(info: dict) -> tuple[str, str, str] | None:
             str(Path(d) / "collector.key"))
 
 
-def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0,
-            customer: str | None = None) -> wire.SqlResult:
-    """Run a read-only query: on the file directly, or through the running collector.
-    With ``customer``, the query sees only that customer's rows (collector/tenant.py)."""
-    from collector.store import Store
+@contextmanager
+def open_rows(db: str, sql: str, max_rows: int | None = None, timeout: float = 30.0,
+              customer: str | None = None, count_for: float | None = None):
+    """A read-only query's rows, read in chunks (``chunks()``; then ``left_out`` rows
+    after ``max_rows`` were counted, ``exact`` or at least): on the file directly, or
+    through the running collector. With ``customer``, the query sees only that
+    customer's rows (collector/tenant.py). Rows left out are counted for up to
+    ``count_for`` seconds (default: half the timeout). Raises QueryError."""
+    from collector.store import Rows
+    if count_for is None:
+        count_for = timeout / 2
     if not Path(db).exists():
         raise UsageError(f"{db}: no such database")
     try:
         con = duckdb.connect(db, read_only=True)
     except duckdb.IOException:
-        return _ask_collector(db, sql, max_rows, timeout, customer)
-    if customer is not None:
-        from collector.tenant import tenant_query
-        try:
-            return tenant_query(con, customer, sql, max_rows, timeout)
-        finally:
-            con.close()
+        con = None                         # a running collector holds the file
+    if con is None:
+        with _CollectorRows(db, sql, max_rows, timeout, customer) as rows:
+            yield rows
+        return
     try:
+        if customer is not None:
+            from collector.tenant import tenant_rows
+            with tenant_rows(con, customer, sql, max_rows, timeout,
+                             count_for=count_for) as rows:
+                yield rows
+            return
         from collector.views import create_views
         try:
             create_views(con, temp=True)   # this release's views, even on an older file
         except duckdb.Error:
             pass                           # a file without the tables: queries will say so
-        st = Store.__new__(Store)
-        st.con = st.reader = con
-        return st.query(sql, max_rows)
+        with Rows(con, sql, max_rows, count_for=count_for) as rows:
+            yield rows
     finally:
         con.close()
 
 
-def format_result(res: wire.SqlResult, fmt: str) -> str:
+def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0,
+            customer: str | None = None) -> wire.SqlResult:
+    """Run a read-only query, all its rows at once (at most ``max_rows``; ``truncated``
+    says if there were more): on the file directly, or through the running collector.
+    With ``customer``, the query sees only that customer's rows (collector/tenant.py)."""
+    try:
+        with open_rows(db, sql, max_rows, timeout, customer, count_for=0.0) as rows:
+            return rows.result()
+    except QueryError as e:
+        return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
+
+
+def format_result(res: wire.SqlResult, fmt: str, left_out: int | None = None,
+                  exact: bool = True) -> str:
+    """The rows as JSON Lines, CSV or an aligned table; the table's footer says how many
+    rows were left out (``left_out``, at least that many unless ``exact``)."""
     if fmt == "json":
-        return "\n".join(json.dumps(dict(zip(res.columns, r, strict=True))) for r in res.rows)
+        return "\n".join(_json_lines(res.columns, res.rows))
     if fmt == "csv":
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
@@ -127,9 +258,22 @@ def format_result(res: wire.SqlResult, fmt: str) -> str:
                          for v, w, n in zip(vals, widths, num, strict=True)).rstrip()
     out = [line(res.columns), "  ".join("-" * w for w in widths)]
     out += [line(r) for r in cells]
-    out.append(f"({len(res.rows)} row{'s' if len(res.rows) != 1 else ''}"
-               f"{', truncated' if res.truncated else ''})")
+    n = len(res.rows)
+    if left_out is None:
+        left_out, exact = int(res.truncated), not res.truncated
+    more = f"; {left_out_text(left_out, exact)}" if left_out else ""
+    out.append(f"({n} row{'s' if n != 1 else ''}{more})")
     return "\n".join(out)
+
+
+def left_out_text(n: int, exact: bool) -> str:
+    return f"{'' if exact else 'at least '}{n} more row{'s' if n != 1 or not exact else ''} " \
+           "left out"
+
+
+def _json_lines(columns: list[str], rows: list[list]) -> Iterator[str]:
+    for r in rows:
+        yield json.dumps(dict(zip(columns, r, strict=True)))
 
 
 def _export(args) -> int:
@@ -309,14 +453,32 @@ def _pki_status(pki, args) -> int:
 
 
 def _sql(args) -> int:
-    res = run_sql(args.db, args.query, args.max_rows, args.timeout, args.customer)
-    if res.error:
-        print(f"error: {res.error}", file=sys.stderr)
-        return 2
+    """Every row for --csv/--json, written as it arrives; at most --max-rows (the table:
+    10000 by default); rows left out are counted and said on stderr, exit 0."""
     fmt = "json" if args.json else "csv" if args.csv else "table"
-    text = format_result(res, fmt)
-    if text:
-        print(text)
+    cap = args.max_rows if args.max_rows is not None else \
+        TABLE_ROWS if fmt == "table" else None
+    if cap is not None and cap < 1:
+        raise UsageError(f"--max-rows {cap}: give 1 or more (leave it out for all rows)")
+    out = sys.stdout
+    with open_rows(args.db, args.query, cap, args.timeout, args.customer) as rows:
+        if fmt == "table":
+            res = rows.result()
+            print(format_result(res, fmt, rows.left_out, rows.exact))
+        elif fmt == "csv":
+            w = csv.writer(out, lineterminator="\n")
+            w.writerow(rows.columns)
+            for part in rows.chunks():
+                w.writerows(part)
+        else:
+            for part in rows.chunks():
+                out.write("".join(line + "\n" for line in _json_lines(rows.columns, part)))
+        out.flush()
+    if rows.left_out:
+        print(f"note: {rows.shown} rows shown, {left_out_text(rows.left_out, rows.exact)} "
+              + (f"(--max-rows {cap})" if args.max_rows is not None else
+                 f"(the table shows at most {cap}: raise it with --max-rows N, or give "
+                 "--csv or --json for all)"), file=sys.stderr)
     return 0
 
 
@@ -363,17 +525,22 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("sql", help="run a read-only SQL query on the fleet database",
                        description="Run a read-only query and print the result. Works while "
                                    "`serve` runs on the same file (the query then goes "
-                                   "through the collector).")
+                                   "through the collector).",
+                       epilog=SQL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     q.add_argument("--db", required=True, metavar="FILE")
     q.add_argument("query", help='e.g. "SELECT kind, count(*) FROM cycles GROUP BY 1"')
     g = q.add_mutually_exclusive_group()
     g.add_argument("--csv", action="store_true", help="CSV with a header row")
     g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
-    q.add_argument("--max-rows", type=int, default=10000)
+    q.add_argument("--max-rows", type=int, metavar="N",
+                   help="print at most N rows and say on stderr how many were left out "
+                        "(default: all rows for --csv/--json, 10000 for the table)")
     q.add_argument("--customer", metavar="ID",
                    help="tenant mode: see only this customer's rows; no file access, "
-                        "queries only, limited in rows and --timeout seconds")
-    q.add_argument("--timeout", type=float, default=30.0, help="seconds to wait (via Zenoh)")
+                        "queries only, limited to --timeout seconds")
+    q.add_argument("--timeout", type=float, default=30.0,
+                   help="seconds for the whole answer through a running collector, and "
+                        "in tenant mode (default: 30)")
     q.set_defaults(run=_sql)
     pk = sub.add_parser("pki", help="the fleet CA: init, issue, revoke certificates, status",
                         description="Manage the fleet's certificate authority for mutual TLS "

@@ -1,7 +1,13 @@
 """``fleet-collector serve``: the office endpoint. Zenoh router on --listen, DuckDB behind.
 
 Queryables:  fleet/**/ingest (batches of summaries), fleet/**/hello (registration),
-             fleet/collector/sql (read-only SQL for ``fleet-collector sql``).
+             fleet/collector/<name>/sql (read-only SQL for ``fleet-collector sql``).
+SQL results: one reply (SqlResult) with at most SqlQuery.max_rows rows (capped at a
+million), or, when the query's selector carries ``?stream=CHUNK``, the whole result in
+replies of CHUNK rows, each with the attachment {"part": i, "last": bool, "rows": rows
+sent so far, "left_out": rows after max_rows (counted), "exact": bool}; the last part
+carries the error if the query failed on the way. Bounded memory on both sides; the
+requester checks the parts are contiguous and end with "last" (see collector/cli.py).
 Liveliness:  fleet/*/*/alive tokens of the agents -> the presence table.
 SIGTERM / SIGINT: stop taking queries, commit and acknowledge what is queued, close.
 With --tls-dir: access control from the PKI, reloaded (the session reopened) when a
@@ -94,6 +100,10 @@ class _SqlWorker(threading.Thread):
                     msg = wire.decode(payload)
                     if not isinstance(msg, wire.SqlQuery):
                         raise wire.WireError("expected an sql message")
+                    chunk = query.parameters.get("stream")
+                    if chunk is not None:
+                        self._stream(query, msg, chunk)
+                        continue
                     rows = max(1, min(msg.max_rows, 1_000_000))
                     if msg.customer is not None:
                         from collector.tenant import tenant_query
@@ -108,6 +118,46 @@ class _SqlWorker(threading.Thread):
                 log.exception("sql query failed")
             finally:
                 query.drop()
+
+    def _stream(self, query, msg: wire.SqlQuery, chunk: str) -> None:
+        """The whole result (or its first max_rows rows) in parts of ``chunk`` rows."""
+        from collector.store import QueryError
+        from collector.tenant import tenant_rows
+        try:
+            size = min(max(int(chunk), 1), 100_000)
+        except ValueError:
+            size = 5000
+        cap = msg.max_rows if msg.max_rows > 0 else None
+        timeout = min(max(msg.timeout, 0.1), 3600.0)
+        part = 0
+        sent = 0
+
+        def reply(res: wire.SqlResult, last: bool, rows=None) -> None:
+            nonlocal part
+            meta = {"part": part, "last": last, "rows": sent,
+                    "left_out": rows.left_out if rows else 0,
+                    "exact": rows.exact if rows else True}
+            query.reply(query.key_expr, wire.encode(res), attachment=json.dumps(meta).encode())
+            part += 1
+
+        try:
+            if msg.customer is not None:
+                ctx = tenant_rows(self.store.reader, msg.customer, msg.sql, cap, timeout,
+                                  chunk=size, count_for=timeout / 2)
+            else:
+                ctx = self.store.rows(msg.sql, cap, chunk=size, timeout=timeout,
+                                      count_for=timeout / 2)
+            with ctx as rows:
+                for block in rows.chunks():
+                    sent += len(block)
+                    reply(wire.SqlResult(wire.SCHEMA_VERSION, rows.columns, rows.types,
+                                         block), False)
+                reply(wire.SqlResult(wire.SCHEMA_VERSION, rows.columns, rows.types, [],
+                                     truncated=rows.left_out > 0), True, rows)
+        except QueryError as e:
+            reply(wire.SqlResult(wire.SCHEMA_VERSION, [], [], [],
+                                 error=f"{e} ({sent} rows sent before)" if sent else str(e)),
+                  True)
 
 
 def pki_state(tls_dir: str | Path) -> tuple:

@@ -10,7 +10,10 @@ from __future__ import annotations
 import datetime as dt
 import decimal
 import math
+import threading
+import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import duckdb
@@ -18,8 +21,8 @@ import numpy as np
 
 from shared import wire
 
-__all__ = ["Store", "SCHEMA", "ReadOnlyError", "check_read_only", "table_ddl",
-           "table_names"]
+__all__ = ["Store", "SCHEMA", "QueryError", "ReadOnlyError", "Rows", "check_read_only",
+           "table_ddl", "table_names"]
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS cycles (
@@ -90,7 +93,11 @@ def table_ddl() -> dict[str, str]:
 _READ_TYPES = {"SELECT", "EXPLAIN"}
 
 
-class ReadOnlyError(ValueError):
+class QueryError(ValueError):
+    """A query that cannot run or stopped: its message is for the user."""
+
+
+class ReadOnlyError(QueryError):
     """A statement that would write, or is not a query."""
 
 
@@ -124,6 +131,81 @@ def _plain(x):
     if isinstance(x, dict):
         return {str(k): _plain(v) for k, v in x.items()}
     return str(x)
+
+
+class Rows:
+    """A query's result read in chunks of plain values, in memory bounded by the chunk
+    size whatever the result's size. At most ``max_rows`` rows (None: all) come out of
+    ``chunks()``; the rows after them are counted, not kept, for up to ``count_for``
+    seconds: afterwards ``left_out`` says how many (at least, unless ``exact``).
+    ``timeout`` (seconds, None: none) interrupts the whole query, fetching included."""
+
+    def __init__(self, con: duckdb.DuckDBPyConnection, sql: str,
+                 max_rows: int | None = None, chunk: int = 2048,
+                 timeout: float | None = None, count_for: float = 30.0) -> None:
+        check_read_only(con, sql)
+        self.max_rows, self.chunk, self.count_for = max_rows, max(1, chunk), count_for
+        self.timeout = timeout
+        self.shown = 0
+        self.left_out = 0
+        self.exact = True
+        self._timer = None
+        if timeout is not None:
+            self._timer = threading.Timer(timeout, con.interrupt)
+            self._timer.daemon = True
+            self._timer.start()
+        try:
+            self._rel = con.execute(sql)
+        except duckdb.Error as e:
+            self.close()
+            raise self._error(e) from None
+        desc = self._rel.description or []
+        self.columns = [d[0] for d in desc]
+        self.types = [str(d[1]) for d in desc]
+
+    def _error(self, e: duckdb.Error) -> QueryError:
+        if isinstance(e, duckdb.InterruptException) and self.timeout is not None:
+            return QueryError(f"query stopped after the {self.timeout:g} s limit")
+        return QueryError(str(e))
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+
+    def __enter__(self) -> Rows:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def chunks(self) -> Iterator[list[list]]:
+        try:
+            while self.max_rows is None or self.shown < self.max_rows:
+                n = self.chunk if self.max_rows is None else \
+                    min(self.chunk, self.max_rows - self.shown)
+                rows = self._rel.fetchmany(n)
+                if not rows:
+                    return
+                self.shown += len(rows)
+                yield [[_plain(v) for v in r] for r in rows]
+            end = time.monotonic() + self.count_for
+            while True:                       # the rest: counted, never kept
+                rows = self._rel.fetchmany(max(self.chunk, 8192))
+                self.left_out += len(rows)
+                if not rows:
+                    return
+                if time.monotonic() >= end:
+                    self.exact = self._rel.fetchmany(1) == []
+                    self.left_out += not self.exact
+                    return
+        except duckdb.Error as e:
+            raise self._error(e) from None
+
+    def result(self) -> wire.SqlResult:
+        """All the rows at once (for small results)."""
+        rows = [r for part in self.chunks() for r in part]
+        return wire.SqlResult(wire.SCHEMA_VERSION, self.columns, self.types, rows,
+                              truncated=self.left_out > 0)
 
 
 class Store:
@@ -234,15 +316,12 @@ class Store:
     # -- reads -----------------------------------------------------------------------------
     def query(self, sql: str, max_rows: int = 10000) -> wire.SqlResult:
         """A read-only query on the reader connection (safe beside the ingest thread)."""
-        cur = self.reader
         try:
-            check_read_only(cur, sql)
-            rel = cur.execute(sql)
-            cols = [d[0] for d in rel.description] if rel.description else []
-            types = [str(d[1]) for d in rel.description] if rel.description else []
-            rows = rel.fetchmany(max_rows + 1)
-            return wire.SqlResult(wire.SCHEMA_VERSION, cols, types,
-                                  [[_plain(v) for v in r] for r in rows[:max_rows]],
-                                  truncated=len(rows) > max_rows)
-        except (duckdb.Error, ReadOnlyError) as e:
+            with self.rows(sql, max_rows, count_for=0.0) as rows:
+                return rows.result()
+        except QueryError as e:
             return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
+
+    def rows(self, sql: str, max_rows: int | None = None, **kw) -> Rows:
+        """A read-only query on the reader connection, read in chunks (see Rows)."""
+        return Rows(self.reader, sql, max_rows, **kw)

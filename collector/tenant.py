@@ -10,14 +10,15 @@ refused; results are capped in rows and time.
 from __future__ import annotations
 
 import re
-import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import duckdb
 
-from collector.store import ReadOnlyError, _plain, check_read_only
+from collector.store import QueryError, Rows, check_read_only
 from shared import wire
 
-__all__ = ["tenant_query", "TENANT_TABLES"]
+__all__ = ["tenant_query", "tenant_rows", "TENANT_TABLES"]
 
 TENANT_TABLES = ("cycles", "machines", "presence", "operating")
 _CUSTOMER = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
@@ -26,17 +27,24 @@ _CUSTOMER = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
 def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
                  max_rows: int = 10000, timeout: float = 30.0) -> wire.SqlResult:
     """Run ``sql`` for ``customer`` on copies of its rows taken through ``source``."""
-    def fail(msg: str) -> wire.SqlResult:
-        return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=msg)
+    try:
+        with tenant_rows(source, customer, sql, max_rows, timeout, count_for=0.0) as rows:
+            return rows.result()
+    except QueryError as e:
+        return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
 
+
+@contextmanager
+def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
+                max_rows: int | None = None, timeout: float = 30.0,
+                **kw) -> Iterator[Rows]:
+    """``sql`` for ``customer``, read in chunks (collector.store.Rows) within ``timeout``
+    seconds, fetching included; raises QueryError."""
     if not _CUSTOMER.match(customer):
-        return fail(f"customer id {customer!r} is not a valid key chunk")
+        raise QueryError(f"customer id {customer!r} is not a valid key chunk")
     box = duckdb.connect(":memory:")
     try:
-        try:
-            check_read_only(box, sql)
-        except ReadOnlyError as e:
-            return fail(str(e))
+        check_read_only(box, sql)
         from collector.store import table_ddl, table_names
         have = table_names(source)
         for table in TENANT_TABLES:
@@ -54,21 +62,7 @@ def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
         create_views(box)
         box.execute("SET enable_external_access = false").fetchall()
         box.execute("SET lock_configuration = true").fetchall()
-        timer = threading.Timer(timeout, box.interrupt)
-        timer.start()
-        try:
-            rel = box.execute(sql)
-            desc = rel.description or []
-            rows = rel.fetchmany(max_rows + 1)
-        except duckdb.InterruptException:
-            return fail(f"query stopped after the {timeout:g} s limit")
-        except duckdb.Error as e:
-            return fail(str(e))
-        finally:
-            timer.cancel()
-        return wire.SqlResult(wire.SCHEMA_VERSION, [d[0] for d in desc],
-                              [str(d[1]) for d in desc],
-                              [[_plain(v) for v in r] for r in rows[:max_rows]],
-                              truncated=len(rows) > max_rows)
+        with Rows(box, sql, max_rows, timeout=timeout, **kw) as rows:
+            yield rows
     finally:
         box.close()

@@ -1,0 +1,88 @@
+"""`fleet-collector sql` never loses rows silently: all rows for --csv/--json, streamed
+(directly and through a running collector); --max-rows and the table's cap say on stderr
+how many rows were left out."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from collector.store import Store
+from shared import wire
+from tests.fleet import Procs, free_port
+
+N = 12345          # more than the 10000 rows the table (and the old default) shows
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sql") / "fleet.duckdb"
+    st = Store(path)
+    t0 = 1765000000.0
+    st.upsert_machine(wire.Hello(1, "acme", "m1", "L120", 6.0, "t"), t0)
+    st.insert_cycles([("acme", "m1", wire.CycleSummary(i, "short_loading", t0 + 40 * i,
+                                                       t0 + 40 * i + 30, "flbfub", 2.0, 5.0,
+                                                       0.1)) for i in range(N)], t0)
+    st.close()
+    return path
+
+
+def sql(db, *args):
+    return subprocess.run([sys.executable, "-m", "collector.cli", "sql", "--db", str(db),
+                           *args], capture_output=True, text=True, timeout=120)
+
+
+Q = "SELECT seq, kind FROM cycles ORDER BY seq"
+
+
+def check_all_rows(db, customer=()):
+    r = sql(db, "--csv", *customer, Q)
+    lines = r.stdout.splitlines()
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert lines[0] == "seq,kind" and len(lines) == N + 1
+    assert [int(x.split(",")[0]) for x in lines[1:]] == list(range(N))
+    r = sql(db, "--json", *customer, Q)
+    rows = [json.loads(x) for x in r.stdout.splitlines()]
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert [x["seq"] for x in rows] == list(range(N))
+
+    r = sql(db, "--csv", "--max-rows", "100", *customer, Q)
+    assert r.returncode == 0 and len(r.stdout.splitlines()) == 101
+    assert f"100 rows shown, {N - 100} more rows left out (--max-rows 100)" in r.stderr
+    r = sql(db, *customer, Q)                                   # the table: capped, said
+    out = r.stdout.splitlines()
+    assert r.returncode == 0 and len(out) == 2 + 10000 + 1
+    assert out[-1] == f"(10000 rows; {N - 10000} more rows left out)"
+    assert f"{N - 10000} more rows left out" in r.stderr and "--max-rows" in r.stderr
+    r = sql(db, "--max-rows", str(N), *customer, Q)             # all of them: no note
+    assert r.returncode == 0 and r.stdout.splitlines()[-1] == f"({N} rows)"
+    assert r.stderr == ""
+
+
+def test_all_rows_directly(db):
+    check_all_rows(db)
+    check_all_rows(db, ("--customer", "acme"))
+    r = sql(db, "--max-rows", "0", Q)
+    assert r.returncode == 2 and "--max-rows 0" in r.stderr
+
+
+def test_all_rows_through_a_running_collector(db, tmp_path):
+    procs = Procs(tmp_path)
+    try:
+        procs.collector(db, free_port())
+        check_all_rows(db)
+        check_all_rows(db, ("--customer", "acme"))
+        big = 300_000                       # 60 parts of 5000 rows
+        r = sql(db, "--csv", f"SELECT range AS i FROM range({big})")
+        assert r.returncode == 0 and r.stdout.splitlines()[1:] == [str(i) for i in range(big)]
+        r = sql(db, "--csv", "SELECT * FROM nope")
+        assert r.returncode == 2 and "nope does not exist" in r.stderr
+        # an answer that cannot complete in --timeout is an error, never a shorter output
+        r = sql(db, "--csv", "--timeout", "1",
+                "SELECT range, repeat('x', 100) FROM range(50000000)")
+        assert r.returncode == 2 and "1 s limit" in r.stderr, r.stderr[-300:]
+    finally:
+        procs.cleanup()
