@@ -10,6 +10,7 @@ from __future__ import annotations
 import datetime as dt
 import decimal
 import math
+import re
 import threading
 import time
 import uuid
@@ -101,7 +102,21 @@ class ReadOnlyError(QueryError):
     """A statement that would write, or is not a query."""
 
 
+_LEADING_COMMENT = re.compile(r"\s*(--[^\n]*(\n|$)|/\*.*?\*/)", re.S)
+_EXPLAIN = re.compile(r"\s*EXPLAIN\b(\s+ANALY[SZ]E\b)?\s*(\([^()]*\))?", re.I)
+
+
+def _explained(text: str) -> str | None:
+    """The statement an EXPLAIN statement explains, or None if it cannot be told."""
+    while m := _LEADING_COMMENT.match(text):
+        text = text[m.end():]
+    m = _EXPLAIN.match(text)
+    return text[m.end():] if m else None
+
+
 def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
+    """Only queries: SELECT, and EXPLAIN of a SELECT (EXPLAIN ANALYZE runs what it
+    explains, so an EXPLAIN ANALYZE DELETE would delete)."""
     try:
         stmts = con.extract_statements(sql)
     except duckdb.Error as e:
@@ -112,6 +127,14 @@ def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
         name = str(s.type).rsplit(".", 1)[-1]
         if name not in _READ_TYPES:
             raise ReadOnlyError(f"only queries are allowed here, not {name}")
+        if name == "EXPLAIN":
+            inner = _explained(s.query)
+            if inner is None:
+                raise ReadOnlyError("only EXPLAIN of a query is allowed here")
+            try:
+                check_read_only(con, inner)
+            except ReadOnlyError as e:
+                raise ReadOnlyError(f"EXPLAIN: {e}") from None
 
 
 def _plain(x):

@@ -78,6 +78,10 @@ def test_all_rows_through_a_running_collector(db, tmp_path):
         big = 300_000                       # 60 parts of 5000 rows
         r = sql(db, "--csv", f"SELECT range AS i FROM range({big})")
         assert r.returncode == 0 and r.stdout.splitlines()[1:] == [str(i) for i in range(big)]
+        r = sql(db, "EXPLAIN ANALYZE DELETE FROM cycles")    # it would run the DELETE
+        assert r.returncode == 2 and "only queries are allowed" in r.stderr, r.stderr
+        assert sql(db, "--csv", "SELECT count(*) AS n FROM cycles").stdout.split() == [
+            "n", str(N)]
         r = sql(db, "--csv", "SELECT * FROM nope")
         assert r.returncode == 2 and "nope does not exist" in r.stderr
         # an answer that cannot complete in --timeout is an error, never a shorter output
