@@ -18,9 +18,9 @@ import zenoh
 
 from collector.store import QueryError
 from shared import wire
-from shared.cli import run_command
+from shared.cli import add_version, run_command
 from shared.errors import UsageError
-from shared.zconfig import check_endpoint, client_config
+from shared.zconfig import check_endpoint, client_config, open_session
 
 DESCRIPTION = """\
 Fleet collector: receives cycle summaries from loader agents over Zenoh, stores them
@@ -45,8 +45,26 @@ was printed before the error line is incomplete); 3 internal error; 130 interrup
 """
 
 
+EPILOG = """\
+exit status: 0 success; 1 `pki status`: a certificate expired or expires within
+--warn-days; 2 bad input or a setting to fix (one "error: ..." line on stderr: a bad
+option, a malformed endpoint or a port outside 1-65535, a listen port already in use,
+a collector that cannot be reached, a refused or failed query); 3 internal error
+(logged; --debug shows the traceback); 130 interrupted.
+"""
+
+SERVE_EPILOG = """\
+exit status: 0 stopped by SIGTERM/SIGINT after committing and acknowledging what was
+queued; 2 cannot start: a malformed --listen/--connect endpoint, a port outside
+1-65535, the port already in use or the address not on this host (one "error: ..."
+line naming the endpoint, at once); 3 internal error.
+"""
+
+
 def _serve(args) -> int:
     from collector.serve import serve
+    for ep in args.connect or []:
+        check_endpoint(ep)
     for ep in args.listen:
         check_endpoint(ep)
         host = ep.split("/", 1)[1].rsplit(":", 1)[0]
@@ -93,7 +111,8 @@ class _CollectorRows:
         self.eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
         self.timeout = timeout
         self.shown, self.left_out, self.exact = 0, 0, True
-        self._session = zenoh.open(client_config(self.eps, _tls_of(info)))
+        self._session = open_session(client_config(self.eps, _tls_of(info)),
+                                     f"cannot reach the collector at {', '.join(self.eps)}")
         try:
             q = wire.SqlQuery(wire.SCHEMA_VERSION, sql, ALL_ROWS if max_rows is None
                               else max_rows, customer, timeout)
@@ -380,7 +399,8 @@ def _fetch_cycle(args) -> int:
             raise UsageError("give --connect ENDPOINT, or --db of a running collector") from None
         eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
     key = f"fleet/*/{args.machine}/cycle"
-    with zenoh.open(client_config(eps, _tls_of(info))) as s:
+    with open_session(client_config(eps, _tls_of(info)),
+                      f"cannot reach {', '.join(eps)}") as s:
         reply = None
         for r in s.get(key, payload=wire.encode(wire.CycleRequest(wire.SCHEMA_VERSION,
                                                                   args.seq)),
@@ -493,12 +513,15 @@ def _office(p: argparse.ArgumentParser, customer: bool = True, timeout: float = 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet-collector", description=DESCRIPTION,
+                                epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version(p)
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     s = sub.add_parser("serve", help="run the collector (Zenoh endpoint + DuckDB)",
                        description="Accept Zenoh connections on ENDPOINT and store what "
                                    "agents send in the DuckDB file. SIGTERM/SIGINT stop "
-                                   "it cleanly.")
+                                   "it cleanly.", epilog=SERVE_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     s.add_argument("--db", required=True, metavar="FILE", help="DuckDB file")
     s.add_argument("-l", "--listen", required=True, action="append", metavar="ENDPOINT",
                    help="e.g. tcp/127.0.0.1:7447 (repeatable)")

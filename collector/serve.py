@@ -33,25 +33,27 @@ from collector.pki import access_control, expiry_warnings
 from collector.store import Store
 from shared import wire
 from shared.errors import UsageError
-from shared.zconfig import collector_config
+from shared.zconfig import collector_config, zenoh_reason
 
 __all__ = ["serve", "sidecar_path"]
 
 log = logging.getLogger("collector.serve")
 
 
-def _open(zconf, stop: threading.Event, patience: float = 15.0):
-    """zenoh.open, retried for a while when the listen port is still held by the
-    session just closed (reopening after a PKI change)."""
+def _open(zconf, stop: threading.Event, listen: list[str], patience: float = 0.0):
+    """zenoh.open; retried for up to ``patience`` seconds when the listen port is still
+    held (by the session just closed, when reopening after a PKI change). A failure is
+    one UsageError naming the endpoints (exit 2)."""
     end = time.monotonic() + patience
     while True:
         try:
             return zenoh.open(zconf)
         except zenoh.ZError as e:
-            if time.monotonic() >= end or stop.is_set() or "bind" not in str(e).lower() \
-                    and "in use" not in str(e).lower():
-                raise
-            log.info("listen port still held; retrying (%s)", e)
+            held = "bind" in str(e).lower() or "in use" in str(e).lower()
+            if time.monotonic() >= end or stop.is_set() or not held:
+                raise UsageError(f"cannot listen on {', '.join(listen)}: "
+                                 f"{zenoh_reason(e)}") from None
+            log.info("listen port still held; retrying (%s)", zenoh_reason(e))
             time.sleep(0.2)
 
 
@@ -211,6 +213,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
         next_expiry = 0.0
         state = pki_state(tls_dir) if tls_dir else None
         acl_next = None
+        reopen = False              # a reopening waits for the port the closed session held
         while True:
             zconf = collector_config(listen, config_file, connect, tls)
             if tls_dir:
@@ -219,7 +222,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                 log.info("access control: %d machine certificates, each on its own keys",
                          len(acl["subjects"]) - 1)
             reload = False
-            with _open(zconf, stop) as session:
+            with _open(zconf, stop, listen, 15.0 if reopen else 0.0) as session:
                 q1 = session.declare_queryable(f"{base}/ingest" if base != "fleet/**" else
                                                "fleet/*/*/ingest", ingest.on_query)
                 q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
@@ -275,6 +278,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                     ingest.join()
             if not reload:
                 break
+            reopen = True
             log.info("the PKI changed (a machine issued or revoked): reopening the Zenoh "
                      "session with the new access control")
         if export_dir:

@@ -13,7 +13,19 @@ import sys
 
 from shared.errors import UsageError
 
-__all__ = ["run_command", "setup_logging"]
+__all__ = ["run_command", "setup_logging", "add_version"]
+
+DISTRIBUTION = "wheel-loader-usage"
+
+
+def add_version(p: argparse.ArgumentParser) -> None:
+    """``--version``: the tool's name and the installed package's version."""
+    from importlib import metadata
+    try:
+        v = metadata.version(DISTRIBUTION)
+    except metadata.PackageNotFoundError:      # a source tree that was never installed
+        from agent import __version__ as v
+    p.add_argument("--version", action="version", version=f"{p.prog} {v}")
 
 
 def setup_logging(level: str) -> None:

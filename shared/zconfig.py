@@ -8,19 +8,42 @@ even when the collector is down and reconnects within about a second.
 from __future__ import annotations
 
 import json
+import re
 
 import zenoh
 
-__all__ = ["agent_config", "collector_config", "client_config", "check_endpoint"]
+from shared.errors import UsageError
+
+__all__ = ["agent_config", "collector_config", "client_config", "check_endpoint",
+           "open_session", "zenoh_reason"]
 
 
 def check_endpoint(ep: str) -> str:
-    """Accept tcp/HOST:PORT, tls/HOST:PORT, quic/..., udp/...; refuse anything else."""
+    """Accept tcp/HOST:PORT, tls/HOST:PORT, quic/..., udp/... with a port in 1-65535;
+    refuse anything else (UsageError naming the endpoint)."""
     proto, _, rest = ep.partition("/")
-    if proto not in ("tcp", "tls", "udp", "quic") or ":" not in rest:
-        raise ValueError(f"endpoint {ep!r} is not PROTO/HOST:PORT (for example "
+    host, sep, port = re.split(r"[?#]", rest, maxsplit=1)[0].rpartition(":")
+    if proto not in ("tcp", "tls", "udp", "quic") or not sep or not host:
+        raise UsageError(f"endpoint {ep!r} is not PROTO/HOST:PORT (for example "
                          "tcp/127.0.0.1:7447)")
+    if not (port.isascii() and port.isdigit()) or not 1 <= int(port) <= 65535:
+        raise UsageError(f"endpoint {ep!r}: the port must be a number in 1-65535, not "
+                         f"{port!r}")
     return ep
+
+
+def zenoh_reason(e: BaseException) -> str:
+    """A Zenoh error in one line, without the source locations of its Rust code."""
+    text = re.sub(r"\s+at /\S+?\.rs:\d+\.?", "", str(e))
+    return " ".join(text.split())
+
+
+def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:
+    """zenoh.open; a failure is a UsageError "WHAT: reason" (one line, no traceback)."""
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        raise UsageError(f"{what}: {zenoh_reason(e)}") from None
 
 
 def _base(mode: str, file: str | None = None) -> zenoh.Config:

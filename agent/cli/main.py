@@ -7,7 +7,7 @@ import sys
 
 from agent.cli import bench, evaluate, identify, replay, run, simulate
 from agent.cli.common import add_logging
-from shared.cli import run_command
+from shared.cli import add_version, run_command
 
 DESCRIPTION = """\
 On-board wheel-loader agent: identifies work cycles (short loading, long
@@ -20,12 +20,22 @@ start here:
   loader-agent evaluate                    # accuracy against ground truth
 """
 
+EPILOG = """\
+exit status: 0 success; 1 `evaluate --check` missed a target; 2 bad input or a
+setting to fix (one "error: ..." line on stderr naming the file, column and row, or
+the endpoint: e.g. --connect with a malformed endpoint or a port outside 1-65535);
+3 internal error (logged; --debug shows the traceback); 4 `replay --timeout` ran
+out before the collector acknowledged everything (unreachable or down; the rest
+stays in the spool); 130 interrupted.
+"""
+
 SUBCOMMANDS = [identify, replay, run, simulate, evaluate, bench]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="loader-agent", description=DESCRIPTION,
+    p = argparse.ArgumentParser(prog="loader-agent", description=DESCRIPTION, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version(p)
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in SUBCOMMANDS:
         mod.add_parser(sub)
