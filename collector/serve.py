@@ -130,7 +130,8 @@ class _SqlWorker(threading.Thread):
         except ValueError:
             size = 5000
         cap = msg.max_rows if msg.max_rows > 0 else None
-        timeout = min(max(msg.timeout, 0.1), 3600.0)
+        # a tenant holds the SQL face for at most 5 minutes, the office for an hour
+        timeout = min(max(msg.timeout, 0.1), 3600.0 if msg.customer is None else 300.0)
         part = 0
         sent = 0
 

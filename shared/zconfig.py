@@ -48,7 +48,11 @@ def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:
 
 def _base(mode: str, file: str | None = None) -> zenoh.Config:
     """A deploy/ configuration file if given, else defaults; discovery is forced off."""
-    c = zenoh.Config.from_file(file) if file else zenoh.Config()
+    try:
+        c = zenoh.Config.from_file(file) if file else zenoh.Config()
+    except zenoh.ZError as e:
+        raise UsageError(f"{file}: not a usable Zenoh configuration: {zenoh_reason(e)}") \
+            from None
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", "false")

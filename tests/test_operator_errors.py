@@ -118,3 +118,14 @@ def test_version_and_exit_codes_in_help():
         assert "exit status:" in h and "2 bad input" in h and "3 internal error" in h
     assert "port already in use" in run("collector.cli", "serve", "--help").stdout
     assert "exit status" in run("collector.cli", "sql", "--help").stdout
+
+
+def test_a_bad_zenoh_configuration_file(tmp_path):
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ listen: ")
+    r = run("collector.cli", "serve", "--db", str(tmp_path / "f.duckdb"), "--listen",
+            f"tcp/127.0.0.1:{free_port()}", "-c", str(bad))
+    one_error_line(r, str(bad), "not a usable Zenoh configuration")
+    r = run("collector.cli", "serve", "--db", str(tmp_path / "f.duckdb"), "--listen",
+            f"tcp/127.0.0.1:{free_port()}", "-c", str(tmp_path / "none.json5"))
+    one_error_line(r, "none.json5", "No such file")

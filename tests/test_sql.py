@@ -90,3 +90,69 @@ def test_all_rows_through_a_running_collector(db, tmp_path):
         assert r.returncode == 2 and "1 s limit" in r.stderr, r.stderr[-300:]
     finally:
         procs.cleanup()
+
+
+class _Bytes:
+    def __init__(self, b: bytes) -> None:
+        self.b = b
+
+    def to_bytes(self) -> bytes:
+        return self.b
+
+
+class _Reply:
+    def __init__(self, res: wire.SqlResult, meta: dict | None) -> None:
+        class Ok:
+            payload = _Bytes(wire.encode(res))
+            attachment = None if meta is None else _Bytes(json.dumps(meta).encode())
+        self.ok = Ok
+
+
+class _Session:
+    def __init__(self, replies) -> None:
+        self.replies = replies
+
+    def get(self, *a, **kw):
+        return iter(self.replies)
+
+    def close(self) -> None:
+        pass
+
+
+def _part(i, rows, sent, last=False, left_out=0, exact=True, error=None):
+    res = wire.SqlResult(wire.SCHEMA_VERSION, ["i"], ["BIGINT"], [[r] for r in rows],
+                         error=error)
+    return _Reply(res, {"part": i, "last": last, "rows": sent, "left_out": left_out,
+                        "exact": exact})
+
+
+def _fetch(monkeypatch, replies):
+    from collector import cli
+    monkeypatch.setattr(cli, "_collector_info", lambda db: {
+        "listen": ["tcp/127.0.0.1:1"], "sql_key": "fleet/collector/x/sql"})
+    monkeypatch.setattr(cli, "open_session", lambda conf, what: _Session(replies))
+    with cli._CollectorRows("x.duckdb", "SELECT 1", None, 5.0) as rows:
+        out = [r[0] for part in rows.chunks() for r in part]
+        return out, rows.left_out, rows.exact
+
+
+def test_the_collector_stream_is_checked(monkeypatch):
+    """Parts in order ending with the end marker give the rows; a part missing, an end
+    marker missing or a row count that does not add up is an error, never fewer rows."""
+    from collector.store import QueryError
+    from shared.errors import UsageError
+    good = [_part(0, [0, 1], 2), _part(1, [2], 3), _part(2, [], 3, True, 7, False)]
+    assert _fetch(monkeypatch, good) == ([0, 1, 2], 7, False)
+    with pytest.raises(UsageError, match="part 2 of the result where part 1 was due"):
+        _fetch(monkeypatch, [good[0], good[2]])
+    with pytest.raises(UsageError, match="broke off after 3 rows"):
+        _fetch(monkeypatch, good[:2])
+    with pytest.raises(UsageError, match="the collector sent 4 rows, 3 arrived"):
+        _fetch(monkeypatch, [good[0], good[1], _part(2, [], 4, True)])
+    with pytest.raises(QueryError, match="boom"):
+        _fetch(monkeypatch, [good[0], _part(1, [], 2, True, error="boom")])
+    with pytest.raises(UsageError, match="did not answer"):
+        _fetch(monkeypatch, [])
+    # a collector of an earlier release: one reply, its truncated flag says "more"
+    old = wire.SqlResult(wire.SCHEMA_VERSION, ["i"], ["BIGINT"], [[5]], truncated=True)
+    assert _fetch(monkeypatch, [_Reply(old, None)]) == ([5], 1, False)
