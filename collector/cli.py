@@ -9,6 +9,7 @@ import io
 import json
 import logging
 import sys
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -116,8 +117,14 @@ class _CollectorRows:
         try:
             q = wire.SqlQuery(wire.SCHEMA_VERSION, sql, ALL_ROWS if max_rows is None
                               else max_rows, customer, timeout)
+            # a liveliness token for as long as this reads: gone (| head), the collector
+            # stops the query
+            reader = uuid.uuid4().hex
+            self._token = self._session.liveliness().declare_token(
+                f"{info['sql_key']}/reader/{reader}")
             self._replies = iter(self._session.get(
-                f"{info['sql_key']}?stream={STREAM_CHUNK}", payload=wire.encode(q),
+                f"{info['sql_key']}?stream={STREAM_CHUNK};reader={reader}",
+                payload=wire.encode(q),
                 timeout=timeout + 5, consolidation=zenoh.ConsolidationMode.NONE,
                 handler=zenoh.handlers.FifoChannel(8)))
             self._part = 0

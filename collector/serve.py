@@ -20,6 +20,7 @@ import json
 import logging
 import os
 import queue
+import re
 import signal
 import threading
 import time
@@ -76,6 +77,7 @@ class _SqlWorker(threading.Thread):
     def __init__(self, store: Store) -> None:
         super().__init__(name="sql", daemon=True)
         self.store = store
+        self.session = None          # the open Zenoh session (to see a requester leave)
         self.q: queue.Queue = queue.Queue(maxsize=64)
 
     def on_query(self, query) -> None:
@@ -130,6 +132,22 @@ class _SqlWorker(threading.Thread):
         except ValueError:
             size = 5000
         cap = msg.max_rows if msg.max_rows > 0 else None
+        reader = query.parameters.get("reader")
+        reader_key = f"{query.key_expr}/reader/{reader}" if reader and \
+            _READER.match(reader) else None
+        next_look = time.monotonic() + 0.5
+
+        def gone() -> bool:
+            """The requester's liveliness token is gone: it stopped reading (`| head`)."""
+            nonlocal next_look
+            if reader_key is None or self.session is None or time.monotonic() < next_look:
+                return False
+            next_look = time.monotonic() + 0.5
+            try:
+                return not any(r.ok is not None for r in
+                               self.session.liveliness().get(reader_key, timeout=2))
+            except zenoh.ZError:
+                return False
         # a tenant holds the SQL face for at most 5 minutes, the office for an hour
         timeout = min(max(msg.timeout, 0.1), 3600.0 if msg.customer is None else 300.0)
         part = 0
@@ -152,6 +170,10 @@ class _SqlWorker(threading.Thread):
                                       count_for=timeout / 2)
             with ctx as rows:
                 for block in rows.chunks():
+                    if gone():
+                        log.info("sql: the requester left after %d rows; query stopped",
+                                 sent)
+                        return
                     sent += len(block)
                     reply(wire.SqlResult(wire.SCHEMA_VERSION, rows.columns, rows.types,
                                          block), False)
@@ -161,6 +183,9 @@ class _SqlWorker(threading.Thread):
             reply(wire.SqlResult(wire.SCHEMA_VERSION, [], [], [],
                                  error=f"{e} ({sent} rows sent before)" if sent else str(e)),
                   True)
+
+
+_READER = re.compile(r"^[0-9a-f]{8,64}$")
 
 
 def pki_state(tls_dir: str | Path) -> tuple:
@@ -233,6 +258,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                     "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
                     ingest.on_presence, history=True)
                 token = session.liveliness().declare_token(wire.keys.collector_alive(name))
+                sqlw.session = session
                 side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
                                             "sql_key": wire.keys.collector_sql(name),
                                             "tls_dir": str(Path(tls_dir).resolve())
@@ -267,6 +293,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                             break
                 for h in (q1, q2, q3, live, token):
                     h.undeclare()
+                sqlw.session = None
                 # answer what is queued while the session is still open
                 if reload:
                     end = time.monotonic() + 5.0

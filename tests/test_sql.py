@@ -7,12 +7,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
 from collector.store import Store
 from shared import wire
-from tests.fleet import Procs, free_port
+from tests.fleet import Procs, free_port, wait_until
 
 N = 12345          # more than the 10000 rows the table (and the old default) shows
 
@@ -72,12 +73,25 @@ def test_all_rows_directly(db):
 def test_all_rows_through_a_running_collector(db, tmp_path):
     procs = Procs(tmp_path)
     try:
-        procs.collector(db, free_port())
+        col = procs.collector(db, free_port())
         check_all_rows(db)
         check_all_rows(db, ("--customer", "acme"))
         big = 300_000                       # 60 parts of 5000 rows
         r = sql(db, "--csv", f"SELECT range AS i FROM range({big})")
         assert r.returncode == 0 and r.stdout.splitlines()[1:] == [str(i) for i in range(big)]
+        # a reader that stops (| head) frees the collector: the next query is answered
+        p = subprocess.Popen([sys.executable, "-m", "collector.cli", "sql", "--db", str(db),
+                              "--csv", "--timeout", "120",
+                              "SELECT range, repeat('x', 50) FROM range(50000000)"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        assert p.stdout.readline().startswith(b"range,")
+        p.stdout.close()
+        assert p.wait(30) == 0
+        t0 = time.monotonic()
+        assert sql(db, "--csv", "SELECT 42 AS x").stdout.split() == ["x", "42"]
+        assert time.monotonic() - t0 < 15
+        wait_until(lambda: "the requester left after" in col.log_path.read_text(), 10,
+                   "the collector to notice")
         r = sql(db, "EXPLAIN ANALYZE DELETE FROM cycles")    # it would run the DELETE
         assert r.returncode == 2 and "only queries are allowed" in r.stderr, r.stderr
         assert sql(db, "--csv", "SELECT count(*) AS n FROM cycles").stdout.split() == [
@@ -114,6 +128,12 @@ class _Session:
 
     def get(self, *a, **kw):
         return iter(self.replies)
+
+    def liveliness(self):
+        return self
+
+    def declare_token(self, key):
+        return key
 
     def close(self) -> None:
         pass
