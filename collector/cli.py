@@ -128,7 +128,6 @@ class _CollectorRows:
                 timeout=timeout + 5, consolidation=zenoh.ConsolidationMode.NONE,
                 handler=zenoh.handlers.FifoChannel(8)))
             self._part = 0
-            self._done = False
             self._first = self._next()
             if self._first is None:
                 raise UsageError(f"the collector at {', '.join(self.eps)} did not answer "
