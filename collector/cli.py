@@ -259,6 +259,18 @@ def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0,
         return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
 
 
+def _complete(db: str, max_rows: int, timeout: float, customer: str | None = None):
+    """A query function for the office commands: all rows of a query, or an error if
+    there are more than ``max_rows`` (a report on part of the data would mislead)."""
+    def query(sql: str) -> wire.SqlResult:
+        res = run_sql(db, sql, max_rows, timeout, customer)
+        if res.truncated:
+            raise UsageError(f"{db}: a query of this command gave more than {max_rows} rows; "
+                             "narrow it (e.g. --customer) or split the database")
+        return res
+    return query
+
+
 def format_result(res: wire.SqlResult, fmt: str, left_out: int | None = None,
                   exact: bool = True) -> str:
     """The rows as JSON Lines, CSV or an aligned table; the table's footer says how many
@@ -320,7 +332,7 @@ def _export(args) -> int:
 
 def _match(args) -> int:
     from collector.match import load_catalog, match
-    figs, out = match(lambda sql: run_sql(args.db, sql, 100000, args.timeout),
+    figs, out = match(_complete(args.db, 100000, args.timeout),
                       load_catalog(args.catalog), args.customer)
     if not figs:
         raise UsageError(f"no cycles of customer {args.customer!r} in {args.db}")
@@ -345,7 +357,7 @@ def _match(args) -> int:
 
 def _report(args) -> int:
     from collector.report import build_report
-    path = build_report(lambda sql: run_sql(args.db, sql, 1_000_000, args.timeout),
+    path = build_report(_complete(args.db, 1_000_000, args.timeout),
                         args.customer, args.out, args.catalog)
     print(f"wrote {path}")
     return 0
@@ -353,9 +365,7 @@ def _report(args) -> int:
 
 def _aemp(args) -> int:
     from collector.aemp import serve_snapshot, snapshot, write_snapshot
-
-    def query(sql: str) -> wire.SqlResult:
-        return run_sql(args.db, sql, 1_000_000, args.timeout, args.customer)
+    query = _complete(args.db, 1_000_000, args.timeout, args.customer)
     if args.out:
         paths = write_snapshot(query, args.out)
         print(f"wrote {len(paths)} page(s) under {Path(args.out) / 'Fleet'}")
@@ -381,7 +391,7 @@ def _aemp(args) -> int:
 
 def _representative(args) -> int:
     from collector.representative import representative
-    r = representative(lambda sql: run_sql(args.db, sql, 10_000_000, args.timeout),
+    r = representative(_complete(args.db, 10_000_000, args.timeout),
                        args.customer, args.kind)
     if args.json:
         print(json.dumps(r))

@@ -176,3 +176,13 @@ def test_the_collector_stream_is_checked(monkeypatch):
     # a collector of an earlier release: one reply, its truncated flag says "more"
     old = wire.SqlResult(wire.SCHEMA_VERSION, ["i"], ["BIGINT"], [[5]], truncated=True)
     assert _fetch(monkeypatch, [_Reply(old, None)]) == ([5], 1, False)
+
+
+def test_office_commands_refuse_a_partial_result(db):
+    """match, report, aemp and representative work on every row of their queries: more
+    rows than their cap is an error, not a report on part of the data."""
+    from collector.cli import _complete
+    from shared.errors import UsageError
+    assert len(_complete(str(db), N, 30.0)("SELECT * FROM cycles").rows) == N
+    with pytest.raises(UsageError, match=f"more than {N - 1} rows"):
+        _complete(str(db), N - 1, 30.0)("SELECT * FROM cycles")
