@@ -4,6 +4,12 @@ Queryables:  fleet/**/ingest (batches of summaries), fleet/**/hello (registratio
              fleet/collector/<name>/sql (read-only SQL for ``fleet-collector sql``),
              fleet/collector/<name>/admin (``fleet-collector machines --tz``, applied by
              the ingest thread: collector/admin.py).
+SQL results: one reply (SqlResult) with at most SqlQuery.max_rows rows (capped at a
+million), or, when the query's selector carries ``?stream=CHUNK``, the whole result in
+replies of CHUNK rows, each with the attachment {"part": i, "last": bool, "rows": rows
+sent so far, "left_out": rows after max_rows (counted), "exact": bool}; the last part
+carries the error if the query failed on the way. Bounded memory on both sides; the
+requester checks the parts are contiguous and end with "last" (see collector/cli.py).
 Liveliness:  fleet/*/*/alive tokens of the agents -> the presence table.
 SIGTERM / SIGINT: stop taking queries, commit and acknowledge what is queued, close.
 With --tls-dir: access control from the PKI, reloaded (the session reopened) when a
@@ -16,6 +22,7 @@ import json
 import logging
 import os
 import queue
+import re
 import signal
 import threading
 import time
@@ -29,25 +36,27 @@ from collector.pki import access_control, expiry_warnings
 from collector.store import Store
 from shared import wire
 from shared.errors import UsageError
-from shared.zconfig import collector_config
+from shared.zconfig import collector_config, zenoh_reason
 
 __all__ = ["serve", "sidecar_path"]
 
 log = logging.getLogger("collector.serve")
 
 
-def _open(zconf, stop: threading.Event, patience: float = 15.0):
-    """zenoh.open, retried for a while when the listen port is still held by the
-    session just closed (reopening after a PKI change)."""
+def _open(zconf, stop: threading.Event, listen: list[str], patience: float = 0.0):
+    """zenoh.open; retried for up to ``patience`` seconds when the listen port is still
+    held (by the session just closed, when reopening after a PKI change). A failure is
+    one UsageError naming the endpoints (exit 2)."""
     end = time.monotonic() + patience
     while True:
         try:
             return zenoh.open(zconf)
         except zenoh.ZError as e:
-            if time.monotonic() >= end or stop.is_set() or "bind" not in str(e).lower() \
-                    and "in use" not in str(e).lower():
-                raise
-            log.info("listen port still held; retrying (%s)", e)
+            held = "bind" in str(e).lower() or "in use" in str(e).lower()
+            if time.monotonic() >= end or stop.is_set() or not held:
+                raise UsageError(f"cannot listen on {', '.join(listen)}: "
+                                 f"{zenoh_reason(e)}") from None
+            log.info("listen port still held; retrying (%s)", zenoh_reason(e))
             time.sleep(0.2)
 
 
@@ -70,6 +79,7 @@ class _SqlWorker(threading.Thread):
     def __init__(self, store: Store) -> None:
         super().__init__(name="sql", daemon=True)
         self.store = store
+        self.session = None          # the open Zenoh session (to see a requester leave)
         self.q: queue.Queue = queue.Queue(maxsize=64)
 
     def on_query(self, query) -> None:
@@ -96,6 +106,10 @@ class _SqlWorker(threading.Thread):
                     msg = wire.decode(payload)
                     if not isinstance(msg, wire.SqlQuery):
                         raise wire.WireError("expected an sql message")
+                    chunk = query.parameters.get("stream")
+                    if chunk is not None:
+                        self._stream(query, msg, chunk)
+                        continue
                     rows = max(1, min(msg.max_rows, 1_000_000))
                     if msg.customer is not None:
                         from collector.tenant import tenant_query
@@ -110,6 +124,70 @@ class _SqlWorker(threading.Thread):
                 log.exception("sql query failed")
             finally:
                 query.drop()
+
+    def _stream(self, query, msg: wire.SqlQuery, chunk: str) -> None:
+        """The whole result (or its first max_rows rows) in parts of ``chunk`` rows."""
+        from collector.store import QueryError
+        from collector.tenant import tenant_rows
+        try:
+            size = min(max(int(chunk), 1), 100_000)
+        except ValueError:
+            size = 5000
+        cap = msg.max_rows if msg.max_rows > 0 else None
+        reader = query.parameters.get("reader")
+        reader_key = f"{query.key_expr}/reader/{reader}" if reader and \
+            _READER.match(reader) else None
+        next_look = time.monotonic() + 0.5
+
+        def gone() -> bool:
+            """The requester's liveliness token is gone: it stopped reading (`| head`)."""
+            nonlocal next_look
+            if reader_key is None or self.session is None or time.monotonic() < next_look:
+                return False
+            next_look = time.monotonic() + 0.5
+            try:
+                return not any(r.ok is not None for r in
+                               self.session.liveliness().get(reader_key, timeout=2))
+            except zenoh.ZError:
+                return False
+        # a tenant holds the SQL face for at most 5 minutes, the office for an hour
+        timeout = min(max(msg.timeout, 0.1), 3600.0 if msg.customer is None else 300.0)
+        part = 0
+        sent = 0
+
+        def reply(res: wire.SqlResult, last: bool, rows=None) -> None:
+            nonlocal part
+            meta = {"part": part, "last": last, "rows": sent,
+                    "left_out": rows.left_out if rows else 0,
+                    "exact": rows.exact if rows else True}
+            query.reply(query.key_expr, wire.encode(res), attachment=json.dumps(meta).encode())
+            part += 1
+
+        try:
+            if msg.customer is not None:
+                ctx = tenant_rows(self.store.reader, msg.customer, msg.sql, cap, timeout,
+                                  chunk=size, count_for=timeout / 2)
+            else:
+                ctx = self.store.rows(msg.sql, cap, chunk=size, timeout=timeout,
+                                      count_for=timeout / 2)
+            with ctx as rows:
+                for block in rows.chunks():
+                    if gone():
+                        log.info("sql: the requester left after %d rows; query stopped",
+                                 sent)
+                        return
+                    sent += len(block)
+                    reply(wire.SqlResult(wire.SCHEMA_VERSION, rows.columns, rows.types,
+                                         block), False)
+                reply(wire.SqlResult(wire.SCHEMA_VERSION, rows.columns, rows.types, [],
+                                     truncated=rows.left_out > 0), True, rows)
+        except QueryError as e:
+            reply(wire.SqlResult(wire.SCHEMA_VERSION, [], [], [],
+                                 error=f"{e} ({sent} rows sent before)" if sent else str(e)),
+                  True)
+
+
+_READER = re.compile(r"^[0-9a-f]{8,64}$")
 
 
 def pki_state(tls_dir: str | Path) -> tuple:
@@ -169,6 +247,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
         next_expiry = 0.0
         state = pki_state(tls_dir) if tls_dir else None
         acl_next = None
+        reopen = False              # a reopening waits for the port the closed session held
         while True:
             zconf = collector_config(listen, config_file, connect, tls)
             if tls_dir:
@@ -177,7 +256,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                 log.info("access control: %d machine certificates, each on its own keys",
                          len(acl["subjects"]) - 1)
             reload = False
-            with _open(zconf, stop) as session:
+            with _open(zconf, stop, listen, 15.0 if reopen else 0.0) as session:
                 q1 = session.declare_queryable(f"{base}/ingest" if base != "fleet/**" else
                                                "fleet/*/*/ingest", ingest.on_query)
                 q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
@@ -188,6 +267,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                     "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
                     ingest.on_presence, history=True)
                 token = session.liveliness().declare_token(wire.keys.collector_alive(name))
+                sqlw.session = session
                 side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
                                             "sql_key": wire.keys.collector_sql(name),
                                             "admin_key": admin_key(name),
@@ -223,6 +303,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                             break
                 for h in (q1, q2, q3, q4, live, token):
                     h.undeclare()
+                sqlw.session = None
                 # answer what is queued while the session is still open
                 if reload:
                     end = time.monotonic() + 5.0
@@ -235,6 +316,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                     ingest.join()
             if not reload:
                 break
+            reopen = True
             log.info("the PKI changed (a machine issued or revoked): reopening the Zenoh "
                      "session with the new access control")
         if export_dir:
