@@ -152,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
                 time.sleep(0.05)
             machines = [f"B{i:03d}" for i in range(args.agents)]
             groups = [machines[i::args.procs] for i in range(args.procs)]
-            t0 = time.time() - 86400
+            # cycles 30 s apart, all in the past (later than now + 1 day is implausible)
+            t0 = time.time() - 30 * args.per_agent - 3600
             start = time.perf_counter()
             kids = [subprocess.Popen([sys.executable, "-m", "collector.bench", "--child",
                                       json.dumps([port, g, args.per_agent, args.batch, t0])],

@@ -287,7 +287,12 @@ class Store:
         self.reader = self.con.cursor()
         self.instance = uuid.uuid4().hex[:12]    # changes at every start: agents re-hello
         rows = self._run("SELECT value FROM collector_state WHERE key = 'commits'")
+        if not rows:
+            self._run("INSERT INTO collector_state VALUES ('commits', 0)")
         self.commits = int(rows[0][0]) if rows else 0
+        #: per machine, the latest cycle start held (epoch s): a cycle starting later
+        #: cannot be held already, so most batches need no look-up by content
+        self._latest: dict[str, float] = {}
         #: transactions this collector had committed that the file no longer holds
         self.lost_commits = max(noted - self.commits, 0) if noted is not None else 0
         self._note()
@@ -320,8 +325,8 @@ class Store:
     def commit(self) -> None:
         """Commit an ingest transaction, counted in the file and noted beside it, so a
         file that lost committed transactions (a torn WAL, a restored backup) shows."""
-        self._run("INSERT INTO collector_state VALUES ('commits', ?) ON CONFLICT (key) "
-                  "DO UPDATE SET value = excluded.value", [self.commits + 1])
+        self._run("UPDATE collector_state SET value = ? WHERE key = 'commits'",
+                  [self.commits + 1])
         self._run("COMMIT")
         self.commits += 1
         self._note()
@@ -353,18 +358,19 @@ class Store:
         cand = [i for i, st in enumerate(status) if st == "new"]
         conflicts = [i for i, st in enumerate(status) if st == "conflict"]
         if cand:
+            latest = self._latest_starts({rows[i][1] for i in cand})
+            old = [rows[i][2].start for i in cand if rows[i][2].start <= latest[rows[i][1]]]
             self._register_batch([rows[i] for i in cand])
             try:
-                lo = min(rows[i][2].start for i in cand)
-                hi = max(rows[i][2].start for i in cand)
-                # the cycle already held (zone maps keep this to the batch's time span)
-                held = self._run(
-                    "SELECT b.i FROM _batch b JOIN (SELECT machine_id, started_at, events "
-                    "FROM cycles WHERE started_at BETWEEN to_timestamp(?) AND to_timestamp(?) "
-                    "AND machine_id IN (SELECT machine_id FROM _batch)) c "
-                    "ON c.machine_id = b.machine_id AND c.started_at = to_timestamp(b.start) "
-                    "AND c.events = b.events", [lo, hi])
-                dup = {int(r[0]) for r in held}
+                dup: set[int] = set()
+                if old:     # the cycle already held? (zone maps keep this to the span)
+                    dup = {int(r[0]) for r in self._run(
+                        "SELECT b.i FROM _batch b JOIN (SELECT machine_id, started_at, "
+                        "events FROM cycles WHERE started_at BETWEEN to_timestamp(?) AND "
+                        "to_timestamp(?) AND machine_id IN (SELECT machine_id FROM _batch)) c "
+                        "ON c.machine_id = b.machine_id AND c.started_at = "
+                        "to_timestamp(b.start) AND c.events = b.events",
+                        [min(old), max(old)])}
                 put = self._run(
                     "INSERT INTO cycles SELECT customer_id, machine_id, seq, kind, "
                     "to_timestamp(start), to_timestamp(\"end\"), events, "
@@ -376,6 +382,10 @@ class Store:
             finally:
                 self.con.unregister("_batch")
             inserted = {(m, int(q)) for m, q in put}
+            for i in cand:     # (a rolled-back batch leaves these high: only costs time)
+                m, start = rows[i][1], rows[i][2].start
+                if start > latest[m]:
+                    latest[m] = start
             for k, i in enumerate(cand):
                 m, c = rows[i][1], rows[i][2]
                 if k in dup:
@@ -386,6 +396,16 @@ class Store:
         for i in conflicts:
             self._quarantine(*rows[i], now)
         return status
+
+    def _latest_starts(self, machines: set[str]) -> dict[str, float]:
+        """The latest cycle start held per machine (-inf for none), cached."""
+        need = sorted(machines - self._latest.keys())
+        if need:
+            got = dict(self._run("SELECT machine_id, max(epoch(started_at)) FROM cycles "
+                                 "WHERE machine_id IN (SELECT unnest(?)) GROUP BY 1", [need]))
+            for m in need:
+                self._latest[m] = float(got[m]) if got.get(m) is not None else -math.inf
+        return self._latest
 
     def _register_batch(self, rows: list[tuple[str, str, wire.CycleSummary]]) -> None:
         cols = {
