@@ -56,7 +56,7 @@ CREATE TABLE IF NOT EXISTS logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT
 CREATE TABLE IF NOT EXISTS operating (source TEXT NOT NULL, hour INTEGER NOT NULL,
                                       logged_s REAL NOT NULL, engine_s REAL NOT NULL,
                                       fuel_l REAL NOT NULL, rev INTEGER NOT NULL,
-                                      PRIMARY KEY (source, hour));
+                                      acked REAL, PRIMARY KEY (source, hour));
 """
 
 
@@ -89,6 +89,8 @@ class Spool:
             cols = {r[1] for r in self._db.execute("PRAGMA table_info(outbox)")}
             if "acked" not in cols:        # a spool written before acknowledged retention
                 self._db.execute("ALTER TABLE outbox ADD COLUMN acked REAL")
+            if "acked" not in {r[1] for r in self._db.execute("PRAGMA table_info(operating)")}:
+                self._db.execute("ALTER TABLE operating ADD COLUMN acked REAL")
             self._db.executescript(_INDEXES)
         except (OSError, sqlite3.Error) as e:
             raise SpoolError(f"{directory}: cannot open the spool: {e}") from None
@@ -302,9 +304,9 @@ class Spool:
             return
         with self._tx():
             self._db.executemany(
-                "INSERT INTO operating VALUES (?, ?, ?, ?, ?, 1) ON CONFLICT(source, hour) "
+                "INSERT INTO operating VALUES (?, ?, ?, ?, ?, 1, NULL) ON CONFLICT(source, hour) "
                 "DO UPDATE SET logged_s = excluded.logged_s, engine_s = excluded.engine_s, "
-                "fuel_l = excluded.fuel_l, rev = operating.rev + 1",
+                "fuel_l = excluded.fuel_l, rev = operating.rev + 1, acked = NULL",
                 [(source, h, a, b, c) for h, a, b, c in rows])
             over = self._db.execute("SELECT count(*) FROM operating").fetchone()[0] \
                 - self.max_rows
@@ -316,14 +318,28 @@ class Spool:
         """(source, hour, logged_s, engine_s, fuel_l, rev) not yet acknowledged."""
         with self._lock:
             return self._db.execute("SELECT source, hour, logged_s, engine_s, fuel_l, rev "
-                                    "FROM operating ORDER BY hour LIMIT ?", (limit,)).fetchall()
+                                    "FROM operating WHERE acked IS NULL ORDER BY hour LIMIT ?",
+                                    (limit,)).fetchall()
 
     def ack_operating(self, rows: list[tuple[str, int, float, float, float, int]]) -> None:
-        """The collector committed these: remove each unless it changed since it was read."""
+        """The collector committed these: keep each, as acknowledged, for the retention
+        (unless it changed since it was read: then it is due again)."""
         if rows:
+            now = time.time()
             with self._tx():
-                self._db.executemany("DELETE FROM operating WHERE source = ? AND hour = ? "
-                                     "AND rev = ?", [(r[0], r[1], r[5]) for r in rows])
+                self._db.executemany("UPDATE operating SET acked = ? WHERE source = ? AND "
+                                     "hour = ? AND rev = ?",
+                                     [(now, r[0], r[1], r[5]) for r in rows])
+                self._db.execute("DELETE FROM operating WHERE acked < ?",
+                                 (now - self.retain_s,))
+
+    def resend_operating(self) -> int:
+        """Send every retained operating hour again (a report replaces the collector's
+        row of the same source and hour, so this never counts an hour twice)."""
+        with self._tx():
+            before = self._db.total_changes
+            self._db.execute("UPDATE operating SET acked = NULL WHERE acked IS NOT NULL")
+            return self._db.total_changes - before
 
     def close(self) -> None:
         with self._lock:

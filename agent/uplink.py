@@ -136,6 +136,11 @@ class Uplink(threading.Thread):
                 log.warning("the collector no longer has %d summaries it had acknowledged "
                             "(a restored or damaged database): sending them again", n)
                 self._wake.set()
+        if ack.instance != self._instance:
+            # a collector (re)started: it may have lost hours too; reports replace, so
+            # sending the retained ones again is harmless
+            if self.spool.resend_operating():
+                self._wake.set()
         self._instance = ack.instance
         self.synced.set()
         return True

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from agent.source.logfile import read_log
 from agent.spool import Spool
 from tests.fleet import Procs, free_port, sql, wait_until
 from tests.test_fleet import count, make_log
@@ -122,6 +123,10 @@ def test_a_collector_restored_from_a_backup_gets_the_lost_rows_again(procs, tmp_
     assert _seqs(db, "R") == [nr, nr, 0, nr - 1, nr]
     assert count(db, "M") == na
     assert "sending them again" in run.log_path.read_text()
+    # the live agent's operating hours are back too, each hour once
+    t = read_log(lr).t
+    assert sql(db, "SELECT sum(logged_s) FROM operating WHERE machine_id = 'R'")[0][0] == \
+        pytest.approx(float(t[-1] - t[0]), rel=0.02)
     wait_until(lambda: "fewer ingest transactions" in col.log_path.read_text(), 10,
                "the restored file to be reported")
 
@@ -203,3 +208,24 @@ def test_a_batch_the_collector_refuses_whole_is_taken_apart(procs, tmp_path, log
     assert rc == 5, out
     assert f"seq {seq}: refused: payload of" in out
     assert count(db, "M") == na - 1 + nb
+
+
+def test_operating_hours_acknowledged_before_are_sent_to_a_new_collector(procs, tmp_path,
+                                                                       logs):
+    """Closed hours of a live run are reported once; a collector that lost them (a new
+    instance) gets the retained ones again at the hello, each hour replacing itself."""
+    (_, pa, _), _, _ = logs
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    sp = Spool(tmp_path / "s", "M", "acme")
+    sp.sync(-1)
+    H = 1_765_699_200
+    sp.put_operating("run:1", [(H, 3600.0, 3000.0, 20.0), (H + 3600, 1800.0, 1700.0, 9.0)])
+    sp.ack_operating(sp.pending_operating(10))       # acknowledged by an earlier collector
+    sp.close()
+    procs.collector(db, port)
+    run = procs.start("agent.cli.main", "run", "--stdin", "--machine", str(pa), "--customer",
+                      "acme", "--connect", f"tcp/127.0.0.1:{port}", "--spool",
+                      str(tmp_path / "s"), name="run")
+    assert run.wait(60) == 0, run.log_path.read_text()
+    assert sql(db, "SELECT epoch(hour)::BIGINT, logged_s FROM operating ORDER BY hour") == \
+        [[H, 3600.0], [H + 3600, 1800.0]]

@@ -87,6 +87,8 @@ def test_operating_hours_wait_until_acknowledged_and_latest_wins(tmp_path):
     assert sp.pending_operating(10) == left
     sp.ack_operating(left)
     assert sp.pending_operating(10) == []
+    assert sp.resend_operating() == 2                # a collector that may have lost them
+    assert [(r[1], r[2]) for r in sp.pending_operating(10)] == [(H, 100.0), (H + 3600, 3600.0)]
     sp.close()
 
 

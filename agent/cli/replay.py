@@ -259,7 +259,9 @@ def run(args: argparse.Namespace) -> int:
         log.info("identified %d cycles and %d operating hours in %s; %d cycles to deliver",
                  n, len(hours), path, spool.pending_count())
         notice = time.monotonic() + WAIT_NOTICE
-        while spool.pending_count() or spool.pending_operating(1):
+        # done when all is acknowledged, and the collector was asked (at the hello) what
+        # it lacks of what this spool delivered before
+        while spool.pending_count() or spool.pending_operating(1) or not uplink.synced.is_set():
             if stop.is_set():
                 return 130
             if time.monotonic() >= notice:

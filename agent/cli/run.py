@@ -157,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
         spool.put_operating(run_id, meter.report())
         uplink.wake()
         end = time.monotonic() + args.drain
-        while (spool.pending_count() or spool.pending_operating(1)) and time.monotonic() < end:
+        while (spool.pending_count() or spool.pending_operating(1)
+               or not uplink.synced.is_set()) and time.monotonic() < end:
             time.sleep(0.05)
         log.info("stopped after %d cycles; %d wait in the spool", n, spool.pending_count())
         return 0
