@@ -110,7 +110,8 @@ def test_timeout_leaves_the_summaries_in_the_spool(procs, tmp_path, long_log):
     assert agent.wait(60) == 4
     out = agent.log_path.read_text()
     assert "waiting for the collector at tcp/127.0.0.1:" in out
-    assert "timed out after 3 s: no collector answered" in out
+    assert "timed out after 3 s: the collector at tcp/127.0.0.1:" in out
+    assert "did not answer; nothing was identified" in out
     assert Spool(tmp_path / "new", "M-LONG", "acme").pending_count() == 0
     # a spool that met the collector before identifies and keeps everything
     Spool(tmp_path / "spool", "M-LONG", "acme").sync(-1)

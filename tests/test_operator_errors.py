@@ -101,7 +101,7 @@ def test_replay_with_a_bad_endpoint(log, tmp_path, ep, why):
 
 def test_replay_to_nobody_and_fetch_from_nobody(log, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"             # valid, but nobody listens
-    r = replay(log, tmp_path, ep, "--timeout", "2")
+    r = replay(log, tmp_path, ep, "--timeout", "2", "--log-level", "ERROR")
     one_error_line(r, "timed out after 2 s", f"the collector at {ep}", code=4)
     assert r.elapsed < 20
     r = run("collector.cli", "fetch-cycle", "--machine", "E1", "--seq", "0", "--out",

@@ -217,9 +217,9 @@ def run(args: argparse.Namespace) -> int:
         if not wait_synced(uplink, spool, stop, args.connect, deadline):
             if stop.is_set():
                 return 130
-            print(f"error: timed out after {args.timeout:g} s: no collector answered at "
-                  f"{', '.join(args.connect)}; nothing was identified or spooled",
-                  file=sys.stderr)
+            print(f"error: timed out after {args.timeout:g} s: the collector at "
+                  f"{', '.join(args.connect)} did not answer; nothing was identified or "
+                  "spooled", file=sys.stderr)
             return EXIT_TIMEOUT
         t0 = float(samples.t[0])
         # epoch time: the log's own start (in 0.1 s) numbers its cycles, whatever the spool;
