@@ -237,10 +237,13 @@ def test_export_partitions_by_utc_day(tmp_path):
     parts = sorted(p.parent.name for p in (tmp_path / "out" / "cycles").glob("*/*/*.parquet"))
     assert parts == ["day=2026-03-02", "day=2026-03-03"]
     con = duckdb.connect()
-    got = con.execute("SELECT seq, day FROM read_parquet(?, hive_partitioning = true) "
-                      "ORDER BY seq", [str(tmp_path / "out/cycles/*/*/*.parquet")]).fetchall()
-    assert [(s, str(d)) for s, d in got] == [(0, "2026-03-02"), (1, "2026-03-02"),
-                                             (2, "2026-03-03")]
+    got = con.execute("SELECT seq, day, local_day FROM read_parquet(?, hive_partitioning "
+                      "= true) ORDER BY seq",
+                      [str(tmp_path / "out/cycles/*/*/*.parquet")]).fetchall()
+    # each row also says its machine's local day (Chicago: UTC-6 in early March)
+    assert [(s, str(d), str(ld)) for s, d, ld in got] == [
+        (0, "2026-03-02", "2026-03-02"), (1, "2026-03-02", "2026-03-02"),
+        (2, "2026-03-03", "2026-03-02")]
 
 
 def machines_cli(db, *args: str):
