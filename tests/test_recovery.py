@@ -42,6 +42,16 @@ def _replay(procs, log, prof, port, spool, *extra):
     return p.returncode, p.log_path.read_text()
 
 
+def _spooled_offline(procs, log, prof, port, spool: Path) -> Path:
+    """A spool that met a collector before, holding a log identified while the collector
+    is down (replay --timeout runs out)."""
+    sp = Spool(spool, "M", "acme")
+    sp.sync(-1)
+    sp.close()
+    assert _replay(procs, log, prof, port, spool, "--timeout", "3")[0] == 4
+    return spool
+
+
 def _seqs(db: Path, machine: str) -> list:
     return sql(db, f"SELECT count(*), count(DISTINCT seq), min(seq), max(seq), "
                    f"count(DISTINCT (started_at, events)) FROM cycles "
@@ -165,12 +175,7 @@ def test_the_collector_checkpoints_on_a_schedule(procs, tmp_path, logs):
 def test_an_unreadable_spool_entry_blocks_nothing(procs, tmp_path, logs):
     (la, pa, na), (lb, _, nb), _ = logs
     port, db = free_port(), tmp_path / "fleet.duckdb"
-    spool = tmp_path / "s1"
-    sp = Spool(spool, "M", "acme")
-    sp.sync(-1)
-    sp.close()
-    rc, _ = _replay(procs, la, pa, port, spool, "--timeout", "3")   # collector down
-    assert rc == 4
+    spool = _spooled_offline(procs, la, pa, port, tmp_path / "s1")
     with sqlite3.connect(spool / "spool.sqlite3") as con:
         con.execute("UPDATE outbox SET payload = x'c1c1c1' WHERE seq = 3")
     procs.collector(db, port)
@@ -192,11 +197,7 @@ def test_a_batch_the_collector_refuses_whole_is_taken_apart(procs, tmp_path, log
     from shared import wire
     (la, pa, na), (lb, _, nb), _ = logs
     port, db = free_port(), tmp_path / "fleet.duckdb"
-    spool = tmp_path / "s1"
-    sp = Spool(spool, "M", "acme")
-    sp.sync(-1)
-    sp.close()
-    assert _replay(procs, la, pa, port, spool, "--timeout", "3")[0] == 4
+    spool = _spooled_offline(procs, la, pa, port, tmp_path / "s1")
     sp = Spool(spool, "M", "acme")
     seq, payload = sp.pending(1, after=4)[0]
     big = msgspec.structs.replace(msgspec.msgpack.decode(payload, type=wire.CycleSummary),
