@@ -23,7 +23,12 @@ __all__ = ["Ingestor"]
 log = logging.getLogger("collector.ingest")
 
 _MAX_PAYLOAD = 4 << 20   # bytes
-_MAX_RANGES = 100_000    # acknowledged ranges of a hello the collector looks at
+_MAX_RANGES = 10_000     # acknowledged ranges of a hello the collector looks at
+
+
+def _span(seqs: list[int]) -> str:
+    """A few numbers for a log line: '3', '3, 7' or '3 .. 90'."""
+    return ", ".join(map(str, seqs)) if len(seqs) <= 2 else f"{min(seqs)} .. {max(seqs)}"
 
 
 class Ingestor(threading.Thread):
@@ -163,9 +168,10 @@ class Ingestor(threading.Thread):
                 mine_st = status[a:b]
                 conflicts = [rows[a + k][2].seq for k, x in enumerate(mine_st)
                              if x == "conflict"]
-                for seq in conflicts:
-                    log.error("machine %s sent seq %d with other content than the cycle "
-                              "stored under it: kept in the quarantine table", rows[a][1], seq)
+                if conflicts:
+                    log.error("machine %s sent %d summaries whose numbers hold other cycles "
+                              "here (seq %s): kept in the quarantine table", rows[a][1],
+                              len(conflicts), _span(conflicts))
                 r = wire.Ack(wire.SCHEMA_VERSION, mine_st.count("new"),
                              mine_st.count("duplicate"), bad, conflicts=conflicts,
                              instance=st.instance)

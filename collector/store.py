@@ -458,9 +458,16 @@ class Store:
 
     def missing(self, machine: str, ranges: list[tuple[int, int]]) -> list[tuple[int, int]]:
         """Of the inclusive seq ranges, those the collector does not hold, as ranges."""
+        merged: list[list[int]] = []
+        for a, b in sorted(r for r in ranges if r[0] <= r[1]):   # overlaps merged first,
+            if merged and a <= merged[-1][1] + 1:                 # so the work is linear
+                merged[-1][1] = max(merged[-1][1], b)
+            else:
+                merged.append([a, b])
+        ranges = [(a, b) for a, b in merged]
         if not ranges:
             return []
-        lo, hi = min(a for a, _ in ranges), max(b for _, b in ranges)
+        lo, hi = ranges[0][0], ranges[-1][1]
         have = np.array(sorted(r[0] for r in self._run(
             "SELECT seq FROM cycles WHERE machine_id = ? AND seq BETWEEN ? AND ? UNION "
             "SELECT seq FROM quarantine WHERE machine_id = ? AND seq BETWEEN ? AND ?",

@@ -76,6 +76,8 @@ def test_high_water_mark_counts_the_quarantine(st):
     assert st.missing("m", [(0, 0), (5, 5)]) == []
     assert st.missing("m", [(3, 3), (7, 8)]) == [(3, 3), (7, 8)]
     assert st.missing("m", []) == []
+    # overlapping and unordered ranges are merged first
+    assert st.missing("m", [(4, 9), (0, 6), (2, 3), (9, 7)]) == [(1, 4), (6, 9)]
 
 
 def test_a_file_with_fewer_commits_than_noted_is_reported(tmp_path):
