@@ -13,8 +13,9 @@ from agent.simulate.scenario import MATERIALS, MISSIONS, OPERATORS
 HELP = "write simulated logs with ground truth (log, profile, truth)"
 DESCRIPTION = """\
 Simulate a wheel loader at work and write, into OUT:
-  <name>.csv (or .parquet)  the sensor log (SPEC section 1, plus lift_pressure, operator)
-  <name>.profile.toml       the machine profile (SPEC section 2)
+  <name>.csv (or .parquet)  the sensor log (README "Input handling"; with lift_pressure,
+                            operator)
+  <name>.profile.toml       the machine profile (README "Parameters and defaults")
   <name>.truth.jsonl        the true cycles: kind, start, end, load, distance
 
 examples:
