@@ -17,7 +17,8 @@ import msgspec
 
 from shared.errors import ProfileError
 
-__all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "load_profile", "parse_profile"]
+__all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "PUMP_MARGINS", "dump_profile",
+           "load_profile", "parse_profile"]
 
 
 class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -64,9 +65,12 @@ class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     lift_rate_cutoff: float = 1.0
     #: order of that Butterworth filter.
     lift_rate_order: int = 2
-    #: "paper" = equations (9)-(12) as published; "standby" = the same samples, minus
-    #: the load-sensing margin measured online from the pump's standby pressure.
-    load_method: Literal["paper", "standby"] = "standby"
+    #: "paper" = equations (9)-(12) as published; "robust" = the median over the same
+    #: samples, with the lift to dump height looked for before the window when it holds
+    #: none, and the pump's load-sensing margin subtracted where the profile says the
+    #: sensor reads one (``[load_model] pump_margin``); "standby" = "robust" with the
+    #: margin always subtracted (the default of earlier releases).
+    load_method: Literal["paper", "robust", "standby"] = "robust"
     #: s: signal history kept on board for load estimation (bounds memory).
     history: float = 300.0
 
@@ -90,12 +94,24 @@ class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
             raise ValueError(f"identifier.lift_rate_order must be 1-8, got {self.lift_rate_order}")
 
 
+#: What the pressure sensor reads during a lift (``[load_model] pump_margin``):
+#: "none" = the lift-cylinder pressure plus line losses, as the method assumes ("at the
+#: two peaks pLs approximates p_theta"); "standby" = the pump pressure of a load-sensing
+#: pump, the load pressure plus the pump's margin, which the estimator measures online
+#: as the standby pressure (boom and bucket at rest) and subtracts.
+PUMP_MARGINS = ("none", "standby")
+
+
 class LoadModel(msgspec.Struct, frozen=True, kw_only=True):
     """Equation (8): load (t) = a * p_theta (bar) + b."""
 
     a: float
     b: float
     calibration: tuple[tuple[float, float], ...] = ()
+    pump_margin: str = "none"
+    #: how a and b were fitted in the field (``loader-agent calibrate``): date, buckets,
+    #: rmse_t, loo_rmse_t, ...; empty for a static map or a maker's a and b
+    fitted: tuple[tuple[str, Any], ...] = ()
 
     def load(self, pressure: float) -> float:
         return self.a * pressure + self.b
@@ -117,10 +133,12 @@ class _MachineTable(msgspec.Struct, kw_only=True):
     metres_per_shaft_rad: float
 
 
-class _LoadTable(msgspec.Struct, kw_only=True):
+class _LoadTable(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     a: float | None = None
     b: float | None = None
     calibration: list[tuple[float, float]] = []
+    pump_margin: str = "none"
+    fitted: dict[str, str | int | float | list[float]] = {}
 
 
 class _ProfileFile(msgspec.Struct, kw_only=True):
@@ -158,6 +176,9 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
         raise ProfileError(
             f"{source}: machine.metres_per_shaft_rad must be > 0, got {m.metres_per_shaft_rad}")
     lm = raw.load_model
+    if lm.pump_margin not in PUMP_MARGINS:
+        raise ProfileError(f"{source}: load_model.pump_margin must be one of "
+                           f"{', '.join(PUMP_MARGINS)}, got {lm.pump_margin!r}")
     a, b = lm.a, lm.b
     if a is None or b is None:
         if (a is None) != (b is None):
@@ -174,7 +195,8 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
     return MachineProfile(
         id=m.id, model=m.model, max_load=m.max_load,
         metres_per_shaft_rad=m.metres_per_shaft_rad,
-        load_model=LoadModel(a=a, b=b, calibration=tuple(map(tuple, lm.calibration))),
+        load_model=LoadModel(a=a, b=b, calibration=tuple(map(tuple, lm.calibration)),
+                             pump_margin=lm.pump_margin, fitted=tuple(lm.fitted.items())),
         identifier=ident,
     )
 
@@ -191,3 +213,41 @@ def load_profile(path: str | Path) -> MachineProfile:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ProfileError(f"{p}: not valid TOML: {e}") from None
     return parse_profile(data, str(p))
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        if not math.isfinite(v):
+            raise ValueError(f"{v} cannot be written to a profile")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ValueError(f"{v!r} cannot be written to a profile")
+
+
+def dump_profile(p: MachineProfile, identifier: dict[str, Any] | None = None) -> str:
+    """The profile as TOML (what ``parse_profile`` reads back to the same profile);
+    ``identifier``: the [identifier] overrides to write (default: those that differ
+    from the defaults)."""
+    if identifier is None:
+        base = IdentifierParams()
+        identifier = {f: getattr(p.identifier, f) for f in p.identifier.__struct_fields__
+                      if getattr(p.identifier, f) != getattr(base, f)}
+    m = p.load_model
+    out = ["[machine]", f"id = {_toml_value(p.id)}", f"model = {_toml_value(p.model)}",
+           f"max_load = {_toml_value(p.max_load)}",
+           f"metres_per_shaft_rad = {_toml_value(p.metres_per_shaft_rad)}", "",
+           "[load_model]", f"a = {_toml_value(m.a)}", f"b = {_toml_value(m.b)}"]
+    if m.calibration:
+        out.append(f"calibration = {_toml_value([list(c) for c in m.calibration])}")
+    if m.pump_margin != "none":
+        out.append(f"pump_margin = {_toml_value(m.pump_margin)}")
+    if m.fitted:
+        out += ["", "[load_model.fitted]"] + [f"{k} = {_toml_value(v)}" for k, v in m.fitted]
+    if identifier:
+        out += ["", "[identifier]"] + [f"{k} = {_toml_value(v)}" for k, v in identifier.items()]
+    return "\n".join(out) + "\n"

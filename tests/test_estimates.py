@@ -71,11 +71,16 @@ def test_no_lift_gives_no_estimate():
                              IdentifierParams()) is None
 
 
-@pytest.mark.parametrize("method,expected", [("paper", 0.031 * 202 - 1.9),
-                                             ("standby", 0.031 * 180 - 1.9)])
-def test_load_estimator_with_and_without_standby_correction(method, expected):
+@pytest.mark.parametrize("method,margin,expected", [
+    ("paper", "none", 0.031 * 202 - 1.9), ("paper", "standby", 0.031 * 202 - 1.9),
+    ("robust", "none", 0.031 * 200 - 1.9),          # the sensor reads p_theta: as is
+    ("robust", "standby", 0.031 * 180 - 1.9),       # a pump margin: subtracted
+    ("standby", "none", 0.031 * 180 - 1.9)])
+def test_load_estimator_with_and_without_standby_correction(method, margin, expected):
+    """pLs = 180 bar in the lift cylinder + a 20 bar margin: the standby pressure is
+    subtracted only where the profile says the sensor reads a pump margin."""
     params = IdentifierParams(load_method=method)
-    est = LoadEstimator(params, LoadModel(a=0.031, b=-1.9))
+    est = LoadEstimator(params, LoadModel(a=0.031, b=-1.9, pump_margin=margin))
     t, lift, pls = lift_profile(20, 180.0, 20.0)
     still = (t < 9) | (t > 17)
     # feed in pieces: the estimator is streaming

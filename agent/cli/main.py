@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from agent.cli import bench, evaluate, identify, replay, run, simulate
+from agent.cli import bench, calibrate, evaluate, identify, replay, run, simulate
 from agent.cli.common import add_logging
 from shared.cli import add_version, run_command
 
@@ -29,7 +29,7 @@ out before the collector acknowledged everything (unreachable or down; the rest
 stays in the spool); 130 interrupted.
 """
 
-SUBCOMMANDS = [identify, replay, run, simulate, evaluate, bench]
+SUBCOMMANDS = [identify, calibrate, replay, run, simulate, evaluate, bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,13 +9,17 @@ board (bounded memory). For a cycle's window [t_b, t_u]:
 - (11) p_theta = mean pLs over I1 and I2;
 - (12) load = a * p_theta + b.
 
-Beyond the paper (``load_method = "standby"``, the default):
-- a load-sensing pump delivers the highest load pressure *plus its margin*, so
-  equation (11) reads the lift-cylinder pressure high by the margin, about
-  20 bar, i.e. a * 20 bar = 0.6 t on a 6 t machine. With no function active the
-  pump idles at that same margin (standby), so the margin is measured online as
-  the 20th percentile of pLs while boom and bucket are at rest (steering raises
-  some of those samples), and subtracted;
+Beyond the paper (``load_method = "robust"``, the default):
+- where the profile says the sensor reads the pump pressure of a load-sensing pump
+  (``[load_model] pump_margin = "standby"``), that pressure is the highest load
+  pressure *plus the pump's margin*, so equation (11) reads the lift-cylinder
+  pressure high by the margin, about 20 bar, i.e. a * 20 bar = 0.6 t on a 6 t
+  machine. With no function active the pump idles at that same margin (standby), so
+  the margin is measured online as the 20th percentile of pLs while boom and bucket
+  are at rest (steering raises some of those samples), and subtracted. Without that
+  key the method's own assumption holds (pLs approximates p_theta at the peaks) and
+  nothing is subtracted: on a machine whose sensor reads the lift pressure plus line
+  losses, subtracting a standby pressure would read every bucket low;
 - the median over I1 and I2 replaces the mean of (11), so the acceleration and
   valve-opening transients at the start of the lift do not bias it.
 """
@@ -157,6 +161,9 @@ class LoadEstimator:
     def __init__(self, params: IdentifierParams, model: LoadModel) -> None:
         self.p = params
         self.model = model
+        #: subtract the pump's standby pressure (its load-sensing margin) from eq. (11)
+        self.subtract_margin = params.load_method == "standby" or (
+            params.load_method == "robust" and model.pump_margin == "standby")
         self.reset()
 
     def reset(self) -> None:
@@ -213,7 +220,7 @@ class LoadEstimator:
                            ) -> tuple[float | None, float | None]:
         """As _estimate, in one call of the C core on one span covering every window."""
         prm = self.p
-        improved = prm.load_method == "standby"
+        improved = prm.load_method != "paper"
         t0 = min(t_b, t_u - LIFT_LOOKBACK, t_u - STANDBY_WINDOW) - 2.0
         t, lift, pls, idle = self._hist.columns(t0, t_u + pad, ("t", "lift", "pls", "idle"))
         if not t.shape[0]:
@@ -233,12 +240,12 @@ class LoadEstimator:
         self._fs = fs
         if p is None:
             return None, None
-        if sb is not None:
+        if sb is not None and self.subtract_margin:
             p -= sb
         return max(self.model.load(p), 0.0), p
 
     def _estimate(self, t_b: float, t_u: float, pad: float) -> tuple[float | None, float | None]:
-        improved = self.p.load_method == "standby"
+        improved = self.p.load_method != "paper"
         t, lift, pls = self.window(t_b - 2.0, t_u + pad)
         k = int(np.searchsorted(t, t_b))
         if improved and k < t.shape[0] and np.ptp(lift[k:]) < MIN_LIFT:
@@ -247,7 +254,7 @@ class LoadEstimator:
         p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved, compiled=False)
         if p is None:
             return None, None
-        if improved:
+        if self.subtract_margin:
             sb = self.standby(at=t_u)
             if sb is not None:
                 p -= sb

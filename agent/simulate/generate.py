@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from agent.simulate.machine import FINE_HZ, MachineSpec, random_machine, render
-from agent.simulate.scenario import MATERIALS, OPERATORS, Script, build_mission
+from agent.simulate.machine import FINE_HZ, MachineSpec, lift_friction, random_machine, render
+from agent.simulate.scenario import MATERIALS, OPERATORS, Script, build_mission, operator
 
 __all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS"]
 
@@ -30,6 +31,14 @@ class Scenario:
     seed: int = 0
     machine_id: str | None = None
     operator_id: str | None = None
+    #: the pressure sensor's hydraulics: "margin" (load-sensing pump pressure) or
+    #: "lineloss" (lift pressure plus a few bar); see MachineSpec.hydraulics
+    hydraulics: str = "margin"
+    #: deg C of the hydraulic oil: lift friction falls as the oil warms (None: no
+    #: friction, the physics of earlier releases)
+    oil_temp: float | None = None
+    #: draw the machine from this seed instead of ``seed``: one machine, many runs
+    machine_seed: int | None = None
 
 
 #: Evaluation scenarios shaped like the paper's Table 1, plus its failure modes.
@@ -53,9 +62,20 @@ class SimulatedLog:
 
 def simulate(sc: Scenario) -> SimulatedLog:
     rng = np.random.default_rng(sc.seed)
-    spec = random_machine(rng, sc.machine_id, sc.max_load or None)
+    # the same machine in several runs (a calibration run and the logs evaluated after
+    # it): drawn from its own seed
+    spec = random_machine(rng if sc.machine_seed is None else
+                          np.random.default_rng(sc.machine_seed), sc.machine_id,
+                          sc.max_load or None)
+    if sc.hydraulics != "margin" or sc.oil_temp is not None:
+        # drawn apart from the main stream: the other draws stay as they were
+        extra = np.random.default_rng([sc.seed if sc.machine_seed is None
+                                       else sc.machine_seed, 7])
+        spec = dataclasses.replace(
+            spec, hydraulics=sc.hydraulics, line_loss=float(extra.uniform(2.0, 6.0)),
+            lift_friction=0.0 if sc.oil_temp is None else lift_friction(sc.oil_temp))
     rate = sc.rate_hz or float(rng.choice([10.0, 20.0, 25.0, 50.0]))
-    script = Script(spec, OPERATORS[sc.operator], MATERIALS[sc.material], rng,
+    script = Script(spec, operator(sc.operator), MATERIALS[sc.material], rng,
                     slope_roll=sc.slope_roll, stop_prob=sc.stop_prob)
     build_mission(script, sc.mission, sc.duration)
     tracks = script.tracks()
@@ -97,7 +117,25 @@ def write_log(log: SimulatedLog, out_dir: str | Path, stem: str = "log",
     finally:
         con.close()
     paths["profile"].write_text(log.machine.profile_toml(), encoding="utf-8")
+    paths["known"] = out / f"{stem}.known.csv"
+    write_known(log, paths["known"])
     with paths["truth"].open("w", encoding="utf-8") as fh:
         for rec in log.truth:
             fh.write(json.dumps(rec) + "\n")
     return paths
+
+
+def write_known(log: SimulatedLog, path: str | Path, slack: float = 1.5,
+                scale_sd: float = 0.01) -> None:
+    """The weighed buckets of the log's loading cycles as noted in the field, for
+    ``loader-agent calibrate``: start and end each up to ``slack`` s off, the load as a
+    scale with ``scale_sd`` relative noise reads it."""
+    rng = np.random.default_rng([log.scenario.seed, 11])
+    with Path(path).open("w", encoding="utf-8") as fh:
+        fh.write("start,end,load\n")
+        for r in log.truth:
+            if r["kind"].endswith("loading") and r.get("load"):
+                s0 = r["start"] + rng.uniform(-slack, slack)
+                s1 = r["end"] + rng.uniform(-slack, slack)
+                m = r["load"] * (1 + rng.normal(0, scale_sd))
+                fh.write(f"{s0:.1f},{s1:.1f},{m:.3f}\n")

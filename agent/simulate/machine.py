@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MachineSpec", "random_machine", "render", "FINE_HZ"]
+__all__ = ["MachineSpec", "lift_friction", "random_machine", "render", "FINE_HZ"]
 
 FINE_HZ = 100.0   # internal simulation rate
 G = 9.81
@@ -42,6 +42,11 @@ class MachineSpec:
     tilt_step: float             # deg, tilt levels
     idle_fuel: float             # l/h
     ref_angle: float = 10.0      # deg, boom angle of the static calibration map
+    #: what the pressure sensor reads during a lift: "margin" = a load-sensing pump's
+    #: pressure (load pressure + ls_margin), "lineloss" = the load pressure + line_loss
+    hydraulics: str = "margin"
+    line_loss: float = 3.0       # bar
+    lift_friction: float = 0.0   # bar the lift cylinder needs on top while rising
 
     def static_lift_pressure(self, lift_deg: np.ndarray | float, load: np.ndarray | float):
         """Static lift-cylinder pressure (bar) holding bucket + load at a boom angle."""
@@ -66,7 +71,14 @@ class MachineSpec:
             f"metres_per_shaft_rad = {self.metres_per_shaft_rad}\n\n"
             "[load_model]\n"
             f"calibration = [{cal}]\n"
+            + ('pump_margin = "standby"\n' if self.hydraulics == "margin" else "")
         )
+
+
+def lift_friction(oil_temp: float) -> float:
+    """bar of seal and guide friction a rising lift cylinder needs on top of the static
+    pressure: about 14 bar in cold oil (5 C), 5 bar warm (85 C)."""
+    return 4.0 + 10.0 * float(np.exp(-(oil_temp - 5.0) / 30.0))
 
 
 def random_machine(rng: np.random.Generator, machine_id: str | None = None,
@@ -125,7 +137,7 @@ def render(spec: MachineSpec, tracks: dict[str, np.ndarray], rng: np.random.Gene
     # lift cylinder: static + inertia + digging reaction
     p_static = spec.static_lift_pressure(lift, load)  # p_empty includes the bucket
     inertia = 0.12 * (spec.bucket_mass + load) / spec.max_load * ddlift
-    p_lift = p_static + inertia + dig * 60.0
+    p_lift = p_static + inertia + dig * 60.0 + spec.lift_friction * (dlift > 0.5)
     lift_up = dlift > 0.5
     curl = dtilt > 1.0
     dump = dtilt < -1.0
@@ -137,7 +149,8 @@ def render(spec: MachineSpec, tracks: dict[str, np.ndarray], rng: np.random.Gene
     req = np.where(dump, np.maximum(req, 35.0), req)
     req = np.maximum(req, steer * spec.p_steer)
     active = lift_up | curl | dump | (steer > 0.05)
-    pls_target = np.where(active, np.minimum(req + spec.ls_margin, spec.p_relief), spec.ls_margin)
+    on_top = spec.ls_margin if spec.hydraulics == "margin" else spec.line_loss
+    pls_target = np.where(active, np.minimum(req + on_top, spec.p_relief), spec.ls_margin)
     from scipy.signal import lfilter  # here: the simulator is no part of the agent on board
 
     # first-order pump response, tau = 0.08 s

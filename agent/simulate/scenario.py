@@ -37,6 +37,15 @@ OPERATORS = {
     "beginner": Operator("beginner", 0.70, 0.82, 0.10, 0.45, 0.30, 0.50, 0.25, 0.35),
 }
 
+#: A field calibration run: normal cycles, buckets deliberately filled from about half to
+#: full so the weighed loads span the range (not one of the evaluation styles).
+CALIBRATION = Operator("calibration", 0.90, 0.75, 0.20, 0.15, 0.05, 0.30, 0.05, 0.10)
+
+
+def operator(name: str) -> Operator:
+    """An operating style by name: one of OPERATORS, or "calibration"."""
+    return CALIBRATION if name == "calibration" else OPERATORS[name]
+
 
 @dataclass(frozen=True)
 class Material:

@@ -1,0 +1,199 @@
+"""Field calibration (loader-agent calibrate) and what the sensor reads during a lift
+([load_model] pump_margin), on both hydraulic families of the simulator."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from types import SimpleNamespace as C
+
+import msgspec
+import numpy as np
+import pytest
+
+from agent.calibrate import Bucket, fit, pair, read_known
+from agent.identifier import identify
+from agent.simulate.generate import Scenario, simulate, write_log
+from agent.source.logfile import read_log
+from shared.errors import ProfileError, UsageError
+from shared.profile import dump_profile, load_profile, parse_profile
+from tests.conftest import profile_dict
+
+MACHINE = 77     # one machine for the calibration run and the logs after it
+
+
+def cyc(start, end, p=100.0, kind="short_loading", load=3.0):
+    return C(kind=kind, start=start, end=end, pressure=p, load=load)
+
+
+def test_known_file_errors_name_the_line(tmp_path):
+    f = tmp_path / "k.csv"
+    f.write_text("start,end,load\n10,40,3.5\n50,x,2\n")
+    with pytest.raises(UsageError, match=r"k.csv: line 3, column end: 'x' is not a number"):
+        read_known(f)
+    f.write_text("start,end\n1,2\n")
+    with pytest.raises(UsageError, match="missing column"):
+        read_known(f)
+    f.write_text("start,end,load\n10,5,1\n")
+    with pytest.raises(UsageError, match="line 2: end 5 is not after start 10"):
+        read_known(f)
+    f.write_text("start,end,load\n10,40,3.5\n")
+    assert read_known(f) == [Bucket(2, 10.0, 40.0, 3.5)]
+
+
+def test_each_span_pairs_with_the_one_cycle_it_covers_most():
+    cycles = [cyc(10, 40), cyc(40, 70), cyc(70, 75, kind="dormant"), cyc(80, 110)]
+    # spans a second or two off either way still pick their cycle
+    got = pair([Bucket(2, 11.5, 41.5, 1), Bucket(3, 38.5, 69, 2), Bucket(4, 79, 112, 3)],
+               cycles)
+    assert got == [cycles[0], cycles[1], cycles[3]]
+    with pytest.raises(UsageError, match=r"line 2 \(70-79 s\): no identified loading cycle"):
+        pair([Bucket(2, 70, 79, 1)], cycles)
+    with pytest.raises(UsageError, match=r"line 2 \(10-70 s\): covers two loading cycles"):
+        pair([Bucket(2, 10, 70, 1)], cycles)
+    with pytest.raises(UsageError, match="cover the same loading cycle"):
+        pair([Bucket(2, 10, 40, 1), Bucket(3, 12, 41, 1)], cycles)
+    with pytest.raises(UsageError, match="no pressure estimate"):
+        pair([Bucket(2, 10, 40, 1)], [cyc(10, 40, p=None)])
+
+
+def test_cover_threshold_from_both_sides():
+    c = [cyc(0, 30)]
+    assert pair([Bucket(2, 15, 60, 1)], c) == c             # half of the cycle: covered
+    with pytest.raises(UsageError, match="no identified loading cycle"):
+        pair([Bucket(2, 15.1, 60, 1)], c)                   # just under half
+
+
+def _buckets(loads):
+    return [Bucket(i + 2, 40 * i, 40 * i + 30, m) for i, m in enumerate(loads)]
+
+
+def test_fit_recovers_the_line_and_refuses_what_it_cannot_fit():
+    p = np.linspace(80, 200, 10)
+    loads = 0.05 * p - 3.0
+    f = fit(_buckets(loads), [cyc(0, 1, x) for x in p], max_load=8.0)
+    assert (f.a, f.b) == pytest.approx((0.05, -3.0))
+    assert f.rmse < 1e-9 and f.loo_rmse < 1e-9
+    with pytest.raises(UsageError, match="3 weighed buckets: the load model has 2 "
+                                         "parameters and needs at least 4"):
+        fit(_buckets(loads[:3]), [cyc(0, 1, x) for x in p[:3]], max_load=8.0)
+    # the loads must span 40% of max_load: 3.19 t of 8 t is too little, 3.2 t enough
+    narrow = np.linspace(4.0, 7.19, 10)
+    with pytest.raises(UsageError, match="span 3.19 t, less than 40% of max_load"):
+        fit(_buckets(narrow), [cyc(0, 1, x) for x in p], max_load=8.0)
+    fit(_buckets(np.linspace(4.0, 7.2, 10)), [cyc(0, 1, x) for x in p], max_load=8.0)
+    # a wrong note is named
+    bad = loads.copy()
+    bad[6] += 1.5
+    with pytest.raises(UsageError, match=r"line 8 \(240-270 s\): weighed 6.50 t but the "
+                                         r"other buckets predict 5.00 t \(an outlier"):
+        fit(_buckets(bad), [cyc(0, 1, x) for x in p], max_load=8.0)
+
+
+def test_pump_margin_key_and_profile_round_trip(tmp_path):
+    d = profile_dict()
+    d["load_model"]["pump_margin"] = "pump"
+    with pytest.raises(ProfileError, match="pump_margin must be one of none, standby"):
+        parse_profile(d)
+    d["load_model"]["pump_margin"] = "standby"
+    d["load_model"]["fitted"] = {"date": "2026-12-14T10:00:00Z", "buckets": 12,
+                                 "rmse_t": 0.08, "pressure_bar": [80.5, 201.0]}
+    d["identifier"] = {"unload_tilt": -25.0, "load_forward_leg": False}
+    p = parse_profile(d)
+    assert parse_profile(tomllib.loads(dump_profile(p))) == p
+    assert parse_profile(profile_dict()).load_model.pump_margin == "none"
+
+
+def _sim(tmp, name, *, seed, hydraulics, oil, operator="intermediate", duration=900):
+    sim = simulate(Scenario(name, operator, "gravel", "short", duration=duration, seed=seed,
+                            hydraulics=hydraulics, oil_temp=oil, machine_seed=MACHINE))
+    return sim, write_log(sim, tmp / name, "log")
+
+
+def _errors(profile, log, truth, method=None):
+    if method:
+        profile = msgspec.structs.replace(profile, identifier=msgspec.structs.replace(
+            profile.identifier, load_method=method))
+    true = [r for r in truth if r["kind"].endswith("loading")]
+    got = []
+    for c in identify(read_log(log), profile):
+        if c.kind.endswith("loading") and c.load is not None:
+            r = min(true, key=lambda r: abs(r["start"] - c.start))
+            if abs(r["start"] - c.start) < 3:
+                got.append((c.load, r["load"]))
+    est, ref = np.array(got).T
+    assert len(got) > 0.9 * len(true)
+    return (float(np.sqrt(np.mean((est - ref) ** 2))) / profile.max_load,
+            float(est.sum() / ref.sum() - 1))
+
+
+@pytest.fixture(scope="module")
+def families(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cal")
+    out = {}
+    for fam in ("lineloss", "margin"):
+        cal, cp = _sim(tmp, f"{fam}-cal", seed=31, hydraulics=fam, oil=15.0,
+                       operator="calibration", duration=600)
+        ev, ep = _sim(tmp, f"{fam}-ev", seed=32, hydraulics=fam, oil=15.0)
+        out[fam] = (cal, cp, ev, ep)
+    return out
+
+
+@pytest.mark.parametrize("fam", ["lineloss", "margin"])
+def test_uncalibrated_is_no_worse_than_the_method_as_published(families, fam):
+    _, _, ev, ep = families[fam]
+    prof = load_profile(ep["profile"])
+    assert prof.load_model.pump_margin == ("standby" if fam == "margin" else "none")
+    rmse, _ = _errors(prof, ep["log"], ev.truth)
+    paper, _ = _errors(prof, ep["log"], ev.truth, "paper")
+    assert rmse <= paper + 0.002, (rmse, paper)
+
+
+def test_a_margin_subtracted_where_the_sensor_reads_none_reads_low(families):
+    """The rule: subtract the pump's standby pressure only where the profile says the
+    sensor reads a load-sensing margin. On a sensor that reads the lift pressure plus
+    line losses, subtracting it (the old default) reads every bucket low."""
+    _, _, ev, ep = families["lineloss"]
+    prof = load_profile(ep["profile"])
+    _, tonnage = _errors(prof, ep["log"], ev.truth)
+    _, forced = _errors(prof, ep["log"], ev.truth, "standby")
+    assert forced < -0.05 and forced < tonnage - 0.1
+
+
+@pytest.mark.parametrize("fam", ["lineloss", "margin"])
+def test_calibrate_on_twelve_weighed_buckets(families, fam, tmp_path):
+    _, cp, ev, ep = families[fam]
+    known = tmp_path / "known.csv"
+    lines = Path(cp["known"]).read_text().splitlines()
+    known.write_text("\n".join(lines[:13]) + "\n")               # 12 buckets
+    out = tmp_path / "cal.toml"
+    r = subprocess.run([sys.executable, "-m", "agent.cli.main", "calibrate", str(cp["log"]),
+                        "--machine", str(cp["profile"]), "--known", str(known), "--out",
+                        str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("line ") == 12 and "leave-one-out" in r.stderr
+    new = load_profile(out)
+    before = load_profile(cp["profile"])
+    assert (new.id, new.model, new.max_load) == (before.id, before.model, before.max_load)
+    fitted = dict(new.load_model.fitted)
+    assert fitted["buckets"] == 12 and fitted["rmse_t"] < 0.03 * new.max_load
+    assert new.load_model.pump_margin == before.load_model.pump_margin
+    # a later log of the same machine (other seed, same oil temperature)
+    rmse, tonnage = _errors(new, ep["log"], ev.truth)
+    assert rmse <= 0.03 and abs(tonnage) <= 0.015, (rmse, tonnage)
+
+
+def test_calibrate_errors_are_one_line(families, tmp_path):
+    _, cp, _, _ = families["margin"]
+    known = tmp_path / "known.csv"
+    known.write_text("start,end,load\n1,3,2.0\n")
+    r = subprocess.run([sys.executable, "-m", "agent.cli.main", "calibrate", str(cp["log"]),
+                        "--machine", str(cp["profile"]), "--known", str(known), "--out",
+                        str(tmp_path / "x.toml")], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "error: line 2 (1-3 s): no identified loading cycle in this span"]
+    assert not (tmp_path / "x.toml").exists()
