@@ -133,7 +133,7 @@ class _MachineTable(msgspec.Struct, kw_only=True):
     metres_per_shaft_rad: float
 
 
-class _LoadTable(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+class _LoadTable(msgspec.Struct, kw_only=True):
     a: float | None = None
     b: float | None = None
     calibration: list[tuple[float, float]] = []

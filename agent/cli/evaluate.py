@@ -49,6 +49,12 @@ def add_parser(sub) -> None:
                    help="seed of the simulated scenarios (default: 2026, never used in tuning)")
     p.add_argument("--duration", type=float, default=1800.0, help="seconds per scenario")
     p.add_argument("--rate", type=float, default=0.0, help="force a sample rate (Hz)")
+    p.add_argument("--hydraulics", choices=["margin", "lineloss"], default="margin",
+                   help="what the simulated pressure sensor reads during a lift: a "
+                        "load-sensing pump's pressure with its margin (default), or the "
+                        "lift pressure plus a few bar of line loss")
+    p.add_argument("--oil-temp", type=float, default=None, metavar="C",
+                   help="simulate lift-cylinder friction at this oil temperature")
     p.add_argument("--name", default="log", help="file stem inside each DIR")
     p.add_argument("--patterns", metavar="FILE", help="pattern file, or 'paper'")
     p.add_argument("--baseline", choices=["paper"],
@@ -80,7 +86,8 @@ def _cases(args):
         return
     for k, sc in enumerate(PAPER_SCENARIOS):
         sc = dataclasses.replace(sc, seed=args.seed + k, duration=args.duration,
-                                 rate_hz=args.rate)
+                                 rate_hz=args.rate, hydraulics=args.hydraulics,
+                                 oil_temp=args.oil_temp)
         sim = simulate(sc)
         c = sim.columns
         samples = Samples(**{f: c[f].astype(float) for f in _COLS}, operator=c["operator"])
