@@ -24,3 +24,4 @@ bench: setup
 
 clean:
 	rm -rf $(VENV) build *.egg-info demo
+	find agent -name '_*.so' -delete    # the compiled cores built in place
