@@ -21,6 +21,7 @@ from collector.store import QueryError
 from shared import wire
 from shared.cli import add_version, run_command
 from shared.errors import UsageError
+from shared.ids import check_id
 from shared.zconfig import check_endpoint, client_config, open_session
 
 DESCRIPTION = """\
@@ -527,6 +528,7 @@ def _machines(args) -> int:
         raise UsageError(f"{args.db}: no such database")
     if args.tz:
         machine, zone = args.tz
+        check_id(machine, "machine id")
         check_zone(zone)
         try:
             st = Store(args.db)
@@ -770,8 +772,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _ids_checked(run):
+    """Every --customer and --machine of the office commands is an id (shared/ids.py):
+    checked before the command does anything (a bad one: one error line, exit 2)."""
+    def checked(args):
+        for opt in ("customer", "machine"):
+            value = getattr(args, opt, None)
+            if value is not None:
+                check_id(value, "customer" if opt == "customer" else "machine id")
+        return run(args)
+    return checked
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_command(build_parser().parse_args(argv), (duckdb.Error,), "collector")
+    args = build_parser().parse_args(argv)
+    args.run = _ids_checked(args.run)
+    return run_command(args, (duckdb.Error,), "collector")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from shared.errors import UsageError
+from shared.ids import check_id, is_id
 
 __all__ = ["init", "issue_machine", "machine_cn", "common_name", "revoke", "revoked_serials",
            "machine_paths", "machines", "access_control", "status", "expiry_warnings",
@@ -54,7 +55,7 @@ def _write_key(path: Path, key) -> None:
                              serialization.PrivateFormat.PKCS8,
                              serialization.NoEncryption())
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
     with os.fdopen(fd, "wb") as fh:
         fh.write(data)
     os.chmod(path, 0o600)
@@ -121,8 +122,19 @@ def init(d: str | Path, hosts: list[str], days: int = 3650) -> None:
 
 
 def machine_paths(d: str | Path, customer: str, machine: str) -> tuple[Path, Path]:
-    base = Path(d) / "machines" / customer
-    return base / f"{machine}.pem", base / f"{machine}.key"
+    """A machine's certificate and key: PKI/machines/<customer>/<machine>.pem, .key.
+    UsageError for an id outside the grammar (shared/ids.py) or a path that would lead
+    out of PKI/machines/<customer>/ (a planted symbolic link): the PKI never writes
+    anywhere else, so never over ca.* or collector.*."""
+    check_id(customer, "customer")
+    check_id(machine, "machine id")
+    base = Path(d).resolve() / "machines" / customer
+    out = base / f"{machine}.pem", base / f"{machine}.key"
+    for f in out:
+        if f.resolve().parent != base:
+            raise UsageError(f"{f}: leads outside {base} (a symbolic link?); refusing to "
+                             "use it")
+    return out
 
 
 def machine_cn(customer: str, machine: str, serial: int) -> str:
@@ -135,8 +147,7 @@ def machine_cn(customer: str, machine: str, serial: int) -> str:
 def issue_machine(d: str | Path, customer: str, machine: str, days: int = 825) -> Path:
     """A new certificate and key for the machine (replacing any it had)."""
     x509, *_ = _x()
-    from shared import wire
-    wire.keys.machine(customer, machine)        # valid key chunks
+    machine_paths(d, customer, machine)         # valid ids, paths inside the PKI
     serial = x509.random_serial_number()
     cn = machine_cn(customer, machine, serial)
     if len(cn) > 64:
@@ -173,7 +184,10 @@ _MACHINE_MESSAGES = ["put", "query", "reply", "liveliness_token", "declare_query
 def machines(d: str | Path) -> list[tuple[str, str]]:
     """(customer, machine) of every issued, not revoked machine certificate."""
     base = Path(d) / "machines"
-    return sorted((p.parent.name, p.stem) for p in base.glob("*/*.pem")) if base.exists() else []
+    if not base.exists():
+        return []
+    return sorted((p.parent.name, p.stem) for p in base.glob("*/*.pem")
+                  if is_id(p.parent.name) and is_id(p.stem))
 
 
 def access_control(d: str | Path) -> dict:

@@ -514,6 +514,8 @@ class Store:
     def set_machine_tz(self, machine: str, tz: str) -> None:
         """Set a registered machine's time zone (its days in the views); ValueError for
         an unknown zone or machine."""
+        from shared.ids import check_id
+        check_id(machine, "machine id")
         check_zone(tz)
         if not self._run("SELECT 1 FROM machines WHERE machine_id = ?", [machine]):
             raise ValueError(f"no machine {machine!r} in the registry (it registers with "

@@ -9,7 +9,6 @@ refused; results are capped in rows and time.
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -17,11 +16,11 @@ import duckdb
 
 from collector.store import QueryError, Rows, check_read_only
 from shared import wire
+from shared.ids import id_problem
 
 __all__ = ["tenant_query", "tenant_rows", "TENANT_TABLES"]
 
 TENANT_TABLES = ("cycles", "machines", "presence", "operating")
-_CUSTOMER = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
 
 
 def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
@@ -40,8 +39,9 @@ def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
                 **kw) -> Iterator[Rows]:
     """``sql`` for ``customer``, read in chunks (collector.store.Rows) within ``timeout``
     seconds, fetching included; raises QueryError."""
-    if not _CUSTOMER.match(customer):
-        raise QueryError(f"customer id {customer!r} is not a valid key chunk")
+    why = id_problem(customer, "customer")
+    if why is not None:
+        raise QueryError(why)
     box = duckdb.connect(":memory:")
     try:
         check_read_only(box, sql)

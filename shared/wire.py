@@ -16,11 +16,14 @@ Golden encodings are pinned in tests/test_wire.py.
 from __future__ import annotations
 
 import math
+import re
 
 import msgspec
 
+from shared.ids import id_problem
+
 __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "IngestBatch",
-           "OperatingHour", "check_operating",
+           "OperatingHour", "check_operating", "check_hello", "SEQ_MAX", "EDITS_MAX",
            "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "CycleRequest",
            "CycleSignals", "Message", "encode",
            "decode", "keys", "WireError"]
@@ -181,15 +184,49 @@ def encode(msg: Message) -> bytes:
 
 
 def decode(data: bytes) -> Message:
-    """Decode any message; raises WireError naming what was wrong and where."""
+    """Decode any message; raises WireError naming what was wrong and where, and nothing
+    else (deep nesting, integers beyond 64 bits and the like included)."""
     try:
         return _dec.decode(data)
     except msgspec.DecodeError as e:
         raise WireError(f"undecodable message: {e}") from None
+    except (RecursionError, OverflowError, ValueError, TypeError, MemoryError) as e:
+        raise WireError(f"undecodable message: {type(e).__name__}: {str(e)[:200]}") from None
+
+
+#: Bounds of a plausible summary (README "Security"). Sequence numbers fit BIGINT and
+#: are exact in JSON (2**53 - 1); edits are per cycle; distance is the loaded distance
+#: in metres (signed: reversing); load in tonnes; fuel in litres per cycle.
+SEQ_MAX = 2**53 - 1
+EDITS_MAX = 10_000
+DISTANCE_MAX = 10_000.0
+LOAD_MAX = 200.0
+FUEL_MAX = 1000.0
+EVENTS_MAX = 4096
+#: a cycle's kind names its pattern: short_/long_<kind> for patterns split by distance
+_KIND = re.compile(r"[a-z][a-z0-9_]{0,63}")
+_EVENTS = re.compile(r"[abdflu]+")
+#: Bounds of a plausible hello: max_load in tonnes, text fields in characters
+HELLO_LOAD_MAX = 100.0
+MODEL_MAX = 64
+SOFTWARE_MAX = 128
+
+
+def _int_in(x: object, lo: int, hi: int) -> bool:
+    return type(x) is int and lo <= x <= hi
+
+
+def _text_ok(x: str, most: int) -> bool:
+    return len(x) <= most and x.isprintable()
 
 
 def check_summary(c: CycleSummary, now: float) -> str | None:
-    """Why a summary is not plausible, or None. Times must lie in 2000..now+1 day."""
+    """Why a summary is not plausible, or None (bounds: README "Security"). Times must
+    lie in 2000..now+1 day. Never raises on a decoded summary."""
+    if not _int_in(c.seq, 0, SEQ_MAX):
+        return f"seq {c.seq} outside 0..{SEQ_MAX}"
+    if not _int_in(c.edits, 0, EDITS_MAX):
+        return f"edits {c.edits} outside 0..{EDITS_MAX}"
     for name in ("start", "end", "fuel"):
         x = getattr(c, name)
         if not math.isfinite(x):
@@ -198,20 +235,44 @@ def check_summary(c: CycleSummary, now: float) -> str | None:
         x = getattr(c, name)
         if x is not None and not math.isfinite(x):
             return f"{name} is not finite"
-    if c.seq < 0:
-        return f"negative seq {c.seq}"
     if not 946684800.0 <= c.start <= now + 86400.0:
         return f"start {c.start} outside 2000-01-01 .. now + 1 day"
     if c.end < c.start:
         return f"end {c.end} before start {c.start}"
     if c.end - c.start > 7 * 86400:
         return "cycle longer than a week"
-    if c.load is not None and not 0.0 <= c.load <= 1000.0:
-        return f"load {c.load} t outside 0..1000"
-    if c.fuel < 0:
-        return f"negative fuel {c.fuel}"
-    if len(c.kind) > 64 or len(c.events) > 4096 or (c.operator and len(c.operator) > 256):
+    if c.distance is not None and not -DISTANCE_MAX <= c.distance <= DISTANCE_MAX:
+        return f"distance {c.distance} m outside -{DISTANCE_MAX:g}..{DISTANCE_MAX:g}"
+    if c.load is not None and not 0.0 <= c.load <= LOAD_MAX:
+        return f"load {c.load} t outside 0..{LOAD_MAX:g}"
+    if not 0.0 <= c.fuel <= FUEL_MAX:
+        return f"fuel {c.fuel} l outside 0..{FUEL_MAX:g}"
+    if len(c.kind) > 64 or len(c.events) > EVENTS_MAX or (c.operator and len(c.operator) > 256):
         return "oversized text field"
+    if not _KIND.fullmatch(c.kind):
+        return f"kind {ascii(c.kind)} is not 1-64 of a-z 0-9 _ beginning with a letter"
+    if not _EVENTS.fullmatch(c.events):
+        return f"events {ascii(c.events[:40])} are not 1..{EVENTS_MAX} of the letters abdflu"
+    if c.operator is not None and not c.operator.isprintable():
+        return "operator has control or formatting characters"
+    return None
+
+
+def check_hello(h: Hello) -> str | None:
+    """Why a hello is not plausible, or None (ids are checked with the key)."""
+    for part, what in ((h.customer, "customer"), (h.machine, "machine id")):
+        why = id_problem(part, what)
+        if why:
+            return why
+    if not (math.isfinite(h.max_load) and 0.0 < h.max_load <= HELLO_LOAD_MAX):
+        return f"max_load {h.max_load} t outside (0, {HELLO_LOAD_MAX:g}]"
+    if not _text_ok(h.model, MODEL_MAX):
+        return f"model must be at most {MODEL_MAX} printable characters"
+    if not _text_ok(h.software, SOFTWARE_MAX):
+        return f"software must be at most {SOFTWARE_MAX} printable characters"
+    for a, b in h.acked:
+        if not (_int_in(a, 0, SEQ_MAX) and _int_in(b, 0, SEQ_MAX)):
+            return f"acked range {a}..{b} outside 0..{SEQ_MAX}"
     return None
 
 
@@ -238,9 +299,9 @@ class keys:  # noqa: N801  (a namespace)
 
     @staticmethod
     def machine(customer: str, machine: str) -> str:
-        for part, what in ((customer, "customer"), (machine, "machine id")):
-            if not part or any(c in part for c in "/*$?#"):
-                raise ValueError(f"{what} {part!r} cannot be a key chunk (no / * $ ? #)")
+        from shared.ids import check_id
+        check_id(customer, "customer")
+        check_id(machine, "machine id")
         return f"fleet/{customer}/{machine}"
 
     @staticmethod

@@ -83,6 +83,6 @@ def test_through_a_running_collector(db, tmp_path):
         r = sql(db, "SELECT * FROM read_csv('/etc/passwd')", "rival")
         assert r.returncode == 2 and "Permission Error" in r.stderr
         r = sql(db, "SELECT 1", "bad/customer")
-        assert r.returncode == 2 and "not a valid key chunk" in r.stderr
+        assert r.returncode == 2 and "is not an id" in r.stderr
     finally:
         procs.cleanup()

@@ -106,15 +106,15 @@ def test_implausible_summaries():
                            ({"start": 1.0e8, "end": 1.0e8 + 5}, "outside 2000-01-01"),
                            ({"start": now + 5e6, "end": now + 5e6 + 1}, "outside 2000"),
                            ({"end": 1765699999.0}, "before start"),
-                           ({"fuel": -0.1}, "negative fuel"),
-                           ({"seq": -3}, "negative seq")]:
+                           ({"fuel": -0.1}, "fuel -0.1 l outside 0..1000"),
+                           ({"seq": -3}, "seq -3 outside 0..")]:
         assert needle in wire.check_summary(msgspec.structs.replace(SUMMARY, **change), now)
 
 
 def test_key_space():
     assert wire.keys.ingest("acme", "L120-1") == "fleet/acme/L120-1/ingest"
     assert wire.keys.parse("fleet/acme/L120-1/status") == ("acme", "L120-1", "status")
-    with pytest.raises(ValueError, match="cannot be a key chunk"):
+    with pytest.raises(ValueError, match="is not an id"):
         wire.keys.ingest("acme/x", "m")
     with pytest.raises(wire.WireError):
         wire.keys.parse("fleet/acme/ingest")

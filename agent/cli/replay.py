@@ -22,6 +22,7 @@ from agent.operating import OperatingMeter
 from agent.spool import Spool
 from agent.uplink import Uplink
 from shared import wire
+from shared.ids import check_id
 from shared.profile import load_profile
 from shared.signals import EPOCH_THRESHOLD
 
@@ -198,6 +199,12 @@ def report_quarantine(spool: Spool, before: int) -> int:
     return len(new)
 
 
+def check_fleet_ids(args: argparse.Namespace, profile) -> None:
+    """--customer and the profile's machine id are ids (shared/ids.py), or UsageError."""
+    check_id(args.customer, "--customer")
+    check_id(profile.id, f"{args.machine}: machine.id")
+
+
 def hello_for(profile, customer: str) -> wire.Hello:
     return wire.Hello(wire.SCHEMA_VERSION, customer, profile.id, profile.model,
                       profile.max_load, f"loader-agent {__version__}")
@@ -206,7 +213,7 @@ def hello_for(profile, customer: str) -> wire.Hello:
 def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
-    wire.keys.machine(args.customer, profile.id)       # valid key chunks, or a clear error
+    check_fleet_ids(args, profile)
     from agent.cli.identify import load_samples
     path = Path(args.log)
     samples = load_samples(args)

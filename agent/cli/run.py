@@ -10,7 +10,15 @@ import sys
 import time
 from pathlib import Path
 
-from agent.cli.replay import add_fleet_options, delivering, log_key, parse_time, store, wait_synced
+from agent.cli.replay import (
+    add_fleet_options,
+    check_fleet_ids,
+    delivering,
+    log_key,
+    parse_time,
+    store,
+    wait_synced,
+)
 from agent.cycles.patterns import load_patterns
 from agent.identifier import Identifier
 from agent.operating import OperatingMeter
@@ -92,7 +100,7 @@ def _number(spool, numbers, n: int) -> int:
 def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
-    wire.keys.machine(args.customer, profile.id)
+    check_fleet_ids(args, profile)
     start = parse_time(args.start_time) if args.start_time else None
     if args.can:
         if not (args.dbc and args.can_map):
