@@ -14,7 +14,7 @@ import re
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import duckdb
@@ -23,7 +23,7 @@ import numpy as np
 from shared import wire
 
 __all__ = ["Store", "SCHEMA", "QueryError", "ReadOnlyError", "Rows", "check_read_only",
-           "check_zone", "mark_path",
+           "check_zone", "mark_path", "reject_source", "REJECT_SAMPLE", "REJECT_PAYLOAD",
            "table_ddl", "table_names"]
 
 SCHEMA = """
@@ -59,6 +59,12 @@ CREATE TABLE IF NOT EXISTS rejected (
     reason      VARCHAR NOT NULL,
     payload     BLOB
 );
+CREATE TABLE IF NOT EXISTS rejected_counts (
+    minute      TIMESTAMPTZ NOT NULL,   -- start of the UTC minute
+    source      VARCHAR NOT NULL,       -- customer/machine of the key, or (invalid key)
+    count       BIGINT NOT NULL,        -- every rejection, recorded in rejected or not
+    PRIMARY KEY (source, minute)
+);
 CREATE TABLE IF NOT EXISTS operating (
     customer_id VARCHAR NOT NULL,
     machine_id  VARCHAR NOT NULL,
@@ -91,6 +97,24 @@ CREATE TABLE IF NOT EXISTS presence (
     seen_at     TIMESTAMPTZ
 );
 """
+
+#: rows in ``rejected`` per source (customer/machine) and minute, and in all per minute;
+#: the payload kept in each, bytes; distinct sources counted apart per minute
+REJECT_SAMPLE = 20
+REJECT_SAMPLE_ALL = 200
+REJECT_PAYLOAD = 1024
+REJECT_SOURCES = 1000
+
+
+def reject_source(key: str) -> str:
+    """Whom a rejected message is counted against: the customer/machine of its key, or
+    "(invalid key)" when the key names no valid ids."""
+    from shared.ids import is_id
+    parts = str(key).split("/")
+    if len(parts) == 4 and parts[0] == "fleet" and is_id(parts[1]) and is_id(parts[2]):
+        return f"{parts[1]}/{parts[2]}"
+    return "(invalid key)"
+
 
 def table_names(con: duckdb.DuckDBPyConnection) -> set[str]:
     """The tables (and views) a connection sees."""
@@ -293,6 +317,8 @@ class Store:
         #: per machine, the latest cycle start held (epoch s): a cycle starting later
         #: cannot be held already, so most batches need no look-up by content
         self._latest: dict[str, float] = {}
+        #: rejections recorded in the current minute, per source and in all (sampling)
+        self._rej_minute, self._rej_rows, self._rej_all = -1, {}, 0
         #: transactions this collector had committed that the file no longer holds
         self.lost_commits = max(noted - self.commits, 0) if noted is not None else 0
         self._note()
@@ -523,8 +549,48 @@ class Store:
         self._run("UPDATE machines SET tz = ? WHERE machine_id = ?", [tz, machine])
 
     def reject(self, key: str, reason: str, payload: bytes, now: float) -> None:
-        self._run("INSERT INTO rejected VALUES (to_timestamp(?), ?, ?, ?)",
-                  [now, key, reason[:1000], payload[:65536]])
+        self.reject_many([(key, reason, payload)], now)
+
+    def reject_many(self, items: list[tuple[str, str, bytes | Callable[[], bytes]]],
+                    now: float) -> list[bool]:
+        """Record rejections (key, reason, payload or a function making it), sampled:
+        every one is counted in ``rejected_counts`` (per UTC minute and source, the key's
+        customer/machine); only the first REJECT_SAMPLE per source and minute, and
+        REJECT_SAMPLE_ALL in all, get a row in ``rejected``, with the payload cut to
+        REJECT_PAYLOAD bytes. One multi-row INSERT for each table. Per item: whether
+        it got its row in ``rejected``."""
+        if not items:
+            return []
+        minute = int(now // 60) * 60
+        if minute != self._rej_minute:
+            self._rej_minute, self._rej_rows, self._rej_all = minute, {}, 0
+        kept: list[bool] = []
+        rows: list = []
+        counts: dict[str, int] = {}
+        for key, reason, payload in items:
+            src = reject_source(key)
+            if src not in self._rej_rows and len(self._rej_rows) >= REJECT_SOURCES:
+                src = "(others)"
+            n = self._rej_rows.get(src, 0)
+            keep = n < REJECT_SAMPLE and self._rej_all < REJECT_SAMPLE_ALL
+            if keep:
+                self._rej_rows[src] = n + 1
+                self._rej_all += 1
+                data = payload() if callable(payload) else payload
+                rows += [now, key[:256], reason[:1000], bytes(data[:REJECT_PAYLOAD])]
+            else:
+                self._rej_rows.setdefault(src, n)
+            kept.append(keep)
+            counts[src] = counts.get(src, 0) + 1
+        if rows:
+            self._run("INSERT INTO rejected VALUES "
+                      + ", ".join(["(to_timestamp(?), ?, ?, ?)"] * (len(rows) // 4)), rows)
+        params = [x for src, n in counts.items() for x in (minute, src, n)]
+        self._run("INSERT INTO rejected_counts VALUES "
+                  + ", ".join(["(to_timestamp(?), ?, ?)"] * len(counts))
+                  + " ON CONFLICT (source, minute) DO UPDATE SET count = count + "
+                    "excluded.count", params)
+        return kept
 
     def presence(self, customer: str, machine: str, online: bool, now: float) -> None:
         self._run("INSERT INTO presence VALUES (?, ?, ?, to_timestamp(?))",
