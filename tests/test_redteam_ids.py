@@ -112,3 +112,21 @@ def test_cli_entries_refuse_bad_ids(tmp_path):
                        "Europe/Stockholm"), "'..'", "machine")
 
 
+
+
+def test_the_agent_refuses_what_the_collector_would(tmp_path):
+    """A profile whose hello the collector refuses (max_load over 100 t) and a pattern
+    kind outside the collector's rule fail at the start, not in the spool."""
+    from agent.cycles.patterns import load_patterns
+    from shared.errors import PatternError
+    prof = tmp_path / "m.toml"
+    prof.write_text('[machine]\nid = "M1"\nmodel = "L120H"\nmax_load = 150.0\n'
+                    'metres_per_shaft_rad = 0.05\n[load_model]\na = 0.031\nb = -1.9\n')
+    r = cli("agent.cli.main", "replay", str(tmp_path / "none.csv"), "--machine", str(prof),
+            "--customer", "acme", "--connect", "tcp/127.0.0.1:9", "--spool",
+            str(tmp_path / "s"))
+    one_line_error(r, "max_load 150.0")
+    p = tmp_path / "p.toml"
+    p.write_text('[[pattern]]\nkind = "Timber"\nregex = "f b"\npriority = 1\n')
+    with pytest.raises(PatternError, match="'kind' must be"):
+        load_patterns(str(p))

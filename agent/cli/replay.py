@@ -22,6 +22,7 @@ from agent.operating import OperatingMeter
 from agent.spool import Spool
 from agent.uplink import Uplink
 from shared import wire
+from shared.errors import UsageError
 from shared.ids import check_id
 from shared.profile import load_profile
 from shared.signals import EPOCH_THRESHOLD
@@ -200,9 +201,13 @@ def report_quarantine(spool: Spool, before: int) -> int:
 
 
 def check_fleet_ids(args: argparse.Namespace, profile) -> None:
-    """--customer and the profile's machine id are ids (shared/ids.py), or UsageError."""
+    """--customer and the profile's machine id are ids (shared/ids.py) and the hello is one
+    the collector accepts (max_load, model), or UsageError."""
     check_id(args.customer, "--customer")
     check_id(profile.id, f"{args.machine}: machine.id")
+    why = wire.check_hello(hello_for(profile, args.customer))
+    if why is not None:          # the collector would refuse this machine's hello
+        raise UsageError(f"{args.machine}: {why}")
 
 
 def hello_for(profile, customer: str) -> wire.Hello:

@@ -8,6 +8,7 @@ plain set of positions.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -145,6 +146,8 @@ def compile_regex(regex: str, where: str = "pattern") -> Automaton:
     return Automaton(tuple(ps.sym), frozenset(first), frozenset(last), tuple(follow), tuple(dist))
 
 
+#: a kind, with short_/long_ in front, fits the collector's rule (shared/wire.py)
+_KIND = re.compile(r"[a-z][a-z0-9_]{0,57}")
 _KEYS = {"kind", "regex", "priority", "max_edits", "edit_letters", "pause_max", "max_duration",
          "split_by_distance", "estimate_load"}
 
@@ -164,6 +167,10 @@ def parse_patterns(data: dict[str, Any], source: str) -> list[Pattern]:
         for key, typ in (("kind", str), ("regex", str), ("priority", int)):
             if not isinstance(it.get(key), typ):
                 raise PatternError(f"{where}: '{key}' must be a {typ.__name__}")
+        if not _KIND.fullmatch(it["kind"]):
+            raise PatternError(f"{where}: 'kind' must be 1-58 of a-z 0-9 _ beginning with a "
+                               f"letter (the collector's rule for a cycle's kind), got "
+                               f"{it['kind']!r}")
         kw: dict[str, Any] = {k: it[k] for k in _KEYS if k in it}
         for key in ("pause_max", "max_duration"):
             if key in kw:
