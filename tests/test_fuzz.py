@@ -107,3 +107,28 @@ def test_a_live_collector_survives_garbage_and_keeps_its_data(tmp_path):
         assert len(ok) == 3 and all(r[3] == 5.0 for r in ok)
     finally:
         procs.cleanup()
+
+
+_ints = st.integers(-2**64, 2**64)
+_floats = st.floats() | st.none()
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.tuples(_ints, st.text(max_size=80), st.floats(), st.floats(), st.text(max_size=80),
+                 _floats, _floats, st.floats(), _ints, st.none() | st.text(max_size=80)))
+def test_summary_checks_never_raise(fields):
+    """Whatever a decoded summary holds, the check answers (a reason or None), and what it
+    passes fits the database's columns."""
+    c = wire.CycleSummary(*fields)
+    why = wire.check_summary(c, time.time())
+    if why is None:
+        assert 0 <= c.seq < 2**63 and 0 <= c.edits < 2**31
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.text(max_size=80), st.floats(), st.text(max_size=80),
+       st.lists(st.tuples(_ints, _ints), max_size=4))
+def test_hello_checks_never_raise(model, max_load, software, acked):
+    h = wire.Hello(3, "acme", "m1", model, max_load, software, acked)
+    why = wire.check_hello(h)
+    assert why is None or isinstance(why, str)
