@@ -212,3 +212,25 @@ def test_floods_at_a_live_collector_are_bounded(procs, tmp_path):
     assert n <= 40 and size <= 40 * 1024, (n, size)
     counts = dict(sql(db, "SELECT source, sum(count)::BIGINT FROM rejected_counts GROUP BY 1"))
     assert counts == {"acme/P1": 45_000, "acme/P2": 400}, counts
+
+
+def test_a_message_that_fails_in_the_database_costs_only_its_own_reply(store, monkeypatch):
+    """Should a message pass validation and still fail in the transaction (a fault of the
+    collector), each message is written alone: the others are stored and acknowledged,
+    the failing one gets a Nack and a row in rejected."""
+    from collector.ingest import Ingestor
+    real = Store.insert_cycles
+
+    def broken(self, rows, now):
+        if any(m == "P1" for _, m, _ in rows):
+            raise RuntimeError("boom")
+        return real(self, rows, now)
+    monkeypatch.setattr(Store, "insert_cycles", broken)
+    q1 = FakeQuery("fleet/acme/P1/ingest", wire.IngestBatch(1, "acme", "P1", [cycle(0)]))
+    q2 = FakeQuery("fleet/acme/G1/ingest", wire.IngestBatch(1, "acme", "G1", [cycle(0)]))
+    q3 = FakeQuery("fleet/acme/G2/hello", wire.Hello(1, "acme", "G2", "L", 5.0, "x"))
+    Ingestor(store)._process([("query", q1), ("query", q2), ("query", q3)])
+    assert [type(q.replies[0]) for q in (q1, q2, q3)] == [wire.Nack, wire.Ack, wire.Ack]
+    assert "internal error" in q1.replies[0].reason and q2.replies[0].stored == 1
+    assert store.query("SELECT machine_id FROM cycles").rows == [["G1"]]
+    assert store.query("SELECT key FROM rejected").rows == [["fleet/acme/P1/ingest"]]
