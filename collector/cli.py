@@ -21,7 +21,7 @@ from collector.store import QueryError
 from shared import wire
 from shared.cli import add_version, run_command
 from shared.errors import UsageError
-from shared.ids import check_id
+from shared.ids import ID_RULE, check_id
 from shared.zconfig import check_endpoint, client_config, open_session
 
 DESCRIPTION = """\
@@ -683,8 +683,8 @@ def build_parser() -> argparse.ArgumentParser:
                       ("revoke", "take a machine certificate out")):
         px = pks.add_parser(name, help=hlp)
         px.add_argument("--dir", required=True, metavar="PKI")
-        px.add_argument("--customer", required=True)
-        px.add_argument("--machine", required=True)
+        px.add_argument("--customer", required=True, metavar="ID", help=f"customer id: {ID_RULE}")
+        px.add_argument("--machine", required=True, metavar="ID", help="machine id, the same rule")
         if name == "issue":
             px.add_argument("--days", type=int, default=825,
                             help="validity in days (default: 825)")

@@ -23,7 +23,7 @@ from agent.spool import Spool
 from agent.uplink import Uplink
 from shared import wire
 from shared.errors import UsageError
-from shared.ids import check_id
+from shared.ids import ID_RULE, check_id
 from shared.profile import load_profile
 from shared.signals import EPOCH_THRESHOLD
 
@@ -78,7 +78,8 @@ def add_parser(sub) -> None:
 def add_fleet_options(p: argparse.ArgumentParser) -> None:
     """Options shared by ``replay`` and ``run``."""
     p.add_argument("--machine", required=True, metavar="PROFILE", help="machine profile TOML")
-    p.add_argument("--customer", required=True, metavar="ID", help="customer operating it")
+    p.add_argument("--customer", required=True, metavar="ID",
+                   help=f"customer operating it; an id, as the profile's machine.id: {ID_RULE}")
     p.add_argument("-e", "--connect", required=True, action="append", metavar="ENDPOINT",
                    help="collector endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--spool", required=True, metavar="DIR", help="durable spool directory")
