@@ -22,6 +22,8 @@ from agent.operating import OperatingMeter
 from agent.spool import Spool
 from agent.uplink import Uplink
 from shared import wire
+from shared.errors import UsageError
+from shared.ids import ID_RULE, check_id
 from shared.profile import load_profile
 from shared.signals import EPOCH_THRESHOLD
 
@@ -76,7 +78,8 @@ def add_parser(sub) -> None:
 def add_fleet_options(p: argparse.ArgumentParser) -> None:
     """Options shared by ``replay`` and ``run``."""
     p.add_argument("--machine", required=True, metavar="PROFILE", help="machine profile TOML")
-    p.add_argument("--customer", required=True, metavar="ID", help="customer operating it")
+    p.add_argument("--customer", required=True, metavar="ID",
+                   help=f"customer operating it; an id, as the profile's machine.id: {ID_RULE}")
     p.add_argument("-e", "--connect", required=True, action="append", metavar="ENDPOINT",
                    help="collector endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
     p.add_argument("--spool", required=True, metavar="DIR", help="durable spool directory")
@@ -198,6 +201,16 @@ def report_quarantine(spool: Spool, before: int) -> int:
     return len(new)
 
 
+def check_fleet_ids(args: argparse.Namespace, profile) -> None:
+    """--customer and the profile's machine id are ids (shared/ids.py) and the hello is one
+    the collector accepts (max_load, model), or UsageError."""
+    check_id(args.customer, "--customer")
+    check_id(profile.id, f"{args.machine}: machine.id")
+    why = wire.check_hello(hello_for(profile, args.customer))
+    if why is not None:          # the collector would refuse this machine's hello
+        raise UsageError(f"{args.machine}: {why}")
+
+
 def hello_for(profile, customer: str) -> wire.Hello:
     return wire.Hello(wire.SCHEMA_VERSION, customer, profile.id, profile.model,
                       profile.max_load, f"loader-agent {__version__}")
@@ -206,7 +219,7 @@ def hello_for(profile, customer: str) -> wire.Hello:
 def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
-    wire.keys.machine(args.customer, profile.id)       # valid key chunks, or a clear error
+    check_fleet_ids(args, profile)
     from agent.cli.identify import load_samples
     path = Path(args.log)
     samples = load_samples(args)
