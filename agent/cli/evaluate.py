@@ -86,8 +86,9 @@ def _cases(args):
         return
     for k, sc in enumerate(PAPER_SCENARIOS):
         sc = dataclasses.replace(sc, seed=args.seed + k, duration=args.duration,
-                                 rate_hz=args.rate, hydraulics=args.hydraulics,
-                                 oil_temp=args.oil_temp)
+                                 rate_hz=args.rate,
+                                 hydraulics=getattr(args, "hydraulics", "margin"),
+                                 oil_temp=getattr(args, "oil_temp", None))
         sim = simulate(sc)
         c = sim.columns
         samples = Samples(**{f: c[f].astype(float) for f in _COLS}, operator=c["operator"])
