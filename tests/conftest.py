@@ -48,3 +48,12 @@ def build(t: np.ndarray, **cols) -> Samples:
             "ls_pressure": np.full(n, 20.0), "fuel_rate": np.full(n, 5.0)}
     base.update({k: np.asarray(v, dtype=float) for k, v in cols.items()})
     return Samples(t=np.asarray(t, dtype=float), **base)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    """Child processes of a test (tests/fleet.py), killed by PID when it ends."""
+    from tests.fleet import Procs
+    p = Procs(tmp_path)
+    yield p
+    p.cleanup()

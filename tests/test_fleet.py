@@ -17,14 +17,7 @@ from agent.spool import Spool
 from shared import wire
 from shared.profile import load_profile
 from shared.zconfig import client_config
-from tests.fleet import Procs, free_port, sql, wait_until
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.cleanup()
+from tests.fleet import free_port, sql, wait_until
 
 
 def make_log(d: Path, machine: str, duration: float, seed: int, mission="mixed"):

@@ -12,7 +12,7 @@ from importlib import metadata
 
 import pytest
 
-from tests.fleet import Procs, free_port
+from tests.fleet import free_port
 from tests.test_fleet import make_log
 
 
@@ -38,13 +38,6 @@ def one_error_line(r, *needles, code=2):
         assert n in lines[0], (n, lines[0])
     assert "Traceback" not in r.stderr and ".rs:" not in r.stderr
     return lines[0]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.cleanup()
 
 
 def test_serve_on_a_port_in_use(tmp_path, procs):

@@ -13,17 +13,10 @@ import pytest
 
 from agent.source.logfile import read_log
 from agent.spool import Spool
-from tests.fleet import Procs, free_port, sql, wait_until
+from tests.fleet import free_port, sql, wait_until
 from tests.test_fleet import count, make_log
 
 START = "2026-12-14T06:00:00Z"
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.cleanup()
 
 
 @pytest.fixture(scope="module")

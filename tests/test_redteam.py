@@ -11,7 +11,7 @@ import pytest
 
 from collector.store import Store
 from shared import wire
-from tests.fleet import Procs, free_port, sql
+from tests.fleet import free_port, sql
 from tests.test_rules import FakeQuery, ask, cycle
 
 # -- (B) the collector's ingest ---------------------------------------------------------
@@ -140,13 +140,6 @@ def test_many_invalid_summaries_are_rejected_at_once(store):
 
 # -- a real collector -------------------------------------------------------------------
 
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.cleanup()
-
-
 def test_a_poison_batch_beside_a_good_one_at_a_live_collector(procs, tmp_path):
     import zenoh
 
@@ -209,7 +202,8 @@ def test_floods_at_a_live_collector_are_bounded(procs, tmp_path):
             assert len(replies) == 1
         print(f"400 junk messages of 64 KiB: {time.perf_counter() - t:.3f} s")
     n, size = sql(db, "SELECT count(*), sum(octet_length(payload)) FROM rejected")[0]
-    assert n <= 40 and size <= 40 * 1024, (n, size)
+    # 20 rows per machine per clock minute; each machine's flood may cross one minute
+    assert n <= 2 * 2 * 20 and size <= 2 * 2 * 20 * 1024, (n, size)
     counts = dict(sql(db, "SELECT source, sum(count)::BIGINT FROM rejected_counts GROUP BY 1"))
     assert counts == {"acme/P1": 45_000, "acme/P2": 400}, counts
 

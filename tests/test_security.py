@@ -6,9 +6,7 @@ import os
 import subprocess
 import sys
 
-import pytest
-
-from tests.fleet import Procs, free_port, sql, wait_until
+from tests.fleet import free_port, sql, wait_until
 from tests.test_fleet import assert_exactly_once, make_log
 
 
@@ -28,13 +26,6 @@ def ask_collector(port, cred, key, payload):
     with zenoh.open(client_config([f"tls/127.0.0.1:{port}"], cred)) as s:
         return [r for r in s.get(key, payload=wire.encode(payload), timeout=3)
                 if r.ok is not None]
-
-
-@pytest.fixture
-def procs(tmp_path):
-    p = Procs(tmp_path)
-    yield p
-    p.cleanup()
 
 
 def test_mutual_tls(procs, tmp_path):
