@@ -140,7 +140,10 @@ class Link:
                 except wire.WireError as e:
                     reply = wire.Nack(wire.SCHEMA_VERSION, str(e))
                 try:
-                    query.reply(query.key_expr, wire.encode(reply))
+                    # on this machine's own key: the query's may be a wildcard
+                    # (fleet/*/<machine>/cycle), which the access control does not pass
+                    query.reply(wire.keys.cycle(self.customer, self.machine),
+                                wire.encode(reply))
                 finally:
                     query.drop()
 

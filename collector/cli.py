@@ -442,7 +442,14 @@ def _fetch_cycle(args) -> int:
         except (OSError, ValueError, TypeError):
             raise UsageError("give --connect ENDPOINT, or --db of a running collector") from None
         eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
-    key = f"fleet/*/{args.machine}/cycle"
+    customer = args.customer
+    if customer is None and args.db:
+        # the machine's own key: under TLS the access control passes no wildcard to it
+        rows = run_sql(args.db, "SELECT customer_id FROM machines WHERE machine_id = "
+                       f"'{args.machine}'", 1, args.timeout).rows
+        customer = rows[0][0] if rows else None
+    key = wire.keys.cycle(customer, args.machine) if customer else \
+        f"fleet/*/{args.machine}/cycle"
     with open_session(client_config(eps, _tls_of(info)),
                       f"cannot reach {', '.join(eps)}") as s:
         reply = None
@@ -745,6 +752,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "cycle SEQ (kept on board for --cycle-ring seconds) and "
                                     "write them as Parquet.")
     fc.add_argument("--machine", required=True, metavar="ID")
+    fc.add_argument("--customer", metavar="ID",
+                    help="the machine's customer (default: from --db's machine registry; "
+                         "needed through a TLS collector without --db)")
     fc.add_argument("--seq", required=True, type=int)
     fc.add_argument("--out", required=True, metavar="FILE.parquet")
     fc.add_argument("--db", metavar="FILE", help="a running collector's database (to find "

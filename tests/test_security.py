@@ -229,3 +229,31 @@ def test_machines_issued_and_revoked_while_the_collector_runs(procs, tmp_path):
     assert {("T1", 0), ("T3", 0), ("T3", 1)} <= rows and ("T1", 2) not in rows
     assert "reopening the Zenoh session" in col.log_path.read_text()
     assert procs.term(col) == 0
+
+
+def test_fetch_cycle_through_a_tls_collector(procs, tmp_path):
+    """The office fetches a recent cycle's raw signals from a machine through the TLS
+    collector: the agent answers on its own key, which the access control lets through
+    (an answer on the query's wildcard key was dropped)."""
+    import duckdb
+    good = tmp_path / "pki"
+    pki("init", "--dir", str(good))
+    pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "TR1")
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    p = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
+                    f"tls/127.0.0.1:{port}", "--tls-dir", str(good), name="collector")
+    wait_until(lambda: (tmp_path / "fleet.duckdb.collector.json").exists() or p.poll(), 20,
+               "the collector")
+    log, prof, _ = make_log(tmp_path / "logs", "TR1", 900, 8, "short")
+    agent = procs.start("agent.cli.main", "run", "--realtime", str(log), "--speed", "15",
+                        "--machine", str(prof), "--customer", "acme", "--connect",
+                        f"tls/127.0.0.1:{port}", "--spool", str(tmp_path / "spool"),
+                        "--tls-dir", str(good), name="run")
+    wait_until(lambda: sql(db, "SELECT count(*) FROM cycles")[0][0] >= 3, 90, "three cycles")
+    out = tmp_path / "c.parquet"
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "fetch-cycle", "--db", str(db),
+                        "--machine", "TR1", "--seq", "1", "--out", str(out), "--timeout", "5"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert duckdb.sql(f"SELECT count(*) FROM '{out}'").fetchall()[0][0] > 50
+    assert procs.term(agent, 60) == 0
