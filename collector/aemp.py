@@ -88,15 +88,35 @@ def write_snapshot(query, out: str | Path) -> list[Path]:
     return paths
 
 
+#: connections served at once; more are closed at once (a slow client holds one thread)
+MAX_CONNECTIONS = 32
+#: s a connection may take to send its request (slow clients are cut off)
+REQUEST_TIMEOUT = 10.0
+
+
 class _Server(ThreadingHTTPServer):
     daemon_threads = True
 
     def __init__(self, addr, query, refresh: float) -> None:
         super().__init__(addr, _Handler)
         self.query, self.refresh = query, refresh
+        self._slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
         self._lock = threading.Lock()
         self._pages: list[dict] | None = None
         self._at = 0.0
+
+    def process_request(self, request, client_address) -> None:
+        if not self._slots.acquire(blocking=False):
+            log.warning("%d connections open: refusing %s", MAX_CONNECTIONS, client_address[0])
+            self.shutdown_request(request)
+            return
+        super().process_request(request, client_address)
+
+    def process_request_thread(self, request, client_address) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._slots.release()
 
     def pages(self) -> list[dict]:
         """The snapshot, recomputed when older than ``refresh`` seconds."""
@@ -110,6 +130,7 @@ class _Server(ThreadingHTTPServer):
 class _Handler(BaseHTTPRequestHandler):
     server: _Server
     server_version = "fleet-collector-aemp/1"
+    timeout = REQUEST_TIMEOUT
 
     def do_GET(self) -> None:  # noqa: N802  (http.server's names)
         self._reply(body=True)
@@ -120,7 +141,11 @@ class _Handler(BaseHTTPRequestHandler):
     def _refuse(self) -> None:
         self._send(405, {"error": "read-only: GET or HEAD"}, True, {"Allow": "GET, HEAD"})
 
-    do_POST = do_PUT = do_DELETE = do_PATCH = _refuse  # noqa: N815
+    def __getattr__(self, name: str):
+        # every method but GET and HEAD (OPTIONS, TRACE, PROPFIND, ...): 405, not 501
+        if name.startswith("do_"):
+            return self._refuse
+        raise AttributeError(name)
 
     def _reply(self, body: bool) -> None:
         m = re.fullmatch(r"/Fleet(?:/(\d{1,9}))?", urlsplit(self.path).path.rstrip("/"))

@@ -280,6 +280,8 @@ def test_aemp_snapshot_served_over_http(tmp_path):
         assert want[0]["Fleet"]["Links"][1] == {"rel": "next", "href": "/Fleet/2"}
         assert get("/Fleet/3")[0] == 404 and get("/machines")[0] == 404
         assert get("/Fleet/1", "POST")[0] == 405 and get("/Fleet/1", "HEAD")[0] == 200
+        for method in ("OPTIONS", "TRACE", "PROPFIND", "DELETE", "BREW"):
+            assert get("/Fleet/1", method)[0] == 405, method
         st = Store(db)        # a late cycle, while the server runs (it reads read-only)
         st.insert_cycles([("acme", "acme-m000", wire.CycleSummary(
             1, "short_loading", 1765000100.0, 1765000130.0, "flbfub", 3.0, 4.0, 0.1))],
@@ -302,3 +304,43 @@ def test_aemp_snapshot_served_over_http(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "collector.cli", "aemp", "--db", str(db),
                           "--serve", "127.0.0.1"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "expected HOST:PORT" in bad.stderr
+
+
+def test_aemp_http_bounds_slow_and_idle_clients(tmp_path, monkeypatch):
+    """Idle connections that never send a request are cut after REQUEST_TIMEOUT, and
+    past MAX_CONNECTIONS new ones are closed at once: the server keeps answering."""
+    import socket
+    import threading
+    import urllib.request
+
+    from collector import aemp
+    from collector.cli import run_sql
+    monkeypatch.setattr(aemp, "REQUEST_TIMEOUT", 0.5)
+    monkeypatch.setattr(aemp._Handler, "timeout", 0.5)
+    monkeypatch.setattr(aemp, "MAX_CONNECTIONS", 8)
+    db = tmp_path / "f.duckdb"
+    st = Store(db)
+    st.upsert_machine(wire.Hello(1, "c", "m1", "L120", 6.0, "t"), 1.78e9)
+    st.close()
+    stop, url = threading.Event(), []
+    t = threading.Thread(target=aemp.serve_snapshot, args=(
+        lambda q: run_sql(str(db), q), "127.0.0.1", 0, stop), kwargs={"ready": url.append},
+        daemon=True)
+    t.start()
+    try:
+        for _ in range(100):
+            if url:
+                break
+            time.sleep(0.05)
+        host, port = url[0].split("/")[2].split(":")
+        idle = [socket.create_connection((host, int(port))) for _ in range(20)]
+        time.sleep(1.5)                          # the idle ones are cut off
+        with urllib.request.urlopen(url[0], timeout=5) as r:
+            assert r.status == 200
+        for s in idle:
+            s.settimeout(2)
+            assert s.recv(1) == b""              # closed by the server
+            s.close()
+    finally:
+        stop.set()
+        t.join(10)
