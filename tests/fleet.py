@@ -47,11 +47,15 @@ class Procs:
         self.procs.append(p)
         return p
 
-    def collector(self, db: Path, port: int, *extra: str) -> subprocess.Popen:
+    def collector(self, db: Path, port: int, *extra: str,
+                  tls_dir: Path | None = None) -> subprocess.Popen:
+        """``serve`` on 127.0.0.1:port (tls/ with the PKI ``tls_dir``), once it is up."""
         side = Path(str(db) + ".collector.json")
         side.unlink(missing_ok=True)      # a killed collector's: wait for the new one's
-        p = self.start("collector.cli", "serve", "--db", str(db), "--listen",
-                       f"tcp/127.0.0.1:{port}", *extra, name="collector")
+        listen = f"tls/127.0.0.1:{port}" if tls_dir else f"tcp/127.0.0.1:{port}"
+        tls = ("--tls-dir", str(tls_dir)) if tls_dir else ()
+        p = self.start("collector.cli", "serve", "--db", str(db), "--listen", listen, *tls,
+                       *extra, name="collector")
         wait_until(lambda: side.exists() or p.poll() is not None, 20, "the collector")
         if p.poll() is not None:
             raise AssertionError(f"collector died: {p.log_path.read_text()}")

@@ -38,10 +38,7 @@ def test_mutual_tls(procs, tmp_path):
     for f in ("ca.key", "collector.key", "machines/acme/T1.key"):
         assert os.stat(good / f).st_mode & 0o777 == 0o600
     port, db = free_port(), tmp_path / "fleet.duckdb"
-    p = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
-                    f"tls/127.0.0.1:{port}", "--tls-dir", str(good), name="collector")
-    wait_until(lambda: (tmp_path / "fleet.duckdb.collector.json").exists() or p.poll(), 20,
-               "the collector")
+    p = procs.collector(db, port, tls_dir=good)
     log, prof, n = make_log(tmp_path / "logs", "T1", 600, 3, "short")
 
     def replay(tls_dir, ep_proto="tls", spool="s", timeout="60"):
@@ -94,10 +91,7 @@ def test_machines_use_only_their_own_keys(procs, tmp_path):
     port, db = free_port(), tmp_path / "fleet.duckdb"
 
     def start():
-        p = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
-                        f"tls/127.0.0.1:{port}", "--tls-dir", str(good), name="collector")
-        wait_until(lambda: (tmp_path / "fleet.duckdb.collector.json").exists() or p.poll(),
-                   20, "the collector")
+        p = procs.collector(db, port, tls_dir=good)
         time.sleep(0.5)
         return p
 
@@ -186,11 +180,7 @@ def test_machines_issued_and_revoked_while_the_collector_runs(procs, tmp_path):
     pki("init", "--dir", str(good))
     pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "T1")
     port, db = free_port(), tmp_path / "fleet.duckdb"
-    col = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
-                      f"tls/127.0.0.1:{port}", "--tls-dir", str(good), "--pki-poll", "0.5",
-                      name="collector")
-    wait_until(lambda: (tmp_path / "fleet.duckdb.collector.json").exists() or col.poll(), 20,
-               "the collector")
+    col = procs.collector(db, port, "--pki-poll", "0.5", tls_dir=good)
 
     def tls(m):
         return (str(good / "ca.pem"), str(good / "machines" / "acme" / f"{m}.pem"),
@@ -240,10 +230,7 @@ def test_fetch_cycle_through_a_tls_collector(procs, tmp_path):
     pki("init", "--dir", str(good))
     pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "TR1")
     port, db = free_port(), tmp_path / "fleet.duckdb"
-    p = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
-                    f"tls/127.0.0.1:{port}", "--tls-dir", str(good), name="collector")
-    wait_until(lambda: (tmp_path / "fleet.duckdb.collector.json").exists() or p.poll(), 20,
-               "the collector")
+    procs.collector(db, port, tls_dir=good)
     log, prof, _ = make_log(tmp_path / "logs", "TR1", 900, 8, "short")
     agent = procs.start("agent.cli.main", "run", "--realtime", str(log), "--speed", "15",
                         "--machine", str(prof), "--customer", "acme", "--connect",

@@ -170,6 +170,16 @@ def delivering(args: argparse.Namespace, profile):
             signal.signal(s, h)
 
 
+def register(spool: Spool, key: str, samples, start_time: float) -> tuple[int, float]:
+    """(first seq, start time) of a recorded log in the spool, the same whenever it is
+    replayed (or run --realtime) again. A log in epoch time numbers its cycles from its
+    own start (in 0.1 s), whatever the spool: a cycle lasts more than 0.1 s, so logs of
+    one machine cannot overlap."""
+    t0 = float(samples.t[0])
+    own = int(math.floor(t0 * 10)) if t0 > EPOCH_THRESHOLD else None
+    return spool.register_log(key, start_time, len(samples) + 1, own)
+
+
 def wait_synced(uplink: Uplink, spool: Spool, stop: threading.Event, connect: list[str],
                 deadline: float | None = None) -> bool:
     """Before numbering anything, a spool that never met a collector learns where the
@@ -234,12 +244,7 @@ def run(args: argparse.Namespace) -> int:
                   f"{', '.join(args.connect)} did not answer; nothing was identified or "
                   "spooled", file=sys.stderr)
             return EXIT_TIMEOUT
-        t0 = float(samples.t[0])
-        # epoch time: the log's own start (in 0.1 s) numbers its cycles, whatever the spool;
-        # a cycle lasts more than 0.1 s, so logs of one machine cannot overlap
-        own = int(math.floor(t0 * 10)) if t0 > EPOCH_THRESHOLD else None
-        first, start_time = spool.register_log(key, parse_time(args.start_time),
-                                               len(samples) + 1, own)
+        first, start_time = register(spool, key, samples, parse_time(args.start_time))
         if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
             log.warning("this log was first replayed with start time %s; keeping it so its "
                         "cycles keep their identity",

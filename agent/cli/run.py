@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 import time
 from pathlib import Path
@@ -16,6 +15,7 @@ from agent.cli.replay import (
     delivering,
     log_key,
     parse_time,
+    register,
     store,
     wait_synced,
 )
@@ -87,16 +87,6 @@ def status_of(ident: Identifier, machine: str, offset: float) -> wire.Status:
                        [(x["kind"], x["state"], x["progress"]) for x in s.states])
 
 
-def _number(spool, numbers, n: int) -> int:
-    """The first of n sequence numbers: the log's own block, or the spool's next."""
-    if numbers is None:
-        return spool.allocate(n)
-    first = next(numbers)
-    for _ in range(n - 1):
-        next(numbers)
-    return first
-
-
 def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
@@ -115,22 +105,22 @@ def run(args: argparse.Namespace) -> int:
     with delivering(args, profile) as (spool, uplink, stop):
         if not wait_synced(uplink, spool, stop, args.connect):
             return 0
-        numbers = None
+        log_first = None      # a recorded log keeps its numbers and start across restarts
         if args.realtime:
-            # a recorded log keeps its numbers and start time across restarts, as in replay
             key = log_key(Path(args.realtime))
+            log_first, start_time = register(spool, key, source.samples, start or time.time())
             t0 = float(source.samples.t[0])
-            own = int(math.floor(t0 * 10)) if t0 > EPOCH_THRESHOLD else None
-            first, start_time = spool.register_log(key, start or time.time(),
-                                                   len(source.samples) + 1, own)
-            source.offset = 0.0 if own is not None else start_time - t0
-            numbers = iter(range(first, first + len(source.samples) + 1))
+            source.offset = 0.0 if t0 > EPOCH_THRESHOLD else start_time - t0
+
+        def number(k: int) -> int:
+            """The first of the next k cycles' numbers: the log's, or the spool's next."""
+            return spool.allocate(k) if log_first is None else log_first + n
         ring = SignalRing(args.cycle_ring)
         uplink.link.serve_cycles(ring)
         ident = Identifier(profile, patterns)
         meter = OperatingMeter()
         # this run's operating hours (a recorded log's: the same source at every restart)
-        run_id = f"log:{key}" if numbers is not None else f"run:{time.time():.3f}"
+        run_id = f"log:{key}" if log_first is not None else f"run:{time.time():.3f}"
         next_report = time.monotonic() + OPERATING_REPORT
         last_event = None
         n = 0
@@ -144,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
                 spool.put_operating(run_id, meter.report())
                 uplink.wake()
             if cycles:
-                first = _number(spool, numbers, len(cycles))
+                first = number(len(cycles))
                 for i, c in enumerate(cycles):
                     ring.cycle(first + i, c.start + source.offset, c.end + source.offset)
                 store(spool, cycles, first, source.offset)
@@ -158,9 +148,9 @@ def run(args: argparse.Namespace) -> int:
                 break
         cycles = ident.flush()
         if cycles:
-            store(spool, cycles, _number(spool, numbers, len(cycles)), source.offset)
+            store(spool, cycles, number(len(cycles)), source.offset)
             n += len(cycles)
-        if numbers is not None and not stop.is_set():
+        if log_first is not None and not stop.is_set():
             spool.finish_log(key, n)
         spool.put_operating(run_id, meter.report())
         uplink.wake()
