@@ -62,8 +62,6 @@ class Uplink(threading.Thread):
         self._stop_evt = threading.Event()
         self._wake = threading.Event()
         self.sent = 0
-        self.quarantined = 0          # by this uplink: unreadable, refused, conflicting
-        self.resent = 0               # acknowledged before, sent again on request
         self.error: BaseException | None = None
         self.link: Link | None = None
         self.ready = threading.Event()
@@ -131,7 +129,6 @@ class Uplink(threading.Thread):
         self.spool.sync(ack.max_seq)
         if ack.missing:
             n = self.spool.resend([(int(a), int(b)) for a, b in ack.missing])
-            self.resent += n
             if n:
                 log.warning("the collector no longer has %d summaries it had acknowledged "
                             "(a restored or damaged database): sending them again", n)
@@ -157,7 +154,6 @@ class Uplink(threading.Thread):
 
     def _quarantine(self, seq: int, why: str) -> None:
         self.spool.quarantine(seq, why)
-        self.quarantined += 1
         log.error("summary %d quarantined in the spool: %s", seq, why)
 
     def _acknowledged(self, items, ops, r: SendResult) -> None:

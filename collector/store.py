@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import duckdb
+import msgspec
 import numpy as np
 
 from shared import wire
@@ -211,6 +212,11 @@ def _plain(x):
     if isinstance(x, dict):
         return {str(k): _plain(v) for k, v in x.items()}
     return str(x)
+
+
+def _json(c: wire.CycleSummary) -> str:
+    """A summary as a JSON object (the wire form is an array)."""
+    return msgspec.json.encode(msgspec.structs.asdict(c)).decode()
 
 
 def mark_path(db: str | Path) -> Path:
@@ -454,18 +460,13 @@ class Store:
 
     def _quarantine(self, customer: str, machine: str, c: wire.CycleSummary,
                     now: float) -> None:
-        """Keep a summary whose number holds another cycle, beside the stored one."""
-        import json
-
-        import msgspec
+        """Keep a summary whose number holds another cycle, beside the stored one (both
+        as JSON objects of the summary's fields)."""
         held = self._run("SELECT seq, kind, epoch(started_at), epoch(ended_at), events, "
                          "distance, load, fuel, edits, operator FROM cycles "
                          "WHERE machine_id = ? AND seq = ?", [machine, c.seq])
-        stored = None
-        if held:
-            stored = json.dumps(dict(zip(wire.CycleSummary.__struct_fields__, held[0],
-                                         strict=True)))
-        received = msgspec.json.encode(msgspec.structs.asdict(c)).decode()
+        stored = _json(wire.CycleSummary(*held[0])) if held else None
+        received = _json(c)
         self._run("INSERT INTO quarantine SELECT to_timestamp(?), ?, ?, ?, ?, ?, ?, ? "
                   "WHERE NOT EXISTS (SELECT 1 FROM quarantine WHERE machine_id = ? "
                   "AND seq = ? AND received = ?)",
