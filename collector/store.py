@@ -214,6 +214,11 @@ def _plain(x):
     return str(x)
 
 
+#: s: a stored start may differ from the start as sent by the timestamp's rounding
+#: (microseconds); a generous bound, since a look-up too many only costs time
+_STORED_RESOLUTION = 1e-3
+
+
 def _json(c: wire.CycleSummary) -> str:
     """A summary as a JSON object (the wire form is an array)."""
     return msgspec.json.encode(msgspec.structs.asdict(c)).decode()
@@ -391,7 +396,10 @@ class Store:
         conflicts = [i for i, st in enumerate(status) if st == "conflict"]
         if cand:
             latest = self._latest_starts({rows[i][1] for i in cand})
-            old = [rows[i][2].start for i in cand if rows[i][2].start <= latest[rows[i][1]]]
+            # starts are stored to the microsecond, so the latest read back may lie just
+            # below the same start as sent: compare with a millisecond to spare
+            old = [rows[i][2].start for i in cand
+                   if rows[i][2].start <= latest[rows[i][1]] + _STORED_RESOLUTION]
             self._register_batch([rows[i] for i in cand])
             try:
                 dup: set[int] = set()

@@ -98,3 +98,19 @@ def test_a_file_with_fewer_commits_than_noted_is_reported(tmp_path):
     st.close()
     assert mark_path(db).read_text().split()[0] == "3"   # noted anew: reported once
     assert Store(db).lost_commits == 0
+
+
+def test_a_resent_cycle_is_a_duplicate_after_a_restart(tmp_path):
+    """Times are stored to the microsecond: a summary sent again to a restarted collector
+    (its latest start read back from the file, rounded) is the same cycle, whatever
+    digits its start has beyond the microsecond."""
+    db = tmp_path / "f.duckdb"
+    st = Store(db)
+    put(st, S(0, 0), S(1, 40.1234562))
+    st.close()
+    st = Store(db)
+    try:
+        assert put(st, S(1, 40.1234562)) == ["duplicate"]
+        assert st._run("SELECT count(*) FROM quarantine") == [(0,)]
+    finally:
+        st.close()
