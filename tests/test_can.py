@@ -94,9 +94,10 @@ def test_bus_faults_are_gaps_and_invent_nothing(sim, mapping, tmp_path, caplog):
 
 
 def test_live_virtual_bus_gives_the_cycles_of_the_csv(mapping):
-    """Frames sent onto python-can's virtual bus (10x real time) and read live. At that
+    """Frames sent onto python-can's virtual bus (5x real time) and read live. At that
     pace a scheduling hiccup of the sender stretches in data time, so this test holds
-    values for 2 s of data time instead of 0.5 s."""
+    values for 2 s of data time instead of 0.5 s. (At 10x, sender and reader sharing a
+    busy 2-core machine with the rest of the suite missed a cycle now and then.)"""
     import dataclasses
     import threading
     import time
@@ -107,7 +108,7 @@ def test_live_virtual_bus_gives_the_cycles_of_the_csv(mapping):
                             rate_hz=50, seed=21))
     s, prof = samples_of(sim), profile_of(sim)
     frames = encode_frames(s, mapping, RATES)
-    speed = 10.0
+    speed = 5.0
     mapping = dataclasses.replace(mapping, hold=2.0)
     bus_tx = can.Bus(interface="virtual", channel="loader-test")
     bus_rx = can.Bus(interface="virtual", channel="loader-test")
