@@ -77,11 +77,19 @@ def _serve(args) -> int:
             logging.getLogger("collector").warning(
                 "PLAIN TCP on a non-loopback address (%s): anyone on the network can send "
                 "and read; use TLS outside the lab", ep)
+    if args.sql_workers < 1 or args.sql_timeout <= 0 or args.tenant_memory <= 0:
+        raise UsageError("--sql-workers, --sql-timeout and --tenant-memory must be positive")
     return serve(args.db, args.listen, args.subscribe, config_file=args.config,
                  connect=args.connect, export_dir=args.export, export_every=args.export_every,
                  tls_dir=args.tls_dir, pki_poll=args.pki_poll,
-                 checkpoint_every=args.checkpoint_every)
+                 checkpoint_every=args.checkpoint_every, sql_workers=args.sql_workers,
+                 sql_timeout=args.sql_timeout, memory_limit=args.memory_limit,
+                 tenant_memory=int(args.tenant_memory * 2**20))
 
+
+CERT_HELP = ("a customer's office certificate (fleet-collector pki issue --office; its "
+             "key beside it, .key): query through the running collector as that "
+             "customer, seeing only its rows")
 
 #: SqlQuery.max_rows for "no cap" (a collector of an earlier release caps it at a million)
 ALL_ROWS = 2**62
@@ -105,7 +113,14 @@ def _running_collector(db: str) -> tuple[dict, list[str]]:
     """What the collector holding ``db`` announced in its sidecar file, and its
     endpoints as seen from this host."""
     info = _collector_info(db)
-    return info, [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+    return info, _query_endpoints(info)
+
+
+def _query_endpoints(info: dict) -> list[str]:
+    """Where the collector's SQL and admin faces are (a loopback-only endpoint of their
+    own when it listens in plain TCP beyond loopback: collector/serve.py)."""
+    eps = info.get("query_endpoints") or info.get("listen", [])
+    return [e.replace("0.0.0.0", "127.0.0.1") for e in eps]
 
 
 class _CollectorRows:
@@ -116,12 +131,18 @@ class _CollectorRows:
     never a shorter result."""
 
     def __init__(self, db: str, sql: str, max_rows: int | None, timeout: float,
-                 customer: str | None = None) -> None:
+                 customer: str | None = None, cert: str | None = None) -> None:
         info = _collector_info(db)
-        self.eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+        self.eps = _query_endpoints(info)
         self.timeout = timeout
         self.shown, self.left_out, self.exact = 0, 0, True
-        self._session = open_session(client_config(self.eps, _tls_of(info)),
+        tls, key = _tls_of(info), info["sql_key"]
+        if cert is not None:                  # a customer's office certificate
+            customer = _cert_customer(cert, customer)
+            key = f"{key}/{customer}"
+            if tls is not None:
+                tls = (tls[0], str(cert), str(Path(cert).with_suffix(".key")))
+        self._session = open_session(client_config(self.eps, tls),
                                      f"cannot reach the collector at {', '.join(self.eps)}")
         try:
             q = wire.SqlQuery(wire.SCHEMA_VERSION, sql, ALL_ROWS if max_rows is None
@@ -129,10 +150,9 @@ class _CollectorRows:
             # a liveliness token for as long as this reads: gone (| head), the collector
             # stops the query
             reader = uuid.uuid4().hex
-            self._token = self._session.liveliness().declare_token(
-                f"{info['sql_key']}/reader/{reader}")
+            self._token = self._session.liveliness().declare_token(f"{key}/reader/{reader}")
             self._replies = iter(self._session.get(
-                f"{info['sql_key']}?stream={STREAM_CHUNK};reader={reader}",
+                f"{key}?stream={STREAM_CHUNK};reader={reader}",
                 payload=wire.encode(q),
                 timeout=timeout + 5, consolidation=zenoh.ConsolidationMode.NONE,
                 handler=zenoh.handlers.FifoChannel(8)))
@@ -236,25 +256,46 @@ def _tls_of(info: dict) -> tuple[str, str, str] | None:
             str(Path(d) / "collector.key"))
 
 
+def _cert_customer(cert: str, customer: str | None) -> str:
+    """The customer of an office certificate; --customer may only repeat it."""
+    from collector.pki import office_customer
+    mine = office_customer(cert)
+    if customer is not None and customer != mine:
+        raise UsageError(f"--cert {cert} is customer {mine}'s: it cannot query customer "
+                         f"{customer}")
+    return mine
+
+
 @contextmanager
 def open_rows(db: str, sql: str, max_rows: int | None = None, timeout: float = 30.0,
-              customer: str | None = None, count_for: float | None = None):
+              customer: str | None = None, count_for: float | None = None,
+              cert: str | None = None):
     """A read-only query's rows, read in chunks (``chunks()``; then ``left_out`` rows
     after ``max_rows`` were counted, ``exact`` or at least): on the file directly, or
     through the running collector. With ``customer``, the query sees only that
-    customer's rows (collector/tenant.py). Rows left out are counted for up to
-    ``count_for`` seconds (default: half the timeout). Raises QueryError."""
+    customer's rows (collector/tenant.py). With ``cert`` (a customer's office
+    certificate), only through the running collector, as that customer. Rows left out
+    are counted for up to ``count_for`` seconds (default: half the timeout). Raises
+    QueryError."""
     from collector.store import Rows
     if count_for is None:
         count_for = timeout / 2
     if not Path(db).exists():
         raise UsageError(f"{db}: no such database")
-    try:
-        con = duckdb.connect(db, read_only=True)
-    except duckdb.IOException:
-        con = None                         # a running collector holds the file
+    if cert is not None:
+        customer = _cert_customer(cert, customer)
+        from collector.serve import sidecar_path
+        if not sidecar_path(db).exists():
+            raise UsageError(f"--cert: a customer's certificate queries through the running "
+                             f"collector, and none holds {db}")
+        con = None
+    else:
+        try:
+            con = duckdb.connect(db, read_only=True)
+        except duckdb.IOException:
+            con = None                     # a running collector holds the file
     if con is None:
-        with _CollectorRows(db, sql, max_rows, timeout, customer) as rows:
+        with _CollectorRows(db, sql, max_rows, timeout, customer, cert) as rows:
             yield rows
         return
     try:
@@ -276,22 +317,32 @@ def open_rows(db: str, sql: str, max_rows: int | None = None, timeout: float = 3
 
 
 def run_sql(db: str, sql: str, max_rows: int = 10000, timeout: float = 30.0,
-            customer: str | None = None) -> wire.SqlResult:
+            customer: str | None = None, cert: str | None = None) -> wire.SqlResult:
     """Run a read-only query, all its rows at once (at most ``max_rows``; ``truncated``
     says if there were more): on the file directly, or through the running collector.
     With ``customer``, the query sees only that customer's rows (collector/tenant.py)."""
     try:
-        with open_rows(db, sql, max_rows, timeout, customer, count_for=0.0) as rows:
+        with open_rows(db, sql, max_rows, timeout, customer, count_for=0.0,
+                       cert=cert) as rows:
             return rows.result()
     except QueryError as e:
         return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
 
 
-def _complete(db: str, max_rows: int, timeout: float, customer: str | None = None):
+def _cert_only(args) -> str | None:
+    """The customer to check a --cert against (the commands that narrow by customer
+    themselves run office-wide otherwise)."""
+    return args.customer if args.cert else None
+
+
+def _complete(db: str, max_rows: int, timeout: float, customer: str | None = None,
+              cert: str | None = None):
     """A query function for the office commands: all rows of a query, or an error if
-    there are more than ``max_rows`` (a report on part of the data would mislead)."""
+    there are more than ``max_rows`` (a report on part of the data would mislead).
+    With ``cert``, as that customer's office (through the running collector)."""
     def query(sql: str) -> wire.SqlResult:
-        res = run_sql(db, sql, max_rows, timeout, customer)
+        res = run_sql(db, sql, max_rows, timeout, customer if cert is None else
+                      _cert_customer(cert, customer), cert)
         if res.truncated:
             raise UsageError(f"{db}: a query of this command gave more than {max_rows} rows; "
                              "narrow it (e.g. --customer) or split the database")
@@ -360,7 +411,7 @@ def _export(args) -> int:
 
 def _match(args) -> int:
     from collector.match import load_catalog, match
-    figs, out = match(_complete(args.db, 100000, args.timeout),
+    figs, out = match(_complete(args.db, 100000, args.timeout, _cert_only(args), args.cert),
                       load_catalog(args.catalog), args.customer)
     if not figs:
         raise UsageError(f"no cycles of customer {args.customer!r} in {args.db}")
@@ -385,7 +436,7 @@ def _match(args) -> int:
 
 def _report(args) -> int:
     from collector.report import build_report
-    path = build_report(_complete(args.db, 1_000_000, args.timeout),
+    path = build_report(_complete(args.db, 1_000_000, args.timeout, _cert_only(args), args.cert),
                         args.customer, args.out, args.catalog)
     print(f"wrote {path}")
     return 0
@@ -393,7 +444,7 @@ def _report(args) -> int:
 
 def _aemp(args) -> int:
     from collector.aemp import serve_snapshot, snapshot, write_snapshot
-    query = _complete(args.db, 1_000_000, args.timeout, args.customer)
+    query = _complete(args.db, 1_000_000, args.timeout, args.customer, args.cert)
     if args.out:
         paths = write_snapshot(query, args.out)
         print(f"wrote {len(paths)} page(s) under {Path(args.out) / 'Fleet'}")
@@ -419,7 +470,7 @@ def _aemp(args) -> int:
 
 def _representative(args) -> int:
     from collector.representative import representative
-    r = representative(_complete(args.db, 10_000_000, args.timeout),
+    r = representative(_complete(args.db, 10_000_000, args.timeout, _cert_only(args), args.cert),
                        args.customer, args.kind)
     if args.json:
         print(json.dumps(r))
@@ -487,12 +538,21 @@ def _pki(args) -> int:
     if args.pki_command == "init":
         pki.init(args.dir, args.host or ["127.0.0.1", "localhost"])
         print(f"fleet CA and collector certificate written to {args.dir} (keys mode 0600)")
+    elif args.pki_command == "issue" and args.office:
+        pem = pki.issue_office(args.dir, args.customer, days=args.days)
+        print(f"issued {pem} (common name {pki.common_name(pem)}, valid {args.days} days) "
+              f"and its key: customer {args.customer}'s analysts query with --cert {pem} "
+              "and see only its rows; a running collector admits it at its next PKI check")
     elif args.pki_command == "issue":
         pem = pki.issue_machine(args.dir, args.customer, args.machine, days=args.days)
         print(f"issued {pem} (common name {pki.common_name(pem)}, valid {args.days} days) "
               "and its key; a running collector admits it at its next PKI check")
     elif args.pki_command == "status":
         return _pki_status(pki, args)
+    elif args.office:
+        serial = pki.revoke_office(args.dir, args.customer)
+        print(f"revoked the office certificate of {args.customer} (serial {serial:x}); a "
+              "running collector shuts it out at its next PKI check")
     else:
         serial = pki.revoke(args.dir, args.customer, args.machine)
         print(f"revoked {args.customer}/{args.machine} (serial {serial:x}); its key pair is "
@@ -572,7 +632,8 @@ def _sql(args) -> int:
     if cap is not None and cap < 1:
         raise UsageError(f"--max-rows {cap}: give 1 or more (leave it out for all rows)")
     out = sys.stdout
-    with open_rows(args.db, args.query, cap, args.timeout, args.customer) as rows:
+    with open_rows(args.db, args.query, cap, args.timeout, args.customer,
+                   cert=args.cert) as rows:
         if fmt == "table":
             res = rows.result()
             print(format_result(res, fmt, rows.left_out, rows.exact))
@@ -600,6 +661,7 @@ def _office(p: argparse.ArgumentParser, customer: bool = True, timeout: float = 
         p.add_argument("--customer", required=True, metavar="ID")
     p.add_argument("--timeout", type=float, default=timeout,
                    help="seconds to wait for a running collector")
+    p.add_argument("--cert", metavar="PEM", help=CERT_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -635,6 +697,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--checkpoint-every", type=float, default=60.0, metavar="SECONDS",
                    help="write DuckDB's WAL into the database file this often, so the WAL "
                         "never holds more than that much data (default: 60)")
+    s.add_argument("--sql-workers", type=int, default=2, metavar="N",
+                   help="queries answered at once, each on its own connection (default: "
+                        "2); at most 16 more wait, the next is answered 'busy'")
+    s.add_argument("--sql-timeout", type=float, default=600.0, metavar="SECONDS",
+                   help="the longest a query may run, whatever its --timeout (default: "
+                        "600; a customer's at most 300)")
+    s.add_argument("--memory-limit", metavar="SIZE",
+                   help="DuckDB's memory limit for the whole collector, e.g. 8GB or 50%% "
+                        "(default: DuckDB's, 80%% of RAM); a query that needs more fails, "
+                        "the collector goes on")
+    s.add_argument("--tenant-memory", type=float, default=1024.0, metavar="MIB",
+                   help="what a customer's query may use beyond the copy of its rows "
+                        "(default: 1024 MiB)")
     s.add_argument("-c", "--config", metavar="FILE",
                    help="Zenoh configuration (JSON5, e.g. deploy/zenoh-collector.json5); "
                         "--listen and disabled discovery override it")
@@ -658,6 +733,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--timeout", type=float, default=30.0,
                    help="seconds for the whole answer through a running collector, and "
                         "in tenant mode (default: 30)")
+    q.add_argument("--cert", metavar="PEM", help=CERT_HELP)
     q.set_defaults(run=_sql)
     ms = sub.add_parser("machines", help="list the machine registry; set a machine's time zone",
                         description="List the registered machines (from their agents' "
@@ -691,7 +767,12 @@ def build_parser() -> argparse.ArgumentParser:
         px = pks.add_parser(name, help=hlp)
         px.add_argument("--dir", required=True, metavar="PKI")
         px.add_argument("--customer", required=True, metavar="ID", help=f"customer id: {ID_RULE}")
-        px.add_argument("--machine", required=True, metavar="ID", help="machine id, the same rule")
+        who = px.add_mutually_exclusive_group(required=True)
+        who.add_argument("--machine", metavar="ID", help="machine id, the same rule")
+        who.add_argument("--office", action="store_true",
+                         help="the customer's office certificate instead: its analysts "
+                              "query the collector with it (sql/report/match/aemp --cert) "
+                              "and see only this customer's rows")
         if name == "issue":
             px.add_argument("--days", type=int, default=825,
                             help="validity in days (default: 825)")

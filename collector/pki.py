@@ -5,11 +5,17 @@
     PKI/machines/<customer>/<machine>.pem, .key
                                      a machine certificate; common name
                                      customer/machine#<tag of its serial>
+    PKI/office/<customer>.pem, .key  a customer's office certificate (its analysts'
+                                     `sql`/`report`/`match` through the collector);
+                                     common name office:<customer>#<tag of its serial>
     PKI/revoked.txt                  serial numbers taken out (one per line)
 
 Access: `serve --tls-dir` derives Zenoh access control from the issued certificates:
 each machine's current certificate (by its common name) may use only
-fleet/<customer>/<machine>/**.
+fleet/<customer>/<machine>/**; each customer's office certificate only that customer's
+SQL face, fleet/collector/*/sql/<customer> (the collector takes the tenant from the key,
+so the certificate decides which rows a query sees, never a flag of the client); the
+collector's own certificate (the office's administrators, on the collector's host) all.
 
 Expiry: `pki status` lists every certificate with its expiry (exit 1 when one expires
 within --warn-days, for a monitoring job); `serve --tls-dir` logs a warning for each
@@ -35,7 +41,8 @@ from shared.ids import check_id, is_id
 
 __all__ = ["init", "issue_machine", "machine_cn", "common_name", "revoke", "revoked_serials",
            "machine_paths", "machines", "access_control", "status", "expiry_warnings",
-           "CertStatus", "OFFICE_CN", "EXPIRY_WARN_DAYS"]
+           "CertStatus", "OFFICE_CN", "EXPIRY_WARN_DAYS", "office_paths", "office_cn",
+           "issue_office", "revoke_office", "offices", "office_customer"]
 
 #: certificates expiring within this many days are warned about
 EXPIRY_WARN_DAYS = 30
@@ -163,17 +170,80 @@ def issue_machine(d: str | Path, customer: str, machine: str, days: int = 825) -
 
 
 def revoke(d: str | Path, customer: str, machine: str) -> int:
+    return _revoke(d, *machine_paths(d, customer, machine), f"{customer}/{machine}")
+
+
+def _revoke(d: str | Path, pem: Path, keyf: Path, what: str) -> int:
     x509, *_ = _x()
-    pem, keyf = machine_paths(d, customer, machine)
     try:
         cert = x509.load_pem_x509_certificate(pem.read_bytes())
     except OSError:
-        raise UsageError(f"no certificate of {customer}/{machine} in {d}") from None
+        raise UsageError(f"no certificate of {what} in {d}") from None
     with (Path(d) / "revoked.txt").open("a") as fh:
-        fh.write(f"{cert.serial_number:x} {customer}/{machine}\n")
+        fh.write(f"{cert.serial_number:x} {what}\n")
     pem.rename(pem.with_suffix(".pem.revoked"))
     keyf.unlink(missing_ok=True)
     return cert.serial_number
+
+
+def office_paths(d: str | Path, customer: str) -> tuple[Path, Path]:
+    """A customer's office certificate and key: PKI/office/<customer>.pem, .key (the
+    same checks as machine_paths)."""
+    check_id(customer, "customer")
+    base = Path(d).resolve() / "office"
+    out = base / f"{customer}.pem", base / f"{customer}.key"
+    for f in out:
+        if f.resolve().parent != base:
+            raise UsageError(f"{f}: leads outside {base} (a symbolic link?); refusing to "
+                             "use it")
+    return out
+
+
+def office_cn(customer: str, serial: int) -> str:
+    """An office certificate's common name; ':' is in no id, so no machine's can match."""
+    return f"office:{customer}#{serial & 0xFFFFFFFF:08x}"
+
+
+def office_customer(pem: str | Path) -> str:
+    """The customer an office certificate is for (UsageError if it is not one)."""
+    try:
+        cn = common_name(Path(pem))
+    except OSError as e:
+        raise UsageError(f"{pem}: cannot read the certificate: {e.strerror}") from None
+    except ValueError:
+        raise UsageError(f"{pem}: not a PEM certificate") from None
+    if not cn.startswith("office:") or "#" not in cn or not is_id(cn[7:cn.index("#")]):
+        raise UsageError(f"{pem}: not a customer's office certificate (common name "
+                         f"{cn!r}); issue one with `fleet-collector pki issue --office`")
+    return cn[7:cn.index("#")]
+
+
+def issue_office(d: str | Path, customer: str, days: int = 825) -> Path:
+    """A new office certificate and key for ``customer`` (replacing any it had)."""
+    x509, *_ = _x()
+    pem, keyf = office_paths(d, customer)
+    serial = x509.random_serial_number()
+    cn = office_cn(customer, serial)
+    if len(cn) > 64:
+        raise UsageError(f"{customer}: a customer id for an office certificate has at most "
+                         f"{64 - len(cn) + len(customer)} characters")
+    ca, ca_key = _load(Path(d))
+    cert, key = _sign(cn, ca, ca_key, days, client=True, serial=serial)
+    _write_key(keyf, key)
+    _write_cert(pem, cert)
+    return pem
+
+
+def revoke_office(d: str | Path, customer: str) -> int:
+    return _revoke(d, *office_paths(d, customer), f"office:{customer}")
+
+
+def offices(d: str | Path) -> list[str]:
+    """The customers with an issued, not revoked office certificate."""
+    base = Path(d) / "office"
+    if not base.exists():
+        return []
+    return sorted(p.stem for p in base.glob("*.pem") if is_id(p.stem))
 
 
 OFFICE_CN = "fleet collector"
@@ -203,6 +273,14 @@ def access_control(d: str | Path) -> dict:
     subjects = [{"id": f"s{i}", "cert_common_names": [common_name(machine_paths(d, c, m)[0])]}
                 for i, (c, m) in enumerate(ms)]
     policies = [{"rules": [f"m{i}"], "subjects": [f"s{i}"]} for i in range(len(ms))]
+    for i, c in enumerate(offices(d)):
+        rules.append({"id": f"o{i}", "messages": _MACHINE_MESSAGES,
+                      "flows": ["ingress", "egress"], "permission": "allow",
+                      "key_exprs": [f"fleet/collector/*/sql/{c}",
+                                    f"fleet/collector/*/sql/{c}/reader/*"]})
+        subjects.append({"id": f"t{i}",
+                         "cert_common_names": [common_name(office_paths(d, c)[0])]})
+        policies.append({"rules": [f"o{i}"], "subjects": [f"t{i}"]})
     rules.append({"id": "office", "messages": _MACHINE_MESSAGES, "flows": ["ingress", "egress"],
                   "permission": "allow", "key_exprs": ["fleet/**"]})
     subjects.append({"id": "office", "cert_common_names": [OFFICE_CN]})
@@ -259,6 +337,7 @@ def status(d: str | Path) -> list[CertStatus]:
         raise UsageError(f"{d}: no fleet CA here; run `fleet-collector pki init --dir {d}`")
     files = [("ca", d / "ca.pem"), ("collector", d / "collector.pem")]
     files += [("machine", machine_paths(d, c, m)[0]) for c, m in machines(d)]
+    files += [("office", office_paths(d, c)[0]) for c in offices(d)]
     out = []
     for role, f in files:
         cert = _read_cert(f)

@@ -2,6 +2,7 @@
 
 Queryables:  fleet/**/ingest (batches of summaries), fleet/**/hello (registration),
              fleet/collector/<name>/sql (read-only SQL for ``fleet-collector sql``),
+             fleet/collector/<name>/sql/<customer> (the same, one customer's rows only),
              fleet/collector/<name>/admin (``fleet-collector machines --tz``, applied by
              the ingest thread: collector/admin.py).
 SQL results: one reply (SqlResult) with at most SqlQuery.max_rows rows (capped at a
@@ -18,14 +19,17 @@ machine is issued or revoked; certificate expiry warned at start and daily.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import os
 import queue
 import re
 import signal
+import socket
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import zenoh
@@ -36,6 +40,7 @@ from collector.pki import access_control, expiry_warnings
 from collector.store import Store
 from shared import wire
 from shared.errors import UsageError
+from shared.ids import id_problem
 from shared.zconfig import collector_config, zenoh_reason
 
 __all__ = ["serve", "sidecar_path"]
@@ -72,60 +77,142 @@ def sidecar_path(db: str | Path) -> Path:
     return Path(str(db) + ".collector.json")
 
 
-class _SqlWorker(threading.Thread):
-    """Read-only SQL for ``fleet-collector sql`` and the periodic Parquet export, on the
-    store's reader connection."""
+#: seconds a query may run at most, whatever the requester asks (serve --sql-timeout)
+SQL_TIMEOUT = 600.0
+#: ... and a tenant's (a customer's certificate, or --customer)
+TENANT_TIMEOUT = 300.0
+#: queries waiting for a worker; past that a query is answered "busy" at once
+SQL_QUEUE = 16
 
-    def __init__(self, store: Store) -> None:
-        super().__init__(name="sql", daemon=True)
-        self.store = store
+
+class _SqlFace:
+    """Read-only SQL for ``fleet-collector sql`` (and the periodic Parquet export):
+    ``workers`` threads, each on a connection of its own, so one long query does not
+    hold the others; at most SQL_QUEUE queries wait, and a tenant has at most one query
+    waiting or running. Each query runs in a read-only transaction, within the time cap
+    and (tenants) the memory cap.
+
+    The tenant comes from the key a query arrives on: ``<sql_key>/<customer>`` is the
+    face of one customer (with TLS, the access control lets a customer's office
+    certificate reach only its own), where ``SqlQuery.customer`` can only repeat it;
+    on ``<sql_key>`` itself (the office, with the collector's certificate) it may name
+    any customer or none."""
+
+    def __init__(self, store: Store, sql_key: str, workers: int = 2,
+                 timeout: float = SQL_TIMEOUT, tenant_memory: int | None = None) -> None:
+        from collector.tenant import TENANT_MEMORY
+        self.store, self.sql_key = store, sql_key
+        self.timeout = timeout
+        self.tenant_memory = TENANT_MEMORY if tenant_memory is None else tenant_memory
         self.session = None          # the open Zenoh session (to see a requester leave)
-        self.q: queue.Queue = queue.Queue(maxsize=64)
+        self.q: queue.Queue = queue.Queue(maxsize=SQL_QUEUE)
+        self._lock = threading.Lock()
+        self._tenants: set[str] = set()     # customers with a query waiting or running
+        self.threads = [threading.Thread(target=self._work, args=(store.reader_cursor(),),
+                                         name=f"sql-{i}", daemon=True)
+                        for i in range(max(1, workers))]
 
-    def on_query(self, query) -> None:
+    def start(self) -> None:
+        for t in self.threads:
+            t.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        for _ in self.threads:
+            self.q.put(None)
+        for t in self.threads:
+            t.join(timeout)
+
+    def export(self, directory: str) -> None:
+        self.q.put(("export", directory))
+
+    def _refuse(self, query, why: str) -> None:
         try:
-            self.q.put_nowait(query)
-        except queue.Full:
+            query.reply(query.key_expr, wire.encode(
+                wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=why)))
+        finally:
             query.drop()
 
-    def run(self) -> None:
-        while True:
-            query = self.q.get()
-            if query is None:
+    def on_query(self, query) -> None:
+        key = str(query.key_expr)
+        tenant = None
+        if key != self.sql_key:
+            tenant = key[len(self.sql_key) + 1:]
+            if id_problem(tenant, "customer") is not None:
+                self._refuse(query, f"{tenant!r} is not a customer id")
                 return
-            if isinstance(query, tuple):      # ("export", directory)
-                try:
-                    n = export_parquet(self.store.reader, query[1])
-                    log.info("exported %d cycles to %s", n, query[1])
-                except Exception:
-                    log.exception("export to %s failed", query[1])
-                continue
-            try:
-                payload = query.payload.to_bytes() if query.payload is not None else b""
-                try:
-                    msg = wire.decode(payload)
-                    if not isinstance(msg, wire.SqlQuery):
-                        raise wire.WireError("expected an sql message")
-                    chunk = query.parameters.get("stream")
-                    if chunk is not None:
-                        self._stream(query, msg, chunk)
-                        continue
-                    rows = max(1, min(msg.max_rows, 1_000_000))
-                    if msg.customer is not None:
-                        from collector.tenant import tenant_query
-                        res = tenant_query(self.store.reader, msg.customer, msg.sql, rows,
-                                           min(max(msg.timeout, 0.1), 300.0))
-                    else:
-                        res = self.store.query(msg.sql, rows)
-                except wire.WireError as e:
-                    res = wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
-                query.reply(query.key_expr, wire.encode(res))
-            except Exception:
-                log.exception("sql query failed")
-            finally:
-                query.drop()
+            with self._lock:
+                if tenant in self._tenants:
+                    self._refuse(query, f"busy: a query of customer {tenant} is still "
+                                        "running; one at a time")
+                    return
+                self._tenants.add(tenant)
+        try:
+            self.q.put_nowait((query, tenant))
+        except queue.Full:
+            self._done(tenant)
+            log.warning("sql: %d queries waiting; one more refused", SQL_QUEUE)
+            self._refuse(query, f"busy: {SQL_QUEUE} queries are waiting; try again later")
 
-    def _stream(self, query, msg: wire.SqlQuery, chunk: str) -> None:
+    def _done(self, tenant: str | None) -> None:
+        if tenant is not None:
+            with self._lock:
+                self._tenants.discard(tenant)
+
+    def _work(self, con) -> None:
+        try:
+            while True:
+                item = self.q.get()
+                if item is None:
+                    return
+                if item[0] == "export":
+                    try:
+                        n = export_parquet(con, item[1])
+                        log.info("exported %d cycles to %s", n, item[1])
+                    except Exception:
+                        log.exception("export to %s failed", item[1])
+                    continue
+                query, tenant = item
+                try:
+                    self._answer(con, query, tenant)
+                except Exception:
+                    log.exception("sql query failed")
+                finally:
+                    self._done(tenant)
+                    query.drop()
+        finally:
+            con.close()
+
+    def _answer(self, con, query, tenant: str | None) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            msg = wire.decode(payload)
+            if not isinstance(msg, wire.SqlQuery):
+                raise wire.WireError("expected an sql message")
+            customer = msg.customer
+            if tenant is not None:
+                if customer not in (None, tenant):
+                    raise wire.WireError(f"this face is customer {tenant}'s; it cannot "
+                                         f"query customer {customer}")
+                customer = tenant
+            cap = min(self.timeout, TENANT_TIMEOUT) if customer is not None else self.timeout
+            timeout = min(max(msg.timeout, 0.1), cap)
+            chunk = query.parameters.get("stream")
+            if chunk is not None:
+                self._stream(con, query, msg, chunk, customer, timeout)
+                return
+            rows = max(1, min(msg.max_rows, 1_000_000))
+            if customer is not None:
+                from collector.tenant import tenant_query
+                res = tenant_query(con, customer, msg.sql, rows, timeout,
+                                   memory=self.tenant_memory)
+            else:
+                res = self.store.query(msg.sql, rows, con=con, timeout=timeout)
+        except wire.WireError as e:
+            res = wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
+        query.reply(query.key_expr, wire.encode(res))
+
+    def _stream(self, con, query, msg: wire.SqlQuery, chunk: str, customer: str | None,
+                timeout: float) -> None:
         """The whole result (or its first max_rows rows) in parts of ``chunk`` rows."""
         from collector.store import QueryError
         from collector.tenant import tenant_rows
@@ -150,8 +237,6 @@ class _SqlWorker(threading.Thread):
                                self.session.liveliness().get(reader_key, timeout=2))
             except zenoh.ZError:
                 return False
-        # a tenant holds the SQL face for at most 5 minutes, the office for an hour
-        timeout = min(max(msg.timeout, 0.1), 3600.0 if msg.customer is None else 300.0)
         part = 0
         sent = 0
 
@@ -164,11 +249,11 @@ class _SqlWorker(threading.Thread):
             part += 1
 
         try:
-            if msg.customer is not None:
-                ctx = tenant_rows(self.store.reader, msg.customer, msg.sql, cap, timeout,
-                                  chunk=size, count_for=timeout / 2)
+            if customer is not None:
+                ctx = tenant_rows(con, customer, msg.sql, cap, timeout, chunk=size,
+                                  count_for=timeout / 2, memory=self.tenant_memory)
             else:
-                ctx = self.store.rows(msg.sql, cap, chunk=size, timeout=timeout,
+                ctx = self.store.rows(msg.sql, cap, con=con, chunk=size, timeout=timeout,
                                       count_for=timeout / 2)
             with ctx as rows:
                 for block in rows.chunks():
@@ -190,12 +275,40 @@ class _SqlWorker(threading.Thread):
 _READER = re.compile(r"^[0-9a-f]{8,64}$")
 
 
+def is_loopback(endpoint: str) -> bool:
+    """Whether ``endpoint`` (PROTO/HOST:PORT) listens on this host's loopback only:
+    127.0.0.0/8, ::1 or localhost. 0.0.0.0 and [::] listen on every address."""
+    host = endpoint.split("/", 1)[-1].rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def _office_session(endpoints: list[str] | None, stop: threading.Event):
+    """The loopback-only session of the SQL and admin faces, or None (not needed)."""
+    if not endpoints:
+        yield None
+        return
+    with _open(collector_config(endpoints), stop, endpoints) as s:
+        yield s
+
+
 def pki_state(tls_dir: str | Path) -> tuple:
     """What the access control is made of: the certificate files and the revocation
     list, by name, size and modification time (cheap to poll)."""
     d = Path(tls_dir)
     files = [d / "ca.pem", d / "collector.pem", d / "revoked.txt",
-             *sorted((d / "machines").glob("*/*.pem"))]
+             *sorted((d / "machines").glob("*/*.pem")), *sorted((d / "office").glob("*.pem"))]
     out = []
     for f in files:
         try:
@@ -211,10 +324,17 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
           config_file: str | None = None, connect: list[str] | None = None,
           export_dir: str | None = None, export_every: float = 300.0,
           tls_dir: str | None = None, pki_poll: float = 10.0,
-          checkpoint_every: float = 60.0) -> int:
+          checkpoint_every: float = 60.0, sql_workers: int = 2,
+          sql_timeout: float = SQL_TIMEOUT, memory_limit: str | None = None,
+          tenant_memory: int | None = None) -> int:
     """Run until ``stop``. With ``tls_dir``, the PKI is checked every ``pki_poll``
     seconds (0: never): a machine issued or revoked since reopens the Zenoh session with
-    the new access control (agents reconnect and resend; nothing acknowledged is lost)."""
+    the new access control (agents reconnect and resend; nothing acknowledged is lost).
+
+    Without ``tls_dir`` nobody can be told from anybody, so the SQL and admin faces are
+    offered only on loopback: on the session itself when every ``listen`` endpoint is a
+    loopback one, otherwise on a second, loopback-only session (its endpoint in the
+    sidecar file, for the office tools on this host)."""
     base = subscribe.rstrip("/")
     if not base.endswith("**"):
         raise ValueError(f"--subscribe {subscribe!r} must end with /** (e.g. fleet/acme/**)")
@@ -224,8 +344,15 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                     "(a WAL cut short, or a database restored from a backup): rows may be "
                     "missing; agents send again what they still hold (their retention)",
                     db, store.lost_commits)
+    try:
+        store.confine([export_dir] if export_dir else [], memory_limit)
+    except ValueError as e:
+        store.close()
+        raise UsageError(f"--memory-limit: {e}") from None
+    name = collector_name(db)
+    sql_key = wire.keys.collector_sql(name)
     ingest = AdminIngestor(store, checkpoint_every=checkpoint_every)
-    sqlw = _SqlWorker(store)
+    sqlw = _SqlFace(store, sql_key, sql_workers, sql_timeout, tenant_memory)
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for s in (signal.SIGINT, signal.SIGTERM):
@@ -233,7 +360,12 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
     ingest.start()
     sqlw.start()
     side = sidecar_path(db)
-    name = collector_name(db)
+    office_eps = None
+    if not tls_dir and not all(is_loopback(e) for e in listen):
+        office_eps = [f"tcp/127.0.0.1:{_free_port()}"]
+        log.warning("plain TCP on %s: the SQL and admin faces are served only on %s "
+                    "(loopback); give --tls-dir to reach them with certificates",
+                    ", ".join(listen), office_eps[0])
     try:
         tls = None
         if tls_dir:
@@ -256,20 +388,24 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                 log.info("access control: %d machine certificates, each on its own keys",
                          len(acl["subjects"]) - 1)
             reload = False
-            with _open(zconf, stop, listen, 15.0 if reopen else 0.0) as session:
+            with _open(zconf, stop, listen, 15.0 if reopen else 0.0) as session, \
+                    _office_session(office_eps, stop) as office:
+                face = office or session
                 q1 = session.declare_queryable(f"{base}/ingest" if base != "fleet/**" else
                                                "fleet/*/*/ingest", ingest.on_query)
                 q2 = session.declare_queryable(f"{base}/hello" if base != "fleet/**" else
                                                "fleet/*/*/hello", ingest.on_query)
-                q3 = session.declare_queryable(wire.keys.collector_sql(name), sqlw.on_query)
-                q4 = session.declare_queryable(admin_key(name), ingest.on_admin)
+                q3 = face.declare_queryable(sql_key, sqlw.on_query)
+                q3t = face.declare_queryable(f"{sql_key}/*", sqlw.on_query)   # tenants
+                q4 = face.declare_queryable(admin_key(name), ingest.on_admin)
                 live = session.liveliness().declare_subscriber(
                     "fleet/*/*/alive" if base == "fleet/**" else f"{base}/alive",
                     ingest.on_presence, history=True)
                 token = session.liveliness().declare_token(wire.keys.collector_alive(name))
-                sqlw.session = session
+                sqlw.session = face
                 side.write_text(json.dumps({"pid": os.getpid(), "listen": listen,
-                                            "sql_key": wire.keys.collector_sql(name),
+                                            "query_endpoints": office_eps or listen,
+                                            "sql_key": sql_key,
                                             "admin_key": admin_key(name),
                                             "tls_dir": str(Path(tls_dir).resolve())
                                             if tls_dir else None}))
@@ -281,7 +417,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                     now = time.monotonic()
                     if export_dir and now >= next_export:
                         next_export = now + export_every
-                        sqlw.q.put(("export", export_dir))
+                        sqlw.export(export_dir)
                     if tls_dir and now >= next_expiry:
                         next_expiry = now + 86400.0     # at the start, then daily
                         try:
@@ -301,7 +437,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
                                 continue
                             state, reload = new, True
                             break
-                for h in (q1, q2, q3, q4, live, token):
+                for h in (q1, q2, q3, q3t, q4, live, token):
                     h.undeclare()
                 sqlw.session = None
                 # answer what is queued while the session is still open
@@ -320,9 +456,8 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
             log.info("the PKI changed (a machine issued or revoked): reopening the Zenoh "
                      "session with the new access control")
         if export_dir:
-            sqlw.q.put(("export", export_dir))
-        sqlw.q.put(None)
-        sqlw.join(timeout=5)
+            sqlw.export(export_dir)
+        sqlw.stop()
     finally:
         side.unlink(missing_ok=True)
         store.close()

@@ -132,9 +132,6 @@ def table_ddl() -> dict[str, str]:
     return out
 
 
-_READ_TYPES = {"SELECT", "EXPLAIN"}
-
-
 class QueryError(ValueError):
     """A query that cannot run or stopped: its message is for the user."""
 
@@ -144,38 +141,48 @@ class ReadOnlyError(QueryError):
 
 
 _LEADING_COMMENT = re.compile(r"\s*(--[^\n]*(\n|$)|/\*.*?\*/)", re.S)
-_EXPLAIN = re.compile(r"\s*EXPLAIN\b(\s+ANALY[SZ]E\b)?\s*(\([^()]*\))?", re.I)
+_EXPLAIN = re.compile(r"\s*EXPLAIN\b(\s+(?P<analyze>ANALY[SZ]E)\b)?\s*(\([^()]*\))?", re.I)
 
 
-def _explained(text: str) -> str | None:
-    """The statement an EXPLAIN statement explains, or None if it cannot be told."""
+def _explained(text: str) -> tuple[str, bool] | None:
+    """The statement an EXPLAIN statement explains and whether it is EXPLAIN ANALYZE,
+    or None if it cannot be told."""
     while m := _LEADING_COMMENT.match(text):
         text = text[m.end():]
     m = _EXPLAIN.match(text)
-    return text[m.end():] if m else None
+    return (text[m.end():], m.group("analyze") is not None) if m else None
 
 
 def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
-    """Only queries: SELECT, and EXPLAIN of a SELECT (EXPLAIN ANALYZE runs what it
-    explains, so an EXPLAIN ANALYZE DELETE would delete)."""
+    """One query: a SELECT (WITH ... SELECT, FROM-first and VALUES included), or EXPLAIN
+    of one. Refused: more than one statement, EXPLAIN ANALYZE (it runs what it explains),
+    and every other statement type (PRAGMA, COPY, ATTACH, SET, CALL, writes, DDL...).
+    This is the first of three walls: the SQL face also runs each query in a read-only
+    transaction, on a database whose file access is off (Store.confine)."""
     try:
         stmts = con.extract_statements(sql)
     except duckdb.Error as e:
         raise ReadOnlyError(f"cannot parse: {e}") from None
     if not stmts:
         raise ReadOnlyError("no statement")
-    for s in stmts:
-        name = str(s.type).rsplit(".", 1)[-1]
-        if name not in _READ_TYPES:
-            raise ReadOnlyError(f"only queries are allowed here, not {name}")
-        if name == "EXPLAIN":
-            inner = _explained(s.query)
-            if inner is None:
-                raise ReadOnlyError("only EXPLAIN of a query is allowed here")
-            try:
-                check_read_only(con, inner)
-            except ReadOnlyError as e:
-                raise ReadOnlyError(f"EXPLAIN: {e}") from None
+    if len(stmts) > 1:
+        raise ReadOnlyError(f"one statement at a time, not {len(stmts)}")
+    s = stmts[0]
+    name = str(s.type).rsplit(".", 1)[-1]
+    if name == "EXPLAIN":
+        inner = _explained(s.query)
+        if inner is None:
+            raise ReadOnlyError("only EXPLAIN of a query is allowed here")
+        if inner[1]:
+            raise ReadOnlyError("only queries are allowed here, not EXPLAIN ANALYZE "
+                                "(it runs the statement; EXPLAIN without ANALYZE shows "
+                                "the plan)")
+        try:
+            check_read_only(con, inner[0])
+        except ReadOnlyError as e:
+            raise ReadOnlyError(f"EXPLAIN: {e}") from None
+    elif name != "SELECT":
+        raise ReadOnlyError(f"only queries are allowed here, not {name}")
 
 
 def check_zone(name: str) -> str:
@@ -234,11 +241,14 @@ class Rows:
     size whatever the result's size. At most ``max_rows`` rows (None: all) come out of
     ``chunks()``; the rows after them are counted, not kept, for up to ``count_for``
     seconds: afterwards ``left_out`` says how many (at least, unless ``exact``).
-    ``timeout`` (seconds, None: none) interrupts the whole query, fetching included."""
+    ``timeout`` (seconds, None: none) interrupts the whole query, fetching included.
+    ``read_only``: the query runs in a read-only transaction (rolled back at ``close``),
+    so even a statement the check let through cannot write to the database."""
 
     def __init__(self, con: duckdb.DuckDBPyConnection, sql: str,
                  max_rows: int | None = None, chunk: int = 2048,
-                 timeout: float | None = None, count_for: float = 30.0) -> None:
+                 timeout: float | None = None, count_for: float = 30.0,
+                 read_only: bool = False) -> None:
         check_read_only(con, sql)
         self.max_rows, self.chunk, self.count_for = max_rows, max(1, chunk), count_for
         self.timeout = timeout
@@ -246,6 +256,11 @@ class Rows:
         self.left_out = 0
         self.exact = True
         self._timer = None
+        self._con = con
+        self._txn = False
+        if read_only:
+            con.execute("BEGIN TRANSACTION READ ONLY").fetchall()
+            self._txn = True
         if timeout is not None:
             self._timer = threading.Timer(timeout, con.interrupt)
             self._timer.daemon = True
@@ -267,6 +282,12 @@ class Rows:
     def close(self) -> None:
         if self._timer is not None:
             self._timer.cancel()
+        if self._txn:
+            self._txn = False
+            try:
+                self._con.execute("ROLLBACK").fetchall()
+            except duckdb.Error:
+                pass                  # no transaction left to end (an interrupted query)
 
     def __enter__(self) -> Rows:
         return self
@@ -319,6 +340,7 @@ class Store:
         from collector.views import create_views
         create_views(self.con)
         # the SQL face's own connection to the same database, used by one thread only
+        # (each further SQL worker takes its own: reader_cursor())
         self.reader = self.con.cursor()
         self.instance = uuid.uuid4().hex[:12]    # changes at every start: agents re-hello
         rows = self._run("SELECT value FROM collector_state WHERE key = 'commits'")
@@ -333,6 +355,28 @@ class Store:
         #: transactions this collector had committed that the file no longer holds
         self.lost_commits = max(noted - self.commits, 0) if noted is not None else 0
         self._note()
+
+    def confine(self, allowed_dirs: list[str | Path] = (),
+                memory_limit: str | None = None) -> None:
+        """Lock the database down for serving queries: no file access but the database's
+        own files (its spill directory included) and ``allowed_dirs`` (the Parquet
+        export), an optional memory limit (DuckDB's syntax: '4GB', '50%'), and the
+        configuration locked, so no query can undo it."""
+        if memory_limit is not None:
+            try:
+                self._run(f"SET memory_limit = '{memory_limit.replace(chr(39), '')}'")
+            except duckdb.Error as e:
+                raise ValueError(f"memory limit {memory_limit!r}: {e}") from None
+        dirs = [Path(d).resolve() for d in allowed_dirs]
+        dirs.append(Path(str(self.path) + ".tmp").resolve())
+        listed = ", ".join("'" + (str(d) + "/").replace("'", "''") + "'" for d in dirs)
+        self._run(f"SET allowed_directories = [{listed}]")
+        self._run("SET enable_external_access = false")
+        self._run("SET lock_configuration = true")
+
+    def reader_cursor(self) -> duckdb.DuckDBPyConnection:
+        """One more connection to the database for a query thread of its own."""
+        return self.con.cursor()
 
     def close(self) -> None:
         try:
@@ -613,14 +657,20 @@ class Store:
                   [customer, machine, online, now])
 
     # -- reads -----------------------------------------------------------------------------
-    def query(self, sql: str, max_rows: int = 10000) -> wire.SqlResult:
-        """A read-only query on the reader connection (safe beside the ingest thread)."""
+    def query(self, sql: str, max_rows: int = 10000,
+              con: duckdb.DuckDBPyConnection | None = None,
+              timeout: float | None = None) -> wire.SqlResult:
+        """A read-only query on the reader connection, or ``con`` (safe beside the ingest
+        thread), stopped after ``timeout`` seconds (None: never)."""
         try:
-            with self.rows(sql, max_rows, count_for=0.0) as rows:
+            with self.rows(sql, max_rows, con=con, count_for=0.0, timeout=timeout) as rows:
                 return rows.result()
         except QueryError as e:
             return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
 
-    def rows(self, sql: str, max_rows: int | None = None, **kw) -> Rows:
-        """A read-only query on the reader connection, read in chunks (see Rows)."""
-        return Rows(self.reader, sql, max_rows, **kw)
+    def rows(self, sql: str, max_rows: int | None = None,
+             con: duckdb.DuckDBPyConnection | None = None, **kw) -> Rows:
+        """A read-only query (in a read-only transaction) on the reader connection, or on
+        ``con`` (a worker's reader_cursor()), read in chunks (see Rows)."""
+        return Rows(self.reader if con is None else con, sql, max_rows, read_only=True,
+                    **kw)

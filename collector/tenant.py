@@ -4,7 +4,9 @@ The query runs in a fresh in-memory DuckDB holding copies of C's rows only (cycl
 machines, presence), with this release's views defined over them; external access is
 switched off and the configuration locked before the query runs, so it cannot read or
 write files, attach databases or load extensions. Statements other than queries are
-refused; results are capped in rows and time.
+refused; results are capped in rows, time and memory: the copy may grow by at most
+``memory`` bytes while the query runs (TENANT_MEMORY by default), past which the query
+fails with DuckDB's out-of-memory error and the collector is untouched.
 """
 
 from __future__ import annotations
@@ -22,12 +24,17 @@ __all__ = ["tenant_query", "tenant_rows", "TENANT_TABLES"]
 
 TENANT_TABLES = ("cycles", "machines", "presence", "operating")
 
+#: bytes a tenant query may use beyond the copy of the customer's rows
+TENANT_MEMORY = 1 << 30
+
 
 def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
-                 max_rows: int = 10000, timeout: float = 30.0) -> wire.SqlResult:
+                 max_rows: int = 10000, timeout: float = 30.0,
+                 memory: int = TENANT_MEMORY) -> wire.SqlResult:
     """Run ``sql`` for ``customer`` on copies of its rows taken through ``source``."""
     try:
-        with tenant_rows(source, customer, sql, max_rows, timeout, count_for=0.0) as rows:
+        with tenant_rows(source, customer, sql, max_rows, timeout, count_for=0.0,
+                         memory=memory) as rows:
             return rows.result()
     except QueryError as e:
         return wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=str(e))
@@ -36,7 +43,7 @@ def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
 @contextmanager
 def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
                 max_rows: int | None = None, timeout: float = 30.0,
-                **kw) -> Iterator[Rows]:
+                memory: int = TENANT_MEMORY, **kw) -> Iterator[Rows]:
     """``sql`` for ``customer``, read in chunks (collector.store.Rows) within ``timeout``
     seconds, fetching included; raises QueryError."""
     why = id_problem(customer, "customer")
@@ -60,6 +67,8 @@ def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
             box.unregister("_src")
         from collector.views import create_views
         create_views(box)
+        held = box.execute("SELECT sum(memory_usage_bytes) FROM duckdb_memory()").fetchall()
+        box.execute(f"SET memory_limit = '{int(held[0][0] or 0) + int(memory)}B'").fetchall()
         box.execute("SET enable_external_access = false").fetchall()
         box.execute("SET lock_configuration = true").fetchall()
         with Rows(box, sql, max_rows, timeout=timeout, **kw) as rows:

@@ -5,6 +5,8 @@ begins with a letter or a digit (so never ``.``, ``..`` or a hidden file name). 
 are case-sensitive. They name key chunks (fleet/<customer>/<machine>/...), files of
 the PKI (machines/<customer>/<machine>.pem) and export partitions, so nothing else
 is allowed: no path separators, no wildcards, no control or direction characters.
+One customer id is reserved: ``collector``, whose key chunk fleet/collector/... holds
+the collectors' own faces (SQL, admin): a machine of that customer would be let onto them.
 """
 
 from __future__ import annotations
@@ -13,11 +15,13 @@ import re
 
 from shared.errors import UsageError
 
-__all__ = ["ID_MAX", "ID_RULE", "check_id", "id_problem", "is_id"]
+__all__ = ["ID_MAX", "ID_RULE", "RESERVED_CUSTOMERS", "check_id", "id_problem", "is_id"]
 
 ID_MAX = 64
 ID_RULE = (f"1-{ID_MAX} ASCII letters, digits, '.', '_' or '-', beginning with a letter "
            "or digit")
+#: customer ids taken by the key space itself
+RESERVED_CUSTOMERS = frozenset({"collector"})
 _ID = re.compile(rf"[A-Za-z0-9][A-Za-z0-9._-]{{0,{ID_MAX - 1}}}")
 
 
@@ -35,8 +39,12 @@ def _shown(value: object) -> str:
 
 
 def id_problem(value: object, what: str = "id") -> str | None:
-    """Why ``value`` is not an id (a one-line reason naming it and the rule), or None."""
+    """Why ``value`` is not an id (a one-line reason naming it and the rule), or None.
+    A ``what`` naming a customer also refuses the reserved customer ids."""
     if is_id(value):
+        if "customer" in what and value in RESERVED_CUSTOMERS:
+            return (f"{what} {value!r} is reserved (fleet/{value}/... are the collectors' "
+                    "own keys)")
         return None
     return f"{what} {_shown(value)} is not an id ({ID_RULE})"
 

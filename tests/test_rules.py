@@ -181,5 +181,7 @@ def test_explain_analyze_runs_only_queries(tenant_db):
         r = tenant_db.query(q)
         assert r.error is not None and "only queries are allowed" in r.error, (q, r)
     assert tenant_db.query("SELECT count(*) FROM cycles").rows == [[3]]
-    r = tenant_db.query("EXPLAIN ANALYZE SELECT count(*) FROM cycles")
+    r = tenant_db.query("EXPLAIN ANALYZE SELECT count(*) FROM cycles")   # runs it: no
+    assert r.error is not None and "not EXPLAIN ANALYZE" in r.error, r
+    r = tenant_db.query("EXPLAIN SELECT count(*) FROM cycles")           # the plan: yes
     assert r.error is None and r.rows
