@@ -15,7 +15,7 @@ import zenoh
 from shared.errors import UsageError
 
 __all__ = ["agent_config", "collector_config", "client_config", "check_endpoint",
-           "open_session", "zenoh_reason"]
+           "open_session", "zenoh_reason", "COLLECTOR_LIMITS"]
 
 
 def check_endpoint(ep: str) -> str:
@@ -68,12 +68,35 @@ def tls_settings(c: zenoh.Config, ca: str, cert: str, key: str, listen: bool) ->
     c.insert_json5("transport/link/tls/enable_mtls", "true")
 
 
+#: The collector's transport limits (deploy/zenoh-collector*.json5 carry the same):
+#: a connection must finish its handshake (TLS included) within accept_timeout ms, at
+#: most accept_pending handshakes are under way at once, at most max_sessions sessions
+#: (machines and office tools) are open, and no message above max_message_size bytes is
+#: taken (the ingest refuses payloads above 4 MiB, with a reply, below that).
+COLLECTOR_LIMITS = {
+    "transport/unicast/accept_timeout": 5000,
+    "transport/unicast/accept_pending": 1024,
+    "transport/unicast/max_sessions": 10000,
+    "transport/link/rx/max_message_size": 8 << 20,
+}
+
+
+def _limits(c: zenoh.Config) -> None:
+    """COLLECTOR_LIMITS where the configuration leaves Zenoh's defaults (a deploy file
+    that sets its own value keeps it)."""
+    default = zenoh.Config()
+    for key, value in COLLECTOR_LIMITS.items():
+        if c.get_json(key) == default.get_json(key):
+            c.insert_json5(key, json.dumps(value))
+
+
 def collector_config(listen: list[str], file: str | None = None,
                      connect: list[str] | None = None,
                      tls: tuple[str, str, str] | None = None) -> zenoh.Config:
     """A router listening on ``listen``; ``connect``: other collectors' routers (a mesh,
     for collectors that each own a part of the key space); ``tls``: (ca, cert, key)."""
     c = _base("router", file)
+    _limits(c)
     if tls:
         tls_settings(c, *tls, listen=True)
         tls_settings(c, *tls, listen=False)
