@@ -8,7 +8,9 @@ office's certificate under TLS); the request is queued to the ingest thread and 
 on its connection between batches, so it never races an ingest transaction.
 
 Request and reply are small JSON objects: ``{"op": "set_tz", "machine": M, "tz": Z}``
-answered by ``{"ok": TEXT}`` or ``{"error": TEXT}``.
+or ``{"op": "set_field", "machine": M, "field": F, "value": V}`` (F one of the AEMP
+header fields in collector.store.MACHINE_FIELDS, V null or "" to clear it), answered by
+``{"ok": TEXT}`` or ``{"error": TEXT}``.
 """
 
 from __future__ import annotations
@@ -32,13 +34,31 @@ def admin_key(name: str) -> str:
 
 def apply(store, req: dict) -> str:
     """Apply one admin request to ``store``; what was done, or ValueError."""
+    if isinstance(req, dict) and req.get("op") == "set_field":
+        return _set_field(store, req)
     if not isinstance(req, dict) or req.get("op") != "set_tz":
-        raise ValueError("unknown admin request (expected op set_tz)")
+        raise ValueError("unknown admin request (expected op set_tz or set_field)")
     machine, tz = req.get("machine"), req.get("tz")
     if not isinstance(machine, str) or not isinstance(tz, str):
         raise ValueError("set_tz needs a machine and a tz (strings)")
     store.set_machine_tz(machine, tz)
     return f"machine {machine}: time zone {tz}"
+
+
+def field_done(machine: str, field: str, value: str | None) -> str:
+    """What setting ``field`` of ``machine`` did, in words (the reply and the CLI's line)."""
+    what = {"oem_name": "OEM name", "pin": "PIN"}.get(field, field.replace("_", " "))
+    return f"machine {machine}: {what} {value}" if value else f"machine {machine}: {what} cleared"
+
+
+def _set_field(store, req: dict) -> str:
+    machine, field, value = req.get("machine"), req.get("field"), req.get("value")
+    if not isinstance(machine, str) or not isinstance(field, str) \
+            or not (value is None or isinstance(value, str)):
+        raise ValueError("set_field needs a machine and a field (strings) and a value "
+                         "(a string, or null to clear it)")
+    store.set_machine_field(machine, field, value)
+    return field_done(machine, field, value or None)
 
 
 class AdminIngestor(Ingestor):

@@ -392,17 +392,30 @@ def _report(args) -> int:
 
 
 def _aemp(args) -> int:
-    from collector.aemp import serve_snapshot, snapshot, write_snapshot
+    from collector.aemp import check_base_url, serve_snapshot, take, write_snapshot
+    from collector.store import check_machine_field
     query = _complete(args.db, 1_000_000, args.timeout, args.customer)
+    try:
+        oem = check_machine_field("oem_name", args.oem)
+    except ValueError as e:
+        raise UsageError(f"--oem: {e}") from None
+    try:
+        base_url = check_base_url(args.base_url) if args.base_url is not None else None
+    except ValueError as e:
+        raise UsageError(f"--base-url: {e}") from None
     if args.out:
-        paths = write_snapshot(query, args.out)
-        print(f"wrote {len(paths)} page(s) under {Path(args.out) / 'Fleet'}")
+        try:
+            paths = write_snapshot(query, args.out, base_url, oem)
+        except ValueError as e:
+            raise UsageError(f"{args.db}: {e}") from None
+        print(f"wrote {len(paths) // 2} page(s), JSON and XML, under "
+              f"{Path(args.out) / 'Fleet'}")
         return 0
     host, _, port = args.serve.rpartition(":")
     if not host or not port.isdigit() or not 0 <= int(port) < 65536:
         raise UsageError(f"--serve {args.serve!r}: expected HOST:PORT, e.g. 127.0.0.1:8015")
     try:
-        snapshot(query)                    # a bad database or customer fails now, exit 2
+        take(query, oem)                   # a bad database or customer fails now, exit 2
     except ValueError as e:
         raise UsageError(f"{args.db}: {e}") from None
     import signal
@@ -411,7 +424,8 @@ def _aemp(args) -> int:
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda signum, frame: stop.set())
     try:
-        serve_snapshot(query, host.strip("[]"), int(port), stop, args.refresh)
+        serve_snapshot(query, host.strip("[]"), int(port), stop, args.refresh,
+                       base_url=base_url, oem=oem)
     except OSError as e:
         raise UsageError(f"--serve {args.serve}: {e.strerror or e}") from None
     return 0
@@ -524,30 +538,51 @@ def _pki_status(pki, args) -> int:
 
 
 MACHINE_COLS = ("machine_id", "customer_id", "model", "max_load", "tz", "first_seen",
-                "last_seen")
+                "last_seen", "oem_name", "serial_number", "pin")
+#: machines' options that set an AEMP header field: (option, registry column)
+MACHINE_FIELD_OPTIONS = (("oem", "oem_name"), ("serial", "serial_number"), ("pin", "pin"))
 
 
 def _machines(args) -> int:
-    """List the machine registry, or set a machine's time zone (--tz MACHINE ZONE):
-    directly in the file, or through the running collector that holds it."""
-    from collector.store import Store, check_zone
+    """List the machine registry, or set a machine's time zone (--tz MACHINE ZONE) or
+    AEMP header fields (--oem, --serial, --pin MACHINE VALUE): directly in the file, or
+    through the running collector that holds it."""
+    from collector.admin import field_done
+    from collector.store import Store, check_machine_field, check_zone
     if not Path(args.db).exists():
         raise UsageError(f"{args.db}: no such database")
+    changes: list[tuple[dict, str]] = []     # (admin request, what it does)
     if args.tz:
         machine, zone = args.tz
         check_id(machine, "machine id")
         check_zone(zone)
+        changes.append(({"op": "set_tz", "machine": machine, "tz": zone},
+                        f"machine {machine}: time zone {zone}"))
+    for option, field in MACHINE_FIELD_OPTIONS:
+        for machine, value in getattr(args, option) or []:
+            check_id(machine, "machine id")
+            try:
+                value = check_machine_field(field, value)
+            except ValueError as e:
+                raise UsageError(f"--{option} {machine}: {e}") from None
+            changes.append(({"op": "set_field", "machine": machine, "field": field,
+                             "value": value}, field_done(machine, field, value)))
+    if changes:
         try:
             st = Store(args.db)
         except duckdb.IOException:            # held by a running collector: ask it
-            print(_ask_admin(args.db, {"op": "set_tz", "machine": machine, "tz": zone},
-                             args.timeout))
+            for req, _ in changes:
+                print(_ask_admin(args.db, req, args.timeout))
             return 0
         try:
-            st.set_machine_tz(machine, zone)
+            for req, done in changes:
+                if req["op"] == "set_tz":
+                    st.set_machine_tz(req["machine"], req["tz"])
+                else:
+                    st.set_machine_field(req["machine"], req["field"], req["value"])
+                print(done)
         finally:
             st.close()
-        print(f"machine {machine}: time zone {zone}")
         return 0
     res = run_sql(args.db, "SELECT * FROM machines ORDER BY machine_id", 1_000_000,
                   args.timeout)
@@ -671,6 +706,15 @@ def build_parser() -> argparse.ArgumentParser:
     ms.add_argument("--tz", nargs=2, metavar=("MACHINE", "ZONE"),
                     help="set MACHINE's time zone to ZONE, an IANA name such as "
                          "Europe/Stockholm or America/Chicago (UTC for UTC)")
+    ms.add_argument("--oem", nargs=2, action="append", metavar=("MACHINE", "NAME"),
+                    help="set MACHINE's maker, the AEMP feed's OEMName (repeatable; \"\" "
+                         "clears it)")
+    ms.add_argument("--serial", nargs=2, action="append", metavar=("MACHINE", "SERIAL"),
+                    help="set MACHINE's serial number, the AEMP SerialNumber (repeatable; "
+                         "\"\" clears it)")
+    ms.add_argument("--pin", nargs=2, action="append", metavar=("MACHINE", "PIN"),
+                    help="set MACHINE's product identification number (ISO 10261), the "
+                         "AEMP PIN (repeatable; \"\" clears it)")
     g = ms.add_mutually_exclusive_group()
     g.add_argument("--csv", action="store_true", help="CSV with a header row")
     g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
@@ -723,11 +767,17 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--catalog", metavar="FILE")
     rp.set_defaults(run=_report)
     ae = sub.add_parser("aemp", help="ISO 15143-3 (AEMP 2.0) fleet snapshot: files or HTTP",
-                        description="Write OUT/Fleet/1.json, 2.json, ... (--out), or serve "
-                                    "the same pages read-only over HTTP at /Fleet/1, "
-                                    "/Fleet/2, ... (--serve, until SIGTERM/SIGINT): "
-                                    "equipment header and cumulative counters, 100 items "
-                                    "per page with self/next links.")
+                        description="Write OUT/Fleet/1.json and 1.xml, 2.json and 2.xml, "
+                                    "... (--out), or serve the same pages read-only over "
+                                    "HTTP at /Fleet/1, /Fleet/2, ... (--serve, until "
+                                    "SIGTERM/SIGINT), XML for Accept: application/xml or "
+                                    "text/xml, JSON otherwise (406 for a type neither "
+                                    "covers): the equipment header from the machine "
+                                    "registry (fleet-collector machines --oem/--serial/"
+                                    "--pin) and cumulative counters in hours, litres and "
+                                    "kilograms, each with its own datetime; snapshotTime "
+                                    "is when the snapshot was taken; 100 items per page "
+                                    "with absolute self/prev/next/last links.")
     _office(ae, customer=False)
     where = ae.add_mutually_exclusive_group(required=True)
     where.add_argument("--out", metavar="DIR", help="write the pages as files")
@@ -739,6 +789,13 @@ def build_parser() -> argparse.ArgumentParser:
     ae.add_argument("--refresh", type=float, default=10.0, metavar="SECONDS",
                     help="with --serve: recompute the snapshot at most this often "
                          "(default: 10)")
+    ae.add_argument("--oem", metavar="NAME",
+                    help="OEMName for machines whose registry entry has none (default: "
+                         "left out for them)")
+    ae.add_argument("--base-url", metavar="URL",
+                    help="what the pages' links start with, e.g. https://office.example/"
+                         "aemp (default: with --serve the request's Host, http://HOST:PORT; "
+                         "with --out the folder as a file:// URL)")
     ae.set_defaults(run=_aemp)
     rv = sub.add_parser("representative", help="the most typical cycle of a customer",
                         description="The medoid cycle on duration, loaded distance and "

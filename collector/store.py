@@ -25,7 +25,7 @@ from shared import wire
 
 __all__ = ["Store", "SCHEMA", "QueryError", "ReadOnlyError", "Rows", "check_read_only",
            "check_zone", "mark_path", "reject_source", "REJECT_SAMPLE", "REJECT_PAYLOAD",
-           "table_ddl", "table_names"]
+           "table_ddl", "table_names", "check_machine_field", "MACHINE_FIELDS"]
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS cycles (
@@ -52,7 +52,10 @@ CREATE TABLE IF NOT EXISTS machines (
     software    VARCHAR,
     first_seen  TIMESTAMPTZ,
     last_seen   TIMESTAMPTZ,
-    tz          VARCHAR      -- IANA time zone of the machine's days, NULL for UTC
+    tz          VARCHAR,     -- IANA time zone of the machine's days, NULL for UTC
+    oem_name    VARCHAR,     -- the maker (AEMP OEMName), set by the office; NULL: unknown
+    serial_number VARCHAR,   -- the maker's serial number, set by the office; NULL: unknown
+    pin         VARCHAR      -- product identification number (ISO 10261), NULL: unknown
 );
 CREATE TABLE IF NOT EXISTS rejected (
     received_at TIMESTAMPTZ NOT NULL,
@@ -195,6 +198,26 @@ def check_zone(name: str) -> str:
     return name
 
 
+#: the registry's fields the office sets for the AEMP header (``machines --oem`` ...)
+MACHINE_FIELDS = ("oem_name", "serial_number", "pin")
+#: characters at most in one of them
+MACHINE_FIELD_LEN = 64
+
+
+def check_machine_field(field: str, value: str | None) -> str | None:
+    """``value`` for the registry field ``field`` (None for "": clear it); ValueError
+    naming the field and the rule otherwise."""
+    if field not in MACHINE_FIELDS:
+        raise ValueError(f"unknown machine field {field!r} (one of {', '.join(MACHINE_FIELDS)})")
+    if value is None or value == "":
+        return None
+    if not isinstance(value, str) or len(value) > MACHINE_FIELD_LEN \
+            or not value.isprintable() or value != value.strip():
+        raise ValueError(f"{field} {ascii(value)[:80]}: expected printable text of 1 to "
+                         f"{MACHINE_FIELD_LEN} characters, no leading or trailing spaces")
+    return value
+
+
 def _plain(x):
     """A value msgpack can carry."""
     if x is None or isinstance(x, bool | int | str | bytes):
@@ -316,6 +339,10 @@ class Store:
         self.con.execute(SCHEMA).fetchall()
         # a file from before time zones: the column at the end, as in SCHEMA
         self.con.execute("ALTER TABLE machines ADD COLUMN IF NOT EXISTS tz VARCHAR").fetchall()
+        # a file from before the AEMP header fields: the same, in SCHEMA's order
+        for col in MACHINE_FIELDS:
+            self.con.execute(f"ALTER TABLE machines ADD COLUMN IF NOT EXISTS {col} VARCHAR"
+                             ).fetchall()
         from collector.views import create_views
         create_views(self.con)
         # the SQL face's own connection to the same database, used by one thread only
@@ -563,6 +590,17 @@ class Store:
             raise ValueError(f"no machine {machine!r} in the registry (it registers with "
                              "its first hello)")
         self._run("UPDATE machines SET tz = ? WHERE machine_id = ?", [tz, machine])
+
+    def set_machine_field(self, machine: str, field: str, value: str | None) -> None:
+        """Set (or, with None or "", clear) one of a registered machine's office-kept
+        fields (MACHINE_FIELDS); ValueError for an unknown field, a bad value or machine."""
+        from shared.ids import check_id
+        check_id(machine, "machine id")
+        value = check_machine_field(field, value)
+        if not self._run("SELECT 1 FROM machines WHERE machine_id = ?", [machine]):
+            raise ValueError(f"no machine {machine!r} in the registry (it registers with "
+                             "its first hello)")
+        self._run(f"UPDATE machines SET {field} = ? WHERE machine_id = ?", [value, machine])
 
     def reject(self, key: str, reason: str, payload: bytes, now: float) -> None:
         self.reject_many([(key, reason, payload)], now)
