@@ -53,8 +53,8 @@ CREATE TABLE IF NOT EXISTS machines (
     first_seen  TIMESTAMPTZ,
     last_seen   TIMESTAMPTZ,
     tz          VARCHAR,     -- IANA time zone of the machine's days, NULL for UTC
-    oem_name    VARCHAR,     -- the maker (AEMP OEMName), set by the office; NULL: unknown
-    serial_number VARCHAR,   -- the maker's serial number, set by the office; NULL: unknown
+    oem_name    VARCHAR,     -- the maker (AEMP OEMName), set by the office, NULL: unknown
+    serial_number VARCHAR,   -- the maker's serial number, set by the office, NULL: unknown
     pin         VARCHAR      -- product identification number (ISO 10261), NULL: unknown
 );
 CREATE TABLE IF NOT EXISTS rejected (

@@ -263,7 +263,7 @@ def test_machines_command(tmp_path):
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].split() == ["machine_id", "customer_id", "model", "max_load", "tz",
-                                "first_seen", "last_seen"]
+                                "first_seen", "last_seen", "oem_name", "serial_number", "pin"]
     assert lines[2].split()[:5] == ["m1", "c", "L120", "6", "UTC"] and lines[3] == "(1 row)"
     r = machines_cli(db, "--tz", "m1", "America/Chicago")
     assert (r.returncode, r.stdout.strip()) == (0, "machine m1: time zone America/Chicago")

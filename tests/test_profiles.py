@@ -199,20 +199,21 @@ def test_aemp_counters_are_cumulative(tmp_path):
                                              load if kind.endswith("loading") else None, 0.1))
     st.insert_cycles([cyc(i, t0 + 40 * i) for i in range(10)], t0)
     st.close()
-    first = snapshot(lambda q: run_sql(str(tmp_path / "a.duckdb"), q))
+    first = snapshot(lambda q: run_sql(str(tmp_path / "a.duckdb"), q), "http://h")
     st = Store(tmp_path / "a.duckdb")
     st.insert_cycles([cyc(3, t0 + 40 * 3), cyc(50, t0 - 3600, load=4.0),   # a duplicate, a
                       cyc(51, t0 - 1800, "dormant")], t0 + 999)             # late pair
     st.close()
-    second = snapshot(lambda q: run_sql(str(tmp_path / "a.duckdb"), q))
+    second = snapshot(lambda q: run_sql(str(tmp_path / "a.duckdb"), q), "http://h")
     a, b = first[0]["Fleet"]["Equipment"][0], second[0]["Fleet"]["Equipment"][0]
     for key, field in (("CumulativeOperatingHours", "Hour"), ("CumulativeIdleHours", "Hour"),
                        ("FuelUsed", "FuelConsumed"), ("CumulativeLoadCount", "Count"),
                        ("CumulativePayloadTotals", "Payload")):
         assert b[key][field] >= a[key][field], key
     assert b["CumulativeLoadCount"]["Count"] == 11
-    assert b["CumulativePayloadTotals"]["Payload"] == 54.0
-    assert first[0]["Fleet"]["Links"] == [{"rel": "self", "href": "Fleet/1"}]
+    assert b["CumulativePayloadTotals"]["Payload"] == 54000.0      # kg
+    assert first[0]["Fleet"]["Links"] == [{"rel": "self", "href": "http://h/Fleet/1"},
+                                          {"rel": "last", "href": "http://h/Fleet/1"}]
     json.dumps(second)   # serialisable as it is written
 
 
@@ -225,10 +226,10 @@ def test_aemp_pages_of_one_hundred(tmp_path):
             for i in range(230)]
     st.insert_cycles(rows, 1765000000.0)
     st.close()
-    pages = snapshot(lambda q: run_sql(str(tmp_path / "p.duckdb"), q))
+    pages = snapshot(lambda q: run_sql(str(tmp_path / "p.duckdb"), q), "http://h")
     assert [len(p["Fleet"]["Equipment"]) for p in pages] == [100, 100, 30]
-    assert pages[0]["Fleet"]["Links"][1] == {"rel": "next", "href": "Fleet/2"}
-    assert len(pages[2]["Fleet"]["Links"]) == 1
+    assert pages[0]["Fleet"]["Links"][1] == {"rel": "next", "href": "http://h/Fleet/2"}
+    assert [x["rel"] for x in pages[2]["Fleet"]["Links"]] == ["self", "prev", "last"]
 
 
 def test_aemp_snapshot_served_over_http(tmp_path):
@@ -274,10 +275,15 @@ def test_aemp_snapshot_served_over_http(tmp_path):
     p = serve()
     try:
         wait_until(lambda: up() or p.poll() is not None, 30, "the AEMP server")
-        want = snapshot(lambda q: run_sql(str(db), q), base_url="/Fleet")
-        assert [get(f"/Fleet/{k}") for k in (1, 2)] == [(200, want[0]), (200, want[1])]
-        assert get("/Fleet") == (200, want[0])
-        assert want[0]["Fleet"]["Links"][1] == {"rel": "next", "href": "/Fleet/2"}
+        base = f"http://127.0.0.1:{port}"
+        want = snapshot(lambda q: run_sql(str(db), q), base_url=base)
+        for k in (1, 2):              # the same but for snapshotTime (when each was taken)
+            code, got = get(f"/Fleet/{k}")
+            assert code == 200 and got["Fleet"]["snapshotTime"].endswith("Z")
+            got["Fleet"]["snapshotTime"] = want[k - 1]["Fleet"]["snapshotTime"]
+            assert got == want[k - 1]
+        assert get("/Fleet")[1]["Fleet"]["Equipment"] == want[0]["Fleet"]["Equipment"]
+        assert want[0]["Fleet"]["Links"][1] == {"rel": "next", "href": f"{base}/Fleet/2"}
         assert get("/Fleet/3")[0] == 404 and get("/machines")[0] == 404
         assert get("/Fleet/1", "POST")[0] == 405 and get("/Fleet/1", "HEAD")[0] == 200
         for method in ("OPTIONS", "TRACE", "PROPFIND", "DELETE", "BREW"):
@@ -296,7 +302,8 @@ def test_aemp_snapshot_served_over_http(tmp_path):
         p = serve("--customer", "rival")
         wait_until(lambda: up() or p.poll() is not None, 30, "the AEMP server")
         items = get("/Fleet/1")[1]["Fleet"]["Equipment"]
-        assert [i["EquipmentHeader"]["CustomerID"] for i in items] == ["rival"] * 3
+        assert [i["EquipmentHeader"]["EquipmentID"] for i in items] == [
+            f"rival-m{i:03d}" for i in range(3)]
     finally:
         if p.poll() is None:
             p.kill()
