@@ -432,6 +432,21 @@ def test_payload_is_in_kilograms(tmp_path, loads, kg):
         assert back["CumulativePayloadTotals"]["Payload"] == kg
 
 
+def test_xml_numbers_are_decimals():
+    """Every float goes into the XML as an xs:decimal, never with an exponent."""
+    page = {"Fleet": {"version": "1", "snapshotTime": "2026-01-01T00:00:00Z",
+                      "Links": [{"rel": "self", "href": "http://h/Fleet/1"}],
+                      "Equipment": [{"EquipmentHeader": {"EquipmentID": "m1"},
+                                     "CumulativeOperatingHours": {
+                                         "datetime": "2026-01-01T00:00:00Z", "Hour": 1e-05},
+                                     "CumulativePayloadTotals": {
+                                         "datetime": "2026-01-01T00:00:00Z",
+                                         "PayloadUnits": "kilogram", "Payload": 2.5e16}}]}}
+    back = xml_as_json(check_xml(aemp.to_xml(page)))["Fleet"]["Equipment"][0]
+    assert back["CumulativeOperatingHours"]["Hour"] == 1e-05
+    assert back["CumulativePayloadTotals"]["Payload"] == 2.5e16
+
+
 def test_hours_and_litres(tmp_path):
     """Hours are hours (seconds / 3600) and fuel litres, as the views count them."""
     db = tmp_path / "h.duckdb"
@@ -509,6 +524,12 @@ def test_an_old_database_file_still_gives_a_snapshot(tmp_path):
     assert r.returncode == 0, r.stderr
     page = json.loads((tmp_path / "o" / "Fleet" / "1.json").read_text())
     assert page["Fleet"]["Equipment"][0]["EquipmentHeader"]["OEMName"] == "Volvo"
+    # setting a field opens the file for writing: the columns are added, the rows kept
+    from tests.test_days import machines_cli
+    r = machines_cli(db, "--serial", "m1", "S-1")
+    assert (r.returncode, r.stdout.strip()) == (0, "machine m1: serial number S-1"), r.stderr
+    header = aemp.snapshot(q(db), "http://h")[0]["Fleet"]["Equipment"][0]["EquipmentHeader"]
+    assert header == {"Model": "L120", "EquipmentID": "m1", "SerialNumber": "S-1"}
 
 
 def test_oem_option_is_a_fallback_only(mixed, tmp_path):
