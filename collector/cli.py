@@ -694,11 +694,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds for the whole answer through a running collector, and "
                         "in tenant mode (default: 30)")
     q.set_defaults(run=_sql)
-    ms = sub.add_parser("machines", help="list the machine registry; set a machine's time zone",
+    ms = sub.add_parser("machines", help="list the machine registry; set a machine's time zone "
+                                         "or AEMP header fields",
                         description="List the registered machines (from their agents' "
-                                    "hellos) with customer, model, max load, time zone and "
-                                    "first/last seen; or set a machine's time zone with "
-                                    "--tz. Days and weeks in the views are the calendar "
+                                    "hellos) with customer, model, max load, time zone, "
+                                    "first/last seen and the AEMP header's OEM name, serial "
+                                    "number and PIN; or set a machine's time zone with "
+                                    "--tz, those header fields with --oem, --serial, --pin "
+                                    "(the AEMP feed leaves out what is not set). Days and "
+                                    "weeks in the views are the calendar "
                                     "days of the machine's zone (UTC unless set). Works "
                                     "while `serve` runs on the same file (the change then "
                                     "goes through the collector).")
