@@ -84,7 +84,7 @@ def _serve(args) -> int:
                  tls_dir=args.tls_dir, pki_poll=args.pki_poll,
                  checkpoint_every=args.checkpoint_every, sql_workers=args.sql_workers,
                  sql_timeout=args.sql_timeout, memory_limit=args.memory_limit,
-                 tenant_memory=int(args.tenant_memory * 2**20))
+                 tenant_memory=int(args.tenant_memory * 2**20), tls_key=args.tls_key)
 
 
 CERT_HELP = ("a customer's office certificate (fleet-collector pki issue --office; its "
@@ -725,6 +725,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tls-dir", metavar="PKI",
                    help="mutual TLS with the fleet CA in PKI (fleet-collector pki init): "
                         "listen on tls/HOST:PORT; agents need a machine certificate")
+    s.add_argument("--tls-key", metavar="FILE",
+                   help="with --tls-dir: the collector's private key from FILE instead of "
+                        "PKI/collector.key (under systemd, LoadCredential= hands it over "
+                        "as %%d/collector.key)")
     s.add_argument("--pki-poll", type=float, default=10.0, metavar="SECONDS",
                    help="with --tls-dir: how often to look for machines issued or revoked "
                         "since; a change reopens the Zenoh session with the new access "

@@ -326,7 +326,7 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
           tls_dir: str | None = None, pki_poll: float = 10.0,
           checkpoint_every: float = 60.0, sql_workers: int = 2,
           sql_timeout: float = SQL_TIMEOUT, memory_limit: str | None = None,
-          tenant_memory: int | None = None) -> int:
+          tenant_memory: int | None = None, tls_key: str | None = None) -> int:
     """Run until ``stop``. With ``tls_dir``, the PKI is checked every ``pki_poll``
     seconds (0: never): a machine issued or revoked since reopens the Zenoh session with
     the new access control (agents reconnect and resend; nothing acknowledged is lost).
@@ -370,11 +370,17 @@ def serve(db: str, listen: list[str], subscribe: str = "fleet/**",
         tls = None
         if tls_dir:
             d = Path(tls_dir)
-            tls = (str(d / "ca.pem"), str(d / "collector.pem"), str(d / "collector.key"))
+            tls = (str(d / "ca.pem"), str(d / "collector.pem"),
+                   str(tls_key or d / "collector.key"))
             for f in tls:
                 if not Path(f).exists():
                     raise ValueError(f"{f}: missing; run `fleet-collector pki init --dir "
                                      f"{tls_dir}`")
+                if not os.access(f, os.R_OK):
+                    raise ValueError(f"{f}: not readable by this user (uid {os.getuid()}); "
+                                     "under systemd hand the key over with LoadCredential= "
+                                     "and --tls-key %d/collector.key "
+                                     "(deploy/fleet-collector.service)")
         next_export = 0.0
         next_expiry = 0.0
         state = pki_state(tls_dir) if tls_dir else None

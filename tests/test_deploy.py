@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import configparser
+import re
+import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -35,6 +38,21 @@ def test_systemd_units_are_sandboxed(unit):
     assert svc["ProtectSystem"] == "strict" and svc["ReadWritePaths"].startswith("/var/lib/")
     assert "--config /etc/" in svc["ExecStart"]
     assert "--tls-dir /etc/" in svc["ExecStart"] and "tls" in svc["ExecStart"]
+    # the dynamic user cannot read a 0600 key: systemd hands it over as a credential
+    name = svc["LoadCredential"].split(":")[0]
+    assert f"--tls-key %d/{name}" in svc["ExecStart"]
+    assert svc["CapabilityBoundingSet"] == "" and svc["UMask"] == "0077"
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
+@pytest.mark.parametrize("unit", ["fleet-collector.service", "loader-agent.service"])
+def test_systemd_units_are_hardened(unit, tmp_path):
+    """`systemd-analyze security` rates each unit's exposure at most 3.0 (was 8.3)."""
+    r = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(DEPLOY / unit)],
+                       capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    m = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", r.stdout)
+    assert m, r.stdout[-500:] + r.stderr[-500:]
+    assert float(m.group(1)) <= 3.0, r.stdout
 
 
 @pytest.mark.parametrize("name,mode", [("zenoh-collector-tls.json5", "router"),

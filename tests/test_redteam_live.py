@@ -215,3 +215,39 @@ def test_plain_tcp_beyond_loopback_keeps_sql_and_admin_on_loopback(tmp_path, mon
 def test_what_counts_as_loopback(ep, loop):
     from collector.serve import is_loopback
     assert is_loopback(ep) is loop
+
+
+def test_keys_handed_over_apart_from_the_pki(procs, tmp_path):
+    """As under systemd's LoadCredential=: the collector's and the machine's private keys
+    come from elsewhere (--tls-key), the PKI directory holding only certificates."""
+    import shutil
+
+    from tests.test_fleet import make_log
+    d = tmp_path / "pki"
+    pki("init", "--dir", str(d))
+    pki("issue", "--dir", str(d), "--customer", "acme", "--machine", "T1")
+    creds = tmp_path / "credentials"
+    creds.mkdir()
+    (d / "collector.key").rename(creds / "collector.key")
+    (d / "machines" / "acme" / "T1.key").rename(creds / "machine.key")
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
+                        "--listen", f"tls/127.0.0.1:{port}", "--tls-dir", str(d)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "collector.key: missing" in r.stderr, r.stderr
+    procs.collector(db, port, "--tls-key", str(creds / "collector.key"), tls_dir=d)
+    # the office's administrators on this host (root) keep reading the PKI's own copy
+    shutil.copy(creds / "collector.key", d / "collector.key")
+    log, prof, n = make_log(tmp_path / "logs", "T1", 600, 3, "short")
+
+    def replay(*extra):
+        return procs.start("agent.cli.main", "replay", str(log), "--machine", str(prof),
+                           "--customer", "acme", "--connect", f"tls/127.0.0.1:{port}",
+                           "--spool", str(tmp_path / "spool"), "--timeout", "60",
+                           "--tls-dir", str(d), *extra, name="agent")
+    bad = replay()
+    assert bad.wait(60) == 2 and "T1.key: missing" in bad.log_path.read_text()
+    ok = replay("--tls-key", str(creds / "machine.key"))
+    assert ok.wait(90) == 0, ok.log_path.read_text()
+    r = sql(db, "--csv", "SELECT count(*) AS n FROM cycles")
+    assert r.stdout.split() == ["n", str(n)], r.stderr

@@ -6,6 +6,7 @@ import argparse
 import hashlib
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -91,6 +92,9 @@ def add_fleet_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tls-dir", metavar="PKI",
                    help="mutual TLS: PKI/ca.pem and this machine's certificate "
                         "PKI/machines/<customer>/<machine>.pem and .key")
+    p.add_argument("--tls-key", metavar="FILE",
+                   help="with --tls-dir: this machine's private key from FILE instead "
+                        "(under systemd, LoadCredential= hands it over as %%d/machine.key)")
     p.add_argument("--retain-days", type=float, default=7.0, metavar="DAYS",
                    help="keep acknowledged summaries this long, to send again to a "
                         "collector that lost them (default: 7)")
@@ -143,13 +147,18 @@ def delivering(args: argparse.Namespace, profile):
     tls = None
     if args.tls_dir:
         base = Path(args.tls_dir)
+        key = getattr(args, "tls_key", None) or \
+            base / "machines" / args.customer / f"{profile.id}.key"
         tls = (str(base / "ca.pem"),
-               str(base / "machines" / args.customer / f"{profile.id}.pem"),
-               str(base / "machines" / args.customer / f"{profile.id}.key"))
+               str(base / "machines" / args.customer / f"{profile.id}.pem"), str(key))
         for f in tls:
             if not Path(f).exists():
                 raise ValueError(f"{f}: missing (issue it with `fleet-collector pki issue`; "
                                  "a revoked machine has none)")
+            if not os.access(f, os.R_OK):
+                raise ValueError(f"{f}: not readable by this user (uid {os.getuid()}); "
+                                 "under systemd hand the key over with LoadCredential= "
+                                 "and --tls-key %d/machine.key (deploy/loader-agent.service)")
     uplink = Uplink(spool, args.connect, hello_for(profile, args.customer), batch=args.batch,
                     config_file=args.config, tls=tls)
     stop = threading.Event()
