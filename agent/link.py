@@ -92,7 +92,10 @@ class Link:
             log.info("registered %s/%s with the collector", self.customer, self.machine)
             return reply
         if isinstance(reply, wire.Nack):
-            log.error("collector refused the registration: %s", reply.reason)
+            if reply.reason.startswith(wire.BUSY):
+                log.info("collector put the registration off: %s", reply.reason)
+            else:
+                log.error("collector refused the registration: %s", reply.reason)
         return None
 
     def send(self, items: list[tuple[int, bytes]],
@@ -106,6 +109,8 @@ class Link:
             return SendResult(True, list(reply.rejected), conflicts=list(reply.conflicts),
                               instance=reply.instance)
         if isinstance(reply, wire.Nack):
+            if reply.reason.startswith(wire.BUSY):   # over its rate: later, as it is
+                return SendResult(False, reason=reply.reason)
             return SendResult(False, reason=f"refused: {reply.reason}", refused=True)
         return SendResult(False, reason="no reply")
 

@@ -73,6 +73,9 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--batch", type=int, default=500)
     ap.add_argument("--procs", type=int, default=5, help="sender processes")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--flood", action="store_true",
+                    help="instead: one machine's ack latency, quiet and while another "
+                         "floods the collector (collector/floodbench.py)")
     ap.add_argument("--profiles", type=int, default=0, metavar="N",
                    help="instead: time the profile and matching views over N synthetic "
                         "cycles (1000 machines, 50 customers)")
@@ -128,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.flood:
+        from collector.floodbench import flood_bench, print_flood
+        res = flood_bench()
+        print(json.dumps(res, indent=2)) if args.json else print_flood(res)
+        return 0 if res["stored"] == res["expected"] else 1
     if args.profiles:
         res = profile_bench(args.profiles)
         if args.json:

@@ -6,6 +6,14 @@ at a time, writes it all in one transaction and only after COMMIT replies to eac
 query. A message that cannot be decoded, has an unsupported version, or claims
 another machine or customer than its key is recorded in ``rejected`` with the
 reason and the sender's key; the service keeps going.
+
+One machine cannot crowd out the others: each key's machine (customer/machine; under
+TLS, one certificate) has a token bucket of RATE_BURST messages refilled at RATE_PER_S a
+second, a message costing one token plus one per full RATE_BYTES of payload; one over
+it is answered at once, in the callback, with a Nack starting "busy:" (the agent sends
+it again later, unchanged; nothing is quarantined) and counted in rejected_counts, and
+never reaches the ingest queue. Presence (liveliness) is coalesced off the queue: the
+latest state per machine, written at most every PRESENCE_EVERY seconds.
 """
 
 from __future__ import annotations
@@ -24,12 +32,50 @@ __all__ = ["Ingestor"]
 log = logging.getLogger("collector.ingest")
 
 _MAX_PAYLOAD = 4 << 20   # bytes
+#: per machine: messages a second on average, the burst, and the payload bytes that
+#: cost one more message (an honest agent waits for each ack: a few a second at most)
+RATE_PER_S = 10.0
+RATE_BURST = 30.0
+RATE_BYTES = 256 << 10
+#: seconds between writes of the coalesced presence
+PRESENCE_EVERY = 0.5
+_MAX_SOURCES = 100_000   # machines tracked by the rate limit and the presence
 _MAX_RANGES = 10_000     # acknowledged ranges of a hello the collector looks at
 
 
 def _span(seqs: list[int]) -> str:
     """A few numbers for a log line: '3', '3, 7' or '3 .. 90'."""
     return ", ".join(map(str, seqs)) if len(seqs) <= 2 else f"{min(seqs)} .. {max(seqs)}"
+
+
+class RateLimit:
+    """Token buckets per source, refilled continuously; thread-safe; bounded in size
+    (full, idle buckets are forgotten first)."""
+
+    def __init__(self, rate: float = RATE_PER_S, burst: float = RATE_BURST) -> None:
+        self.rate, self.burst = rate, burst
+        self._b: dict[str, tuple[float, float]] = {}    # source -> (tokens, at)
+        self._lock = threading.Lock()
+
+    def take(self, source: str, cost: float, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            tokens, at = self._b.get(source, (self.burst, now))
+            tokens = min(self.burst, tokens + (now - at) * self.rate)
+            ok = tokens >= cost
+            self._b[source] = (tokens - cost if ok else tokens, now)
+            if len(self._b) > _MAX_SOURCES:
+                full = [k for k, (t, a) in self._b.items()
+                        if t + (now - a) * self.rate >= self.burst]
+                for k in full[:len(self._b) - _MAX_SOURCES // 2] or list(self._b)[:1]:
+                    del self._b[k]
+            return ok
+
+
+def _source(key: str) -> str | None:
+    """customer/machine of fleet/<customer>/<machine>/<leaf>, or None."""
+    parts = key.split("/")
+    return f"{parts[1]}/{parts[2]}" if len(parts) == 4 and parts[0] == "fleet" else None
 
 
 class Ingestor(threading.Thread):
@@ -45,19 +91,48 @@ class Ingestor(threading.Thread):
         self._rej_minute, self._rej_unlogged = -1, 0
         self.checkpoint_every = checkpoint_every
         self._checkpointed = time.monotonic()
+        self.limit = RateLimit()
+        self._busy: list[str] = []              # keys of messages put off, to count
+        self._presence: dict[str, str] = {}     # key -> latest kind, to write
+        self._side = threading.Lock()
+        self._presence_at = 0.0
 
-    # called from Zenoh's threads: enqueue only
+    # called from Zenoh's threads: enqueue (or put off) only
     def on_query(self, query) -> None:
+        key = str(query.key_expr)
+        source = _source(key)
+        if source is not None:
+            size = len(query.payload) if query.payload is not None else 0
+            if not self.limit.take(source, 1.0 + size // RATE_BYTES):
+                with self._side:
+                    if len(self._busy) < _MAX_SOURCES:
+                        self._busy.append(key)
+                _reply(query, wire.Nack(wire.SCHEMA_VERSION,
+                                        f"{wire.BUSY} {source} is over {RATE_PER_S:g} "
+                                        "messages a second; send it again later"))
+                return
         try:
             self.q.put_nowait(("query", query))
         except queue.Full:
             log.warning("ingest queue full: dropping a query (the agent will resend)")
+            query.drop()
 
     def on_presence(self, sample) -> None:
-        try:
-            self.q.put_nowait(("presence", (str(sample.key_expr), str(sample.kind))))
-        except queue.Full:
-            pass
+        key, kind = str(sample.key_expr), str(sample.kind)
+        with self._side:
+            if key in self._presence or len(self._presence) < _MAX_SOURCES:
+                self._presence[key] = kind
+
+    def _side_items(self, force: bool = False) -> list:
+        """The coalesced presence (at most every PRESENCE_EVERY s) and the messages put
+        off since the last call, as queue items."""
+        now = time.monotonic()
+        with self._side:
+            busy, self._busy = self._busy, []
+            pres = {}
+            if self._presence and (force or now - self._presence_at >= PRESENCE_EVERY):
+                pres, self._presence, self._presence_at = self._presence, {}, now
+        return [("presence", kv) for kv in pres.items()] + [("busy", k) for k in busy]
 
     def stop(self) -> None:
         """Finish what is queued, then end."""
@@ -67,18 +142,21 @@ class Ingestor(threading.Thread):
         while True:
             self._maybe_checkpoint()
             try:
-                first = self.q.get(timeout=0.1)
+                items = [self.q.get(timeout=0.1)]
             except queue.Empty:
-                if self._stop_evt.is_set():
-                    return
-                continue
-            items = [first]
+                items = self._side_items(force=self._stop_evt.is_set())
+                if not items:
+                    if self._stop_evt.is_set():
+                        return
+                    continue
             deadline = time.monotonic() + self.linger
             while len(items) < self.max_batch:
                 try:
                     items.append(self.q.get(timeout=max(deadline - time.monotonic(), 0)))
                 except queue.Empty:
                     break
+            if items[0][0] == "query" or len(items) > 1:
+                items += self._side_items()
             try:
                 self._process(items)
             except Exception:
@@ -119,6 +197,8 @@ class Ingestor(threading.Thread):
     def _plan(self, kind: str, item, now: float) -> dict:
         """What to do with one queued item, decided without writing anything; whatever
         the item holds, this does not raise."""
+        if kind == "busy":
+            return {"kind": "busy", "key": item}
         if kind == "presence":
             key, skind = item
             try:
@@ -172,6 +252,9 @@ class Ingestor(threading.Thread):
             for plan in plans:
                 kind = plan["kind"]
                 if kind == "skip":
+                    continue
+                if kind == "busy":
+                    rejects.append((plan["key"], f"{wire.BUSY} over the rate limit", b""))
                     continue
                 if kind == "presence":
                     cust, mach, online = plan["customer"], plan["machine"], plan["online"]

@@ -117,8 +117,14 @@ class Ack(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
     instance: str = ""
 
 
+#: a Nack whose reason begins so is no refusal: the sender is over its rate, and sends
+#: the same again later
+BUSY = "busy:"
+
+
 class Nack(msgspec.Struct, array_like=True, frozen=True, tag="nack"):
-    """Reply to a message refused whole (recorded in the collector's ``rejected``)."""
+    """Reply to a message refused whole (recorded in the collector's ``rejected``), or
+    put off (reason starting with BUSY)."""
 
     v: int
     reason: str

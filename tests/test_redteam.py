@@ -228,3 +228,89 @@ def test_a_message_that_fails_in_the_database_costs_only_its_own_reply(store, mo
     assert "internal error" in q1.replies[0].reason and q2.replies[0].stored == 1
     assert store.query("SELECT machine_id FROM cycles").rows == [["G1"]]
     assert store.query("SELECT key FROM rejected").rows == [["fleet/acme/P1/ingest"]]
+
+
+# -- per-machine rate limit and coalesced presence ---------------------------------------
+
+def test_the_rate_limit_at_its_edges():
+    from collector.ingest import RATE_BURST, RATE_PER_S, RateLimit
+    lim = RateLimit()
+    t = 1000.0
+    assert all(lim.take("acme/P1", 1.0, t) for _ in range(int(RATE_BURST)))
+    assert not lim.take("acme/P1", 1.0, t)                # the burst is spent
+    assert lim.take("acme/G1", 1.0, t)                    # another machine is not
+    assert not lim.take("acme/P1", 1.0, t + 0.9 / RATE_PER_S)   # not yet one token back
+    assert lim.take("acme/P1", 1.0, t + 1.0 / RATE_PER_S)       # one token back
+    assert not lim.take("acme/P1", 1.0, t + 1.0 / RATE_PER_S)
+    # a large message costs more: after a long rest the burst, never more
+    assert not lim.take("acme/P1", RATE_BURST + 0.5, t + 3600)
+    assert lim.take("acme/P1", RATE_BURST, t + 3600)
+
+
+def test_a_flooding_machine_is_put_off_and_counted_not_queued(store):
+    """Over its rate a machine's messages are answered 'busy' at once and never reach the
+    ingest queue; the others' go on; each put-off message is counted."""
+    from collector.ingest import RATE_BURST, Ingestor
+    ing = Ingestor(store)
+    put_off = []
+    for i in range(int(RATE_BURST) + 50):
+        q = FakeQuery("fleet/acme/P1/ingest", wire.encode(wire.IngestBatch(
+            1, "acme", "P1", [cycle(i)])))
+        ing.on_query(q)
+        if q.replies:
+            put_off.append(q.replies[0])
+    assert len(put_off) == 50 and ing.q.qsize() == RATE_BURST
+    assert all(isinstance(r, wire.Nack) and r.reason.startswith(wire.BUSY) for r in put_off)
+    good = FakeQuery("fleet/gravelco/G1/ingest", wire.encode(wire.IngestBatch(
+        1, "gravelco", "G1", [cycle(0)])))
+    ing.on_query(good)
+    assert not good.replies and ing.q.qsize() == RATE_BURST + 1
+    items = [ing.q.get_nowait() for _ in range(ing.q.qsize())] + ing._side_items()
+    ing._process(items)
+    assert isinstance(good.replies[0], wire.Ack)
+    assert store.query("SELECT machine_id, count(*) FROM cycles GROUP BY 1 ORDER BY 1"
+                       ).rows == [["G1", 1], ["P1", int(RATE_BURST)]]
+    assert store.query("SELECT sum(count)::BIGINT FROM rejected_counts WHERE source = "
+                       "'acme/P1'").rows == [[50]]
+
+
+def test_an_agent_put_off_sends_again_and_quarantines_nothing(procs, tmp_path):
+    """The agent's side of 'busy': sending one summary a message, as fast as the acks
+    come, an agent goes over its rate; it is put off, sends the same again later and
+    delivers everything, quarantining nothing."""
+    from collector.ingest import RATE_BURST
+    from tests.test_fleet import make_log
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "logs", "T1", 2400, 5, "short")
+    assert n > RATE_BURST + 10
+    agent = procs.replay(log, prof, "acme", port, tmp_path / "spool", "--timeout", "90",
+                         "--batch", "1")
+    assert agent.wait(120) == 0, agent.log_path.read_text()[-2000:]
+    assert "quarantined" not in agent.log_path.read_text()
+    assert sql(db, "SELECT count(*) FROM cycles")[0][0] == n
+    busy = sql(db, "SELECT coalesce(sum(count), 0)::BIGINT FROM rejected_counts")[0][0]
+    assert busy > 0, "the agent was never put off"
+
+
+def test_liveliness_churn_is_coalesced(store):
+    """5 s of token churn used to queue a write per change, delaying other machines for
+    minutes: now the latest state per machine is written, at most twice a second."""
+    from collector.ingest import Ingestor
+
+    class Sample:
+        def __init__(self, key, kind):
+            self.key_expr, self.kind = key, kind
+    ing = Ingestor(store)
+    for i in range(20_000):
+        ing.on_presence(Sample("fleet/acme/P1/alive", "PUT" if i % 2 else "DELETE"))
+    ing.on_presence(Sample("fleet/acme/G1/alive", "PUT"))
+    assert ing.q.qsize() == 0
+    items = ing._side_items(force=True)
+    assert len(items) == 2
+    ing._process(items)
+    assert store.query("SELECT machine_id, online FROM presence ORDER BY 1").rows == [
+        ["G1", True], ["P1", True]]
+    ing.on_presence(Sample("fleet/acme/P1/alive", "DELETE"))
+    assert ing._side_items() == []            # within PRESENCE_EVERY of the last write
+    assert len(ing._side_items(force=True)) == 1

@@ -20,6 +20,9 @@ class _Payload:
     def to_bytes(self) -> bytes:
         return self.data
 
+    def __len__(self) -> int:
+        return len(self.data)
+
 
 class FakeQuery:
     """What the ingest thread uses of a Zenoh query: key, payload, reply, drop."""
