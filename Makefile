@@ -15,9 +15,16 @@ setup: $(BIN)/python
 demo: setup
 	$(BIN)/python -m collector.demo
 
+# The identifier's tests, run a second time on the Python/numpy references alone
+# (LOADER_PUREPYTHON=1), so both paths of every stage are tested.
+IDENT_TESTS := tests/test_events.py tests/test_cycles.py tests/test_estimates.py \
+	tests/test_lowpass.py tests/test_streaming.py tests/test_disturbances.py \
+	tests/test_rule_pins.py tests/test_families.py tests/test_oracle.py tests/test_accel.py
+
 test: setup
 	$(BIN)/ruff check agent collector shared tests
 	$(BIN)/python -m pytest -q
+	LOADER_PUREPYTHON=1 $(BIN)/python -m pytest -q $(IDENT_TESTS)
 
 bench: setup
 	$(BIN)/loader-agent bench

@@ -66,13 +66,14 @@ class Status(msgspec.Struct, kw_only=True):
 class Identifier:
     def __init__(self, profile: MachineProfile, patterns: list[Pattern] | None = None,
                  compiled: bool | None = None) -> None:
-        """``compiled``: use the C event detector and matcher (None: where built)."""
+        """``compiled``: the compiled cores of every stage, the event detector, the matcher
+        and the load estimator (None: where built; False: the Python/numpy references)."""
         self.profile = profile
         self.params = profile.identifier
         self.patterns = patterns if patterns is not None else default_patterns()
         self.compiled = compiled
         self._front = make_frontend(self.params, profile.metres_per_shaft_rad, compiled)
-        self._load = LoadEstimator(self.params, profile.load_model)
+        self._load = LoadEstimator(self.params, profile.load_model, compiled)
         self._match = Matcher(self.patterns, assess=self._assess, compiled=compiled)
         self._t_last = float("nan")
         self._fuel_last = 0.0

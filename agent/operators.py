@@ -12,10 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-try:
-    from agent.events import _fastdetect as _c
-except ImportError:  # not built on this platform
-    _c = None
+from agent.accel import core
+
+_c = core("agent.events._fastdetect")   # None: not built, or LOADER_PUREPYTHON
 
 __all__ = ["OperatorTrack"]
 

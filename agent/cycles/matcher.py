@@ -27,13 +27,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from agent.accel import core
 from agent.cycles.patterns import Pattern
 from agent.events.detector import Event
 
-try:
-    from agent.cycles import _fastmatch as _fm
-except ImportError:  # not built on this platform
-    _fm = None
+_fm = core("agent.cycles._fastmatch")   # None: not built, or LOADER_PUREPYTHON
 
 __all__ = ["Match", "Matcher", "ThreadState", "PyThreads", "CThreads", "make_threads"]
 

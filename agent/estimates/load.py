@@ -30,16 +30,16 @@ from functools import lru_cache
 
 import numpy as np
 
+from agent.accel import core
 from agent.estimates.lowpass import butter_lowpass_sos, filtfilt_sos, sos_step_zi
 from agent.history import History
-
-try:  # the compiled core (same results as the numpy code below), where it was built
-    from agent.estimates import _fastload as _fast
-except ImportError:
-    _fast = None
 from shared.profile import IdentifierParams, LoadModel
 
 __all__ = ["LoadEstimator", "estimate_pressure", "standby_pressure"]
+
+#: the compiled core (same results as the numpy code below); None where it was not built
+#: or LOADER_PUREPYTHON is set
+_fast = core("agent.estimates._fastload")
 
 _BIN = 1.0       # bar per histogram bin of the standby pressure
 #: The standby pressure is the floor of the idle pump pressure; steering lifts some idle
@@ -93,10 +93,14 @@ def _lowpass(order: int, cutoff: float, fs: float) -> tuple[np.ndarray, np.ndarr
     return np.ascontiguousarray(sos), np.ascontiguousarray(sos_step_zi(sos))
 
 
-def _filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Zero-phase: forward, then backward, each pass started in steady state."""
+def _filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray,
+              compiled: bool | None = None) -> np.ndarray:
+    """Zero-phase: forward, then backward, each pass started in steady state.
+    ``compiled``: the C core (None: where it was built) or the numpy reference."""
     x = np.ascontiguousarray(x, dtype=np.float64)
-    if _fast is not None:
+    if compiled is None:
+        compiled = _fast is not None
+    if compiled:
         y = np.empty_like(x)
         _fast.sosfiltfilt(sos, zi, x, y)
         return y
@@ -123,7 +127,7 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     if compiled:
         return _fast.pressure(_f64(t), _f64(lift), _f64(pls), sos, zi, float(t_b), float(t_u),
                               _gates(params.lift_rate_gamma, params.pressure_delta), robust)
-    smooth = _filtfilt(sos, zi, lift)
+    smooth = _filtfilt(sos, zi, lift, compiled=False)
     rate = np.empty_like(smooth)   # central differences (np.gradient, without its overhead)
     rate[1:-1] = (smooth[2:] - smooth[:-2]) / (t[2:] - t[:-2])
     rate[0] = (smooth[1] - smooth[0]) / (t[1] - t[0])
@@ -158,9 +162,15 @@ class LoadEstimator:
     ``idle`` marks samples with boom and bucket at rest: the pump then idles at its
     standby pressure (or serves the steering, which the median ignores)."""
 
-    def __init__(self, params: IdentifierParams, model: LoadModel) -> None:
+    def __init__(self, params: IdentifierParams, model: LoadModel,
+                 compiled: bool | None = None) -> None:
+        """``compiled``: the C core for every estimate (None: where it was built) or the
+        numpy reference throughout (window choice, filter, standby quantile)."""
         self.p = params
         self.model = model
+        if compiled and _fast is None:
+            raise RuntimeError("the compiled load estimator is not available")
+        self.compiled = _fast is not None if compiled is None else bool(compiled)
         #: subtract the pump's standby pressure (its load-sensing margin) from eq. (11)
         self.subtract_margin = params.load_method == "standby" or (
             params.load_method == "robust" and model.pump_margin == "standby")
@@ -193,7 +203,7 @@ class LoadEstimator:
         STANDBY_WINDOW seconds up to ``at``: the load-sensing margin. Counted in whole
         samples of a window that is always on board, so exact whatever the chunking."""
         pls, idle = self._hist.columns(at - STANDBY_WINDOW, at, ("pls", "idle"))
-        return standby_pressure(pls, idle) if pls.shape[0] else None
+        return standby_pressure(pls, idle, self.compiled) if pls.shape[0] else None
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Samples (t, lift, pls) with t0 <= t <= t1 still on board."""
@@ -207,7 +217,7 @@ class LoadEstimator:
         key = (t_b, t_u)
         if key in self._cache:   # the same window offered again (approximate, exact, ...)
             return self._cache[key]
-        if _fast is not None:
+        if self.compiled:
             res = self._estimate_compiled(t_b, t_u, pad)
         else:
             res = self._estimate(t_b, t_u, pad)

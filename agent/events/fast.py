@@ -9,15 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from agent.accel import core
 from agent.events.detector import LETTER_ORDER, Event, release
 from agent.events.preprocess import Kept
 from shared.profile import IdentifierParams
 from shared.signals import Samples
 
-try:
-    from agent.events import _fastdetect as _c
-except ImportError:  # not built on this platform
-    _c = None
+_c = core("agent.events._fastdetect")   # None: not built, or LOADER_PUREPYTHON
 
 __all__ = ["FastFrontEnd", "available"]
 
