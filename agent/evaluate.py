@@ -8,6 +8,7 @@ identified cycle that matches no true cycle of its kind is a false cycle.
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass, field
 
 from agent.identifier import Cycle
@@ -44,6 +45,11 @@ class Score:
     split_ok: int = 0
     split_n: int = 0
     missed: list[tuple[str, float, float]] = field(default_factory=list)
+    #: per simulator flag (agent.simulate.scenario.FLAGS): true cycles with it, found
+    flag_true: dict[str, int] = field(default_factory=dict)
+    flag_found: dict[str, int] = field(default_factory=dict)
+    #: loading cycles found: (true kind, estimated r - true r) in m
+    r_err: list[tuple[str, float]] = field(default_factory=list)
 
     def merge(self, other: Score) -> None:
         for k in KINDS:
@@ -56,6 +62,19 @@ class Score:
         self.split_ok += other.split_ok
         self.split_n += other.split_n
         self.missed += other.missed
+        for f, n in other.flag_true.items():
+            self.flag_true[f] = self.flag_true.get(f, 0) + n
+            self.flag_found[f] = self.flag_found.get(f, 0) + other.flag_found.get(f, 0)
+        self.r_err += other.r_err
+
+    def flag_recall(self, flag: str) -> float:
+        n = self.flag_true.get(flag, 0)
+        return self.flag_found.get(flag, 0) / n if n else 1.0
+
+    def r_median_error(self, kind: str = "short_loading") -> float:
+        """Median |estimated r - true r| (m) over the loading cycles of ``kind`` found."""
+        e = [abs(x) for k, x in self.r_err if k == kind]
+        return statistics.median(e) if e else float("nan")
 
     def n_true(self, kinds=KINDS) -> int:
         return sum(self.true[k] for k in kinds)
@@ -82,6 +101,9 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) ->
     for tr in truth:
         if tr["kind"] in sc.true:
             sc.true[tr["kind"]] += 1
+            for f in tr.get("flags", ()):
+                sc.flag_true[f] = sc.flag_true.get(f, 0) + 1
+                sc.flag_found.setdefault(f, 0)
     for c in cycles:
         if c.kind in sc.identified:
             sc.identified[c.kind] += 1
@@ -102,7 +124,12 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) ->
         used_c.add(i)
         used_t.add(j)
         sc.found[truth[j]["kind"]] += 1
+        for f in truth[j].get("flags", ()):
+            sc.flag_found[f] += 1
         c = cycles[i]
+        if c.kind in LOADING and c.distance is not None and \
+                truth[j].get("distance") is not None:
+            sc.r_err.append((truth[j]["kind"], c.distance - truth[j]["distance"]))
         if c.kind in LOADING and c.load is not None and truth[j].get("load") is not None:
             sc.load_err.append((c.load - truth[j]["load"]) / max_load)
     sc.false = len(cycles) - len(used_c)
@@ -161,4 +188,12 @@ def format_table(scores: list[Score], total: Score, paper_loads: Score | None = 
                      "(without the standby-margin correction)")
     lines.append(f"short/long split     {total.split_accuracy():.1%} correct "
                  f"over {total.split_n} loading cycles")
+    rs = total.r_median_error("short_loading")
+    if not math.isnan(rs):
+        lines.append(f"r median error       {rs:.2f} m over "
+                     f"{sum(k == 'short_loading' for k, _ in total.r_err)} short loading "
+                     f"cycles")
+    for f in sorted(total.flag_true):
+        lines.append(f"flag {f:<15} {total.flag_recall(f):.1%} of {total.flag_true[f]} "
+                     f"true cycles found")
     return "\n".join(lines)

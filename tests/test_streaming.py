@@ -167,6 +167,7 @@ def test_state_stays_bounded_on_a_long_stream(compiled):
                           len(ident._match._events), len(ident._match._threads)))
     hist, ring, events, threads = (max(x[i] for x in sizes) for i in range(4))
     span = prof.identifier.weak_load_window + 1.0 + 0.1
-    assert hist <= max(span * 50 + 3, 1024 + 32)   # the C ring starts at 1024 samples
+    # the C ring starts at 1024 samples (the slack: the state struct and the pending events)
+    assert hist <= max(span * 50 + 3, 1024 + 40)
     assert ring <= (prof.identifier.history + 1.0) * 50 + History(dict(t=float)).block
     assert events < 400 and threads < 60

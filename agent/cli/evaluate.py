@@ -14,7 +14,7 @@ from agent.cli.common import Progress
 from agent.cycles.patterns import load_patterns
 from agent.evaluate import PAPER_SETTINGS, Score, format_table, score
 from agent.identifier import identify
-from agent.simulate.generate import PAPER_SCENARIOS, simulate
+from agent.simulate.generate import SCENARIO_SETS, simulate
 from agent.source.logfile import read_log
 from shared.profile import IdentifierParams, load_profile, parse_profile
 from shared.signals import Samples
@@ -45,6 +45,12 @@ def add_parser(sub) -> None:
     p = sub.add_parser("evaluate", help=HELP, description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("dirs", nargs="*", metavar="DIR", help="simulated log directories")
+    p.add_argument("--set", dest="scenario_set", choices=sorted(SCENARIO_SETS),
+                   default="paper",
+                   help="the simulated scenarios: 'paper' (shaped like Table 1, default) or "
+                        "'families' (stepwise cleanings, quick starts, roll-backs on a slope "
+                        "combined with one more disturbance each, r either side of psi, "
+                        "shaking across xi); recall is reported per disturbance flag")
     p.add_argument("--seed", type=int, default=2026,
                    help="seed of the simulated scenarios (default: 2026, never used in tuning)")
     p.add_argument("--duration", type=float, default=1800.0, help="seconds per scenario")
@@ -84,7 +90,7 @@ def _cases(args):
                 truth = [json.loads(line) for line in fh if line.strip()]
             yield d.name, samples, profile, truth
         return
-    for k, sc in enumerate(PAPER_SCENARIOS):
+    for k, sc in enumerate(SCENARIO_SETS[getattr(args, "scenario_set", "paper")]):
         sc = dataclasses.replace(sc, seed=args.seed + k, duration=args.duration,
                                  rate_hz=args.rate,
                                  hydraulics=getattr(args, "hydraulics", "margin"),
@@ -109,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = PAPER_SETTINGS if baseline else {}
     scores: list[Score] = []
     total, paper = Score("all"), Score("all")
-    n = len(args.dirs) or len(PAPER_SCENARIOS)
+    n = len(args.dirs) or len(SCENARIO_SETS[getattr(args, "scenario_set", "paper")])
     prog = Progress(n, "evaluate")
     for i, (name, samples, profile, truth) in enumerate(_cases(args)):
         profile = _with(profile, overrides)
@@ -133,6 +139,9 @@ def run(args: argparse.Namespace) -> int:
             "false_rate": total.false_rate(), "invented": total.invented,
             "load_rmse": total.load_rmse(), "load_rmse_paper": paper.load_rmse(),
             "split_accuracy": total.split_accuracy(), "targets_met": ok,
+            "r_median_error_short_m": total.r_median_error("short_loading"),
+            "flags": {f: {"true": total.flag_true[f], "found": total.flag_found[f],
+                          "recall": total.flag_recall(f)} for f in sorted(total.flag_true)},
             "defaults": msgspec.to_builtins(IdentifierParams()),
         }, indent=2))
     else:

@@ -12,7 +12,10 @@ __all__ = ["loaded_distance", "split_kind", "unload_window"]
 def loaded_distance(events: Sequence[Event], word: str) -> float | None:
     """r = integral of v from the first l to the u (m); None if the word lacks them.
 
-    Events carry the cumulative signed distance, so r is a difference. Where the
+    Events carry the cumulative signed distance, so r is a difference. r starts where
+    the bucket is in the pile (the l's ``enter``: its stamp is the start of the loading
+    window, up to L, or the relaxed window, before it, while the loader may still be
+    driving in; in a short cycle "r is close to zero", section 4.3.1). Where the
     word reads a reversal candidate as a reversal against the selected direction
     (rolling back with forward selected), v had the wrong sign until the next
     opposite reversal; that span is counted with its true sign. A cycle matched with
@@ -22,7 +25,9 @@ def loaded_distance(events: Sequence[Event], word: str) -> float | None:
     iu = word.rfind("u")
     if il < 0 or iu < il:
         return None
-    r = events[iu].dist - events[il].dist
+    e0 = events[il]
+    start = e0.enter if e0.letters == "l" and e0.enter == e0.enter else e0.dist
+    r = events[iu].dist - start
     i = il
     while i < iu:
         e = events[i]

@@ -11,7 +11,8 @@ Rules, as implemented (symbols as in the paper; defaults in IdentifierParams):
 (1) d  A sample is *still* when |v| < standstill_speed and lift and tilt
        changed by at most still_lift_tol / still_tilt_tol over the last
        still_window seconds (so a quantised sensor flickering by one step
-       stays still). d when a still span lasts dormant_time (epsilon);
+       stays still), and it is not the sample of a u (a bucket tipped slowly
+       through xi is moving). d when a still span lasts dormant_time (epsilon);
        stamped at the span's start.
 (2) a  After d, at the first sample that is not still.
 (3) f  v turns positive, the last non-zero v having been negative.
@@ -52,6 +53,9 @@ class Event(NamedTuple):
     """A time-stamped event. ``letters`` is one of a b d f l u, or 'bf' for a
     reversal candidate; ``optional`` events may be skipped by the matcher.
     ``dist`` (m) and ``fuel`` (l) are the cumulative values at ``t``.
+    ``enter`` (l only): the cumulative distance (m) at the sample where rule (6) first
+    held, the bucket in the pile (``t`` is the window's start, up to L before it, while
+    the machine may still be driving in): the start of the loaded distance r.
     """
 
     t: float
@@ -60,6 +64,7 @@ class Event(NamedTuple):
     dist: float
     fuel: float
     sign: int = 0   # reversal candidates: the selected direction, so the sign v had
+    enter: float = float("nan")
 
 
     def sort_key(self) -> tuple[float, int]:
@@ -181,9 +186,10 @@ class EventDetector:
         vs = p.standstill_speed
         s = (v >= vs).astype(np.int8) - (v <= -vs).astype(np.int8)
         if not np.isfinite(self._t_last) and s[0] == 0:
-            # a log that starts at a standstill: the selected direction stands in for the
-            # last motion, so a first drive forward from reverse-selected is an f
-            self._sign = int(np.sign(c.direction[0]))
+            # a log that starts at a standstill: what the machine did before is unknown,
+            # and a first drive forward from rest begins a forward leg as after a reverse
+            # (forward already selected or not): an f
+            self._sign = -1
         last = _ffill_nonzero(s, self._sign)       # last non-zero sign up to each sample
         before = np.concatenate(([self._sign], last[:-1]))
         for k in np.flatnonzero((s != 0) & (s != before) & (before != 0)):
@@ -200,7 +206,8 @@ class EventDetector:
                       np.where(c.tilt >= p.unload_tilt + p.unload_rearm, 1, 0)).astype(np.int8)
         mf = _ffill_nonzero(mk, self._marker)
         mb = np.concatenate(([self._marker], mf[:-1]))
-        for k in np.flatnonzero((mf == -1) & (mb == 1)):
+        unloads = np.flatnonzero((mf == -1) & (mb == 1))
+        for k in unloads:
             out.append(Event(float(t[k]), "u", False, float(c.dist[k]), float(c.fuel[k])))
         self._marker = int(mf[-1])
 
@@ -215,6 +222,9 @@ class EventDetector:
         steady = ((np.abs(c.lift - TL[jw]) <= p.still_lift_tol)
                   & (np.abs(c.tilt - TP[jw]) <= p.still_tilt_tol))
         still = steady & (np.abs(v) < vs)
+        # a bucket tipped through xi is action, however slowly (rule 2: the tilt changed):
+        # the sample of a u is never still, so a u never lies inside a dormant period
+        still[unloads] = False
         self._still_spans(c, still)
         self.last_steady = steady
 
@@ -239,7 +249,8 @@ class EventDetector:
         rises, _ = _edges(cond, prev)
         for k in rises:
             i = jj[k]
-            self._pending.append(Event(float(T[i]), "l", optional, float(TD[i]), float(TF[i])))
+            self._pending.append(Event(float(T[i]), "l", optional, float(TD[i]), float(TF[i]),
+                                       0, float(TD[h + k])))
         return bool(cond[-1])
 
     def _still_spans(self, c: Clean, still: np.ndarray) -> None:

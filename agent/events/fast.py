@@ -66,7 +66,7 @@ class FastFrontEnd:
     def _buffers(self, n: int) -> None:
         cap = max(n, 64)
         self._keep = np.empty(cap, dtype=np.uint8)
-        self._evf = np.empty(3 * (8 * cap + 8))
+        self._evf = np.empty(4 * (8 * cap + 8))   # rows: t, dist, fuel, enter
         self._evi = np.empty(3 * (8 * cap + 8), dtype=np.int8)
         self._cap = cap
 
@@ -86,7 +86,7 @@ class FastFrontEnd:
             _f64(s.fuel_rate), self._keep, out, steady.view(np.uint8), self._evf, self._evi)
         presorted = True
         if ne:
-            ecap = self._evf.shape[0] // 3
+            ecap = self._evf.shape[0] // 4
             t_, code, opt = self._evf[:ne], self._evi[:ne], self._evi[ecap:ecap + ne]
             # in Event.sort_key order (lexsort is stable, as list.sort)
             order = np.lexsort((_RANK[code] + 10 * opt, t_))
@@ -96,7 +96,8 @@ class FastFrontEnd:
             code = code[order].tolist()
             opt = opt[order].tolist()
             sg = self._evi[2 * ecap:2 * ecap + ne][order].tolist()
-            new = [Event(t_[i], _CODES[code[i]], opt[i] != 0, d[i], f[i], sg[i])
+            en = self._evf[3 * ecap:3 * ecap + ne][order].tolist()
+            new = [Event(t_[i], _CODES[code[i]], opt[i] != 0, d[i], f[i], sg[i], en[i])
                    for i in range(ne)]
             presorted = not self._pending
             self._pending += new

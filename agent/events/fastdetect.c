@@ -21,6 +21,7 @@ typedef struct {
     /* preprocess */
     double last_t, last_shaft, last_dir, last_lift, last_tilt, last_pls, last_fr;
     double v_prev, fr_prev, dist, fuel;
+    double sel;               /* the direction last selected (non-zero), 0 before any */
     int started;
     /* history ring for the windows */
     double *T, *HL, *HP, *HD, *HF;
@@ -87,14 +88,16 @@ static inline double hold(double x, double *last) {
 static inline double z(double x) { return isnan(x) ? 0.0 : x; }
 
 typedef struct {
-    double *t, *d, *f; int8_t *code; uint8_t *opt; int8_t *sgn;
+    double *t, *d, *f, *en; int8_t *code; uint8_t *opt; int8_t *sgn;
     int64_t n, cap;
 } evbuf;
 
-static inline void emit(evbuf *e, double t, int code, int opt, double d, double f, int sg) {
+/* en: an l's distance where the rule first held (the bucket in the pile), else NaN */
+static inline void emit(evbuf *e, double t, int code, int opt, double d, double f, int sg,
+                        double en) {
     if (e->n >= e->cap) return;   /* capacity is sized by the caller: 8 per sample */
     e->t[e->n] = t; e->code[e->n] = (int8_t)code; e->opt[e->n] = (uint8_t)opt;
-    e->d[e->n] = d; e->f[e->n] = f; e->sgn[e->n] = (int8_t)sg; e->n++;
+    e->d[e->n] = d; e->f[e->n] = f; e->sgn[e->n] = (int8_t)sg; e->en[e->n] = en; e->n++;
 }
 
 /* the first m samples were passed through unchanged: copy them to the outputs */
@@ -130,9 +133,9 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
                   uint8_t *restrict keep, double *restrict o_t, double *restrict o_lift,
                   double *restrict o_pls, uint8_t *restrict o_steady, int *copied,
                   double *restrict ev_t, int8_t *restrict ev_code, uint8_t *restrict ev_opt,
-                  double *restrict ev_d, double *restrict ev_f,
+                  double *restrict ev_d, double *restrict ev_f, double *restrict ev_en,
                   int8_t *restrict ev_sgn, int64_t ev_cap, int64_t *n_ev, double *wm) {
-    evbuf e = {ev_t, ev_d, ev_f, ev_code, ev_opt, ev_sgn, 0, ev_cap};
+    evbuf e = {ev_t, ev_d, ev_f, ev_en, ev_code, ev_opt, ev_sgn, 0, ev_cap};
     int64_t m = 0;
     int copy = 0;   /* outputs differ from the inputs from here on: write them */
     /* the state in locals (registers) for the loop, written back at the end */
@@ -143,6 +146,7 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
     double last_t = s->last_t, l_shaft = s->last_shaft, l_dir = s->last_dir;
     double l_lift = s->last_lift, l_tilt = s->last_tilt, l_pls = s->last_pls, l_fr = s->last_fr;
     double v_prev = s->v_prev, fr_prev = s->fr_prev, dist = s->dist, fuel = s->fuel;
+    double sel = s->sel;
     int started = s->started, sign = s->sign, marker = s->marker, lcond = s->lcond;
     int wcond = s->wcond, still_prev = s->still_prev, low_prev = s->low_prev;
     int prev_high = s->prev_high;
@@ -164,6 +168,9 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
         }
         double shaft = z(hold(shaft_in[i], &l_shaft));
         double dir = z(hold(dir_in[i], &l_dir));
+        /* neutral (0): the direction last selected holds (preprocess.py says why) */
+        if (dir != 0.0) sel = dir;
+        dir = sel;
         double lift = z(hold(lift_in[i], &l_lift));
         double tilt = z(hold(tilt_in[i], &l_tilt));
         double pls = z(hold(pls_in[i], &l_pls));
@@ -176,9 +183,9 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
 
         /* rules (3), (4) */
         int sg = (v >= vs) - (v <= -vs);
-        if (!started && sg == 0) sign = (dir > 0) - (dir < 0);
+        if (!started && sg == 0) sign = -1;   /* a start from rest: forward is an f */
         if (sg != 0) {
-            if (sign != 0 && sg != sign) emit(&e, t, sg > 0 ? EV_F : EV_B, 0, dist, fuel, 0);
+            if (sign != 0 && sg != sign) emit(&e, t, sg > 0 ? EV_F : EV_B, 0, dist, fuel, 0, NAN);
             sign = sg;
         }
         int fwd = forward_leg ? sign > 0 : sg > 0;
@@ -186,8 +193,12 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
         /* rule (5) */
         if (marker == 0) marker = tilt >= xi ? 1 : -1;
         int mk = tilt < xi ? -1 : (tilt >= xi + rearm ? 1 : 0);
+        int unload = 0;
         if (mk != 0) {
-            if (mk == -1 && marker == 1) emit(&e, t, EV_U, 0, dist, fuel, 0);
+            if (mk == -1 && marker == 1) {
+                emit(&e, t, EV_U, 0, dist, fuel, 0, NAN);
+                unload = 1;
+            }
             marker = mk;
         }
 
@@ -212,7 +223,7 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
         if (jL >= 0) {
             int64_t j = jL & mask;
             c = (lift - HL[j] > alpha) && (tilt - HP[j] > beta) && HFWD[j];
-            if (c && !lcond) emit(&e, T[j], EV_L, 0, HD[j], HF[j], 0);
+            if (c && !lcond) emit(&e, T[j], EV_L, 0, HD[j], HF[j], 0, dist);
         }
         lcond = c;
         if (Lw > 0) {
@@ -221,7 +232,7 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
             if (jW >= 0) {
                 int64_t j = jW & mask;
                 c = (lift - HL[j] > alpha) && (tilt - HP[j] > beta) && HFWD[j];
-                if (c && !wcond) emit(&e, T[j], EV_L, 1, HD[j], HF[j], 0);
+                if (c && !wcond) emit(&e, T[j], EV_L, 1, HD[j], HF[j], 0, dist);
             }
             wcond = c;
         }
@@ -230,17 +241,17 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
         jw = advance(T, mask, hn, jw, t - still_w);
         int64_t j0 = (jw < 0 ? 0 : jw) & mask;
         int steady = fabs(lift - HL[j0]) <= tol_lift && fabs(tilt - HP[j0]) <= tol_tilt;
-        int still = steady && fabs(v) < vs;
+        int still = steady && fabs(v) < vs && !unload;   /* a u is action */
         if (still != still_prev) {
             if (still) {
                 s->run = 1; s->run_t = t; s->run_d = dist; s->run_f = fuel;
             } else {
-                if (s->dormant) emit(&e, t, EV_A, 0, dist, fuel, 0);
+                if (s->dormant) emit(&e, t, EV_A, 0, dist, fuel, 0, NAN);
                 s->dormant = 0; s->run = 0;
             }
         }
         if (still && s->run && !s->dormant && t - s->run_t >= eps) {
-            emit(&e, s->run_t, EV_D, 0, s->run_d, s->run_f, 0);
+            emit(&e, s->run_t, EV_D, 0, s->run_d, s->run_f, 0, NAN);
             s->dormant = 1;
             if (s->dip_on) s->dip_stopped = 1;
         }
@@ -256,7 +267,7 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
             if (low && s->dip_on && dir != s->dip_d0) s->dip_ok = 0;
             if (!low && low_prev && s->dip_on) {
                 if (s->dip_ok && s->dip_d0 != 0 && dir == s->dip_d0 && !s->dip_stopped)
-                    emit(&e, t, EV_BF, 1, dist, fuel, (s->dip_d0 > 0) - (s->dip_d0 < 0));
+                    emit(&e, t, EV_BF, 1, dist, fuel, (s->dip_d0 > 0) - (s->dip_d0 < 0), NAN);
                 s->dip_on = 0;
             }
             low_prev = low;
@@ -271,7 +282,7 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
     }
     s->last_t = last_t; s->last_shaft = l_shaft; s->last_dir = l_dir; s->last_lift = l_lift;
     s->last_tilt = l_tilt; s->last_pls = l_pls; s->last_fr = l_fr;
-    s->v_prev = v_prev; s->fr_prev = fr_prev; s->dist = dist; s->fuel = fuel;
+    s->v_prev = v_prev; s->fr_prev = fr_prev; s->dist = dist; s->fuel = fuel; s->sel = sel;
     s->started = started; s->sign = sign; s->marker = marker; s->lcond = lcond;
     s->wcond = wcond; s->still_prev = still_prev; s->low_prev = low_prev;
     s->prev_high = prev_high; s->prev_dir = prev_dir;
@@ -369,7 +380,8 @@ static PyObject *py_new(PyObject *self, PyObject *args) {
 }
 
 /* update(state, t, shaft, dir, lift, tilt, pls, fr, keep, out[3*cap], steady[cap],
-          ev_f[3*ecap], ev_i[3*ecap]) -> (kept, n_events, wm_l, wm_d, copied, fuel)
+          ev_f[4*ecap], ev_i[3*ecap]) -> (kept, n_events, wm_l, wm_d, copied, fuel)
+   ev_f rows: t dist fuel enter; ev_i rows: code optional sign
    out rows: t lift pls, written only if copied (else the kept samples are the inputs);
    fuel: the cumulative fuel (l) at the last kept sample */
 static PyObject *py_update(PyObject *self, PyObject *args) {
@@ -382,7 +394,7 @@ static PyObject *py_update(PyObject *self, PyObject *args) {
     wl_state *s = get_state(cap);
     int64_t n = b[0].len / (Py_ssize_t)sizeof(double);
     int64_t ocap = b[8].len / (Py_ssize_t)(3 * sizeof(double));
-    int64_t ecap = b[10].len / (Py_ssize_t)(3 * sizeof(double));
+    int64_t ecap = b[10].len / (Py_ssize_t)(4 * sizeof(double));
     int ok = s != NULL && b[7].len >= n && ocap >= n && b[9].len >= n &&
              b[11].len >= 3 * ecap && ecap >= 8 * n;
     for (int i = 1; i < 7; i++) ok = ok && b[i].len / (Py_ssize_t)sizeof(double) == n;
@@ -401,7 +413,7 @@ static PyObject *py_update(PyObject *self, PyObject *args) {
     m = wl_update(s, n, b[0].buf, b[1].buf, b[2].buf, b[3].buf, b[4].buf, b[5].buf, b[6].buf,
                   (uint8_t *)b[7].buf, o, o + ocap, o + 2 * ocap, (uint8_t *)b[9].buf, &copied,
                   evf, evi, (uint8_t *)(evi + ecap), evf + ecap, evf + 2 * ecap,
-                  evi + 2 * ecap, ecap, &nev, wm);
+                  evf + 3 * ecap, evi + 2 * ecap, ecap, &nev, wm);
     Py_END_ALLOW_THREADS
     if (m < 0) { PyErr_NoMemory(); goto done; }
     ret = Py_BuildValue("LLddid", (long long)m, (long long)nev, wm[0], wm[1], copied, s->fuel);

@@ -3,7 +3,12 @@
 - Repeated (or backwards) timestamps: the later sample is dropped.
 - NaN sensor cells are gaps: the last valid value is held (carried across chunks);
   before the first valid value a channel reads 0.
-- v = direction * shaft_speed * metres_per_shaft_rad (section 3.2).
+- v = direction * shaft_speed * metres_per_shaft_rad (section 3.2). With neutral
+  selected (direction 0) the shaft still turns while the machine coasts or rolls: v
+  keeps the sign of the direction last selected (a coasting machine goes on the way it
+  went; one that rolls back in neutral passes through standstill first, which the
+  detector's reversal candidates catch, as with forward selected). Before any direction
+  was selected v is 0.
 - Cumulative signed distance (m) and fuel (l) by the trapezoidal rule, so any
   cycle's r (equation 7) and fuel are differences of two cumulative values.
 """
@@ -81,6 +86,7 @@ class Preprocessor:
         self._fuel_rate = 0.0
         self._dist = 0.0
         self._fuel = 0.0
+        self._sel = 0.0      # the direction last selected (non-zero), 0 before any
 
     def update(self, s: Samples) -> Clean:
         t = s.t
@@ -102,6 +108,11 @@ class Preprocessor:
             ch[c] = a
         shaft = np.nan_to_num(ch["shaft_speed"], nan=0.0)
         direction = np.nan_to_num(ch["direction"], nan=0.0)
+        # neutral holds the direction last selected (see the module docstring)
+        nz = np.where(direction != 0, np.arange(1, n + 1), 0)
+        np.maximum.accumulate(nz, out=nz)
+        direction = np.concatenate(([self._sel], direction))[nz]
+        self._sel = float(direction[-1])
         v = direction * shaft * self.k
         fr = np.nan_to_num(ch["fuel_rate"], nan=0.0)
         dt = np.diff(t, prepend=self._last_t if np.isfinite(self._last_t) else t[0])

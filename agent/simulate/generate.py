@@ -12,7 +12,8 @@ import numpy as np
 from agent.simulate.machine import FINE_HZ, MachineSpec, lift_friction, random_machine, render
 from agent.simulate.scenario import MATERIALS, OPERATORS, Script, build_mission, operator
 
-__all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS"]
+__all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS",
+           "FAMILY_SCENARIOS", "SCENARIO_SETS"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +40,14 @@ class Scenario:
     oil_temp: float | None = None
     #: draw the machine from this seed instead of ``seed``: one machine, many runs
     machine_seed: int | None = None
+    #: disturbances added on top of the operator's habits (agent.simulate.scenario.FLAGS),
+    #: each drawn per cycle with ``flag_prob`` from a stream of their own
+    flags: tuple[str, ...] = ()
+    flag_prob: float = 0.5
+    #: s, the range of a stop during a long carry (stop_prob)
+    stop_time: tuple[float, float] = (7.0, 25.0)
+    #: m, the range of true loaded distances r of the "medium" mission
+    medium_r: tuple[float, float] = (22.0, 38.0)
 
 
 #: Evaluation scenarios shaped like the paper's Table 1, plus its failure modes.
@@ -49,6 +58,28 @@ PAPER_SCENARIOS = tuple(
        Scenario("shot_rock/slope", "intermediate", "shot_rock", "short", slope_roll=0.5),
        Scenario("gravel/long/stops", "beginner", "gravel", "long", stop_prob=0.8)]
 )
+
+#: The cycles the paper's scenarios do not stress: cleanings emptied in steps, logs whose
+#: first cycle starts within seconds, loading on a slope with roll-backs combined with one
+#: more disturbance each, loaded distances either side of psi and buckets shaken across
+#: xi while dumping. Every log starts with forward selected (quick_start).
+_ROLL = ("hauler_stop", "pile_toggle", "fill_shake", "bu", "late_lift", "early_tip")
+FAMILY_SCENARIOS = tuple(
+    [Scenario(f"cleaning/stepwise/{op}", op, mat, "cleanup", flags=("stepwise_dump",
+              "quick_start"), flag_prob=0.8)
+     for op, mat in (("experienced", "gravel"), ("intermediate", "shot_rock"),
+                     ("beginner", "gravel"))]
+    + [Scenario(f"slope/rollback+{f}", op, mat, "short", flags=("rollback", f, "quick_start"),
+                flag_prob=0.7)
+       for f, op, mat in zip(_ROLL, ("intermediate", "beginner", "experienced") * 2,
+                             ("shot_rock", "gravel") * 3, strict=True)]
+    + [Scenario("psi/medium", "intermediate", "gravel", "medium", flags=("quick_start",)),
+       Scenario("dump/xi_shake", "beginner", "shot_rock", "mixed",
+                flags=("xi_shake", "stepwise_dump", "quick_start"), flag_prob=0.6)]
+)
+
+#: ``loader-agent evaluate --set NAME``
+SCENARIO_SETS = {"paper": PAPER_SCENARIOS, "families": FAMILY_SCENARIOS}
 
 
 @dataclass
@@ -76,7 +107,9 @@ def simulate(sc: Scenario) -> SimulatedLog:
             lift_friction=0.0 if sc.oil_temp is None else lift_friction(sc.oil_temp))
     rate = sc.rate_hz or float(rng.choice([10.0, 20.0, 25.0, 50.0]))
     script = Script(spec, operator(sc.operator), MATERIALS[sc.material], rng,
-                    slope_roll=sc.slope_roll, stop_prob=sc.stop_prob)
+                    slope_roll=sc.slope_roll, stop_prob=sc.stop_prob, flags=tuple(sc.flags),
+                    flag_prob=sc.flag_prob, flag_rng=np.random.default_rng([sc.seed, 13]),
+                    stop_time=tuple(sc.stop_time), medium_r=tuple(sc.medium_r))
     build_mission(script, sc.mission, sc.duration)
     tracks = script.tracks()
     cols = render(spec, tracks, rng, rate)
@@ -86,6 +119,8 @@ def simulate(sc: Scenario) -> SimulatedLog:
         if "t_fill" in rec:
             i0, i1 = (int(rec.pop(k) * FINE_HZ) for k in ("t_fill", "t_dump"))
             rec["distance"] = round(float(cum[min(i1, len(cum) - 1)] - cum[i0]), 2)
+            if rec.pop("medium", False):   # short or long by r against psi (section 4.3.1)
+                rec["kind"] = "long_loading" if rec["distance"] > 30.0 else "short_loading"
         rec["start"] = round(rec["start"], 3)
         rec["end"] = round(rec["end"], 3)
     op_id = sc.operator_id or sc.operator

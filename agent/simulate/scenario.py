@@ -15,7 +15,8 @@ import numpy as np
 
 from agent.simulate.machine import FINE_HZ, MachineSpec
 
-__all__ = ["OPERATORS", "MATERIALS", "MISSIONS", "Operator", "Material", "Script", "build_mission"]
+__all__ = ["OPERATORS", "MATERIALS", "MISSIONS", "FLAGS", "Operator", "Material", "Script",
+           "build_mission"]
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,37 @@ MATERIALS = {
     "shot_rock": Material("shot_rock", 1.6, 1.0, 0.92),
 }
 
-MISSIONS = ("short", "long", "mixed", "rehandle")
+MISSIONS = ("short", "long", "mixed", "rehandle", "medium", "cleanup")
+
+#: Disturbances a scenario can add on top of its operator's habits, each drawn per cycle
+#: with the scenario's ``flag_prob`` (from a stream of its own, so a scenario without
+#: flags is simulated as before). A cycle's truth record lists those it got, so
+#: ``evaluate`` reports recall per flag.
+FLAGS = {
+    # cleaning: the bucket emptied in several steps (tilt lowered, held, lowered again,
+    # perhaps back up a little between steps) instead of one sweep
+    "stepwise_dump": "cleaning",
+    # the log starts with forward selected and the machine moves off within seconds
+    "quick_start": "first",
+    # loading on a slope: the loader rolls back out of the pile with forward or neutral
+    # selected
+    "rollback": "loading",
+    # loading: a stop at the hauler before the dump (a few seconds to half a minute)
+    "hauler_stop": "loading",
+    # loading: a forward/backward toggle at the pile before backing out
+    "pile_toggle": "loading",
+    # loading: the bucket shaken while filling
+    "fill_shake": "loading",
+    # loading and cleaning: reversing before the dump completes (b before u)
+    "bu": "any",
+    # loading: the boom lifted to dump height only at the hauler, standing
+    "late_lift": "loading",
+    # loading: tipping while the boom still rises
+    "early_tip": "loading",
+    # loading: the bucket shaken while dumping, its tilt back across xi (never far
+    # enough above it to re-arm rule 5)
+    "xi_shake": "loading",
+}
 
 
 class _Track:
@@ -98,15 +129,45 @@ class Script:
     STEPS = ("direction", "gear")
 
     def __init__(self, spec: MachineSpec, op: Operator, mat: Material, rng: np.random.Generator,
-                 slope_roll: float = 0.0, stop_prob: float = 0.0) -> None:
+                 slope_roll: float = 0.0, stop_prob: float = 0.0,
+                 flags: tuple[str, ...] = (), flag_prob: float = 0.5,
+                 flag_rng: np.random.Generator | None = None,
+                 stop_time: tuple[float, float] = (7.0, 25.0),
+                 medium_r: tuple[float, float] = (22.0, 38.0)) -> None:
         self.spec, self.op, self.mat, self.rng = spec, op, mat, rng
         self.slope_roll = slope_roll
         self.stop_prob = stop_prob
+        unknown = set(flags) - set(FLAGS)
+        if unknown:
+            raise ValueError(f"unknown flag(s) {', '.join(sorted(unknown))}; expected some of "
+                             f"{', '.join(FLAGS)}")
+        self.flags = tuple(flags)
+        self.flag_prob = flag_prob
+        self.frng = flag_rng if flag_rng is not None else np.random.default_rng(0)
+        self.stop_time = stop_time
+        self.medium_r = medium_r
+        quick = "quick_start" in self.flags
         self.tr = {n: _Track(v) for n, v in (("v", 0), ("lift", -35), ("tilt", 0), ("steer", 0),
-                                               ("dig", 0), ("load", 0), ("direction", -1),
+                                               ("dig", 0), ("load", 0),
+                                               ("direction", 1 if quick else -1),
                                                ("gear", 1))}
-        self.now = 2.0
+        self.now = float(self.frng.uniform(0.3, 3.0)) if quick else 2.0
         self.truth: list[dict] = []
+        self._on: set[str] = {"quick_start"} if quick else set()   # flags of this cycle
+
+    def draw_flags(self, kind: str) -> set[str]:
+        """The flags this cycle gets (each with ``flag_prob``), plus quick_start on the
+        first cycle of a quick-start log."""
+        on = {f for f in self._on if f == "quick_start" and not self.truth}
+        for f in self.flags:
+            if FLAGS[f] in (kind, "any") and self.frng.random() < self.flag_prob:
+                on.add(f)
+        self._on = on
+        return on
+
+    def fu(self, a: float, b: float) -> float:
+        """A draw for a flag's disturbance (the flags' own stream)."""
+        return float(self.frng.uniform(a, b))
 
     # -- primitives ------------------------------------------------------------------------
     def u(self, a: float, b: float) -> float:
@@ -153,17 +214,36 @@ class Script:
         self.tr[name].ramp(t0, t1, target)
 
     def record(self, kind: str, start: float, **extra) -> None:
-        self.truth.append({"kind": kind, "start": start, "end": None, **extra})
+        rec = {"kind": kind, "start": start, "end": None, **extra}
+        if self._on:
+            rec["flags"] = sorted(self._on)
+        self._on = set()
+        self.truth.append(rec)
 
     def close_truth(self) -> None:
         if self.truth and self.truth[-1]["end"] is None:
             self.truth[-1]["end"] = self.now
 
     # -- activities ------------------------------------------------------------------------
-    def loading(self, long: bool) -> None:
+    def first_below(self, name: str, level: float, after: float) -> float:
+        """The first time after ``after`` that track ``name`` falls below ``level``."""
+        tr = self.tr[name]
+        for i in range(1, len(tr.t)):
+            t0, t1, v0, v1 = tr.t[i - 1], tr.t[i], tr.v[i - 1], tr.v[i]
+            if t1 < after or v1 >= level:
+                continue
+            if v0 < level:
+                return max(t0, after)
+            return t0 + (t1 - t0) * (v0 - level) / (v0 - v1)
+        return tr.t[-1]
+
+    def loading(self, long: bool, medium: bool = False) -> None:
+        """A loading cycle: short (a V to a hauler), long (load & carry) or, ``medium``, a
+        carry whose loaded distance r lies in ``medium_r`` (either side of psi)."""
         op, mat, spec = self.op, self.mat, self.spec
         self.close_truth()
         start = self.now
+        on = self.draw_flags("loading")
         # 1. forward to the pile, lowering the boom and levelling the bucket
         self.select(+1, 2 if long else 1)
         d1 = self.u(60, 220) if long else self.u(7, 14)
@@ -199,7 +279,7 @@ class Script:
         lift0 = self.tr["lift"].last
         tilt_end = self.u(38, 48)
         lift_end = lift0 + self.u(8, 18)
-        shake = self.rng.random() < op.shake * mat.shake
+        shake = self.rng.random() < op.shake * mat.shake or "fill_shake" in on
         if shake:
             # stepwise curl with the bucket shaken back and forth
             n = int(self.rng.integers(3, 6))
@@ -226,9 +306,22 @@ class Script:
         self.move("load", t_c + 0.3, fill_end, load)
         self.move("dig", fill_end - 0.3, fill_end + 0.2, 0.0)
         self.now += self.u(0.1, 0.6)
-        # 3. away from the pile: reverse, or roll back on a slope with forward selected
+        if "pile_toggle" in on:
+            # back a little and push in again (to top up the bucket)
+            self.select(-1, 1, lead=self.fu(0.0, 0.4))
+            self.drive(-1, self.fu(0.6, 1.8), 0.8)
+            self.select(+1, 1, lead=self.fu(0.0, 0.4))
+            self.drive(+1, self.fu(0.6, 1.8), 0.8)
+            self.now += self.fu(0.1, 0.5)
+        # 3. away from the pile: reverse, or roll back on a slope with forward (or neutral)
+        # selected
         d2 = self.u(4, 10) if long else self.u(6, 12)
-        if self.rng.random() < self.slope_roll:
+        roll = self.rng.random() < self.slope_roll
+        if "rollback" in on:
+            roll = True
+            if self.frng.random() < 0.5:
+                self.select(0, 0, lead=self.fu(0.0, 0.4))   # neutral: rolls back freely
+        if roll:
             t2, t3 = self.drive(-1, d2, self.u(1.0, 1.8) * op.speed, acc=0.6, dec=1.2)
         else:
             self.select(-1, 1)
@@ -241,24 +334,40 @@ class Script:
         self.now += self.u(0.1, 0.5)
         self.select(+1, 3 if long else 1)
         dump_lift = self.u(30, 45)
-        if long:
+        early = self.fu(0.6, 1.6) if "early_tip" in on else 0.0   # boom still rising
+        if long or medium:
             d3 = self.u(60, 220)
+            if medium:   # r = d3 - d2 (the creep into the pile is a few decimetres)
+                d3 = d2 + self.fu(*self.medium_r)
             vmax = op.speed * self.u(4.0, 6.0)
             if self.rng.random() < self.stop_prob:
                 part = d3 * self.u(0.3, 0.7)
                 self.drive(+1, part, vmax)
-                self.wait(self.u(7, 25))      # a stop longer than a dormant detection
+                stop = self.u(7, 25)          # a stop longer than a dormant detection
+                if self.stop_time != (7.0, 25.0):
+                    stop = self.fu(*self.stop_time)
+                self.wait(stop)
+                self.truth_extra = {"stop": round(stop, 2)}
                 t4, t5 = self.drive(+1, d3 - part, vmax)
             else:
                 t4, t5 = self.drive(+1, d3, vmax)
-            self.move("lift", t5 - self.u(5, 7), t5 - 0.3, dump_lift)
+            if "late_lift" not in on:
+                self.move("lift", t5 - self.u(5, 7), t5 - 0.3 + early, dump_lift)
         else:
             d3 = d2 * self.u(0.8, 1.2) + self.u(0, 3)
             t4, t5 = self.drive(+1, d3, self.u(2.0, 3.0) * op.speed)
-            self.move("lift", t4 + 0.2, t5 - 0.2, dump_lift)
+            if "late_lift" not in on:
+                self.move("lift", t4 + 0.2, t5 - 0.2 + early, dump_lift)
             self.move("steer", t4 + 0.5, t4 + 1.0, 1.0)
             self.move("steer", t5 - 1.5, t5 - 1.0, 0.0)
         self.move("tilt", t4 + 0.5, t4 + 1.5, self.u(40, 50))
+        if "late_lift" in on:
+            # standing at the hauler, the boom goes up to dump height only now
+            tl = self.now + self.fu(0.2, 0.8)
+            self.move("lift", tl, tl + self.fu(2.5, 4.5), dump_lift)
+            self.wait(max(self.tr["lift"].t[-1] - self.now - early, 0.0))
+        if "hauler_stop" in on:
+            self.wait(self.fu(2.0, 25.0))     # waiting for the hauler to be ready
         if self.rng.random() < op.toggle:
             self.select(-1, 1)
             self.drive(-1, self.u(0.8, 2.0), 0.8)
@@ -272,9 +381,10 @@ class Script:
         t_u = t_dump0 + dump_t * xi_frac
         self.move("tilt", t_dump0, t_dump0 + dump_t, self.u(-58, -45))
         self.move("load", t_u - 0.1, t_dump0 + dump_t + 0.3, 0.0)
-        bu = self.rng.random() < op.bu
+        bu = self.rng.random() < op.bu or "bu" in on
         if bu:
             self.now = t_u - self.u(0.3, 0.8)
+            on.discard("xi_shake")
         else:
             self.now = t_dump0 + dump_t + self.u(0.2, 0.6)
             if self.rng.random() < op.dump_shake:
@@ -282,6 +392,12 @@ class Script:
                     self.move("tilt", self.now, self.now + 0.3, self.u(-40, -30))
                     self.move("tilt", self.now + 0.3, self.now + 0.6, self.u(-58, -48))
                     self.now += 0.6
+            if "xi_shake" in on:
+                # shaken back across xi (-20 deg), never near xi + the re-arm (-10 deg)
+                for _ in range(int(self.frng.integers(2, 4))):
+                    self.move("tilt", self.now, self.now + 0.4, self.fu(-19.0, -15.0))
+                    self.move("tilt", self.now + 0.4, self.now + 0.8, self.fu(-58, -45))
+                    self.now += 0.8
         # 6. reverse away, lowering the boom and levelling the bucket
         self.select(-1, 1)
         d4 = self.u(3, 8) if long else self.u(6, 12)
@@ -289,13 +405,17 @@ class Script:
         self.move("lift", max(t6 + 0.5, self.tr["lift"].t[-1]), t7 + 1.0, self.u(-30, -15))
         self.move("tilt", max(t6 + 0.8, self.tr["tilt"].t[-1]), t7, self.u(-5, 10))
         self.now = t7 + self.u(0.1, 0.5)
-        self.record("long_loading" if long else "short_loading", start, load=round(load, 3),
-                    t_fill=t_fill, t_dump=t_u)
+        extra, self.truth_extra = getattr(self, "truth_extra", {}), {}
+        kind = "long_loading" if long else "short_loading"
+        if medium:   # by the true r against psi = 30 m (section 4.3.1), set in simulate()
+            extra["medium"] = True
+        self.record(kind, start, load=round(load, 3), t_fill=t_fill, t_dump=t_u, **extra)
 
     def cleaning(self) -> None:
         op = self.op
         self.close_truth()
         start = self.now
+        on = self.draw_flags("cleaning")
         self.select(+1, 1)
         d = self.u(5, 15)
         t0, t1 = self.drive(+1, d, self.u(1.5, 2.5) * op.speed, v_end=self.u(0.0, 0.3))
@@ -314,9 +434,41 @@ class Script:
         dump_t = self.u(0.8, 1.4)
         cur = self.tr["tilt"].last
         t_u = self.now + dump_t * (cur + 20) / (cur + 50)
-        self.move("tilt", self.now, self.now + dump_t, self.u(-55, -45))
-        self.move("load", t_u, self.now + dump_t, 0.0)
-        if self.rng.random() < op.bu:
+        final = self.u(-55, -45)
+        bu = self.rng.random() < op.bu or "bu" in on
+        if "stepwise_dump" in on:
+            # lowered, held (up to several seconds, while the material slides), lowered
+            # again; perhaps back up a little in between, the boom too
+            n = int(self.frng.integers(2, 5))
+            t0 = self.now
+            self.tr["v"].key(t0 + 0.5, 0.0)    # pressed against the pile, at rest
+            for i in range(n):
+                target = cur + (final - cur) * (i + 1) / n + (self.fu(-4, 4) if i < n - 1
+                                                              else 0.0)
+                step = self.fu(0.3, 0.9)
+                self.move("tilt", self.now, self.now + step, target)
+                self.now += step
+                if i < n - 1:
+                    if self.frng.random() < 0.5:
+                        back = self.fu(2.0, 15.0)
+                        self.move("tilt", self.now, self.now + 0.5, target + back)
+                        if self.frng.random() < 0.5:
+                            self.move("lift", self.now, self.now + 0.5,
+                                      self.tr["lift"].last + self.fu(1.0, 5.0))
+                        self.now += 0.5
+                    self.now += self.fu(0.5, 7.0)    # held while the material slides
+                    self.tr["tilt"].hold(self.now)
+            t_u = self.first_below("tilt", -20.0, t0)
+            self.move("load", t_u, self.now, 0.0)
+            self.now += self.u(0.2, 0.5)
+            bu = False
+            on.discard("bu")
+        else:
+            self.move("tilt", self.now, self.now + dump_t, final)
+            self.move("load", t_u, self.now + dump_t, 0.0)
+        if "stepwise_dump" in on:
+            pass
+        elif bu:
             self.now = t_u - self.u(0.3, 0.7)
         else:
             self.now += dump_t + self.u(0.2, 0.5)
@@ -383,8 +535,10 @@ def build_mission(script: Script, mission: str, duration: float) -> None:
     rng = script.rng
     if mission not in MISSIONS:
         raise ValueError(f"unknown mission {mission!r}; expected one of {', '.join(MISSIONS)}")
-    if rng.random() < 0.5:
+    if rng.random() < 0.5 and "quick_start" not in script.flags:
         script.dormant(script.u(15, 40))
+    if "quick_start" in script.flags and script.frng.random() < 0.5:
+        script.cleaning()     # the first cycle of the log a cleaning
     while script.now < duration:
         if mission == "rehandle":
             # re-handling at a stockpile: a few buckets, then long waits for the next truck
@@ -392,7 +546,21 @@ def build_mission(script: Script, mission: str, duration: float) -> None:
                 script.loading(long=False)
             script.dormant(script.u(90, 300))
             continue
-        if mission == "short" or (mission == "mixed" and rng.random() < 0.5):
+        if mission == "cleanup":
+            # a truck, then the site cleaned of what was dropped
+            for _ in range(int(rng.integers(2, 4))):
+                script.loading(long=False)
+            for _ in range(int(rng.integers(2, 6))):
+                script.cleaning()
+            if rng.random() < 0.3:
+                script.dormant(script.u(15, 60))
+            continue
+        if mission == "medium":
+            # carries of 22-38 m loaded distance: r on both sides of psi
+            for _ in range(int(rng.integers(2, 5))):
+                script.loading(long=False, medium=True)
+            pause = rng.random()
+        elif mission == "short" or (mission == "mixed" and rng.random() < 0.5):
             for _ in range(int(rng.integers(3, 7))):     # one truck
                 script.loading(long=False)
             pause = rng.random()
