@@ -20,10 +20,14 @@ KINDS = ("short_loading", "long_loading", "cleaning", "dormant")
 #: The identifier as published: figures 6-8 (``--patterns paper``) with these settings,
 #: which switch off the detector extensions (no unload hysteresis, v > 0 for rule 6,
 #: no relaxed loading events, no reversal candidates, the mean of (11) and no margin).
-#: Only the stillness tolerance stays: with the exact equality of rule (1) a flickering
-#: sensor never lets a machine be dormant, which would flatter the paper's automata.
+#: r is measured from the l's stamp and v is 0 in neutral. Only the stillness tolerance
+#: stays (with the exact equality of rule (1) a flickering sensor never lets a machine be
+#: dormant, which would flatter the paper's automata), and so do two readings of the
+#: rules where the paper says nothing: a log that starts at rest makes its first drive
+#: forward an f, and the sample of a u is not still.
 PAPER_SETTINGS = {"unload_rearm": 0.0, "load_forward_leg": False, "weak_load_window": 0.0,
-                  "reversal_dip_speed": 0.0, "load_method": "paper"}
+                  "reversal_dip_speed": 0.0, "load_method": "paper", "r_from_pile": False,
+                  "neutral_coasting": False}
 LOADING = ("short_loading", "long_loading")
 
 

@@ -150,7 +150,7 @@ class Identifier:
         kind = m.pattern.kind
         r = None
         if m.pattern.split_by_distance:
-            r = loaded_distance(m.events, m.word)
+            r = loaded_distance(m.events, m.word, self.params.r_from_pile)
             kind = split_kind(kind, r, self.params.long_distance)
         return Cycle(
             kind=kind, start=first.t, end=end_t, events=m.word,

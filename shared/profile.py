@@ -57,6 +57,13 @@ class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     reversal_dip_speed: float = 0.3
     #: m, psi of section 4.3.1: loaded distance r above which a loading cycle is long.
     long_distance: float = 30.0
+    #: true: r, equation (7), starts where rule (6) first held, the bucket in the pile;
+    #: false: at the first l's stamp, the start of its window (the paper).
+    r_from_pile: bool = True
+    #: true: with neutral selected (direction 0) v keeps the sign of the direction last
+    #: selected (a machine rolling in neutral is moving); false: v = 0 in neutral (the
+    #: paper: v from the selected direction).
+    neutral_coasting: bool = True
     #: gamma of equation (9): relative lift-rate threshold.
     lift_rate_gamma: float = 0.65
     #: delta of equation (10): relative pump-pressure threshold.

@@ -9,13 +9,15 @@ from agent.events.detector import Event
 __all__ = ["loaded_distance", "split_kind", "unload_window"]
 
 
-def loaded_distance(events: Sequence[Event], word: str) -> float | None:
+def loaded_distance(events: Sequence[Event], word: str, from_pile: bool = True
+                    ) -> float | None:
     """r = integral of v from the first l to the u (m); None if the word lacks them.
 
     Events carry the cumulative signed distance, so r is a difference. r starts where
     the bucket is in the pile (the l's ``enter``: its stamp is the start of the loading
     window, up to L, or the relaxed window, before it, while the loader may still be
-    driving in; in a short cycle "r is close to zero", section 4.3.1). Where the
+    driving in; in a short cycle "r is close to zero", section 4.3.1). ``from_pile``
+    false: r from the l's stamp, as published. Where the
     word reads a reversal candidate as a reversal against the selected direction
     (rolling back with forward selected), v had the wrong sign until the next
     opposite reversal; that span is counted with its true sign. A cycle matched with
@@ -26,7 +28,7 @@ def loaded_distance(events: Sequence[Event], word: str) -> float | None:
     if il < 0 or iu < il:
         return None
     e0 = events[il]
-    start = e0.enter if e0.letters == "l" and e0.enter == e0.enter else e0.dist
+    start = e0.enter if from_pile and e0.letters == "l" and e0.enter == e0.enter else e0.dist
     r = events[iu].dist - start
     i = il
     while i < iu:

@@ -50,7 +50,7 @@ class FastFrontEnd:
             [self.k, p.standstill_speed, p.dormant_time, p.still_window, p.still_lift_tol,
              p.still_tilt_tol, p.unload_tilt, p.unload_rearm, p.load_lift, p.load_tilt,
              p.load_window, p.weak_load_window, p.reversal_dip_speed,
-             1.0 if p.load_forward_leg else 0.0]))
+             1.0 if p.load_forward_leg else 0.0, 1.0 if p.neutral_coasting else 0.0]))
         self._pending: list[Event] = []
         self._cap = 0
 

@@ -17,7 +17,7 @@ enum { EV_D = 0, EV_A = 1, EV_L = 2, EV_U = 3, EV_B = 4, EV_F = 5, EV_BF = 6 };
 typedef struct {
     /* parameters */
     double k, vs, eps, still_w, tol_lift, tol_tilt, xi, rearm, alpha, beta, L, Lw, dip;
-    int forward_leg;
+    int forward_leg, coast;
     /* preprocess */
     double last_t, last_shaft, last_dir, last_lift, last_tilt, last_pls, last_fr;
     double v_prev, fr_prev, dist, fuel;
@@ -67,6 +67,7 @@ wl_state *wl_new(const double *p) {
     s->k = p[0]; s->vs = p[1]; s->eps = p[2]; s->still_w = p[3]; s->tol_lift = p[4];
     s->tol_tilt = p[5]; s->xi = p[6]; s->rearm = p[7]; s->alpha = p[8]; s->beta = p[9];
     s->L = p[10]; s->Lw = p[11]; s->dip = p[12]; s->forward_leg = p[13] != 0.0;
+    s->coast = p[14] != 0.0;
     s->last_t = -INFINITY;
     s->last_shaft = s->last_dir = s->last_lift = s->last_tilt = s->last_pls = s->last_fr = NAN;
     s->jL = s->jW = s->jw = -1;
@@ -169,8 +170,10 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
         double shaft = z(hold(shaft_in[i], &l_shaft));
         double dir = z(hold(dir_in[i], &l_dir));
         /* neutral (0): the direction last selected holds (preprocess.py says why) */
-        if (dir != 0.0) sel = dir;
-        dir = sel;
+        if (s->coast) {
+            if (dir != 0.0) sel = dir;
+            dir = sel;
+        }
         double lift = z(hold(lift_in[i], &l_lift));
         double tilt = z(hold(tilt_in[i], &l_tilt));
         double pls = z(hold(pls_in[i], &l_pls));
@@ -364,13 +367,13 @@ static wl_state *get_state(PyObject *cap) {
     return (wl_state *)PyCapsule_GetPointer(cap, "wl_state");
 }
 
-/* new(params: 14 floats) -> state */
+/* new(params: 15 floats) -> state */
 static PyObject *py_new(PyObject *self, PyObject *args) {
     Py_buffer pb;
     if (!PyArg_ParseTuple(args, "y*", &pb)) return NULL;
-    if (pb.len < (Py_ssize_t)(14 * sizeof(double))) {
+    if (pb.len < (Py_ssize_t)(15 * sizeof(double))) {
         PyBuffer_Release(&pb);
-        PyErr_SetString(PyExc_ValueError, "expected 14 float64 parameters");
+        PyErr_SetString(PyExc_ValueError, "expected 15 float64 parameters");
         return NULL;
     }
     wl_state *s = wl_new((const double *)pb.buf);

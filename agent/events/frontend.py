@@ -19,7 +19,7 @@ class ReferenceFrontEnd:
     """The numpy implementation, vectorised per chunk."""
 
     def __init__(self, params: IdentifierParams, metres_per_shaft_rad: float) -> None:
-        self._pre = Preprocessor(metres_per_shaft_rad)
+        self._pre = Preprocessor(metres_per_shaft_rad, params.neutral_coasting)
         self._det = EventDetector(params)
 
     def reset(self) -> None:

@@ -8,7 +8,7 @@
   keeps the sign of the direction last selected (a coasting machine goes on the way it
   went; one that rolls back in neutral passes through standstill first, which the
   detector's reversal candidates catch, as with forward selected). Before any direction
-  was selected v is 0.
+  was selected v is 0. (``neutral_coasting`` false: v = 0 in neutral, as published.)
 - Cumulative signed distance (m) and fuel (l) by the trapezoidal rule, so any
   cycle's r (equation 7) and fuel are differences of two cumulative values.
 """
@@ -75,8 +75,9 @@ def _ffill(a: np.ndarray, last: float) -> tuple[np.ndarray, float]:
 class Preprocessor:
     """Stateful cleaner; ``update(chunk) -> Clean`` for chunks of any size."""
 
-    def __init__(self, metres_per_shaft_rad: float) -> None:
+    def __init__(self, metres_per_shaft_rad: float, neutral_coasting: bool = True) -> None:
         self.k = float(metres_per_shaft_rad)
+        self.coast = neutral_coasting
         self.reset()
 
     def reset(self) -> None:
@@ -108,11 +109,12 @@ class Preprocessor:
             ch[c] = a
         shaft = np.nan_to_num(ch["shaft_speed"], nan=0.0)
         direction = np.nan_to_num(ch["direction"], nan=0.0)
-        # neutral holds the direction last selected (see the module docstring)
-        nz = np.where(direction != 0, np.arange(1, n + 1), 0)
-        np.maximum.accumulate(nz, out=nz)
-        direction = np.concatenate(([self._sel], direction))[nz]
-        self._sel = float(direction[-1])
+        if self.coast:
+            # neutral holds the direction last selected (see the module docstring)
+            nz = np.where(direction != 0, np.arange(1, n + 1), 0)
+            np.maximum.accumulate(nz, out=nz)
+            direction = np.concatenate(([self._sel], direction))[nz]
+            self._sel = float(direction[-1])
         v = direction * shaft * self.k
         fr = np.nan_to_num(ch["fuel_rate"], nan=0.0)
         dt = np.diff(t, prepend=self._last_t if np.isfinite(self._last_t) else t[0])
