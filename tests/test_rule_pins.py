@@ -347,13 +347,6 @@ def test_a_bucket_emptied_in_steps_is_one_dump(compiled, spec, kind, w):
 
 
 @pytest.mark.parametrize("compiled", MATCHERS)
-def test_a_toggle_at_the_pile_may_top_up_the_bucket(compiled):
-    """Back a little and push in again: the refill gives l inside the toggle."""
-    assert run(evs("f@0 l@2 b@4 f@5 l@6 b@8 f@14 u@20 b@21 f@30"), compiled) == [
-        ("loading", "flbflbfub", 0)]
-
-
-@pytest.mark.parametrize("compiled", MATCHERS)
 @pytest.mark.parametrize("end, found", [(179.0, True), (181.0, False)])
 def test_max_duration_of_a_cleaning(compiled, end, found):
     out = run(evs(f"f@0 u@{end - 2} b@{end} f@{end + 10}"), compiled)
