@@ -31,7 +31,8 @@ Measures, on one simulated hour of mixed work at 50 Hz (repeated for 10 hours):
     detection alone, compiled and numpy reference;
   - streaming in 1-second chunks (samples/s);
   - `loader-agent identify` on the 10-hour CSV (1.8 million rows), wall time with
-    parsing, in a child process;
+    parsing, in a child process, and DuckDB's bare read of the same file into numpy
+    (also in a child process) for comparison;
   - resident memory and identifier state after 1 and after 10 hours of streaming
     in 1-second chunks, in a child process (neither may grow with the stream).
 Machines are shared and noisy: each figure is the best of --repeat runs.
@@ -333,6 +334,15 @@ def run(args: argparse.Namespace) -> int:
         def cli():
             subprocess.run(cmd, stdout=subprocess.DEVNULL, check=True)
         res["identify_csv_10h_s"] = _best(cli, args.repeat)
+        # the same file read by DuckDB alone into numpy, in a child process as well: the
+        # floor identify is measured against (it parses with DuckDB too)
+        bare = [sys.executable, "-c", "import sys, duckdb; duckdb.connect().execute("
+                "'SELECT * FROM read_csv(?, header = true)', [sys.argv[1]]).fetchnumpy()",
+                str(csv)]
+
+        def duck():
+            subprocess.run(bare, stdout=subprocess.DEVNULL, check=True)
+        res["duckdb_read_csv_10h_s"] = _best(duck, args.repeat)
         res["csv_rows"] = len(ten)
         res["csv_mb"] = round(csv.stat().st_size / 1e6, 1)
     prog.update(4)
@@ -363,6 +373,9 @@ def run(args: argparse.Namespace) -> int:
         ("streaming in 1-s chunks (50 samples)", f"{res['stream_1s_msps']:.2f} M samples/s"),
         (f"identify on the 10-h CSV ({res['csv_rows']:,} rows, {res['csv_mb']} MB)",
          f"{res['identify_csv_10h_s']:.2f} s wall"),
+        ("  DuckDB's bare read of the same CSV into numpy",
+         f"{res['duckdb_read_csv_10h_s']:.2f} s wall "
+         f"(identify {res['identify_csv_10h_s'] / res['duckdb_read_csv_10h_s']:.2f}x)"),
         ("streaming 1-s chunks: RSS after 1 hour",
          f"{res['stream_1h_rss_mb']} MB (identifier state {res['stream_1h_state_kb']} kB)"),
         ("streaming 1-s chunks: RSS after 10 hours",
