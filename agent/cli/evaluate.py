@@ -23,14 +23,18 @@ HELP = "score the identifier against ground truth (a table like the paper's Tabl
 DESCRIPTION = """\
 Without DIR: simulate the evaluation scenarios (3 operators x gravel/shot rock
 short loading, 3 operators long loading, a mixed mission, a slope with roll-backs,
-long carries with stops) with --seed, identify each and score it.
+long carries with stops) with --seed, identify each and score it. --set families:
+the disturbance families instead (cleanings emptied in steps, logs that start within
+seconds, roll-backs on a slope each combined with one more disturbance, r either side
+of psi, shaking across xi), with the recall per disturbance flag.
 With DIR...: score logs written by `loader-agent simulate` (each DIR holding
 <name>.csv|parquet, <name>.profile.toml, <name>.truth.jsonl).
 
 A true cycle counts as detected when an identified cycle of the same kind overlaps
 it with IoU >= 0.5. Also reported: false cycles, cycles invented in unspecified
 or dormant stretches, bucket-load RMSE (% of max_load; for the paper's equations
-(9)-(12) too) and the short/long split accuracy.
+(9)-(12) too), the short/long split accuracy and the median error of r on short
+loading cycles.
 
 exit status: 0, or 1 with --check when a target is missed
 (detection >= 97% overall and >= 90% per scenario, false <= 2%, none invented,
