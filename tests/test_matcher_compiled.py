@@ -18,7 +18,7 @@ from agent.identifier import Identifier
 from agent.simulate.generate import Scenario, simulate
 from tests.conftest import profile_of, samples_of
 
-pytestmark = pytest.mark.skipif(matcher._fm is None, reason="compiled matcher not built")
+pytestmark = pytest.mark.skipif(matcher._fm is None, reason="compiled matcher not in use")
 
 #: a pattern set that uses everything: two edits, pauses, short expiry, a loop of d
 STRESS = parse_patterns({"pattern": [

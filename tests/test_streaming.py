@@ -77,7 +77,7 @@ def test_any_partition_gives_the_events_of_the_whole_log(sim, compiled, cuts):
     same_events(run_events(s, prof, split(len(s), cuts), compiled), whole)
 
 
-@pytest.mark.skipif(not fast.available(), reason="compiled detector not built")
+@pytest.mark.skipif(not fast.available(), reason="compiled detector not in use")
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=300),
        seed=st.integers(0, 10**6))
