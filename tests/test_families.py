@@ -65,3 +65,28 @@ def test_first_cycles_of_logs_that_start_within_seconds(total):
 def test_r_on_short_loading_cycles_and_the_split(total):
     assert total.r_median_error("short_loading") <= 1.5
     assert total.split_accuracy() >= 0.99
+
+
+def test_simulate_writes_the_flags_and_evaluate_reports_them(tmp_path):
+    """Through the command line: `simulate --flag` marks the cycles in the truth file, and
+    `evaluate DIR --json` gives the recall per flag."""
+    import json
+    import subprocess
+    import sys
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "agent.cli.main", *args],
+                              capture_output=True, text=True, timeout=300, check=True).stdout
+
+    cli("simulate", "--out", str(tmp_path), "--mission", "cleanup", "--duration", "900",
+        "--seed", "12", "--flag", "stepwise_dump", "--flag", "quick_start",
+        "--flag-prob", "0.9")
+    truth = [json.loads(x) for x in (tmp_path / "log.truth.jsonl").read_text().splitlines()]
+    stepwise = [r for r in truth if "stepwise_dump" in r.get("flags", ())]
+    assert stepwise and all(r["kind"] == "cleaning" for r in stepwise)
+    assert "quick_start" in truth[0].get("flags", ())
+    out = json.loads(cli("evaluate", str(tmp_path), "--json"))
+    assert out["flags"]["stepwise_dump"]["true"] == len(stepwise)
+    assert out["flags"]["quick_start"]["true"] == 1
+    assert 0.0 <= out["flags"]["stepwise_dump"]["recall"] <= 1.0
+    assert out["r_median_error_short_m"] <= 1.5
