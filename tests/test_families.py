@@ -90,3 +90,27 @@ def test_simulate_writes_the_flags_and_evaluate_reports_them(tmp_path):
     assert out["flags"]["quick_start"]["true"] == 1
     assert 0.0 <= out["flags"]["stepwise_dump"]["recall"] <= 1.0
     assert out["r_median_error_short_m"] <= 1.5
+
+
+def test_the_method_as_published_misses_these_families():
+    """The same scenarios (one seed) with figures 6-8 and the extensions off (`evaluate
+    --baseline paper`): the roll-backs and the stepwise dumps are lost, and r measured
+    from the l's stamp is metres off on short cycles."""
+    import msgspec
+
+    from agent.evaluate import PAPER_SETTINGS
+    tot, r_stamp = ev.Score("all"), ev.Score("all")
+    paper = ev.load_patterns("paper")
+    args = argparse.Namespace(dirs=[], seed=SEEDS[0], duration=1800.0, rate=0.0, name="log",
+                              patterns=None, scenario_set="families")
+    for name, samples, profile, truth in ev._cases(args):
+        base = msgspec.structs.replace(profile, identifier=msgspec.structs.replace(
+            profile.identifier, **PAPER_SETTINGS))
+        tot.merge(ev.score(name, ev.identify(samples, base, paper), truth, profile.max_load))
+        stamp = msgspec.structs.replace(profile, identifier=msgspec.structs.replace(
+            profile.identifier, r_from_pile=False))
+        r_stamp.merge(ev.score(name, ev.identify(samples, stamp), truth, profile.max_load))
+    assert tot.flag_recall("rollback") < 0.5
+    assert tot.flag_recall("stepwise_dump") < 0.7
+    assert tot.detection() < 0.8
+    assert r_stamp.r_median_error("short_loading") > 3.0
