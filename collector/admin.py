@@ -8,7 +8,8 @@ office's certificate under TLS); the request is queued to the ingest thread and 
 on its connection between batches, so it never races an ingest transaction.
 
 Request and reply are small JSON objects: ``{"op": "set_tz", "machine": M, "tz": Z}``
-answered by ``{"ok": TEXT}`` or ``{"error": TEXT}``.
+answered by ``{"ok": TEXT}`` or ``{"error": TEXT}``; ``{"op": "import_tickets", ...}``
+(``fleet-collector tickets import``) is answered by ``{"ok": {"stored": n, ...}}``.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import duckdb
 
 from collector.ingest import Ingestor
 
-__all__ = ["AdminIngestor", "admin_key", "apply"]
+__all__ = ["AdminIngestor", "admin_key", "apply", "MAX_TICKETS"]
 
 log = logging.getLogger("collector.admin")
 
@@ -32,13 +33,40 @@ def admin_key(name: str) -> str:
 
 def apply(store, req: dict) -> str:
     """Apply one admin request to ``store``; what was done, or ValueError."""
+    if isinstance(req, dict) and req.get("op") == "import_tickets":
+        return _import_tickets(store, req)
     if not isinstance(req, dict) or req.get("op") != "set_tz":
-        raise ValueError("unknown admin request (expected op set_tz)")
+        raise ValueError("unknown admin request (expected op set_tz or import_tickets)")
     machine, tz = req.get("machine"), req.get("tz")
     if not isinstance(machine, str) or not isinstance(tz, str):
         raise ValueError("set_tz needs a machine and a tz (strings)")
     store.set_machine_tz(machine, tz)
     return f"machine {machine}: time zone {tz}"
+
+
+#: tickets one admin request may carry
+MAX_TICKETS = 200_000
+
+
+def _import_tickets(store, req: dict) -> dict:
+    """``{"op": "import_tickets", "atomic": bool, "rows": [[...ROW_FIELDS], ...]}``:
+    every row checked, then stored in one transaction (collector/tickets.py)."""
+    import time
+
+    from collector.tickets import check_row, import_rows
+    rows = req.get("rows")
+    if not isinstance(rows, list) or len(rows) > MAX_TICKETS:
+        raise ValueError(f"import_tickets needs rows: a list of at most {MAX_TICKETS}")
+    tickets = []
+    for i, r in enumerate(rows):
+        try:
+            tickets.append(check_row(r))
+        except ValueError as e:
+            raise ValueError(f"ticket row {i}: {e}") from None
+    res = import_rows(store.con, tickets, time.time(), bool(req.get("atomic", True)))
+    log.info("admin: %d tickets stored, %d already held, %d conflicts", res["stored"],
+             res["duplicates"], len(res["conflicts"]))
+    return res
 
 
 class AdminIngestor(Ingestor):

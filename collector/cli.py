@@ -208,7 +208,7 @@ class _CollectorRows:
         self.close()
 
 
-def _ask_admin(db: str, request: dict, timeout: float) -> str:
+def _ask_admin(db: str, request: dict, timeout: float) -> str | dict:
     """An admin request to the running collector that holds ``db`` (collector/admin.py);
     what it did, or UsageError with its refusal."""
     info, eps = _running_collector(db)
@@ -223,7 +223,8 @@ def _ask_admin(db: str, request: dict, timeout: float) -> str:
                 reply = json.loads(r.ok.payload.to_bytes())
                 if "error" in reply:
                     raise UsageError(reply["error"])
-                return str(reply["ok"])
+                ok = reply["ok"]
+                return ok if isinstance(ok, dict) else str(ok)
     raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
 
 
@@ -775,7 +776,9 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, ms, pk, mt, rp, ae, rv, fc, x, b):
+    from collector import tickets
+    tk, tki = tickets.add_parser(sub)
+    for sp in (s, q, ms, pk, mt, rp, ae, rv, fc, x, b, tk, tki):
         sp.add_argument("--log-level", default="INFO" if sp in (s, ae) else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")

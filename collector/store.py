@@ -91,6 +91,19 @@ CREATE TABLE IF NOT EXISTS collector_state (
     key   VARCHAR PRIMARY KEY,
     value BIGINT NOT NULL
 );
+CREATE TABLE IF NOT EXISTS tickets (
+    customer_id VARCHAR NOT NULL,
+    ticket_id   VARCHAR NOT NULL,
+    weighed_at  TIMESTAMPTZ NOT NULL,
+    net_t       DOUBLE NOT NULL,      -- t, as the weighbridge weighed it
+    hauler      VARCHAR,
+    machine_id  VARCHAR,              -- the loader, where the scale records it
+    min_lag_s   DOUBLE NOT NULL,      -- the matching window of its import: the truck's
+    max_lag_s   DOUBLE NOT NULL,      -- last bucket ended this long before weighed_at
+    source      VARCHAR,              -- the file it came from
+    imported_at TIMESTAMPTZ NOT NULL,
+    PRIMARY KEY (customer_id, ticket_id)
+);
 CREATE TABLE IF NOT EXISTS presence (
     customer_id VARCHAR,
     machine_id  VARCHAR,

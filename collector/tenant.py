@@ -1,10 +1,10 @@
 """Tenant-isolated SQL: an analyst of customer C sees only C's rows and nothing else.
 
 The query runs in a fresh in-memory DuckDB holding copies of C's rows only (cycles,
-machines, presence), with this release's views defined over them; external access is
-switched off and the configuration locked before the query runs, so it cannot read or
-write files, attach databases or load extensions. Statements other than queries are
-refused; results are capped in rows and time.
+machines, presence, operating, tickets), with this release's views defined over them;
+external access is switched off and the configuration locked before the query runs,
+so it cannot read or write files, attach databases or load extensions. Statements
+other than queries are refused; results are capped in rows and time.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from shared.ids import id_problem
 
 __all__ = ["tenant_query", "tenant_rows", "TENANT_TABLES"]
 
-TENANT_TABLES = ("cycles", "machines", "presence", "operating")
+TENANT_TABLES = ("cycles", "machines", "presence", "operating", "tickets")
 
 
 def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,

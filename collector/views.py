@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import duckdb
 
-__all__ = ["create_views", "VIEWS", "TRUCK_GAP"]
+from collector.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, TIE
+
+__all__ = ["create_views", "VIEWS", "TRUCK_GAP", "TICKET_VIEWS"]
 
 #: s: a longer gap between two short loading cycles means the next truck
 TRUCK_GAP = 30
@@ -165,6 +167,123 @@ VIEWS = {
         FROM cycles WHERE kind LIKE '%loading' AND distance IS NOT NULL
         GROUP BY ALL ORDER BY machine_id, r_from_m""",
 }
+
+
+# Weighbridge reconciliation (collector/tickets.py; README "Weighbridge reconciliation").
+# A ticket of customer C weighed at T is matched to the truck load of C (and of its
+# machine, if the ticket names one) whose last bucket ended latest within
+# [T - max_lag_s, T - min_lag_s]; it is ambiguous when the next latest such truck ended
+# less than TIE s before that one, and a truck two tickets claim goes to the first
+# weighed. A truck counts on the local day of its first bucket.
+TICKET_VIEWS = {
+    "ticket_matches": f"""
+        WITH tr AS (
+            SELECT t.*, epoch(t.last_at) AS e, {_local_day("t.first_at")} AS d
+            FROM truck_loads t LEFT JOIN machines m USING (machine_id)
+            WHERE t.customer_id IN (SELECT customer_id FROM tickets)),
+        cand AS (
+            SELECT k.customer_id, k.ticket_id, k.weighed_at, tr.machine_id, tr.truck, tr.e,
+                   row_number() OVER w AS rank, lead(tr.e) OVER w AS next_e,
+                   lead(tr.machine_id) OVER w AS next_machine
+            FROM tickets k JOIN tr ON tr.customer_id = k.customer_id
+                 AND (k.machine_id IS NULL OR tr.machine_id = k.machine_id)
+                 AND tr.e >= epoch(k.weighed_at) - k.max_lag_s
+                 AND tr.e <= epoch(k.weighed_at) - k.min_lag_s
+            WINDOW w AS (PARTITION BY k.customer_id, k.ticket_id
+                         ORDER BY tr.e DESC, tr.machine_id, tr.truck)),
+        best AS (
+            SELECT *, coalesce(e - next_e < {TIE}, false) AS tie FROM cand WHERE rank = 1),
+        claim AS (
+            SELECT customer_id, ticket_id, row_number() OVER (
+                       PARTITION BY machine_id, truck ORDER BY weighed_at, ticket_id) AS claim
+            FROM best WHERE NOT tie),
+        mt AS (
+            SELECT k.customer_id, k.ticket_id, k.weighed_at, k.net_t, k.hauler,
+                   CASE WHEN b.ticket_id IS NULL THEN 'no_truck'
+                        WHEN b.tie THEN 'ambiguous'
+                        WHEN c.claim > 1 THEN 'truck_taken'
+                        ELSE 'matched' END AS status,
+                   b.machine_id AS candidate_machine, b.truck AS candidate_truck,
+                   b.next_machine, b.e - b.next_e AS next_gap_s
+            FROM tickets k LEFT JOIN best b USING (customer_id, ticket_id)
+                 LEFT JOIN claim c USING (customer_id, ticket_id)),
+        j AS (
+            SELECT mt.*, tr.machine_id, tr.truck, tr.first_at, tr.last_at, tr.buckets,
+                   tr.tonnes AS estimated_t, DATE '1970-01-01' + tr.d AS day,
+                   epoch(mt.weighed_at) - tr.e AS lag_s,
+                   mt.net_t / nullif(tr.tonnes, 0) AS ratio
+            FROM mt LEFT JOIN tr ON mt.status = 'matched'
+                 AND tr.machine_id = mt.candidate_machine AND tr.truck = mt.candidate_truck)
+        SELECT customer_id, ticket_id, weighed_at, net_t, hauler, status,
+               machine_id, truck, day, first_at, last_at, lag_s, buckets, estimated_t, ratio,
+               abs(ratio / median(ratio) OVER (PARTITION BY machine_id, day) - 1)
+                   > {OUTLIER} AS outlier,
+               CASE status
+                   WHEN 'no_truck' THEN 'no truck of the customer ended within the window'
+                   WHEN 'ambiguous' THEN 'trucks of ' || candidate_machine || ' and '
+                        || next_machine || ' ended ' || round(next_gap_s) || ' s apart'
+                   WHEN 'truck_taken' THEN 'truck ' || candidate_truck || ' of '
+                        || candidate_machine || ' went to a ticket weighed earlier'
+               END AS note
+        FROM j""",
+    "unmatched_tickets": """
+        SELECT customer_id, ticket_id, weighed_at, net_t, hauler, status, note
+        FROM ticket_matches WHERE status <> 'matched'""",
+    # trucks of a customer with tickets, loaded within the time its tickets cover, that
+    # no ticket matched
+    "unmatched_trucks": """
+        WITH span AS (
+            SELECT customer_id, min(epoch(weighed_at) - max_lag_s) AS lo,
+                   max(epoch(weighed_at) - min_lag_s) AS hi
+            FROM tickets GROUP BY customer_id)
+        SELECT t.customer_id, t.machine_id, t.truck, t.first_at, t.last_at, t.buckets,
+               t.tonnes
+        FROM truck_loads t JOIN span s ON s.customer_id = t.customer_id
+             AND epoch(t.last_at) BETWEEN s.lo AND s.hi
+        WHERE NOT EXISTS (SELECT 1 FROM ticket_matches k WHERE k.status = 'matched'
+                          AND k.machine_id = t.machine_id AND k.truck = t.truck)""",
+    # per machine and local day: the ratio ticket/estimate over the matched trucks (the
+    # outliers left out), the day's estimated tonnage reconciled by it, and the flag
+    "machine_reconciliation": f"""
+        WITH tr AS (
+            SELECT t.customer_id, t.machine_id, {_local_day("t.first_at")} AS d, t.tonnes
+            FROM truck_loads t LEFT JOIN machines m USING (machine_id)
+            WHERE t.customer_id IN (SELECT customer_id FROM tickets)),
+        est AS (
+            SELECT customer_id, machine_id, DATE '1970-01-01' + d AS day,
+                   count(*) AS trucks, sum(tonnes) AS estimated_t
+            FROM tr GROUP BY ALL),
+        mt AS (
+            SELECT customer_id, machine_id, day, count(*) AS matched,
+                   count(*) FILTER (outlier) AS outliers,
+                   sum(estimated_t) FILTER (NOT outlier) AS matched_estimated_t,
+                   sum(net_t) FILTER (NOT outlier) AS ticketed_t
+            FROM ticket_matches WHERE status = 'matched' AND ratio IS NOT NULL
+            GROUP BY ALL),
+        r AS (
+            SELECT e.customer_id, e.machine_id, e.day, e.trucks, e.estimated_t,
+                   coalesce(mt.matched, 0) AS matched, coalesce(mt.outliers, 0) AS outliers,
+                   coalesce(mt.matched, 0) - coalesce(mt.outliers, 0) AS used,
+                   mt.matched_estimated_t, mt.ticketed_t,
+                   mt.ticketed_t / nullif(mt.matched_estimated_t, 0) AS ratio
+            FROM est e LEFT JOIN mt USING (customer_id, machine_id, day))
+        SELECT *, estimated_t * ratio AS reconciled_t, ratio - 1 AS drift,
+               coalesce(used >= {MIN_TRUCKS} AND abs(ratio - 1) > {BAND}, false) AS flag
+        FROM r""",
+    # per matched ticket of a machine, in time order: the ratio over its last
+    # DRIFT_WINDOW matched trucks (outliers left out), and the flag on it
+    "machine_drift": f"""
+        WITH m AS (
+            SELECT customer_id, machine_id, ticket_id, weighed_at, net_t, estimated_t,
+                   count(*) OVER w AS n, sum(net_t) OVER w / nullif(sum(estimated_t) OVER w, 0)
+                       AS ratio
+            FROM ticket_matches WHERE status = 'matched' AND NOT outlier
+            WINDOW w AS (PARTITION BY machine_id ORDER BY weighed_at, ticket_id
+                         ROWS BETWEEN {DRIFT_WINDOW - 1} PRECEDING AND CURRENT ROW))
+        SELECT *, coalesce(n >= {MIN_TRUCKS} AND abs(ratio - 1) > {BAND}, false) AS flag
+        FROM m""",
+}
+VIEWS.update(TICKET_VIEWS)
 
 
 def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
