@@ -371,12 +371,19 @@ def _match(args) -> int:
                               "option_id": r.option.id, "option": r.option.name,
                               "weight": r.option.weight, "because": r.explanation()}))
         return 0
+    from collector.tickets import recalibration, recalibration_text
+    try:
+        drift = recalibration(_complete(args.db, 100000, args.timeout), args.customer)
+    except ValueError:             # a collector of an older release: no such view
+        drift = {}
     for m in figs:
         mine = [r for r in out if r.machine_id == m]
         f = figs[m]
         print(f"{m}: {_pct(f['short_share'])} short, {_pct(f['long_share'])} long loading, "
               f"{_pct(f['idle_share'])} idle, {_num(f['loads_per_h'])} loads/h, "
               f"mean fill {_pct(f['fill_mean'])}")
+        if m in drift:             # the figures above rest on the load estimate
+            print(f"  {recalibration_text(drift[m])}")
         if not mine:
             print("  no option of the catalog stands out for this usage")
         for i, r in enumerate(mine, 1):

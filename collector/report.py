@@ -59,6 +59,70 @@ def _table(view: str, key: str, rows: list[dict], cols) -> str:
     return f"<table><tr><th>{key}</th>{head}</tr>{''.join(body)}</table>"
 
 
+RECON_COLS = [("trucks", "trucks", "d"), ("matched", "matched", "d"),
+              ("outliers", "outliers", "d"), ("estimated_t", "estimated t", ".1f"),
+              ("ticketed_t", "ticketed t", ".1f"), ("ratio", "ticket/estimate", ".3f"),
+              ("reconciled_t", "reconciled t", ".1f")]
+
+
+def _weighbridge(query: Query, esc: str, plt) -> str:
+    """The weighbridge section: per machine the rolling ratio ticket/estimate over time
+    with the flag's band (machine_drift), the daily reconciliation table
+    (machine_reconciliation) and the unmatched counts; empty without tickets."""
+    from collector.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS
+    try:
+        drift = rows_of(query(f"SELECT machine_id, weighed_at, n, ratio, flag FROM "
+                              f"machine_drift WHERE customer_id = '{esc}' "
+                              "ORDER BY machine_id, weighed_at, ticket_id"))
+        days = rows_of(query(f"SELECT * FROM machine_reconciliation WHERE customer_id = "
+                             f"'{esc}' ORDER BY machine_id, day"))
+        lost = rows_of(query(
+            f"SELECT (SELECT count(*) FROM unmatched_tickets WHERE customer_id = '{esc}') AS "
+            f"tickets, (SELECT count(*) FROM unmatched_trucks WHERE customer_id = '{esc}') "
+            "AS trucks"))[0]
+    except ValueError:                   # a collector of an older release: no such views
+        return ""
+    if not drift and not any(d["matched"] for d in days):
+        return ""
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    for m in sorted({d["machine_id"] for d in drift}):
+        pts = [d for d in drift if d["machine_id"] == m and d["n"] >= MIN_TRUCKS]
+        if not pts:
+            continue
+        x = [datetime.fromisoformat(str(d["weighed_at"])) for d in pts]
+        line, = ax.plot(x, [d["ratio"] for d in pts], lw=1.2, label=m)
+        fx = [t for t, d in zip(x, pts, strict=True) if d["flag"]]
+        ax.plot(fx, [d["ratio"] for d in pts if d["flag"]], "x", color=line.get_color())
+    for y in (1 - BAND, 1 + BAND):
+        ax.axhline(y, color="k", lw=0.8, ls=":")
+    ax.axhline(1.0, color="k", lw=0.5)
+    ax.set_ylabel(f"ticket / estimate, last {DRIFT_WINDOW} trucks")
+    ax.set_xlabel(f"weighed at, UTC (machine_drift); dotted: the flag's band +-{BAND:.0%}; "
+                  "x: flagged")
+    ax.tick_params(axis="x", rotation=30, labelsize=7)
+    ax.legend(fontsize=7)
+    png = _png(fig)
+    head = "".join(f"<th>{html.escape(label)}</th>" for _, label, _ in RECON_COLS)
+    body = []
+    for d in days:
+        m, day = html.escape(str(d["machine_id"])), html.escape(str(d["day"]))
+        cells = "".join(f'<td data-view="machine_reconciliation" data-machine="{m}" '
+                        f'data-day="{day}" data-col="{c}">{_fmt(d.get(c), spec)}</td>'
+                        for c, _, spec in RECON_COLS)
+        flag = "<b>recalibrate</b>" if d["flag"] else "ok" if d["used"] >= MIN_TRUCKS else \
+            f"fewer than {MIN_TRUCKS} trucks"
+        body.append(f"<tr><th>{m}</th><th>{day}</th>{cells}<td>{flag}</td></tr>")
+    table = (f"<table><tr><th>machine</th><th>day</th>{head}<th>flag</th></tr>"
+             f"{''.join(body)}</table>")
+    return f"""<h2>Weighbridge reconciliation</h2>
+<p class="note">Scale tickets matched to truck loads: the ratio of ticketed to estimated
+tonnes per machine. A machine whose ratio leaves +-{BAND:.0%} over at least {MIN_TRUCKS}
+matched trucks is flagged: recalibrate its load model, and read its reconciled tonnage
+(estimated x ratio) until then. Unmatched: {_fmt(lost['tickets'], 'd')} tickets
+(unmatched_tickets), {_fmt(lost['trucks'], 'd')} trucks (unmatched_trucks).</p>
+<img src="{png}" alt="ticket/estimate ratio per machine over time">{table}"""
+
+
 def build_report(query: Query, customer: str, out: str | Path,
                  catalog_path: str | None = None) -> Path:
     import matplotlib
@@ -82,6 +146,7 @@ def build_report(query: Query, customer: str, out: str | Path,
                          f"tonnes, stddev_samp(tonnes) AS tonnes_sd, avg(loading_min) AS "
                          f"loading_min FROM truck_loads WHERE customer_id = '{esc}'"))[0]
     _, recs = match(query, load_catalog(catalog_path), customer)
+    weighbridge = _weighbridge(query, esc, plt)
 
     # time share per kind (figure 14), per machine
     fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * len(machines)))
@@ -148,6 +213,7 @@ on), or first to last cycle of a day an older agent reported.</p>
 <h2>Loaded distance and bucket load</h2><img src="{dist_png}" alt="r and load histograms">
 <h2>Operators</h2>{_table("operator_profile", "operator", operators, OPERATOR_COLS)}
 <h2>Daily productivity</h2><img src="{daily_png}" alt="tonnes per hour per day">
+{weighbridge}
 <h2>Configuration recommendations</h2><ul>{rec_html}</ul>
 </body></html>"""
     out = Path(out)

@@ -17,14 +17,24 @@ Simulate a wheel loader at work and write, into OUT:
                             operator)
   <name>.profile.toml       the machine profile (README "Parameters and defaults")
   <name>.truth.jsonl        the true cycles: kind, start, end, load, distance
+  <name>.known.csv          the weighed buckets, for loader-agent calibrate
+  <name>.tickets.csv        with --tickets CUSTOMER: the weighbridge's tickets of the
+                            trucks loaded (true tonnes, 1% scale noise, weighed 120-210 s
+                            after the last bucket), for fleet-collector tickets import;
+                            replay the log with the same --start-time
 
 examples:
   loader-agent simulate --out sim --operator beginner --material shot_rock --mission short
   loader-agent simulate --out sim --mission long --rate 10 --max-load 8.5 --seed 7
   loader-agent simulate --out sim --all      # the paper-like evaluation scenarios
+  loader-agent simulate --out sim --tickets acme --start-time 2026-03-02T06:00:00+01:00 \
+      --load-bias 0.08                       # a machine whose load model reads 8% high
 """
 
 log = logging.getLogger("agent.simulate")
+
+#: t = 0 of a simulated log with tickets, unless --start-time says otherwise
+TICKETS_START = "2026-03-02T06:00:00+00:00"
 
 
 def add_parser(sub) -> None:
@@ -47,6 +57,15 @@ def add_parser(sub) -> None:
     p.add_argument("--machine-id", help="machine id for the profile (default: drawn)")
     p.add_argument("--operator-id", help="operator column value (default: the style name)")
     p.add_argument("--format", choices=["csv", "parquet"], default="csv")
+    p.add_argument("--tickets", metavar="CUSTOMER",
+                   help="also write <name>.tickets.csv: weighbridge tickets of the trucks "
+                        "loaded, for customer CUSTOMER")
+    p.add_argument("--start-time", default=TICKETS_START, metavar="ISO",
+                   help="with --tickets: the time of t = 0, to replay with (default: "
+                        f"{TICKETS_START})")
+    p.add_argument("--load-bias", type=float, default=0.0, metavar="FRACTION",
+                   help="write the profile with its load model off by FRACTION (0.08: "
+                        "every bucket reads 8%% high; default 0)")
     p.add_argument("--all", action="store_true",
                    help="write every evaluation scenario, one subdirectory each")
     p.set_defaults(run=run)
@@ -77,8 +96,24 @@ def run(args: argparse.Namespace) -> int:
                   mission=args.mission, duration=args.duration, rate_hz=args.rate,
                   max_load=args.max_load, slope_roll=args.slope, seed=args.seed,
                   machine_id=args.machine_id, operator_id=args.operator_id)
+    if not -0.5 < args.load_bias < 0.5:
+        raise ValueError(f"--load-bias must lie in (-0.5, 0.5), got {args.load_bias}")
     sim = simulate(sc)
     paths = write_log(sim, args.out, args.name, args.format)
+    if args.load_bias:
+        from agent.simulate.tickets import biased_profile
+        paths["profile"].write_text(biased_profile(paths["profile"].read_text(),
+                                                   1 + args.load_bias), encoding="utf-8")
+    if args.tickets:
+        from agent.cli.replay import parse_time
+        from agent.simulate.tickets import write_tickets
+        from shared.ids import check_id
+        check_id(args.tickets, "customer")
+        tp = paths["log"].parent / f"{args.name}.tickets.csv"
+        rows = write_tickets(sim.truth, tp, args.tickets, parse_time(args.start_time),
+                             seed=args.seed)
+        print(f"wrote {tp} ({len(rows)} tickets; replay with --start-time "
+              f"{args.start_time})")
     print(f"wrote {paths['log']} ({len(sim.columns['t'])} samples at {sim.rate_hz:g} Hz, "
           f"{sim.machine.model} {sim.machine.max_load} t), {paths['profile']}, "
           f"{paths['truth']} ({len(sim.truth)} truth records)")
