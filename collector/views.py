@@ -199,6 +199,7 @@ TICKET_VIEWS = {
             FROM best WHERE NOT tie),
         mt AS (
             SELECT k.customer_id, k.ticket_id, k.weighed_at, k.net_t, k.hauler,
+                   k.min_lag_s, k.max_lag_s,
                    CASE WHEN b.ticket_id IS NULL THEN 'no_truck'
                         WHEN b.tie THEN 'ambiguous'
                         WHEN c.claim > 1 THEN 'truck_taken'
@@ -216,6 +217,7 @@ TICKET_VIEWS = {
                  AND tr.machine_id = mt.candidate_machine AND tr.truck = mt.candidate_truck)
         SELECT customer_id, ticket_id, weighed_at, net_t, hauler, status,
                machine_id, truck, day, first_at, last_at, lag_s, buckets, estimated_t, ratio,
+               min_lag_s, max_lag_s,
                abs(ratio / median(ratio) OVER (PARTITION BY machine_id, day) - 1)
                    > {OUTLIER} AS outlier,
                CASE status
