@@ -333,6 +333,20 @@ def test_flag_band_from_both_sides(fleet, sign):
     assert not any(x[1] for x in below.q("SELECT n, flag FROM machine_drift"))
 
 
+def test_rolling_ratio_follows_a_step_over_its_window(fleet):
+    """machine_drift: the ratio over the last DRIFT_WINDOW matched trucks, so a model
+    that drifts mid-shift shows fully DRIFT_WINDOW trucks later, half-way at half."""
+    from collector.tickets import DRIFT_WINDOW
+    f = fleet()
+    _shift(f, [1.0] * DRIFT_WINDOW + [1.10] * DRIFT_WINDOW)
+    d = f.q("SELECT n, ratio, flag FROM machine_drift ORDER BY weighed_at")
+    assert [x[0] for x in d] == list(range(1, DRIFT_WINDOW + 1)) + [DRIFT_WINDOW] * DRIFT_WINDOW
+    assert d[DRIFT_WINDOW - 1][1:] == (pytest.approx(1.0), False)
+    assert d[DRIFT_WINDOW + DRIFT_WINDOW // 2 - 1][1] == pytest.approx(1.05)
+    assert d[-1][1:] == (pytest.approx(1.10), True)
+    assert d[DRIFT_WINDOW + 6][2] is True and d[DRIFT_WINDOW + 4][2] is False   # 1.035, 1.025
+
+
 def test_flag_needs_min_trucks(fleet):
     few = fleet()
     _shift(few, [1.10] * (MIN_TRUCKS - 1))
