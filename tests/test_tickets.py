@@ -131,12 +131,16 @@ def test_bad_rows_are_named_by_line_and_column(tmp_path):
                  + "A1,c,2026-03-02T08:00:00Z,24.3,\n"         # 9 the same again: fine
                  + "A1,c,2026-03-02T08:00:00Z,24.4,\n"         # 10 same id, other content
                  + "A8,c,2026-03-02T08:00:00Z,nan,\n"          # 11 not finite
-                 + "A9,c,1999-12-31T23:00:00Z,5,\n")           # 12 before 2000
+                 + "A9,c,1999-12-31T23:00:00Z,5,\n"           # 12 before 2000
+                 + "B1,c,2026-03-02T08:00:00Z,inf,\n"          # 13 not finite
+                 + "B2,c,2026-03-02T08:00:00Z,400.01,\n"       # 14 above MAX_NET
+                 + "B3,c,2026-03-02T08:00:00Z,400,\n")         # 15 at MAX_NET: fine
     got, bad = read_tickets(f)
-    assert [t.ticket_id for t in got] == ["A1"]
+    assert [t.ticket_id for t in got] == ["A1", "B3"]
     assert [(b.line, b.column) for b in bad] == [
         (3, "net_t"), (4, "net_t"), (5, "weighed_at"), (6, "customer"), (7, "weighed_at"),
-        (8, None), (10, "ticket_id"), (11, "net_t"), (12, "weighed_at")]
+        (8, None), (10, "ticket_id"), (11, "net_t"), (12, "weighed_at"), (13, "net_t"),
+        (14, "net_t")]
     assert "no UTC offset" in bad[2].why and "line 2 with other content" in bad[6].why
     assert bad[0].text("t.csv") == "t.csv:3: column net_t: 'abc' is not a number of tonnes " \
                                    "(e.g. 24.36)"
@@ -273,6 +277,7 @@ def test_window_edges_from_both_sides(fleet):
 
 def test_closest_truck_before_and_one_ticket_per_truck(fleet):
     f = fleet()
+    f.truck("m1", T0 - 86400)          # long before the tickets: not theirs to list
     a = f.truck("m1", T0)
     b = f.truck("m1", T0 + 200)
     c = f.truck("m1", T0 + 400)
