@@ -476,3 +476,33 @@ def test_drifted_machine_flagged_within_a_shift_and_reconciled(tmp_path):
     assert "0 tickets stored" in res["again"]
     # nothing silently dropped: every ticket has a status, every truck a match or a listing
     assert sum(res["status"].values()) == sum(m["trucks_true"] for m in res["machines"].values())
+
+
+def test_simulate_writes_tickets_a_user_can_import(tmp_path):
+    """loader-agent simulate --tickets: one ticket per true truck, the true tonnes with
+    1% noise, weighed the drive plus queueing after the last bucket; --load-bias scales
+    the load model."""
+    import tomllib
+
+    from agent.simulate.tickets import SLACK, TRANSIT, true_trucks
+    from shared.profile import parse_profile
+    args = ["--out", str(tmp_path), "--duration", "1800", "--seed", "5", "--tickets", "acme",
+            "--start-time", "2026-03-02T06:00:00+01:00"]
+    r = subprocess.run([PY, "-m", "agent.cli.main", "simulate", *args, "--load-bias", "0.08"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    got, bad = read_tickets(tmp_path / "log.tickets.csv")
+    truth = [json.loads(x) for x in (tmp_path / "log.truth.jsonl").read_text().splitlines()]
+    trucks = true_trucks(truth)
+    assert bad == [] and len(got) == len(trucks) >= 5
+    t0 = dt.datetime(2026, 3, 2, 5, 0, tzinfo=dt.UTC).timestamp()
+    by_time = sorted(got, key=lambda t: t.weighed_at)
+    for t, tr in zip(by_time, trucks, strict=True):
+        assert abs(t.net_t / tr["tonnes"] - 1) < 0.04
+        assert TRANSIT - 11 <= t.weighed_at - (t0 + tr["last"]) <= TRANSIT + SLACK + 11
+    drifted = parse_profile(tomllib.loads((tmp_path / "log.profile.toml").read_text()))
+    r = subprocess.run([PY, "-m", "agent.cli.main", "simulate", *args[:-4]],
+                       capture_output=True, text=True, timeout=120)
+    plain = parse_profile(tomllib.loads((tmp_path / "log.profile.toml").read_text()))
+    for p in (100.0, 180.0):
+        assert drifted.load_model.load(p) == pytest.approx(1.08 * plain.load_model.load(p))
