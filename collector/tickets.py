@@ -51,10 +51,10 @@ TIE = 45.0
 #: left out of the ratio
 OUTLIER = 0.25
 #: the flag: the machine's ratio ticket/estimate differs from 1 by more than BAND over at
-#: least MIN_TRUCKS matched trucks. With 1% scale noise and a few % of bucket-estimate
-#: noise per truck, the ratio over 20 trucks has a standard error of about 0.7%; BAND
-#: leaves room for that (4 standard errors) plus the 1% a field calibration itself
-#: leaves, and an 8% error stands far outside it
+#: least MIN_TRUCKS matched trucks. With 1% scale noise and 1-3% of estimate noise per
+#: truck, the ratio over 20 trucks has a standard error of 0.3-0.7%; BAND leaves room for
+#: 4 of those plus the 1% a field calibration itself leaves, and an 8% error stands far
+#: outside it
 BAND = 0.03
 MIN_TRUCKS = 20
 #: matched trucks in the rolling ratio of machine_drift (the drift plot, the latest flag)
