@@ -56,7 +56,8 @@ def _import_tickets(store, req: dict) -> dict:
     from collector.tickets import check_row, import_rows
     rows = req.get("rows")
     if not isinstance(rows, list) or len(rows) > MAX_TICKETS:
-        raise ValueError(f"import_tickets needs rows: a list of at most {MAX_TICKETS}")
+        raise ValueError(f"import_tickets takes a list of at most {MAX_TICKETS} ticket rows "
+                         "at once through a running collector: split the file")
     tickets = []
     for i, r in enumerate(rows):
         try:
