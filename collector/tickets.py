@@ -134,7 +134,8 @@ def _tonnes(text: str, comma: bool) -> float:
     except ValueError:
         raise ValueError(f"{text.strip()!r} is not a number of tonnes (e.g. 24.36)") from None
     if not math.isfinite(v) or not 0 < v <= MAX_NET:
-        raise ValueError(f"{text.strip()!r}: net tonnes must lie in (0, {MAX_NET:g}]")
+        kg = " (kilograms? net_t is in tonnes)" if math.isfinite(v) and v > 1000 else ""
+        raise ValueError(f"{text.strip()!r}: net tonnes must lie in (0, {MAX_NET:g}]{kg}")
     return v
 
 
@@ -376,7 +377,7 @@ def add_parser(sub) -> None:
     return tk, im
 
 
-IMPORT_HELP = """\
+IMPORT_HELP = f"""\
 Import weighbridge tickets for reconciliation of the load estimate. FILE.csv has a
 header row naming its columns (any order, any case):
 
@@ -392,9 +393,12 @@ header row naming its columns (any order, any case):
 Each ticket is matched to the truck load (truck_loads) of its customer (and machine,
 if named) whose last bucket ended closest before weighed_at, between --min-lag and
 --max-lag seconds before (a truck two tickets claim goes to the first weighed; a
-ticket whose two latest trucks ended less than 45 s apart is ambiguous). See the
-views ticket_matches, machine_reconciliation, machine_drift, unmatched_tickets and
-unmatched_trucks (README "Weighbridge reconciliation").
+ticket whose two latest trucks ended less than {TIE:g} s apart is ambiguous). A machine
+whose ratio ticket/estimate differs from 1 by more than {100 * BAND:g}% over at least
+{MIN_TRUCKS} matched trucks is flagged for recalibration (fleet-collector match says so;
+the report plots the ratio). See the views ticket_matches, machine_reconciliation,
+machine_drift, unmatched_tickets and unmatched_trucks (README "Weighbridge
+reconciliation").
 
 example:
   fleet-collector tickets import --db fleet.duckdb --min-lag 120 scale-2026-12-14.csv

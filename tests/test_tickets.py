@@ -142,6 +142,8 @@ def test_bad_rows_are_named_by_line_and_column(tmp_path):
         (8, None), (10, "ticket_id"), (11, "net_t"), (12, "weighed_at"), (13, "net_t"),
         (14, "net_t")]
     assert "no UTC offset" in bad[2].why and "line 2 with other content" in bad[6].why
+    f.write_text(HEAD + "K1,c,2026-03-02T08:00:00Z,24360,\n")
+    assert "kilograms?" in read_tickets(f)[1][0].why
     assert bad[0].text("t.csv") == "t.csv:3: column net_t: 'abc' is not a number of tonnes " \
                                    "(e.g. 24.36)"
     f.write_text("ticket_id,customer,net_t\nA1,c,3\n")
