@@ -81,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
     _check_range("max-load", args.max_load, 3, 10)
     if args.duration <= 0:
         raise ValueError(f"--duration must be positive, got {args.duration}")
+    if args.all and (args.tickets or args.load_bias):
+        raise ValueError("--tickets and --load-bias are for one log, not with --all")
     if args.all:
         prog = Progress(len(PAPER_SCENARIOS), "simulate")
         for k, sc in enumerate(PAPER_SCENARIOS):
