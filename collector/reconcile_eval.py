@@ -105,6 +105,7 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     log = (out / "collector.log").open("wb")
+    agents: list[subprocess.Popen] = []
     col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
                             "--listen", ep], stdout=log, stderr=subprocess.STDOUT)
     try:
@@ -115,7 +116,7 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
             time.sleep(0.05)
         if not side.exists():
             raise RuntimeError(f"the collector did not start: see {out / 'collector.log'}")
-        agents = [subprocess.Popen(
+        agents += [subprocess.Popen(
             [sys.executable, "-m", "agent.cli.main", "replay", str(lg), "--machine", str(pf),
              "--customer", CUSTOMER, "--connect", ep, "--spool", str(out / name / "spool"),
              "--start-time", start.isoformat(), "--timeout", "240"],
@@ -145,6 +146,10 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
         right = q("SELECT machine_id, ticket_id, last_at FROM ticket_matches WHERE "
                   "status = 'matched'")
     finally:
+        for a in agents:
+            if a.poll() is None:
+                os.kill(a.pid, signal.SIGKILL)
+                a.wait(10)
         if col.poll() is None:
             os.kill(col.pid, signal.SIGTERM)
             try:
