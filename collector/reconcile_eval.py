@@ -105,6 +105,7 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     log = (out / "collector.log").open("wb")
+    alog = (out / "agents.log").open("ab")
     agents: list[subprocess.Popen] = []
     col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
                             "--listen", ep], stdout=log, stderr=subprocess.STDOUT)
@@ -120,7 +121,7 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
             [sys.executable, "-m", "agent.cli.main", "replay", str(lg), "--machine", str(pf),
              "--customer", CUSTOMER, "--connect", ep, "--spool", str(out / name / "spool"),
              "--start-time", start.isoformat(), "--timeout", "240"],
-            stdout=subprocess.DEVNULL, stderr=(out / "agents.log").open("ab"))
+            stdout=subprocess.DEVNULL, stderr=alog)
             for name, (lg, pf) in logs.items()]
         codes = [a.wait(300) for a in agents]
         if any(codes):
@@ -156,6 +157,8 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
                 col.wait(30)
             except subprocess.TimeoutExpired:
                 os.kill(col.pid, signal.SIGKILL)
+        log.close()
+        alog.close()
     # which matches are right: the ticket's own truck (by its true last bucket)
     own = {}
     for n, (_, _, r, name) in enumerate(sorted(rows, key=lambda x: x[0])):
