@@ -10,7 +10,8 @@ on its connection between batches, so it never races an ingest transaction.
 Request and reply are small JSON objects: ``{"op": "set_tz", "machine": M, "tz": Z}``
 or ``{"op": "set_field", "machine": M, "field": F, "value": V}`` (F one of the AEMP
 header fields in collector.store.MACHINE_FIELDS, V null or "" to clear it), answered by
-``{"ok": TEXT}`` or ``{"error": TEXT}``.
+``{"ok": TEXT}`` or ``{"error": TEXT}``; ``{"op": "import_tickets", ...}``
+(``fleet-collector tickets import``) is answered by ``{"ok": {"stored": n, ...}}``.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import duckdb
 
 from collector.ingest import Ingestor
 
-__all__ = ["AdminIngestor", "admin_key", "apply"]
+__all__ = ["AdminIngestor", "admin_key", "apply", "MAX_TICKETS"]
 
 log = logging.getLogger("collector.admin")
 
@@ -36,8 +37,11 @@ def apply(store, req: dict) -> str:
     """Apply one admin request to ``store``; what was done, or ValueError."""
     if isinstance(req, dict) and req.get("op") == "set_field":
         return _set_field(store, req)
+    if isinstance(req, dict) and req.get("op") == "import_tickets":
+        return _import_tickets(store, req)
     if not isinstance(req, dict) or req.get("op") != "set_tz":
-        raise ValueError("unknown admin request (expected op set_tz or set_field)")
+        raise ValueError("unknown admin request (expected op set_tz, set_field or "
+                         "import_tickets)")
     machine, tz = req.get("machine"), req.get("tz")
     if not isinstance(machine, str) or not isinstance(tz, str):
         raise ValueError("set_tz needs a machine and a tz (strings)")
@@ -59,6 +63,33 @@ def _set_field(store, req: dict) -> str:
                          "(a string, or null to clear it)")
     store.set_machine_field(machine, field, value)
     return field_done(machine, field, value or None)
+
+
+#: tickets one admin request may carry (about 5 MB: under the collector's 8 MiB message
+#: limit, shared/zconfig.py)
+MAX_TICKETS = 50_000
+
+
+def _import_tickets(store, req: dict) -> dict:
+    """``{"op": "import_tickets", "atomic": bool, "rows": [[...ROW_FIELDS], ...]}``:
+    every row checked, then stored in one transaction (collector/tickets.py)."""
+    import time
+
+    from collector.tickets import check_row, import_rows
+    rows = req.get("rows")
+    if not isinstance(rows, list) or len(rows) > MAX_TICKETS:
+        raise ValueError(f"import_tickets takes a list of at most {MAX_TICKETS} ticket rows "
+                         "at once through a running collector: split the file")
+    tickets = []
+    for i, r in enumerate(rows):
+        try:
+            tickets.append(check_row(r))
+        except ValueError as e:
+            raise ValueError(f"ticket row {i}: {e}") from None
+    res = import_rows(store.con, tickets, time.time(), bool(req.get("atomic", True)))
+    log.info("admin: %d tickets stored, %d already held, %d conflicts", res["stored"],
+             res["duplicates"], len(res["conflicts"]))
+    return res
 
 
 class AdminIngestor(Ingestor):

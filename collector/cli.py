@@ -228,7 +228,7 @@ class _CollectorRows:
         self.close()
 
 
-def _ask_admin(db: str, request: dict, timeout: float) -> str:
+def _ask_admin(db: str, request: dict, timeout: float) -> str | dict:
     """An admin request to the running collector that holds ``db`` (collector/admin.py);
     what it did, or UsageError with its refusal."""
     info, eps = _running_collector(db)
@@ -243,7 +243,8 @@ def _ask_admin(db: str, request: dict, timeout: float) -> str:
                 reply = json.loads(r.ok.payload.to_bytes())
                 if "error" in reply:
                     raise UsageError(reply["error"])
-                return str(reply["ok"])
+                ok = reply["ok"]
+                return ok if isinstance(ok, dict) else str(ok)
     raise UsageError(f"the collector at {', '.join(eps)} did not answer within {timeout:g} s")
 
 
@@ -421,12 +422,19 @@ def _match(args) -> int:
                               "option_id": r.option.id, "option": r.option.name,
                               "weight": r.option.weight, "because": r.explanation()}))
         return 0
+    from collector.tickets import recalibration, recalibration_text
+    try:
+        drift = recalibration(_complete(args.db, 100000, args.timeout), args.customer)
+    except ValueError:             # a collector of an older release: no such view
+        drift = {}
     for m in figs:
         mine = [r for r in out if r.machine_id == m]
         f = figs[m]
         print(f"{m}: {_pct(f['short_share'])} short, {_pct(f['long_share'])} long loading, "
               f"{_pct(f['idle_share'])} idle, {_num(f['loads_per_h'])} loads/h, "
               f"mean fill {_pct(f['fill_mean'])}")
+        if m in drift:             # the figures above rest on the load estimate
+            print(f"  {recalibration_text(drift[m])}")
         if not mine:
             print("  no option of the catalog stands out for this usage")
         for i, r in enumerate(mine, 1):
@@ -921,7 +929,9 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     bench.add_arguments(b)
     b.set_defaults(run=bench.run)
-    for sp in (s, q, ms, pk, mt, rp, ae, rv, fc, x, b):
+    from collector import tickets
+    tk, tki = tickets.add_parser(sub)
+    for sp in (s, q, ms, pk, mt, rp, ae, rv, fc, x, b, tk, tki):
         sp.add_argument("--log-level", default="INFO" if sp in (s, ae) else "WARNING",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
         sp.add_argument("--debug", action="store_true", help="tracebacks on errors")
