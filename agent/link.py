@@ -40,6 +40,7 @@ class SendResult(msgspec.Struct, frozen=True):
     refused: bool = False         # not ok because the collector refused it (a Nack)
     conflicts: list[int] = []     # seqs the collector holds with other content
     instance: str = ""            # the collector's instance (changes at its restart)
+    busy: bool = False            # put off: over this machine's rate; send it again later
 
 
 class Link:
@@ -110,7 +111,7 @@ class Link:
                               instance=reply.instance)
         if isinstance(reply, wire.Nack):
             if reply.reason.startswith(wire.BUSY):   # over its rate: later, as it is
-                return SendResult(False, reason=reply.reason)
+                return SendResult(False, reason=reply.reason, busy=True)
             return SendResult(False, reason=f"refused: {reply.reason}", refused=True)
         return SendResult(False, reason="no reply")
 

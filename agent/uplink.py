@@ -13,6 +13,8 @@ after its COMMIT) arrives. Failures back off exponentially from ``backoff_min`` 
 cannot be read back, one the collector rejects as implausible, one whose number it
 holds with other content, and, when it refuses a batch whole, each summary it still
 refuses when sent alone, go to the spool's quarantine with the reason (an error line).
+A batch the collector puts off ("busy": over this machine's rate) is sent again, as it
+is, after BUSY_WAIT seconds; while taking a refused batch apart too.
 """
 
 from __future__ import annotations
@@ -32,6 +34,9 @@ log = logging.getLogger("agent.uplink")
 
 #: the newest acknowledged ranges a hello lists (the collector checks those)
 _HELLO_RANGES = 10_000
+#: s to wait before sending again what the collector put off (over this machine's rate:
+#: it refills a message's worth in a tenth of a second)
+BUSY_WAIT = 0.5
 
 _summary = msgspec.msgpack.Decoder(wire.CycleSummary)
 
@@ -106,6 +111,8 @@ class Uplink(threading.Thread):
                     self._acknowledged(items, ops, r)
                     need_hello = bool(r.instance) and r.instance != self._instance
                     delay = self.backoff_min
+                elif r.busy:              # over the machine's rate: the same, shortly
+                    self._stop_evt.wait(BUSY_WAIT)
                 elif r.refused:
                     if not self._isolate(items, ops, r):
                         need_hello = True
@@ -180,6 +187,8 @@ class Uplink(threading.Thread):
             return True
         for part in [([i], []) for i in items] + [([], [o]) for o in ops]:
             one = self.link.send(part[0], [wire.OperatingHour(*o[:5]) for o in part[1]])
+            while one.busy and not self._stop_evt.wait(BUSY_WAIT):
+                one = self.link.send(part[0], [wire.OperatingHour(*o[:5]) for o in part[1]])
             if one.ok:
                 self._acknowledged(*part, one)
             elif one.refused:
