@@ -135,8 +135,12 @@ def machine_paths(d: str | Path, customer: str, machine: str) -> tuple[Path, Pat
     anywhere else, so never over ca.* or collector.*."""
     check_id(customer, "customer")
     check_id(machine, "machine id")
-    base = Path(d).resolve() / "machines" / customer
-    out = base / f"{machine}.pem", base / f"{machine}.key"
+    return _pair(Path(d).resolve() / "machines" / customer, machine)
+
+
+def _pair(base: Path, stem: str) -> tuple[Path, Path]:
+    """base/stem.pem and base/stem.key, if both resolve inside ``base``."""
+    out = base / f"{stem}.pem", base / f"{stem}.key"
     for f in out:
         if f.resolve().parent != base:
             raise UsageError(f"{f}: leads outside {base} (a symbolic link?); refusing to "
@@ -190,13 +194,7 @@ def office_paths(d: str | Path, customer: str) -> tuple[Path, Path]:
     """A customer's office certificate and key: PKI/office/<customer>.pem, .key (the
     same checks as machine_paths)."""
     check_id(customer, "customer")
-    base = Path(d).resolve() / "office"
-    out = base / f"{customer}.pem", base / f"{customer}.key"
-    for f in out:
-        if f.resolve().parent != base:
-            raise UsageError(f"{f}: leads outside {base} (a symbolic link?); refusing to "
-                             "use it")
-    return out
+    return _pair(Path(d).resolve() / "office", customer)
 
 
 def office_cn(customer: str, serial: int) -> str:

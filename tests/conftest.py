@@ -57,3 +57,18 @@ def procs(tmp_path):
     p = Procs(tmp_path)
     yield p
     p.cleanup()
+
+
+@pytest.fixture
+def tenant_db(tmp_path):
+    """A fleet database with one machine of customer acme and three of its cycles."""
+    import time
+
+    from collector.store import Store
+    from shared import wire
+    from tests.test_rules import cycle
+    st = Store(tmp_path / "t.duckdb")
+    st.upsert_machine(wire.Hello(wire.SCHEMA_VERSION, "acme", "m1", "L", 6.0, "t"), 0.0)
+    st.insert_cycles([("acme", "m1", cycle(i)) for i in range(3)], time.time())
+    yield st
+    st.close()

@@ -12,9 +12,8 @@ import pytest
 
 from collector import store as store_mod
 from collector.export import export_parquet
-from collector.store import Store, check_read_only
+from collector.store import check_read_only
 from collector.tenant import tenant_query
-from shared import wire
 from tests.test_rules import cycle
 
 REFUSED = [
@@ -28,7 +27,7 @@ REFUSED = [
     "CREATE TABLE x AS SELECT 1",
     "DROP TABLE cycles",
     "COPY cycles TO 'leak.csv'",
-    "COPY (SELECT 1) TO 'fleet.duckdb.collector.json' (FORMAT json)",
+    "COPY (SELECT 1) TO 't.duckdb.collector.json' (FORMAT json)",
     "EXPORT DATABASE 'dump'",
     "ATTACH 'other.duckdb' AS o",
     "DETACH o",
@@ -53,12 +52,9 @@ ALLOWED = [
 
 
 @pytest.fixture
-def db(tmp_path):
-    st = Store(tmp_path / "fleet.duckdb")
-    st.upsert_machine(wire.Hello(wire.SCHEMA_VERSION, "acme", "m1", "L", 6.0, "t"), 0.0)
-    st.insert_cycles([("acme", "m1", cycle(i)) for i in range(3)], time.time())
-    yield st
-    st.close()
+def db(tenant_db):
+    """A fleet file with one machine and three cycles (conftest's tenant_db)."""
+    return tenant_db
 
 
 @pytest.mark.parametrize("sql", REFUSED)
@@ -69,7 +65,7 @@ def test_only_one_plain_query_passes_the_check(db, sql, tmp_path, monkeypatch):
     r = db.query(sql)
     assert r.error is not None, sql
     assert db.query("SELECT count(*) FROM cycles").rows == [[3]]
-    assert not {"leak.csv", "dump", "other.duckdb", "fleet.duckdb.collector.json"} & \
+    assert not {"leak.csv", "dump", "other.duckdb", "t.duckdb.collector.json"} & \
         set(os.listdir(tmp_path))
 
 
@@ -107,7 +103,7 @@ def test_a_confined_store_touches_no_file_but_its_own_and_the_export(db, tmp_pat
     db.confine([exp])
     r = db.query(f"SELECT content FROM read_text('{secret}')")
     assert r.error is not None and "disabled by configuration" in r.error, r
-    r = db.query(f"SELECT * FROM read_csv('{tmp_path / 'fleet.duckdb.commits'}')")
+    r = db.query(f"SELECT * FROM read_csv('{tmp_path / 't.duckdb.commits'}')")
     assert r.error is not None and "disabled by configuration" in r.error, r
     monkeypatch.setattr(store_mod, "check_read_only", lambda con, sql: None)
     for q in (f"COPY cycles TO '{tmp_path / 'leak.csv'}'",

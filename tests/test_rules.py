@@ -144,15 +144,6 @@ def test_payload_limit(store):
     assert rows(store, "SELECT machine_id, count(*) FROM cycles GROUP BY 1") == [["m1", n]]
 
 
-@pytest.fixture
-def tenant_db(tmp_path):
-    st = Store(tmp_path / "t.duckdb")
-    st.upsert_machine(wire.Hello(wire.SCHEMA_VERSION, "acme", "m1", "L", 6.0, "t"), 0.0)
-    st.insert_cycles([("acme", "m1", cycle(i)) for i in range(3)], time.time())
-    yield st
-    st.close()
-
-
 def test_the_tenant_sandbox_locks_its_configuration(tenant_db, monkeypatch):
     """Inside the sandbox the configuration is locked: even with the statement check
     switched off (so only the sandbox stands), a configuration change is refused."""
