@@ -19,7 +19,7 @@ import zenoh
 
 from collector.store import QueryError
 from shared import wire
-from shared.cli import add_version, run_command
+from shared.cli import add_diagnostics, add_version, parse, run_command
 from shared.errors import UsageError
 from shared.ids import ID_RULE, check_id
 from shared.zconfig import check_endpoint, client_config, open_session
@@ -675,6 +675,11 @@ def _sql(args) -> int:
     if cap is not None and cap < 1:
         raise UsageError(f"--max-rows {cap}: give 1 or more (leave it out for all rows)")
     out = sys.stdout
+    if args.query == "-":
+        if sys.stdin.isatty():
+            raise UsageError("sql -: reads the query from standard input, which is a "
+                             "terminal (pipe it in: ... | fleet-collector sql --db F -)")
+        args.query = sys.stdin.read()
     with open_rows(args.db, args.query, cap, args.timeout, args.customer,
                    cert=args.cert) as rows:
         if fmt == "table":
@@ -767,7 +772,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "through the collector).",
                        epilog=SQL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     q.add_argument("--db", required=True, metavar="FILE")
-    q.add_argument("query", help='e.g. "SELECT kind, count(*) FROM cycles GROUP BY 1"')
+    q.add_argument("query", help='e.g. "SELECT kind, count(*) FROM cycles GROUP BY 1"; - '
+                                 'reads it from standard input')
     g = q.add_mutually_exclusive_group()
     g.add_argument("--csv", action="store_true", help="CSV with a header row")
     g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
@@ -931,10 +937,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(run=bench.run)
     from collector import tickets
     tk, tki = tickets.add_parser(sub)
-    for sp in (s, q, ms, pk, mt, rp, ae, rv, fc, x, b, tk, tki):
-        sp.add_argument("--log-level", default="INFO" if sp in (s, ae) else "WARNING",
-                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-        sp.add_argument("--debug", action="store_true", help="tracebacks on errors")
+    for sp in (s, ae):                   # services: a line per meaningful event
+        sp.set_defaults(log_default="INFO")
+    add_diagnostics(p)
     return p
 
 
@@ -951,7 +956,7 @@ def _ids_checked(run):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse(build_parser(), argv)
     args.run = _ids_checked(args.run)
     return run_command(args, (duckdb.Error,), "collector")
 

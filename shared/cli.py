@@ -13,7 +13,9 @@ import sys
 
 from shared.errors import UsageError
 
-__all__ = ["run_command", "setup_logging", "add_version"]
+__all__ = ["run_command", "setup_logging", "add_version", "add_diagnostics", "parse"]
+
+LEVELS = ["DEBUG", "INFO", "WARNING", "ERROR"]
 
 DISTRIBUTION = "wheel-loader-usage"
 
@@ -28,6 +30,52 @@ def add_version(p: argparse.ArgumentParser) -> None:
     p.add_argument("--version", action="version", version=f"{p.prog} {v}")
 
 
+def _subparsers(p: argparse.ArgumentParser):
+    """Every subcommand's parser below ``p``, at any depth (``pki init``...)."""
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sp in dict.fromkeys(action.choices.values()):
+                yield sp
+                yield from _subparsers(sp)
+
+
+def add_diagnostics(p: argparse.ArgumentParser) -> None:
+    """``--log-level`` and ``--debug`` before the subcommand and after it, at every
+    depth. A subcommand's default level is its ``log_default`` (set_defaults), else
+    WARNING."""
+    g = p.add_argument_group("diagnostics (also after the subcommand)")
+    g.add_argument("--log-level", choices=LEVELS, default=None,
+                   help="what to log on stderr (default: WARNING; INFO for services)")
+    g.add_argument("--debug", action="store_true", default=False,
+                   help="show tracebacks on errors")
+    for sp in _subparsers(p):
+        g = sp.add_argument_group("diagnostics")
+        g.add_argument("--log-level", choices=LEVELS, default=argparse.SUPPRESS,
+                       help="what to log on stderr (default: "
+                            f"{sp.get_default('log_default') or 'WARNING'})")
+        g.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show tracebacks on errors")
+
+
+def _chosen(p: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The parser of the (sub)subcommand ``args`` were parsed for."""
+    for action in p._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            sp = action.choices.get(getattr(args, action.dest, None) or "")
+            if sp is not None:
+                return _chosen(sp, args)
+    return p
+
+
+def parse(p: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """Parse ``argv``; an unknown option is reported with the usage of the subcommand it
+    was given to (argparse alone shows the top-level usage), exit 2."""
+    args, extra = p.parse_known_args(argv)
+    if extra:
+        _chosen(p, args).error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def setup_logging(level: str) -> None:
     logging.basicConfig(level=getattr(logging, level), stream=sys.stderr,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -35,7 +83,8 @@ def setup_logging(level: str) -> None:
 
 def run_command(args: argparse.Namespace, user_errors: tuple[type[BaseException], ...] = (),
                 logger: str = "main") -> int:
-    setup_logging(args.log_level)
+    setup_logging(getattr(args, "log_level", None) or getattr(args, "log_default", None)
+                  or "WARNING")
     try:
         return int(args.run(args) or 0)
     except BrokenPipeError:

@@ -117,3 +117,58 @@ def test_a_closed_pipe_is_not_an_error(simdir):
     p.stdout.close()          # like `| head -1`
     assert p.wait(60) == 0
     assert p.stderr.read() == b""
+
+
+def _run(tool: str, *args: str) -> subprocess.CompletedProcess:
+    mod = "agent.cli.main" if tool == "loader-agent" else "collector.cli"
+    return subprocess.run([sys.executable, "-m", mod, *args], capture_output=True,
+                          text=True, timeout=60)
+
+
+def test_diagnostics_flags_before_and_after_the_subcommand_at_every_depth(tmp_path):
+    for where in (["--debug", "pki", "init", "--dir", str(tmp_path / "a")],
+                  ["pki", "init", "--dir", str(tmp_path / "b"), "--debug"],
+                  ["pki", "--log-level", "ERROR", "init", "--dir", str(tmp_path / "c")]):
+        r = _run("fleet-collector", *where)
+        assert r.returncode == 0, (where, r.stderr)
+    # --debug after a nested subcommand really is --debug: a traceback, not one line
+    r = _run("fleet-collector", "pki", "status", "--dir", str(tmp_path / "none"), "--debug")
+    assert r.returncode != 0 and "Traceback" in r.stderr
+    r = _run("fleet-collector", "pki", "status", "--dir", str(tmp_path / "none"))
+    assert r.returncode == 2 and r.stderr.startswith("error:") and "Traceback" not in r.stderr
+    r = _run("loader-agent", "--log-level", "DEBUG", "simulate", "--help")
+    assert r.returncode == 0
+
+
+@pytest.mark.parametrize("tool,args,usage", [
+    ("fleet-collector", ["sql", "--db", "x.duckdb", "--bogus", "SELECT 1"],
+     "fleet-collector sql"),
+    ("fleet-collector", ["pki", "issue", "--dir", "p", "--customer", "a", "--machine", "m",
+                         "--dayz", "3"], "fleet-collector pki issue"),
+    ("loader-agent", ["identify", "log.csv", "--machine", "p.toml", "--sumary"],
+     "loader-agent identify"),
+])
+def test_a_typo_in_a_flag_shows_the_subcommands_usage(tool, args, usage):
+    r = _run(tool, *args)
+    assert r.returncode == 2, r.stderr
+    assert f"usage: {usage}" in r.stderr and f"{usage}: error: unrecognized" in r.stderr
+
+
+def test_dash_reads_standard_input(simdir, tmp_path):
+    log, prof = simdir / "log.csv", simdir / "log.profile.toml"
+    direct = cli("identify", str(log), "--machine", str(prof)).stdout
+    piped = subprocess.run([sys.executable, "-m", "agent.cli.main", "identify", "-",
+                            "--machine", str(prof)], input=log.read_bytes(),
+                           capture_output=True, timeout=120)
+    assert piped.returncode == 0 and piped.stdout.decode() == direct and direct
+    bad = subprocess.run([sys.executable, "-m", "agent.cli.main", "identify", "-",
+                          "--machine", str(prof)], input="t,shaft_speed\n0,1\n",
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: <stdin>"), bad.stderr
+    from collector.store import Store
+    Store(tmp_path / "f.duckdb").close()
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "sql", "--db",
+                        str(tmp_path / "f.duckdb"), "--csv", "-"],
+                       input="SELECT 6 * 7 AS answer\n", capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0 and r.stdout.split() == ["answer", "42"], r.stderr

@@ -2,19 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
-__all__ = ["add_logging", "Progress"]
-
-
-def add_logging(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("diagnostics")
-    g.add_argument("--log-level", default="WARNING",
-                   choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-                   help="what to log on stderr (default: WARNING)")
-    g.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+__all__ = ["Progress"]
 
 
 class Progress:

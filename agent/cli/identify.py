@@ -24,6 +24,7 @@ kind, start, end, events, distance (m), load (t), fuel (l), and extras.
 example:
   loader-agent identify shift.csv --machine L120H-0042.toml
   loader-agent identify shift.parquet --machine m.toml --summary
+  zcat shift.csv.gz | loader-agent identify - --machine m.toml
 """
 
 CHUNK_ROWS = 1 << 16
@@ -32,7 +33,8 @@ CHUNK_ROWS = 1 << 16
 def add_parser(sub) -> None:
     p = sub.add_parser("identify", help=HELP, description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("log", help="sensor log, .csv or .parquet")
+    p.add_argument("log", help="sensor log, .csv or .parquet; - reads a CSV log from "
+                               "standard input")
     p.add_argument("--machine", required=True, metavar="PROFILE",
                    help="machine profile TOML (id, max_load, metres_per_shaft_rad, load model)")
     p.add_argument("--patterns", metavar="FILE",
@@ -73,7 +75,26 @@ def load_samples(args: argparse.Namespace):
             raise ValueError(f"{args.log}: a CAN log needs --dbc and --can-map")
         from agent.source.can import CanMapping, read_can_log
         return read_can_log(args.log, CanMapping.load(args.dbc, args.can_map))
+    if args.log == "-":
+        return _read_stdin()
     return read_log(args.log)
+
+
+def _read_stdin():
+    """A CSV log from standard input (copied to a temporary file for the reader; errors
+    name <stdin>, not that file)."""
+    import shutil
+    import tempfile
+    if sys.stdin.isatty():
+        raise ValueError("identify -: reads a CSV log from standard input, which is a "
+                         "terminal (pipe a log in: ... | loader-agent identify - ...)")
+    with tempfile.NamedTemporaryFile(suffix=".csv", prefix="stdin-") as tmp:
+        shutil.copyfileobj(sys.stdin.buffer, tmp)
+        tmp.flush()
+        try:
+            return read_log(tmp.name)
+        except ValueError as e:
+            raise type(e)(str(e).replace(tmp.name, "<stdin>")) from None
 
 
 def run(args: argparse.Namespace) -> int:

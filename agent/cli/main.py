@@ -6,8 +6,7 @@ import argparse
 import sys
 
 from agent.cli import bench, calibrate, evaluate, identify, replay, run, simulate
-from agent.cli.common import add_logging
-from shared.cli import add_version, run_command
+from shared.cli import add_diagnostics, add_version, parse, run_command
 
 DESCRIPTION = """\
 On-board wheel-loader agent: identifies work cycles (short loading, long
@@ -39,13 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for mod in SUBCOMMANDS:
         mod.add_parser(sub)
-    for sp in sub.choices.values():
-        add_logging(sp)
+    add_diagnostics(p)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_command(build_parser().parse_args(argv), logger="agent")
+    return run_command(parse(build_parser(), argv), logger="agent")
 
 
 if __name__ == "__main__":
