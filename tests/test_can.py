@@ -35,11 +35,8 @@ def sim():
 
 
 def write_candump(frames, path: Path) -> Path:
-    with can.Logger(str(path)) as w:
-        for t, fid, data in frames:
-            w.on_message_received(can.Message(timestamp=t, arbitration_id=fid, data=data,
-                                              is_extended_id=True))
-    return path
+    from agent.simulate.formats import write_frames
+    return write_frames(frames, path)
 
 
 def same_cycles(a, b, t0a, t0b, tol=0.5):   # the resampling tolerance: the 0.5 s hold

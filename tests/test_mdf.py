@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 asammdf = pytest.importorskip("asammdf")
@@ -19,25 +18,9 @@ from agent.source.mdf import read_mdf  # noqa: E402
 from tests.conftest import profile_of, samples_of  # noqa: E402
 
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
-CHANNELS = {"shaft_speed": ("TransOutputShaftSpeed", 1 / 0.10471975511965977, 1),
-            "direction": ("Direction", 1.0, 5), "gear": ("Gear", 1.0, 5),
-            "lift_angle": ("LiftAngle", 1.0, 1), "tilt_angle": ("TiltAngle", 1.0, 1),
-            "ls_pressure": ("LSPressure", 1.0, 1), "fuel_rate": ("EngFuelRate", 1.0, 2)}
-
-
 def write_mf4(s, path: Path) -> Path:
-    from asammdf import MDF, Signal
-    mdf = MDF(version="4.10")
-    sigs = []
-    for col, (name, factor, every) in CHANNELS.items():
-        v, t = getattr(s, col)[::every] * factor, s.t[::every]
-        ok = np.isfinite(v)          # a recorder stores the values it got
-        sigs.append(Signal(v[ok], t[ok], name=name))
-    for sig in sigs:
-        mdf.append([sig])          # one group per channel: each at its own rate
-    mdf.save(str(path), overwrite=True)
-    mdf.close()
-    return path
+    from agent.simulate.formats import write_mf4 as write
+    return write(s, path, DEPLOY / "mdf-mapping.toml")
 
 
 def test_mdf4_gives_the_cycles_of_the_csv(tmp_path):

@@ -7,6 +7,7 @@ import dataclasses
 import logging
 
 from agent.cli.common import Progress
+from agent.simulate.formats import FORMATS, write_format
 from agent.simulate.generate import SCENARIO_SETS, Scenario, simulate, write_log
 from agent.simulate.scenario import FLAGS, MATERIALS, MISSIONS, OPERATORS
 
@@ -15,6 +16,9 @@ DESCRIPTION = """\
 Simulate a wheel loader at work and write, into OUT:
   <name>.csv (or .parquet)  the sensor log (README "Input handling"; with lift_pressure,
                             operator)
+  <name>.log|.asc|.blf|.mf4 with --format candump|asc|blf|mf4: the same log as a CAN log
+                            or an MDF4 file, with loader.dbc and can-mapping.toml (or
+                            mdf-mapping.toml) beside it to read it back
   <name>.profile.toml       the machine profile (README "Parameters and defaults")
   <name>.truth.jsonl        the true cycles: kind, start, end, load, distance, and the
                             disturbance flags each cycle got
@@ -28,6 +32,7 @@ examples:
   loader-agent simulate --out sim --operator beginner --material shot_rock --mission short
   loader-agent simulate --out sim --mission long --rate 10 --max-load 8.5 --seed 7
   loader-agent simulate --out sim --flag stepwise_dump --flag rollback --flag-prob 0.7
+  loader-agent simulate --out sim --format blf   # also sim/log.blf + its DBC and mapping
   loader-agent simulate --out sim --all      # the paper-like evaluation scenarios
   loader-agent simulate --out sim --all --set families
   loader-agent simulate --out sim --tickets acme --start-time 2026-03-02T06:00:00+01:00 \
@@ -65,7 +70,10 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--machine-id", help="machine id for the profile (default: drawn)")
     p.add_argument("--operator-id", help="operator column value (default: the style name)")
-    p.add_argument("--format", choices=["csv", "parquet"], default="csv")
+    p.add_argument("--format", choices=["csv", "parquet", *FORMATS], default="csv",
+                   help="the log's format (default: csv); candump, asc, blf: a CAN log of "
+                        "J1939 frames, mf4: an MDF4 file, each beside the CSV with the "
+                        "DBC and mapping that read it back")
     p.add_argument("--tickets", metavar="CUSTOMER",
                    help="also write <name>.tickets.csv: weighbridge tickets of the trucks "
                         "loaded, for customer CUSTOMER")
@@ -103,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
             sc = dataclasses.replace(sc, seed=args.seed + k, duration=args.duration,
                                      rate_hz=args.rate, max_load=args.max_load)
             paths = write_log(simulate(sc), f"{args.out}/{sc.name.replace('/', '-')}",
-                              args.name, args.format)
+                              args.name, "parquet" if args.format == "parquet" else "csv")
             log.info("wrote %s", paths["log"])
             prog.update(k + 1)
         prog.close()
@@ -116,7 +124,15 @@ def run(args: argparse.Namespace) -> int:
     if not -0.5 < args.load_bias < 0.5:
         raise ValueError(f"--load-bias must lie in (-0.5, 0.5), got {args.load_bias}")
     sim = simulate(sc)
-    paths = write_log(sim, args.out, args.name, args.format)
+    paths = write_log(sim, args.out, args.name, "parquet" if args.format == "parquet"
+                      else "csv")
+    if args.format in FORMATS:
+        extra = write_format(sim.samples(), args.format,
+                             paths["log"].parent, args.name)
+        how = (f"--mdf-map {extra['mdf_map']}" if "mdf_map" in extra else
+               f"--dbc {extra['dbc']} --can-map {extra['can_map']}")
+        print(f"wrote {extra['log']}; read it with loader-agent identify {extra['log']} "
+              f"--machine {paths['profile']} {how}")
     if args.load_bias:
         from agent.simulate.tickets import biased_profile
         paths["profile"].write_text(biased_profile(paths["profile"].read_text(),

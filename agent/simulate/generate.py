@@ -90,6 +90,13 @@ class SimulatedLog:
     columns: dict[str, np.ndarray]
     truth: list[dict]
 
+    def samples(self):
+        """The log's sensor columns as Samples (what a reader of the CSV gives)."""
+        from shared.signals import REQUIRED_COLUMNS, Samples
+        c = self.columns
+        return Samples(**{f: c[f].astype(float) for f in REQUIRED_COLUMNS},
+                       operator=c["operator"])
+
 
 def simulate(sc: Scenario) -> SimulatedLog:
     rng = np.random.default_rng(sc.seed)
