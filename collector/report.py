@@ -1,126 +1,279 @@
 """``fleet-collector report``: a self-contained HTML usage report for one customer.
 
-Every number comes from a documented view and is tagged with it in the HTML
-(``data-view``, ``data-col``), so it can be traced and tested against SQL. Plots are
-matplotlib PNGs embedded as data URIs: the report is one file.
+Written for the customer's fleet manager, who reads it without the README: the period
+it covers, plain-language labels, a glossary, charts over each machine's local days
+and with the same bins for every machine, and what each recommendation rests on.
+
+Every number stays traceable in the markup, never in the visible text: the element
+holding it carries ``data-view`` and ``data-col`` (the view and column), and
+``data-sql`` with ``data-fmt``, the query that gives the value and how it is printed,
+so a test can check each against SQL. Charts are inline SVG (matplotlib, text kept as
+text): the report is one file, and a browser, a search or a test reads the charts'
+labels as text.
 """
 
 from __future__ import annotations
 
-import base64
 import html
 import io
+import math
+import re
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
+from zoneinfo import ZoneInfo
 
-from collector.match import load_catalog, match, rows_of
+from collector.match import Condition, Recommendation, load_catalog, match, rows_of
 from shared import wire
+from shared.profile import IdentifierParams
 
-__all__ = ["build_report"]
+__all__ = ["build_report", "SECTIONS", "load_bins"]
 
 Query = Callable[[str], wire.SqlResult]
 
-MACHINE_COLS = [("operating_h", "operating h", ".1f"), ("short_share", "short", ".0%"),
-                ("long_share", "long", ".0%"), ("cleaning_share", "cleaning", ".0%"),
-                ("idle_share", "idle", ".0%"), ("loads_per_h", "loads/h", ".1f"),
-                ("load_mean", "bucket t", ".2f"), ("fill_mean", "fill", ".0%"),
-                ("tonnes_per_h", "t/h", ".1f"), ("tonnes_per_l", "t/l", ".1f"),
-                ("fuel_per_h", "l/h", ".1f"), ("carry_m_median", "carry m", ".0f")]
-OPERATOR_COLS = [("loads", "loads", "d"), ("tonnes", "tonnes", ".1f"),
-                 ("tonnes_per_cycle_h", "t per cycle-hour", ".1f"),
-                 ("tonnes_per_l", "t/l", ".1f"), ("load_mean", "bucket t", ".2f")]
-KIND_COLORS = {"short_loading": "#4c72b0", "long_loading": "#55a868", "cleaning": "#c44e52",
-               "dormant": "#8c8c8c", "unspecified": "#dddddd"}
+#: m: the identifier's default split of loading cycles into short and long (psi)
+LONG_DISTANCE = IdentifierParams().long_distance
+#: t: bin widths the load histogram chooses from (exact in binary, so a load on an edge
+#: falls in the same bin in SQL and here)
+LOAD_STEPS = (0.25, 0.5, 1.0, 2.0, 5.0, 10.0)
+#: at most this many load bins
+MAX_BINS = 30
+
+#: (section id, heading) in page order; the browser check shoots each
+SECTIONS = [("period", "Period covered"), ("reading", "How to read this report"),
+            ("fleet", "Fleet summary"), ("activity", "Time per activity"),
+            ("machines", "Machines"), ("distributions", "Loaded distance and bucket load"),
+            ("operators", "Operators"), ("daily", "Daily productivity"),
+            ("weighbridge", "Weighbridge reconciliation"),
+            ("recommendations", "Configuration recommendations")]
+
+MACHINE_COLS = [("operating_h", "hours of operation", ".1f"),
+                ("short_share", "short loading", ".0%"),
+                ("long_share", "long loading", ".0%"), ("cleaning_share", "cleaning", ".0%"),
+                ("idle_share", "idle", ".0%"), ("loads_per_h", "buckets per hour", ".1f"),
+                ("load_mean", "mean bucket load, t", ".2f"),
+                ("fill_mean", "mean bucket fill", ".0%"),
+                ("tonnes_per_h", "tonnes per hour", ".1f"),
+                ("tonnes_per_l", "tonnes per litre of fuel", ".1f"),
+                ("fuel_per_h", "fuel, litres per hour", ".1f"),
+                ("carry_m_median", "median carry distance, m", ".0f")]
+OPERATOR_COLS = [("loads", "buckets", "d"), ("tonnes", "tonnes", ".1f"),
+                 ("tonnes_per_cycle_h", "tonnes per hour of work", ".1f"),
+                 ("tonnes_per_l", "tonnes per litre of fuel", ".1f"),
+                 ("load_mean", "mean bucket load, t", ".2f")]
+FLEET_COLS = [("machines", "machines", "d"), ("operating_h", "hours of operation", ".1f"),
+              ("tonnes", "tonnes moved", ".1f"), ("tonnes_per_h", "tonnes per hour", ".1f"),
+              ("tonnes_per_l", "tonnes per litre of fuel", ".1f"),
+              ("idle_share", "idle", ".0%")]
+RECON_COLS = [("trucks", "trucks", "d"), ("matched", "matched to a ticket", "d"),
+              ("outliers", "left out as outliers", "d"),
+              ("estimated_t", "estimated t", ".1f"), ("ticketed_t", "ticketed t", ".1f"),
+              ("ratio", "ticket / estimate", ".3f"), ("reconciled_t", "reconciled t", ".1f")]
+#: activity: (the machine_profile column of its hours, label, colour)
+ACTIVITIES = [("short_loading_h", "short loading", "#4c72b0"),
+              ("long_loading_h", "long loading (load & carry)", "#55a868"),
+              ("cleaning_h", "cleaning", "#c44e52"), ("dormant_h", "idle", "#8c8c8c"),
+              ("unspecified_h", "no work cycle recognised", "#dddddd")]
+#: the figures that rest on the bucket-load estimate (the weighbridge checks it)
+LOAD_FIGURES = {"load_mean", "load_p10", "load_p90", "fill_mean", "tonnes_per_h",
+                "tonnes_per_l"}
+_OP_WORDS = {">=": "{} or more", "<=": "{} or less", ">": "more than {}", "<": "less than {}"}
 
 
 def _fmt(v, spec: str) -> str:
     if v is None:
         return "-"
+    if spec == "s":
+        return str(v)
     return format(int(v), "d") if spec == "d" else format(float(v), spec)
 
 
-def _png(fig) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+def _q(s: str) -> str:
+    """A SQL string literal."""
+    return "'" + str(s).replace("'", "''") + "'"
+
+
+def _attr(s) -> str:
+    return html.escape(str(s), quote=True)
+
+
+def _cell(tag: str, value, spec: str, view: str, col: str, sql: str, **keys) -> str:
+    """One number in the page, with where it comes from in its attributes."""
+    extra = "".join(f' data-{k}="{_attr(v)}"' for k, v in keys.items())
+    return (f'<{tag} data-view="{view}"{extra} data-col="{col}" data-sql="{_attr(sql)}" '
+            f'data-fmt="{spec}">{html.escape(_fmt(value, spec))}</{tag}>')
+
+
+def _svg(fig) -> str:
+    """The figure as inline SVG, its text kept as text."""
     import matplotlib.pyplot as plt
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
     plt.close(fig)
-    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+    svg = buf.getvalue()
+    svg = svg[svg.index("<svg"):]                       # no XML prolog inside HTML
+    return re.sub(r'<svg ([^>]*?)width="([\d.]+)pt" height="([\d.]+)pt"',
+                  r'<svg \1width="\2pt" height="\3pt" style="max-width:100%;height:auto"',
+                  svg, count=1)
 
 
-def _table(view: str, key: str, rows: list[dict], cols) -> str:
+def _figure(svg: str, caption: str, **data) -> str:
+    extra = "".join(f' data-{k}="{_attr(v)}"' for k, v in data.items())
+    return f'<figure{extra}>{svg}<figcaption>{caption}</figcaption></figure>'
+
+
+def _table(view: str, key: str, key_label: str, rows: list[dict], cols, esc: str) -> str:
     head = "".join(f"<th>{html.escape(label)}</th>" for _, label, _ in cols)
     body = []
     for r in rows:
+        k = str(r[key])
         cells = "".join(
-            f'<td data-view="{view}" data-key="{html.escape(str(r[key]))}" data-col="{c}">'
-            f"{_fmt(r.get(c), spec)}</td>" for c, _, spec in cols)
-        body.append(f"<tr><th>{html.escape(str(r[key]))}</th>{cells}</tr>")
-    return f"<table><tr><th>{key}</th>{head}</tr>{''.join(body)}</table>"
+            _cell("td", r.get(c), spec, view, c,
+                  f"SELECT {c} FROM {view} WHERE customer_id = '{esc}' AND {key} = {_q(k)}",
+                  key=k) for c, _, spec in cols)
+        body.append(f"<tr><th>{html.escape(k)}</th>{cells}</tr>")
+    return (f"<table><tr><th>{html.escape(key_label)}</th>{head}</tr>"
+            f"{''.join(body)}</table>")
 
 
-RECON_COLS = [("trucks", "trucks", "d"), ("matched", "matched", "d"),
-              ("outliers", "outliers", "d"), ("estimated_t", "estimated t", ".1f"),
-              ("ticketed_t", "ticketed t", ".1f"), ("ratio", "ticket/estimate", ".3f"),
-              ("reconciled_t", "reconciled t", ".1f")]
+def load_bins(lo: float, hi: float) -> tuple[float, float, int]:
+    """(width, first edge, bins) of the load histogram over loads in [lo, hi]: the
+    smallest width of LOAD_STEPS giving at most MAX_BINS bins; the last edge lies above
+    ``hi``, so every load falls in a bin floor((load - first) / width)."""
+    lo = min(lo, 0.0)
+    for w in LOAD_STEPS:
+        first = math.floor(lo / w) * w
+        n = math.floor((hi - first) / w) + 1
+        if n <= MAX_BINS:
+            return w, first, n
+    w = LOAD_STEPS[-1] * math.ceil((hi - lo) / (MAX_BINS * LOAD_STEPS[-1]))
+    first = math.floor(lo / w) * w
+    return w, first, math.floor((hi - first) / w) + 1
 
 
-def _weighbridge(query: Query, esc: str, plt) -> str:
+def _zones(query: Query, esc: str) -> dict[str, str]:
+    try:
+        rows = rows_of(query(f"SELECT machine_id, coalesce(tz, 'UTC') AS tz FROM machines "
+                             f"WHERE customer_id = '{esc}'"))
+    except ValueError:                   # a file from before time zones: all UTC
+        return {}
+    return {r["machine_id"]: r["tz"] for r in rows}
+
+
+def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
     """The weighbridge section: per machine the rolling ratio ticket/estimate over time
     with the flag's band (machine_drift), the daily reconciliation table
     (machine_reconciliation) and the unmatched counts; empty without tickets."""
-    from collector.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS
+    from collector.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER
     try:
         drift = rows_of(query(f"SELECT machine_id, weighed_at, n, ratio, flag FROM "
                               f"machine_drift WHERE customer_id = '{esc}' "
                               "ORDER BY machine_id, weighed_at, ticket_id"))
         days = rows_of(query(f"SELECT * FROM machine_reconciliation WHERE customer_id = "
                              f"'{esc}' ORDER BY machine_id, day"))
-        lost = rows_of(query(
-            f"SELECT (SELECT count(*) FROM unmatched_tickets WHERE customer_id = '{esc}') AS "
-            f"tickets, (SELECT count(*) FROM unmatched_trucks WHERE customer_id = '{esc}') "
-            "AS trucks"))[0]
+        lost_sql = {
+            "tickets": f"SELECT count(*) AS n FROM unmatched_tickets WHERE customer_id = '{esc}'",
+            "trucks": f"SELECT count(*) AS n FROM unmatched_trucks WHERE customer_id = '{esc}'"}
+        lost = {k: rows_of(query(s))[0] for k, s in lost_sql.items()}
     except ValueError:                   # a collector of an older release: no such views
         return ""
     if not drift and not any(d["matched"] for d in days):
         return ""
+    # the instants in the machines' zone where they share one, else in UTC
+    zone_names = {zones.get(m, "UTC") for m in {d["machine_id"] for d in drift}} or {"UTC"}
+    zone = zone_names.pop() if len(zone_names) == 1 else "UTC"
+    tz = ZoneInfo(zone)
     fig, ax = plt.subplots(figsize=(8, 3.2))
     for m in sorted({d["machine_id"] for d in drift}):
         pts = [d for d in drift if d["machine_id"] == m and d["n"] >= MIN_TRUCKS]
         if not pts:
             continue
-        x = [datetime.fromisoformat(str(d["weighed_at"])) for d in pts]
+        x = [datetime.fromisoformat(str(d["weighed_at"])).astimezone(tz) for d in pts]
         line, = ax.plot(x, [d["ratio"] for d in pts], lw=1.2, label=m)
         fx = [t for t, d in zip(x, pts, strict=True) if d["flag"]]
-        ax.plot(fx, [d["ratio"] for d in pts if d["flag"]], "x", color=line.get_color())
-    for y in (1 - BAND, 1 + BAND):
-        ax.axhline(y, color="k", lw=0.8, ls=":")
+        if fx:
+            ax.plot(fx, [d["ratio"] for d in pts if d["flag"]], "x", color=line.get_color(),
+                    label=f"{m}: outside the band, recalibrate")
+    for i, y in enumerate((1 - BAND, 1 + BAND)):
+        ax.axhline(y, color="k", lw=0.8, ls=":",
+                   label=f"band: estimate within \u00b1{BAND:.0%} of the scale" if i else None)
     ax.axhline(1.0, color="k", lw=0.5)
-    ax.set_ylabel(f"ticket / estimate, last {DRIFT_WINDOW} trucks")
-    ax.set_xlabel(f"weighed at, UTC (machine_drift); dotted: the flag's band +-{BAND:.0%}; "
-                  "x: flagged")
+    ax.set_ylabel(f"scale / estimate,\nlast {DRIFT_WINDOW} trucks")
+    ax.set_xlabel(f"time weighed ({zone})")
+    import matplotlib.dates as mdates
+    ax.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d %H:%M", tz=tz))
     ax.tick_params(axis="x", rotation=30, labelsize=7)
     ax.legend(fontsize=7)
-    png = _png(fig)
+    svg = _svg(fig)
     head = "".join(f"<th>{html.escape(label)}</th>" for _, label, _ in RECON_COLS)
     body = []
     for d in days:
-        m, day = html.escape(str(d["machine_id"])), html.escape(str(d["day"]))
-        cells = "".join(f'<td data-view="machine_reconciliation" data-machine="{m}" '
-                        f'data-day="{day}" data-col="{c}">{_fmt(d.get(c), spec)}</td>'
+        m, day = str(d["machine_id"]), str(d["day"])
+        cells = "".join(_cell("td", d.get(c), spec, "machine_reconciliation", c,
+                              f"SELECT {c} FROM machine_reconciliation WHERE customer_id = "
+                              f"'{esc}' AND machine_id = {_q(m)} AND day = DATE {_q(day)}",
+                              machine=m, day=day)
                         for c, _, spec in RECON_COLS)
         flag = "<b>recalibrate</b>" if d["flag"] else "ok" if d["used"] >= MIN_TRUCKS else \
-            f"fewer than {MIN_TRUCKS} trucks"
-        body.append(f"<tr><th>{m}</th><th>{day}</th>{cells}<td>{flag}</td></tr>")
-    table = (f"<table><tr><th>machine</th><th>day</th>{head}<th>flag</th></tr>"
+            f"fewer than {MIN_TRUCKS} trucks to judge"
+        body.append(f"<tr><th>{html.escape(m)}</th><th>{html.escape(day)}</th>{cells}"
+                    f"<td>{flag}</td></tr>")
+    table = (f"<table><tr><th>machine</th><th>day</th>{head}<th>load estimate</th></tr>"
              f"{''.join(body)}</table>")
-    return f"""<h2>Weighbridge reconciliation</h2>
-<p class="note">Scale tickets matched to truck loads: the ratio of ticketed to estimated
-tonnes per machine. A machine whose ratio leaves +-{BAND:.0%} over at least {MIN_TRUCKS}
-matched trucks is flagged: recalibrate its load model, and read its reconciled tonnage
-(estimated x ratio) until then. Unmatched: {_fmt(lost['tickets'], 'd')} tickets
-(unmatched_tickets), {_fmt(lost['trucks'], 'd')} trucks (unmatched_trucks).</p>
-<img src="{png}" alt="ticket/estimate ratio per machine over time">{table}"""
+    lost_t = _cell("span", lost["tickets"]["n"], "d", "unmatched_tickets",
+                   "count", lost_sql["tickets"])
+    lost_k = _cell("span", lost["trucks"]["n"], "d", "unmatched_trucks",
+                   "count", lost_sql["trucks"])
+    caption = (f"The ratio of weighed (scale ticket) to estimated tonnes over each "
+               f"machine's last {DRIFT_WINDOW} matched trucks, after each ticket. Dotted: "
+               f"the band of \u00b1{BAND:.0%}; a cross: the machine is outside it.")
+    return f"""<section id="weighbridge"><h2>Weighbridge reconciliation</h2>
+<p>Each scale ticket is matched to the truck the machine loaded just before it was
+weighed. The ratio of weighed to estimated tonnes shows how well a machine's bucket-load
+estimate holds. A machine whose ratio leaves \u00b1{BAND:.0%} over at least {MIN_TRUCKS}
+matched trucks is flagged: its load estimate should be recalibrated, and until then
+its reconciled tonnage (the estimate times the ratio) is the one to read. A truck
+whose own ratio is more than {OUTLIER:.0%} off the machine's median of the day is left
+out as an outlier (a truck split or merged, a missed bucket). Not matched: {lost_t}
+tickets and {lost_k} trucks loaded while the tickets were weighed.</p>
+{_figure(svg, caption, view="machine_drift", col="ratio")}
+<p>Per machine and day (the machine's local day of the truck's first bucket):</p>
+{table}</section>"""
+
+
+def _condition_text(c: Condition, value, view_sql: str) -> str:
+    """'long loading 100% of loading time (it suits 40% or more)', the value tagged."""
+    shown = _cell("span", value, c.format, "machine_profile", c.figure, view_sql)
+    limit = _OP_WORDS[c.op].format(format(float(c.value), c.format) + c.unit)
+    return f"{html.escape(c.label)} {shown}{html.escape(c.unit)} (suits {html.escape(limit)})"
+
+
+def _recommendations(recs: list[Recommendation], names: list[str], esc: str,
+                     drift: dict[str, dict]) -> str:
+    out = []
+    for m in names:
+        mine = [r for r in recs if r.machine_id == m]
+        items = []
+        for r in mine:
+            facts = " and ".join(
+                _condition_text(c, r.figures.get(c.figure),
+                                f"SELECT {c.figure} FROM machine_profile WHERE customer_id = "
+                                f"'{esc}' AND machine_id = {_q(m)}")
+                for c in r.option.conditions)
+            warn = ""
+            if drift.get(m, {}).get("flag") and any(c.figure in LOAD_FIGURES
+                                                    for c in r.option.conditions):
+                warn = (" <b>Check first:</b> this rests on the bucket-load estimate, which "
+                        "the weighbridge finds off for this machine (see above).")
+            why = html.escape(r.option.why)
+            items.append(f"<li><b>{html.escape(r.option.name)}</b>"
+                         f"{': ' + why if why else ''}.<br>"
+                         f"<span class=\"basis\">Based on this machine's figures over the "
+                         f"period: {facts}.{warn}</span></li>")
+        body = f"<ol>{''.join(items)}</ol>" if items else \
+            "<p>No option of the catalog stands out for how this machine is used.</p>"
+        out.append(f"<h3>{html.escape(m)}</h3>{body}")
+    return "".join(out)
 
 
 def build_report(query: Query, customer: str, out: str | Path,
@@ -128,93 +281,262 @@ def build_report(query: Query, customer: str, out: str | Path,
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    matplotlib.rcParams["svg.fonttype"] = "none"      # text stays text in the SVG
 
     esc = customer.replace("'", "''")
     machines = rows_of(query(f"SELECT * FROM machine_profile WHERE customer_id = '{esc}' "
-                           "ORDER BY machine_id"))
+                             "ORDER BY machine_id"))
     if not machines:
         raise ValueError(f"no cycles of customer {customer!r}")
     cust = rows_of(query(f"SELECT * FROM customer_profile WHERE customer_id = '{esc}'"))[0]
     operators = rows_of(query(f"SELECT * FROM operator_profile WHERE customer_id = '{esc}' "
-                            "ORDER BY operator"))
+                              "ORDER BY operator"))
     rhist = rows_of(query(f"SELECT * FROM r_histogram WHERE customer_id = '{esc}'"))
-    loads = rows_of(query(f"SELECT machine_id, load FROM cycle_facts WHERE customer_id = '{esc}'"
-                        " AND is_loading AND load IS NOT NULL"))
-    daily = rows_of(query(f"SELECT day, sum(tonnes) AS tonnes, sum(hours) AS hours FROM "
-                        f"machine_day WHERE customer_id = '{esc}' GROUP BY day ORDER BY day"))
-    trucks = rows_of(query(f"SELECT count(*) AS trucks, avg(buckets) AS buckets, avg(tonnes) AS "
-                         f"tonnes, stddev_samp(tonnes) AS tonnes_sd, avg(loading_min) AS "
-                         f"loading_min FROM truck_loads WHERE customer_id = '{esc}'"))[0]
+    daily = rows_of(query(f"SELECT machine_id, day, hours, tonnes FROM machine_day "
+                          f"WHERE customer_id = '{esc}' ORDER BY day, machine_id"))
+    trucks_sql = {
+        "trucks": "count(*)", "buckets": "avg(buckets)", "tonnes": "avg(tonnes)",
+        "tonnes_sd": "stddev_samp(tonnes)", "loading_min": "avg(loading_min)"}
+    trucks = rows_of(query("SELECT " + ", ".join(f"{e} AS {k}" for k, e in trucks_sql.items())
+                           + f" FROM truck_loads WHERE customer_id = '{esc}'"))[0]
     _, recs = match(query, load_catalog(catalog_path), customer)
-    weighbridge = _weighbridge(query, esc, plt)
-
-    # time share per kind (figure 14), per machine
-    fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * len(machines)))
-    left = [0.0] * len(machines)
+    zones = _zones(query, esc)
+    from collector.tickets import recalibration
+    try:
+        drift = recalibration(query, customer)
+    except ValueError:                   # a collector of an older release: no such view
+        drift = {}
+    weighbridge = _weighbridge(query, esc, plt, zones)
     names = [m["machine_id"] for m in machines]
-    for kind, col in (("short_loading", "short_loading_h"), ("long_loading", "long_loading_h"),
-                      ("cleaning", "cleaning_h"), ("dormant", "dormant_h"),
-                      ("unspecified", "unspecified_h")):
+
+    # -- the period: first and last local day, machines, hours --------------------------
+    span_sql = (f"SELECT {{}} FROM machine_day WHERE customer_id = '{esc}'")
+    first = _cell("b", min(str(d["day"]) for d in daily), "s", "machine_day", "day",
+                  span_sql.format("CAST(min(day) AS VARCHAR)"))
+    last = _cell("b", max(str(d["day"]) for d in daily), "s", "machine_day", "day",
+                 span_sql.format("CAST(max(day) AS VARCHAR)"))
+    ndays = _cell("span", len({str(d["day"]) for d in daily}), "d", "machine_day", "day",
+                  span_sql.format("count(DISTINCT day)"))
+    nmach = _cell("span", cust["machines"], "d", "customer_profile", "machines",
+                  f"SELECT machines FROM customer_profile WHERE customer_id = '{esc}'")
+    hours = _cell("span", cust["operating_h"], ".1f", "customer_profile", "operating_h",
+                  f"SELECT operating_h FROM customer_profile WHERE customer_id = '{esc}'")
+    used = sorted({zones.get(m, "UTC") for m in names})
+    zone_text = (f"the machines' time zone, {html.escape(used[0])}" if len(used) == 1 else
+                 "each machine in its own time zone (listed under Machines)")
+    made = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    period = f"""<section id="period"><h2>Period covered</h2>
+<p class="period">From {first} to {last}: {ndays} days with work, {nmach} machines,
+{hours} hours of operation. Days are calendar days in {zone_text}: a shift past
+midnight counts on both days, each part on its own.</p>
+<p class="note">Made {made} from the fleet database, with every figure up to then.</p>
+</section>"""
+
+    # -- how to read it -----------------------------------------------------------------
+    psi = f"{LONG_DISTANCE:.0f} m"
+    reading = f"""<section id="reading"><h2>How to read this report</h2><dl>
+<dt>Hours of operation (operating time)</dt><dd>The time each machine's ignition was
+on, as the machine measured it (for a day reported by an older on-board unit: from the
+first to the last work cycle of the day).</dd>
+<dt>Short loading</dt><dd>A loading cycle in which the machine drives at most {psi} with
+the filled bucket, from the pile to where it empties it: typically loading trucks.</dd>
+<dt>Long loading (load &amp; carry)</dt><dd>A loading cycle with more than {psi} driven
+with the filled bucket.</dd>
+<dt>Cleaning</dt><dd>Bucket work without loading from a pile: scraping, levelling,
+moving spilt material.</dd>
+<dt>Idle</dt><dd>Standing still, boom and bucket at rest, for more than a few seconds:
+waiting for a truck, for instance.</dd>
+<dt>No work cycle recognised</dt><dd>Operating time in none of the above, such as
+driving between work places.</dd>
+<dt>Bucket load and fill</dt><dd>The load of each bucket, estimated from the lift
+hydraulics' pressure; fill is that load as a share of the machine's rated payload.</dd>
+<dt>Truck load</dt><dd>Consecutive short loading cycles into one truck, ended by a
+pause of more than 30 s or by other work.</dd>
+<dt>Shares</dt><dd>Shares of hours of operation, unless a label says otherwise.</dd>
+</dl></section>"""
+
+    # -- fleet ------------------------------------------------------------------------
+    tsql = f" FROM truck_loads WHERE customer_id = '{esc}'"
+
+    def tc(k: str, spec: str) -> str:
+        return _cell("span", trucks[k], spec, "truck_loads", k,
+                     f"SELECT {trucks_sql[k]}{tsql}")
+    truck = (f"<p>{tc('trucks', 'd')} truck loads: {tc('buckets', '.1f')} buckets and "
+             f"{tc('tonnes', '.1f')} t per truck on average (standard deviation "
+             f"{tc('tonnes_sd', '.1f')} t), {tc('loading_min', '.1f')} minutes loading each."
+             "</p>")
+    fleet = (f'<section id="fleet"><h2>Fleet summary</h2>'
+             f'{_table("customer_profile", "customer_id", "customer", [cust], FLEET_COLS, esc)}'
+             f"{truck}</section>")
+
+    # -- time per activity (figure 14), per machine -------------------------------------
+    fig, ax = plt.subplots(figsize=(8, 0.9 + 0.45 * len(machines)))
+    left = [0.0] * len(machines)
+    for col, label, colour in ACTIVITIES:
         share = [(m[col] or 0) / m["operating_h"] if m["operating_h"] else 0 for m in machines]
-        ax.barh(names, share, left=left, color=KIND_COLORS[kind], label=kind)
+        ax.barh(names, share, left=left, color=colour, label=label)
         left = [a + b for a, b in zip(left, share, strict=True)]
     ax.set_xlim(0, 1)
-    ax.set_xlabel("share of operating time (machine_profile)")
-    ax.legend(ncol=5, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.35))
-    share_png = _png(fig)
+    ax.invert_yaxis()
+    ax.xaxis.set_major_formatter(matplotlib.ticker.PercentFormatter(1.0))
+    ax.set_xlabel("share of hours of operation")
+    ax.legend(ncol=3, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.45 if
+              len(machines) < 3 else -0.2))
+    activity = ('<section id="activity"><h2>Time per activity</h2>'
+                + _figure(_svg(fig), "How each machine's hours of operation divide between "
+                          "the kinds of work (see How to read this report).",
+                          view="machine_profile", col="short_loading_h long_loading_h "
+                          "cleaning_h dormant_h unspecified_h")
+                + "</section>")
 
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.2))
-    for m in names:
-        hs = [h for h in rhist if h["machine_id"] == m]
-        axs[0].bar([h["r_from_m"] + 2.5 for h in hs], [h["cycles"] for h in hs], width=5,
-                   alpha=0.6, label=m)
-        axs[1].hist([x["load"] for x in loads if x["machine_id"] == m], bins=20, alpha=0.6,
-                    label=m)
-    axs[0].axvline(30, color="k", lw=0.8, ls=":")   # psi: short | long
-    axs[0].set_xlabel("loaded distance r, m, 5 m bins (r_histogram); dotted: psi")
+    # -- machines -----------------------------------------------------------------------
+    spans = {r["machine_id"]: r for r in rows_of(query(
+        "SELECT machine_id, CAST(min(day) AS VARCHAR) AS first_day, CAST(max(day) AS VARCHAR)"
+        f" AS last_day FROM machine_day WHERE customer_id = '{esc}' GROUP BY machine_id"))}
+    mrows = []
+    for m in machines:
+        k = m["machine_id"]
+        where = f"WHERE customer_id = '{esc}' AND machine_id = {_q(k)}"
+        mrows.append(
+            f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(m.get('model') or '-'))}</td>"
+            + _cell("td", m.get("max_load"), ".1f", "machine_profile", "max_load",
+                    f"SELECT max_load FROM machine_profile {where}", key=k)
+            + f"<td>{html.escape(zones.get(k, 'UTC'))}</td>"
+            + _cell("td", spans[k]["first_day"], "s", "machine_day", "day",
+                    f"SELECT CAST(min(day) AS VARCHAR) FROM machine_day {where}", key=k)
+            + _cell("td", spans[k]["last_day"], "s", "machine_day", "day",
+                    f"SELECT CAST(max(day) AS VARCHAR) FROM machine_day {where}", key=k)
+            + "</tr>")
+    registry = ("<table><tr><th>machine</th><th>model</th><th>rated payload, t</th>"
+                "<th>time zone</th><th>first day</th><th>last day</th></tr>"
+                + "".join(mrows) + "</table>")
+    figures = _table("machine_profile", "machine_id", "machine", machines, MACHINE_COLS, esc)
+    machines_html = (f'<section id="machines"><h2>Machines</h2>{registry}{figures}'
+                     f'<p class="note">Short and long loading, cleaning and idle: shares of '
+                     f'hours of operation. Median carry distance: of the long loading '
+                     f'cycles.</p></section>')
+
+    # -- distributions: the same bins for every machine -----------------------------------
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
+    r_bins = sorted({float(h["r_from_m"]) for h in rhist})
+    if r_bins:
+        edges = [r_bins[0] + 5 * i for i in range(int((r_bins[-1] - r_bins[0]) / 5) + 2)]
+        for m in names:
+            got = {float(h["r_from_m"]): h["cycles"] for h in rhist if h["machine_id"] == m}
+            counts = [got.get(e, 0) for e in edges[:-1]]
+            if any(counts):
+                axs[0].stairs(counts, edges, label=m, lw=1.5)
+        axs[0].axvline(LONG_DISTANCE, color="k", lw=0.8, ls=":")
+        axs[0].annotate(f"{psi}: short | long loading", (LONG_DISTANCE, 1), xycoords=(
+            "data", "axes fraction"), xytext=(3, -10), textcoords="offset points", fontsize=7)
+    axs[0].set_xlabel("distance driven with the filled bucket, m (5 m bins)")
     axs[0].set_ylabel("loading cycles")
-    axs[1].set_xlabel("bucket load, t (cycle_facts)")
+    lim = rows_of(query(f"SELECT min(load) AS lo, max(load) AS hi FROM cycle_facts WHERE "
+                        f"customer_id = '{esc}' AND is_loading AND load IS NOT NULL"))[0]
+    rated = max((m["max_load"] or 0) for m in machines)
+    bins_attr = {}
+    if lim["hi"] is not None:
+        w, lo, n = load_bins(float(lim["lo"]), max(float(lim["hi"]), rated))
+        lsql = (f"SELECT machine_id, CAST(floor((load - {lo!r}) / {w!r}) AS INTEGER) AS bin, "
+                f"count(*) AS cycles FROM cycle_facts WHERE customer_id = '{esc}' AND "
+                f"is_loading AND load IS NOT NULL GROUP BY ALL ORDER BY ALL")
+        lh = rows_of(query(lsql))
+        edges = [lo + w * i for i in range(n + 1)]
+        for m in names:
+            counts = [0] * n
+            for h in lh:
+                if h["machine_id"] == m:
+                    counts[h["bin"]] = h["cycles"]
+            if any(counts):
+                axs[1].stairs(counts, edges, label=m, lw=1.5)
+        for m in machines:          # each machine's rated payload, in its colour
+            line = [a for a in axs[1].patches if a.get_label() == m["machine_id"]]
+            if m["max_load"] and line:
+                axs[1].axvline(m["max_load"], color=line[0].get_edgecolor(), lw=0.8,
+                               ls=":", label=f"{m['machine_id']}: rated payload "
+                               f"{m['max_load']:g} t")
+        axs[1].set_xlabel(f"bucket load, t ({w:g} t bins)")
+        bins_attr = {"bin-width": f"{w:g}", "first-edge": f"{lo:g}", "bins": n,
+                     "sql": lsql}
+    axs[1].set_ylabel("loading cycles")
     for a in axs:
-        a.legend(fontsize=7)
-    dist_png = _png(fig)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7)
+    caption = (f"Left: how far each loading cycle carried the filled bucket, from the pile "
+               f"to where it was emptied; at most {psi} (the dotted line) counts as short "
+               f"loading (truck loading), more as long loading (load &amp; carry). Right: the "
+               f"estimated load of each bucket; dotted: each machine's rated payload. Both "
+               f"charts use the same bins for every machine.")
+    distributions = ('<section id="distributions"><h2>Loaded distance and bucket load</h2>'
+                     + _figure(_svg(fig), caption, view="r_histogram cycle_facts",
+                               col="r_from_m cycles load", **bins_attr)
+                     + "</section>")
 
-    fig, ax = plt.subplots(figsize=(7, 2.8))
-    ax.plot([str(d["day"]) for d in daily],
-            [d["tonnes"] / d["hours"] if d["hours"] else 0 for d in daily], marker="o")
-    ax.set_ylabel("t/h (machine_day)")
-    ax.tick_params(axis="x", rotation=30, labelsize=7)
-    daily_png = _png(fig)
+    # -- operators --------------------------------------------------------------------
+    ops = _table("operator_profile", "operator", "operator", operators, OPERATOR_COLS, esc)
+    operators_html = (f'<section id="operators"><h2>Operators</h2>{ops}'
+                      f'<p class="note">Tonnes per hour of work: over the time in recognised '
+                      f'work cycles, so idle and travel time do not count against an '
+                      f'operator.</p></section>')
 
-    rec_html = "".join(
-        f"<li><b>{html.escape(r.machine_id)}</b>: {html.escape(r.explanation())}</li>"
-        for r in recs) or "<li>no option of the catalog stands out</li>"
-    summary = _table("customer_profile", "customer_id", [cust],
-                     [("machines", "machines", "d"), ("operating_h", "operating h", ".1f"),
-                      ("tonnes", "tonnes", ".1f"), ("tonnes_per_h", "t/h", ".1f"),
-                      ("tonnes_per_l", "t/l", ".1f"), ("idle_share", "idle", ".0%")])
-    truck = (f"<p>{_fmt(trucks['trucks'], 'd')} truck loads (truck_loads): "
-             f"{_fmt(trucks['buckets'], '.1f')} buckets and {_fmt(trucks['tonnes'], '.1f')} t "
-             f"per truck (spread {_fmt(trucks['tonnes_sd'], '.1f')} t), "
-             f"{_fmt(trucks['loading_min'], '.1f')} min loading each.</p>")
-    made = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-    page = f"""<!doctype html><html><head><meta charset="utf-8">
+    # -- daily productivity over each machine's local days -------------------------------
+    day_list = sorted({str(d["day"]) for d in daily})
+    fig, ax = plt.subplots(figsize=(max(6.0, min(12.0, 2 + 0.35 * len(day_list) *
+                                                 len(names))), 3.0))
+    width = 0.8 / len(names)
+    for j, m in enumerate(names):
+        mine = {str(d["day"]): d for d in daily if d["machine_id"] == m}
+        xs = [i for i, day in enumerate(day_list) if day in mine]
+        ys = [mine[day_list[i]]["tonnes"] / mine[day_list[i]]["hours"]
+              if mine[day_list[i]]["hours"] else 0 for i in xs]
+        ax.bar([x - 0.4 + width * (j + 0.5) for x in xs], ys, width=width, label=m)
+    step = max(1, len(day_list) // 15)
+    ax.set_xticks(range(0, len(day_list), step), day_list[::step], rotation=30, fontsize=7)
+    ax.set_xlim(-0.6, len(day_list) - 0.4)
+    ax.set_ylabel("tonnes per hour\nof operation")
+    ax.legend(fontsize=7)
+    rows = []
+    for d in daily:
+        m, day = str(d["machine_id"]), str(d["day"])
+        where = (f"WHERE customer_id = '{esc}' AND machine_id = {_q(m)} AND "
+                 f"day = DATE {_q(day)}")
+        rows.append(
+            f"<tr><th>{html.escape(day)}</th><th>{html.escape(m)}</th>"
+            + _cell("td", d["hours"], ".1f", "machine_day", "hours",
+                    f"SELECT hours FROM machine_day {where}", machine=m, day=day)
+            + _cell("td", d["tonnes"], ".1f", "machine_day", "tonnes",
+                    f"SELECT tonnes FROM machine_day {where}", machine=m, day=day)
+            + _cell("td", d["tonnes"] / d["hours"] if d["hours"] else None, ".1f",
+                    "machine_day", "tonnes_per_h",
+                    f"SELECT tonnes / nullif(hours, 0) FROM machine_day {where}",
+                    machine=m, day=day)
+            + "</tr>")
+    daily_html = ('<section id="daily"><h2>Daily productivity</h2>'
+                  + _figure(_svg(fig), f"Tonnes moved per hour of operation, per machine and "
+                            f"day. Days are calendar days in {zone_text}.",
+                            view="machine_day", col="tonnes hours")
+                  + "<details><summary>The figures per day</summary><table><tr><th>day</th>"
+                    "<th>machine</th><th>hours of operation</th><th>tonnes</th>"
+                    "<th>tonnes per hour</th></tr>" + "".join(rows)
+                  + "</table></details></section>")
+
+    recs_html = (f'<section id="recommendations"><h2>Configuration recommendations</h2>'
+                 f"<p>Options of the manufacturer's catalog that suit how each machine was "
+                 f"used over the period, the best suited first, each with the figures it "
+                 f"rests on and the range in which the option suits.</p>"
+                 f"{_recommendations(recs, names, esc, drift)}</section>")
+    page = f"""<!doctype html><html lang="en"><head><meta charset="utf-8">
 <title>Usage report: {html.escape(customer)}</title>
-<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto;color:#222}}
+<style>body{{font-family:sans-serif;max-width:62em;margin:2em auto;padding:0 1em;color:#222}}
 table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;padding:3px 8px;
-text-align:right}}th{{background:#f4f4f4}}h2{{border-bottom:1px solid #ddd}}
-.note{{color:#666;font-size:90%}}</style></head><body>
-<h1>Usage report: {html.escape(customer)}</h1>
-<p class="note">Made {made} from the fleet database. Each figure names the view it comes
-from (README, "Usage profiles"); operating time is what the machines measured (ignition
-on), or first to last cycle of a day an older agent reported.</p>
-<h2>Fleet</h2>{summary}{truck}
-<h2>Time per activity</h2><img src="{share_png}" alt="time share per kind">
-<h2>Machines</h2>{_table("machine_profile", "machine_id", machines, MACHINE_COLS)}
-<h2>Loaded distance and bucket load</h2><img src="{dist_png}" alt="r and load histograms">
-<h2>Operators</h2>{_table("operator_profile", "operator", operators, OPERATOR_COLS)}
-<h2>Daily productivity</h2><img src="{daily_png}" alt="tonnes per hour per day">
-{weighbridge}
-<h2>Configuration recommendations</h2><ul>{rec_html}</ul>
+text-align:right}}th{{background:#f4f4f4}}
+tr:not(:first-child) th{{white-space:nowrap}}h2{{border-bottom:1px solid #ddd;margin-top:1.6em}}
+.note,figcaption,.basis{{color:#555;font-size:90%}}figure{{margin:1em 0}}
+dt{{font-weight:bold;margin-top:.4em}}dd{{margin-left:1.5em}}.period{{font-size:110%}}
+</style></head><body>
+<h1>Wheel loader usage report: {html.escape(customer)}</h1>
+{period}{reading}{fleet}{activity}{machines_html}{distributions}{operators_html}
+{daily_html}{weighbridge}{recs_html}
 </body></html>"""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

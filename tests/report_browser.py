@@ -1,0 +1,252 @@
+"""The usage report as a customer sees it: a small fleet database to report on, and the
+report rendered in headless Chromium (its visible text, screenshots per section).
+
+``python -m tests.report_browser --out DIR`` (``make report-check``) builds the fleet,
+writes DIR/report.html, checks its visible text for internal names and writes
+DIR/screens/<section>.png, one per section, to look at.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from zoneinfo import ZoneInfo
+
+import numpy as np
+
+#: px: the browser window's width
+WIDTH = 1100
+#: the customer of the built fleet
+CUSTOMER = "north-quarry"
+#: machine -> (model, max_load t, time zone, first local shift start, shift hours, work)
+MACHINES = {
+    "L120-NIGHT": ("L120H", 6.0, "Europe/Stockholm", "2026-03-02T20:00", 8, "trucks"),
+    "L90-CARRY": ("L90H", 4.5, "America/Chicago", "2026-03-03T07:00", 6, "carry"),
+}
+#: the night shift's machine reads 8% high: the weighbridge flags it
+BIAS = {"L120-NIGHT": 1.08}
+
+
+def chromium() -> str | None:
+    """The headless browser: $CHROMIUM, or chromium / chromium-browser on PATH."""
+    for name in (os.environ.get("CHROMIUM"), "chromium", "chromium-browser",
+                 "google-chrome"):
+        if name and shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+def _shift(rng, machine: str, start: float, hours: float, work: str, seq0: int):
+    """Cycles of one shift from ``start`` (Unix s): trucks of 3-6 buckets with waits, or
+    load & carry; a little cleaning. Returns (cycles, seq after)."""
+    from shared import wire
+    model, max_load, *_ = MACHINES[machine]
+    out, t, seq, end = [], start, seq0, start + 3600 * hours
+    bias = BIAS.get(machine, 1.0)
+    while t < end - 600:
+        if work == "trucks":
+            for _ in range(int(rng.integers(3, 7))):
+                d = float(rng.uniform(26, 38))
+                out.append(wire.CycleSummary(
+                    seq, "short_loading", t, t + d, "flbfub", float(rng.uniform(1, 25)),
+                    bias * float(np.clip(rng.normal(0.86, 0.07), 0.4, 1.05)) * max_load,
+                    0.09, 0, f"op-{1 + (seq // 200) % 2}"))
+                seq, t = seq + 1, t + d + float(rng.uniform(0, 6))
+        else:
+            d = float(rng.uniform(70, 110))
+            out.append(wire.CycleSummary(
+                seq, "long_loading", t, t + d, "flbfub", float(rng.normal(85, 25)),
+                float(np.clip(rng.normal(0.9, 0.06), 0.5, 1.05)) * max_load, 0.3, 0,
+                "op-3"))
+            seq, t = seq + 1, t + d + float(rng.uniform(0, 8))
+        if rng.random() < 0.15:
+            d = float(rng.uniform(40, 90))
+            out.append(wire.CycleSummary(seq, "cleaning", t, t + d, "flub", None, None, 0.1,
+                                         0, out[-1].operator))
+            seq, t = seq + 1, t + d
+        d = float(rng.uniform(60, 240))          # the next truck, a pause
+        out.append(wire.CycleSummary(seq, "dormant", t, t + d, "da", None, None, 0.05, 0,
+                                     out[-1].operator))
+        seq, t = seq + 1, t + d + 5
+    return out, seq
+
+
+def build_fleet(path: str | Path, seed: int = 7, days: int = 2) -> Path:
+    """A fleet database: MACHINES working ``days`` shifts each in their own time zone
+    (the first a night shift over local midnight), operating hours reported, and
+    weighbridge tickets for the trucks of the first machine."""
+    from collector.store import Store
+    from collector.tickets import Ticket, import_rows
+    from shared import wire
+    rng = np.random.default_rng(seed)
+    path = Path(path)
+    st = Store(path)
+    try:
+        now = dt.datetime(2026, 3, 10, tzinfo=dt.UTC).timestamp()
+        tickets: list[Ticket] = []
+        for m, (model, max_load, zone, first, hours, work) in MACHINES.items():
+            st.upsert_machine(wire.Hello(1, CUSTOMER, m, model, max_load, "t"), now)
+            st.set_machine_tz(m, zone)
+            seq, rows, ops = 0, [], []
+            for k in range(days):
+                local = dt.datetime.fromisoformat(first).replace(tzinfo=ZoneInfo(zone))
+                start = (local + dt.timedelta(days=k)).timestamp()
+                cycles, seq = _shift(rng, m, start, hours, work, seq)
+                rows += [(CUSTOMER, m, c) for c in cycles]
+                for h in range(int(start // 3600), int((start + 3600 * hours) // 3600)):
+                    ops.append((CUSTOMER, m, wire.OperatingHour(f"{m}-{k}", h * 3600,
+                                                                3600.0, 3500.0, 22.0)))
+            st.insert_cycles(rows, now)
+            st.upsert_operating(ops, now)
+            if work == "trucks":
+                tickets += _tickets(rng, rows, m)
+        import_rows(st.con, tickets, now)
+    finally:
+        st.close()
+    return path
+
+
+def _tickets(rng, rows, machine: str) -> list:
+    """One ticket per truck (a run of short loading cycles), weighed 150 s after its
+    last bucket, at its true tonnes (the estimate divided by the machine's bias) with 1%
+    scale noise."""
+    from collector.tickets import Ticket
+    out, run = [], []
+    for _, _, c in rows + [(None, None, None)]:
+        if c is not None and c.kind == "short_loading":
+            run.append(c)
+            continue
+        if run:
+            true = sum(x.load for x in run) / BIAS.get(machine, 1.0)
+            out.append(Ticket(0, CUSTOMER, f"W{machine[-5:]}{len(out):04d}", run[-1].end + 150,
+                              round(true * float(rng.normal(1, 0.01)), 2), None, None,
+                              0.0, 600.0, "scale.csv"))
+        run = []
+    return out
+
+
+# -- the browser --------------------------------------------------------------------------
+
+_DUMP = """<script>
+document.querySelectorAll('img').forEach(i => i.remove());
+const out = {text: document.body.innerText,
+             sections: [...document.querySelectorAll('section')].map(s => s.id),
+             heights: Object.fromEntries([...document.querySelectorAll('section')].map(
+                 s => [s.id, Math.ceil(s.getBoundingClientRect().height)]))};
+document.documentElement.innerHTML = '<body><pre id="dump"></pre></body>';
+document.getElementById('dump').textContent = JSON.stringify(out);
+</script>"""
+
+
+def _run(browser: str, args: list[str], timeout: float = 60) -> str:
+    with tempfile.TemporaryDirectory(prefix="report_chromium_") as profile:
+        r = subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu",
+                            "--no-first-run", "--disable-extensions", "--hide-scrollbars",
+                            f"--user-data-dir={profile}", *args],
+                           capture_output=True, text=True, timeout=timeout)
+    if r.returncode != 0:
+        raise RuntimeError(f"{browser} exited {r.returncode}: {r.stderr[-2000:]}")
+    return r.stdout
+
+
+def _with(page: Path, extra: str, name: str) -> Path:
+    """A copy of the report beside it with ``extra`` added at the end of its body."""
+    text = page.read_text(encoding="utf-8")
+    out = page.with_name(name)
+    out.write_text(text.replace("</body>", extra + "</body>", 1), encoding="utf-8")
+    return out
+
+
+def visible_text(browser: str, page: Path) -> dict:
+    """What the browser shows of the report, as the reader sees it: ``text`` (innerText:
+    laid out, CSS applied, a closed <details> hidden, the charts' labels included) and
+    the ``sections`` in page order."""
+    probe = _with(page, _DUMP, ".visible-probe.html")
+    try:
+        dom = _run(browser, [f"--window-size={WIDTH},1000", "--dump-dom", probe.as_uri()])
+    finally:
+        probe.unlink()
+    m = re.search(r'<pre id="dump">(.*)</pre>', dom, re.S)
+    if not m:
+        raise RuntimeError("the browser gave no text of the report")
+    import html
+    return json.loads(html.unescape(m.group(1)))
+
+
+def screenshot(browser: str, page: Path, section: str | None, out: Path,
+               height: int = 1400) -> Path:
+    """A PNG of one section of the report (the whole page with ``section`` None)."""
+    style = "" if section is None else (
+        f"<style>section:not(#{section}),h1{{display:none}}body{{margin-top:0}}</style>")
+    shot = _with(page, style, f".shot-{section or 'page'}.html")
+    try:
+        _run(browser, [f"--screenshot={out}", f"--window-size={WIDTH},{height}",
+                       shot.as_uri()])
+    finally:
+        shot.unlink()
+    return out
+
+
+#: what a customer must never read: the views' and columns' names, a symbol unexplained
+INTERNAL = re.compile(
+    r"\b(cycle_facts|machine_day|machine_profile|machine_week|customer_profile|"
+    r"operator_profile|r_histogram|truck_loads|ticket_matches|unmatched_tickets|"
+    r"unmatched_trucks|machine_reconciliation|machine_drift|recommendations_sql|"
+    r"customer_id|machine_id)\b|\b[a-z]+_[a-z_]+\b|\bpsi\b|README|SPEC|STYLE|\(\w+_\w+\)",
+    re.I)
+
+
+def internal_names(text: str) -> list[str]:
+    return sorted({m.group(0) for m in INTERNAL.finditer(text)})
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m tests.report_browser",
+        description="Build a small fleet, write its usage report to OUT/report.html, check "
+                    "the text a browser shows of it for internal names and write a "
+                    "screenshot per section to OUT/screens (headless Chromium).")
+    ap.add_argument("--out", required=True, metavar="DIR")
+    ap.add_argument("--db", metavar="FILE", help="report on this fleet database instead "
+                                                 "(with --customer)")
+    ap.add_argument("--customer", default=CUSTOMER)
+    args = ap.parse_args(argv)
+    from collector.cli import run_sql
+    from collector.report import SECTIONS, build_report
+    browser = chromium()
+    if browser is None:
+        print("error: no chromium on PATH (Debian: apt-get install -y chromium)",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    db = Path(args.db) if args.db else out / "fleet.duckdb"
+    if not args.db:
+        db.unlink(missing_ok=True)
+        build_fleet(db)
+    page = build_report(lambda q: run_sql(str(db), q), args.customer, out)
+    seen = visible_text(browser, page)
+    bad = internal_names(seen["text"])
+    screens = out / "screens"
+    screens.mkdir(exist_ok=True)
+    for i, (sid, _) in enumerate(SECTIONS):
+        if sid in seen["sections"]:
+            screenshot(browser, page, sid, screens / f"{i:02d}-{sid}.png",
+                       seen["heights"][sid] + 60)
+    print(f"wrote {page} and {len(list(screens.glob('*.png')))} screenshots in {screens}")
+    if bad:
+        print(f"error: the report shows internal names: {', '.join(bad)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
