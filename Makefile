@@ -3,7 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench clean report-check chromium
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,19 @@ test: setup
 bench: setup
 	$(BIN)/loader-agent bench
 
+# The usage report as a customer sees it, in headless Chromium: builds a small fleet,
+# writes report-check/report.html, fails if the text shown names a view or column, and
+# writes a screenshot per section to report-check/screens/ to look at.
+report-check: setup chromium
+	$(BIN)/python -m tests.report_browser --out report-check
+
+# Debian's chromium package, when no Chromium is on PATH (needs root; tests that render
+# the report skip, saying so, without it).
+chromium:
+	@command -v chromium >/dev/null || command -v chromium-browser >/dev/null || \
+	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium || \
+	    { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; }; }
+
 clean:
-	rm -rf $(VENV) build *.egg-info demo
+	rm -rf $(VENV) build *.egg-info demo report-check
 	find agent -name '_*.so' -delete    # the compiled cores built in place

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import html
 import io
+import json
 import math
 import re
 from collections.abc import Callable
@@ -88,6 +89,10 @@ def _fmt(v, spec: str) -> str:
     return format(int(v), "d") if spec == "d" else format(float(v), spec)
 
 
+def _plural(n, word: str) -> str:
+    return word if n == 1 else word + "s"
+
+
 def _q(s: str) -> str:
     """A SQL string literal."""
     return "'" + str(s).replace("'", "''") + "'"
@@ -100,8 +105,8 @@ def _attr(s) -> str:
 def _cell(tag: str, value, spec: str, view: str, col: str, sql: str, **keys) -> str:
     """One number in the page, with where it comes from in its attributes."""
     extra = "".join(f' data-{k}="{_attr(v)}"' for k, v in keys.items())
-    return (f'<{tag} data-view="{view}"{extra} data-col="{col}" data-sql="{_attr(sql)}" '
-            f'data-fmt="{spec}">{html.escape(_fmt(value, spec))}</{tag}>')
+    return (f'<{tag} data-sql="{_attr(sql)}" data-fmt="{spec}" data-view="{view}"{extra} '
+            f'data-col="{col}">{html.escape(_fmt(value, spec))}</{tag}>')
 
 
 def _svg(fig) -> str:
@@ -261,10 +266,15 @@ def _recommendations(recs: list[Recommendation], names: list[str], esc: str,
                                 f"'{esc}' AND machine_id = {_q(m)}")
                 for c in r.option.conditions)
             warn = ""
-            if drift.get(m, {}).get("flag") and any(c.figure in LOAD_FIGURES
-                                                    for c in r.option.conditions):
-                warn = (" <b>Check first:</b> this rests on the bucket-load estimate, which "
-                        "the weighbridge finds off for this machine (see above).")
+            state = drift.get(m, {})
+            if state.get("flag") and state.get("ratio") and any(
+                    c.figure in LOAD_FIGURES for c in r.option.conditions):
+                off = 100 * (float(state["ratio"]) - 1)
+                warn = (f" <b>Check first:</b> this rests on the bucket-load estimate, and "
+                        f"the weighbridge's tickets weigh {abs(off):.1f}% "
+                        f"{'less' if off < 0 else 'more'} than it over this machine's last "
+                        f"{state['n']} matched trucks: recalibrate the load estimate, then "
+                        f"look again (see Weighbridge reconciliation).")
             why = html.escape(r.option.why)
             items.append(f"<li><b>{html.escape(r.option.name)}</b>"
                          f"{': ' + why if why else ''}.<br>"
@@ -315,7 +325,8 @@ def build_report(query: Query, customer: str, out: str | Path,
                   span_sql.format("CAST(min(day) AS VARCHAR)"))
     last = _cell("b", max(str(d["day"]) for d in daily), "s", "machine_day", "day",
                  span_sql.format("CAST(max(day) AS VARCHAR)"))
-    ndays = _cell("span", len({str(d["day"]) for d in daily}), "d", "machine_day", "day",
+    day_set = {str(d["day"]) for d in daily}
+    ndays = _cell("span", len(day_set), "d", "machine_day", "day",
                   span_sql.format("count(DISTINCT day)"))
     nmach = _cell("span", cust["machines"], "d", "customer_profile", "machines",
                   f"SELECT machines FROM customer_profile WHERE customer_id = '{esc}'")
@@ -326,9 +337,10 @@ def build_report(query: Query, customer: str, out: str | Path,
                  "each machine in its own time zone (listed under Machines)")
     made = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     period = f"""<section id="period"><h2>Period covered</h2>
-<p class="period">From {first} to {last}: {ndays} days with work, {nmach} machines,
-{hours} hours of operation. Days are calendar days in {zone_text}: a shift past
-midnight counts on both days, each part on its own.</p>
+<p class="period">From {first} to {last}: {ndays} {_plural(len(day_set), 'day')} with work, {nmach}
+{_plural(cust['machines'], 'machine')}, {hours} hours of operation. Days are calendar
+days in {zone_text}: a shift past midnight counts on both days, each part on its
+own.</p>
 <p class="note">Made {made} from the fleet database, with every figure up to then.</p>
 </section>"""
 
@@ -400,12 +412,12 @@ pause of more than 30 s or by other work.</dd>
         mrows.append(
             f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(m.get('model') or '-'))}</td>"
             + _cell("td", m.get("max_load"), ".1f", "machine_profile", "max_load",
-                    f"SELECT max_load FROM machine_profile {where}", key=k)
+                    f"SELECT max_load FROM machine_profile {where}", machine=k)
             + f"<td>{html.escape(zones.get(k, 'UTC'))}</td>"
             + _cell("td", spans[k]["first_day"], "s", "machine_day", "day",
-                    f"SELECT CAST(min(day) AS VARCHAR) FROM machine_day {where}", key=k)
+                    f"SELECT CAST(min(day) AS VARCHAR) FROM machine_day {where}", machine=k)
             + _cell("td", spans[k]["last_day"], "s", "machine_day", "day",
-                    f"SELECT CAST(max(day) AS VARCHAR) FROM machine_day {where}", key=k)
+                    f"SELECT CAST(max(day) AS VARCHAR) FROM machine_day {where}", machine=k)
             + "</tr>")
     registry = ("<table><tr><th>machine</th><th>model</th><th>rated payload, t</th>"
                 "<th>time zone</th><th>first day</th><th>last day</th></tr>"
@@ -457,7 +469,7 @@ pause of more than 30 s or by other work.</dd>
                                f"{m['max_load']:g} t")
         axs[1].set_xlabel(f"bucket load, t ({w:g} t bins)")
         bins_attr = {"bin-width": f"{w:g}", "first-edge": f"{lo:g}", "bins": n,
-                     "sql": lsql}
+                     "counts-sql": lsql}
     axs[1].set_ylabel("loading cycles")
     for a in axs:
         if a.get_legend_handles_labels()[0]:
@@ -484,12 +496,14 @@ pause of more than 30 s or by other work.</dd>
     fig, ax = plt.subplots(figsize=(max(6.0, min(12.0, 2 + 0.35 * len(day_list) *
                                                  len(names))), 3.0))
     width = 0.8 / len(names)
+    bars: list[list] = []          # [machine, day, t/h] of each bar, for a test to read
     for j, m in enumerate(names):
         mine = {str(d["day"]): d for d in daily if d["machine_id"] == m}
         xs = [i for i, day in enumerate(day_list) if day in mine]
         ys = [mine[day_list[i]]["tonnes"] / mine[day_list[i]]["hours"]
               if mine[day_list[i]]["hours"] else 0 for i in xs]
         ax.bar([x - 0.4 + width * (j + 0.5) for x in xs], ys, width=width, label=m)
+        bars += [[m, day_list[x], round(y, 3)] for x, y in zip(xs, ys, strict=True)]
     step = max(1, len(day_list) // 15)
     ax.set_xticks(range(0, len(day_list), step), day_list[::step], rotation=30, fontsize=7)
     ax.set_xlim(-0.6, len(day_list) - 0.4)
@@ -514,7 +528,8 @@ pause of more than 30 s or by other work.</dd>
     daily_html = ('<section id="daily"><h2>Daily productivity</h2>'
                   + _figure(_svg(fig), f"Tonnes moved per hour of operation, per machine and "
                             f"day. Days are calendar days in {zone_text}.",
-                            view="machine_day", col="tonnes hours")
+                            view="machine_day", col="tonnes hours",
+                            bars=json.dumps(bars))
                   + "<details><summary>The figures per day</summary><table><tr><th>day</th>"
                     "<th>machine</th><th>hours of operation</th><th>tonnes</th>"
                     "<th>tonnes per hour</th></tr>" + "".join(rows)

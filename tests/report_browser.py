@@ -57,7 +57,7 @@ def _shift(rng, machine: str, start: float, hours: float, work: str, seq0: int):
                 d = float(rng.uniform(26, 38))
                 out.append(wire.CycleSummary(
                     seq, "short_loading", t, t + d, "flbfub", float(rng.uniform(1, 25)),
-                    bias * float(np.clip(rng.normal(0.86, 0.07), 0.4, 1.05)) * max_load,
+                    bias * float(np.clip(rng.normal(0.9, 0.06), 0.4, 1.05)) * max_load,
                     0.09, 0, f"op-{1 + (seq // 200) % 2}"))
                 seq, t = seq + 1, t + d + float(rng.uniform(0, 6))
         else:
@@ -72,7 +72,7 @@ def _shift(rng, machine: str, start: float, hours: float, work: str, seq0: int):
             out.append(wire.CycleSummary(seq, "cleaning", t, t + d, "flub", None, None, 0.1,
                                          0, out[-1].operator))
             seq, t = seq + 1, t + d
-        d = float(rng.uniform(60, 240))          # the next truck, a pause
+        d = float(rng.uniform(40, 150))          # the next truck, a pause
         out.append(wire.CycleSummary(seq, "dormant", t, t + d, "da", None, None, 0.05, 0,
                                      out[-1].operator))
         seq, t = seq + 1, t + d + 5
@@ -159,6 +159,7 @@ def _run(browser: str, args: list[str], timeout: float = 60) -> str:
 
 def _with(page: Path, extra: str, name: str) -> Path:
     """A copy of the report beside it with ``extra`` added at the end of its body."""
+    page = page.resolve()
     text = page.read_text(encoding="utf-8")
     out = page.with_name(name)
     out.write_text(text.replace("</body>", extra + "</body>", 1), encoding="utf-8")
@@ -226,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         print("error: no chromium on PATH (Debian: apt-get install -y chromium)",
               file=sys.stderr)
         return 2
-    out = Path(args.out)
+    out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     db = Path(args.db) if args.db else out / "fleet.duckdb"
     if not args.db:

@@ -151,9 +151,9 @@ def test_report_numbers_trace_to_the_views(fleet_db, tmp_path):
     path, _ = fleet_db
     out = build_report(lambda q: run_sql(str(path), q), "pit", tmp_path)
     page = out.read_text()
-    assert page.count("data:image/png;base64,") == 3
+    assert page.count("<svg") == 3
     assert "Lock-up torque converter" in page
-    cells = re.findall(r'<td data-view="(\w+)" data-key="([^"]+)" data-col="(\w+)">([^<]*)</td>',
+    cells = re.findall(r'data-view="(\w+)" data-key="([^"]+)" data-col="(\w+)">([^<]*)</td>',
                        page)
     assert len(cells) >= 2 * len(MACHINE_COLS) + 2 * len(OPERATOR_COLS)
     specs = {c: f for c, _, f in MACHINE_COLS + OPERATOR_COLS}
