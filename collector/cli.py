@@ -856,9 +856,14 @@ def build_parser() -> argparse.ArgumentParser:
     mt.add_argument("--json", action="store_true", help="JSON Lines, one recommendation each")
     mt.set_defaults(run=_match)
     rp = sub.add_parser("report", help="write a self-contained HTML usage report",
-                        description="Write OUT/report.html for one customer: time share per "
-                                    "activity, r and load histograms, operators, daily "
-                                    "trend, configuration recommendations.")
+                        description="Write OUT/report.html for one customer, for its "
+                                    "fleet manager: the period covered, a glossary, time "
+                                    "share per activity, the machines, loaded distance and "
+                                    "bucket load histograms, operators, daily tonnes per "
+                                    "hour over each machine's local days, the weighbridge "
+                                    "reconciliation where there are tickets, and the "
+                                    "configuration recommendations with the figures each "
+                                    "rests on.")
     _office(rp)
     rp.add_argument("--out", required=True, metavar="DIR")
     rp.add_argument("--catalog", metavar="FILE")
