@@ -431,6 +431,7 @@ pause of more than 30 s or by other work.</dd>
     # -- distributions: the same bins for every machine -----------------------------------
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
     r_bins = sorted({float(h["r_from_m"]) for h in rhist})
+    r_drawn: dict[str, dict] = {}
     if r_bins:
         edges = [r_bins[0] + 5 * i for i in range(int((r_bins[-1] - r_bins[0]) / 5) + 2)]
         for m in names:
@@ -438,6 +439,7 @@ pause of more than 30 s or by other work.</dd>
             counts = [got.get(e, 0) for e in edges[:-1]]
             if any(counts):
                 axs[0].stairs(counts, edges, label=m, lw=1.5)
+                r_drawn[m] = {"edges": edges, "counts": counts}
         axs[0].axvline(LONG_DISTANCE, color="k", lw=0.8, ls=":")
         axs[0].annotate(f"{psi}: short | long loading", (LONG_DISTANCE, 1), xycoords=(
             "data", "axes fraction"), xytext=(3, -10), textcoords="offset points", fontsize=7)
@@ -447,6 +449,7 @@ pause of more than 30 s or by other work.</dd>
                         f"customer_id = '{esc}' AND is_loading AND load IS NOT NULL"))[0]
     rated = max((m["max_load"] or 0) for m in machines)
     bins_attr = {}
+    drawn: dict[str, dict] = {}        # per machine the bins drawn, for a test to read
     if lim["hi"] is not None:
         w, lo, n = load_bins(float(lim["lo"]), max(float(lim["hi"]), rated))
         lsql = (f"SELECT machine_id, CAST(floor((load - {lo!r}) / {w!r}) AS INTEGER) AS bin, "
@@ -461,6 +464,7 @@ pause of more than 30 s or by other work.</dd>
                     counts[h["bin"]] = h["cycles"]
             if any(counts):
                 axs[1].stairs(counts, edges, label=m, lw=1.5)
+                drawn[m] = {"edges": [round(e, 6) for e in edges], "counts": counts}
         for m in machines:          # each machine's rated payload, in its colour
             line = [a for a in axs[1].patches if a.get_label() == m["machine_id"]]
             if m["max_load"] and line:
@@ -469,7 +473,8 @@ pause of more than 30 s or by other work.</dd>
                                f"{m['max_load']:g} t")
         axs[1].set_xlabel(f"bucket load, t ({w:g} t bins)")
         bins_attr = {"bin-width": f"{w:g}", "first-edge": f"{lo:g}", "bins": n,
-                     "counts-sql": lsql}
+                     "counts-sql": lsql, "drawn": json.dumps(drawn)}
+    bins_attr["r-drawn"] = json.dumps(r_drawn)
     axs[1].set_ylabel("loading cycles")
     for a in axs:
         if a.get_legend_handles_labels()[0]:

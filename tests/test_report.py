@@ -200,8 +200,30 @@ def test_the_same_load_bins_for_every_machine(edges):
         ("0.25", "0", "25")
     counts = {(r[0], r[1]): r[2] for r in _q(db, fig["data-counts-sql"])}
     assert counts == {("B-BIG", 20): 60, ("B-SMALL", 12): 60}   # 5.0 in [5.0, 5.25)
+    drawn = json.loads(fig["data-drawn"])
+    edges = [0.25 * i for i in range(26)]
+    assert drawn == {"B-BIG": {"edges": edges, "counts": [60 if i == 20 else 0
+                                                          for i in range(25)]},
+                     "B-SMALL": {"edges": edges, "counts": [60 if i == 12 else 0
+                                                            for i in range(25)]}}
     assert "bucket load, t (0.25 t bins)" in pages["bins"]
     assert "same bins for every machine" in pages["bins"]
+
+
+def test_loaded_distance_in_the_same_5_m_bins_for_every_machine(fleet):
+    db, page = fleet
+    fig = next(f for f in numbers(page.read_text()).figures if "data-r-drawn" in f)
+    drawn = json.loads(fig["data-r-drawn"])
+    assert set(drawn) == set(MACHINES)
+    edges = drawn["L120-NIGHT"]["edges"]
+    assert all(d["edges"] == edges for d in drawn.values())
+    assert {b - a for a, b in zip(edges, edges[1:], strict=False)} == {5.0}
+    for m, d in drawn.items():
+        want = _q(db, f"SELECT floor(distance / 5) * 5 AS b, count(*) FROM cycles WHERE "
+                      f"machine_id = '{m}' AND kind LIKE '%loading' AND distance IS NOT "
+                      "NULL GROUP BY b")
+        assert {e: c for e, c in zip(edges, d["counts"], strict=False) if c} == \
+            {b: c for b, c in want}, m
 
 
 # -- what the recommendations rest on -----------------------------------------------------
