@@ -117,6 +117,24 @@ def test_period_covered_is_the_local_days(fleet):
         assert f"<td>{zone}</td>" in page.read_text(), m
 
 
+def test_daily_bars_per_machine_and_local_day(fleet):
+    """One bar per machine and local day: the night shifts split at Stockholm's midnight
+    (three days from two nights), the Chicago day shifts on their own days."""
+    db, page = fleet
+    bars, hours = _daily(page.read_text())
+    want = _q(db, "SELECT machine_id, CAST(day AS VARCHAR), tonnes / hours FROM machine_day "
+                  f"WHERE customer_id = '{CUSTOMER}' ORDER BY day, machine_id")
+    assert len(bars) == len(want) == 5
+    assert {(b[0], b[1]): b[2] for b in bars} == {(w[0], w[1]): pytest.approx(w[2], abs=1e-3)
+                                                  for w in want}
+    assert sorted(d for m, d in hours if m == "L120-NIGHT") == [
+        "2026-03-02", "2026-03-03", "2026-03-04"]
+    assert sorted(d for m, d in hours if m == "L90-CARRY") == ["2026-03-03", "2026-03-04"]
+    # 4 hours before midnight on the first evening, the whole 8-hour night over two days
+    assert hours[("L120-NIGHT", "2026-03-02")] == 4.0
+    assert hours[("L120-NIGHT", "2026-03-03")] == 8.0
+
+
 # -- days at their edges -------------------------------------------------------------------
 
 def _machine(st: Store, customer: str, machine: str, zone: str, start_local: str,
