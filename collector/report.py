@@ -69,12 +69,14 @@ FLEET_COLS = [("machines", "machines", "d"), ("operating_h", "hours of operation
 RECON_COLS = [("trucks", "trucks", "d"), ("matched", "matched to a ticket", "d"),
               ("outliers", "left out as outliers", "d"),
               ("estimated_t", "estimated t", ".1f"), ("ticketed_t", "ticketed t", ".1f"),
-              ("ratio", "ticket / estimate", ".3f"), ("reconciled_t", "reconciled t", ".1f")]
+              ("ratio", "weighed / estimated", ".3f"), ("reconciled_t", "reconciled t", ".1f")]
 #: activity: (the machine_profile column of its hours, label, colour)
 ACTIVITIES = [("short_loading_h", "short loading", "#4c72b0"),
               ("long_loading_h", "long loading (load & carry)", "#55a868"),
               ("cleaning_h", "cleaning", "#c44e52"), ("dormant_h", "idle", "#8c8c8c"),
               ("unspecified_h", "no work cycle recognised", "#dddddd")]
+#: s: the drift plot's line breaks where no truck was weighed for longer
+GAP_S = 3600
 #: the figures that rest on the bucket-load estimate (the weighbridge checks it)
 LOAD_FIGURES = {"load_mean", "load_p10", "load_p90", "fill_mean", "tonnes_per_h",
                 "tonnes_per_l"}
@@ -194,7 +196,14 @@ def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
         if not pts:
             continue
         x = [datetime.fromisoformat(str(d["weighed_at"])).astimezone(tz) for d in pts]
-        line, = ax.plot(x, [d["ratio"] for d in pts], lw=1.2, label=m)
+        lx, ly = [], []                  # the line broken where no truck was weighed
+        for i, (t, d) in enumerate(zip(x, pts, strict=True)):
+            if i and (t - x[i - 1]).total_seconds() > GAP_S:
+                lx.append(t)
+                ly.append(float("nan"))
+            lx.append(t)
+            ly.append(d["ratio"])
+        line, = ax.plot(lx, ly, lw=1.2, label=m)
         fx = [t for t, d in zip(x, pts, strict=True) if d["flag"]]
         if fx:
             ax.plot(fx, [d["ratio"] for d in pts if d["flag"]], "x", color=line.get_color(),
@@ -203,7 +212,7 @@ def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
         ax.axhline(y, color="k", lw=0.8, ls=":",
                    label=f"band: estimate within \u00b1{BAND:.0%} of the scale" if i else None)
     ax.axhline(1.0, color="k", lw=0.5)
-    ax.set_ylabel(f"scale / estimate,\nlast {DRIFT_WINDOW} trucks")
+    ax.set_ylabel(f"weighed / estimated,\nlast {DRIFT_WINDOW} trucks")
     ax.set_xlabel(f"time weighed ({zone})")
     import matplotlib.dates as mdates
     ax.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d %H:%M", tz=tz))

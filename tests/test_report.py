@@ -73,6 +73,11 @@ def fleet(tmp_path_factory):
     return db, page
 
 
+def _text(page: str) -> str:
+    """The page's text, tags out, white space folded."""
+    return re.sub(r"\s+", " ", re.sub(r"<[^>]+>", "", page))
+
+
 def _q(db, sql):
     r = run_sql(str(db), sql)
     assert r.error is None, (sql, r.error)
@@ -109,8 +114,8 @@ def test_period_covered_is_the_local_days(fleet):
     """The night shift's first evening is 2026-03-02 in Stockholm; the Chicago machine's
     last day shift is 2026-03-04 local."""
     db, page = fleet
-    text = re.sub(r"<[^>]+>", "", page.read_text())
-    assert "From 2026-03-02 to 2026-03-04: 3 days with work, 2\nmachines" in text
+    text = _text(page.read_text())
+    assert "From 2026-03-02 to 2026-03-04: 3 days with work, 2 machines" in text
     hours = _q(db, f"SELECT sum(hours) FROM machine_day WHERE customer_id = '{CUSTOMER}'")[0][0]
     assert f"{hours:.1f} hours of operation" in text and hours == pytest.approx(28.0)
     for m, (*_, zone, _first, _h, _w) in MACHINES.items():
@@ -196,9 +201,9 @@ def test_a_shift_over_a_utc_midnight_is_one_local_day_and_one_bar(edges):
     bars, hours = _daily(pages["jst"])
     assert hours == {("M-JST", "2026-03-03"): 6.0}
     assert len(bars) == 1 and bars[0][:2] == ["M-JST", "2026-03-03"]
-    text = re.sub(r"<[^>]+>", "", pages["jst"])
-    assert "From 2026-03-03 to 2026-03-03: 1 day with work, 1\nmachine," in text
-    assert "calendar\ndays in the machines' time zone, Asia/Tokyo" in text
+    text = _text(pages["jst"])
+    assert "From 2026-03-03 to 2026-03-03: 1 day with work, 1 machine," in text
+    assert "calendar days in the machines' time zone, Asia/Tokyo" in text
 
 
 def test_load_bins_at_their_edges():
@@ -248,7 +253,7 @@ def test_loaded_distance_in_the_same_5_m_bins_for_every_machine(fleet):
 
 def test_each_recommendation_says_what_it_rests_on(fleet):
     db, page = fleet
-    text = re.sub(r"\s+", " ", re.sub(r"<[^>]+>", "", page.read_text()))
+    text = _text(page.read_text())
     _, recs = match(lambda q: run_sql(str(db), q), load_catalog(), CUSTOMER)
     assert {r.option.id for r in recs} >= {"lockup_converter", "bucket_up"}
     words = {">=": "{} or more", "<=": "{} or less", ">": "more than {}", "<": "less than {}"}
