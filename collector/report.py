@@ -343,13 +343,13 @@ def build_report(query: Query, customer: str, out: str | Path,
                   f"SELECT operating_h FROM customer_profile WHERE customer_id = '{esc}'")
     used = sorted({zones.get(m, "UTC") for m in names})
     zone_text = (f"the machines' time zone, {html.escape(used[0])}" if len(used) == 1 else
-                 "each machine in its own time zone (listed under Machines)")
+                 "each machine's own time zone (listed under Machines)")
     made = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     period = f"""<section id="period"><h2>Period covered</h2>
 <p class="period">From {first} to {last}: {ndays} {_plural(len(day_set), 'day')} with work, {nmach}
 {_plural(cust['machines'], 'machine')}, {hours} hours of operation. Days are calendar
-days in {zone_text}: a shift past midnight counts on both days, each part on its
-own.</p>
+days in {zone_text}: a shift past midnight counts its hours before midnight on the
+first day, the rest on the next.</p>
 <p class="note">Made {made} from the fleet database, with every figure up to then.</p>
 </section>"""
 

@@ -136,7 +136,7 @@ def _tickets(rng, rows, machine: str) -> list:
 # -- the browser --------------------------------------------------------------------------
 
 _DUMP = """<script>
-document.querySelectorAll('img').forEach(i => i.remove());
+document.querySelectorAll('details').forEach(d => d.open = true);
 const out = {text: document.body.innerText,
              sections: [...document.querySelectorAll('section')].map(s => s.id),
              heights: Object.fromEntries([...document.querySelectorAll('section')].map(
@@ -168,8 +168,8 @@ def _with(page: Path, extra: str, name: str) -> Path:
 
 def visible_text(browser: str, page: Path) -> dict:
     """What the browser shows of the report, as the reader sees it: ``text`` (innerText:
-    laid out, CSS applied, a closed <details> hidden, the charts' labels included) and
-    the ``sections`` in page order."""
+    laid out, CSS applied, every <details> opened, the charts' labels included), the
+    ``sections`` in page order and their ``heights`` (px, every <details> open)."""
     probe = _with(page, _DUMP, ".visible-probe.html")
     try:
         dom = _run(browser, [f"--window-size={WIDTH},1000", "--dump-dom", probe.as_uri()])
@@ -184,9 +184,11 @@ def visible_text(browser: str, page: Path) -> dict:
 
 def screenshot(browser: str, page: Path, section: str | None, out: Path,
                height: int = 1400) -> Path:
-    """A PNG of one section of the report (the whole page with ``section`` None)."""
-    style = "" if section is None else (
-        f"<style>section:not(#{section}),h1{{display:none}}body{{margin-top:0}}</style>")
+    """A PNG of one section of the report (the whole page with ``section`` None), every
+    <details> opened."""
+    style = "<script>document.querySelectorAll('details').forEach(d => d.open = true)</script>"
+    if section is not None:
+        style += f"<style>section:not(#{section}),h1{{display:none}}body{{margin-top:0}}</style>"
     shot = _with(page, style, f".shot-{section or 'page'}.html")
     try:
         _run(browser, [f"--screenshot={out}", f"--window-size={WIDTH},{height}",

@@ -296,7 +296,8 @@ def test_a_reader_sees_no_internal_names(fleet, tmp_path):
     assert "bucket load, t (0.25 t bins)" in text
     assert "30 m: short | long loading" in text
     assert "From 2026-03-02 to 2026-03-04" in text
-    assert "The figures per day" in text and "hours of operation" in text
+    assert "The figures per day" in text
+    assert "2026-03-03\tL90-CARRY" in text          # the day table, opened
     png = screenshot(browser, page, "distributions", tmp_path / "d.png", 600)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
 
