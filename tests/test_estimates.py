@@ -157,9 +157,13 @@ def test_compiled_load_estimator_chooses_the_windows_of_the_reference(method, ra
         t_u = float(min(t_b + rng.exponential(8.0), t1))
         a = est._estimate_compiled(t_b, t_u, 2.0)
         b = est._estimate(t_b, t_u, 2.0)
-        assert (a[0] is None) == (b[0] is None), (t_b, t_u)
-        if a[0] is not None:
-            assert a == pytest.approx(b, rel=1e-12, abs=1e-9), (t_b, t_u)
+        assert (a.load is None) == (b.load is None), (t_b, t_u)
+        if a.load is not None:
+            # the spread and count of the samples used too (the load's uncertainty)
+            assert (a.load, a.pressure, a.spread, a.rate) == pytest.approx(
+                (b.load, b.pressure, b.spread, b.rate), rel=1e-12, abs=1e-9), (t_b, t_u)
+            assert a.samples == b.samples > 0
         _, lift, _ = est.window(t_b, t_u + 2.0)
-        looked_back += bool(lift.shape[0]) and np.ptp(lift) < load.MIN_LIFT and a[0] is not None
+        looked_back += bool(lift.shape[0]) and np.ptp(lift) < load.MIN_LIFT and \
+            a.load is not None
     assert method == "paper" or looked_back > 5     # the look back was exercised

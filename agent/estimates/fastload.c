@@ -84,10 +84,12 @@ static int64_t bisect(const double *t, int64_t n, double x, int side) {
 }
 
 /* Equations (9)-(11) on one window; returns p_theta or NaN when the bucket is not lifted.
-   t ascending. g = {gamma, delta, min_lift, rate_start, rate_continue}. */
+   t ascending. g = {gamma, delta, min_lift, rate_start, rate_continue}. If ``stats`` is
+   not NULL it receives {spread, count} of the samples used: 1.4826 x their median
+   absolute deviation (robust) or their standard deviation (the mean of eq. 11). */
 static double pressure(const double *t, const double *lift, const double *pls, int64_t n,
                        const double *sos, const double *zi, int ns, double t_b, double t_u,
-                       const double *g, int robust, double *work) {
+                       const double *g, int robust, double *work, double *stats) {
     double gamma = g[0], delta = g[1], min_lift = g[2], r_start = g[3], r_cont = g[4];
     double *smooth = work, *rate = work + n, *tmp = work + 2 * n;
     if (n < 8) return NAN;
@@ -129,8 +131,22 @@ static double pressure(const double *t, const double *lift, const double *pls, i
     for (int64_t i = a; i < b; i++)
         if (rate[i] > gamma * rmax && pls[i] > delta * pmax) { sel[m++] = pls[i]; sum += pls[i]; }
     if (m == 0) return NAN;
-    if (!robust) return sum / (double)m;
-    return median(sel, m);
+    if (!robust) {
+        double mean = sum / (double)m, ss = 0.0;
+        if (stats) {
+            for (int64_t i = 0; i < m; i++) ss += (sel[i] - mean) * (sel[i] - mean);
+            stats[0] = sqrt(ss / (double)m);
+            stats[1] = (double)m;
+        }
+        return mean;
+    }
+    double med = median(sel, m);
+    if (stats) {
+        for (int64_t i = 0; i < m; i++) sel[i] = fabs(sel[i] - med);
+        stats[0] = 1.4826 * median(sel, m);
+        stats[1] = (double)m;
+    }
+    return med;
 }
 
 /* the STANDBY quantile bin of the idle samples' pressure, or -1 with fewer than min_count
@@ -205,7 +221,7 @@ static PyObject *py_pressure(PyObject *self, PyObject *args) {
     double *work = (double *)malloc(sizeof(double) * (3 * n + 1));
     if (!work) { PyErr_NoMemory(); goto done; }
     double p = pressure(b[0].buf, b[1].buf, b[2].buf, n, b[3].buf, b[4].buf, ns, t_b, t_u,
-                        b[5].buf, robust, work);
+                        b[5].buf, robust, work, NULL);
     free(work);
     if (isnan(p)) { ret = Py_None; Py_INCREF(ret); }
     else ret = PyFloat_FromDouble(p);
@@ -240,7 +256,8 @@ done:
     return ret;
 }
 
-/* estimate(t, lift, pls, idle, sos, zi, fs, exact, c[15]) -> (done, p_theta, standby, fs_raw)
+/* estimate(t, lift, pls, idle, sos, zi, fs, exact, c[15])
+       -> (done, p_theta, standby, fs_raw, spread, count)
    A whole LoadEstimator.estimate on one span of samples (t ascending) that covers every
    window it uses; c = {t_b, t_u, pad, lookback, standby_window, gamma, delta, min_lift,
    rate_start, rate_continue, bin, quantile, min_idle, nbins, improved}.
@@ -249,7 +266,8 @@ done:
    and fs_raw (the window's rate) is returned for the caller to design the filter and
    call again.
    p_theta None: the bucket was not lifted; standby None: too few idle samples (or not
-   asked for). */
+   asked for); spread (bar) and count: of the samples p_theta was taken from (as in
+   pressure()), 0 and 0 without p_theta. */
 static PyObject *py_estimate(PyObject *self, PyObject *args) {
     Py_buffer b[7];
     double fs;
@@ -286,19 +304,21 @@ static PyObject *py_estimate(PyObject *self, PyObject *args) {
             if (hi - lo < c[7]) a = bisect(t, n, fmin(t_b, t_u - lookback) - 2.0, 0);
         }
     }
-    double p = NAN, sb = NAN, fs_raw = NAN;
+    double p = NAN, sb = NAN, fs_raw = NAN, stats[2] = {0.0, 0.0};
     int64_t m = e - a;
     if (m >= 8) {
         fs_raw = (double)(m - 1) / (t[e - 1] - t[a]);
         /* fs is round(fs_raw, 1) unless fs_raw lies within rounding noise of a .x5 */
         if (!exact && !(fabs(fs_raw - fs) < 0.05 - 1e-9)) {
-            ret = Py_BuildValue("(OOOd)", Py_False, Py_None, Py_None, fs_raw);
+            ret = Py_BuildValue("(OOOddn)", Py_False, Py_None, Py_None, fs_raw, 0.0,
+                                (Py_ssize_t)0);
             goto done;
         }
         work = (double *)malloc(sizeof(double) * (3 * (size_t)m + 1));
         if (!work) { PyErr_NoMemory(); goto done; }
         p = pressure(t + a, lift + a, pls + a, m, b[4].buf, b[5].buf, ns, t_b, t_u, c + 5,
-                     improved, work);
+                     improved, work, stats);
+        if (isnan(p)) stats[0] = stats[1] = 0.0;
     }
     if (!isnan(p) && improved) {
         int nbins = (int)c[13];
@@ -311,7 +331,8 @@ static PyObject *py_estimate(PyObject *self, PyObject *args) {
     }
     PyObject *pp = isnan(p) ? (Py_INCREF(Py_None), Py_None) : PyFloat_FromDouble(p);
     PyObject *ps = isnan(sb) ? (Py_INCREF(Py_None), Py_None) : PyFloat_FromDouble(sb);
-    ret = (pp && ps) ? Py_BuildValue("(ONNd)", Py_True, pp, ps, fs_raw) : NULL;
+    ret = (pp && ps) ? Py_BuildValue("(ONNddn)", Py_True, pp, ps, fs_raw, stats[0],
+                                     (Py_ssize_t)stats[1]) : NULL;
     if (!ret) { Py_XDECREF(pp); Py_XDECREF(ps); }
 done:
     free(work);
@@ -327,7 +348,8 @@ static PyMethodDef methods[] = {
     {"standby", py_standby, METH_VARARGS,
      "standby(pls, idle, bin, nbins, quantile, min_count) -> bar or None"},
     {"estimate", py_estimate, METH_VARARGS,
-     "estimate(t, lift, pls, idle, sos, zi, fs, exact, consts) -> (done, p, standby, fs)"},
+     "estimate(t, lift, pls, idle, sos, zi, fs, exact, consts) -> (done, p, standby, fs, "
+     "spread, count)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastload",

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import msgspec
 import numpy as np
 
 from agent.accel import core
@@ -35,7 +36,8 @@ from agent.estimates.lowpass import butter_lowpass_sos, filtfilt_sos, sos_step_z
 from agent.history import History
 from shared.profile import IdentifierParams, LoadModel
 
-__all__ = ["LoadEstimator", "estimate_pressure", "standby_pressure"]
+__all__ = ["LoadEstimate", "LoadEstimator", "estimate_pressure", "pressure_stats",
+           "standby_pressure"]
 
 #: the compiled core (same results as the numpy code below); None where it was not built
 #: or LOADER_PUREPYTHON is set
@@ -118,15 +120,32 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     acceleration and valve opening then do not bias it. ``compiled``: the C core (None:
     where it was built) or the numpy code; both give the same result.
     """
-    if t.shape[0] < 8:
-        return None
-    fs = round((t.shape[0] - 1) / float(t[-1] - t[0]), 1)   # mean rate: cheap, exact enough
-    sos, zi = _lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs)
     if compiled is None:
         compiled = _fast is not None
     if compiled:
+        if t.shape[0] < 8:
+            return None
+        fs = round((t.shape[0] - 1) / float(t[-1] - t[0]), 1)
+        sos, zi = _lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs)
         return _fast.pressure(_f64(t), _f64(lift), _f64(pls), sos, zi, float(t_b), float(t_u),
                               _gates(params.lift_rate_gamma, params.pressure_delta), robust)
+    p, _, _ = pressure_stats(t, lift, pls, t_b, t_u, params, robust)
+    return p
+
+
+def pressure_stats(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: float, t_u: float,
+                   params: IdentifierParams, robust: bool = False
+                   ) -> tuple[float | None, float, int]:
+    """The numpy reference of equations (9)-(11): (p_theta bar or None, spread bar, count)
+    where spread is that of the samples p_theta was taken from (I1 and I2): 1.4826 x
+    their median absolute deviation with ``robust`` (a standard deviation that steps
+    and spikes hardly move), their standard deviation with the mean of equation (11);
+    0.0 and 0 without p_theta."""
+    none = (None, 0.0, 0)
+    if t.shape[0] < 8:
+        return none
+    fs = round((t.shape[0] - 1) / float(t[-1] - t[0]), 1)   # mean rate: cheap, exact enough
+    sos, zi = _lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs)
     smooth = _filtfilt(sos, zi, lift, compiled=False)
     rate = np.empty_like(smooth)   # central differences (np.gradient, without its overhead)
     rate[1:-1] = (smooth[2:] - smooth[:-2]) / (t[2:] - t[:-2])
@@ -145,15 +164,31 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
                 t_b = min(t_b, float(t[k]))
     win = (t >= t_b) & (t <= t_u)
     if win.sum() < 3:
-        return None
+        return none
     rmax = rate[win].max()
     pmax = pls[win].max()
     if not rmax > 0 or not pmax > 0:
-        return None
+        return none
     sel = win & (rate > params.lift_rate_gamma * rmax) & (pls > params.pressure_delta * pmax)
     if not sel.any():
-        return None
-    return float(np.median(pls[sel]) if robust else pls[sel].mean())
+        return none
+    x = pls[sel]
+    if robust:
+        med = float(np.median(x))
+        return med, 1.4826 * float(np.median(np.abs(x - med))), int(x.shape[0])
+    return float(x.mean()), float(x.std()), int(x.shape[0])
+
+
+class LoadEstimate(msgspec.Struct, frozen=True):
+    """One window's estimate: load (t) and p_theta (bar), None if the bucket was not
+    lifted; the spread (bar) and count of the pressure samples p_theta was taken from,
+    and the sample rate (Hz) of the window."""
+
+    load: float | None
+    pressure: float | None
+    spread: float = 0.0
+    samples: int = 0
+    rate: float = 0.0
 
 
 class LoadEstimator:
@@ -181,7 +216,7 @@ class LoadEstimator:
         self._hist = History({"t": np.float64, "lift": np.float64, "pls": np.float64,
                               "idle": np.bool_})
         # the last CACHE windows estimated: candidates of one cycle share windows
-        self._cache: dict[tuple[float, float], tuple[float | None, float | None]] = {}
+        self._cache: dict[tuple[float, float], LoadEstimate] = {}
         # the sample rate (Hz) the compiled estimate last designed its filter for; a first
         # guess only: a window of another rate has its filter designed for that rate
         self._fs = 50.0
@@ -210,6 +245,12 @@ class LoadEstimator:
         return self._hist.columns(t0, t1, ("t", "lift", "pls"))
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
+        """(load t, p_theta bar) of the window [t_b, t_u]; None, None if not lifted."""
+        e = self.estimate_stats(t_b, t_u)
+        return e.load, e.pressure
+
+    def estimate_stats(self, t_b: float, t_u: float) -> LoadEstimate:
+        """The estimate of ``estimate`` with the spread and count of its samples."""
         # samples up to t_u + L only: the event detector releases u no earlier than L
         # seconds of data after it, so these are always on board when a cycle is
         # decided and the estimate does not depend on how the stream was chunked
@@ -226,15 +267,14 @@ class LoadEstimator:
             del self._cache[next(iter(self._cache))]
         return res
 
-    def _estimate_compiled(self, t_b: float, t_u: float, pad: float
-                           ) -> tuple[float | None, float | None]:
+    def _estimate_compiled(self, t_b: float, t_u: float, pad: float) -> LoadEstimate:
         """As _estimate, in one call of the C core on one span covering every window."""
         prm = self.p
         improved = prm.load_method != "paper"
         t0 = min(t_b, t_u - LIFT_LOOKBACK, t_u - STANDBY_WINDOW) - 2.0
         t, lift, pls, idle = self._hist.columns(t0, t_u + pad, ("t", "lift", "pls", "idle"))
         if not t.shape[0]:
-            return None, None
+            return LoadEstimate(None, None)
         t, lift, pls = _f64(t), _f64(lift), _f64(pls)
         idle = np.ascontiguousarray(idle, dtype=bool).view(np.uint8)
         consts = np.array([t_b, t_u, pad, LIFT_LOOKBACK, STANDBY_WINDOW, prm.lift_rate_gamma,
@@ -243,29 +283,31 @@ class LoadEstimator:
         fs, exact = self._fs, False
         while True:
             sos, zi = _lowpass(prm.lift_rate_order, prm.lift_rate_cutoff, fs)
-            done, p, sb, fs_raw = _fast.estimate(t, lift, pls, idle, sos, zi, fs, exact, consts)
+            done, p, sb, fs_raw, spread, count = _fast.estimate(t, lift, pls, idle, sos, zi, fs,
+                                                                exact, consts)
             if done:
                 break
             fs, exact = round(fs_raw, 1), True   # another sample rate: design for it
         self._fs = fs
         if p is None:
-            return None, None
+            return LoadEstimate(None, None)
         if sb is not None and self.subtract_margin:
             p -= sb
-        return max(self.model.load(p), 0.0), p
+        return LoadEstimate(max(self.model.load(p), 0.0), p, spread, count, fs_raw)
 
-    def _estimate(self, t_b: float, t_u: float, pad: float) -> tuple[float | None, float | None]:
+    def _estimate(self, t_b: float, t_u: float, pad: float) -> LoadEstimate:
         improved = self.p.load_method != "paper"
         t, lift, pls = self.window(t_b - 2.0, t_u + pad)
         k = int(np.searchsorted(t, t_b))
         if improved and k < t.shape[0] and np.ptp(lift[k:]) < MIN_LIFT:
             # no lift to dump height in the window: look further back for it
             t, lift, pls = self.window(min(t_b, t_u - LIFT_LOOKBACK) - 2.0, t_u + pad)
-        p = estimate_pressure(t, lift, pls, t_b, t_u, self.p, robust=improved, compiled=False)
+        p, spread, count = pressure_stats(t, lift, pls, t_b, t_u, self.p, robust=improved)
         if p is None:
-            return None, None
+            return LoadEstimate(None, None)
         if self.subtract_margin:
             sb = self.standby(at=t_u)
             if sb is not None:
                 p -= sb
-        return max(self.model.load(p), 0.0), p
+        rate = (t.shape[0] - 1) / float(t[-1] - t[0])
+        return LoadEstimate(max(self.model.load(p), 0.0), p, spread, count, rate)
