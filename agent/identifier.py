@@ -19,6 +19,7 @@ from agent.cycles.matcher import Match, Matcher, ThreadState
 from agent.cycles.patterns import Pattern, default_patterns
 from agent.estimates.distance import loaded_distance, split_kind, unload_window
 from agent.estimates.load import LoadEstimator
+from agent.estimates.uncertainty import load_sd
 from agent.events.detector import Event
 from agent.events.frontend import make_frontend
 from agent.operators import OperatorTrack
@@ -51,6 +52,8 @@ class Cycle(msgspec.Struct, kw_only=True, omit_defaults=False):
     edits: int = 0
     pressure: float | None = None   # estimated lift-cylinder pressure, bar
     operator: str | None = None
+    #: t, one standard deviation of ``load`` (agent/estimates/uncertainty.py)
+    load_sd: float | None = None
 
 
 class Status(msgspec.Struct, kw_only=True):
@@ -134,8 +137,9 @@ class Identifier:
         """Estimate the load while the signals are still on board; veto unconfirmed edits."""
         if m.pattern.estimate_load:
             w = unload_window(m.events, m.word)
-            load, p = self._load.estimate(*w) if w else (None, None)
-            m.extra["load"], m.extra["pressure"] = load, p
+            est = self._load.estimate_stats(*w) if w else None
+            load, p = (est.load, est.pressure) if est else (None, None)
+            m.extra["load"], m.extra["pressure"], m.extra["estimate"] = load, p, est
             if m.cost > 0 and (load is None
                                or load < APPROX_MIN_LOAD_SHARE * self.profile.max_load):
                 return False
@@ -152,6 +156,10 @@ class Identifier:
         if m.pattern.split_by_distance:
             r = loaded_distance(m.events, m.word, self.params.r_from_pile)
             kind = split_kind(kind, r, self.params.long_distance)
+        est, sd = m.extra.get("estimate"), None
+        if est is not None and est.load is not None:
+            sd = load_sd(self.profile.load_model, self.profile.max_load, est.spread,
+                         est.samples, est.rate, m.cost, self.params.load_method != "paper")
         return Cycle(
             kind=kind, start=first.t, end=end_t, events=m.word,
             distance=None if r is None else round(r, 3),
@@ -159,7 +167,7 @@ class Identifier:
             fuel=round(end_fuel - first.fuel, 5),
             duration=round(end_t - first.t, 3), edits=m.cost,
             pressure=_round(m.extra.get("pressure"), 1),
-            operator=self._operators.at(first.t),
+            operator=self._operators.at(first.t), load_sd=_round(sd, 3),
         )
 
 

@@ -7,6 +7,7 @@ from collections import defaultdict
 import msgspec
 import numpy as np
 
+from agent.estimates.uncertainty import Z90
 from agent.identifier import Cycle
 from shared.signals import Samples
 
@@ -35,6 +36,10 @@ class Summary(msgspec.Struct):
     tonnes_per_litre: float | None
     mean_load: float | None
     operators: list[OperatorFigures]
+    #: t and t/h: two-sided 90% bands of tonnes and tonnes_per_hour (+-1.645 x the
+    #: root-sum-square of the cycles' load_sd; None where a load has no load_sd)
+    tonnes_band: float | None = None
+    tonnes_per_hour_band: float | None = None
 
 
 def _fuel_and_time(t: np.ndarray, fuel_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -57,6 +62,8 @@ def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
     share = {k: (busy[k] / total_s if total_s else 0.0) for k in kinds}
     share["unspecified"] = max(0.0, 1.0 - sum(share.values()))
     loads = [c.load for c in cycles if c.load is not None]
+    sds = [c.load_sd for c in cycles if c.load is not None]
+    band = None if None in sds else Z90 * float(np.sqrt(sum(x * x for x in sds)))
     tonnes = float(sum(loads))
     fuel_total = float(fuel.sum())
     ops: list[OperatorFigures] = []
@@ -83,6 +90,8 @@ def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
         tonnes_per_litre=round(tonnes / fuel_total, 2) if fuel_total > 0 else None,
         mean_load=round(tonnes / len(loads), 2) if loads else None,
         operators=ops,
+        tonnes_band=None if band is None else round(band, 2),
+        tonnes_per_hour_band=None if band is None or not hours else round(band / hours, 1),
     )
 
 
@@ -95,8 +104,11 @@ def format_summary(s: Summary) -> str:
         lines.append(f"{k:<16} {v:>10.1%} {'' if n is None else n:>7} "
                      f"{'' if n is None else s.cycles_per_hour[k]:>9}")
     lines += ["", f"material moved   {s.tonnes:.1f} t"
+              + ("" if s.tonnes_band is None else f" +- {s.tonnes_band:.1f}")
               + (f" (mean bucket {s.mean_load:.2f} t)" if s.mean_load else ""),
-              f"productivity     {_fmt(s.tonnes_per_hour, 't/h')}",
+              f"productivity     {_fmt(s.tonnes_per_hour, 't/h')}"
+              + ("" if s.tonnes_per_hour_band is None or s.tonnes_per_hour is None
+                 else f" +- {s.tonnes_per_hour_band:g} (90% band)"),
               f"fuel efficiency  {_fmt(s.tonnes_per_litre, 't/l')}"]
     if s.operators:
         lines += ["", f"{'operator':<16} {'hours':>7} {'tonnes':>8} {'t/h':>7} {'t/l':>6}",

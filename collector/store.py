@@ -42,6 +42,7 @@ CREATE TABLE IF NOT EXISTS cycles (
     edits       INTEGER NOT NULL DEFAULT 0,
     operator    VARCHAR,
     received_at TIMESTAMPTZ NOT NULL,
+    load_sd     DOUBLE,               -- t, one standard deviation of load (NULL: not sent)
     PRIMARY KEY (machine_id, seq)
 );
 CREATE TABLE IF NOT EXISTS machines (
@@ -377,6 +378,9 @@ class Store:
         for col in MACHINE_FIELDS:
             self.con.execute(f"ALTER TABLE machines ADD COLUMN IF NOT EXISTS {col} VARCHAR"
                              ).fetchall()
+        # a file from before the load's uncertainty (schema 4): the column at the end
+        self.con.execute("ALTER TABLE cycles ADD COLUMN IF NOT EXISTS load_sd DOUBLE"
+                         ).fetchall()
         from collector.views import create_views
         create_views(self.con)
         # the SQL face's own connection to the same database, used by one thread only
@@ -496,11 +500,14 @@ class Store:
                         "to_timestamp(b.start) AND c.events = b.events",
                         [min(old), max(old)])}
                 put = self._run(
-                    "INSERT INTO cycles SELECT customer_id, machine_id, seq, kind, "
+                    "INSERT INTO cycles (customer_id, machine_id, seq, kind, started_at, "
+                    "ended_at, events, distance, load, fuel, edits, operator, received_at, "
+                    "load_sd) SELECT customer_id, machine_id, seq, kind, "
                     "to_timestamp(start), to_timestamp(\"end\"), events, "
                     "CASE WHEN isnan(distance) THEN NULL ELSE distance END, "
                     "CASE WHEN isnan(load) THEN NULL ELSE load END, fuel, edits, operator, "
-                    "to_timestamp(?) FROM _batch WHERE NOT list_contains(?, i) "
+                    "to_timestamp(?), CASE WHEN isnan(load_sd) THEN NULL ELSE load_sd END "
+                    "FROM _batch WHERE NOT list_contains(?, i) "
                     "ON CONFLICT DO NOTHING RETURNING machine_id, seq",
                     [now, sorted(dup)])
             finally:
@@ -547,6 +554,8 @@ class Store:
             "fuel": np.array([r[2].fuel for r in rows], dtype=np.float64),
             "edits": np.array([r[2].edits for r in rows], dtype=np.int32),
             "operator": np.array([r[2].operator for r in rows], dtype=object),
+            "load_sd": np.array([np.nan if r[2].load_sd is None else r[2].load_sd
+                                 for r in rows]),
         }
         self.con.register("_batch", cols)
 
@@ -555,7 +564,7 @@ class Store:
         """Keep a summary whose number holds another cycle, beside the stored one (both
         as JSON objects of the summary's fields)."""
         held = self._run("SELECT seq, kind, epoch(started_at), epoch(ended_at), events, "
-                         "distance, load, fuel, edits, operator FROM cycles "
+                         "distance, load, fuel, edits, operator, load_sd FROM cycles "
                          "WHERE machine_id = ? AND seq = ?", [machine, c.seq])
         stored = _json(wire.CycleSummary(*held[0])) if held else None
         received = _json(c)

@@ -20,7 +20,11 @@ import duckdb
 
 from collector.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, TIE
 
-__all__ = ["create_views", "VIEWS", "TRUCK_GAP", "TICKET_VIEWS"]
+__all__ = ["create_views", "VIEWS", "TRUCK_GAP", "TICKET_VIEWS", "BAND_Z"]
+
+#: the views' tonnage bands are two-sided 90% bands: +-BAND_Z standard deviations of the
+#: total, the root-sum-square of its cycles' load_sd (their random errors independent)
+BAND_Z = 1.6449
 
 #: s: a longer gap between two short loading cycles means the next truck
 TRUCK_GAP = 30
@@ -58,27 +62,38 @@ _FIGURES = """
     sum(fuel_total)                                              AS fuel_total_l
 """
 
+#: the 90% bands of the totals, from machine_day's (NULL where a day has one): appended
+#: at the end of each view that sums machine_day
+_BANDS = """
+    CASE WHEN count(*) = count(tonnes_band)
+         THEN sqrt(sum(tonnes_band * tonnes_band)) END            AS tonnes_band,
+    CASE WHEN count(*) = count(tonnes_band)
+         THEN sqrt(sum(tonnes_band * tonnes_band)) END / nullif(sum(hours), 0)
+                                                                 AS tonnes_per_h_band
+"""
+
 VIEWS = {
     # one row per cycle, with the figures profiles are made of
     "cycle_facts": f"""
         SELECT customer_id, machine_id, seq, kind, events, operator,
                DATE '1970-01-01' + d AS day,
                CAST(date_trunc('week', DATE '1970-01-01' + d) AS DATE) AS week,
-               started_at, ended_at, duration_s, is_loading, load, fuel, distance, fill
+               started_at, ended_at, duration_s, is_loading, load, fuel, distance, fill,
+               load_sd
         FROM (SELECT c.customer_id, c.machine_id, c.seq, c.kind, c.events, c.operator,
                      {_local_day("c.started_at")} AS d,
                      c.started_at, c.ended_at,
                      (epoch(c.ended_at) - epoch(c.started_at)) AS duration_s,
                      c.kind LIKE '%loading' AS is_loading,
                      c.load, c.fuel, c.distance,
-                     c.load / nullif(m.max_load, 0) AS fill
+                     c.load / nullif(m.max_load, 0) AS fill, c.load_sd
               FROM cycles c LEFT JOIN machines m USING (machine_id))""",
     # per machine and local day: the building block of every profile. Computed from the
     # epoch seconds directly (days as integers): over 10 million cycles this is 3x faster
     # than via dates.
     "machine_day": f"""
         WITH c AS (
-            SELECT c.customer_id, c.machine_id, c.kind, c.load, c.fuel,
+            SELECT c.customer_id, c.machine_id, c.kind, c.load, c.fuel, c.load_sd,
                    epoch(c.started_at) AS s, epoch(c.ended_at) AS e,
                    {_local_day("c.started_at")} AS d
             FROM cycles c LEFT JOIN machines m USING (machine_id)),
@@ -89,7 +104,13 @@ VIEWS = {
                coalesce(sum(e - s) FILTER (kind = 'cleaning'), 0) / 3600 AS cleaning_h,
                coalesce(sum(e - s) FILTER (kind = 'dormant'), 0) / 3600 AS dormant_h,
                count(*) FILTER (kind LIKE '%loading') AS loads,
-               coalesce(sum(load), 0) AS tonnes, sum(fuel) AS fuel
+               coalesce(sum(load), 0) AS tonnes, sum(fuel) AS fuel,
+               -- 90% band of tonnes; NULL when a load came without its load_sd (an
+               -- agent older than schema 4)
+               CASE WHEN count(load) = count(load_sd) FILTER (load IS NOT NULL)
+                    THEN {BAND_Z} * sqrt(coalesce(sum(load_sd * load_sd)
+                                                  FILTER (load IS NOT NULL), 0)) END
+                   AS tonnes_band
             FROM c GROUP BY customer_id, machine_id, d),
         od AS (
             SELECT o.customer_id, o.machine_id, {_local_day("o.hour")} AS d,
@@ -104,11 +125,12 @@ VIEWS = {
                coalesce(cleaning_h, 0) AS cleaning_h, coalesce(dormant_h, 0) AS dormant_h,
                coalesce(loads, 0) AS loads, coalesce(tonnes, 0) AS tonnes,
                coalesce(fuel, 0) AS fuel, engine_h, coalesce(fuel_total, fuel) AS fuel_total,
-               logged_h IS NOT NULL AS measured
+               logged_h IS NOT NULL AS measured,
+               CASE WHEN cd.d IS NULL THEN 0.0 ELSE tonnes_band END AS tonnes_band
         FROM cd FULL OUTER JOIN od USING (customer_id, machine_id, d)""",
     # per machine over all its data, with distributions of the loading cycles
     "machine_profile": f"""
-        WITH d AS (SELECT customer_id, machine_id, {_FIGURES} FROM machine_day
+        WITH d AS (SELECT customer_id, machine_id, {_FIGURES}, {_BANDS} FROM machine_day
                    GROUP BY customer_id, machine_id),
         dist AS (   -- loading cycles only (a machine without any gets NULLs)
             SELECT machine_id,
@@ -121,17 +143,18 @@ VIEWS = {
                          epoch(ended_at) - epoch(started_at) AS dur
                   FROM cycles WHERE kind LIKE '%loading')
             GROUP BY machine_id)
-        SELECT d.*, dist.load_mean, dist.load_q[1] AS load_p10, dist.load_q[2] AS load_p90,
+        SELECT d.* EXCLUDE (tonnes_band, tonnes_per_h_band),
+               dist.load_mean, dist.load_q[1] AS load_p10, dist.load_q[2] AS load_p90,
                dist.load_mean / nullif(m.max_load, 0) AS fill_mean,
                dist.cycle_q[1] AS cycle_s_median, dist.cycle_q[2] AS cycle_s_p90,
                dist.carry_m_median, dist.r_m_median,
-               m.model, m.max_load
+               m.model, m.max_load, d.tonnes_band, d.tonnes_per_h_band
         FROM d LEFT JOIN dist USING (machine_id) LEFT JOIN machines m USING (machine_id)""",
     "customer_profile": f"""
-        SELECT customer_id, count(DISTINCT machine_id) AS machines, {_FIGURES}
+        SELECT customer_id, count(DISTINCT machine_id) AS machines, {_FIGURES}, {_BANDS}
         FROM machine_day GROUP BY customer_id""",
     "machine_week": f"""
-        SELECT customer_id, machine_id, week, {_FIGURES}
+        SELECT customer_id, machine_id, week, {_FIGURES}, {_BANDS}
         FROM machine_day GROUP BY customer_id, machine_id, week""",
     "operator_profile": """
         SELECT customer_id, operator, count(DISTINCT machine_id) AS machines,
@@ -302,10 +325,15 @@ def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
                 con.execute(ddl.replace("CREATE TABLE", "CREATE TEMP TABLE", 1)).fetchall()
     has_tz = con.execute("SELECT count(*) FROM information_schema.columns WHERE "
                          "table_name = 'machines' AND column_name = 'tz'").fetchall()[0][0]
+    # a cycles table from before schema 4 (read-only, or a tenant's copy): no load_sd
+    has_sd = con.execute("SELECT count(*) FROM information_schema.columns WHERE "
+                         "table_name = 'cycles' AND column_name = 'load_sd'").fetchall()[0][0]
     kind = "TEMP VIEW" if temp else "VIEW"
     for name, sql in VIEWS.items():
         if not has_tz:
             sql = sql.replace("m.tz", "CAST(NULL AS VARCHAR)")
+        if not has_sd:
+            sql = sql.replace("c.load_sd", "CAST(NULL AS DOUBLE) AS load_sd")
         con.execute(f"CREATE OR REPLACE {kind} {name} AS {sql}").fetchall()
     con.execute(f"CREATE OR REPLACE {kind} recommendations AS "
                 + recommendations_sql(load_catalog())).fetchall()

@@ -28,8 +28,9 @@ __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "Ing
            "CycleSignals", "Message", "encode",
            "decode", "keys", "WireError"]
 
-#: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance
-SCHEMA_VERSION = 3
+#: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance;
+#: 4: CycleSummary.load_sd
+SCHEMA_VERSION = 4
 MIN_VERSION = 1
 #: A collector accepts messages up to this version: newer agents only append fields.
 MAX_ACCEPTED = 9
@@ -52,6 +53,9 @@ class CycleSummary(msgspec.Struct, array_like=True, frozen=True):
     fuel: float
     edits: int = 0
     operator: str | None = None
+    #: (schema 4) t, one standard deviation of ``load``; None from older agents and for
+    #: cycles without a load
+    load_sd: float | None = None
 
 
 class OperatingHour(msgspec.Struct, array_like=True, frozen=True):
@@ -237,7 +241,7 @@ def check_summary(c: CycleSummary, now: float) -> str | None:
         x = getattr(c, name)
         if not math.isfinite(x):
             return f"{name} is not finite"
-    for name in ("distance", "load"):
+    for name in ("distance", "load", "load_sd"):
         x = getattr(c, name)
         if x is not None and not math.isfinite(x):
             return f"{name} is not finite"
@@ -251,6 +255,8 @@ def check_summary(c: CycleSummary, now: float) -> str | None:
         return f"distance {c.distance} m outside -{DISTANCE_MAX:g}..{DISTANCE_MAX:g}"
     if c.load is not None and not 0.0 <= c.load <= LOAD_MAX:
         return f"load {c.load} t outside 0..{LOAD_MAX:g}"
+    if c.load_sd is not None and not 0.0 <= c.load_sd <= LOAD_MAX:
+        return f"load_sd {c.load_sd} t outside 0..{LOAD_MAX:g}"
     if not 0.0 <= c.fuel <= FUEL_MAX:
         return f"fuel {c.fuel} l outside 0..{FUEL_MAX:g}"
     if len(c.kind) > 64 or len(c.events) > EVENTS_MAX or (c.operator and len(c.operator) > 256):

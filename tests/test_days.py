@@ -190,6 +190,7 @@ def old_file(path) -> None:
     from collector.store import table_ddl
     con = duckdb.connect(str(path))
     con.execute(table_ddl()["cycles"]).fetchall()
+    con.execute("ALTER TABLE cycles DROP COLUMN IF EXISTS load_sd").fetchall()  # schema 3
     con.execute(table_ddl()["operating"]).fetchall()
     con.execute(OLD_MACHINES).fetchall()
     con.execute("INSERT INTO machines VALUES ('m1', 'c', 'L120', 6.0, 't', "

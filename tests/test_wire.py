@@ -14,16 +14,28 @@ SUMMARY = wire.CycleSummary(seq=42, kind="short_loading", start=1765700000.5, en
 
 def test_golden_bytes_are_pinned():
     """A change to these bytes is a wire-format change: bump SCHEMA_VERSION on purpose."""
-    b = wire.encode(wire.IngestBatch(2, "acme", "L120-1", [SUMMARY], [HOUR]))
+    assert wire.SCHEMA_VERSION == 4
+    batch = wire.IngestBatch(4, "acme", "L120-1", [SUMMARY_V4], [HOUR])
+    b = wire.encode(batch)
     assert b.hex() == GOLDEN
-    assert wire.decode(b) == wire.IngestBatch(2, "acme", "L120-1", [SUMMARY], [HOUR])
+    assert wire.decode(b) == batch
 
 
 HOUR = wire.OperatingHour("log:ab12", 1765699200, 3540.5, 3100.25, 21.5)
+#: schema 4: the load's standard deviation appended
+SUMMARY_V4 = msgspec.structs.replace(SUMMARY, load_sd=0.125)
 
-# [tag "batch", v 2, "acme", "L120-1", [[42, "short_loading", start, end, "flbfub",
-#   3.5, 5.25, 0.0625, 0, "anna"]], [["log:ab12", 1765699200, 3540.5, 3100.25, 21.5]]]
-GOLDEN = ("96 a56261746368 02 a461636d65 a64c3132302d31 91 9a 2a ad73686f72745f6c6f6164696e67"
+# [tag "batch", v 4, "acme", "L120-1", [[42, "short_loading", start, end, "flbfub",
+#   3.5, 5.25, 0.0625, 0, "anna", 0.125]], [["log:ab12", 1765699200, 3540.5, 3100.25, 21.5]]]
+GOLDEN = ("96 a56261746368 04 a461636d65 a64c3132302d31 91 9b 2a ad73686f72745f6c6f6164696e67"
+          " cb41da4f9c68200000 cb41da4f9c6fd00000 a6666c62667562 cb400c000000000000"
+          " cb4015000000000000 cb3fb0000000000000 00 a4616e6e61 cb3fc0000000000000"
+          " 91 95 a86c6f673a61623132 ce693e6e80 cb40aba90000000000 cb40a8388000000000"
+          " cb4035800000000000").replace(" ", "")
+
+#: what a schema-2/3 agent sent (no load_sd): still decoded, load_sd None (NULL in the
+#: cycles table)
+GOLDEN_V2 = ("96 a56261746368 02 a461636d65 a64c3132302d31 91 9a 2a ad73686f72745f6c6f6164696e67"
           " cb41da4f9c68200000 cb41da4f9c6fd00000 a6666c62667562 cb400c000000000000"
           " cb4015000000000000 cb3fb0000000000000 00 a4616e6e61"
           " 91 95 a86c6f673a61623132 ce693e6e80 cb40aba90000000000 cb40a8388000000000"
@@ -34,6 +46,12 @@ GOLDEN_V1 = ("95 a56261746368 01 a461636d65 a64c3132302d31 91 9a 2a"
              " ad73686f72745f6c6f6164696e67 cb41da4f9c68200000 cb41da4f9c6fd00000"
              " a6666c62667562 cb400c000000000000 cb4015000000000000 cb3fb0000000000000 00"
              " a4616e6e61").replace(" ", "")
+
+
+def test_schema_2_summaries_without_load_sd_still_decode():
+    got = wire.decode(bytes.fromhex(GOLDEN_V2))
+    assert got == wire.IngestBatch(2, "acme", "L120-1", [SUMMARY], [HOUR])
+    assert got.cycles[0].load_sd is None
 
 
 def test_schema_1_batches_still_decode():
@@ -58,6 +76,7 @@ class SummaryV2(msgspec.Struct, array_like=True, frozen=True):
     fuel: float
     edits: int = 0
     operator: str | None = None
+    load_sd: float | None = None
     bucket_fill: float | None = None
 
 
@@ -76,6 +95,28 @@ def test_newer_agent_older_collector():
     got = wire.decode(msgspec.msgpack.encode(newer))
     assert isinstance(got, wire.IngestBatch) and got.v == 3 and got.operating == [HOUR]
     assert got.cycles[0] == SUMMARY          # the appended fields are ignored
+
+
+class SummaryV3(msgspec.Struct, array_like=True, frozen=True):
+    """What a schema-3 collector decodes: no load_sd."""
+
+    seq: int
+    kind: str
+    start: float
+    end: float
+    events: str
+    distance: float | None
+    load: float | None
+    fuel: float
+    edits: int = 0
+    operator: str | None = None
+
+
+def test_schema_4_summary_to_a_schema_3_collector():
+    got = msgspec.msgpack.Decoder(SummaryV3).decode(msgspec.msgpack.encode(SUMMARY_V4))
+    assert msgspec.structs.asdict(got) == {k: v for k, v in
+                                           msgspec.structs.asdict(SUMMARY).items()
+                                           if k != "load_sd"}
 
 
 def test_older_agent_newer_collector():
@@ -101,8 +142,13 @@ def test_implausible_summaries():
     now = 1765700100.0
     ok = wire.check_summary(SUMMARY, now)
     assert ok is None
+    for sd in (0.0, 200.0, None):       # the bounds themselves are plausible
+        assert wire.check_summary(msgspec.structs.replace(SUMMARY, load_sd=sd), now) is None
     for change, needle in [({"start": float("nan")}, "start is not finite"),
                            ({"load": -1.0}, "load -1.0 t outside"),
+                           ({"load_sd": -0.01}, "load_sd -0.01 t outside 0..200"),
+                           ({"load_sd": 200.5}, "load_sd 200.5 t outside 0..200"),
+                           ({"load_sd": float("inf")}, "load_sd is not finite"),
                            ({"start": 1.0e8, "end": 1.0e8 + 5}, "outside 2000-01-01"),
                            ({"start": now + 5e6, "end": now + 5e6 + 1}, "outside 2000"),
                            ({"end": 1765699999.0}, "before start"),

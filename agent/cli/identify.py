@@ -19,7 +19,11 @@ DESCRIPTION = """\
 Identify short loading, long loading, cleaning and dormant cycles in a sensor
 log (CSV or Parquet, columns as in the README's "Input handling") of the machine described by
 PROFILE (TOML). Prints one JSON object per cycle, in time order:
-kind, start, end, events, distance (m), load (t), fuel (l), and extras.
+kind, start, end, events, distance (m), load (t), fuel (l), and extras, among them
+load_sd (t): one standard deviation of load, from the spread of the pressure samples
+used, the calibration's leave-one-out error (10% of max_load for an uncalibrated load
+model) and x2 per edit of an approximate match. --summary gives tonnes and t/h with a
+90% band (+- 1.645 x the root-sum-square of the cycles' load_sd).
 
 example:
   loader-agent identify shift.csv --machine L120H-0042.toml

@@ -128,7 +128,7 @@ def parse_time(text: str | None) -> float:
 def to_summary(c: Cycle, seq: int, offset: float) -> wire.CycleSummary:
     return wire.CycleSummary(seq=seq, kind=c.kind, start=c.start + offset, end=c.end + offset,
                              events=c.events, distance=c.distance, load=c.load, fuel=c.fuel,
-                             edits=c.edits, operator=c.operator)
+                             edits=c.edits, operator=c.operator, load_sd=c.load_sd)
 
 
 def store(spool: Spool, cycles: list[Cycle], first: int, offset: float) -> None:

@@ -1,0 +1,274 @@
+"""The per-cycle load uncertainty (load_sd): its model, that it is calibrated on simulated
+logs of both hydraulic families, and its way through the wire, the cycles table and the
+views' 90% bands, old agents and old files included."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import duckdb
+import msgspec
+import numpy as np
+import pytest
+
+from agent.calibrate import fit, pair, read_known
+from agent.estimates.uncertainty import (
+    CORRELATION,
+    EDIT_INFLATION,
+    MEDIAN_SE,
+    UNCALIBRATED,
+    Z90,
+    load_sd,
+    model_sd,
+)
+from agent.identifier import identify
+from agent.simulate.generate import Scenario, simulate, write_log
+from agent.source.logfile import read_log
+from agent.summary import summarize
+from collector.store import Store
+from collector.views import BAND_Z
+from shared import wire
+from shared.profile import LoadModel, load_profile
+from tests.test_rules import ask
+
+# -- the model ------------------------------------------------------------------------
+
+
+def test_the_model_error_comes_from_the_calibration_or_the_documented_default():
+    fitted = LoadModel(a=0.04, b=-2.0, fitted=(("rmse_t", 0.08), ("loo_rmse_t", 0.1)))
+    assert model_sd(fitted, 6.0) == 0.1                   # leave-one-out first
+    older = LoadModel(a=0.04, b=-2.0, fitted=(("rmse_t", 0.08),))
+    assert model_sd(older, 6.0) == 0.08                   # then the fit's own RMSE
+    static = LoadModel(a=0.04, b=-2.0)
+    assert model_sd(static, 6.0) == pytest.approx(UNCALIBRATED * 6.0) == pytest.approx(0.6)
+    bad = LoadModel(a=0.04, b=-2.0, fitted=(("loo_rmse_t", float("nan")), ("rmse_t", "x")))
+    assert model_sd(bad, 6.0) == pytest.approx(0.6)       # nothing usable: the default
+
+
+def test_load_sd_adds_the_window_noise_and_widens_edited_matches():
+    m = LoadModel(a=0.04, b=-2.0, fitted=(("loo_rmse_t", 0.1),))
+    steady = load_sd(m, 6.0, spread=0.0, samples=100, rate=50.0)
+    assert steady == pytest.approx(0.1)
+    # 100 samples at 50 Hz are 10 independent readings (CORRELATION = 0.2 s apart)
+    assert CORRELATION == 0.2
+    se = 0.04 * MEDIAN_SE * 20.0 / math.sqrt(10)
+    assert load_sd(m, 6.0, 20.0, 100, 50.0) == pytest.approx(math.hypot(0.1, se))
+    assert load_sd(m, 6.0, 20.0, 100, 50.0, robust=False) == pytest.approx(
+        math.hypot(0.1, 0.04 * 20.0 / math.sqrt(10)))
+    # fewer samples, or a wider spread, widen it; a lone sample counts as one reading
+    assert load_sd(m, 6.0, 20.0, 20, 50.0) > load_sd(m, 6.0, 20.0, 100, 50.0)
+    assert load_sd(m, 6.0, 40.0, 100, 50.0) > load_sd(m, 6.0, 20.0, 100, 50.0)
+    assert load_sd(m, 6.0, 20.0, 0, 50.0) == pytest.approx(math.hypot(0.1, 0.04 * MEDIAN_SE * 20))
+    assert load_sd(m, 6.0, 20.0, 100, 50.0, edits=1) == pytest.approx(
+        EDIT_INFLATION * load_sd(m, 6.0, 20.0, 100, 50.0))
+    assert EDIT_INFLATION == 2.0
+
+
+# -- calibrated on simulated logs -------------------------------------------------------
+
+MACHINE = 77
+
+
+def _sim(tmp, name, *, seed, hydraulics, oil, operator="intermediate", duration=900,
+         material="gravel"):
+    sim = simulate(Scenario(name, operator, material, "short", duration=duration, seed=seed,
+                            hydraulics=hydraulics, oil_temp=oil, machine_seed=MACHINE))
+    return sim, write_log(sim, tmp / name, "log")
+
+
+def _z(profile, log, truth):
+    """(estimate - true) / load_sd of each loading cycle found, and the cycles."""
+    true = [r for r in truth if r["kind"].endswith("loading")]
+    z, found = [], identify(read_log(log), profile)
+    for c in found:
+        if c.kind.endswith("loading") and c.load is not None:
+            assert c.load_sd is not None and c.load_sd > 0
+            r = min(true, key=lambda r: abs(r["start"] - c.start))
+            if abs(r["start"] - c.start) < 3:
+                z.append((c.load - r["load"]) / c.load_sd)
+    assert len(z) > 0.9 * len(true)
+    return np.array(z), found
+
+
+@pytest.fixture(scope="module")
+def coverage(tmp_path_factory):
+    """|z| of every loading cycle per family: calibrated on 12 weighed buckets (oil at
+    15 C), evaluated on two other runs (other seeds, gravel and shot rock) at the same oil
+    temperature; and the same runs with the uncalibrated profile."""
+    tmp = tmp_path_factory.mktemp("unc")
+    out = {}
+    for fam in ("lineloss", "margin"):
+        _, cp = _sim(tmp, f"{fam}-cal", seed=31, hydraulics=fam, oil=15.0,
+                     operator="calibration", duration=600)
+        raw = load_profile(cp["profile"])
+        buckets = read_known(cp["known"])[:12]
+        f = fit(buckets, pair(buckets, identify(read_log(cp["log"]), raw)), raw.max_load)
+        cal = msgspec.structs.replace(raw, load_model=msgspec.structs.replace(
+            raw.load_model, a=f.a, b=f.b, fitted=(("rmse_t", f.rmse),
+                                                  ("loo_rmse_t", f.loo_rmse))))
+        zc, zu = [], []
+        for seed, material in ((32, "gravel"), (33, "shot_rock")):
+            ev, ep = _sim(tmp, f"{fam}-ev{seed}", seed=seed, hydraulics=fam, oil=15.0,
+                          material=material)
+            zc.append(_z(cal, ep["log"], ev.truth)[0])
+            zu.append(_z(raw, ep["log"], ev.truth)[0])
+        out[fam] = np.abs(np.concatenate(zc)), np.abs(np.concatenate(zu))
+    return out
+
+
+@pytest.mark.parametrize("fam", ["lineloss", "margin"])
+def test_the_true_load_falls_in_the_band_about_as_often_as_claimed(coverage, fam):
+    """Calibrated: one sigma holds about 68% of the true loads, the 90% band about 90%
+    (44 buckets per family: within sampling error, and never far too narrow)."""
+    z, _ = coverage[fam]
+    assert z.shape[0] >= 40
+    assert 0.6 <= np.mean(z <= 1.0) <= 0.95, np.mean(z <= 1.0)
+    assert 0.85 <= np.mean(z <= Z90) <= 1.0, np.mean(z <= Z90)
+    assert 0.6 <= np.sqrt(np.mean(z ** 2)) <= 1.25
+
+
+@pytest.mark.parametrize("fam", ["lineloss", "margin"])
+def test_the_uncalibrated_band_is_wide_enough(coverage, fam):
+    """Uncalibrated the error is mostly a bias of the static map (8-12% here): the
+    documented 10% of max_load still holds it in the 90% band."""
+    _, z = coverage[fam]
+    assert np.mean(z <= Z90) >= 0.9, np.mean(z <= Z90)
+
+
+def test_summary_band_is_the_root_sum_square(tmp_path):
+    sim, paths = _sim(tmp_path, "s", seed=34, hydraulics="margin", oil=None, duration=400)
+    samples = read_log(paths["log"])
+    cycles = identify(samples, load_profile(paths["profile"]))
+    sds = [c.load_sd for c in cycles if c.load is not None]
+    assert len(sds) >= 5
+    s = summarize(samples, cycles)
+    assert s.tonnes_band == pytest.approx(Z90 * math.sqrt(sum(x * x for x in sds)), abs=0.006)
+    assert s.tonnes_per_hour_band == pytest.approx(s.tonnes_band / s.hours, rel=0.01)
+    old = [msgspec.structs.replace(c, load_sd=None) if i == 0 else c
+           for i, c in enumerate(c for c in cycles if c.load is not None)]
+    assert summarize(samples, old).tonnes_band is None   # one load without: no band
+
+
+# -- wire, cycles table, views ------------------------------------------------------------
+
+
+def _cycle(seq, load=5.0, sd=None, kind="short_loading"):
+    now = time.time()
+    return wire.CycleSummary(seq=seq, kind=kind, start=now - 3600 + 40 * seq,
+                             end=now - 3600 + 40 * seq + 30, events="flbfub", distance=2.0,
+                             load=load, fuel=0.1, load_sd=sd)
+
+
+class SummaryV3(msgspec.Struct, array_like=True, frozen=True):
+    seq: int
+    kind: str
+    start: float
+    end: float
+    events: str
+    distance: float | None
+    load: float | None
+    fuel: float
+    edits: int = 0
+    operator: str | None = None
+
+
+class BatchV3(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
+    v: int
+    customer: str
+    machine: str
+    cycles: list[SummaryV3]
+    operating: list[wire.OperatingHour] = []
+
+
+@pytest.fixture
+def store(tmp_path):
+    st = Store(tmp_path / "fleet.duckdb")
+    yield st
+    st.close()
+
+
+def _sd_rows(st):
+    return st.con.execute("SELECT seq, load_sd FROM cycles ORDER BY seq").fetchall()
+
+
+def test_load_sd_is_stored_and_an_old_agents_summary_reads_null(store):
+    ask(store, "fleet/a/m1/hello", wire.Hello(4, "a", "m1", "L", 6.0, "t"))
+    r = ask(store, "fleet/a/m1/ingest", wire.IngestBatch(4, "a", "m1", [
+        _cycle(0, sd=0.1), _cycle(1, sd=0.2)]))
+    assert isinstance(r, wire.Ack) and r.stored == 2
+    old = _cycle(2)
+    payload = msgspec.msgpack.encode(BatchV3(3, "a", "m1", [SummaryV3(
+        *[getattr(old, f) for f in SummaryV3.__struct_fields__])]))
+    r = ask(store, "fleet/a/m1/ingest", payload)
+    assert isinstance(r, wire.Ack) and r.stored == 1 and not r.rejected
+    assert _sd_rows(store) == [(0, 0.1), (1, 0.2), (2, None)]
+    # implausible ones are refused with the reason, the others of the batch kept
+    r = ask(store, "fleet/a/m1/ingest", wire.IngestBatch(4, "a", "m1", [
+        _cycle(3, sd=-0.5), _cycle(4, sd=0.3)]))
+    assert r.stored == 1 and r.rejected == [(3, "load_sd -0.5 t outside 0..200")]
+
+
+def _band(st, view, col="tonnes_band", where=""):
+    return st.con.execute(f"SELECT {col} FROM {view} {where}").fetchall()
+
+
+def test_views_give_the_90_percent_band_of_the_totals(store):
+    assert BAND_Z == pytest.approx(Z90)
+    ask(store, "fleet/a/m1/hello", wire.Hello(4, "a", "m1", "L", 6.0, "t"))
+    sds = [0.1, 0.2, 0.3]
+    ask(store, "fleet/a/m1/ingest", wire.IngestBatch(4, "a", "m1", [
+        _cycle(i, sd=x) for i, x in enumerate(sds)]
+        + [_cycle(9, load=None, kind="dormant")]))       # no load, no sd: no part of it
+    rss = math.sqrt(sum(x * x for x in sds))
+    assert _band(store, "machine_day") == [(pytest.approx(Z90 * rss),)]
+    for view in ("machine_profile", "machine_week", "customer_profile"):
+        (band, per_h, hours), = _band(store, view, "tonnes_band, tonnes_per_h_band, "
+                                      "operating_h")
+        assert band == pytest.approx(Z90 * rss) and per_h == pytest.approx(band / hours)
+    # the band is the last column of machine_profile: the others keep their places
+    cols = [r[0] for r in store.con.execute("DESCRIBE machine_profile").fetchall()]
+    assert cols[-3:] == ["max_load", "tonnes_band", "tonnes_per_h_band"]
+    assert store.con.execute("SELECT load_sd FROM cycle_facts ORDER BY seq").fetchall() == [
+        (0.1,), (0.2,), (0.3,), (None,)]
+    # a load from an agent older than schema 4: the day's band is unknown, and so the
+    # profile's (never a band that silently leaves cycles out)
+    ask(store, "fleet/a/m1/ingest", wire.IngestBatch(3, "a", "m1", [_cycle(5)]))
+    assert _band(store, "machine_day") == [(None,)]
+    assert _band(store, "machine_profile") == [(None,)]
+
+
+def test_a_machine_day_without_cycles_has_a_zero_band(store):
+    ask(store, "fleet/a/m1/hello", wire.Hello(4, "a", "m1", "L", 6.0, "t"))
+    h = int(time.time() // 3600 * 3600) - 3 * 86400
+    ask(store, "fleet/a/m1/ingest", wire.IngestBatch(4, "a", "m1", [_cycle(0, sd=0.4)], [
+        wire.OperatingHour("log:x", h, 3600.0, 3000.0, 10.0)]))
+    got = sorted(_band(store, "machine_day", "day, tonnes, tonnes_band"))
+    assert got[0][1:] == (0.0, 0.0) and got[1][2] == pytest.approx(Z90 * 0.4)
+    assert _band(store, "machine_profile") == [(pytest.approx(Z90 * 0.4),)]
+
+
+def test_an_old_database_file_gets_the_column(tmp_path):
+    """A file from before schema 4: read-only (sql, tenant sql) with this release's views
+    its bands read NULL; the Store adds the column, old rows NULL, new rows stored."""
+    from collector.cli import run_sql
+    from collector.store import table_ddl
+    db = tmp_path / "old.duckdb"
+    con = duckdb.connect(str(db))
+    for t in ("cycles", "machines", "operating"):
+        con.execute(table_ddl()[t]).fetchall()
+    con.execute("ALTER TABLE cycles DROP COLUMN load_sd").fetchall()
+    con.execute("INSERT INTO cycles VALUES ('c', 'm1', 0, 'short_loading', "
+                "TIMESTAMPTZ '2026-03-02 10:00:00+00', TIMESTAMPTZ '2026-03-02 10:00:30+00', "
+                "'flbfub', 3.0, 5.0, 0.1, 0, NULL, now())").fetchall()
+    con.close()
+    q = "SELECT tonnes, tonnes_band FROM machine_day"
+    assert run_sql(str(db), q).rows == [[5.0, None]]
+    assert run_sql(str(db), q, customer="c").rows == [[5.0, None]]
+    st = Store(db)
+    try:
+        assert _sd_rows(st) == [(0, None)]
+        st.insert_cycles([("c", "m1", _cycle(1, sd=0.25))], time.time())
+        assert _sd_rows(st) == [(0, None), (1, 0.25)]
+    finally:
+        st.close()
