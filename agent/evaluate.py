@@ -46,6 +46,8 @@ class Score:
     false: int = 0
     invented: int = 0            # work cycles identified inside unspecified / dormant truth
     load_err: list[float] = field(default_factory=list)   # (estimate - truth) / max_load
+    #: (estimate - truth) / load_sd of the loading cycles whose load came with a load_sd
+    load_z: list[float] = field(default_factory=list)
     split_ok: int = 0
     split_n: int = 0
     missed: list[tuple[str, float, float]] = field(default_factory=list)
@@ -63,6 +65,7 @@ class Score:
         self.false += other.false
         self.invented += other.invented
         self.load_err += other.load_err
+        self.load_z += other.load_z
         self.split_ok += other.split_ok
         self.split_n += other.split_n
         self.missed += other.missed
@@ -94,6 +97,12 @@ class Score:
     def load_rmse(self) -> float:
         e = self.load_err
         return math.sqrt(sum(x * x for x in e) / len(e)) if e else float("nan")
+
+    def band_coverage(self, z: float = 1.6449) -> float:
+        """Share of the true loads within +-z load_sd of the estimate (NaN: none)."""
+        if not self.load_z:
+            return math.nan
+        return sum(abs(x) <= z for x in self.load_z) / len(self.load_z)
 
     def split_accuracy(self) -> float:
         return self.split_ok / self.split_n if self.split_n else 1.0
@@ -136,6 +145,8 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) ->
             sc.r_err.append((truth[j]["kind"], c.distance - truth[j]["distance"]))
         if c.kind in LOADING and c.load is not None and truth[j].get("load") is not None:
             sc.load_err.append((c.load - truth[j]["load"]) / max_load)
+            if c.load_sd:
+                sc.load_z.append((c.load - truth[j]["load"]) / c.load_sd)
     sc.false = len(cycles) - len(used_c)
     for j, tr in enumerate(truth):
         if j not in used_t and tr["kind"] in KINDS:
@@ -190,6 +201,10 @@ def format_table(scores: list[Score], total: Score, paper_loads: Score | None = 
     if paper_loads is not None:
         lines.append(f"  paper eq. (9)-(12) {paper_loads.load_rmse():.2%} of max_load "
                      "(without the standby-margin correction)")
+    if total.load_z:
+        lines.append(f"  load_sd band       true load within the 90% band in "
+                     f"{total.band_coverage():.1%}, within 1 sd in "
+                     f"{total.band_coverage(1.0):.1%} of {len(total.load_z)}")
     lines.append(f"short/long split     {total.split_accuracy():.1%} correct "
                  f"over {total.split_n} loading cycles")
     rs = total.r_median_error("short_loading")
