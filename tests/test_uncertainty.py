@@ -272,3 +272,69 @@ def test_an_old_database_file_gets_the_column(tmp_path):
         assert _sd_rows(st) == [(0, None), (1, 0.25)]
     finally:
         st.close()
+
+
+# -- oil temperature ----------------------------------------------------------------------
+
+
+def _calibrated(tmp, fam, oil):
+    _, cp = _sim(tmp, f"{fam}-cal{oil:g}", seed=31, hydraulics=fam, oil=oil,
+                 operator="calibration", duration=600)
+    raw = load_profile(cp["profile"])
+    buckets = read_known(cp["known"])[:12]
+    f = fit(buckets, pair(buckets, identify(read_log(cp["log"]), raw)), raw.max_load)
+    return msgspec.structs.replace(raw, load_model=msgspec.structs.replace(
+        raw.load_model, a=f.a, b=f.b, fitted=(("loo_rmse_t", f.loo_rmse),)))
+
+
+def _accuracy(tmp, prof, fam, oil, seed):
+    ev, ep = _sim(tmp, f"{fam}-ev{seed}-{oil:g}", seed=seed, hydraulics=fam, oil=oil)
+    true = [r for r in ev.truth if r["kind"].endswith("loading")]
+    got = []
+    for c in identify(read_log(ep["log"]), prof):
+        if c.kind.endswith("loading") and c.load is not None:
+            r = min(true, key=lambda r: abs(r["start"] - c.start))
+            if abs(r["start"] - c.start) < 3:
+                got.append((c.load, r["load"]))
+    est, ref = np.array(got).T
+    return (float(np.sqrt(np.mean((est - ref) ** 2))) / prof.max_load,
+            float(est.sum() / ref.sum() - 1))
+
+
+@pytest.mark.parametrize("fam", ["lineloss", "margin"])
+def test_calibrated_at_working_temperature_holds_from_40_to_60_c(tmp_path, fam):
+    """README "Field calibration": calibrated at 50 C oil, logs at 40 C and 60 C (other
+    seeds) stay within 3% of max_load RMSE and 1.5% of tonnage."""
+    prof = _calibrated(tmp_path, fam, 50.0)
+    for oil in (40.0, 60.0):
+        rmse, tonnage = _accuracy(tmp_path, prof, fam, oil, seed=32)
+        assert rmse <= 0.03 and abs(tonnage) <= 0.015, (oil, rmse, tonnage)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10's target is missed for a calibration "
+                   "far from the working temperature: the production signals carry no "
+                   "hint of the lift friction (README \"Field calibration\")")
+def test_calibrated_cold_holds_warm_logs(tmp_path):
+    prof = _calibrated(tmp_path, "margin", 15.0)
+    rmse, tonnage = _accuracy(tmp_path, prof, "margin", 60.0, seed=32)
+    assert rmse <= 0.03 and abs(tonnage) <= 0.015, (rmse, tonnage)
+
+
+def test_identify_widens_edited_cycles_and_replay_sends_load_sd():
+    import dataclasses
+
+    from agent.cli.replay import to_summary
+    from agent.simulate.generate import FAMILY_SCENARIOS
+    from tests.conftest import profile_of, samples_of
+    sc = next(s for s in FAMILY_SCENARIOS if s.name == "cleaning/stepwise/beginner")
+    sim = simulate(dataclasses.replace(sc, duration=600))
+    prof = profile_of(sim)
+    loads = [c for c in identify(samples_of(sim), prof) if c.load is not None]
+    base = model_sd(prof.load_model, prof.max_load)
+    edited = [c for c in loads if c.edits]
+    assert edited and len(edited) < len(loads)
+    for c in loads:
+        floor = EDIT_INFLATION ** c.edits * base
+        assert floor - 0.001 <= c.load_sd <= floor * 1.2, (c.edits, c.load_sd, base)
+    s = to_summary(edited[0], 7, 1.7e9)
+    assert s.load_sd == edited[0].load_sd and s.load == edited[0].load
