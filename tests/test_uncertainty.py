@@ -338,3 +338,23 @@ def test_identify_widens_edited_cycles_and_replay_sends_load_sd():
         assert floor - 0.001 <= c.load_sd <= floor * 1.2, (c.edits, c.load_sd, base)
     s = to_summary(edited[0], 7, 1.7e9)
     assert s.load_sd == edited[0].load_sd and s.load == edited[0].load
+
+
+def test_evaluate_reports_the_band():
+    from agent.evaluate import format_table, score
+    from agent.identifier import Cycle
+
+    def cyc(i, load, sd):
+        return Cycle(kind="short_loading", start=40.0 * i, end=40.0 * i + 30, events="flbfub",
+                     distance=2.0, load=load, fuel=0.1, duration=30.0, load_sd=sd)
+
+    truth = [{"kind": "short_loading", "start": 40.0 * i, "end": 40.0 * i + 30, "load": 5.0,
+              "distance": 2.0} for i in range(4)]
+    # errors of 0.5, 1.5, 1.7 and 3 sd (a cycle without load_sd is left out)
+    cycles = [cyc(0, 5.1, 0.2), cyc(1, 4.7, 0.2), cyc(2, 5.34, 0.2), cyc(3, 5.6, 0.2)]
+    sc = score("x", cycles + [cyc(9, 5.0, None)], truth + [dict(truth[0], start=360.0,
+                                                                end=390.0)], 6.0)
+    assert sorted(sc.load_z) == pytest.approx([-1.5, 0.5, 1.7, 3.0])
+    assert sc.band_coverage() == 0.5 and sc.band_coverage(1.0) == 0.25
+    assert ("load_sd band       true load within the 90% band in 50.0%, within 1 sd in "
+            "25.0% of 4") in format_table([sc], sc)
