@@ -21,16 +21,19 @@ Fit the load model of the machine in PROFILE to buckets weighed in the field and
 the result to NEW_PROFILE (the same machine; its [load_model] a and b fitted, and a
 [load_model.fitted] table saying when, on how many buckets and how well).
 
-Field procedure: run 10-12 normal loading cycles into a hauler on a scale (or weigh
-each bucket), some buckets part-filled so the loads span at least 40% of max_load;
-record the sensor log (LOG) and note each bucket's approximate start and end (the log's
-time base; a second or two either way is fine) and its load in KNOWN, a CSV file with
-the header start,end,load (s, s, t).
+Field procedure: warm the machine up to its working oil temperature (lift friction
+changes with it: a calibration at 50 C holds 3% of max_load and 1.5% of tonnage from
+about 40 to 60 C, one in cold oil does not), then run 10-12 normal loading cycles into
+a hauler on a scale (or weigh each bucket), some buckets part-filled so the loads span
+at least 40% of max_load; record the sensor log (LOG) and note each bucket's
+approximate start and end (the log's time base; a second or two either way is fine) and
+its load in KNOWN, a CSV file with the header start,end,load (s, s, t).
 
 Each weighed bucket is paired with the loading cycle its span covers most; equation
 (8), load = a * p + b, is fitted to the identifier's own pressure estimate p of those
 cycles. A table per bucket (weighed, before, fitted, residual, leave-one-out residual)
-and the overall RMSE go to stderr.
+and the overall RMSE go to stderr. The leave-one-out RMSE becomes the model's error in
+each cycle's load uncertainty (load_sd) from then on.
 
 errors (exit 2): a span holding no loading cycle or two; fewer than 4 buckets; loads
 spanning less than 40% of max_load; an outlier (a bucket the others predict far off).
