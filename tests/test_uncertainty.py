@@ -358,3 +358,22 @@ def test_evaluate_reports_the_band():
     assert sc.band_coverage() == 0.5 and sc.band_coverage(1.0) == 0.25
     assert ("load_sd band       true load within the 90% band in 50.0%, within 1 sd in "
             "25.0% of 4") in format_table([sc], sc)
+
+
+def test_through_a_real_collector(procs, tmp_path):
+    """A replay over Zenoh stores each load with its load_sd; the profile's band is the
+    root-sum-square of them, x 1.645."""
+    from tests.fleet import free_port, sql
+    sim, paths = _sim(tmp_path, "e2e", seed=35, hydraulics="margin", oil=None, duration=300)
+    want = [c.load_sd for c in identify(read_log(paths["log"]),
+                                        load_profile(paths["profile"])) if c.load is not None]
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    agent = procs.replay(paths["log"], paths["profile"], "acme", port, tmp_path / "spool",
+                         "--timeout", "60")
+    assert agent.wait(90) == 0, agent.log_path.read_text()
+    got = [r[0] for r in sql(db, "SELECT load_sd FROM cycles WHERE load IS NOT NULL "
+                                 "ORDER BY seq")]
+    assert got == want and len(got) >= 3
+    (band,), = sql(db, "SELECT tonnes_band FROM machine_profile")
+    assert band == pytest.approx(Z90 * math.sqrt(sum(x * x for x in want)), rel=1e-6)
