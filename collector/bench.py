@@ -101,7 +101,8 @@ def profile_bench(n: int) -> dict:
                    to_timestamp(1.7e9 + s * 40.0 + 35), 'flbfub',
                    CASE WHEN k LIKE '%loading' THEN (i % 97) * 1.0 END,
                    CASE WHEN k LIKE '%loading' THEN 3 + (i % 300) / 100.0 END, 0.08, 0,
-                   'op' || (i % 7), now()
+                   'op' || (i % 7), now(),
+                   CASE WHEN k LIKE '%loading' THEN 0.05 + (i % 11) / 100.0 END
             FROM (SELECT i, i % 1000 AS m, i // 1000 AS s,
                          ['short_loading', 'short_loading', 'long_loading', 'cleaning',
                           'dormant'][1 + i % 5] AS k FROM range({int(n)}) t(i))""").fetchall()

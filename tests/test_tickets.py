@@ -398,6 +398,7 @@ def test_an_old_file_without_tickets_reads(tmp_path):
     old = SCHEMA.split("CREATE TABLE IF NOT EXISTS tickets")[0] + "CREATE TABLE IF NOT " \
         "EXISTS presence" + SCHEMA.split("CREATE TABLE IF NOT EXISTS presence")[1]
     con.execute(old)
+    con.execute("ALTER TABLE cycles DROP COLUMN load_sd")   # nor the load's uncertainty
     con.execute("INSERT INTO cycles VALUES ('c', 'm1', 1, 'short_loading', "
                 "to_timestamp(1.77e9), to_timestamp(1.77e9 + 30), 'flbfub', 5, 4, 0.2, 0, "
                 "NULL, now())")
