@@ -377,3 +377,27 @@ def test_through_a_real_collector(procs, tmp_path):
     assert got == want and len(got) >= 3
     (band,), = sql(db, "SELECT tonnes_band FROM machine_profile")
     assert band == pytest.approx(Z90 * math.sqrt(sum(x * x for x in want)), rel=1e-6)
+
+
+def test_load_sd_is_the_same_whatever_the_chunking_and_the_implementation():
+    from agent.estimates import load as load_module
+    from agent.identifier import Identifier
+    from tests.conftest import profile_of, samples_of
+    sim = simulate(Scenario("c", "beginner", "shot_rock", "mixed", duration=500, seed=36,
+                            rate_hz=20.0))
+    s, prof = samples_of(sim), profile_of(sim)
+
+    def run(chunk, compiled):
+        ident, out = Identifier(prof, compiled=compiled), []
+        for part in s.chunks(chunk):
+            out += ident.update(part)
+        return [(c.start, c.load, c.load_sd) for c in out + ident.flush()]
+
+    whole = run(1 << 20, False)
+    assert sum(sd is not None for _, _, sd in whole) >= 5
+    assert run(37, False) == whole
+    if load_module._fast is not None:
+        got = run(37, None)
+        assert [g[0] for g in got] == [w[0] for w in whole]
+        for (_, _, a), (_, _, b) in zip(got, whole, strict=True):
+            assert a == pytest.approx(b, abs=1e-3) if a is not None else b is None
