@@ -74,3 +74,42 @@ def test_missing_file_and_garbage_parquet(tmp_path):
     bad.write_bytes(b"not parquet at all")
     with pytest.raises(LogFormatError, match="bad.parquet"):
         read_log(bad)
+
+
+def _operator_oracle(path):
+    """The operator column as DuckDB reads it, row by row: text, empty or NULL as ""."""
+    from agent.source.logfile import _source
+    rows = duckdb.sql(f'SELECT CAST("operator" AS VARCHAR) FROM {_source(path, False, [])}')
+    return ["" if v is None else v for (v,) in rows.fetchall()]
+
+
+# names met once, late, longer than the rest, quoted, with a comma or a quote, unicode,
+# empty cells and DuckDB's null strings
+NAMES = ["anna"] * 1500 + ["Bo"] * 900 + ["", "NA", '"Östen, the night shift"', "O'Neil"] \
+    + ["anna"] * 600 + ["x" * 40] + ["Bo"] * 300
+
+
+@pytest.mark.parametrize("guess", ["sampled", "none", "wrong", "short"])
+def test_operator_names_whatever_the_guess(tmp_path, monkeypatch, guess):
+    # the reader dictionary-encodes the operator column against names it guesses from a
+    # few lines; a name not guessed must come through all the same, never truncated
+    import agent.source.logfile as lf
+    if guess != "sampled":
+        fake = {"none": set(), "wrong": {"zed", "Anna "}, "short": {"Bo"}}[guess]
+        monkeypatch.setattr(lf, "_sampled_names", lambda *a, **k: set(fake))
+    rows = [f"{i * 0.02:.2f},10,1,2,-30,0,25,6,{n}" for i, n in enumerate(NAMES)]
+    p = write(tmp_path, rows, header=HEADER + ",operator")
+    s = read_log(p)
+    assert s.operator.dtype.kind == "U"
+    want = _operator_oracle(p)
+    assert list(s.operator) == want
+    assert "Östen, the night shift" in want and "x" * 40 in want and want.count("") == 2
+
+
+def test_numeric_operator_ids_read_as_duckdb_reads_them(tmp_path):
+    # an operator column of numbers may be sniffed as a number: each row reads as DuckDB's
+    # text of it, as before the column was dictionary-encoded (the guess is the file's text)
+    for ids in (["007"] * 5 + ["12"], ["7", "7", "12", "", "3"], ["1.50", "2", "1.50"]):
+        rows = [f"{i * 0.02:.2f},10,1,2,-30,0,25,6,{n}" for i, n in enumerate(ids)]
+        p = write(tmp_path, rows, header=HEADER + ",operator")
+        assert list(read_log(p).operator) == _operator_oracle(p)

@@ -65,6 +65,39 @@ def _find_bad_value(con, path: Path, is_parquet: bool, present: list[str]) -> Lo
     return LogFormatError(f"{path}: column '{col}', row {rn}: expected a number, found {v!r}")
 
 
+def _sampled_names(path: Path, cols: list[str], head: int = 1000, spread: int = 64) -> set[str]:
+    """Operator names on the first lines of a CSV file and on lines spread over it.
+
+    A guess, never trusted: the reader dictionary-encodes the operator column in DuckDB
+    against the names it expects, a name missing from the guess still comes through
+    (as text, only slower) and a wrong one costs nothing. Operators drive for hours, so
+    lines spread over the file meet nearly all of them (the first rows alone would miss
+    a second shift's).
+    """
+    k = cols.index("operator")
+    size = path.stat().st_size
+    with path.open("rb") as fh:
+        lines = [fh.readline() for _ in range(head + 1)][1:]       # after the header
+        for i in range(1, spread):
+            fh.seek(size * i // spread)
+            fh.readline()                       # the rest of a line cut by the seek
+            lines.append(fh.readline())
+    rows = csv.reader(line.decode("utf-8", "replace") for line in lines if line)
+    return {row[k] for row in rows if len(row) > k}
+
+
+def _operator_names(con, path: Path, is_parquet: bool, src: str, cols: list[str]) -> list[str]:
+    """The names to dictionary-encode the operator column against (see _sampled_names)."""
+    if not is_parquet:
+        return sorted(_sampled_names(path, cols))
+    import duckdb
+    try:   # columnar: the whole column is cheap to read, so the guess is exact
+        rows = con.execute(f'SELECT DISTINCT CAST("operator" AS VARCHAR) FROM {src}').fetchall()
+    except duckdb.Error:
+        return []    # the typed read below fails and says why
+    return sorted(r[0] for r in rows if r[0] is not None)
+
+
 def read_log(path: str | Path) -> Samples:
     """Parse and validate one log file. Raises :class:`LogFormatError`."""
     import duckdb  # here, not at import: a live agent reading CAN or stdin never needs it
@@ -85,27 +118,35 @@ def read_log(path: str | Path) -> Samples:
                 f"{path}: missing required column(s) {', '.join(missing)}; "
                 f"found {', '.join(cols) or 'none'}")
         numeric = [c for c in _NUMERIC if c in cols]
-        sel = ", ".join(f'CAST("{c}" AS DOUBLE) AS "{c}"' for c in numeric)
+        src = _source(path, is_parquet, numeric)
+        # NULL (an empty cell, a gap) as NaN in SQL: numpy gets plain arrays, not masked
+        # ones to fill and copy
+        sel = ", ".join(f"COALESCE(CAST(\"{c}\" AS DOUBLE), 'NaN'::DOUBLE) AS \"{c}\""
+                        for c in numeric)
         if "operator" in cols:
-            sel += ', CAST("operator" AS VARCHAR) AS "operator"'
+            # dictionary-encoded in DuckDB: a small integer per row against the names
+            # expected, and the text only of rows whose name was not expected (a Python
+            # string per row and its conversion cost more than the whole typed read)
+            con.execute("CREATE TEMP TABLE op_guess (name VARCHAR)")
+            con.execute("INSERT INTO op_guess SELECT unnest(?::VARCHAR[])",
+                        [_operator_names(con, path, is_parquet, src, cols)])
+            con.execute("CREATE TYPE op_names AS ENUM (SELECT name FROM op_guess)")
+            name = 'CAST("operator" AS VARCHAR)'
+            sel += (f", COALESCE(CAST(enum_code(TRY_CAST({name} AS op_names)) AS INTEGER), -1)"
+                    f' AS "op_code", CASE WHEN TRY_CAST({name} AS op_names) IS NULL THEN {name}'
+                    ' END AS "op_other"')
         try:
-            res = con.sql(f"SELECT {sel} FROM {_source(path, is_parquet, numeric)}").fetchnumpy()
+            res = con.sql(f"SELECT {sel} FROM {src}").fetchnumpy()
         except duckdb.Error:
             raise _find_bad_value(con, path, is_parquet, numeric) from None
+        names = (con.execute("SELECT enum_range(NULL::op_names)").fetchall()[0][0]
+                 if "operator" in cols else None)
     finally:
         con.close()
     arrays: dict[str, np.ndarray | None] = {}
     for c in numeric:
-        a = res[c]
-        if np.ma.isMaskedArray(a):
-            a = a.filled(np.nan)
-        arrays[c] = np.ascontiguousarray(a, dtype=np.float64)
-    op = res.get("operator")
-    if op is not None:
-        # a fixed-width unicode array: compares in C (operator changes are found fast)
-        op = np.asarray(np.ma.filled(op, "") if np.ma.isMaskedArray(op) else op, dtype=object)
-        op[np.equal(op, None)] = ""
-        op = op.astype(str)
+        arrays[c] = np.ascontiguousarray(res[c], dtype=np.float64)
+    op = None if names is None else _operators(names, res["op_code"], res["op_other"])
     s = Samples(
         t=arrays["t"], shaft_speed=arrays["shaft_speed"], direction=arrays["direction"],
         gear=arrays["gear"], lift_angle=arrays["lift_angle"], tilt_angle=arrays["tilt_angle"],
@@ -114,6 +155,24 @@ def read_log(path: str | Path) -> Samples:
     )
     validate(s, str(path))
     return s
+
+
+def _operators(names: list[str], code: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """The operator column as a fixed-width unicode array (compared in C downstream).
+
+    ``code`` indexes ``names`` (-1: not one of them, or empty: ""); ``other`` holds the
+    text of the rows whose name was not among ``names`` and NULL elsewhere.
+    """
+    table = np.array(list(names) + [""], dtype=str)
+    op = table[code]                                  # -1 picks the "" at the end
+    rows = (np.flatnonzero(~np.ma.getmaskarray(other)) if np.ma.isMaskedArray(other)
+            else np.flatnonzero(np.not_equal(other, None)))
+    if rows.size:
+        extra = np.asarray(np.ma.getdata(other)[rows], dtype=object).astype(str)
+        if extra.dtype.itemsize > op.dtype.itemsize:
+            op = op.astype(extra.dtype)
+        op[rows] = extra
+    return op
 
 
 def _first(mask: np.ndarray) -> int:
