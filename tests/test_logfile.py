@@ -113,3 +113,39 @@ def test_numeric_operator_ids_read_as_duckdb_reads_them(tmp_path):
         rows = [f"{i * 0.02:.2f},10,1,2,-30,0,25,6,{n}" for i, n in enumerate(ids)]
         p = write(tmp_path, rows, header=HEADER + ",operator")
         assert list(read_log(p).operator) == _operator_oracle(p)
+
+
+NUMERIC = HEADER.split(",")
+ODD_BUT_VALID = {   # name: the file's text; each read exactly as DuckDB's sniffer reads it
+    "crlf": HEADER + "\r\n" + "\r\n".join(GOOD) + "\r\n",
+    "no final newline": HEADER + "\n" + "\n".join(GOOD),
+    "blank last line": HEADER + "\n" + "\n".join(GOOD) + "\n\n",
+    "spaces": HEADER.replace(",", ", ") + "\n" + "\n".join(r.replace(",", ", ") for r in GOOD),
+    "quoted": HEADER + "\n" + "\n".join(",".join(f'"{v}"' for v in r.split(",")) for r in GOOD),
+    "exponents, signs, nan": HEADER + "\n0.0,1e1,+1,2,-3e1,NaN,25,6\n0.1,nan,1,2,-30,0,25,6",
+    "null strings": HEADER + "\n0.0,,1,2,,0,NA,6\n0.1,10,,2,-30,null,25,",
+    "extra columns": HEADER + ',temp,note\n' + "\n".join(f'{r},{i},"a, b"' for i, r in
+                                                           enumerate(GOOD)),
+}
+
+
+@pytest.mark.parametrize("name", list(ODD_BUT_VALID))
+def test_odd_but_valid_csv_reads_as_the_sniffer_reads_it(tmp_path, name):
+    # the reader gives DuckDB the header's columns and types instead of letting it sniff
+    # the file; what it reads must not change
+    p = tmp_path / "log.csv"
+    p.write_bytes(ODD_BUT_VALID[name].encode())
+    types = ", ".join(f"'{c}': 'DOUBLE'" for c in NUMERIC)
+    sel = ", ".join(f'"{c}"' for c in NUMERIC)
+    want = duckdb.sql(f"SELECT {sel} FROM read_csv('{p}', header=true, nullstr=['', 'NA', "
+                      f"'null'], auto_detect=true, types={{{types}}})").fetchnumpy()
+    s = read_log(p)
+    for c in NUMERIC:
+        np.testing.assert_array_equal(getattr(s, c), np.ma.filled(want[c], np.nan), err_msg=c)
+
+
+@pytest.mark.parametrize("row", ["0.1,10,1", "0.1,10,1,2,-30,0,25,6,9"])
+def test_a_row_with_too_few_or_too_many_fields_is_refused(tmp_path, row):
+    p = write(tmp_path, [GOOD[0], row])
+    with pytest.raises(LogFormatError, match="cannot be parsed as a sensor log: .*Line: 3"):
+        read_log(p)

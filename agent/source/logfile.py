@@ -37,26 +37,50 @@ def _columns(con, path: Path, is_parquet: bool) -> list[str]:
     return [h.strip() for h in header]
 
 
-def _source(path: Path, is_parquet: bool, numeric: list[str], all_varchar: bool = False) -> str:
+def _source(path: Path, is_parquet: bool, numeric: list[str], all_varchar: bool = False,
+            cols: list[str] | None = None) -> str:
+    """The table function reading the log; ``cols``: a CSV's header, to skip DuckDB's sniffer.
+
+    With the header known (read by ``_columns``), every column gets its type (the
+    numeric ones DOUBLE, the rest text) and the dialect the header was read with (comma,
+    double quotes), so DuckDB does not sniff the file, which it would do twice, binding
+    the query and running it (a fifth of the typed read of a 10-hour log). A header it
+    could not take as it stands (a name twice or empty) leaves the sniffer to cope.
+    """
     p = str(path).replace("'", "''")
     if is_parquet:
         return f"read_parquet('{p}')"
-    opts = "header=true, nullstr=['', 'NA', 'null'], auto_detect=true"
+    nulls = "nullstr=['', 'NA', 'null']"
     if all_varchar:
-        return f"read_csv('{p}', {opts}, all_varchar=true)"
+        return f"read_csv('{p}', header=true, {nulls}, auto_detect=true, all_varchar=true)"
+    if cols and all(cols) and len(set(cols)) == len(cols):
+        spec = ", ".join("'{}': '{}'".format(c.replace("'", "''"),
+                                              "DOUBLE" if c in numeric else "VARCHAR")
+                         for c in cols)
+        return (f"read_csv('{p}', header=true, {nulls}, auto_detect=false, delim=',', "
+                f"quote='\"', escape='\"', columns={{{spec}}})")
     types = ", ".join(f"'{c}': 'DOUBLE'" for c in numeric)
-    return f"read_csv('{p}', {opts}, types={{{types}}})"
+    return f"read_csv('{p}', header=true, {nulls}, auto_detect=true, types={{{types}}})"
 
 
-def _find_bad_value(con, path: Path, is_parquet: bool, present: list[str]) -> LogFormatError:
-    """Slow path, only after a failed typed read: find the first cell that is not a number."""
+def _find_bad_value(con, path: Path, is_parquet: bool, present: list[str],
+                    error: Exception) -> LogFormatError:
+    """Slow path, only after a failed typed read (``error``): find the first cell that is
+    not a number; a file that is not even text in columns (a row with too few or too many
+    fields) is refused with DuckDB's own account of where, not an internal error."""
+    import duckdb
     src = _source(path, is_parquet, present, all_varchar=True)
     best: tuple[int, str, str] | None = None
     for col in present:
         q = (f'SELECT rn, v FROM (SELECT row_number() OVER () AS rn, trim("{col}") AS v '
              f"FROM {src}) WHERE v IS NOT NULL AND v <> '' AND TRY_CAST(v AS DOUBLE) IS NULL "
              f"ORDER BY rn LIMIT 1")
-        row = con.execute(q).fetchone()
+        try:
+            row = con.execute(q).fetchone()
+        except duckdb.Error:
+            first = str(error).strip().splitlines()
+            return LogFormatError(f"{path}: cannot be parsed as a sensor log"
+                                  + (f": {first[0]}" if first else ""))
         if row and (best is None or row[0] < best[0]):
             best = (int(row[0]), col, str(row[1]))
     if best is None:
@@ -118,7 +142,7 @@ def read_log(path: str | Path) -> Samples:
                 f"{path}: missing required column(s) {', '.join(missing)}; "
                 f"found {', '.join(cols) or 'none'}")
         numeric = [c for c in _NUMERIC if c in cols]
-        src = _source(path, is_parquet, numeric)
+        src = _source(path, is_parquet, numeric, cols=cols)
         # NULL (an empty cell, a gap) as NaN in SQL: numpy gets plain arrays, not masked
         # ones to fill and copy
         sel = ", ".join(f"COALESCE(CAST(\"{c}\" AS DOUBLE), 'NaN'::DOUBLE) AS \"{c}\""
@@ -137,8 +161,8 @@ def read_log(path: str | Path) -> Samples:
                     ' END AS "op_other"')
         try:
             res = con.sql(f"SELECT {sel} FROM {src}").fetchnumpy()
-        except duckdb.Error:
-            raise _find_bad_value(con, path, is_parquet, numeric) from None
+        except duckdb.Error as e:
+            raise _find_bad_value(con, path, is_parquet, numeric, e) from None
         names = (con.execute("SELECT enum_range(NULL::op_names)").fetchall()[0][0]
                  if "operator" in cols else None)
     finally:
@@ -188,7 +212,7 @@ def validate(s: Samples, where: str) -> None:
     if bad.any():
         r = _first(bad)
         raise LogFormatError(f"{where}: column 't', row {r}: time is missing or not finite")
-    back = np.diff(t) < 0
+    back = t[1:] < t[:-1]              # no array of differences: a bool per row
     if back.any():
         r = _first(back) + 1
         raise LogFormatError(
