@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 
-from agent.cli import bench, calibrate, evaluate, identify, replay, run, simulate
 from agent.cli.common import add_logging
 from shared.cli import add_version, run_command
 
@@ -29,23 +29,32 @@ out before the collector acknowledged everything (unreachable or down; the rest
 stays in the spool); 130 interrupted.
 """
 
-SUBCOMMANDS = [identify, calibrate, replay, run, simulate, evaluate, bench]
+#: the subcommands (modules of agent.cli), in the order --help lists them
+SUBCOMMANDS = ("identify", "calibrate", "replay", "run", "simulate", "evaluate", "bench")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or with ``only`` just that subcommand's part of it.
+
+    A subcommand's module is imported only to add its part, so `identify` does not load
+    the simulator, the fleet link and the rest (a tenth of a second of every run).
+    """
     p = argparse.ArgumentParser(prog="loader-agent", description=DESCRIPTION, epilog=EPILOG,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     add_version(p)
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for mod in SUBCOMMANDS:
-        mod.add_parser(sub)
+    for name in SUBCOMMANDS if only is None else (only,):
+        importlib.import_module(f"agent.cli.{name}").add_parser(sub)
     for sp in sub.choices.values():
         add_logging(sp)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_command(build_parser().parse_args(argv), logger="agent")
+    args = sys.argv[1:] if argv is None else argv
+    command = next((a for a in args if not a.startswith("-")), None)
+    only = command if command in SUBCOMMANDS else None   # else the whole line: --help, typos
+    return run_command(build_parser(only).parse_args(argv), logger="agent")
 
 
 if __name__ == "__main__":
