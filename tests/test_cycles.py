@@ -182,3 +182,39 @@ def test_pattern_file_errors(tmp_path):
     p.write_text('[[pattern]]\nkind = "x"\nregex = "f b"\npriority = 1\ncolour = 3\n')
     with pytest.raises(PatternError, match="unknown key"):
         load_patterns(p)
+
+
+# a user's pattern whose accepting state can go on (more u's may follow) and that absorbs
+# stops: a stop after its last event is not part of it, whatever may come after the stop
+CONTINUING = """
+[[pattern]]
+kind = "stockpiling"
+regex = "f l+ u+"
+priority = 30
+pause_max = 60.0
+
+[[pattern]]
+kind = "dormant"
+regex = "d+ a"
+priority = 10
+"""
+
+
+@pytest.mark.parametrize("compiled", [False] + ([True] if matcher._fm is not None else []))
+@pytest.mark.parametrize("spec, want", [
+    # the stop after the cycle is a dormant cycle of its own, not the cycle's tail
+    ("f@0 l@2 u@5 d@8 a@20 f@40", [("stockpiling", "flu"), ("dormant", "da")]),
+    ("f@0 l@2 u@5 u@6 d@8 a@20 b@25 f@40", [("stockpiling", "fluu"), ("dormant", "da")]),
+    # a stop inside it (another u follows) is still absorbed
+    ("f@0 l@2 u@5 d@8 a@20 u@22 f@40", [("stockpiling", "fludau")]),
+])
+def test_a_stop_after_a_continuing_cycle_is_not_absorbed(tmp_path, compiled, spec, want):
+    p = tmp_path / "patterns.toml"
+    p.write_text(CONTINUING)
+    m = Matcher(load_patterns(p), compiled=compiled)
+    out = []
+    for tok in spec.split():
+        x, t = tok.split("@")
+        out += m.push(Event(float(t), x, False, float(t), 0.0))
+    out += m.flush()
+    assert [(o.pattern.kind, o.word) for o in out] == want

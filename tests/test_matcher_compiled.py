@@ -30,8 +30,16 @@ STRESS = parse_patterns({"pattern": [
     {"kind": "dormant", "regex": "d+ a", "priority": 10},
 ]}, "stress")
 
+#: accepting states that go on (u+, l*) with pauses: threads resumed after a stop
+CONTINUING = parse_patterns({"pattern": [
+    {"kind": "stockpiling", "regex": "f l+ u+", "priority": 30, "max_edits": 1,
+     "pause_max": 20.0, "max_duration": 120.0},
+    {"kind": "cleaning", "regex": "f u l*", "priority": 20, "pause_max": 5.0},
+    {"kind": "dormant", "regex": "d+ a", "priority": 10},
+]}, "continuing")
+
 PATTERN_SETS = {"default": default_patterns(), "paper": load_patterns("paper"),
-                "stress": STRESS}
+                "stress": STRESS, "continuing": CONTINUING}
 
 
 def events(draw_items) -> list[Event]:

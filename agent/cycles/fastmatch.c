@@ -1,7 +1,7 @@
 /*
  * Compiled thread set of the online cycle matcher: the same steps and results as
  * PyThreads in agent/cycles/matcher.py (the reference, which the tests compare it
- * with). One thread per (pattern, automaton state, paused); a thread's word and the
+ * with). One thread per (pattern, automaton state, paused or resumed); a thread's word and the
  * indices of its events are a chain of nodes in an arena shared by all threads
  * (threads derived from one another share their prefix), compacted when it grows.
  *
@@ -21,6 +21,8 @@ typedef struct {
     int64_t start;             /* absolute index of the first event */
     double start_t, paused;    /* paused: time of the absorbed d, NAN when not paused */
     int32_t hist;              /* last node of the word, -1 for none */
+    int resumed;               /* its last event is the a ending an absorbed stop: it does
+                                  not accept before reading one more event of the cycle */
 } thread_t;
 
 typedef struct {
@@ -37,9 +39,9 @@ typedef struct {
     uint8_t *edit_mask;        /* per pattern: bit c set if event code c may be an edit */
     uint8_t *accept, *follows; /* per global state */
     int *soff, *stgt, *koff, *ktgt;   /* CSR (global state * NLET + letter) -> states */
-    thread_t *th, *nx;         /* live threads, next step's; at most 2 * nstates each */
+    thread_t *th, *nx;         /* live threads, next step's; at most 3 * nstates each */
     int nth, nnx;
-    int *slot;                 /* (global state, paused) -> index in nx, or -1 */
+    int *slot;                 /* (global state, normal/paused/resumed) -> index in nx, or -1 */
     node_t *nodes;
     int32_t nn, cap_n, compact_at;
     int64_t compactions;
@@ -90,9 +92,14 @@ static int compact(fm_state *s) {
     return 0;
 }
 
+/* a thread's key: its global state, and normal (0), paused (1) or resumed (2) */
+static int key_of(const fm_state *s, const thread_t *t) {
+    return (s->base[t->pat] + t->pos) * 3 + (!isnan(t->paused) ? 1 : t->resumed ? 2 : 0);
+}
+
 /* as PyThreads.add: one thread per key; fewer edits, then the later start, wins */
 static void add(fm_state *s, const thread_t *t) {
-    int key = (s->base[t->pat] + t->pos) * 2 + (isnan(t->paused) ? 0 : 1);
+    int key = key_of(s, t);
     int k = s->slot[key];
     if (k < 0) {
         s->slot[key] = s->nnx;
@@ -105,9 +112,9 @@ static void add(fm_state *s, const thread_t *t) {
 
 /* th extended by one event: new state, edits, letter; -1 if out of memory */
 static int derive(fm_state *s, const thread_t *th, int pos, int cost, int letter, int64_t i,
-                  double paused) {
+                  double paused, int resumed) {
     thread_t d = *th;
-    d.pos = pos; d.cost = cost; d.len = th->len + 1; d.paused = paused;
+    d.pos = pos; d.cost = cost; d.len = th->len + 1; d.paused = paused; d.resumed = resumed;
     d.hist = node(s, th->hist, letter, i);
     if (d.hist < -1) return -1;
     add(s, &d);
@@ -129,7 +136,7 @@ static int step(fm_state *s, int64_t i, int code, double t, int optional, int *a
         if (!isnan(th->paused)) {
             if (optional) add(s, th);
             else if (code == L_A && t - th->paused <= s->pause_max[P]) {
-                if (derive(s, th, th->pos, th->cost, L_A, i, NAN)) return -1;
+                if (derive(s, th, th->pos, th->cost, L_A, i, NAN, 1)) return -1;
             }
             continue;
         }
@@ -138,18 +145,19 @@ static int step(fm_state *s, int64_t i, int code, double t, int optional, int *a
         for (int x = 0; x < nl; x++) {
             int c = g * NLET + letters[x];
             for (int j = s->soff[c]; j < s->soff[c + 1]; j++)
-                if (derive(s, th, s->stgt[j], th->cost, letters[x], i, NAN)) return -1;
+                if (derive(s, th, s->stgt[j], th->cost, letters[x], i, NAN, 0)) return -1;
             if (edit)  /* one expected event missing before this one */
                 for (int j = s->koff[c]; j < s->koff[c + 1]; j++)
-                    if (derive(s, th, s->ktgt[j], th->cost + 1, letters[x], i, NAN)) return -1;
+                    if (derive(s, th, s->ktgt[j], th->cost + 1, letters[x], i, NAN, 0))
+                        return -1;
         }
         if (optional) {
             add(s, th);
         } else {
             if (edit && (s->edit_mask[P] >> code & 1))  /* an extra event */
-                if (derive(s, th, th->pos, th->cost + 1, code, i, NAN)) return -1;
+                if (derive(s, th, th->pos, th->cost + 1, code, i, NAN, 0)) return -1;
             if (code == L_D && s->pause_max[P] > 0)
-                if (derive(s, th, th->pos, th->cost, L_D, i, t)) return -1;
+                if (derive(s, th, th->pos, th->cost, L_D, i, t, 0)) return -1;
         }
     }
     if (!optional && code != L_BF) {  /* cycles start at a real event */
@@ -158,7 +166,7 @@ static int step(fm_state *s, int64_t i, int code, double t, int optional, int *a
             for (int j = s->soff[c]; j < s->soff[c + 1]; j++) {
                 int32_t h = node(s, -1, code, i);
                 if (h < -1) return -1;
-                thread_t n = {P, s->stgt[j], 0, 1, i, t, NAN, h};
+                thread_t n = {P, s->stgt[j], 0, 1, i, t, NAN, h, 0};
                 add(s, &n);
             }
         }
@@ -168,8 +176,8 @@ static int step(fm_state *s, int64_t i, int code, double t, int optional, int *a
     for (int k = 0; k < s->nnx; k++) {
         thread_t *th = &s->nx[k];
         int g = s->base[th->pat] + th->pos;
-        s->slot[g * 2 + (isnan(th->paused) ? 0 : 1)] = -1;
-        if (isnan(th->paused) && s->accept[g]) {
+        s->slot[key_of(s, th)] = -1;
+        if (isnan(th->paused) && !th->resumed && s->accept[g]) {
             acc[na++] = s->nth;
             s->th[s->nth++] = *th;
             if (!s->follows[g]) { acc[na - 1] = -1 - (s->nth - 1); }  /* accepted, ends here */
@@ -282,12 +290,12 @@ static PyObject *py_new(PyObject *self, PyObject *args) {
     s->follows = (uint8_t *)calloc((size_t)ns + 1, 1);
     s->soff = (int *)calloc((size_t)ns * NLET + 1, sizeof(int));
     s->koff = (int *)calloc((size_t)ns * NLET + 1, sizeof(int));
-    s->th = (thread_t *)calloc((size_t)ns * 2 + 1, sizeof(thread_t));
-    s->nx = (thread_t *)calloc((size_t)ns * 2 + 1, sizeof(thread_t));
-    s->slot = (int *)malloc(sizeof(int) * ((size_t)ns * 2 + 1));
+    s->th = (thread_t *)calloc((size_t)ns * 3 + 1, sizeof(thread_t));
+    s->nx = (thread_t *)calloc((size_t)ns * 3 + 1, sizeof(thread_t));
+    s->slot = (int *)malloc(sizeof(int) * ((size_t)ns * 3 + 1));
     if (!s->accept || !s->follows || !s->soff || !s->koff || !s->th || !s->nx || !s->slot)
         goto nomem;
-    for (int k = 0; k < ns * 2; k++) s->slot[k] = -1;
+    for (int k = 0; k < ns * 3; k++) s->slot[k] = -1;
     int nst = 0, cst = 0, nkt = 0, ckt = 0;
     for (int P = 0; P < np; P++) {
         PyObject *it = PyList_GET_ITEM(pats, P);
@@ -342,9 +350,9 @@ static PyObject *py_step(PyObject *self, PyObject *args) {
     fm_state *s = get(cap);
     if (!s) return NULL;
     if (code < 0 || code > L_BF) { PyErr_SetString(PyExc_ValueError, "bad event code"); return NULL; }
-    int acc[2 * 64 + 8];
-    int *a = s->nstates * 2 + 1 <= (int)(sizeof(acc) / sizeof(int)) ? acc :
-             (int *)malloc(sizeof(int) * ((size_t)s->nstates * 2 + 1));
+    int acc[3 * 64 + 8];
+    int *a = s->nstates * 3 + 1 <= (int)(sizeof(acc) / sizeof(int)) ? acc :
+             (int *)malloc(sizeof(int) * ((size_t)s->nstates * 3 + 1));
     if (!a) return PyErr_NoMemory();
     int na = step(s, (int64_t)i, code, t, optional, a);
     PyObject *out = NULL;
@@ -449,7 +457,8 @@ static PyObject *py_clear(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
-/* export(handle) -> [(pat, pos, start, start_t, cost, word, taken, paused or None), ...] */
+/* export(handle) -> [(pat, pos, start, start_t, cost, word, taken, paused or None, resumed),
+   ...] */
 static PyObject *py_export(PyObject *self, PyObject *args) {
     fm_state *s = only_handle(args);
     if (!s) return NULL;
@@ -462,9 +471,10 @@ static PyObject *py_export(PyObject *self, PyObject *args) {
         if (!w) { Py_DECREF(out); return NULL; }
         PyObject *paused = isnan(th->paused) ? (Py_INCREF(Py_None), Py_None)
                                              : PyFloat_FromDouble(th->paused);
-        PyObject *tup = paused ? Py_BuildValue("(iiLdiNNN)", th->pat, th->pos,
+        PyObject *tup = paused ? Py_BuildValue("(iiLdiNNNO)", th->pat, th->pos,
                                                (long long)th->start, th->start_t, th->cost, w,
-                                               taken, paused) : NULL;
+                                               taken, paused,
+                                               th->resumed ? Py_True : Py_False) : NULL;
         if (!tup) { Py_DECREF(out); return NULL; }
         PyList_SET_ITEM(out, k, tup);
     }
@@ -478,15 +488,17 @@ static PyObject *py_load(PyObject *self, PyObject *args) {
     fm_state *s = get(cap);
     if (!s) return NULL;
     Py_ssize_t n = PyList_GET_SIZE(list);
-    if (n > 2 * s->nstates) { PyErr_SetString(PyExc_ValueError, "too many threads"); return NULL; }
+    if (n > 3 * s->nstates) { PyErr_SetString(PyExc_ValueError, "too many threads"); return NULL; }
     s->nth = 0;
     s->nn = 0;
     for (Py_ssize_t k = 0; k < n; k++) {
         thread_t th;
         long long start;
         PyObject *word, *taken, *paused;
-        if (!PyArg_ParseTuple(PyList_GET_ITEM(list, k), "iiLdiUO!O", &th.pat, &th.pos, &start,
-                              &th.start_t, &th.cost, &word, &PyTuple_Type, &taken, &paused))
+        th.resumed = 0;       /* a thread exported before the flag existed: not resumed */
+        if (!PyArg_ParseTuple(PyList_GET_ITEM(list, k), "iiLdiUO!O|p", &th.pat, &th.pos,
+                              &start, &th.start_t, &th.cost, &word, &PyTuple_Type, &taken,
+                              &paused, &th.resumed))
             return NULL;
         Py_ssize_t len = PyUnicode_GET_LENGTH(word);
         if (th.pat < 0 || th.pat >= s->np || th.pos < 0 ||

@@ -81,10 +81,14 @@ class _Thread:
     word: str
     taken: tuple[int, ...]  # absolute indices of the events in the word
     paused: float | None = None  # time of the absorbed d, while waiting for its a
+    # its last event is the a that ended an absorbed stop: it may go on, but it does not
+    # accept until it reads one more event of the cycle (a stop after a cycle's last event
+    # is not part of the cycle, even where the cycle could have gone on)
+    resumed: bool = False
 
 
 class PyThreads:
-    """The set of live threads, one per (pattern, state, paused), in Python: the
+    """The set of live threads, one per (pattern, state, paused or resumed), in Python: the
     reference for the compiled ``agent.cycles._fastmatch`` (same interface, same
     results, compared in the tests)."""
 
@@ -100,11 +104,11 @@ class PyThreads:
 
     def step(self, i: int, e: Event) -> list[Accepted]:
         """Advance every thread over event ``i``; start new ones; return the accepted."""
-        nxt: dict[tuple[int, int, bool], _Thread] = {}
+        nxt: dict[tuple[int, int, int], _Thread] = {}
         get = nxt.get
 
         def add(th: _Thread) -> None:
-            k = (th.pat, th.pos, th.paused is not None)
+            k = (th.pat, th.pos, 1 if th.paused is not None else 2 if th.resumed else 0)
             old = get(k)
             if old is None or th.cost < old.cost or (th.cost == old.cost
                                                      and th.start > old.start):
@@ -120,7 +124,7 @@ class PyThreads:
                     add(th)
                 elif letters == "a" and t - th.paused <= p.pause_max:
                     add(_Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "a",
-                                th.taken + (i,)))
+                                th.taken + (i,), resumed=True))
                 continue
             step, skip = self._step_tab[th.pat][th.pos], self._skip_tab[th.pat][th.pos]
             edit = th.cost < p.max_edits
@@ -149,7 +153,7 @@ class PyThreads:
         out: list[Accepted] = []
         for th in nxt.values():
             A = self.patterns[th.pat].automaton
-            if th.paused is None and th.pos in A.last:
+            if th.paused is None and not th.resumed and th.pos in A.last:
                 out.append((th.pat, th.word, th.taken, th.cost, th.start))
                 if not A.follow[th.pos]:
                     continue
@@ -181,8 +185,8 @@ class PyThreads:
 
     def export(self) -> list[tuple]:
         """The threads as plain tuples (pickling, comparing implementations)."""
-        return [(th.pat, th.pos, th.start, th.start_t, th.cost, th.word, th.taken, th.paused)
-                for th in self._threads]
+        return [(th.pat, th.pos, th.start, th.start_t, th.cost, th.word, th.taken, th.paused,
+                 th.resumed) for th in self._threads]
 
     def load(self, threads: list[tuple]) -> None:
         self._threads = [_Thread(*th) for th in threads]
