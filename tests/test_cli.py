@@ -39,6 +39,22 @@ def test_help_for_every_command():
     assert "example" in cli("identify", "--help").stdout
 
 
+def test_a_command_imports_only_its_own_module():
+    # identify on a 10-hour log is measured against DuckDB's bare read of it (README):
+    # the simulator, the fleet link and the rest of the subcommands stay unloaded
+    code = ("import sys\nfrom agent.cli.main import main\n"
+            "try:\n    main(['identify', '--help'])\nexcept SystemExit:\n    pass\n"
+            "print(sorted(m for m in sys.modules if m.startswith(('agent.cli.', "
+            "'agent.simulate', 'agent.uplink', 'zenoh'))))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=120, check=True)
+    loaded = r.stdout.strip().splitlines()[-1]
+    assert "agent.cli.identify" in loaded
+    for other in ("agent.cli.replay", "agent.cli.bench", "agent.simulate", "agent.uplink",
+                  "zenoh"):
+        assert other not in loaded, loaded
+
+
 def test_identify_prints_spec_json_lines(simdir):
     r = cli("identify", str(simdir / "log.csv"), "--machine", str(simdir / "log.profile.toml"))
     lines = [json.loads(x) for x in r.stdout.splitlines()]
