@@ -393,19 +393,20 @@ def _json_lines(columns: list[str], rows: list[list]) -> Iterator[str]:
 
 
 def _export(args) -> int:
-    from collector.export import export_parquet
+    from collector.lake import export_lake
+    from collector.store import Store
     if not Path(args.db).exists():
         raise UsageError(f"{args.db}: no such database")
     try:
-        con = duckdb.connect(args.db, read_only=True)
+        st = Store(args.db)     # as the collector opens it: an older file gets its lake name
     except duckdb.IOException:
         raise UsageError(f"{args.db}: in use by a running collector; start it with "
                          "--export DIR to keep an export fresh") from None
     try:
-        n = export_parquet(con, args.out)
+        stats = export_lake(st.con, args.out)
     finally:
-        con.close()
-    print(f"exported {n} cycles to {Path(args.out) / 'cycles'}")
+        st.close()
+    print(f"exported to {args.out} as {stats.shard}: {stats.summary()}")
     return 0
 
 
@@ -667,8 +668,16 @@ def _sql(args) -> int:
     if cap is not None and cap < 1:
         raise UsageError(f"--max-rows {cap}: give 1 or more (leave it out for all rows)")
     out = sys.stdout
-    with open_rows(args.db, args.query, cap, args.timeout, args.customer,
-                   cert=args.cert) as rows:
+    if args.lake is not None:
+        if args.cert:
+            raise UsageError("--cert queries a running collector; a lake is read directly "
+                             "(--customer for one customer's rows)")
+        from collector.lake import lake_rows
+        opened = lake_rows(args.lake, args.query, cap, args.timeout, args.customer)
+    else:
+        opened = open_rows(args.db, args.query, cap, args.timeout, args.customer,
+                           cert=args.cert)
+    with opened as rows:
         if fmt == "table":
             res = rows.result()
             print(format_result(res, fmt, rows.left_out, rows.exact))
@@ -719,7 +728,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
                    help="another collector's endpoint to mesh with (repeatable)")
     s.add_argument("--export", metavar="DIR",
-                   help="keep hive-partitioned Parquet of the cycles in DIR")
+                   help="keep this collector's part of the Parquet lake in DIR fresh "
+                        "(cycles, operating hours, machines, tickets; see `export`)")
     s.add_argument("--export-every", type=float, default=300.0, metavar="SECONDS",
                    help="how often to refresh --export (default: 300; also on stop)")
     s.add_argument("--tls-dir", metavar="PKI",
@@ -754,7 +764,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "`serve` runs on the same file (the query then goes "
                                    "through the collector).",
                        epilog=SQL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
-    q.add_argument("--db", required=True, metavar="FILE")
+    where = q.add_mutually_exclusive_group(required=True)
+    where.add_argument("--db", metavar="FILE", help="the fleet database (DuckDB)")
+    where.add_argument("--lake", metavar="DIR",
+                       help="instead: the Parquet lake the collectors export (serve "
+                            "--export DIR, fleet-collector export), every collector's "
+                            "part of it, with the same tables and views")
     q.add_argument("query", help='e.g. "SELECT kind, count(*) FROM cycles GROUP BY 1"')
     g = q.add_mutually_exclusive_group()
     g.add_argument("--csv", action="store_true", help="CSV with a header row")
@@ -904,10 +919,16 @@ def build_parser() -> argparse.ArgumentParser:
     fc.add_argument("-e", "--connect", action="append", metavar="ENDPOINT")
     fc.add_argument("--timeout", type=float, default=10.0)
     fc.set_defaults(run=_fetch_cycle)
-    x = sub.add_parser("export", help="write hive-partitioned Parquet of the cycles",
-                       description="Write OUT/cycles/customer_id=*/day=*/*.parquet from a "
-                                   "database not in use (a running collector keeps its own "
-                                   "export with serve --export).")
+    x = sub.add_parser("export", help="bring the database's part of a Parquet lake up to date",
+                       description="Write the tables the views need (cycles, operating, "
+                                   "machines, tickets) as hive-partitioned Parquet under "
+                                   "OUT: OUT/cycles/customer_id=*/day=*/*.parquet and the "
+                                   "like, from a database not in use (a running collector "
+                                   "keeps its own part fresh with serve --export). Only "
+                                   "partitions that changed since the last export are "
+                                   "written; several collectors export into one OUT side "
+                                   "by side. Query it with `fleet-collector sql --lake "
+                                   "OUT`.")
     x.add_argument("--db", required=True, metavar="FILE")
     x.add_argument("--out", required=True, metavar="DIR")
     x.set_defaults(run=_export)

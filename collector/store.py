@@ -374,6 +374,10 @@ class Store:
         if not rows:
             self._run("INSERT INTO collector_state VALUES ('commits', 0)")
         self.commits = int(rows[0][0]) if rows else 0
+        # this database's name in a lake shared by several collectors (collector/lake.py)
+        from collector.lake import SHARD_KEY, new_shard_id
+        if not self._run("SELECT 1 FROM collector_state WHERE key = ?", [SHARD_KEY]):
+            self._run("INSERT INTO collector_state VALUES (?, ?)", [SHARD_KEY, new_shard_id()])
         #: per machine, the latest cycle start held (epoch s): a cycle starting later
         #: cannot be held already, so most batches need no look-up by content
         self._latest: dict[str, float] = {}

@@ -1,0 +1,397 @@
+"""The lake: the tables the views need, as hive-partitioned Parquet that any engine reads
+(DuckDB, Spark, Trino), written incrementally by one or more collectors, and the views
+over it (``fleet-collector sql --lake DIR``).
+
+Layout (one file per partition and collector; ``day`` is the UTC day of the row's time)::
+
+    DIR/machines/customer_id=<c>/<shard>.parquet
+    DIR/operating/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet     (by ``hour``)
+    DIR/cycles/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet        (by ``started_at``)
+    DIR/tickets/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet       (by ``weighed_at``)
+    DIR/_manifests/<shard>.json
+
+``<shard>`` names the collector database the rows come from (an id kept in its
+``collector_state``), so several collectors write into one lake side by side, never
+into each other's files. The manifest lists, per table and partition, the file, its
+rows and a fingerprint of its content (the sum of the rows' hashes): an export writes
+only the partitions whose fingerprint changed (new cycles, an operating hour replaced by
+a later report, a machine's time zone set), removes those that are gone, and writes
+nothing when nothing changed. Files are written under ``DIR/_staging`` first and moved
+into place with a rename, so a reader sees each partition whole, before or after; a
+crash leaves the previous files readable and the next export finishes the work.
+Directories starting with ``_`` are ignored by Spark, Hive and Trino.
+
+Reading (``open_lake``): each table becomes a view over its files with exactly the
+columns and types of the DuckDB table (a column missing from older files reads as NULL,
+a table missing from the lake as empty), the registry deduplicated across collectors (a
+machine's latest row), then this release's views are defined over them unchanged.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import re
+import secrets
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import duckdb
+
+__all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "open_lake", "lake_rows",
+           "shard_of", "new_shard_id", "SHARD_KEY", "check_lake"]
+
+#: the tables the views read, in the order they are written (the registry first, so a
+#: reader never meets a cycle of a machine it does not know), with the column whose UTC
+#: day partitions them (None: by customer only)
+LAKE_TABLES: dict[str, str | None] = {"machines": None, "operating": "hour",
+                                      "cycles": "started_at", "tickets": "weighed_at"}
+#: manifest format; a reader refuses a newer one
+FORMAT = 1
+#: collector_state's key for the shard id (a BIGINT, shown as 12 hex digits)
+SHARD_KEY = "lake_shard"
+MANIFESTS = "_manifests"
+STAGING = "_staging"
+_SHARD = re.compile(r"[0-9a-f]{12}")
+#: files of the release before the lake (one data_0.parquet per partition): replaced
+_LEGACY = re.compile(r"data_\d+\.parquet")
+
+
+class LakeError(ValueError):
+    """A lake that cannot be read or written as asked: its message is for the user."""
+
+
+def new_shard_id() -> int:
+    """A fresh shard id (48 random bits)."""
+    return secrets.randbits(48)
+
+
+def shard_of(con: duckdb.DuckDBPyConnection) -> str:
+    """The lake name of the database behind ``con`` (12 hex digits)."""
+    try:
+        rows = con.execute("SELECT value FROM collector_state WHERE key = ?",
+                           [SHARD_KEY]).fetchall()
+    except duckdb.CatalogException:
+        rows = []
+    if not rows:
+        raise LakeError("the database has no lake name yet: open it once with this release "
+                        "(fleet-collector export or serve do)")
+    return f"{int(rows[0][0]) & (2**48 - 1):012x}"
+
+
+def _q(s: str | Path) -> str:
+    return "'" + str(s).replace("'", "''") + "'"
+
+
+def _columns(con: duckdb.DuckDBPyConnection, table: str) -> list[tuple[str, str]]:
+    return [(r[0], r[1]) for r in con.execute(f"DESCRIBE {table}").fetchall()]
+
+
+def _tables(con: duckdb.DuckDBPyConnection) -> set[str]:
+    return {r[0] for r in con.execute(
+        "SELECT table_name FROM information_schema.tables").fetchall()}
+
+
+def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str]) -> tuple[str, list[str]]:
+    """The SELECT whose rows go into ``table``'s files (its columns, ``day`` where it is
+    partitioned by day, ``local_day`` for cycles, ``_part``: the partition's directory),
+    and the partition columns."""
+    cols = [c for c, _ in _columns(con, table)]
+    sel = ", ".join(f't."{c}"' for c in cols)
+    when = LAKE_TABLES[table]
+    join = ""
+    parts = ["customer_id"]
+    part = "'customer_id=' || t.customer_id"
+    if when is not None:
+        day = f"strftime(t.{when} AT TIME ZONE 'UTC', '%Y-%m-%d')"
+        sel += f", {day} AS day"
+        parts.append("day")
+        part += f" || '/day=' || {day}"
+    if table == "cycles":
+        # the local calendar day the views count the cycle on (machines.tz; UTC: none)
+        zone = "'UTC'"
+        if "machines" in have:
+            join = " LEFT JOIN machines m USING (machine_id)"
+            if "tz" in {c for c, _ in _columns(con, "machines")}:
+                zone = "coalesce(m.tz, 'UTC')"
+        sel += f", CAST(timezone({zone}, t.started_at) AS DATE) AS local_day"
+    return f"SELECT {sel}, {part} AS _part FROM {table} t{join}", parts
+
+
+@dataclass
+class ExportStats:
+    """What one export did, per table: rows in the database, partitions, partitions
+    written and removed."""
+    shard: str
+    tables: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    def rows(self, table: str) -> int:
+        return self.tables.get(table, {}).get("rows", 0)
+
+    def written(self) -> int:
+        return sum(t["written"] for t in self.tables.values())
+
+    def summary(self) -> str:
+        return "; ".join(f"{name} {t['rows']} rows in {t['partitions']} partitions, "
+                         f"{t['written']} written, {t['removed']} removed"
+                         for name, t in self.tables.items())
+
+
+def _read_manifest(path: Path) -> dict:
+    try:
+        m = json.loads(path.read_text())
+    except FileNotFoundError:
+        return {}
+    except (OSError, ValueError) as e:
+        raise LakeError(f"{path}: not a lake manifest ({e})") from None
+    if not isinstance(m, dict) or not isinstance(m.get("tables", {}), dict):
+        raise LakeError(f"{path}: not a lake manifest")
+    if m.get("format", 0) > FORMAT:
+        raise LakeError(f"{path}: lake format {m.get('format')}, newer than this release "
+                        f"reads ({FORMAT})")
+    return m
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _ours(shard: str, name: str) -> bool:
+    """A file this shard wrote: <shard>.parquet or <shard>-<n>.parquet."""
+    return name == f"{shard}.parquet" or (name.startswith(f"{shard}-")
+                                          and name.endswith(".parquet"))
+
+
+def _place(staged: Path, final: Path, shard: str) -> list[str]:
+    """Move the staged files of one partition into its directory, each with a rename (a
+    reader sees the partition before or after, never half of it); remove this shard's
+    other files there and the previous release's. The new files' names."""
+    final.mkdir(parents=True, exist_ok=True)
+    new = sorted(staged.glob("*.parquet"))
+    names = [f"{shard}.parquet" if i == 0 else f"{shard}-{i}.parquet"
+             for i in range(len(new))]
+    legacy = sorted(p for p in final.iterdir() if _LEGACY.fullmatch(p.name))
+    for i, (src, name) in enumerate(zip(new, names, strict=True)):
+        _fsync(src)
+        if i == 0 and legacy and not (final / name).exists():
+            # an export of the release before: its file is replaced by ours in one
+            # rename, then renamed, so at no instant are both visible
+            os.replace(src, legacy[0])
+            os.replace(legacy[0], final / name)
+            legacy = legacy[1:]
+        else:
+            os.replace(src, final / name)
+    for p in final.iterdir():
+        if (_ours(shard, p.name) and p.name not in names) or _LEGACY.fullmatch(p.name):
+            p.unlink()
+    return names
+
+
+def _remove_partition(final: Path, shard: str) -> None:
+    if not final.is_dir():
+        return
+    for p in final.iterdir():
+        if _ours(shard, p.name) or _LEGACY.fullmatch(p.name):
+            p.unlink()
+    for d in (final, final.parent):         # empty directories go too
+        try:
+            d.rmdir()
+        except OSError:
+            break
+
+
+def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
+                shard: str | None = None) -> ExportStats:
+    """Bring this database's part of the lake at ``out`` up to date: the tables of
+    LAKE_TABLES it has, only the partitions that changed. ``con`` may be a connection
+    whose file access is confined to ``out`` (a serving collector's): everything it
+    writes is under ``out``. Reads one snapshot of the database (a read-only
+    transaction)."""
+    out = Path(out)
+    shard = shard or shard_of(con)
+    if not _SHARD.fullmatch(shard):
+        raise LakeError(f"shard name {shard!r}: expected 12 hex digits")
+    (out / MANIFESTS).mkdir(parents=True, exist_ok=True)
+    mpath = out / MANIFESTS / f"{shard}.json"
+    manifest = _read_manifest(mpath)
+    stage = out / STAGING / f"{shard}-{os.getpid()}"
+    for old in (out / STAGING).glob(f"{shard}-*"):     # a crashed export's of this shard
+        shutil.rmtree(old, ignore_errors=True)
+    stage.mkdir(parents=True, exist_ok=True)
+    stats = ExportStats(shard)
+    tables_out = dict(manifest.get("tables", {}))
+    con.execute("BEGIN TRANSACTION READ ONLY").fetchall()
+    try:
+        have = _tables(con)
+        for table in LAKE_TABLES:
+            if table not in have:
+                continue
+            before = tables_out.get(table, {}).get("partitions", {})
+            tables_out[table] = _export_table(con, table, have, out, stage, shard, before,
+                                              stats)
+            # progress is kept table by table
+            _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
+        _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
+    finally:
+        con.execute("ROLLBACK").fetchall()
+        shutil.rmtree(stage, ignore_errors=True)
+        try:
+            (out / STAGING).rmdir()
+        except OSError:
+            pass
+    return stats
+
+
+def _manifest(shard: str, tables: dict) -> dict:
+    return {"format": FORMAT, "shard": shard,
+            "written_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            "tables": tables}
+
+
+def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard: str,
+                  before: dict, stats: ExportStats) -> dict:
+    src, parts = _source(con, table, have)
+    cols = [c for c, _ in _columns(con, table)]
+    extra = ["local_day"] if table == "cycles" else []
+    hashed = ", ".join(f's."{c}"' for c in cols + extra)
+    now = {k: (int(n), str(h)) for k, n, h in con.execute(
+        f"SELECT _part, count(*), CAST(sum(hash({hashed})) AS VARCHAR) FROM ({src}) s "
+        "GROUP BY _part").fetchall()}
+    changed = sorted(k for k, (n, h) in now.items()
+                     if k not in before or before[k].get("rows") != n
+                     or before[k].get("hash") != h
+                     or not all((out / table / k / f).exists()
+                                for f in before[k].get("files", [None])))
+    gone = sorted(set(before) - set(now))
+    result = {k: v for k, v in before.items() if k in now}
+    if changed:
+        target = stage / table
+        keep = ", ".join([f's."{c}"' for c in cols] + [f"s.{c}" for c in extra]
+                         + (["s.day"] if "day" in parts else []))
+        con.execute(
+            f"COPY (SELECT {keep} FROM ({src}) s JOIN (SELECT unnest(?::VARCHAR[]) AS k) "
+            f"ch ON s._part = ch.k) TO {_q(target)} (FORMAT parquet, PARTITION_BY "
+            f"({', '.join(parts)}), FILENAME_PATTERN 'part_{{i}}')", [changed]).fetchall()
+        for k in changed:
+            if not (target / k).is_dir():
+                raise LakeError(f"{table}: partition {k} was not written where expected "
+                                f"({target / k}); an id the path cannot hold?")
+            names = _place(target / k, out / table / k, shard)
+            result[k] = {"rows": now[k][0], "hash": now[k][1], "files": names}
+    for k in gone:
+        _remove_partition(out / table / k, shard)
+    stats.tables[table] = {"rows": sum(n for n, _ in now.values()), "partitions": len(now),
+                           "written": len(changed), "removed": len(gone)}
+    return {"columns": [[c, t] for c, t in _columns(con, table)],
+            "partitions": dict(sorted(result.items()))}
+
+
+def _lake_files(lake: Path, table: str) -> str | None:
+    """The glob of ``table``'s files, or None when the lake has none."""
+    depth = 1 if LAKE_TABLES.get(table) is None else 2
+    pattern = "/".join(["*"] * depth) + "/*.parquet"
+    if next((lake / table).glob(pattern), None) is None:
+        return None
+    return str(lake / table / pattern)
+
+
+def check_lake(path: str | Path) -> Path:
+    """``path`` if it is a lake directory (LakeError otherwise)."""
+    lake = Path(path)
+    if not lake.is_dir():
+        raise LakeError(f"{path}: no such lake directory")
+    if not any((lake / t).is_dir() for t in LAKE_TABLES) and not (lake / MANIFESTS).is_dir():
+        raise LakeError(f"{path}: not a lake (no {', '.join(LAKE_TABLES)} or {MANIFESTS} "
+                        "directory in it)")
+    for m in sorted((lake / MANIFESTS).glob("*.json")):
+        _read_manifest(m)                   # a newer format is refused, not misread
+    return lake
+
+
+def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnection:
+    """An in-memory DuckDB whose tables are views over the lake at ``path``, with the
+    columns and types of the collector's tables and this release's views over them.
+    ``confine``: afterwards the connection reads no file outside the lake and its
+    configuration is locked."""
+    from collector.store import table_ddl
+    from collector.views import create_views
+    lake = check_lake(path).resolve()
+    con = duckdb.connect(":memory:")
+    try:
+        for table, ddl in table_ddl().items():
+            files = _lake_files(lake, table) if table in LAKE_TABLES else None
+            if files is None:
+                con.execute(ddl).fetchall()    # not in the lake (yet): an empty table
+                continue
+            con.execute(ddl.replace(f"CREATE TABLE IF NOT EXISTS {table}",
+                                    f"CREATE TEMP TABLE _shape_{table}", 1)).fetchall()
+            want = _columns(con, f"_shape_{table}")
+            con.execute(f"DROP TABLE _shape_{table}").fetchall()
+            scan = (f"read_parquet({_q(files)}, hive_partitioning = true, "
+                    "hive_types_autocast = false, union_by_name = true)")
+            found = {c for c, _ in _columns_of(con, f"SELECT * FROM {scan}")}
+            sel = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"' if c in found
+                            else f'CAST(NULL AS {t}) AS "{c}"' for c, t in want)
+            body = f"SELECT {sel} FROM {scan}"
+            if table == "machines":             # one row per machine: its latest
+                body += (" QUALIFY row_number() OVER (PARTITION BY machine_id ORDER BY "
+                         "last_seen DESC NULLS LAST, first_seen DESC NULLS LAST, "
+                         "customer_id) = 1")
+            con.execute(f"CREATE VIEW {table} AS {body}").fetchall()
+        create_views(con)
+        if confine:
+            con.execute(f"SET allowed_directories = [{_q(str(lake) + '/')}]").fetchall()
+            con.execute("SET enable_external_access = false").fetchall()
+            con.execute("SET lock_configuration = true").fetchall()
+    except duckdb.Error as e:
+        con.close()
+        raise LakeError(f"{path}: cannot read the lake: {e}") from None
+    except BaseException:
+        con.close()
+        raise
+    return con
+
+
+def _columns_of(con: duckdb.DuckDBPyConnection, sql: str) -> list[tuple[str, str]]:
+    return [(r[0], r[1]) for r in con.execute(f"DESCRIBE {sql}").fetchall()]
+
+
+@contextmanager
+def lake_rows(path: str | Path, sql: str, max_rows: int | None = None,
+              timeout: float = 30.0, customer: str | None = None,
+              count_for: float | None = None) -> Iterator:
+    """A read-only query's rows over the lake, as ``collector.cli.open_rows`` gives them
+    over a database file; with ``customer``, only that customer's rows (the tenant
+    sandbox of collector/tenant.py, on copies of its rows)."""
+    from collector.store import Rows
+    from collector.tenant import tenant_rows
+    if count_for is None:
+        count_for = timeout / 2
+    con = open_lake(path)
+    try:
+        if customer is not None:
+            with tenant_rows(con, customer, sql, max_rows, timeout,
+                             count_for=count_for) as rows:
+                yield rows
+        else:
+            with Rows(con, sql, max_rows, count_for=count_for) as rows:
+                yield rows
+    finally:
+        con.close()
