@@ -116,7 +116,8 @@ def test_a_confined_store_touches_no_file_but_its_own_and_the_export(db, tmp_pat
         assert db.query(q).error is not None, q
     assert not (tmp_path / "leak.csv").exists()
     assert export_parquet(db.reader, exp) == 3               # the export still works
-    assert len(list(exp.rglob("*.parquet"))) == 1
+    assert len(list((exp / "cycles").rglob("*.parquet"))) == 1      # and the registry's
+    assert len(list((exp / "machines").rglob("*.parquet"))) == 1
     db.insert_cycles([("acme", "m1", cycle(3))], time.time())   # so does the ingest
     db.checkpoint()
     assert db.query("SELECT count(*) FROM cycles").rows == [[4]]

@@ -1,0 +1,406 @@
+"""The lake (collector/lake.py): every view over the exported Parquet equals the same view
+over the DuckDB file, row for row, for one collector and for two exporting into one
+lake; exports are incremental, idempotent and atomic; old files and old lakes read."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import duckdb
+import pytest
+
+from collector import lake as lake_mod
+from collector.lake import export_lake, open_lake, shard_of
+from collector.store import Store
+from collector.views import VIEWS
+from shared import wire
+
+NOW = 1.7747e9                     # received_at / first_seen of the built fleets
+T0 = dt.datetime(2026, 3, 27, 21, 0, tzinfo=dt.UTC).timestamp()   # Stockholm DST: 29 March
+KINDS = ["short_loading", "short_loading", "long_loading", "cleaning", "dormant"]
+
+#: customer: {machine: time zone (None: never set, UTC)}
+SHARD_A = {"acme": {"A1": "Europe/Stockholm", "A2": None, "A3": "America/Chicago"},
+           "gravel": {"G1": "UTC"}}
+SHARD_B = {"rockco": {"R1": "Asia/Kolkata", "R2": "America/Chicago"}}
+
+
+def build(st: Store, fleet: dict[str, dict[str, str | None]], seed: int) -> None:
+    """A realistic little fleet: cycles of every kind over four days around midnights
+    and a DST change, operating hours for all machines but one (it falls back to the
+    span), one hour reported twice, one machine registered again with a new bucket, one
+    machine that never said hello."""
+    rnd = random.Random(seed)
+    first = True
+    for customer, machines in fleet.items():
+        for machine, zone in machines.items():
+            st.upsert_machine(wire.Hello(1, customer, machine, "L120", 6.0, "t1"), NOW)
+            if zone is not None:
+                st.set_machine_tz(machine, zone)
+            cycles, t = [], T0 + rnd.uniform(0, 3600)
+            for seq in range(150):
+                kind = rnd.choice(KINDS)
+                length = rnd.uniform(20, 300)
+                load = round(rnd.uniform(2, 7), 3) if kind.endswith("loading") else None
+                dist = None if kind == "dormant" or rnd.random() < 0.1 else \
+                    round(rnd.uniform(1, 150), 2)
+                op = rnd.choice(["op1", "op2", None])
+                cycles.append(wire.CycleSummary(seq, kind, round(t, 3), round(t + length, 3),
+                                                "flbfub", dist, load, round(length / 900, 4),
+                                                0, op))
+                t += length + rnd.uniform(5, 1800)
+            st.insert_cycles([(customer, machine, c) for c in cycles], NOW)
+            if machine.endswith("2"):
+                continue                            # no operating reports: the span
+            hours = range(int(T0 // 3600), int(t // 3600) + 1)
+            st.upsert_operating([(customer, machine, wire.OperatingHour(
+                "src", h * 3600, rnd.uniform(600, 3600), rnd.uniform(300, 3000),
+                rnd.uniform(1, 20))) for h in hours], NOW)
+            if first:                   # a later report of one hour replaces the first
+                st.upsert_operating([(customer, machine, wire.OperatingHour(
+                    "src", hours[5] * 3600, 1234.0, 1000.0, 9.5))], NOW + 60)
+                # registered again: a bigger bucket, seen later
+                st.upsert_machine(wire.Hello(1, customer, machine, "L150", 7.5, "t2"),
+                                  NOW + 120)
+                first = False
+    # cycles of a machine the registry does not know (UTC, no max_load)
+    customer = next(iter(fleet))
+    st.insert_cycles([(customer, f"U{seed}", wire.CycleSummary(
+        i, KINDS[i % 5], T0 + 900 * i, T0 + 900 * i + 60, "flbfub", 5.0,
+        4.0 if i % 5 < 3 else None, 0.2)) for i in range(40)], NOW)
+
+
+def names(con: duckdb.DuckDBPyConnection, tables: bool = True) -> list[str]:
+    """Every view of the database, and the tables of the lake."""
+    views = sorted(r[0] for r in con.execute(
+        "SELECT view_name FROM duckdb_views() WHERE NOT internal").fetchall())
+    assert set(VIEWS) | {"recommendations"} <= set(views)
+    return views + [t for t in lake_mod.LAKE_TABLES if tables and t in {
+        r[0] for r in con.execute("SELECT table_name FROM duckdb_tables()").fetchall()}]
+
+
+def _norm(v):
+    if isinstance(v, float):
+        return float(f"{v:.12g}")       # sums in another order differ in the last bits
+    if isinstance(v, list):
+        return [_norm(x) for x in v]
+    return v
+
+
+def snapshot(con: duckdb.DuckDBPyConnection, name: str):
+    cur = con.execute(name if name.startswith("SELECT") else f"SELECT * FROM {name}")
+    cols = [(d[0], str(d[1])) for d in cur.description]
+    rows = [tuple(_norm(v) for v in r) for r in cur.fetchall()]
+    return cols, sorted(rows, key=repr)
+
+
+def assert_same(db: duckdb.DuckDBPyConnection, lake: duckdb.DuckDBPyConnection,
+                min_rows: int = 1, tables: bool = True) -> None:
+    for name in names(db, tables):
+        want, got = snapshot(db, name), snapshot(lake, name)
+        assert got[0] == want[0], f"{name}: columns"
+        assert len(got[1]) == len(want[1]), f"{name}: {len(got[1])} rows, {len(want[1])} wanted"
+        assert len(want[1]) >= min_rows, f"{name}: no rows to compare"
+        for a, b in zip(got[1], want[1], strict=True):
+            assert a == b, f"{name}: {a} != {b}"
+
+
+def files(root: Path) -> dict[str, tuple[int, int]]:
+    """Every Parquet file under ``root``: (inode, mtime_ns), to see which were rewritten."""
+    return {str(p.relative_to(root)): (p.stat().st_ino, p.stat().st_mtime_ns)
+            for p in root.rglob("*.parquet")}
+
+
+@pytest.fixture
+def shard_a(tmp_path):
+    st = Store(tmp_path / "a.duckdb")
+    build(st, SHARD_A, 1)
+    yield st
+    st.close()
+
+
+def test_every_view_over_the_lake_equals_the_database(shard_a, tmp_path):
+    out = tmp_path / "lake"
+    stats = export_lake(shard_a.con, out)
+    assert stats.rows("cycles") == 4 * 150 + 40 and stats.rows("machines") == 4
+    assert stats.rows("operating") > 100
+    con = open_lake(out)
+    try:
+        assert_same(shard_a.con, con)
+        # the zoned days really differ from the UTC ones here (else the test proves less)
+        zoned = con.execute("SELECT count(*) FROM cycle_facts f JOIN cycles c USING "
+                            "(machine_id, seq) WHERE f.day <> CAST(c.started_at AT TIME ZONE "
+                            "'UTC' AS DATE)").fetchall()[0][0]
+        assert zoned > 10
+        # the hour reported twice is there once, with the later report's figures
+        assert con.execute("SELECT count(*) FROM operating WHERE logged_s = 1234"
+                           ).fetchall() == [(1,)]
+        assert con.execute("SELECT max(n) FROM (SELECT count(*) AS n FROM operating "
+                           "GROUP BY machine_id, source, hour)").fetchall() == [(1,)]
+        assert con.execute("SELECT model, max_load FROM machines WHERE machine_id = 'A1'"
+                           ).fetchall() == [("L150", 7.5)]
+    finally:
+        con.close()
+
+
+def test_two_collectors_export_into_one_lake(shard_a, tmp_path):
+    """Each collector (its own customers) exports into the same lake: the views over
+    the lake equal the views over one database holding both."""
+    b = Store(tmp_path / "b.duckdb")
+    both = Store(tmp_path / "both.duckdb")
+    try:
+        build(b, SHARD_B, 2)
+        build(both, SHARD_A, 1)
+        build(both, SHARD_B, 2)
+        out = tmp_path / "lake"
+        assert shard_of(shard_a.con) != shard_of(b.con)
+        export_lake(shard_a.con, out)
+        export_lake(b.con, out)
+        assert sorted(p.stem for p in (out / "_manifests").glob("*.json")) == \
+            sorted([shard_of(shard_a.con), shard_of(b.con)])
+        con = open_lake(out)
+        try:
+            assert_same(both.con, con)
+            assert con.execute("SELECT count(DISTINCT customer_id) FROM machine_profile"
+                               ).fetchall() == [(3,)]
+        finally:
+            con.close()
+        # each shard's export again writes nothing, and leaves the other's files alone
+        before = files(out)
+        assert export_lake(b.con, out).written() == 0
+        assert export_lake(shard_a.con, out).written() == 0
+        assert files(out) == before
+    finally:
+        b.close()
+        both.close()
+
+
+def test_exports_are_incremental_and_idempotent(shard_a, tmp_path):
+    out = tmp_path / "lake"
+    first = export_lake(shard_a.con, out)
+    assert first.written() == sum(t["partitions"] for t in first.tables.values())
+    before = files(out)
+    again = export_lake(shard_a.con, out)
+    assert again.written() == 0 and files(out) == before            # nothing changed
+
+    def check() -> dict[str, tuple[int, int]]:
+        con = open_lake(out)
+        try:
+            assert_same(shard_a.con, con)
+        finally:
+            con.close()
+        return files(out)
+
+    # more cycles of one machine on its last day: that one partition only
+    last = shard_a.con.execute("SELECT max(seq), epoch(max(ended_at)) FROM cycles WHERE "
+                               "machine_id = 'G1'").fetchall()[0]
+    shard_a.insert_cycles([("gravel", "G1", wire.CycleSummary(
+        last[0] + 1 + i, "short_loading", last[1] + 60 * i + 1, last[1] + 60 * i + 40,
+        "flbfub", 3.0, 5.5, 0.1)) for i in range(3)], NOW + 300)
+    s = export_lake(shard_a.con, out)
+    assert s.tables["cycles"]["written"] == 1 and s.written() == 1, s.summary()
+    now = check()
+    changed = {k for k in now if now[k] != before.get(k)}
+    assert len(changed) == 1 and changed.pop().startswith("cycles/customer_id=gravel/")
+    # an operating hour replaced by a later report: its partition, no duplicate row
+    h = shard_a.con.execute("SELECT epoch(min(hour)) FROM operating WHERE machine_id = 'A3'"
+                            ).fetchall()[0][0]
+    shard_a.upsert_operating([("acme", "A3", wire.OperatingHour("src", int(h), 99.0, 98.0,
+                                                                 0.5))], NOW + 400)
+    s = export_lake(shard_a.con, out)
+    assert s.tables["operating"]["written"] == 1 and s.written() == 1, s.summary()
+    before = check()
+    # a time zone set: the registry's partition and that machine's cycle partitions (their
+    # local_day column), nobody else's
+    shard_a.set_machine_tz("A2", "Pacific/Auckland")
+    s = export_lake(shard_a.con, out)
+    assert s.tables["machines"]["written"] == 1
+    assert 0 < s.tables["cycles"]["written"] < s.tables["cycles"]["partitions"]
+    assert s.tables["operating"]["written"] == 0
+    before = check()
+    # rows gone from the database (an operator's cleanup): their partitions go too
+    shard_a.con.execute("DELETE FROM operating WHERE customer_id = 'gravel'").fetchall()
+    s = export_lake(shard_a.con, out)
+    assert s.tables["operating"]["removed"] == 3 and s.written() == 0, s.summary()
+    now = check()
+    assert [k for k in before if k not in now] and \
+        all(k.startswith("operating/customer_id=gravel/") for k in before if k not in now)
+    assert not (out / "operating" / "customer_id=gravel").exists()
+    assert export_lake(shard_a.con, out).written() == 0
+
+
+def test_a_crash_mid_export_leaves_a_readable_lake(shard_a, tmp_path, monkeypatch):
+    """The export dies after placing some partitions: the lake reads (each row once, old
+    or new), nothing half-written is visible, and the next export completes it."""
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    shard_a.set_machine_tz("A1", "Asia/Tokyo")     # rewrites the registry and A1's cycles
+    real, placed = lake_mod._place, []
+
+    def dying(staged, final, shard):
+        if len(placed) == 3:
+            raise OSError("disk gone")
+        placed.append(final)
+        return real(staged, final, shard)
+
+    monkeypatch.setattr(lake_mod, "_place", dying)
+    with pytest.raises(OSError, match="disk gone"):
+        export_lake(shard_a.con, out)
+    assert len(placed) == 3
+    assert not [p for p in out.rglob("*") if p.is_file() and p.suffix != ".parquet"
+                and "_manifests" not in p.parts]                 # no staging leftovers
+    con = open_lake(out)
+    try:
+        assert con.execute("SELECT count(*), count(DISTINCT (machine_id, seq)) FROM cycles"
+                           ).fetchall() == [(640, 640)]
+    finally:
+        con.close()
+    monkeypatch.setattr(lake_mod, "_place", real)
+    assert export_lake(shard_a.con, out).written() > 0
+    con = open_lake(out)
+    try:
+        assert_same(shard_a.con, con)
+    finally:
+        con.close()
+
+
+OLD_SCHEMA = """
+CREATE TABLE cycles (customer_id VARCHAR NOT NULL, machine_id VARCHAR NOT NULL,
+    seq BIGINT NOT NULL, kind VARCHAR NOT NULL, started_at TIMESTAMPTZ NOT NULL,
+    ended_at TIMESTAMPTZ NOT NULL, events VARCHAR NOT NULL, distance DOUBLE, load DOUBLE,
+    fuel DOUBLE NOT NULL, edits INTEGER NOT NULL DEFAULT 0, operator VARCHAR,
+    received_at TIMESTAMPTZ NOT NULL, PRIMARY KEY (machine_id, seq));
+CREATE TABLE machines (machine_id VARCHAR PRIMARY KEY, customer_id VARCHAR NOT NULL,
+    model VARCHAR, max_load DOUBLE, software VARCHAR, first_seen TIMESTAMPTZ,
+    last_seen TIMESTAMPTZ);
+CREATE TABLE collector_state (key VARCHAR PRIMARY KEY, value BIGINT NOT NULL);
+"""
+
+
+def test_a_file_from_before_time_zones_and_operating_hours(tmp_path):
+    """A database of an older collector (no operating table, no tz or AEMP columns)
+    exports a lake whose registry files lack those columns: they read as NULL (UTC), the
+    missing table as empty, and every view equals the views over the old file."""
+    old = tmp_path / "old.duckdb"
+    con = duckdb.connect(str(old))
+    con.execute(OLD_SCHEMA)
+    con.execute("INSERT INTO machines VALUES ('M1', 'acme', 'L120', 6.0, 't', "
+                "to_timestamp(1.7e9), to_timestamp(1.7e9))")
+    con.execute("INSERT INTO cycles SELECT 'acme', 'M1', i, ['short_loading', 'dormant', "
+                "'long_loading'][1 + i % 3], to_timestamp(1.7e9 + 1000 * i), "
+                "to_timestamp(1.7e9 + 1000 * i + 90), 'flbfub', 3.0, 4.0, 0.1, 0, NULL, "
+                "to_timestamp(1.7e9) FROM range(300) t(i)")
+    con.close()
+    con = duckdb.connect(str(old), read_only=True)
+    try:
+        export_lake(con, tmp_path / "lake", shard="0123456789ab")
+        from collector.views import create_views
+        create_views(con, temp=True)
+        assert not (tmp_path / "lake" / "operating").exists()
+        lake = open_lake(tmp_path / "lake")
+        try:
+            assert_same(con, lake, tables=False)
+            assert lake.execute("SELECT tz, pin FROM machines").fetchall() == [(None, None)]
+            assert snapshot(lake, "SELECT * EXCLUDE (tz, oem_name, serial_number, pin) FROM "
+                            "machines") == snapshot(con, "machines")
+            assert snapshot(lake, "cycles") == snapshot(con, "cycles")
+        finally:
+            lake.close()
+    finally:
+        con.close()
+
+
+def test_a_lake_of_the_release_before(shard_a, tmp_path):
+    """The export before the lake wrote cycles/customer_id=*/day=*/data_0.parquet only:
+    it reads (cycles, no registry), and exporting into it replaces those files, so no
+    cycle is there twice."""
+    out = tmp_path / "lake"
+    out.mkdir()
+    shard_a.con.execute(
+        f"COPY (SELECT *, strftime(started_at AT TIME ZONE 'UTC', '%Y-%m-%d') AS day FROM "
+        f"cycles) TO '{out / 'cycles'}' (FORMAT parquet, PARTITION_BY (customer_id, day), "
+        "FILENAME_PATTERN 'data_{i}')").fetchall()
+    con = open_lake(out)
+    try:
+        assert con.execute("SELECT count(*) FROM cycles").fetchall() == [(640,)]
+        assert con.execute("SELECT count(*) FROM machines").fetchall() == [(0,)]
+    finally:
+        con.close()
+    export_lake(shard_a.con, out)
+    assert not list(out.rglob("data_*.parquet"))
+    con = open_lake(out)
+    try:
+        assert_same(shard_a.con, con)
+    finally:
+        con.close()
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "collector.cli", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_the_sql_command_over_the_lake(tmp_path):
+    db = tmp_path / "a.duckdb"
+    st = Store(db)
+    try:
+        build(st, SHARD_A, 1)
+    finally:
+        st.close()
+    out = tmp_path / "lake"
+    r = cli("export", "--db", str(db), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    q = "SELECT * FROM machine_profile ORDER BY machine_id"
+    on_db, on_lake = (cli("sql", where, str(p), "--json", q) for where, p in
+                      (("--db", db), ("--lake", out)))
+    assert on_lake.returncode == 0, on_lake.stderr
+    want = [json.loads(x) for x in on_db.stdout.splitlines()]
+    got = [json.loads(x) for x in on_lake.stdout.splitlines()]
+    assert len(got) == len(want) == 5
+    assert [{k: _norm(v) for k, v in r.items()} for r in got] == \
+        [{k: _norm(v) for k, v in r.items()} for r in want]
+    # a customer sees only its rows; the table format and --max-rows as over a file
+    r = cli("sql", "--lake", str(out), "--customer", "gravel", "--csv",
+            "SELECT DISTINCT customer_id FROM cycle_facts")
+    assert r.returncode == 0 and r.stdout.split() == ["customer_id", "gravel"], r.stderr
+    r = cli("sql", "--lake", str(out), "--max-rows", "2", "SELECT * FROM cycles")
+    assert r.returncode == 0 and "(2 rows; 638 more rows left out)" in r.stdout, r.stdout
+    # bad input: one line, exit 2, the lake untouched
+    before = files(out)
+    for args, what in ((["--lake", str(tmp_path / "nope")], "no such lake directory"),
+                       (["--lake", str(tmp_path)], "not a lake"),
+                       (["--lake", str(out), "--cert", str(tmp_path / "x.pem")], "--cert"),
+                       (["--lake", str(out), "--db", str(db)], "not allowed with")):
+        r = cli("sql", *args, "SELECT 1")
+        assert r.returncode == 2 and what in r.stderr, (args, r.stderr)
+        assert "Traceback" not in r.stderr
+    r = cli("sql", "--lake", str(out), f"COPY cycles TO '{tmp_path / 'x.csv'}'")
+    assert r.returncode == 2 and r.stderr.startswith("error: only queries")
+    r = cli("sql", "--lake", str(out), f"SELECT * FROM read_text('{db}.commits')")
+    assert r.returncode == 2 and "disabled by configuration" in r.stderr
+    assert files(out) == before and not (tmp_path / "x.csv").exists()
+    # a file that is not Parquet in the lake: a clear error naming it, not a traceback
+    bad = out / "cycles" / "customer_id=gravel" / "day=2026-03-28" / "junk.parquet"
+    bad.write_text("not parquet")
+    r = cli("sql", "--lake", str(out), "SELECT count(*) FROM cycles")
+    assert r.returncode == 2 and "junk.parquet" in r.stderr and "Traceback" not in r.stderr
+    for sub in ("sql", "export"):
+        assert cli(sub, "--help").returncode == 0
+
+
+def test_a_newer_lake_format_is_refused(shard_a, tmp_path):
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    m = out / "_manifests" / f"{shard_of(shard_a.con)}.json"
+    doc = json.loads(m.read_text())
+    doc["format"] = lake_mod.FORMAT + 1
+    m.write_text(json.dumps(doc))
+    with pytest.raises(lake_mod.LakeError, match="newer than this release"):
+        open_lake(out)
+    with pytest.raises(lake_mod.LakeError, match="newer than this release"):
+        export_lake(shard_a.con, out)
