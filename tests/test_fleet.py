@@ -261,6 +261,18 @@ def test_two_collectors_split_a_fleet(procs, tmp_path):
                       " hive_partitioning = true) GROUP BY 1 ORDER BY 1").fetchall()
     assert dict(rows) == {"acme": logs[0][2] + logs[2][2], "gravelco": logs[1][2] + logs[3][2]}
     assert sum(n for _, n in rows) == total
+    # the lake holds both collectors' parts: its profiles are those of the two databases
+    import json
+    import subprocess
+
+    from tests.fleet import PY
+    from tests.test_lake import _norm
+    q = "SELECT * FROM machine_profile ORDER BY machine_id"
+    lake = subprocess.run([PY, "-m", "collector.cli", "sql", "--lake", str(out), "--json", q],
+                          capture_output=True, text=True, timeout=60)
+    assert lake.returncode == 0, lake.stderr
+    got = [_norm(list(json.loads(line).values())) for line in lake.stdout.splitlines()]
+    assert len(got) == 4 and sorted(_norm(sql(dba, q) + sql(dbb, q)), key=lambda r: r[1]) == got
 
 
 def test_start_times_and_epoch_logs_through_separate_spools(procs, tmp_path):
