@@ -98,28 +98,32 @@ def _tables(con: duckdb.DuckDBPyConnection) -> set[str]:
 
 def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str]) -> tuple[str, list[str]]:
     """The SELECT whose rows go into ``table``'s files (its columns, ``day`` where it is
-    partitioned by day, ``local_day`` for cycles, ``_part``: the partition's directory),
-    and the partition columns."""
+    partitioned by day, ``local_day`` for cycles), and the partition columns. Days are
+    floored from the epoch seconds (the UTC day, as strftime of the UTC wall time gives
+    it, at a fraction of the cost), local days as the views compute them."""
+    from collector.views import _local_day
     cols = [c for c, _ in _columns(con, table)]
     sel = ", ".join(f't."{c}"' for c in cols)
     when = LAKE_TABLES[table]
     join = ""
     parts = ["customer_id"]
-    part = "'customer_id=' || t.customer_id"
     if when is not None:
-        day = f"strftime(t.{when} AT TIME ZONE 'UTC', '%Y-%m-%d')"
-        sel += f", {day} AS day"
+        sel += f", DATE '1970-01-01' + CAST(floor(epoch(t.{when}) / 86400) AS INTEGER) AS day"
         parts.append("day")
-        part += f" || '/day=' || {day}"
     if table == "cycles":
         # the local calendar day the views count the cycle on (machines.tz; UTC: none)
-        zone = "'UTC'"
+        zone = "CAST(NULL AS VARCHAR)"
         if "machines" in have:
             join = " LEFT JOIN machines m USING (machine_id)"
             if "tz" in {c for c, _ in _columns(con, "machines")}:
-                zone = "coalesce(m.tz, 'UTC')"
-        sel += f", CAST(timezone({zone}, t.started_at) AS DATE) AS local_day"
-    return f"SELECT {sel}, {part} AS _part FROM {table} t{join}", parts
+                zone = "m.tz"
+        sel += f", DATE '1970-01-01' + {_local_day('t.started_at', zone)} AS local_day"
+    return f"SELECT {sel} FROM {table} t{join}", parts
+
+
+def _key(parts: list[str], values: tuple) -> str:
+    """A partition's directory, e.g. customer_id=acme/day=2026-03-02."""
+    return "/".join(f"{p}={v}" for p, v in zip(parts, values, strict=True))
 
 
 @dataclass
@@ -271,9 +275,12 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
     cols = [c for c, _ in _columns(con, table)]
     extra = ["local_day"] if table == "cycles" else []
     hashed = ", ".join(f's."{c}"' for c in cols + extra)
-    now = {k: (int(n), str(h)) for k, n, h in con.execute(
-        f"SELECT _part, count(*), CAST(sum(hash({hashed})) AS VARCHAR) FROM ({src}) s "
-        "GROUP BY _part").fetchall()}
+    by = ", ".join(parts)
+    now, values = {}, {}
+    for *v, n, h in con.execute(f"SELECT {by}, count(*), CAST(sum(hash({hashed})) AS "
+                                f"VARCHAR) FROM ({src}) s GROUP BY {by}").fetchall():
+        k = _key(parts, tuple(v))
+        now[k], values[k] = (int(n), str(h)), v
     changed = sorted(k for k, (n, h) in now.items()
                      if k not in before or before[k].get("rows") != n
                      or before[k].get("hash") != h
@@ -285,10 +292,14 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
         target = stage / table
         keep = ", ".join([f's."{c}"' for c in cols] + [f"s.{c}" for c in extra]
                          + (["s.day"] if "day" in parts else []))
+        lists = [[values[k][i] for k in changed] for i in range(len(parts))]
+        types = {"customer_id": "VARCHAR[]", "day": "DATE[]"}
+        pick = ", ".join(f"unnest(?::{types[p]}) AS {p}" for p in parts)
+        on = " AND ".join(f"s.{p} = ch.{p}" for p in parts)
         con.execute(
-            f"COPY (SELECT {keep} FROM ({src}) s JOIN (SELECT unnest(?::VARCHAR[]) AS k) "
-            f"ch ON s._part = ch.k) TO {_q(target)} (FORMAT parquet, PARTITION_BY "
-            f"({', '.join(parts)}), FILENAME_PATTERN 'part_{{i}}')", [changed]).fetchall()
+            f"COPY (SELECT {keep} FROM ({src}) s JOIN (SELECT {pick}) ch ON {on}) TO "
+            f"{_q(target)} (FORMAT parquet, PARTITION_BY ({by}), FILENAME_PATTERN "
+            "'part_{i}')", lists).fetchall()
         for k in changed:
             if not (target / k).is_dir():
                 raise LakeError(f"{table}: partition {k} was not written where expected "
