@@ -8,6 +8,7 @@ identified cycle that matches no true cycle of its kind is a false cycle.
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass, field
 
 from agent.identifier import Cycle
@@ -19,10 +20,14 @@ KINDS = ("short_loading", "long_loading", "cleaning", "dormant")
 #: The identifier as published: figures 6-8 (``--patterns paper``) with these settings,
 #: which switch off the detector extensions (no unload hysteresis, v > 0 for rule 6,
 #: no relaxed loading events, no reversal candidates, the mean of (11) and no margin).
-#: Only the stillness tolerance stays: with the exact equality of rule (1) a flickering
-#: sensor never lets a machine be dormant, which would flatter the paper's automata.
+#: r is measured from the l's stamp and v is 0 in neutral. Only the stillness tolerance
+#: stays (with the exact equality of rule (1) a flickering sensor never lets a machine be
+#: dormant, which would flatter the paper's automata), and so do two readings of the
+#: rules where the paper says nothing: a log that starts at rest makes its first drive
+#: forward an f, and the sample of a u is not still.
 PAPER_SETTINGS = {"unload_rearm": 0.0, "load_forward_leg": False, "weak_load_window": 0.0,
-                  "reversal_dip_speed": 0.0, "load_method": "paper"}
+                  "reversal_dip_speed": 0.0, "load_method": "paper", "r_from_pile": False,
+                  "neutral_coasting": False}
 LOADING = ("short_loading", "long_loading")
 
 
@@ -44,6 +49,11 @@ class Score:
     split_ok: int = 0
     split_n: int = 0
     missed: list[tuple[str, float, float]] = field(default_factory=list)
+    #: per simulator flag (agent.simulate.scenario.FLAGS): true cycles with it, found
+    flag_true: dict[str, int] = field(default_factory=dict)
+    flag_found: dict[str, int] = field(default_factory=dict)
+    #: loading cycles found: (true kind, estimated r - true r) in m
+    r_err: list[tuple[str, float]] = field(default_factory=list)
 
     def merge(self, other: Score) -> None:
         for k in KINDS:
@@ -56,6 +66,19 @@ class Score:
         self.split_ok += other.split_ok
         self.split_n += other.split_n
         self.missed += other.missed
+        for f, n in other.flag_true.items():
+            self.flag_true[f] = self.flag_true.get(f, 0) + n
+            self.flag_found[f] = self.flag_found.get(f, 0) + other.flag_found.get(f, 0)
+        self.r_err += other.r_err
+
+    def flag_recall(self, flag: str) -> float:
+        n = self.flag_true.get(flag, 0)
+        return self.flag_found.get(flag, 0) / n if n else 1.0
+
+    def r_median_error(self, kind: str = "short_loading") -> float:
+        """Median |estimated r - true r| (m) over the loading cycles of ``kind`` found."""
+        e = [abs(x) for k, x in self.r_err if k == kind]
+        return statistics.median(e) if e else float("nan")
 
     def n_true(self, kinds=KINDS) -> int:
         return sum(self.true[k] for k in kinds)
@@ -82,6 +105,9 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) ->
     for tr in truth:
         if tr["kind"] in sc.true:
             sc.true[tr["kind"]] += 1
+            for f in tr.get("flags", ()):
+                sc.flag_true[f] = sc.flag_true.get(f, 0) + 1
+                sc.flag_found.setdefault(f, 0)
     for c in cycles:
         if c.kind in sc.identified:
             sc.identified[c.kind] += 1
@@ -102,7 +128,12 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) ->
         used_c.add(i)
         used_t.add(j)
         sc.found[truth[j]["kind"]] += 1
+        for f in truth[j].get("flags", ()):
+            sc.flag_found[f] += 1
         c = cycles[i]
+        if c.kind in LOADING and c.distance is not None and \
+                truth[j].get("distance") is not None:
+            sc.r_err.append((truth[j]["kind"], c.distance - truth[j]["distance"]))
         if c.kind in LOADING and c.load is not None and truth[j].get("load") is not None:
             sc.load_err.append((c.load - truth[j]["load"]) / max_load)
     sc.false = len(cycles) - len(used_c)
@@ -161,4 +192,12 @@ def format_table(scores: list[Score], total: Score, paper_loads: Score | None = 
                      "(without the standby-margin correction)")
     lines.append(f"short/long split     {total.split_accuracy():.1%} correct "
                  f"over {total.split_n} loading cycles")
+    rs = total.r_median_error("short_loading")
+    if not math.isnan(rs):
+        lines.append(f"r median error       {rs:.2f} m over "
+                     f"{sum(k == 'short_loading' for k, _ in total.r_err)} short loading "
+                     f"cycles")
+    for f in sorted(total.flag_true):
+        lines.append(f"flag {f:<15} {total.flag_recall(f):.1%} of {total.flag_true[f]} "
+                     f"true cycles found")
     return "\n".join(lines)

@@ -1,12 +1,13 @@
 """Tenant-isolated SQL: an analyst of customer C sees only C's rows and nothing else.
 
 The query runs in a fresh in-memory DuckDB holding copies of C's rows only (cycles,
-machines, presence), with this release's views defined over them; external access is
-switched off and the configuration locked before the query runs, so it cannot read or
-write files, attach databases or load extensions. Statements other than queries are
-refused; results are capped in rows, time and memory: the copy may grow by at most
-``memory`` bytes while the query runs (TENANT_MEMORY by default), past which the query
-fails with DuckDB's out-of-memory error and the collector is untouched.
+machines, presence, operating, tickets), with this release's views defined over them;
+external access is switched off and the configuration locked before the query runs,
+so it cannot read or write files, attach databases or load extensions. Statements
+other than queries are refused; results are capped in rows, time and memory: the copy
+may grow by at most ``memory`` bytes while the query runs (TENANT_MEMORY by default),
+past which the query fails with DuckDB's out-of-memory error and the collector is
+untouched.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from shared.ids import id_problem
 
 __all__ = ["tenant_query", "tenant_rows", "TENANT_TABLES"]
 
-TENANT_TABLES = ("cycles", "machines", "presence", "operating")
+TENANT_TABLES = ("cycles", "machines", "presence", "operating", "tickets")
 
 #: bytes a tenant query may use beyond the copy of the customer's rows
 TENANT_MEMORY = 1 << 30
