@@ -68,8 +68,20 @@ def build(st: Store, fleet: dict[str, dict[str, str | None]], seed: int) -> None
                 st.upsert_machine(wire.Hello(1, customer, machine, "L150", 7.5, "t2"),
                                   NOW + 120)
                 first = False
-    # cycles of a machine the registry does not know (UTC, no max_load)
+    # weighbridge tickets: most trucks weighed a few minutes after their last bucket
+    # (a little heavier than estimated), some never, and one ticket no truck explains
+    from collector.tickets import MAX_LAG, MIN_LAG, Ticket, import_rows
+    trucks = st.con.execute("SELECT customer_id, machine_id, epoch(last_at), tonnes FROM "
+                            "truck_loads WHERE tonnes IS NOT NULL AND list_contains(?, "
+                            "customer_id) ORDER BY machine_id, truck", [list(fleet)]).fetchall()
+    tickets = [Ticket(i + 2, c, f"T{seed}-{i}", end + rnd.uniform(60, 600), t * 1.04,
+                      f"H{i % 3}", m if i % 2 else None, MIN_LAG, MAX_LAG, "scale.csv")
+               for i, (c, m, end, t) in enumerate(trucks) if rnd.random() < 0.7]
     customer = next(iter(fleet))
+    tickets.append(Ticket(1, customer, f"T{seed}-lost", T0 - 86400, 30.0, None, None,
+                          MIN_LAG, MAX_LAG, "scale.csv"))
+    assert import_rows(st.con, tickets, NOW)["stored"] == len(tickets)
+    # cycles of a machine the registry does not know (UTC, no max_load)
     st.insert_cycles([(customer, f"U{seed}", wire.CycleSummary(
         i, KINDS[i % 5], T0 + 900 * i, T0 + 900 * i + 60, "flbfub", 5.0,
         4.0 if i % 5 < 3 else None, 0.2)) for i in range(40)], NOW)
@@ -128,7 +140,7 @@ def test_every_view_over_the_lake_equals_the_database(shard_a, tmp_path):
     out = tmp_path / "lake"
     stats = export_lake(shard_a.con, out)
     assert stats.rows("cycles") == 4 * 150 + 40 and stats.rows("machines") == 4
-    assert stats.rows("operating") > 100
+    assert stats.rows("operating") > 100 and stats.rows("tickets") > 20
     con = open_lake(out)
     try:
         assert_same(shard_a.con, con)
@@ -304,7 +316,7 @@ def test_a_file_from_before_time_zones_and_operating_hours(tmp_path):
         assert not (tmp_path / "lake" / "operating").exists()
         lake = open_lake(tmp_path / "lake")
         try:
-            assert_same(con, lake, tables=False)
+            assert_same(con, lake, min_rows=0, tables=False)
             assert lake.execute("SELECT tz, pin FROM machines").fetchall() == [(None, None)]
             assert snapshot(lake, "SELECT * EXCLUDE (tz, oem_name, serial_number, pin) FROM "
                             "machines") == snapshot(con, "machines")
