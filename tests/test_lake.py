@@ -128,6 +128,25 @@ def files(root: Path) -> dict[str, tuple[int, int]]:
             for p in root.rglob("*.parquet")}
 
 
+def assert_files_as_listed(db: duckdb.DuckDBPyConnection, out: Path) -> None:
+    """Each file holds what the manifest says (rows), every file is listed, and each
+    cycle's local_day is the day the database's views count it on."""
+    listed = set()
+    for m in (out / "_manifests").glob("*.json"):
+        for table, t in json.loads(m.read_text())["tables"].items():
+            for part, p in t["partitions"].items():
+                got = duckdb.sql(f"SELECT count(*) FROM read_parquet("
+                                 f"{[str(out / table / part / f) for f in p['files']]})"
+                                 ).fetchall()[0][0]
+                assert got == p["rows"], (table, part)
+                listed |= {f"{table}/{part}/{f}" for f in p["files"]}
+    assert set(files(out)) == listed
+    got = duckdb.sql(f"SELECT machine_id, seq, local_day FROM read_parquet("
+                     f"'{out}/cycles/*/*/*.parquet')").fetchall()
+    want = db.execute("SELECT machine_id, seq, day FROM cycle_facts").fetchall()
+    assert sorted(got) == sorted(want)
+
+
 @pytest.fixture
 def shard_a(tmp_path):
     st = Store(tmp_path / "a.duckdb")
@@ -235,6 +254,7 @@ def test_exports_are_incremental_and_idempotent(shard_a, tmp_path):
     assert 0 < s.tables["cycles"]["written"] < s.tables["cycles"]["partitions"]
     assert s.tables["operating"]["written"] == 0
     before = check()
+    assert_files_as_listed(shard_a.con, out)
     # rows gone from the database (an operator's cleanup): their partitions go too
     shard_a.con.execute("DELETE FROM operating WHERE customer_id = 'gravel'").fetchall()
     s = export_lake(shard_a.con, out)
@@ -279,6 +299,35 @@ def test_a_crash_mid_export_leaves_a_readable_lake(shard_a, tmp_path, monkeypatc
         assert_same(shard_a.con, con)
     finally:
         con.close()
+    assert_files_as_listed(shard_a.con, out)
+    assert export_lake(shard_a.con, out).written() == 0
+
+
+def test_a_machine_in_two_collectors_reads_once(shard_a, tmp_path):
+    """A machine whose customer moved to another collector's part of the key space has
+    a registry row in both: the lake reads its latest, once, so no cycle is counted
+    twice through the registry."""
+    b = Store(tmp_path / "b.duckdb")
+    try:
+        build(b, SHARD_B, 2)
+        b.upsert_machine(wire.Hello(1, "rockco", "A1", "L180", 9.0, "t3"), NOW + 9999)
+        b.insert_cycles([("rockco", "A1", wire.CycleSummary(
+            1000 + i, "short_loading", T0 + 7 * 86400 + 60 * i, T0 + 7 * 86400 + 60 * i + 40,
+            "flbfub", 3.0, 8.0, 0.1)) for i in range(5)], NOW + 9999)
+        out = tmp_path / "lake"
+        export_lake(shard_a.con, out)
+        export_lake(b.con, out)
+        con = open_lake(out)
+        try:
+            assert con.execute("SELECT customer_id, model, max_load FROM machines WHERE "
+                               "machine_id = 'A1'").fetchall() == [("rockco", "L180", 9.0)]
+            assert con.execute("SELECT count(*) FROM cycle_facts WHERE machine_id = 'A1'"
+                               ).fetchall() == [(155,)]
+            assert con.execute("SELECT count(*) FROM machines").fetchall() == [(6,)]
+        finally:
+            con.close()
+    finally:
+        b.close()
 
 
 OLD_SCHEMA = """
