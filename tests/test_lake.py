@@ -27,7 +27,7 @@ KINDS = ["short_loading", "short_loading", "long_loading", "cleaning", "dormant"
 #: customer: {machine: time zone (None: never set, UTC)}
 SHARD_A = {"acme": {"A1": "Europe/Stockholm", "A2": None, "A3": "America/Chicago"},
            "gravel": {"G1": "UTC"}}
-SHARD_B = {"rockco": {"R1": "Asia/Kolkata", "R2": "America/Chicago"}}
+SHARD_B = {"rockco": {"R1": "Asia/Kolkata", "R2": "America/Chicago"}, "007": {"B7": None}}
 
 
 def build(st: Store, fleet: dict[str, dict[str, str | None]], seed: int) -> None:
@@ -198,7 +198,7 @@ def test_two_collectors_export_into_one_lake(shard_a, tmp_path):
         try:
             assert_same(both.con, con)
             assert con.execute("SELECT count(DISTINCT customer_id) FROM machine_profile"
-                               ).fetchall() == [(3,)]
+                               ).fetchall() == [(4,)]
         finally:
             con.close()
         # each shard's export again writes nothing, and leaves the other's files alone
@@ -323,11 +323,29 @@ def test_a_machine_in_two_collectors_reads_once(shard_a, tmp_path):
                                "machine_id = 'A1'").fetchall() == [("rockco", "L180", 9.0)]
             assert con.execute("SELECT count(*) FROM cycle_facts WHERE machine_id = 'A1'"
                                ).fetchall() == [(155,)]
-            assert con.execute("SELECT count(*) FROM machines").fetchall() == [(6,)]
+            assert con.execute("SELECT count(*) FROM machines").fetchall() == [(7,)]
         finally:
             con.close()
     finally:
         b.close()
+
+
+def test_a_customer_id_that_looks_like_a_date(tmp_path):
+    """Partition values are text: a lake whose one customer is 2026-3-1 reads it as
+    written (DuckDB guessing types reads the date 2026-03-01)."""
+    st = Store(tmp_path / "n.duckdb")
+    try:
+        build(st, {"2026-3-1": {"B7": None, "D1": "Europe/Stockholm"}}, 3)
+        export_lake(st.con, tmp_path / "lake")
+        con = open_lake(tmp_path / "lake")
+        try:
+            assert_same(st.con, con)
+            assert con.execute("SELECT DISTINCT customer_id FROM machine_profile ORDER BY 1"
+                               ).fetchall() == [("2026-3-1",)]
+        finally:
+            con.close()
+    finally:
+        st.close()
 
 
 OLD_SCHEMA = """
@@ -382,10 +400,17 @@ def test_a_lake_of_the_release_before(shard_a, tmp_path):
     cycle is there twice."""
     out = tmp_path / "lake"
     out.mkdir()
-    shard_a.con.execute(
-        f"COPY (SELECT *, strftime(started_at AT TIME ZONE 'UTC', '%Y-%m-%d') AS day FROM "
-        f"cycles) TO '{out / 'cycles'}' (FORMAT parquet, PARTITION_BY (customer_id, day), "
-        "FILENAME_PATTERN 'data_{i}')").fetchall()
+    for half in (0, 1):         # a partition of that export could hold several files
+        shard_a.con.execute(
+            f"COPY (SELECT *, strftime(started_at AT TIME ZONE 'UTC', '%Y-%m-%d') AS day "
+            f"FROM cycles WHERE seq % 2 = {half}) TO '{tmp_path / str(half)}' (FORMAT "
+            "parquet, PARTITION_BY (customer_id, day), FILENAME_PATTERN 'data_{i}')"
+        ).fetchall()
+        for f in (tmp_path / str(half)).glob("*/*/data_0.parquet"):
+            dest = out / "cycles" / f.parent.parent.name / f.parent.name
+            dest.mkdir(parents=True, exist_ok=True)
+            f.rename(dest / f"data_{half}.parquet")
+    assert len(list(out.rglob("data_1.parquet"))) == 6
     con = open_lake(out)
     try:
         assert con.execute("SELECT count(*) FROM cycles").fetchall() == [(640,)]
