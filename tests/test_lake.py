@@ -342,6 +342,12 @@ def test_a_customer_id_that_looks_like_a_date(tmp_path):
             assert_same(st.con, con)
             assert con.execute("SELECT DISTINCT customer_id FROM machine_profile ORDER BY 1"
                                ).fetchall() == [("2026-3-1",)]
+            # the README's statement for DuckDB itself
+            readme = duckdb.sql(
+                f"SELECT customer_id, count(*) FROM read_parquet('{tmp_path}/lake/cycles/*/*/"
+                "*.parquet', hive_partitioning = true, hive_types = {'customer_id': VARCHAR, "
+                "'day': DATE}) GROUP BY 1").fetchall()
+            assert readme == [("2026-3-1", 340)]
         finally:
             con.close()
     finally:
