@@ -264,6 +264,10 @@ def test_exports_are_incremental_and_idempotent(shard_a, tmp_path):
         all(k.startswith("operating/customer_id=gravel/") for k in before if k not in now)
     assert not (out / "operating" / "customer_id=gravel").exists()
     assert export_lake(shard_a.con, out).written() == 0
+    # a file removed by hand is written again at the next export
+    next(iter(sorted((out / "cycles").glob("*/*/*.parquet")))).unlink()
+    assert export_lake(shard_a.con, out).written() == 1
+    check()
 
 
 def test_a_crash_mid_export_leaves_a_readable_lake(shard_a, tmp_path, monkeypatch):
