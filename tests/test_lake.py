@@ -404,6 +404,35 @@ def test_a_file_from_before_time_zones_and_operating_hours(tmp_path):
         con.close()
 
 
+def test_an_old_collector_and_a_new_one_in_one_lake(shard_a, tmp_path):
+    """Files of two shapes (an older collector's registry without tz and the AEMP
+    fields beside this release's): each column is read by name, the missing ones NULL."""
+    old = tmp_path / "old.duckdb"
+    con = duckdb.connect(str(old))
+    con.execute(OLD_SCHEMA)
+    con.execute("INSERT INTO machines VALUES ('M1', 'old', 'L60', 3.0, 't', "
+                "to_timestamp(1.7e9), to_timestamp(1.7e9))")
+    con.execute("INSERT INTO cycles VALUES ('old', 'M1', 0, 'short_loading', "
+                "to_timestamp(1.7e9), to_timestamp(1.7e9 + 60), 'flbfub', 3.0, 2.5, 0.1, 0, "
+                "NULL, to_timestamp(1.7e9))")
+    out = tmp_path / "lake"
+    export_lake(con, out, shard="0123456789ab")
+    con.close()
+    export_lake(shard_a.con, out)
+    lake = open_lake(out)
+    try:
+        got = lake.execute("SELECT machine_id, customer_id, model, max_load, tz FROM machines "
+                           "ORDER BY machine_id").fetchall()
+        assert got == [("A1", "acme", "L150", 7.5, "Europe/Stockholm"),
+                       ("A2", "acme", "L120", 6.0, None),
+                       ("A3", "acme", "L120", 6.0, "America/Chicago"),
+                       ("G1", "gravel", "L120", 6.0, "UTC"), ("M1", "old", "L60", 3.0, None)]
+        assert lake.execute("SELECT loads, tonnes, model FROM machine_profile WHERE "
+                            "machine_id = 'M1'").fetchall() == [(1, 2.5, "L60")]
+    finally:
+        lake.close()
+
+
 def test_a_lake_of_the_release_before(shard_a, tmp_path):
     """The export before the lake wrote cycles/customer_id=*/day=*/data_0.parquet only:
     it reads (cycles, no registry), and exporting into it replaces those files, so no
