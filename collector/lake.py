@@ -228,7 +228,7 @@ def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
     whose file access is confined to ``out`` (a serving collector's): everything it
     writes is under ``out``. Reads one snapshot of the database (a read-only
     transaction)."""
-    out = Path(out)
+    out = Path(out).resolve()        # as Store.confine lists it
     shard = shard or shard_of(con)
     if not _SHARD.fullmatch(shard):
         raise LakeError(f"shard name {shard!r}: expected 12 hex digits")
@@ -281,11 +281,16 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
                                 f"VARCHAR) FROM ({src}) s GROUP BY {by}").fetchall():
         k = _key(parts, tuple(v))
         now[k], values[k] = (int(n), str(h)), v
-    changed = sorted(k for k, (n, h) in now.items()
-                     if k not in before or before[k].get("rows") != n
-                     or before[k].get("hash") != h
-                     or not all((out / table / k / f).exists()
-                                for f in before[k].get("files", [None])))
+    def held(k: str, n: int, h: str) -> bool:
+        """The lake holds partition k as the database has it (its files still there)."""
+        b = before.get(k)
+        if not isinstance(b, dict) or b.get("rows") != n or b.get("hash") != h:
+            return False
+        names = b.get("files")
+        return bool(names) and all(isinstance(f, str) and (out / table / k / f).is_file()
+                                   for f in names)
+
+    changed = sorted(k for k, (n, h) in now.items() if not held(k, n, h))
     gone = sorted(set(before) - set(now))
     result = {k: v for k, v in before.items() if k in now}
     if changed:
@@ -325,15 +330,39 @@ def _lake_files(lake: Path, table: str) -> str | None:
 
 def check_lake(path: str | Path) -> Path:
     """``path`` if it is a lake directory (LakeError otherwise)."""
+    return _manifests(path)[0]
+
+
+def _manifests(path: str | Path) -> tuple[Path, list[dict]]:
+    """The lake directory and its manifests (LakeError if it is none)."""
     lake = Path(path)
     if not lake.is_dir():
         raise LakeError(f"{path}: no such lake directory")
     if not any((lake / t).is_dir() for t in LAKE_TABLES) and not (lake / MANIFESTS).is_dir():
         raise LakeError(f"{path}: not a lake (no {', '.join(LAKE_TABLES)} or {MANIFESTS} "
                         "directory in it)")
-    for m in sorted((lake / MANIFESTS).glob("*.json")):
-        _read_manifest(m)                   # a newer format is refused, not misread
-    return lake
+    # a newer format is refused, not misread
+    return lake, [_read_manifest(m) for m in sorted((lake / MANIFESTS).glob("*.json"))]
+
+
+def _shape(lake: Path, table: str, manifests: list[dict]) -> set[str] | None:
+    """The columns of ``table``'s files when the manifests list every one of them and
+    agree on the columns and their types (None otherwise: the files must be asked, all
+    of them)."""
+    listed: set[str] = set()
+    shapes = set()
+    for m in manifests:
+        t = m.get("tables", {}).get(table)
+        if not isinstance(t, dict):
+            continue
+        shapes.add(tuple(tuple(c) for c in t.get("columns", [])))
+        for part, p in t.get("partitions", {}).items():
+            listed |= {str(lake / table / part / f) for f in p.get("files", [])}
+    if len(shapes) != 1:
+        return None
+    depth = 1 if LAKE_TABLES.get(table) is None else 2
+    on_disk = {str(p) for p in (lake / table).glob("/".join(["*"] * depth) + "/*.parquet")}
+    return {c[0] for c in next(iter(shapes))} if on_disk <= listed else None
 
 
 def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnection:
@@ -343,9 +372,12 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
     configuration is locked."""
     from collector.store import table_ddl
     from collector.views import create_views
-    lake = check_lake(path).resolve()
+    lake, manifests = _manifests(path)
+    lake = lake.resolve()
     con = duckdb.connect(":memory:")
     try:
+        # every view binds the tables' scans again: read each file's footer once
+        con.execute("SET parquet_metadata_cache = true").fetchall()
         for table, ddl in table_ddl().items():
             files = _lake_files(lake, table) if table in LAKE_TABLES else None
             if files is None:
@@ -355,9 +387,12 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
                                     f"CREATE TEMP TABLE _shape_{table}", 1)).fetchall()
             want = _columns(con, f"_shape_{table}")
             con.execute(f"DROP TABLE _shape_{table}").fetchall()
+            found = _shape(lake, table, manifests)
+            # files of one shape (as the manifests say) need not all be opened to bind
             scan = (f"read_parquet({_q(files)}, hive_partitioning = true, "
-                    "hive_types_autocast = false, union_by_name = true)")
-            found = {c for c, _ in _columns_of(con, f"SELECT * FROM {scan}")}
+                    f"hive_types_autocast = false, union_by_name = {found is None})")
+            if found is None:
+                found = {c for c, _ in _columns_of(con, f"SELECT * FROM {scan}")}
             sel = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"' if c in found
                             else f'CAST(NULL AS {t}) AS "{c}"' for c, t in want)
             body = f"SELECT {sel} FROM {scan}"
