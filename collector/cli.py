@@ -774,7 +774,8 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("sql", help="run a read-only SQL query on the fleet database",
                        description="Run a read-only query and print the result. Works while "
                                    "`serve` runs on the same file (the query then goes "
-                                   "through the collector).",
+                                   "through the collector), or over the Parquet lake "
+                                   "(--lake DIR) that one or more collectors export.",
                        epilog=SQL_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     where = q.add_mutually_exclusive_group(required=True)
     where.add_argument("--db", metavar="FILE", help="the fleet database (DuckDB)")
@@ -941,8 +942,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "written; several collectors export into one OUT side "
                                    "by side. Query it with `fleet-collector sql --lake "
                                    "OUT`.")
-    x.add_argument("--db", required=True, metavar="FILE")
-    x.add_argument("--out", required=True, metavar="DIR")
+    x.add_argument("--db", required=True, metavar="FILE",
+                   help="the fleet database, not in use by a running collector")
+    x.add_argument("--out", required=True, metavar="DIR",
+                   help="the lake (created if missing; other collectors' files in it are "
+                        "left alone)")
     x.set_defaults(run=_export)
     from collector import bench
     b = sub.add_parser("bench", help="ingest throughput from many concurrent agents",
