@@ -255,6 +255,11 @@ def test_exports_are_incremental_and_idempotent(shard_a, tmp_path):
     assert s.tables["operating"]["written"] == 0
     before = check()
     assert_files_as_listed(shard_a.con, out)
+    # a machine says hello again (a new bucket, seen later): the registry's partition only
+    shard_a.upsert_machine(wire.Hello(1, "gravel", "G1", "L120", 6.4, "t9"), NOW + 500)
+    s = export_lake(shard_a.con, out)
+    assert s.tables["machines"]["written"] == 1 and s.written() == 1, s.summary()
+    check()
     # rows gone from the database (an operator's cleanup): their partitions go too
     shard_a.con.execute("DELETE FROM operating WHERE customer_id = 'gravel'").fetchall()
     s = export_lake(shard_a.con, out)
