@@ -201,7 +201,11 @@ def _place(staged: Path, final: Path, shard: str) -> list[str]:
             os.replace(legacy[0], final / name)
             legacy = legacy[1:]
         else:
-            os.replace(src, final / name)
+            try:
+                os.replace(src, final / name)
+            except FileNotFoundError:     # another collector removed the emptied directory
+                final.mkdir(parents=True, exist_ok=True)
+                os.replace(src, final / name)
     for p in final.iterdir():
         if (_ours(shard, p.name) and p.name not in names) or _LEGACY.fullmatch(p.name):
             p.unlink()
@@ -281,6 +285,7 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
                                 f"VARCHAR) FROM ({src}) s GROUP BY {by}").fetchall():
         k = _key(parts, tuple(v))
         now[k], values[k] = (int(n), str(h)), v
+
     def held(k: str, n: int, h: str) -> bool:
         """The lake holds partition k as the database has it (its files still there)."""
         b = before.get(k)
