@@ -534,3 +534,27 @@ def test_a_newer_lake_format_is_refused(shard_a, tmp_path):
         open_lake(out)
     with pytest.raises(lake_mod.LakeError, match="newer than this release"):
         export_lake(shard_a.con, out)
+
+
+def test_a_partition_directory_removed_meanwhile(shard_a, tmp_path, monkeypatch):
+    """Another collector may remove a partition directory it emptied just as this one
+    places a file there: the directory is made again, nothing is lost."""
+    import os
+    real, gone = os.replace, []
+
+    def racing(src, dst):
+        d = Path(dst).parent
+        if not gone and "_staging" not in d.parts and not any(d.iterdir()):
+            d.rmdir()                       # the other collector's cleanup, just now
+            gone.append(d)
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", racing)
+    export_lake(shard_a.con, tmp_path / "lake")
+    monkeypatch.setattr(os, "replace", real)
+    assert gone
+    con = open_lake(tmp_path / "lake")
+    try:
+        assert_same(shard_a.con, con)
+    finally:
+        con.close()
