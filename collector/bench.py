@@ -104,7 +104,8 @@ def _synthetic_cycles(n: int, first: int = 0) -> str:
                CASE WHEN k LIKE '%loading' THEN (i % 97) * 1.0 END::DOUBLE AS distance,
                CASE WHEN k LIKE '%loading' THEN 3 + (i % 300) / 100.0 END::DOUBLE AS load,
                0.08::DOUBLE AS fuel, 0::INTEGER AS edits, 'op' || (i % 7) AS operator,
-               to_timestamp(1.7e9) AS received_at
+               to_timestamp(1.7e9) AS received_at,
+               CASE WHEN k LIKE '%loading' THEN 0.05 + (i % 11) / 100.0 END::DOUBLE AS load_sd
         FROM (SELECT i, i % 1000 AS m, i // 1000 AS s,
                      ['short_loading', 'short_loading', 'long_loading', 'cleaning',
                       'dormant'][1 + i % 5] AS k FROM range({int(first)}, {int(first + n)}) t(i))"""

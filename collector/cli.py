@@ -19,7 +19,7 @@ import zenoh
 
 from collector.store import QueryError
 from shared import wire
-from shared.cli import add_version, run_command
+from shared.cli import add_diagnostics, add_version, parse, run_command
 from shared.errors import UsageError
 from shared.ids import ID_RULE, check_id
 from shared.zconfig import check_endpoint, client_config, open_session
@@ -676,6 +676,11 @@ def _sql(args) -> int:
     if cap is not None and cap < 1:
         raise UsageError(f"--max-rows {cap}: give 1 or more (leave it out for all rows)")
     out = sys.stdout
+    if args.query == "-":
+        if sys.stdin.isatty():
+            raise UsageError("sql -: reads the query from standard input, which is a "
+                             "terminal (pipe it in: ... | fleet-collector sql --db F -)")
+        args.query = sys.stdin.read()
     if args.lake is not None:
         if args.cert:
             raise UsageError("--cert queries a running collector; a lake is read directly "
@@ -783,7 +788,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="instead: the Parquet lake the collectors export (serve "
                             "--export DIR, fleet-collector export), every collector's "
                             "part of it, with the same tables and views")
-    q.add_argument("query", help='e.g. "SELECT kind, count(*) FROM cycles GROUP BY 1"')
+    q.add_argument("query", help='e.g. "SELECT kind, count(*) FROM cycles GROUP BY 1"; - '
+                                 'reads it from standard input')
     g = q.add_mutually_exclusive_group()
     g.add_argument("--csv", action="store_true", help="CSV with a header row")
     g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
@@ -872,9 +878,14 @@ def build_parser() -> argparse.ArgumentParser:
     mt.add_argument("--json", action="store_true", help="JSON Lines, one recommendation each")
     mt.set_defaults(run=_match)
     rp = sub.add_parser("report", help="write a self-contained HTML usage report",
-                        description="Write OUT/report.html for one customer: time share per "
-                                    "activity, r and load histograms, operators, daily "
-                                    "trend, configuration recommendations.")
+                        description="Write OUT/report.html for one customer, for its "
+                                    "fleet manager: the period covered, a glossary, time "
+                                    "share per activity, the machines, loaded distance and "
+                                    "bucket load histograms, operators, daily tonnes per "
+                                    "hour over each machine's local days, the weighbridge "
+                                    "reconciliation where there are tickets, and the "
+                                    "configuration recommendations with the figures each "
+                                    "rests on.")
     _office(rp)
     rp.add_argument("--out", required=True, metavar="DIR")
     rp.add_argument("--catalog", metavar="FILE")
@@ -956,10 +967,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(run=bench.run)
     from collector import tickets
     tk, tki = tickets.add_parser(sub)
-    for sp in (s, q, ms, pk, mt, rp, ae, rv, fc, x, b, tk, tki):
-        sp.add_argument("--log-level", default="INFO" if sp in (s, ae) else "WARNING",
-                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-        sp.add_argument("--debug", action="store_true", help="tracebacks on errors")
+    for sp in (s, ae):                   # services: a line per meaningful event
+        sp.set_defaults(log_default="INFO")
+    add_diagnostics(p)
     return p
 
 
@@ -976,7 +986,7 @@ def _ids_checked(run):
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse(build_parser(), argv)
     args.run = _ids_checked(args.run)
     return run_command(args, (duckdb.Error,), "collector")
 

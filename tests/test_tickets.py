@@ -398,6 +398,7 @@ def test_an_old_file_without_tickets_reads(tmp_path):
     old = SCHEMA.split("CREATE TABLE IF NOT EXISTS tickets")[0] + "CREATE TABLE IF NOT " \
         "EXISTS presence" + SCHEMA.split("CREATE TABLE IF NOT EXISTS presence")[1]
     con.execute(old)
+    con.execute("ALTER TABLE cycles DROP COLUMN load_sd")   # nor the load's uncertainty
     con.execute("INSERT INTO cycles VALUES ('c', 'm1', 1, 'short_loading', "
                 "to_timestamp(1.77e9), to_timestamp(1.77e9 + 30), 'flbfub', 5, 4, 0.2, 0, "
                 "NULL, now())")
@@ -442,7 +443,7 @@ def test_report_and_match_show_the_drift(fleet, tmp_path):
     f.st.close()
     db = tmp_path / "f0.duckdb"
     page = build_report(lambda q: run_sql(str(db), q), "c", tmp_path / "rep").read_text()
-    assert "Weighbridge reconciliation" in page and page.count("data:image/png") == 4
+    assert "Weighbridge reconciliation" in page and page.count("<svg") == 4
     cells = re.findall(r'data-view="machine_reconciliation" data-machine="([^"]+)" '
                        r'data-day="([^"]+)" data-col="(\w+)">([^<]*)<', page)
     assert len(cells) == 2 * len(RECON_COLS)
