@@ -50,9 +50,10 @@ def build(st: Store, fleet: dict[str, dict[str, str | None]], seed: int) -> None
                 dist = None if kind == "dormant" or rnd.random() < 0.1 else \
                     round(rnd.uniform(1, 150), 2)
                 op = rnd.choice(["op1", "op2", None])
+                sd = None if load is None or rnd.random() < 0.2 else round(load * 0.08, 4)
                 cycles.append(wire.CycleSummary(seq, kind, round(t, 3), round(t + length, 3),
                                                 "flbfub", dist, load, round(length / 900, 4),
-                                                0, op))
+                                                0, op, load_sd=sd))
                 t += length + rnd.uniform(5, 1800)
             st.insert_cycles([(customer, machine, c) for c in cycles], NOW)
             if machine.endswith("2"):
@@ -402,7 +403,9 @@ def test_a_file_from_before_time_zones_and_operating_hours(tmp_path):
             assert lake.execute("SELECT tz, pin FROM machines").fetchall() == [(None, None)]
             assert snapshot(lake, "SELECT * EXCLUDE (tz, oem_name, serial_number, pin) FROM "
                             "machines") == snapshot(con, "machines")
-            assert snapshot(lake, "cycles") == snapshot(con, "cycles")
+            assert snapshot(lake, "SELECT * EXCLUDE (load_sd) FROM cycles") == \
+                snapshot(con, "cycles")
+            assert lake.execute("SELECT count(load_sd) FROM cycles").fetchall() == [(0,)]
         finally:
             lake.close()
     finally:
