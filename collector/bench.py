@@ -67,6 +67,22 @@ def _sender(port: int, machines: list[str], per_machine: int, batch: int, t0: fl
     print(json.dumps({"errors": errors, "latency": lat}))
 
 
+def start_collector(db: Path, log_level: str) -> tuple[subprocess.Popen, int]:
+    """A collector on a free loopback port and a fresh database, once it is up (at most
+    20 s); the caller stops it."""
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        port = so.getsockname()[1]
+    col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
+                            "--listen", f"tcp/127.0.0.1:{port}", "--log-level", log_level])
+    side = Path(str(db) + ".collector.json")
+    for _ in range(400):
+        if side.exists() or col.poll() is not None:
+            break
+        time.sleep(0.05)
+    return col, port
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--agents", type=int, default=50)
     ap.add_argument("--per-agent", type=int, default=4000, help="summaries per agent")
@@ -273,19 +289,10 @@ def run(args: argparse.Namespace) -> int:
             for v in PROFILE_QUERIES:
                 print(f"  SELECT * FROM {v:<18} {res[v]:.3f} s")
         return 0
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        port = so.getsockname()[1]
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "bench.duckdb"
-        col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
-                                "--listen", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"])
+        col, port = start_collector(db, "WARNING")
         try:
-            side = Path(str(db) + ".collector.json")
-            for _ in range(400):
-                if side.exists():
-                    break
-                time.sleep(0.05)
             machines = [f"B{i:03d}" for i in range(args.agents)]
             groups = [machines[i::args.procs] for i in range(args.procs)]
             # cycles 30 s apart, all in the past (later than now + 1 day is implausible)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -114,20 +113,11 @@ def _p(xs: list[float], q: float) -> float:
 
 
 def flood_bench(batches: int = 150, size: int = 100, procs: int = 1) -> dict:
-    with socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        port = so.getsockname()[1]
+    from collector.bench import start_collector
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "bench.duckdb"
-        col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db",
-                                str(db), "--listen", f"tcp/127.0.0.1:{port}",
-                                "--log-level", "ERROR"])
+        col, port = start_collector(db, "ERROR")
         try:
-            side = Path(str(db) + ".collector.json")
-            for _ in range(400):
-                if side.exists():
-                    break
-                time.sleep(0.05)
             t0 = time.time() - 30 * 2 * batches * size - 3600
             quiet = _honest(port, batches, size, 0, t0)
             floods = [subprocess.Popen(["nice", "-n", "10", sys.executable, "-m",
