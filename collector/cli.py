@@ -138,7 +138,8 @@ class _CollectorRows:
         self.shown, self.left_out, self.exact = 0, 0, True
         tls, key = _tls_of(info), info["sql_key"]
         if cert is not None:                  # a customer's office certificate
-            customer = _cert_customer(cert, customer)
+            if customer is None:              # (open_rows has checked it against --customer)
+                customer = _cert_customer(cert, None)
             key = f"{key}/{customer}"
             if tls is not None:
                 tls = (tls[0], str(cert), str(Path(cert).with_suffix(".key")))
@@ -341,9 +342,11 @@ def _complete(db: str, max_rows: int, timeout: float, customer: str | None = Non
     """A query function for the office commands: all rows of a query, or an error if
     there are more than ``max_rows`` (a report on part of the data would mislead).
     With ``cert``, as that customer's office (through the running collector)."""
+    if cert is not None:                  # the certificate read once, not per query
+        customer = _cert_customer(cert, customer)
+
     def query(sql: str) -> wire.SqlResult:
-        res = run_sql(db, sql, max_rows, timeout, customer if cert is None else
-                      _cert_customer(cert, customer), cert)
+        res = run_sql(db, sql, max_rows, timeout, customer, cert)
         if res.truncated:
             raise UsageError(f"{db}: a query of this command gave more than {max_rows} rows; "
                              "narrow it (e.g. --customer) or split the database")

@@ -31,6 +31,7 @@ from collector.views import BAND_Z
 from shared import wire
 from shared.profile import LoadModel, load_profile
 from tests.test_rules import ask
+from tests.test_wire import SummaryV3
 
 # -- the model ------------------------------------------------------------------------
 
@@ -158,19 +159,6 @@ def _cycle(seq, load=5.0, sd=None, kind="short_loading"):
     return wire.CycleSummary(seq=seq, kind=kind, start=now - 3600 + 40 * seq,
                              end=now - 3600 + 40 * seq + 30, events="flbfub", distance=2.0,
                              load=load, fuel=0.1, load_sd=sd)
-
-
-class SummaryV3(msgspec.Struct, array_like=True, frozen=True):
-    seq: int
-    kind: str
-    start: float
-    end: float
-    events: str
-    distance: float | None
-    load: float | None
-    fuel: float
-    edits: int = 0
-    operator: str | None = None
 
 
 class BatchV3(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
