@@ -13,7 +13,7 @@ from agent.cycles.patterns import compile_regex, default_patterns, load_patterns
 from agent.events.detector import Event
 from shared.errors import PatternError
 
-IMPLEMENTATIONS = [False] + ([True] if matcher._fm is not None else [])
+IMPLEMENTATIONS = [False] + ([True] if matcher.available() else [])
 
 
 def run(word, patterns=None, optional=(), times=None, letters=None):
@@ -200,7 +200,7 @@ priority = 10
 """
 
 
-@pytest.mark.parametrize("compiled", [False] + ([True] if matcher._fm is not None else []))
+@pytest.mark.parametrize("compiled", [False] + ([True] if matcher.available() else []))
 @pytest.mark.parametrize("spec, want", [
     # the stop after the cycle is a dormant cycle of its own, not the cycle's tail
     ("f@0 l@2 u@5 d@8 a@20 f@40", [("stockpiling", "flu"), ("dormant", "da")]),

@@ -105,7 +105,7 @@ def test_history_is_bounded():
     assert t[0] >= 1990.0 - 240.0 - 10.0
 
 
-@pytest.mark.skipif(load._fast is None, reason="compiled load estimator not in use")
+@pytest.mark.skipif(not load.available(), reason="compiled load estimator not in use")
 @settings(max_examples=200, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 3000), robust=st.booleans(),
        rate=st.sampled_from([10.0, 20.0, 50.0]), decimals=st.integers(0, 2))
@@ -130,7 +130,7 @@ def test_compiled_load_estimate_equals_the_reference(seed, n, robust, rate, deci
         standby_pressure(pls, idle, compiled=False)
 
 
-@pytest.mark.skipif(load._fast is None, reason="compiled load estimator not in use")
+@pytest.mark.skipif(not load.available(), reason="compiled load estimator not in use")
 @pytest.mark.parametrize("method,rate", [("standby", 20), ("standby", 50), ("paper", 10)])
 def test_compiled_load_estimator_chooses_the_windows_of_the_reference(method, rate):
     """The whole LoadEstimator.estimate, window choice included (the look back for the

@@ -18,7 +18,7 @@ from agent.identifier import Identifier
 from agent.simulate.generate import Scenario, simulate
 from tests.conftest import profile_of, samples_of
 
-pytestmark = pytest.mark.skipif(matcher._fm is None, reason="compiled matcher not in use")
+pytestmark = pytest.mark.skipif(not matcher.available(), reason="compiled matcher not in use")
 
 #: a pattern set that uses everything: two edits, pauses, short expiry, a loop of d
 STRESS = parse_patterns({"pattern": [
@@ -94,7 +94,7 @@ def test_a_long_stream_survives_arena_compaction():
             items.append((rnd.choice("flbfbuflbbfu" + "da"), False, rnd.uniform(0.05, 4.0)))
     a, b = compare(STRESS, events(items), check_every=997)
     assert a.export() == b.export()
-    nodes, compactions = matcher._fm.stats(b._h)
+    nodes, compactions = matcher._core.stats(b._h)
     assert compactions >= 2 and nodes < 65536
 
 

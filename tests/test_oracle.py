@@ -19,7 +19,7 @@ from agent.cycles.matcher import Matcher
 from agent.cycles.patterns import load_patterns
 from agent.events.detector import Event
 
-MATCHERS = [False] + ([True] if matcher_mod._fm is not None else [])
+MATCHERS = [False] + ([True] if matcher_mod.available() else [])
 SIGMA = "abdflu"
 
 #: the figures' transitions, (state, letter, next state), and their accepting states

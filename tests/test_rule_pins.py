@@ -33,8 +33,8 @@ from tests.conftest import build, profile_of, samples_of
 
 K = 0.05   # metres per shaft radian
 DETECTORS = [False] + ([True] if fast.available() else [])
-MATCHERS = [False] + ([True] if matcher_mod._fm is not None else [])
-LOADS = [False] + ([True] if load._fast is not None else [])
+MATCHERS = [False] + ([True] if matcher_mod.available() else [])
+LOADS = [False] + ([True] if load.available() else [])
 P = IdentifierParams()
 
 

@@ -384,7 +384,7 @@ def test_load_sd_is_the_same_whatever_the_chunking_and_the_implementation():
     whole = run(1 << 20, False)
     assert sum(sd is not None for _, _, sd in whole) >= 5
     assert run(37, False) == whole
-    if load_module._fast is not None:
+    if load_module.available():
         got = run(37, None)
         assert [g[0] for g in got] == [w[0] for w in whole]
         for (_, _, a), (_, _, b) in zip(got, whole, strict=True):

@@ -279,8 +279,8 @@ def _machine() -> str:
     except OSError:
         pass
     cores = [name for name, ok in (("detector", fast.available()),
-                                   ("matcher", matcher._fm is not None),
-                                   ("load", load._fast is not None)) if ok]
+                                   ("matcher", matcher.available()),
+                                   ("load", load.available())) if ok]
     return (f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
             f"numpy {np.__version__}, compiled cores: {', '.join(cores) or 'none'}")
 

@@ -13,8 +13,10 @@
 #include <stdlib.h>
 #include <string.h>
 
-enum { L_A = 0, L_B = 1, L_D = 2, L_F = 3, L_L = 4, L_U = 5, L_BF = 6, NLET = 6 };
-static const char LETTER[7] = {'a', 'b', 'd', 'f', 'l', 'u', '?'};
+#include "seam.h"   /* event codes, generated from agent/accel/seam.py */
+
+#define NLET EV_SINGLE       /* the one-letter codes: transition tables have a row each */
+static const char LETTER[NLET + 1] = EV_LETTERS;
 
 typedef struct {
     int pat, pos, cost, len;   /* len: letters in the word */
@@ -126,7 +128,7 @@ static int derive(fm_state *s, const thread_t *th, int pos, int cost, int letter
 static int step(fm_state *s, int64_t i, int code, double t, int optional, int *acc) {
     if (s->nn > s->compact_at && compact(s)) return -1;
     int letters[2], nl = 0;
-    if (code == L_BF) { letters[0] = L_B; letters[1] = L_F; nl = 2; }
+    if (code == EV_BF) { letters[0] = EV_B; letters[1] = EV_F; nl = 2; }
     else { letters[0] = code; nl = 1; }
     s->nnx = 0;
     for (int k = 0; k < s->nth; k++) {
@@ -135,8 +137,8 @@ static int step(fm_state *s, int64_t i, int code, double t, int optional, int *a
         if (t - th->start_t > s->max_dur[P]) continue;
         if (!isnan(th->paused)) {
             if (optional) add(s, th);
-            else if (code == L_A && t - th->paused <= s->pause_max[P]) {
-                if (derive(s, th, th->pos, th->cost, L_A, i, NAN, 1)) return -1;
+            else if (code == EV_A && t - th->paused <= s->pause_max[P]) {
+                if (derive(s, th, th->pos, th->cost, EV_A, i, NAN, 1)) return -1;
             }
             continue;
         }
@@ -156,11 +158,11 @@ static int step(fm_state *s, int64_t i, int code, double t, int optional, int *a
         } else {
             if (edit && (s->edit_mask[P] >> code & 1))  /* an extra event */
                 if (derive(s, th, th->pos, th->cost + 1, code, i, NAN, 0)) return -1;
-            if (code == L_D && s->pause_max[P] > 0)
-                if (derive(s, th, th->pos, th->cost, L_D, i, t, 0)) return -1;
+            if (code == EV_D && s->pause_max[P] > 0)
+                if (derive(s, th, th->pos, th->cost, EV_D, i, t, 0)) return -1;
         }
     }
-    if (!optional && code != L_BF) {  /* cycles start at a real event */
+    if (!optional && code != EV_BF) {  /* cycles start at a real event */
         for (int P = 0; P < s->np; P++) {
             int c = s->base[P] * NLET + code;
             for (int j = s->soff[c]; j < s->soff[c + 1]; j++) {
@@ -349,7 +351,7 @@ static PyObject *py_step(PyObject *self, PyObject *args) {
     if (!PyArg_ParseTuple(args, "OLidp", &cap, &i, &code, &t, &optional)) return NULL;
     fm_state *s = get(cap);
     if (!s) return NULL;
-    if (code < 0 || code > L_BF) { PyErr_SetString(PyExc_ValueError, "bad event code"); return NULL; }
+    if (code < 0 || code > EV_BF) { PyErr_SetString(PyExc_ValueError, "bad event code"); return NULL; }
     int acc[3 * 64 + 8];
     int *a = s->nstates * 3 + 1 <= (int)(sizeof(acc) / sizeof(int)) ? acc :
              (int *)malloc(sizeof(int) * ((size_t)s->nstates * 3 + 1));
@@ -544,4 +546,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastmatch",
                                     "Compiled thread set of the cycle matcher", -1, methods};
-PyMODINIT_FUNC PyInit__fastmatch(void) { return PyModule_Create(&moddef); }
+PyMODINIT_FUNC PyInit__fastmatch(void) {
+    PyObject *m = PyModule_Create(&moddef);
+    if (m && seam_export(m) < 0) Py_CLEAR(m);
+    return m;
+}

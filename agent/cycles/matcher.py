@@ -9,7 +9,8 @@ cycle is emitted as soon as it is decided:
   overlap, the preferred one wins: higher priority (as in the paper), then fewer
   edits, then the later start: a cycle does not swallow unexplained events
   before it (travel legs parsed as repositioning toggles), they stay unspecified.
-- A candidate is emitted once its end is known (the next event, SPEC section 3)
+- A candidate is emitted once its end is known (the next event: a cycle ends where the
+  next one starts, docs/method.md)
   and no live thread that overlaps it could still produce a preferred one.
 - Beyond the paper: optional events (weak l, reversal candidates) may be used
   or skipped at no cost; ``max_edits`` tolerates extra or missing events inside
@@ -25,15 +26,25 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from agent.accel import core
+from agent.accel.seam import CODE, EVENT_LETTERS
 from agent.cycles.patterns import Pattern
 from agent.events.detector import Event
 
-_fm = core("agent.cycles._fastmatch")   # None: not built, or LOADER_PUREPYTHON
+if TYPE_CHECKING:   # the stub (_fastmatch.pyi): calls into C are type-checked
+    from agent.cycles import _fastmatch as _core
+else:
+    _core = core("matcher")   # None: not built, or LOADER_PUREPYTHON
 
-__all__ = ["Match", "Matcher", "ThreadState", "PyThreads", "CThreads", "make_threads"]
+__all__ = ["Match", "Matcher", "ThreadState", "PyThreads", "CThreads", "available",
+           "make_threads"]
+
+
+def available() -> bool:
+    """Whether the compiled thread set is in use."""
+    return _core is not None
 
 
 @dataclass(slots=True)
@@ -49,7 +60,7 @@ class Match:
     end: Event | None = None   # the event following the last one (None: end of stream)
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def key(self) -> tuple:
+    def key(self) -> tuple[int, int, int, int]:
         """Preference among overlapping candidates, smallest first."""
         return (-self.pattern.priority, self.cost, -self.start_idx, -self.last_idx)
 
@@ -64,11 +75,13 @@ class ThreadState:
     started: float        # time of the thread's first event
 
 
-#: The event codes of the compiled thread set: one letter each, 'bf' a reversal candidate.
-CODES = {"a": 0, "b": 1, "d": 2, "f": 3, "l": 4, "u": 5, "bf": 6}
-
 #: An accepted thread: (pattern index, word, event indices of the word, edits, first index)
 Accepted = tuple[int, str, tuple[int, ...], int, int]
+#: A thread as a plain tuple: (pattern, state, start index, start time, edits, word,
+#: event indices, paused since or None, resumed)
+Exported = tuple[int, int, int, float, int, str, tuple[int, ...], float | None, bool]
+#: Per pattern, per state: letter -> the states reached
+Table = list[list[dict[str, tuple[int, ...]]]]
 
 
 @dataclass(slots=True)
@@ -105,50 +118,47 @@ class PyThreads:
     def step(self, i: int, e: Event) -> list[Accepted]:
         """Advance every thread over event ``i``; start new ones; return the accepted."""
         nxt: dict[tuple[int, int, int], _Thread] = {}
-        get = nxt.get
-
-        def add(th: _Thread) -> None:
-            k = (th.pat, th.pos, 1 if th.paused is not None else 2 if th.resumed else 0)
-            old = get(k)
-            if old is None or th.cost < old.cost or (th.cost == old.cost
-                                                     and th.start > old.start):
-                nxt[k] = th
-
-        letters, t, optional = e.letters, e.t, e.optional
         for th in self._threads:
             p = self.patterns[th.pat]
-            if t - th.start_t > p.max_duration:
+            if e.t - th.start_t > p.max_duration:
                 continue
             if th.paused is not None:
-                if optional:
-                    add(th)
-                elif letters == "a" and t - th.paused <= p.pause_max:
-                    add(_Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "a",
-                                th.taken + (i,), resumed=True))
-                continue
-            step, skip = self._step_tab[th.pat][th.pos], self._skip_tab[th.pat][th.pos]
-            edit = th.cost < p.max_edits
-            for x in letters:
-                for q in step.get(x, ()):
-                    add(_Thread(th.pat, q, th.start, th.start_t, th.cost, th.word + x,
-                                th.taken + (i,)))
-                if edit:  # one expected event missing before this one
-                    for r in skip.get(x, ()):
-                        add(_Thread(th.pat, r, th.start, th.start_t, th.cost + 1, th.word + x,
-                                    th.taken + (i,)))
-            if optional:
-                add(th)
+                _resume(nxt, th, p, i, e)
             else:
-                if edit and letters in p.edit_letters:  # an extra event
-                    add(_Thread(th.pat, th.pos, th.start, th.start_t, th.cost + 1,
-                                th.word + letters, th.taken + (i,)))
-                if letters == "d" and p.pause_max > 0:
-                    add(_Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "d",
-                                th.taken + (i,), paused=t))
-        if not optional:  # cycles start at a real event
+                self._advance(nxt, th, p, i, e)
+        if not e.optional:  # cycles start at a real event
             for pi in range(len(self.patterns)):
-                for q in self._step_tab[pi][0].get(letters, ()):
-                    add(_Thread(pi, q, i, t, 0, letters, (i,)))
+                for q in self._step_tab[pi][0].get(e.letters, ()):
+                    _add(nxt, _Thread(pi, q, i, e.t, 0, e.letters, (i,)))
+        return self._accept(nxt)
+
+    def _advance(self, nxt: dict[tuple[int, int, int], _Thread], th: _Thread, p: Pattern,
+                 i: int, e: Event) -> None:
+        """A live thread reads event ``i``: every step, skip and edit it allows."""
+        letters = e.letters
+        step, skip = self._step_tab[th.pat][th.pos], self._skip_tab[th.pat][th.pos]
+        edit = th.cost < p.max_edits
+        for x in letters:
+            for q in step.get(x, ()):
+                _add(nxt, _Thread(th.pat, q, th.start, th.start_t, th.cost, th.word + x,
+                                  th.taken + (i,)))
+            if edit:  # one expected event missing before this one
+                for r in skip.get(x, ()):
+                    _add(nxt, _Thread(th.pat, r, th.start, th.start_t, th.cost + 1,
+                                      th.word + x, th.taken + (i,)))
+        if e.optional:
+            _add(nxt, th)
+            return
+        if edit and letters in p.edit_letters:  # an extra event
+            _add(nxt, _Thread(th.pat, th.pos, th.start, th.start_t, th.cost + 1,
+                              th.word + letters, th.taken + (i,)))
+        if letters == "d" and p.pause_max > 0:
+            _add(nxt, _Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "d",
+                              th.taken + (i,), paused=e.t))
+
+    def _accept(self, nxt: dict[tuple[int, int, int], _Thread]) -> list[Accepted]:
+        """Keep the new threads; return those in an accepting state (dropping the ones
+        that cannot go on)."""
         self._threads = []
         out: list[Accepted] = []
         for th in nxt.values():
@@ -183,23 +193,45 @@ class PyThreads:
     def clear(self) -> None:
         self._threads = []
 
-    def export(self) -> list[tuple]:
+    def export(self) -> list[Exported]:
         """The threads as plain tuples (pickling, comparing implementations)."""
         return [(th.pat, th.pos, th.start, th.start_t, th.cost, th.word, th.taken, th.paused,
                  th.resumed) for th in self._threads]
 
-    def load(self, threads: list[tuple]) -> None:
+    def load(self, threads: list[Exported]) -> None:
         self._threads = [_Thread(*th) for th in threads]
 
 
-def transition_tables(patterns: list[Pattern]) -> tuple[list, list]:
+def _add(nxt: dict[tuple[int, int, int], _Thread], th: _Thread) -> None:
+    """One thread per (pattern, state, paused or resumed): the fewest edits, then the
+    latest start; the first of equals."""
+    k = (th.pat, th.pos, 1 if th.paused is not None else 2 if th.resumed else 0)
+    old = nxt.get(k)
+    if old is None or th.cost < old.cost or (th.cost == old.cost and th.start > old.start):
+        nxt[k] = th
+
+
+def _resume(nxt: dict[tuple[int, int, int], _Thread], th: _Thread, p: Pattern, i: int,
+            e: Event) -> None:
+    """A thread paused at an absorbed stop d: it waits (optional events) or the stop's a
+    resumes it, if soon enough."""
+    assert th.paused is not None
+    if e.optional:
+        _add(nxt, th)
+    elif e.letters == "a" and e.t - th.paused <= p.pause_max:
+        _add(nxt, _Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "a",
+                          th.taken + (i,), resumed=True))
+
+
+def transition_tables(patterns: list[Pattern]) -> tuple[Table, Table]:
     """Per pattern and state: letter -> next states, and letter -> states reached by
     skipping one expected edit letter before reading the letter."""
-    step_tab, skip_tab = [], []
+    step_tab: Table = []
+    skip_tab: Table = []
     for p in patterns:
         A = p.automaton
-        step = [{} for _ in A.sym]
-        skip = [{} for _ in A.sym]
+        step: list[dict[str, list[int]]] = [{} for _ in A.sym]
+        skip: list[dict[str, list[int]]] = [{} for _ in A.sym]
         for q0 in range(len(A.sym)):
             for q in A.follow[q0]:
                 step[q0].setdefault(A.sym[q], []).append(q)
@@ -211,67 +243,86 @@ def transition_tables(patterns: list[Pattern]) -> tuple[list, list]:
     return step_tab, skip_tab
 
 
+class PatternTable(NamedTuple):
+    """One pattern as the compiled thread set reads it (fastmatch.c ``new``); the
+    per-letter rows are indexed by event code (seam.EVENT_LETTERS)."""
+
+    priority: int
+    max_edits: int
+    pause_max: float
+    max_duration: float
+    edit_codes: list[int]
+    accept: list[bool]          # per state
+    follows: list[bool]         # per state: it can go on
+    step: list[list[list[int]]]  # per state, per one-letter code: next states
+    skip: list[list[list[int]]]  # ... reached by skipping one expected edit letter
+
+
+def pattern_tables(patterns: list[Pattern]) -> list[PatternTable]:
+    """The patterns as the compiled thread set reads them."""
+    step_tab, skip_tab = transition_tables(patterns)
+    single = [x for x in EVENT_LETTERS if len(x) == 1]
+    tabs = []
+    for pi, p in enumerate(patterns):
+        A = p.automaton
+        states = range(len(A.sym))
+        tabs.append(PatternTable(
+            p.priority, p.max_edits, float(p.pause_max), float(p.max_duration),
+            [CODE[x] for x in EVENT_LETTERS if x in p.edit_letters],
+            [q in A.last for q in states], [bool(A.follow[q]) for q in states],
+            [[list(step_tab[pi][q].get(x, ())) for x in single] for q in states],
+            [[list(skip_tab[pi][q].get(x, ())) for x in single] for q in states]))
+    return tabs
+
+
 class CThreads(PyThreads):
     """The compiled thread set (``agent.cycles._fastmatch``)."""
 
     def __init__(self, patterns: list[Pattern]) -> None:
-        if _fm is None:
+        if _core is None:
             raise RuntimeError("the compiled matcher is not available")
         self.patterns = patterns
-        step_tab, skip_tab = transition_tables(patterns)
-        letters = sorted(CODES, key=CODES.get)
-        tabs = []
-        for pi, p in enumerate(patterns):
-            A = p.automaton
-            tabs.append((p.priority, p.max_edits, float(p.pause_max), float(p.max_duration),
-                         [c for c, x in enumerate(letters) if x in p.edit_letters],
-                         [q in A.last for q in range(len(A.sym))],
-                         [bool(A.follow[q]) for q in range(len(A.sym))],
-                         [[list(step_tab[pi][q].get(x, ())) for x in letters[:6]]
-                          for q in range(len(A.sym))],
-                         [[list(skip_tab[pi][q].get(x, ())) for x in letters[:6]]
-                          for q in range(len(A.sym))]))
-        self._h = _fm.new(tabs)
+        self._h = _core.new(pattern_tables(patterns))
 
     def __len__(self) -> int:
-        return _fm.count(self._h)
+        return _core.count(self._h)
 
     def step(self, i: int, e: Event) -> list[Accepted]:
-        return _fm.step(self._h, i, CODES[e.letters], e.t, e.optional)
+        return _core.step(self._h, i, CODE[e.letters], e.t, e.optional)
 
     def drop_upto(self, idx: int) -> None:
-        _fm.drop_upto(self._h, idx)
+        _core.drop_upto(self._h, idx)
 
     def blocked(self, last_idx: int, key: tuple[int, int, int]) -> bool:
-        return _fm.blocked(self._h, last_idx, *key)
+        return _core.blocked(self._h, last_idx, *key)
 
     def min_start(self) -> int | None:
-        return _fm.min_start(self._h)
+        return _core.min_start(self._h)
 
     def states(self) -> list[tuple[int, int, int, float]]:
-        return _fm.states(self._h)
+        return _core.states(self._h)
 
     def clear(self) -> None:
-        _fm.clear(self._h)
+        _core.clear(self._h)
 
-    def export(self) -> list[tuple]:
-        return _fm.export(self._h)
+    def export(self) -> list[Exported]:
+        return _core.export(self._h)
 
-    def load(self, threads: list[tuple]) -> None:
-        _fm.load(self._h, threads)
+    def load(self, threads: list[Exported]) -> None:
+        _core.load(self._h, threads)
 
-    def __getstate__(self):
+    def __getstate__(self) -> dict[str, Any]:
         return {"patterns": self.patterns, "threads": self.export()}
 
-    def __setstate__(self, st) -> None:
-        self.__init__(st["patterns"])
+    def __setstate__(self, st: dict[str, Any]) -> None:
+        CThreads.__init__(self, st["patterns"])
         self.load(st["threads"])
 
 
 def make_threads(patterns: list[Pattern], compiled: bool | None = None) -> PyThreads:
     """The compiled thread set where it was built (``compiled`` None), else Python."""
     if compiled is None:
-        compiled = _fm is not None
+        compiled = _core is not None
     return CThreads(patterns) if compiled else PyThreads(patterns)
 
 

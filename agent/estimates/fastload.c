@@ -14,6 +14,8 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "seam.h"   /* load_window and lift_gates, generated from agent/accel/seam.py */
+
 /* one pass of a cascade of biquads (transposed direct form II), each section started in
    steady state from its first input (as scipy's sosfilt with zi * x[0]) */
 static void sos_pass(const double *sos, const double *zi, int ns, const double *x, double *y,
@@ -89,8 +91,9 @@ static int64_t bisect(const double *t, int64_t n, double x, int side) {
    absolute deviation (robust) or their standard deviation (the mean of eq. 11). */
 static double pressure(const double *t, const double *lift, const double *pls, int64_t n,
                        const double *sos, const double *zi, int ns, double t_b, double t_u,
-                       const double *g, int robust, double *work, double *stats) {
-    double gamma = g[0], delta = g[1], min_lift = g[2], r_start = g[3], r_cont = g[4];
+                       const lift_gates *g, int robust, double *work, double *stats) {
+    double gamma = g->lift_rate_gamma, delta = g->pressure_delta, min_lift = g->min_lift;
+    double r_start = g->lift_rate_start, r_cont = g->lift_rate_continue;
     double *smooth = work, *rate = work + n, *tmp = work + 2 * n;
     if (n < 8) return NAN;
     filtfilt(sos, zi, ns, lift, smooth, tmp, n);
@@ -201,7 +204,8 @@ static PyObject *py_sosfiltfilt(PyObject *self, PyObject *args) {
     return ret;
 }
 
-/* pressure(t, lift, pls, sos, zi, t_b, t_u, params[5], robust) -> p_theta or None */
+/* pressure(t, lift, pls, sos, zi, t_b, t_u, gates: seam.pack(LiftGates), robust)
+       -> p_theta or None */
 static PyObject *py_pressure(PyObject *self, PyObject *args) {
     Py_buffer b[6];
     double t_b, t_u;
@@ -214,14 +218,14 @@ static PyObject *py_pressure(PyObject *self, PyObject *args) {
     int ns = (int)(b[3].len / (Py_ssize_t)(6 * sizeof(double)));
     if (b[1].len != b[0].len || b[2].len != b[0].len || ns < 1 ||
         b[4].len < (Py_ssize_t)(2 * ns * sizeof(double)) ||
-        b[5].len < (Py_ssize_t)(5 * sizeof(double))) {
+        b[5].len != (Py_ssize_t)sizeof(lift_gates)) {
         PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
         goto done;
     }
     double *work = (double *)malloc(sizeof(double) * (3 * n + 1));
     if (!work) { PyErr_NoMemory(); goto done; }
     double p = pressure(b[0].buf, b[1].buf, b[2].buf, n, b[3].buf, b[4].buf, ns, t_b, t_u,
-                        b[5].buf, robust, work, NULL);
+                        (const lift_gates *)b[5].buf, robust, work, NULL);
     free(work);
     if (isnan(p)) { ret = Py_None; Py_INCREF(ret); }
     else ret = PyFloat_FromDouble(p);
@@ -256,11 +260,10 @@ done:
     return ret;
 }
 
-/* estimate(t, lift, pls, idle, sos, zi, fs, exact, c[15])
+/* estimate(t, lift, pls, idle, sos, zi, fs, exact, c: seam.pack(LoadWindow))
        -> (done, p_theta, standby, fs_raw, spread, count)
    A whole LoadEstimator.estimate on one span of samples (t ascending) that covers every
-   window it uses; c = {t_b, t_u, pad, lookback, standby_window, gamma, delta, min_lift,
-   rate_start, rate_continue, bin, quantile, min_idle, nbins, improved}.
+   window it uses; c the window and the constants (seam.LoadWindow).
    The filter (sos, zi) is designed for the window's mean rate rounded to 0.1 Hz: if
    ``fs`` is not clearly that rate and not ``exact``, nothing is estimated (done False)
    and fs_raw (the window's rate) is returned for the caller to design the filter and
@@ -282,14 +285,20 @@ static PyObject *py_estimate(PyObject *self, PyObject *args) {
     int ns = (int)(b[4].len / (Py_ssize_t)(6 * sizeof(double)));
     if (b[1].len != b[0].len || b[2].len != b[0].len || b[3].len != n || ns < 1 ||
         b[5].len < (Py_ssize_t)(2 * ns * sizeof(double)) ||
-        b[6].len < (Py_ssize_t)(15 * sizeof(double))) {
+        b[6].len != (Py_ssize_t)sizeof(load_window)) {
         PyErr_SetString(PyExc_ValueError, "bad buffer sizes");
         goto done;
     }
-    const double *t = b[0].buf, *lift = b[1].buf, *pls = b[2].buf, *c = b[6].buf;
+    const double *t = b[0].buf, *lift = b[1].buf, *pls = b[2].buf;
+    const load_window *c = b[6].buf;
     const uint8_t *idle = b[3].buf;
-    double t_b = c[0], t_u = c[1], pad = c[2], lookback = c[3], sbw = c[4];
-    int improved = c[14] != 0.0;
+    double t_b = c->t_b, t_u = c->t_u, pad = c->pad, lookback = c->lift_lookback;
+    double sbw = c->standby_window;
+    int improved = c->improved != 0.0;
+    const lift_gates gates = {.lift_rate_gamma = c->lift_rate_gamma,
+                              .pressure_delta = c->pressure_delta, .min_lift = c->min_lift,
+                              .lift_rate_start = c->lift_rate_start,
+                              .lift_rate_continue = c->lift_rate_continue};
     /* the window of equation (9), padded for the filter's edges */
     int64_t a = bisect(t, n, t_b - 2.0, 0), e = bisect(t, n, t_u + pad, 1);
     if (improved && e > a) {
@@ -301,7 +310,7 @@ static PyObject *py_estimate(PyObject *self, PyObject *args) {
                 if (lift[i] < lo) lo = lift[i];
                 if (lift[i] > hi) hi = lift[i];
             }
-            if (hi - lo < c[7]) a = bisect(t, n, fmin(t_b, t_u - lookback) - 2.0, 0);
+            if (hi - lo < c->min_lift) a = bisect(t, n, fmin(t_b, t_u - lookback) - 2.0, 0);
         }
     }
     double p = NAN, sb = NAN, fs_raw = NAN, stats[2] = {0.0, 0.0};
@@ -316,18 +325,19 @@ static PyObject *py_estimate(PyObject *self, PyObject *args) {
         }
         work = (double *)malloc(sizeof(double) * (3 * (size_t)m + 1));
         if (!work) { PyErr_NoMemory(); goto done; }
-        p = pressure(t + a, lift + a, pls + a, m, b[4].buf, b[5].buf, ns, t_b, t_u, c + 5,
+        p = pressure(t + a, lift + a, pls + a, m, b[4].buf, b[5].buf, ns, t_b, t_u, &gates,
                      improved, work, stats);
         if (isnan(p)) stats[0] = stats[1] = 0.0;
     }
     if (!isnan(p) && improved) {
-        int nbins = (int)c[13];
+        int nbins = (int)c->nbins;
         hist = (int64_t *)malloc(sizeof(int64_t) * (size_t)(nbins > 0 ? nbins : 1));
         if (!hist) { PyErr_NoMemory(); goto done; }
         int64_t s0 = bisect(t, n, t_u - sbw, 0), s1 = bisect(t, n, t_u, 1);
-        int64_t k = s1 > s0 ? standby_bin(pls + s0, idle + s0, s1 - s0, c[10], nbins, c[11],
-                                          (int64_t)c[12], hist) : -1;
-        if (k >= 0) sb = ((double)k + 0.5) * c[10];
+        int64_t k = s1 > s0 ? standby_bin(pls + s0, idle + s0, s1 - s0, c->bin, nbins,
+                                          c->standby_quantile, (int64_t)c->min_idle, hist)
+                               : -1;
+        if (k >= 0) sb = ((double)k + 0.5) * c->bin;
     }
     PyObject *pp = isnan(p) ? (Py_INCREF(Py_None), Py_None) : PyFloat_FromDouble(p);
     PyObject *ps = isnan(sb) ? (Py_INCREF(Py_None), Py_None) : PyFloat_FromDouble(sb);
@@ -354,4 +364,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastload",
                                     "Compiled core of the bucket-load estimator", -1, methods};
-PyMODINIT_FUNC PyInit__fastload(void) { return PyModule_Create(&moddef); }
+PyMODINIT_FUNC PyInit__fastload(void) {
+    PyObject *m = PyModule_Create(&moddef);
+    if (m && seam_export(m) < 0) Py_CLEAR(m);
+    return m;
+}

@@ -27,21 +27,31 @@ Beyond the paper (``load_method = "robust"``, the default):
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import msgspec
 import numpy as np
 
 from agent.accel import core
+from agent.accel.seam import LiftGates, LoadWindow, pack
 from agent.estimates.lowpass import butter_lowpass_sos, filtfilt_sos, sos_step_zi
 from agent.history import History
 from shared.profile import IdentifierParams, LoadModel
 
-__all__ = ["LoadEstimate", "LoadEstimator", "estimate_pressure", "pressure_stats",
-           "standby_pressure"]
+__all__ = ["LoadEstimate", "LoadEstimator", "available", "estimate_pressure",
+           "pressure_stats", "standby_pressure"]
 
-#: the compiled core (same results as the numpy code below); None where it was not built
-#: or LOADER_PUREPYTHON is set
-_fast = core("agent.estimates._fastload")
+if TYPE_CHECKING:   # the stub (_fastload.pyi): calls into C are type-checked
+    from agent.estimates import _fastload as _core
+else:
+    #: the compiled core (same results as the numpy code below); None where it was not
+    #: built or LOADER_PUREPYTHON is set
+    _core = core("load")
+
+
+def available() -> bool:
+    """Whether the compiled load estimator is in use."""
+    return _core is not None
 
 _BIN = 1.0       # bar per histogram bin of the standby pressure
 #: The standby pressure is the floor of the idle pump pressure; steering lifts some idle
@@ -64,7 +74,7 @@ def _f64(a: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def _gates_cached(gamma: float, delta: float) -> np.ndarray:
-    return np.array([gamma, delta, MIN_LIFT, LIFT_RATE_START, LIFT_RATE_CONTINUE])
+    return pack(LiftGates(gamma, delta, MIN_LIFT, LIFT_RATE_START, LIFT_RATE_CONTINUE))
 
 
 def _gates(gamma: float, delta: float) -> np.ndarray:
@@ -76,9 +86,9 @@ def standby_pressure(pls: np.ndarray, idle: np.ndarray,
     """STANDBY_QUANTILE of ``pls`` (bar) over the ``idle`` samples, to the histogram bin
     (None with fewer than MIN_IDLE idle samples). ``compiled`` as in estimate_pressure."""
     if compiled is None:
-        compiled = _fast is not None
+        compiled = _core is not None
     if compiled:
-        return _fast.standby(_f64(pls), np.ascontiguousarray(idle, dtype=bool).view(np.uint8),
+        return _core.standby(_f64(pls), np.ascontiguousarray(idle, dtype=bool).view(np.uint8),
                              _BIN, _NBINS, STANDBY_QUANTILE, MIN_IDLE)
     bins = np.clip((pls[idle] / _BIN).astype(np.int64), 0, _NBINS - 1)
     if bins.shape[0] < MIN_IDLE:
@@ -101,10 +111,10 @@ def _filtfilt(sos: np.ndarray, zi: np.ndarray, x: np.ndarray,
     ``compiled``: the C core (None: where it was built) or the numpy reference."""
     x = np.ascontiguousarray(x, dtype=np.float64)
     if compiled is None:
-        compiled = _fast is not None
+        compiled = _core is not None
     if compiled:
         y = np.empty_like(x)
-        _fast.sosfiltfilt(sos, zi, x, y)
+        _core.sosfiltfilt(sos, zi, x, y)
         return y
     return filtfilt_sos(sos, zi, x)
 
@@ -121,13 +131,13 @@ def estimate_pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, t_b: flo
     where it was built) or the numpy code; both give the same result.
     """
     if compiled is None:
-        compiled = _fast is not None
+        compiled = _core is not None
     if compiled:
         if t.shape[0] < 8:
             return None
         fs = round((t.shape[0] - 1) / float(t[-1] - t[0]), 1)
         sos, zi = _lowpass(params.lift_rate_order, params.lift_rate_cutoff, fs)
-        return _fast.pressure(_f64(t), _f64(lift), _f64(pls), sos, zi, float(t_b), float(t_u),
+        return _core.pressure(_f64(t), _f64(lift), _f64(pls), sos, zi, float(t_b), float(t_u),
                               _gates(params.lift_rate_gamma, params.pressure_delta), robust)
     p, _, _ = pressure_stats(t, lift, pls, t_b, t_u, params, robust)
     return p
@@ -203,9 +213,9 @@ class LoadEstimator:
         numpy reference throughout (window choice, filter, standby quantile)."""
         self.p = params
         self.model = model
-        if compiled and _fast is None:
+        if compiled and _core is None:
             raise RuntimeError("the compiled load estimator is not available")
-        self.compiled = _fast is not None if compiled is None else bool(compiled)
+        self.compiled = _core is not None if compiled is None else bool(compiled)
         #: subtract the pump's standby pressure (its load-sensing margin) from eq. (11)
         self.subtract_margin = params.load_method == "standby" or (
             params.load_method == "robust" and model.pump_margin == "standby")
@@ -242,7 +252,8 @@ class LoadEstimator:
 
     def window(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Samples (t, lift, pls) with t0 <= t <= t1 still on board."""
-        return self._hist.columns(t0, t1, ("t", "lift", "pls"))
+        t, lift, pls = self._hist.columns(t0, t1, ("t", "lift", "pls"))
+        return t, lift, pls
 
     def estimate(self, t_b: float, t_u: float) -> tuple[float | None, float | None]:
         """(load t, p_theta bar) of the window [t_b, t_u]; None, None if not lifted."""
@@ -277,14 +288,18 @@ class LoadEstimator:
             return LoadEstimate(None, None)
         t, lift, pls = _f64(t), _f64(lift), _f64(pls)
         idle = np.ascontiguousarray(idle, dtype=bool).view(np.uint8)
-        consts = np.array([t_b, t_u, pad, LIFT_LOOKBACK, STANDBY_WINDOW, prm.lift_rate_gamma,
-                           prm.pressure_delta, MIN_LIFT, LIFT_RATE_START, LIFT_RATE_CONTINUE,
-                           _BIN, STANDBY_QUANTILE, MIN_IDLE, _NBINS, float(improved)])
+        window = pack(LoadWindow(
+            t_b=t_b, t_u=t_u, pad=pad, lift_lookback=LIFT_LOOKBACK,
+            standby_window=STANDBY_WINDOW, lift_rate_gamma=prm.lift_rate_gamma,
+            pressure_delta=prm.pressure_delta, min_lift=MIN_LIFT,
+            lift_rate_start=LIFT_RATE_START, lift_rate_continue=LIFT_RATE_CONTINUE,
+            bin=_BIN, standby_quantile=STANDBY_QUANTILE, min_idle=MIN_IDLE, nbins=_NBINS,
+            improved=improved))
         fs, exact = self._fs, False
         while True:
             sos, zi = _lowpass(prm.lift_rate_order, prm.lift_rate_cutoff, fs)
-            done, p, sb, fs_raw, spread, count = _fast.estimate(t, lift, pls, idle, sos, zi, fs,
-                                                                exact, consts)
+            done, p, sb, fs_raw, spread, count = _core.estimate(t, lift, pls, idle, sos, zi, fs,
+                                                                exact, window)
             if done:
                 break
             fs, exact = round(fs_raw, 1), True   # another sample rate: design for it

@@ -25,7 +25,7 @@ Rules, as implemented (symbols as in the paper; defaults in IdentifierParams):
        the pile is still going forward). One l per run of samples meeting
        the condition; stamped at the window start.
 
-Extensions (optional events the cycle matcher may use or skip, see README):
+Extensions (optional events the cycle matcher may use or skip, docs/method.md):
 - weak l: rule (6) over weak_load_window, for buckets shaken while filling.
 - reversal candidate 'bf': a dip of |v| below reversal_dip_speed with the
   direction selector unchanged and non-zero, and no dormant period inside: the
@@ -39,14 +39,16 @@ from typing import NamedTuple
 
 import numpy as np
 
+from agent.accel.seam import CODE
 from agent.events.preprocess import Clean
 from shared.profile import IdentifierParams
 
 __all__ = ["Event", "EventDetector", "LETTER_ORDER", "release"]
 
 #: Tie-break order for events with the same time stamp: a reversal before a loading
-#: event stamped at the same sample (the machine starts forward, then fills).
-LETTER_ORDER = {"d": 0, "a": 1, "f": 2, "b": 3, "l": 4, "u": 5, "bf": 6}
+#: event stamped at the same sample (the machine starts forward, then fills). The
+#: event codes of the compiled cores (agent/accel/seam.py) are these ranks.
+LETTER_ORDER = CODE
 
 
 class Event(NamedTuple):
@@ -123,7 +125,7 @@ class EventDetector:
         self._run: tuple[float, float, float] | None = None   # still span start (t, dist, fuel)
         self._dormant = False
         self._low = False       # in a speed dip
-        self._dip: tuple[float, float, float, float] | None = None  # (start t, dir, sign, dirs-ok)
+        self._dip: tuple[float, float, bool] | None = None  # (start t, dir, selector unchanged)
         self._prev_dir = 0.0
         self._prev_high = False
         self._d_stamps: list[float] = []   # recent dormant stamps (a dip holding one is a stop)
@@ -230,7 +232,7 @@ class EventDetector:
 
         # extension: reversal candidates at speed dips with the selector unchanged
         if p.reversal_dip_speed > 0:
-            self._dips(c, s)
+            self._dips(c)
 
         # keep a bounded history for the windows
         self._t_last = float(t[-1])
@@ -258,7 +260,8 @@ class EventDetector:
         t = c.t
         rises, falls = _edges(still, self._still)
         # walk the spans in order; few per chunk
-        marks = sorted([(int(k), True) for k in rises] + [(int(k), False) for k in falls])
+        marks: list[tuple[int, bool | None]] = sorted(
+            [(int(k), True) for k in rises] + [(int(k), False) for k in falls])
         marks.append((len(t), None))
         pos = 0
         for k, kind in marks:
@@ -280,7 +283,7 @@ class EventDetector:
             pos = k
         self._still = bool(still[-1])
 
-    def _dips(self, c: Clean, s: np.ndarray) -> None:
+    def _dips(self, c: Clean) -> None:
         p = self.p
         t, v, dr = c.t, c.v, c.direction
         low = np.abs(v) < p.reversal_dip_speed
@@ -291,14 +294,14 @@ class EventDetector:
             if self._dip is not None and k > pos:
                 seg = dr[pos:k]
                 if seg.min() != self._dip[1] or seg.max() != self._dip[1]:
-                    self._dip = (self._dip[0], self._dip[1], self._dip[2], 0.0)
+                    self._dip = (self._dip[0], self._dip[1], False)
             if kind is True:
                 # entering a dip: remember the selector and the sign we came from
                 prev_dir = dr[k - 1] if k > 0 else self._prev_dir
                 prev_ok = (k > 0 or self._prev_high)
-                self._dip = (float(t[k]), float(prev_dir), 0.0, 1.0 if prev_ok else 0.0)
+                self._dip = (float(t[k]), float(prev_dir), bool(prev_ok))
             elif kind is False and self._dip is not None:
-                t0, d0, _, ok = self._dip
+                t0, d0, ok = self._dip
                 stopped = any(t0 <= s_ <= t[k] for s_ in self._d_stamps)
                 if ok and d0 != 0 and dr[k] == d0 and not stopped:
                     self._pending.append(Event(float(t[k]), "bf", True, float(c.dist[k]),
@@ -308,7 +311,7 @@ class EventDetector:
         if self._dip is not None and len(t) > pos:
             seg = dr[pos:]
             if seg.min() != self._dip[1] or seg.max() != self._dip[1]:
-                self._dip = (self._dip[0], self._dip[1], self._dip[2], 0.0)
+                self._dip = (self._dip[0], self._dip[1], False)
         self._low = bool(low[-1])
         keep_from = self._dip[0] if self._dip is not None else float(t[-1])
         self._d_stamps = [s_ for s_ in self._d_stamps if s_ >= keep_from]

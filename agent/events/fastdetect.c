@@ -11,8 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* event codes, in the tie-break order of detector.LETTER_ORDER */
-enum { EV_D = 0, EV_A = 1, EV_L = 2, EV_U = 3, EV_B = 4, EV_F = 5, EV_BF = 6 };
+#include "seam.h"   /* event codes and detector_params, generated from agent/accel/seam.py */
 
 typedef struct {
     /* parameters */
@@ -61,13 +60,16 @@ static int grow(wl_state *s) {
     return 0;
 }
 
-wl_state *wl_new(const double *p) {
+wl_state *wl_new(const detector_params *p) {
     wl_state *s = (wl_state *)calloc(1, sizeof(wl_state));
     if (!s) return NULL;
-    s->k = p[0]; s->vs = p[1]; s->eps = p[2]; s->still_w = p[3]; s->tol_lift = p[4];
-    s->tol_tilt = p[5]; s->xi = p[6]; s->rearm = p[7]; s->alpha = p[8]; s->beta = p[9];
-    s->L = p[10]; s->Lw = p[11]; s->dip = p[12]; s->forward_leg = p[13] != 0.0;
-    s->coast = p[14] != 0.0;
+    s->k = p->metres_per_shaft_rad; s->vs = p->standstill_speed; s->eps = p->dormant_time;
+    s->still_w = p->still_window; s->tol_lift = p->still_lift_tol;
+    s->tol_tilt = p->still_tilt_tol; s->xi = p->unload_tilt; s->rearm = p->unload_rearm;
+    s->alpha = p->load_lift; s->beta = p->load_tilt; s->L = p->load_window;
+    s->Lw = p->weak_load_window; s->dip = p->reversal_dip_speed;
+    s->forward_leg = p->load_forward_leg != 0.0;
+    s->coast = p->neutral_coasting != 0.0;
     s->last_t = -INFINITY;
     s->last_shaft = s->last_dir = s->last_lift = s->last_tilt = s->last_pls = s->last_fr = NAN;
     s->jL = s->jW = s->jw = -1;
@@ -367,16 +369,16 @@ static wl_state *get_state(PyObject *cap) {
     return (wl_state *)PyCapsule_GetPointer(cap, "wl_state");
 }
 
-/* new(params: 15 floats) -> state */
+/* new(params: seam.pack(DetectorParams)) -> state */
 static PyObject *py_new(PyObject *self, PyObject *args) {
     Py_buffer pb;
     if (!PyArg_ParseTuple(args, "y*", &pb)) return NULL;
-    if (pb.len < (Py_ssize_t)(15 * sizeof(double))) {
+    if (pb.len != (Py_ssize_t)sizeof(detector_params)) {
         PyBuffer_Release(&pb);
-        PyErr_SetString(PyExc_ValueError, "expected 15 float64 parameters");
+        PyErr_SetString(PyExc_ValueError, "expected a packed DetectorParams");
         return NULL;
     }
-    wl_state *s = wl_new((const double *)pb.buf);
+    wl_state *s = wl_new((const detector_params *)pb.buf);
     PyBuffer_Release(&pb);
     if (!s) return PyErr_NoMemory();
     return PyCapsule_New(s, "wl_state", capsule_free);
@@ -496,4 +498,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef moddef = {PyModuleDef_HEAD_INIT, "_fastdetect",
                                     "Compiled core of the event detector", -1, methods};
-PyMODINIT_FUNC PyInit__fastdetect(void) { return PyModule_Create(&moddef); }
+PyMODINIT_FUNC PyInit__fastdetect(void) {
+    PyObject *m = PyModule_Create(&moddef);
+    if (m && seam_export(m) < 0) Py_CLEAR(m);
+    return m;
+}
