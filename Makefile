@@ -19,7 +19,8 @@ demo: setup
 # (LOADER_PUREPYTHON=1), so both paths of every stage are tested.
 IDENT_TESTS := tests/test_events.py tests/test_cycles.py tests/test_estimates.py \
 	tests/test_lowpass.py tests/test_streaming.py tests/test_disturbances.py \
-	tests/test_rule_pins.py tests/test_families.py tests/test_oracle.py tests/test_accel.py
+	tests/test_rule_pins.py tests/test_families.py tests/test_oracle.py tests/test_accel.py \
+	tests/test_matcher_compiled.py tests/test_fuzz.py tests/test_stage_checks.py
 
 test: setup
 	$(BIN)/ruff check agent collector shared tests
@@ -42,6 +43,10 @@ chromium:
 	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium || \
 	    { apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; }; }
 
+# Everything built or cached: the venv, setuptools' build/ and egg-info, the compiled cores
+# built in place beside their sources (agent/accel says which), byte code and tool caches.
 clean:
-	rm -rf $(VENV) build *.egg-info demo report-check
-	find agent -name '_*.so' -delete    # the compiled cores built in place
+	rm -rf $(VENV) build dist *.egg-info demo report-check \
+	  .pytest_cache .hypothesis .mypy_cache .ruff_cache
+	find agent \( -name '_fast*.so' -o -name '_fast*.pyd' \) -delete
+	find . -name __pycache__ -type d -prune -exec rm -rf {} +

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from agent import accel
-from agent.events import fast
 from agent.estimates import load
+from agent.events import fast
 from agent.identifier import identify
 from tests.conftest import profile_of, samples_of
 
@@ -183,7 +183,8 @@ def test_setup_py_says_in_one_line_when_a_core_is_not_built(tmp_path, capsys):
     (tmp_path / "ok.c").write_text("#include <Python.h>\n"
                                    "static struct PyModuleDef m = {PyModuleDef_HEAD_INIT, "
                                    "\"ok\", NULL, -1, NULL};\n"
-                                   "PyMODINIT_FUNC PyInit_ok(void) { return PyModule_Create(&m); }\n")
+                                   "PyMODINIT_FUNC PyInit_ok(void) "
+                                   "{ return PyModule_Create(&m); }\n")
     (tmp_path / "bad.c").write_text("this is not C\n")
     exts = [Extension("ok", [str(tmp_path / "ok.c")], optional=True),
             Extension("bad", [str(tmp_path / "bad.c")], optional=True),

@@ -17,7 +17,6 @@ not what this module generates, and when a built core was compiled from another 
 from __future__ import annotations
 
 import dataclasses
-import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,10 +100,15 @@ STRUCTS: dict[str, type] = {"detector_params": DetectorParams, "lift_gates": Lif
                             "load_window": LoadWindow}
 
 
-@functools.cache
+_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
 def field_names(cls: type) -> tuple[str, ...]:
     """The fields of a seam struct, in the order the C struct has them."""
-    return tuple(f.name for f in dataclasses.fields(cls))
+    names = _FIELDS.get(cls)
+    if names is None:
+        names = _FIELDS[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
 
 
 def pack(obj: Any) -> np.ndarray:

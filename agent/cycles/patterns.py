@@ -156,38 +156,45 @@ def parse_patterns(data: dict[str, Any], source: str) -> list[Pattern]:
     items = data.get("pattern")
     if not isinstance(items, list) or not items:
         raise PatternError(f"{source}: expected one or more [[pattern]] tables")
-    out: list[Pattern] = []
-    for i, it in enumerate(items):
-        where = f"{source}: pattern[{i}]"
-        if not isinstance(it, dict):
-            raise PatternError(f"{where}: expected a table")
-        unknown = set(it) - _KEYS
-        if unknown:
-            raise PatternError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
-        for key, typ in (("kind", str), ("regex", str), ("priority", int)):
-            if not isinstance(it.get(key), typ):
-                raise PatternError(f"{where}: '{key}' must be a {typ.__name__}")
-        if not _KIND.fullmatch(it["kind"]):
-            raise PatternError(f"{where}: 'kind' must be 1-58 of a-z 0-9 _ beginning with a "
-                               f"letter (the collector's rule for a cycle's kind), got "
-                               f"{it['kind']!r}")
-        kw: dict[str, Any] = {k: it[k] for k in _KEYS if k in it}
-        for key in ("pause_max", "max_duration"):
-            if key in kw:
-                if not isinstance(kw[key], int | float) or kw[key] < 0:
-                    raise PatternError(f"{where}: '{key}' must be a number of seconds >= 0")
-                kw[key] = float(kw[key])
-        if not isinstance(kw.get("max_edits", 0), int) or not 0 <= kw.get("max_edits", 0) <= 2:
-            raise PatternError(f"{where}: 'max_edits' must be 0, 1 or 2")
-        el = kw.get("edit_letters", "fbl")
-        if not isinstance(el, str) or not set(el) <= ALPHABET:
-            raise PatternError(f"{where}: 'edit_letters' must be letters of a b d f l u")
-        kw["automaton"] = compile_regex(it["regex"], f"{where} ({it['kind']})")
-        out.append(Pattern(**kw))
+    out = [_parse_pattern(it, f"{source}: pattern[{i}]") for i, it in enumerate(items)]
     kinds = [p.kind for p in out]
     if len(set(kinds)) != len(kinds):
         raise PatternError(f"{source}: pattern kinds must be unique, got {kinds}")
     return sorted(out, key=lambda p: -p.priority)
+
+
+def _parse_pattern(it: object, where: str) -> Pattern:
+    """One [[pattern]] table, checked key by key."""
+    if not isinstance(it, dict):
+        raise PatternError(f"{where}: expected a table")
+    unknown = set(it) - _KEYS
+    if unknown:
+        raise PatternError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
+    for key, typ in (("kind", str), ("regex", str), ("priority", int)):
+        if not isinstance(it.get(key), typ):
+            raise PatternError(f"{where}: '{key}' must be a {typ.__name__}")
+    if not _KIND.fullmatch(it["kind"]):
+        raise PatternError(f"{where}: 'kind' must be 1-58 of a-z 0-9 _ beginning with a "
+                           f"letter (the collector's rule for a cycle's kind), got "
+                           f"{it['kind']!r}")
+    kw: dict[str, Any] = {k: it[k] for k in _KEYS if k in it}
+    _check_options(kw, where)
+    kw["automaton"] = compile_regex(it["regex"], f"{where} ({it['kind']})")
+    return Pattern(**kw)
+
+
+def _check_options(kw: dict[str, Any], where: str) -> None:
+    """The optional keys: durations to floats, edits and their letters in range."""
+    for key in ("pause_max", "max_duration"):
+        if key in kw:
+            if not isinstance(kw[key], int | float) or kw[key] < 0:
+                raise PatternError(f"{where}: '{key}' must be a number of seconds >= 0")
+            kw[key] = float(kw[key])
+    if not isinstance(kw.get("max_edits", 0), int) or not 0 <= kw.get("max_edits", 0) <= 2:
+        raise PatternError(f"{where}: 'max_edits' must be 0, 1 or 2")
+    el = kw.get("edit_letters", "fbl")
+    if not isinstance(el, str) or not set(el) <= ALPHABET:
+        raise PatternError(f"{where}: 'edit_letters' must be letters of a b d f l u")
 
 
 #: Pattern sets shipped with the package, selectable by name.

@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -95,8 +96,9 @@ class Preprocessor:
         if n and not (t[0] > self._last_t and (n == 1 or bool(np.all(t[1:] > t[:-1])))):
             prev = np.concatenate(([self._last_t], np.maximum.accumulate(t)[:-1]))
             keep = t > prev
-            s = Samples(**{f: (None if getattr(s, f) is None else getattr(s, f)[keep])
-                           for f in s.__slots__})
+            rows: dict[str, Any] = {f: (None if getattr(s, f) is None else getattr(s, f)[keep])
+                                    for f in s.__slots__}
+            s = Samples(**rows)
             t = s.t
             n = t.shape[0]
         if n == 0:
