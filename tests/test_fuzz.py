@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 
 import msgspec
@@ -21,15 +22,40 @@ class _NoStore:
         return None
 
 
+def _plausible(c: wire.CycleSummary, now: float) -> bool:
+    """The bounds check_summary promises for a summary it passes, restated independently."""
+    finite = all(math.isfinite(x) for x in (c.start, c.end, c.fuel))
+    return (finite and 0 <= c.seq <= wire.SEQ_MAX and 0 <= c.edits <= wire.EDITS_MAX
+            and 946684800.0 <= c.start <= c.end <= now + 8 * 86400
+            and (c.load is None or 0.0 <= c.load <= wire.LOAD_MAX)
+            and (c.distance is None or abs(c.distance) <= wire.DISTANCE_MAX)
+            and 0.0 <= c.fuel <= wire.FUEL_MAX and len(c.events) <= wire.EVENTS_MAX)
+
+
 def _validate(payload: bytes, key: str = "fleet/acme/m1/ingest"):
+    """The ingestor's verdict, with what an accepted message must then satisfy: it came
+    on its own key, in an accepted version, re-encodes to a message accepted alike; a
+    refusal says why in words."""
     ing = Ingestor.__new__(Ingestor)
     ing.store = _NoStore()
     msg, reason = ing._validate(key, payload)
     assert (msg is None) != (reason is None)
-    if msg is not None and isinstance(msg, wire.IngestBatch):
+    if msg is None:
+        assert isinstance(reason, str) and reason.strip()
+        return msg, reason
+    assert isinstance(msg, wire.IngestBatch if key.endswith("/ingest") else wire.Hello)
+    assert (msg.customer, msg.machine) == tuple(key.split("/")[1:3])
+    assert wire.MIN_VERSION <= msg.v <= wire.MAX_ACCEPTED
+    again, why = ing._validate(key, wire.encode(msg))
+    assert why is None and again == msg
+    if isinstance(msg, wire.IngestBatch):
+        now = time.time()
         for c in msg.cycles:
-            why = wire.check_summary(c, time.time())
-            assert why is None or isinstance(why, str)
+            why = wire.check_summary(c, now)
+            if why is None:
+                assert _plausible(c, now), c
+            else:
+                assert why.strip()
     return msg, reason
 
 
@@ -120,9 +146,10 @@ def test_summary_checks_never_raise(fields):
     """Whatever a decoded summary holds, the check answers (a reason or None), and what it
     passes fits the database's columns."""
     c = wire.CycleSummary(*fields)
-    why = wire.check_summary(c, time.time())
+    now = time.time()
+    why = wire.check_summary(c, now)
     if why is None:
-        assert 0 <= c.seq < 2**63 and 0 <= c.edits < 2**31
+        assert 0 <= c.seq < 2**63 and 0 <= c.edits < 2**31 and _plausible(c, now)
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -131,4 +158,9 @@ def test_summary_checks_never_raise(fields):
 def test_hello_checks_never_raise(model, max_load, software, acked):
     h = wire.Hello(3, "acme", "m1", model, max_load, software, acked)
     why = wire.check_hello(h)
-    assert why is None or isinstance(why, str)
+    if why is None:   # what a passed hello holds
+        assert math.isfinite(max_load) and 0.0 < max_load <= wire.HELLO_LOAD_MAX
+        assert len(model) <= wire.MODEL_MAX and len(software) <= wire.SOFTWARE_MAX
+        assert all(0 <= a <= wire.SEQ_MAX and 0 <= b <= wire.SEQ_MAX for a, b in acked)
+    else:
+        assert isinstance(why, str) and why.strip()

@@ -114,14 +114,19 @@ def test_pickled_thread_set_continues_alike():
 
 
 def test_malformed_threads_are_refused():
+    """A well-formed thread loads as exported; a malformed one is refused and replaces
+    what was loaded by nothing (no half-loaded set)."""
     c = CThreads(sorted(STRESS, key=lambda p: -p.priority))
+    good = (0, 1, 0, 0.0, 0, "f", (0,), None, False)
+    c.load([good])
+    assert len(c) == 1 and c.export() == [good]
     with pytest.raises(ValueError, match="not a thread"):
         c.load([(9, 0, 0, 0.0, 0, "f", (0,), None)])
     with pytest.raises(ValueError, match="not an event letter"):
         c.load([(0, 1, 0, 0.0, 0, "x", (0,), None)])
     with pytest.raises(ValueError, match="not a thread"):
         c.load([(0, 1, 0, 0.0, 0, "fl", (0,), None)])    # word and indices disagree
-    assert len(c) == 0 or c.export()
+    assert len(c) == 0 and c.export() == []
 
 
 @pytest.mark.parametrize("seed", [4, 21])
