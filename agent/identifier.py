@@ -112,7 +112,7 @@ class Identifier:
         out += [self._finish(m) for m in self._match.flush()]
         return out
 
-    def events_seen(self) -> Event | None:
+    def last_event(self) -> Event | None:
         return self._last_event
 
     def status(self) -> Status:

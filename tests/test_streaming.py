@@ -1,5 +1,7 @@
-"""Streaming properties: any chunking gives the whole-log result; state is bounded,
-resettable, picklable mid-stream and deterministic."""
+"""Streaming properties beyond the check suite (tests/test_stage_checks.py: chunking,
+empty and one-sample chunks, pickling, bounded state, for every stage): the compiled
+front end equals the reference sample by sample, the identifier's state stays within
+its configured bounds, reset equals fresh."""
 
 from __future__ import annotations
 
@@ -67,16 +69,6 @@ def same_cycles(a, b):
                 assert u == pytest.approx(v, abs=2e-3)
 
 
-@pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=400))
-def test_any_partition_gives_the_events_of_the_whole_log(sim, compiled, cuts):
-    s, prof = samples_of(sim), profile_of(sim)
-    whole = run_events(s, prof, [(0, len(s))], compiled)
-    assert len(whole) > 100
-    same_events(run_events(s, prof, split(len(s), cuts), compiled), whole)
-
-
 @pytest.mark.skipif(not fast.available(), reason="compiled detector not in use")
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=300),
@@ -103,31 +95,6 @@ def test_compiled_detector_equals_the_reference(cuts, seed):
     np.testing.assert_allclose(fa, fb, atol=1e-9, equal_nan=True)
 
 
-@pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
-@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(cuts=st.lists(st.integers(min_value=0, max_value=10**6), max_size=300))
-def test_any_partition_gives_the_cycles_of_the_whole_log(sim, compiled, cuts):
-    s, prof = samples_of(sim), profile_of(sim)
-    whole = run_cycles(s, prof, [(0, len(s))], compiled)
-    assert len(whole) >= 15
-    same_cycles(run_cycles(s, prof, split(len(s), cuts), compiled), whole)
-
-
-@pytest.mark.parametrize("compiled", IMPLEMENTATIONS)
-def test_one_sample_at_a_time_and_empty_chunks(sim, compiled):
-    s, prof = samples_of(sim), profile_of(sim)
-    s = s.slice(0, 6000)
-    whole = run_cycles(s, prof, [(0, len(s))])
-    ident = Identifier(prof, compiled=compiled)
-    assert ident.update(s.slice(0, 0)) == []       # an empty first chunk, too
-    out = []
-    for i in range(len(s)):
-        out += ident.update(s.slice(i, i + 1))
-        assert ident.update(s.slice(i, i)) == []     # an empty chunk changes nothing
-    out += ident.flush()
-    same_cycles(out, whole)
-
-
 def test_reset_equals_fresh_and_output_is_deterministic(sim):
     s, prof = samples_of(sim), profile_of(sim)
     ident = Identifier(prof)
@@ -136,17 +103,6 @@ def test_reset_equals_fresh_and_output_is_deterministic(sim):
     again = ident.update(s) + ident.flush()
     same_cycles(first, again)
     assert [c.events for c in first] == [c.events for c in run_cycles(s, prof, [(0, len(s))])]
-
-
-def test_snapshot_round_trips_mid_stream(sim):
-    s, prof = samples_of(sim), profile_of(sim)
-    whole = run_cycles(s, prof, [(0, len(s))])
-    ident = Identifier(prof)
-    half = len(s) // 2
-    out = ident.update(s.slice(0, half))
-    clone = pickle.loads(pickle.dumps(ident))
-    out_clone = out + clone.update(s.slice(half, len(s))) + clone.flush()
-    same_cycles(out_clone, whole)
 
 
 @pytest.mark.parametrize("compiled", IMPLEMENTATIONS)

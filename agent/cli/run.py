@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
                 store(spool, cycles, first, source.offset)
                 n += len(cycles)
                 uplink.wake()
-            ev = ident.events_seen()
+            ev = ident.last_event()
             if ev is not None and ev is not last_event:   # a new event was decided
                 last_event = ev
                 uplink.link.publish_status(status_of(ident, profile.id, source.offset))
