@@ -7,7 +7,7 @@ Three independent parts, added in quadrature, then widened for an approximate ma
   loo_rmse_t``, an honest prediction error of 10-12 weighed buckets; ``rmse_t`` where an
   older calibration wrote no leave-one-out figure). Without a calibration (a static map
   or a maker's a and b) the documented error of an uncalibrated model, UNCALIBRATED of
-  max_load (measured 8.6-9.6% RMSE on load-sensing and line-loss hydraulics; README
+  max_load (measured 8.6-9.6% RMSE on load-sensing and line-loss hydraulics; docs/calibration.md
   "Field calibration");
 - the window's own noise: p_theta is the median of the pressure samples used (I1 and
   I2 of equations 9-10); its standard error is 1.2533 x their spread / sqrt(n_eff), with
