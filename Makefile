@@ -11,6 +11,8 @@ $(BIN)/python:
 
 setup: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	@# pip hides the build's own words: name any compiled core that was not built
+	@$(BIN)/python -m agent.accel >/dev/null 2>&1 || $(BIN)/python -m agent.accel || true
 
 demo: setup
 	$(BIN)/python -m collector.demo

@@ -22,10 +22,14 @@ def _struct(cname: str, cls: type) -> list[str]:
     names = field_names(cls)
     out = [f"/* {cls.__name__}: {doc} */", "typedef struct {"]
     out += [f"    double {n};" for n in names]
-    out += [f"}} {cname};", f"static const char *const {cname.upper()}_NAMES[] = {{"]
-    out += [f'    "{n}",' for n in names]
-    out += ["    NULL};", ""]
+    out += [f"}} {cname};", ""]
     return out
+
+
+def _names(cname: str, cls: type) -> list[str]:
+    out = [f"static const char *const {cname.upper()}_NAMES[] = {{"]
+    out += [f'    "{n}",' for n in field_names(cls)]
+    return out + ["    NULL};", ""]
 
 
 def render() -> str:
@@ -39,8 +43,6 @@ def render() -> str:
         "#ifndef LOADER_SEAM_H",
         "#define LOADER_SEAM_H",
         "",
-        "#include <Python.h>",
-        "",
         "/* event codes: the index in seam.EVENT_LETTERS (the tie-break order) */",
         f"enum {{ {enum} }};",
         f"#define EV_SINGLE {len(single)}   /* codes 0 .. EV_SINGLE - 1 are one letter */",
@@ -49,6 +51,14 @@ def render() -> str:
     ]
     for cname, cls in STRUCTS.items():
         lines += _struct(cname, cls)
+    lines += [
+        "/* The rest is for the Python bindings only (they include Python.h first); the",
+        "   cores themselves do not depend on Python. */",
+        "#ifdef Py_PYTHON_H",
+        "",
+    ]
+    for cname, cls in STRUCTS.items():
+        lines += _names(cname, cls)
     lines += [
         "/* the seam as the module sees it, for the tests: SEAM_EVENTS (letters by code)",
         "   and <STRUCT>_NAMES (field names in order) */",
@@ -74,7 +84,7 @@ def render() -> str:
     for cname in STRUCTS:
         lines.append(f'    if (seam_add_names(m, "{cname.upper()}", {cname.upper()}_NAMES) < 0)'
                      " return -1;")
-    lines += ["    return 0;", "}", "", "#endif", ""]
+    lines += ["    return 0;", "}", "", "#endif  /* Py_PYTHON_H */", "", "#endif", ""]
     return "\n".join(lines)
 
 

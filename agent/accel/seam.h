@@ -4,8 +4,6 @@
 #ifndef LOADER_SEAM_H
 #define LOADER_SEAM_H
 
-#include <Python.h>
-
 /* event codes: the index in seam.EVENT_LETTERS (the tie-break order) */
 enum { EV_D = 0, EV_A = 1, EV_F = 2, EV_B = 3, EV_L = 4, EV_U = 5, EV_BF = 6 };
 #define EV_SINGLE 6   /* codes 0 .. EV_SINGLE - 1 are one letter */
@@ -29,23 +27,6 @@ typedef struct {
     double load_forward_leg;
     double neutral_coasting;
 } detector_params;
-static const char *const DETECTOR_PARAMS_NAMES[] = {
-    "metres_per_shaft_rad",
-    "standstill_speed",
-    "dormant_time",
-    "still_window",
-    "still_lift_tol",
-    "still_tilt_tol",
-    "unload_tilt",
-    "unload_rearm",
-    "load_lift",
-    "load_tilt",
-    "load_window",
-    "weak_load_window",
-    "reversal_dip_speed",
-    "load_forward_leg",
-    "neutral_coasting",
-    NULL};
 
 /* LiftGates: Equations (9)-(10) and the search for the lift to dump height. */
 typedef struct {
@@ -55,13 +36,6 @@ typedef struct {
     double lift_rate_start;
     double lift_rate_continue;
 } lift_gates;
-static const char *const LIFT_GATES_NAMES[] = {
-    "lift_rate_gamma",
-    "pressure_delta",
-    "min_lift",
-    "lift_rate_start",
-    "lift_rate_continue",
-    NULL};
 
 /* LoadWindow: One whole load estimate of the compiled core: the window and every constant. */
 typedef struct {
@@ -81,6 +55,37 @@ typedef struct {
     double nbins;
     double improved;
 } load_window;
+
+/* The rest is for the Python bindings only (they include Python.h first); the
+   cores themselves do not depend on Python. */
+#ifdef Py_PYTHON_H
+
+static const char *const DETECTOR_PARAMS_NAMES[] = {
+    "metres_per_shaft_rad",
+    "standstill_speed",
+    "dormant_time",
+    "still_window",
+    "still_lift_tol",
+    "still_tilt_tol",
+    "unload_tilt",
+    "unload_rearm",
+    "load_lift",
+    "load_tilt",
+    "load_window",
+    "weak_load_window",
+    "reversal_dip_speed",
+    "load_forward_leg",
+    "neutral_coasting",
+    NULL};
+
+static const char *const LIFT_GATES_NAMES[] = {
+    "lift_rate_gamma",
+    "pressure_delta",
+    "min_lift",
+    "lift_rate_start",
+    "lift_rate_continue",
+    NULL};
+
 static const char *const LOAD_WINDOW_NAMES[] = {
     "t_b",
     "t_u",
@@ -123,5 +128,7 @@ static int seam_export(PyObject *m) {
     if (seam_add_names(m, "LOAD_WINDOW", LOAD_WINDOW_NAMES) < 0) return -1;
     return 0;
 }
+
+#endif  /* Py_PYTHON_H */
 
 #endif
