@@ -26,7 +26,7 @@ from agent.operators import OperatorTrack
 from shared.profile import MachineProfile
 from shared.signals import Samples
 
-__all__ = ["Cycle", "Identifier", "Status", "identify"]
+__all__ = ["Cycle", "Identifier", "LiveState", "identify"]
 
 #: A long chunk (a whole log) is identified in blocks of this many samples: the same
 #: cycles (any chunking gives the same result), with working memory bounded by the block
@@ -39,7 +39,7 @@ APPROX_MIN_LOAD_SHARE = 0.25
 
 
 class Cycle(msgspec.Struct, kw_only=True, omit_defaults=False):
-    """One identified cycle (SPEC section 3 fields first)."""
+    """One identified cycle (the fields of identify's JSON lines, docs/commands.md, first)."""
 
     kind: str
     start: float
@@ -56,8 +56,9 @@ class Cycle(msgspec.Struct, kw_only=True, omit_defaults=False):
     load_sd: float | None = None
 
 
-class Status(msgspec.Struct, kw_only=True):
-    """Live state for on-board control: what may be in progress right now."""
+class LiveState(msgspec.Struct, kw_only=True):
+    """The identifier's live state: what may be in progress right now (``run`` publishes
+    it, in absolute time, as a wire.Status for on-board control)."""
 
     t: float
     last_event: str | None
@@ -115,9 +116,9 @@ class Identifier:
     def events_seen(self) -> Event | None:
         return self._last_event
 
-    def status(self) -> Status:
+    def live_state(self) -> LiveState:
         states = self._match.states()
-        return Status(
+        return LiveState(
             t=self._t_last,
             last_event=self._last_event.letters if self._last_event else None,
             last_event_t=self._last_event.t if self._last_event else None,

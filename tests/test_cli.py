@@ -45,12 +45,12 @@ def test_a_command_imports_only_its_own_module():
     code = ("import sys\nfrom agent.cli.main import main\n"
             "try:\n    main(['identify', '--help'])\nexcept SystemExit:\n    pass\n"
             "print(sorted(m for m in sys.modules if m.startswith(('agent.cli.', "
-            "'agent.simulate', 'agent.uplink', 'zenoh'))))")
+            "'agent.simulate', 'agent.delivery', 'zenoh'))))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=120, check=True)
     loaded = r.stdout.strip().splitlines()[-1]
     assert "agent.cli.identify" in loaded
-    for other in ("agent.cli.replay", "agent.cli.bench", "agent.simulate", "agent.uplink",
+    for other in ("agent.cli.replay", "agent.cli.bench", "agent.simulate", "agent.delivery",
                   "zenoh"):
         assert other not in loaded, loaded
 

@@ -10,10 +10,10 @@ import msgspec
 import pytest
 import zenoh
 
+from agent.delivery.spool import Spool
 from agent.identifier import identify
 from agent.simulate.generate import Scenario, simulate, write_log
 from agent.source.logfile import read_log
-from agent.spool import Spool
 from shared import wire
 from shared.profile import load_profile
 from shared.zconfig import client_config

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from agent.cli.replay import to_summary
+from agent.delivery.service import to_summary
 from agent.identifier import identify
 from agent.simulate.generate import Scenario, simulate
 from collector.match import load_catalog, match

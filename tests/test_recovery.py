@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from agent.delivery.spool import Spool
 from agent.source.logfile import read_log
-from agent.spool import Spool
 from tests.fleet import free_port, sql, wait_until
 from tests.test_fleet import count, make_log
 

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from agent.spool import Spool, SpoolError
+from agent.delivery.spool import Spool, SpoolError
 
 
 def test_put_pending_ack_and_idempotence(tmp_path):
@@ -54,7 +54,7 @@ def test_sigkill_after_put_loses_nothing(tmp_path):
     """A child puts 1000 summaries one transaction at a time and is killed mid-way:
     every put that returned is there, and the file is consistent."""
     code = (
-        "import sys\nfrom agent.spool import Spool\n"
+        "import sys\nfrom agent.delivery.spool import Spool\n"
         f"sp = Spool({str(tmp_path)!r}, 'M1', 'acme')\n"
         "for i in range(100000):\n"
         "    sp.put([(i, b'payload')])\n"
@@ -106,7 +106,7 @@ def test_acknowledged_summaries_are_kept_for_resending(tmp_path):
 
 
 def test_retention_forgets_by_age_then_by_count(tmp_path, monkeypatch):
-    import agent.spool as spool_mod
+    import agent.delivery.spool as spool_mod
     sp = Spool(tmp_path, "M1", "acme", retain_days=1.0, retain_max=5)
     clock = [1_000_000.0]
     monkeypatch.setattr(spool_mod.time, "time", lambda: clock[0])

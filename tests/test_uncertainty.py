@@ -311,7 +311,7 @@ def test_calibrated_cold_holds_warm_logs(tmp_path):
 def test_identify_widens_edited_cycles_and_replay_sends_load_sd():
     import dataclasses
 
-    from agent.cli.replay import to_summary
+    from agent.delivery.service import to_summary
     from agent.simulate.generate import FAMILY_SCENARIOS
     from tests.conftest import profile_of, samples_of
     sc = next(s for s in FAMILY_SCENARIOS if s.name == "cleaning/stepwise/beginner")

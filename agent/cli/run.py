@@ -9,24 +9,26 @@ import sys
 import time
 from pathlib import Path
 
-from agent.cli.replay import (
-    add_fleet_options,
+from agent.cli.replay import add_fleet_options, fleet_settings, parse_time
+from agent.cycles.patterns import load_patterns
+from agent.delivery.service import (
     check_fleet_ids,
     delivering,
     log_key,
-    parse_time,
     register,
     store,
     wait_synced,
 )
-from agent.cycles.patterns import load_patterns
+from agent.delivery.spool import Spool
+from agent.delivery.uplink import Uplink
+from agent.events.detector import Event
 from agent.identifier import Identifier
 from agent.operating import OperatingMeter
 from agent.ring import SignalRing
-from agent.source.live import RealtimeLog, StdinCsv
+from agent.source.live import RealtimeLog, Source, StdinCsv
 from shared import wire
 from shared.profile import load_profile
-from shared.signals import EPOCH_THRESHOLD
+from shared.signals import EPOCH_THRESHOLD, Samples
 
 #: s of wall time between operating-hour reports to the spool (the hour so far)
 OPERATING_REPORT = 60.0
@@ -78,85 +80,115 @@ def add_parser(sub) -> None:
 
 
 def status_of(ident: Identifier, machine: str, offset: float) -> wire.Status:
-    s = ident.status()
+    s = ident.live_state()
 
-    def ab(x):
+    def ab(x: float | None) -> float | None:
         return None if x is None else x + offset
     return wire.Status(wire.SCHEMA_VERSION, machine, s.t + offset, s.last_event,
                        ab(s.last_event_t), ab(s.in_cycle_since),
                        [(x["kind"], x["state"], x["progress"]) for x in s.states])
 
 
-def run(args: argparse.Namespace) -> int:
-    profile = load_profile(args.machine)
-    patterns = load_patterns(args.patterns)
-    check_fleet_ids(args, profile)
-    start = parse_time(args.start_time) if args.start_time else None
+def open_source(args: argparse.Namespace, start: float | None) -> Source:
+    """The live source the options name: a CAN bus, a log at its pace, or stdin."""
     if args.can:
         if not (args.dbc and args.can_map):
             raise ValueError("--can needs --dbc and --can-map")
         from agent.source.can import CanBusSource, CanMapping
-        source = CanBusSource(CanMapping.load(args.dbc, args.can_map), args.can,
-                              args.can_interface)
-    elif args.realtime:
-        source = RealtimeLog(args.realtime, args.speed, start_time=start)
-    else:
-        source = StdinCsv(sys.stdin, start_time=start)
-    with delivering(args, profile) as (spool, uplink, stop):
+        return CanBusSource(CanMapping.load(args.dbc, args.can_map), args.can,
+                            args.can_interface)
+    if args.realtime:
+        return RealtimeLog(args.realtime, args.speed, start_time=start)
+    return StdinCsv(sys.stdin, start_time=start)
+
+
+class LiveRun:
+    """One run's flow from the source's chunks into the spool: numbering, the ring of
+    raw signals, operating hours every OPERATING_REPORT s and live status at every
+    decided event. ``log_first``: the first number of a recorded log's cycles (the same
+    at every restart), else None (the spool's next)."""
+
+    def __init__(self, ident: Identifier, machine: str, spool: Spool, uplink: Uplink,
+                 ring: SignalRing, run_id: str, log_first: int | None) -> None:
+        self.ident, self.machine = ident, machine
+        self.spool, self.uplink, self.ring = spool, uplink, ring
+        self.run_id, self.log_first = run_id, log_first
+        self.meter = OperatingMeter()
+        self.next_report = time.monotonic() + OPERATING_REPORT
+        self.last_event: Event | None = None
+        self.n = 0
+
+    def number(self, k: int) -> int:
+        """The first of the next k cycles' numbers: the log's, or the spool's next."""
+        return self.spool.allocate(k) if self.log_first is None else self.log_first + self.n
+
+    def take(self, chunk: Samples, offset: float) -> None:
+        self.ring.add(chunk, offset)
+        cycles = self.ident.update(chunk)
+        self.meter.update(chunk.t + offset, chunk.fuel_rate)
+        if time.monotonic() >= self.next_report:
+            self.next_report = time.monotonic() + OPERATING_REPORT
+            self.spool.put_operating(self.run_id, self.meter.report())
+            self.uplink.wake()
+        if cycles:
+            first = self.number(len(cycles))
+            for i, c in enumerate(cycles):
+                self.ring.cycle(first + i, c.start + offset, c.end + offset)
+            store(self.spool, cycles, first, offset)
+            self.n += len(cycles)
+            self.uplink.wake()
+        ev = self.ident.events_seen()
+        if ev is not None and ev is not self.last_event:   # a new event was decided
+            self.last_event = ev
+            self.uplink.open_link.publish_status(status_of(self.ident, self.machine, offset))
+
+    def finish(self, offset: float) -> None:
+        """The cycles the end of the stream decides."""
+        cycles = self.ident.flush()
+        if cycles:
+            store(self.spool, cycles, self.number(len(cycles)), offset)
+            self.n += len(cycles)
+
+    def report_operating(self) -> None:
+        """The operating hours so far, to the spool and on to the collector."""
+        self.spool.put_operating(self.run_id, self.meter.report())
+        self.uplink.wake()
+
+
+def run(args: argparse.Namespace) -> int:
+    profile = load_profile(args.machine)
+    patterns = load_patterns(args.patterns)
+    check_fleet_ids(args.customer, profile, args.machine)
+    start = parse_time(args.start_time) if args.start_time else None
+    source = open_source(args, start)
+    with delivering(fleet_settings(args), profile) as (spool, uplink, stop):
         if not wait_synced(uplink, spool, stop, args.connect):
             return 0
+        key = None
         log_first = None      # a recorded log keeps its numbers and start across restarts
-        if args.realtime:
+        if isinstance(source, RealtimeLog):
             key = log_key(Path(args.realtime))
             log_first, start_time = register(spool, key, source.samples, start or time.time())
             t0 = float(source.samples.t[0])
             source.offset = 0.0 if t0 > EPOCH_THRESHOLD else start_time - t0
-
-        def number(k: int) -> int:
-            """The first of the next k cycles' numbers: the log's, or the spool's next."""
-            return spool.allocate(k) if log_first is None else log_first + n
         ring = SignalRing(args.cycle_ring)
-        uplink.link.serve_cycles(ring)
-        ident = Identifier(profile, patterns)
-        meter = OperatingMeter()
+        uplink.open_link.serve_cycles(ring)
         # this run's operating hours (a recorded log's: the same source at every restart)
-        run_id = f"log:{key}" if log_first is not None else f"run:{time.time():.3f}"
-        next_report = time.monotonic() + OPERATING_REPORT
-        last_event = None
-        n = 0
+        run_id = f"log:{key}" if key is not None else f"run:{time.time():.3f}"
+        live = LiveRun(Identifier(profile, patterns), profile.id, spool, uplink, ring, run_id,
+                       log_first)
         log.info("running on %s", args.can or args.realtime or "stdin")
         for chunk in source.chunks():
-            ring.add(chunk, source.offset)
-            cycles = ident.update(chunk)
-            meter.update(chunk.t + source.offset, chunk.fuel_rate)
-            if time.monotonic() >= next_report:
-                next_report = time.monotonic() + OPERATING_REPORT
-                spool.put_operating(run_id, meter.report())
-                uplink.wake()
-            if cycles:
-                first = number(len(cycles))
-                for i, c in enumerate(cycles):
-                    ring.cycle(first + i, c.start + source.offset, c.end + source.offset)
-                store(spool, cycles, first, source.offset)
-                n += len(cycles)
-                uplink.wake()
-            ev = ident.events_seen()
-            if ev is not None and ev is not last_event:   # a new event was decided
-                last_event = ev
-                uplink.link.publish_status(status_of(ident, profile.id, source.offset))
+            live.take(chunk, source.offset)
             if stop.is_set():
                 break
-        cycles = ident.flush()
-        if cycles:
-            store(spool, cycles, number(len(cycles)), source.offset)
-            n += len(cycles)
-        if log_first is not None and not stop.is_set():
-            spool.finish_log(key, n)
-        spool.put_operating(run_id, meter.report())
-        uplink.wake()
+        live.finish(source.offset)
+        if key is not None and not stop.is_set():
+            spool.finish_log(key, live.n)
+        live.report_operating()
         end = time.monotonic() + args.drain
         while (spool.pending_count() or spool.pending_operating(1)
                or not uplink.synced.is_set()) and time.monotonic() < end:
             time.sleep(0.05)
-        log.info("stopped after %d cycles; %d wait in the spool", n, spool.pending_count())
+        log.info("stopped after %d cycles; %d wait in the spool", live.n, spool.pending_count())
         return 0

@@ -1,6 +1,6 @@
 """The agent's side of the fleet link: Zenoh session, acknowledged sends, live status.
 
-Delivery is not storage (ZENOH-NOTES): a put can vanish silently, so summaries
+Delivery is not storage (docs/fleet.md): a put can vanish silently, so summaries
 travel as the payload of a query on the machine's ingest key and the
 collector's reply, sent after its COMMIT, is the acknowledgement. A query that
 gets no reply (collector down, link broken, commit slower than the timeout) is

@@ -24,8 +24,8 @@ import threading
 
 import msgspec
 
-from agent.link import Link, SendResult
-from agent.spool import Spool
+from agent.delivery.link import Link, SendResult
+from agent.delivery.spool import Spool
 from shared import wire
 
 __all__ = ["Uplink"]
@@ -39,6 +39,9 @@ _HELLO_RANGES = 10_000
 BUSY_WAIT = 0.5
 
 _summary = msgspec.msgpack.Decoder(wire.CycleSummary)
+
+#: an operating-hour row of the spool: (source, hour, logged_s, engine_s, fuel_l, rev)
+Operating = tuple[str, int, float, float, float, int]
 
 
 def unreadable(seq: int, payload: bytes) -> str | None:
@@ -73,6 +76,13 @@ class Uplink(threading.Thread):
         self.synced = threading.Event()   # the collector told where the sequence stands
         self._instance = ""
 
+    @property
+    def open_link(self) -> Link:
+        """The link to the collector, once ``ready`` is set without ``error``."""
+        if self.link is None:
+            raise RuntimeError("the uplink has no open link")
+        return self.link
+
     def wake(self) -> None:
         """New summaries are in the spool."""
         self._wake.set()
@@ -106,7 +116,7 @@ class Uplink(threading.Thread):
                     self._wake.wait(0.2)
                     self._wake.clear()
                     continue
-                r = self.link.send(items, [wire.OperatingHour(*o[:5]) for o in ops])
+                r = self.open_link.send(items, [wire.OperatingHour(*o[:5]) for o in ops])
                 if r.ok:
                     self._acknowledged(items, ops, r)
                     need_hello = bool(r.instance) and r.instance != self._instance
@@ -121,7 +131,7 @@ class Uplink(threading.Thread):
                     need_hello = True     # maybe a new collector: register again
                     delay = self._back_off(delay, r.reason)
         finally:
-            self.link.close()
+            self.open_link.close()
 
     def _back_off(self, delay: float, why: str | None) -> float:
         log.info("collector not reached (%s); retrying in %.1f s", why, delay)
@@ -130,7 +140,7 @@ class Uplink(threading.Thread):
 
     def _hello(self) -> bool:
         ranges = self.spool.acked_ranges()[-_HELLO_RANGES:]
-        ack = self.link.hello(msgspec.structs.replace(self.hello_msg, acked=ranges))
+        ack = self.open_link.hello(msgspec.structs.replace(self.hello_msg, acked=ranges))
         if ack is None:
             return False
         self.spool.sync(ack.max_seq)
@@ -163,7 +173,8 @@ class Uplink(threading.Thread):
         self.spool.quarantine(seq, why)
         log.error("summary %d quarantined in the spool: %s", seq, why)
 
-    def _acknowledged(self, items, ops, r: SendResult) -> None:
+    def _acknowledged(self, items: list[tuple[int, bytes]], ops: list[Operating],
+                      r: SendResult) -> None:
         keep = {s for s, _ in r.rejected} | set(r.conflicts)
         self.spool.ack([s for s, _ in items if s not in keep])
         self.spool.ack_operating(ops)
@@ -174,7 +185,8 @@ class Uplink(threading.Thread):
             self._quarantine(seq, "the collector holds another cycle under this number "
                                   "(both kept in its quarantine table)")
 
-    def _isolate(self, items, ops, r: SendResult) -> bool:
+    def _isolate(self, items: list[tuple[int, bytes]], ops: list[Operating],
+                 r: SendResult) -> bool:
         """The collector refused a batch whole: find what it refuses by sending each
         part alone; quarantine those. False when the link failed meanwhile."""
         if len(items) + len(ops) == 1:
@@ -185,14 +197,17 @@ class Uplink(threading.Thread):
                           ops[0][:2], r.reason)
                 self.spool.ack_operating(ops)
             return True
-        for part in [([i], []) for i in items] + [([], [o]) for o in ops]:
-            one = self.link.send(part[0], [wire.OperatingHour(*o[:5]) for o in part[1]])
+        parts: list[tuple[list[tuple[int, bytes]], list[Operating]]] = (
+            [([i], []) for i in items] + [([], [o]) for o in ops])
+        for part_items, part_ops in parts:
+            hours = [wire.OperatingHour(*o[:5]) for o in part_ops]
+            one = self.open_link.send(part_items, hours)
             while one.busy and not self._stop_evt.wait(BUSY_WAIT):
-                one = self.link.send(part[0], [wire.OperatingHour(*o[:5]) for o in part[1]])
+                one = self.open_link.send(part_items, hours)
             if one.ok:
-                self._acknowledged(*part, one)
+                self._acknowledged(part_items, part_ops, one)
             elif one.refused:
-                self._isolate(*part, one)
+                self._isolate(part_items, part_ops, one)
             else:
                 return False
         return True
