@@ -16,12 +16,10 @@ import numpy as np
 
 from agent.history import History
 from shared import wire
-from shared.signals import Samples
+from shared.signals import COLUMNS, Samples
 
 __all__ = ["SignalRing"]
 
-COLUMNS = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle", "ls_pressure",
-           "fuel_rate")
 
 
 class SignalRing:

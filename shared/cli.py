@@ -10,27 +10,23 @@ import argparse
 import logging
 import os
 import sys
+from collections.abc import Iterator
 
 from shared.errors import UsageError
+from shared.version import installed_version
 
 __all__ = ["run_command", "setup_logging", "add_version", "add_diagnostics", "parse"]
 
 LEVELS = ["DEBUG", "INFO", "WARNING", "ERROR"]
 
-DISTRIBUTION = "wheel-loader-usage"
 
 
 def add_version(p: argparse.ArgumentParser) -> None:
     """``--version``: the tool's name and the installed package's version."""
-    from importlib import metadata
-    try:
-        v = metadata.version(DISTRIBUTION)
-    except metadata.PackageNotFoundError:      # a source tree that was never installed
-        from agent import __version__ as v
-    p.add_argument("--version", action="version", version=f"{p.prog} {v}")
+    p.add_argument("--version", action="version", version=f"{p.prog} {installed_version()}")
 
 
-def _subparsers(p: argparse.ArgumentParser):
+def _subparsers(p: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParser]:
     """Every subcommand's parser below ``p``, at any depth (``pki init``...)."""
     for action in p._actions:
         if isinstance(action, argparse._SubParsersAction):
@@ -91,7 +87,7 @@ def run_command(args: argparse.Namespace, user_errors: tuple[type[BaseException]
         # the reader went away (| head): stop quietly, and keep Python's exit flush quiet too
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (UsageError, ValueError, OSError, *user_errors) as e:
+    except (UsageError, ValueError, OSError) + user_errors as e:
         if args.debug:
             raise
         print(f"error: {e}", file=sys.stderr)

@@ -1,8 +1,8 @@
 """Exception tree of the project.
 
     UsageError (ValueError)          bad input that a user can fix
-    ├── LogFormatError               a sensor log breaks SPEC section 1
-    ├── ProfileError                 a machine profile breaks SPEC section 2
+    ├── LogFormatError               a sensor log breaks docs/log-format.md
+    ├── ProfileError                 a machine profile breaks docs/machine-profile.md
     └── PatternError                 a cycle pattern file is malformed
 
 Every message says what was expected, what was found and where

@@ -1,4 +1,5 @@
-"""Machine profile (SPEC section 2): identity, geometry, load model, identifier settings.
+"""Machine profile (docs/machine-profile.md): identity, geometry, load model, identifier
+settings.
 
 Every identifier parameter is physical (seconds, degrees, metres, m/s, bar,
 Hz), never a sample count, so the same defaults serve 10 Hz and 50 Hz logs
@@ -24,7 +25,7 @@ __all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "PUMP_MARGINS", "d
 class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Tuning parameters of event detection and estimation, with machine-independent defaults.
 
-    Names map to the paper's symbols as documented in the README.
+    Names map to the paper's symbols as documented in docs/machine-profile.md.
     """
 
     #: m/s: |v| below this counts as standing still (v = 0 in rules 1-4).
@@ -202,7 +203,7 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
     return MachineProfile(
         id=m.id, model=m.model, max_load=m.max_load,
         metres_per_shaft_rad=m.metres_per_shaft_rad,
-        load_model=LoadModel(a=a, b=b, calibration=tuple(map(tuple, lm.calibration)),
+        load_model=LoadModel(a=a, b=b, calibration=tuple(lm.calibration),
                              pump_margin=lm.pump_margin, fitted=tuple(lm.fitted.items())),
         identifier=ident,
     )

@@ -1,4 +1,7 @@
-"""The sensor-log contract (SPEC section 1) and the in-memory sample chunk.
+"""The sensor-log contract (docs/log-format.md) and the in-memory sample chunk.
+
+The one list of the log's columns, with their units: the log readers, the writers of
+simulated logs, the CAN and MDF mappings' checks and the signal ring take it from here.
 
 A :class:`Samples` chunk is a set of equally long 1-D numpy arrays, one per
 column. Streaming stages take chunks of any length, including zero.
@@ -6,11 +9,13 @@ column. Streaming stages take chunks of any length, including zero.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "SENSOR_COLUMNS", "Samples", "EPOCH_THRESHOLD"]
+__all__ = ["REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "COLUMNS", "LOG_COLUMNS", "SENSOR_COLUMNS",
+           "Samples", "EPOCH_THRESHOLD"]
 
 #: Columns every log must have, with their unit, in contract order.
 REQUIRED_COLUMNS: dict[str, str] = {
@@ -25,6 +30,10 @@ REQUIRED_COLUMNS: dict[str, str] = {
 }
 #: Optional columns. ``lift_pressure`` is a reference sensor only: never used to identify.
 OPTIONAL_COLUMNS: dict[str, str] = {"lift_pressure": "bar", "operator": "-"}
+#: The required columns' names, in contract order (``t`` first).
+COLUMNS: tuple[str, ...] = tuple(REQUIRED_COLUMNS)
+#: Every column of a log, in the order a log is written: the required, then the optional.
+LOG_COLUMNS: tuple[str, ...] = COLUMNS + tuple(OPTIONAL_COLUMNS)
 #: Columns where NaN / empty means a data gap rather than an error.
 SENSOR_COLUMNS = tuple(c for c in REQUIRED_COLUMNS if c != "t") + ("lift_pressure",)
 #: ``t`` values above this are Unix epoch seconds, below it relative to the log start.
@@ -55,22 +64,44 @@ class Samples:
 
     def slice(self, start: int, stop: int) -> Samples:
         """Rows ``start:stop`` as a new chunk (views, no copy)."""
-        kw = {}
-        for f in fields(self):
-            a = getattr(self, f.name)
-            kw[f.name] = None if a is None else a[start:stop]
-        return Samples(**kw)
+        return self._map(lambda a: a[start:stop])
 
-    def chunks(self, size: int):
+    def _map(self, f: Callable[[np.ndarray], np.ndarray]) -> Samples:
+        """Every column through ``f``."""
+        return Samples(
+            t=f(self.t), shaft_speed=f(self.shaft_speed), direction=f(self.direction),
+            gear=f(self.gear), lift_angle=f(self.lift_angle), tilt_angle=f(self.tilt_angle),
+            ls_pressure=f(self.ls_pressure), fuel_rate=f(self.fuel_rate),
+            lift_pressure=None if self.lift_pressure is None else f(self.lift_pressure),
+            operator=None if self.operator is None else f(self.operator))
+
+    def chunks(self, size: int) -> Iterator[Samples]:
         """Yield consecutive chunks of ``size`` rows (the last may be shorter)."""
         n = len(self)
         for i in range(0, n, size):
             yield self.slice(i, min(i + size, n))
 
     @staticmethod
+    def from_columns(cols: Mapping[str, np.ndarray | None]) -> Samples:
+        """A chunk of named columns: every one of COLUMNS (KeyError naming a missing one),
+        ``lift_pressure`` and ``operator`` where present (and not None)."""
+
+        def req(name: str) -> np.ndarray:
+            a = cols[name]
+            if a is None:
+                raise KeyError(name)
+            return a
+        return Samples(
+            t=req("t"), shaft_speed=req("shaft_speed"), direction=req("direction"),
+            gear=req("gear"), lift_angle=req("lift_angle"), tilt_angle=req("tilt_angle"),
+            ls_pressure=req("ls_pressure"), fuel_rate=req("fuel_rate"),
+            lift_pressure=cols.get("lift_pressure"), operator=cols.get("operator"))
+
+    @staticmethod
     def concat(parts: list[Samples]) -> Samples:
-        kw = {}
-        for f in fields(Samples):
-            arrs = [getattr(p, f.name) for p in parts]
-            kw[f.name] = None if any(a is None for a in arrs) else np.concatenate(arrs)
-        return Samples(**kw)
+        """The parts one after the other; an optional column only if every part has it."""
+        kw: dict[str, np.ndarray | None] = {}
+        for name in LOG_COLUMNS:
+            arrs = [getattr(p, name) for p in parts]
+            kw[name] = None if any(a is None for a in arrs) else np.concatenate(arrs)
+        return Samples.from_columns(kw)

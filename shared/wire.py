@@ -2,7 +2,7 @@
 
 MessagePack, via msgspec. Every message is a tagged, array-like Struct, so a
 message is ``[tag, field, field, ...]``: compact, and one decoder dispatches on
-the tag. Schema evolution (msgspec's rules, see README "Wire schema"):
+the tag. Schema evolution (msgspec's rules, see docs/wire.md):
 
 - fields are only ever appended, with defaults: an older decoder ignores the
   trailing elements of a newer message, a newer decoder fills defaults into an
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import re
+from typing import TypeVar
 
 import msgspec
 
@@ -25,8 +26,8 @@ from shared.ids import id_problem
 __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "IngestBatch",
            "OperatingHour", "check_operating", "check_hello", "SEQ_MAX", "EDITS_MAX",
            "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "CycleRequest",
-           "CycleSignals", "Message", "encode",
-           "decode", "keys", "WireError"]
+           "CycleSignals", "Message", "Encodable", "encode", "decode", "decode_as", "keys",
+           "WireError"]
 
 #: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance;
 #: 4: CycleSummary.load_sd
@@ -185,17 +186,24 @@ class CycleSignals(msgspec.Struct, array_like=True, frozen=True, tag="signals"):
 Message = (IngestBatch | Hello | Ack | Nack | Status | SqlQuery | SqlResult | CycleRequest
            | CycleSignals)
 
+#: What ``encode`` takes: a message, or a summary on its own (as the spool keeps them).
+Encodable = Message | CycleSummary | OperatingHour
+
 _enc = msgspec.msgpack.Encoder()
 _dec = msgspec.msgpack.Decoder(Message)
 
+_M = TypeVar("_M", IngestBatch, Hello, Ack, Nack, Status, SqlQuery, SqlResult, CycleRequest,
+             CycleSignals)
 
-def encode(msg: Message) -> bytes:
+
+def encode(msg: Encodable) -> bytes:
     return _enc.encode(msg)
 
 
 def decode(data: bytes) -> Message:
     """Decode any message; raises WireError naming what was wrong and where, and nothing
-    else (deep nesting, integers beyond 64 bits and the like included)."""
+    else (deep nesting, integers beyond 64 bits and the like included). The result is
+    one of Message's types: narrow it with isinstance or match, or use ``decode_as``."""
     try:
         return _dec.decode(data)
     except msgspec.DecodeError as e:
@@ -204,7 +212,20 @@ def decode(data: bytes) -> Message:
         raise WireError(f"undecodable message: {type(e).__name__}: {str(e)[:200]}") from None
 
 
-#: Bounds of a plausible summary (README "Security"). Sequence numbers fit BIGINT and
+def decode_as(data: bytes, kind: type[_M]) -> _M:
+    """Decode a message that must be a ``kind``; WireError (as ``decode``) otherwise,
+    naming the tag expected and the one found."""
+    msg = decode(data)
+    if not isinstance(msg, kind):
+        raise WireError(f"expected a '{_tag(kind)}' message, got '{_tag(type(msg))}'")
+    return msg
+
+
+def _tag(kind: type[msgspec.Struct]) -> str:
+    return str(kind.__struct_config__.tag)
+
+
+#: Bounds of a plausible summary (docs/wire.md). Sequence numbers fit BIGINT and
 #: are exact in JSON (2**53 - 1); edits are per cycle; distance is the loaded distance
 #: in metres (signed: reversing); load in tonnes; fuel in litres per cycle.
 SEQ_MAX = 2**53 - 1
@@ -231,12 +252,21 @@ def _text_ok(x: str, most: int) -> bool:
 
 
 def check_summary(c: CycleSummary, now: float) -> str | None:
-    """Why a summary is not plausible, or None (bounds: README "Security"). Times must
+    """Why a summary is not plausible, or None (bounds: docs/wire.md). Times must
     lie in 2000..now+1 day. Never raises on a decoded summary."""
+    return (_check_counts(c) or _check_finite(c) or _check_times(c, now)
+            or _check_amounts(c) or _check_text(c))
+
+
+def _check_counts(c: CycleSummary) -> str | None:
     if not _int_in(c.seq, 0, SEQ_MAX):
         return f"seq {c.seq} outside 0..{SEQ_MAX}"
     if not _int_in(c.edits, 0, EDITS_MAX):
         return f"edits {c.edits} outside 0..{EDITS_MAX}"
+    return None
+
+
+def _check_finite(c: CycleSummary) -> str | None:
     for name in ("start", "end", "fuel"):
         x = getattr(c, name)
         if not math.isfinite(x):
@@ -245,12 +275,20 @@ def check_summary(c: CycleSummary, now: float) -> str | None:
         x = getattr(c, name)
         if x is not None and not math.isfinite(x):
             return f"{name} is not finite"
+    return None
+
+
+def _check_times(c: CycleSummary, now: float) -> str | None:
     if not 946684800.0 <= c.start <= now + 86400.0:
         return f"start {c.start} outside 2000-01-01 .. now + 1 day"
     if c.end < c.start:
         return f"end {c.end} before start {c.start}"
     if c.end - c.start > 7 * 86400:
         return "cycle longer than a week"
+    return None
+
+
+def _check_amounts(c: CycleSummary) -> str | None:
     if c.distance is not None and not -DISTANCE_MAX <= c.distance <= DISTANCE_MAX:
         return f"distance {c.distance} m outside -{DISTANCE_MAX:g}..{DISTANCE_MAX:g}"
     if c.load is not None and not 0.0 <= c.load <= LOAD_MAX:
@@ -259,6 +297,10 @@ def check_summary(c: CycleSummary, now: float) -> str | None:
         return f"load_sd {c.load_sd} t outside 0..{LOAD_MAX:g}"
     if not 0.0 <= c.fuel <= FUEL_MAX:
         return f"fuel {c.fuel} l outside 0..{FUEL_MAX:g}"
+    return None
+
+
+def _check_text(c: CycleSummary) -> str | None:
     if len(c.kind) > 64 or len(c.events) > EVENTS_MAX or (c.operator and len(c.operator) > 256):
         return "oversized text field"
     if not _KIND.fullmatch(c.kind):
@@ -305,8 +347,9 @@ def check_operating(h: OperatingHour, now: float) -> str | None:
 
 
 class keys:  # noqa: N801  (a namespace)
-    """The key space (README "Key space")."""
+    """The key space (docs/wire.md)."""
 
+    #: the first chunk of every key
     ROOT = "fleet"
 
     @staticmethod
@@ -314,7 +357,7 @@ class keys:  # noqa: N801  (a namespace)
         from shared.ids import check_id
         check_id(customer, "customer")
         check_id(machine, "machine id")
-        return f"fleet/{customer}/{machine}"
+        return f"{keys.ROOT}/{customer}/{machine}"
 
     @staticmethod
     def ingest(customer: str, machine: str) -> str:
@@ -337,17 +380,23 @@ class keys:  # noqa: N801  (a namespace)
         return keys.machine(customer, machine) + "/alive"
 
     @staticmethod
+    def every_machine(customer: str, leaf: str) -> str:
+        """The key expression of ``leaf`` of every machine of ``customer`` ("*": of every
+        customer)."""
+        return f"{keys.ROOT}/{customer}/*/{leaf}"
+
+    @staticmethod
     def parse(key: str) -> tuple[str, str, str]:
         """fleet/<customer>/<machine>/<leaf> -> (customer, machine, leaf)."""
         parts = str(key).split("/")
-        if len(parts) != 4 or parts[0] != "fleet":
+        if len(parts) != 4 or parts[0] != keys.ROOT:
             raise WireError(f"key {key!r} is not fleet/<customer>/<machine>/<leaf>")
         return parts[1], parts[2], parts[3]
 
     @staticmethod
     def collector_sql(name: str) -> str:
-        return f"fleet/collector/{name}/sql"
+        return f"{keys.ROOT}/collector/{name}/sql"
 
     @staticmethod
     def collector_alive(name: str) -> str:
-        return f"fleet/collector/{name}/alive"
+        return f"{keys.ROOT}/collector/{name}/alive"

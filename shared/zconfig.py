@@ -112,7 +112,7 @@ def agent_config(connect: list[str], file: str | None = None,
     if tls:
         tls_settings(c, *tls, listen=False)
     c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
-    # reconnect within a second of the collector coming back (ZENOH-NOTES)
+    # reconnect within a second of the collector coming back (docs/fleet.md)
     c.insert_json5("connect/retry", json.dumps({"period_init_ms": 250, "period_max_ms": 1000,
                                                 "period_increase_factor": 2}))
     c.insert_json5("listen/endpoints", "[]")

@@ -1,4 +1,7 @@
-"""``loader-agent bench``: speed and memory of the identifier, as reported in the README."""
+"""``loader-agent bench``: speed and memory of the identifier (figures in docs/evaluation.md).
+
+The in-process figures are here; the live agent and the CAN decoder are measured in
+agent/cli/bench_live.py."""
 
 from __future__ import annotations
 
@@ -11,7 +14,9 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -21,8 +26,12 @@ from agent.estimates import load
 from agent.events import fast
 from agent.events.frontend import make_frontend
 from agent.identifier import BLOCK, Identifier
-from agent.simulate.generate import COLUMN_ORDER, Scenario, simulate
-from shared.signals import Samples
+from agent.simulate.generate import Scenario, SimulatedLog, simulate
+from shared.profile import MachineProfile
+from shared.signals import COLUMNS, LOG_COLUMNS, Samples
+
+#: the figures, by name (the keys of --json)
+Figures = dict[str, Any]
 
 HELP = "measure identification speed and streaming memory (figures for the README)"
 DESCRIPTION = """\
@@ -38,11 +47,7 @@ Measures, on one simulated hour of mixed work at 50 Hz (repeated for 10 hours):
 Machines are shared and noisy: each figure is the best of --repeat runs.
 """
 
-COLS = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle", "ls_pressure",
-        "fuel_rate")
-
-
-def add_parser(sub) -> None:
+def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help=HELP, description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--workdir", help="where to keep the 10-hour CSV (default: a temp dir)")
@@ -53,25 +58,23 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
-def _hour(seed: int = 1):
+def _hour(seed: int = 1) -> tuple[SimulatedLog, Samples]:
     sim = simulate(Scenario("bench", "experienced", "gravel", "mixed", duration=3600,
                             rate_hz=50, seed=seed))
-    c = sim.columns
-    s = Samples(**{f: c[f].astype(float) for f in COLS}, operator=c["operator"])
-    return sim, s
+    return sim, sim.samples()
 
 
 def _repeat(s: Samples, hours: int) -> Samples:
     span = float(s.t[-1] - s.t[0]) + 0.02
     parts = []
     for k in range(hours):
-        p = Samples(**{f: getattr(s, f) for f in s.__slots__})
+        p = Samples.from_columns({f: getattr(s, f) for f in LOG_COLUMNS})
         p.t = s.t + k * span
         parts.append(p)
     return Samples.concat(parts)
 
 
-def _best(fn, repeat: int) -> float:
+def _best(fn: Callable[[], object], repeat: int) -> float:
     best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -120,138 +123,7 @@ def _stream_child(hours: int) -> None:
     print(json.dumps({"samples": n, "cycles": cycles, "marks": marks}))
 
 
-def _proc_stats(pid: int) -> tuple[float, float]:
-    """(resident MB, CPU seconds) of a process, from /proc."""
-    rss = 0.0
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            rss = int(line.split()[1]) / 1024
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    ticks = os.sysconf("SC_CLK_TCK")
-    return rss, (int(fields[11]) + int(fields[12])) / ticks
-
-
-def live_agent(seconds: float) -> dict:
-    """A real collector, and ``loader-agent run --stdin`` fed 50 Hz CSV lines in real
-    time for ``seconds``: the agent's peak RSS, its growth and CPU share after start-up."""
-    import signal
-    import socket
-
-    sim = simulate(Scenario("live", "experienced", "gravel", "short", duration=600,
-                            rate_hz=50, seed=12))
-    s = Samples(**{f: sim.columns[f].astype(float) for f in COLS})
-    rest = [",".join(f"{getattr(s, c)[i]:.6g}" for c in COLS[1:]) for i in range(len(s))]
-    with tempfile.TemporaryDirectory() as tmp, socket.socket() as so:
-        so.bind(("127.0.0.1", 0))
-        port = so.getsockname()[1]
-        so.close()
-        prof = Path(tmp) / "m.toml"
-        prof.write_text(sim.machine.profile_toml())
-        db = Path(tmp) / "live.duckdb"
-        col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
-                                "--listen", f"tcp/127.0.0.1:{port}", "--log-level", "WARNING"])
-        import zenoh
-
-        from shared import wire
-        from shared.zconfig import client_config
-        status_lag: list[float] = []
-        decision: list[float] = []
-
-        def on_status(sample) -> None:
-            m = wire.decode(sample.payload.to_bytes())
-            # m.t is the sample that decided the event: received - m.t is the agent's lag
-            status_lag.append(time.time() - m.t)
-            if m.last_event_t is not None:
-                decision.append(m.t - m.last_event_t)
-
-        time.sleep(1.0)
-        zs = zenoh.open(client_config([f"tcp/127.0.0.1:{port}"]))
-        zsub = zs.declare_subscriber("fleet/bench/*/status", on_status)
-        agent = subprocess.Popen(
-            [sys.executable, "-m", "agent.cli.main", "run", "--stdin", "--machine", str(prof),
-             "--customer", "bench", "--connect", f"tcp/127.0.0.1:{port}", "--spool",
-             str(Path(tmp) / "spool"), "--drain", "5"], stdin=subprocess.PIPE, text=True)
-        try:
-            agent.stdin.write(",".join(COLS) + "\n")
-            t_start = time.monotonic()
-            # absolute sample times: a sample is stamped when it is written, as a sensor's is
-            wall0 = time.time() - float(s.t[0])
-            lines = [f"{wall0 + float(s.t[i]):.3f},{rest[i]}" for i in range(len(s))]
-            warm = 5.0      # start-up (imports, session) is not the steady state
-            cpu0 = None
-            peak = 0.0
-            i = 0
-            while time.monotonic() - t_start < seconds + warm and i < len(lines):
-                now = time.time()
-                while i < len(lines) and wall0 + float(s.t[i]) <= now:   # at its own time
-                    agent.stdin.write(lines[i] + "\n")
-                    i += 1
-                agent.stdin.flush()
-                rss, cpu = _proc_stats(agent.pid)
-                peak = max(peak, rss)
-                if cpu0 is None and time.monotonic() - t_start >= warm:
-                    cpu0, mono0, rss0 = cpu, time.monotonic(), rss
-                time.sleep(0.005)
-            rss, cpu = _proc_stats(agent.pid)
-            wall = time.monotonic() - mono0
-            agent.stdin.close()
-            agent.wait(60)
-            import duckdb
-            os.kill(col.pid, signal.SIGTERM)
-            col.wait(60)
-            con = duckdb.connect(str(db), read_only=True)
-            n, lat = con.execute(
-                "SELECT count(*), median(epoch(received_at) - epoch(ended_at)) "
-                "FROM cycles").fetchone()
-            con.close()
-        finally:
-            zsub.undeclare()
-            zs.close()
-            for p in (agent, col):
-                if p.poll() is None:
-                    p.kill()
-    lag = sorted(status_lag)
-    dec = sorted(decision)
-    return {"live_rss_mb": round(max(peak, rss), 1),
-            "live_rss_growth_mb_per_min": round((rss - rss0) / wall * 60, 2),
-            "live_cpu_pct": 100 * (cpu - cpu0) / wall, "live_cycles": n,
-            "live_latency_s": None if lat is None else round(float(lat), 2),
-            "status_lag_ms": round(1000 * lag[len(lag) // 2], 1) if lag else None,
-            "status_lag_p95_ms": round(1000 * lag[int(len(lag) * 0.95)], 1) if lag else None,
-            "status_n": len(lag),
-            "decision_delay_s": round(dec[len(dec) // 2], 2) if dec else None,
-            "decision_delay_max_s": round(dec[-1], 2) if dec else None}
-
-
-def can_bench() -> dict:
-    """Decode and resample a 500 kbit/s bus at full load: our J1939 messages at their
-    rates plus other ECUs' traffic filling the bus (8-byte extended frames)."""
-    import numpy as np
-
-    from agent.source.can import CanMapping, Resampler, encode_frames
-    deploy = Path(__file__).resolve().parents[2] / "deploy"
-    m = CanMapping.load(deploy / "loader.dbc", deploy / "can-mapping.toml")
-    sim = simulate(Scenario("can", "experienced", "gravel", "short", duration=60, rate_hz=50,
-                            seed=1))
-    s = Samples(**{f: sim.columns[f].astype(float) for f in COLS})
-    ours = encode_frames(s, m, {"ETC1": 50.0, "LOADER_HYD": 50.0, "ETC2": 10.0, "LFE": 20.0})
-    span = ours[-1][0] - ours[0][0]
-    other = int(500_000 / 130 * span) - len(ours)
-    ts = np.sort(np.random.default_rng(0).uniform(ours[0][0], ours[-1][0], other))
-    frames = sorted(ours + [(float(t), 0x18F00400 + i % 50, b"\0" * 8)
-                            for i, t in enumerate(ts.tolist())])
-    r = Resampler(m)
-    t0 = time.perf_counter()
-    for t, fid, d in frames:
-        r.feed(t, fid, d)
-        if r.stats["frames"] % 400 == 0:
-            r.samples_until(t)
-    r.samples_until(frames[-1][0])
-    el = time.perf_counter() - t0
-    return {"can_frames_per_s": round(len(frames) / span), "can_cpu_pct": 100 * el / span}
-
-
-def _profile(sim):
+def _profile(sim: SimulatedLog) -> MachineProfile:
     import tomllib
 
     from shared.profile import parse_profile
@@ -260,11 +132,11 @@ def _profile(sim):
 
 def _write_csv(s: Samples, path: Path) -> None:
     import duckdb
-    arrays = {c: getattr(s, c) for c in COLS}
+    arrays = {c: getattr(s, c) for c in COLUMNS}
     arrays["lift_pressure"] = np.zeros(len(s))
     arrays["operator"] = s.operator
     con = duckdb.connect()
-    con.register("sim", {c: arrays[c] for c in COLUMN_ORDER})
+    con.register("sim", {c: arrays[c] for c in LOG_COLUMNS})
     con.execute(f"COPY (SELECT * FROM sim) TO '{path}' (FORMAT csv, HEADER)")
     con.close()
 
@@ -291,37 +163,77 @@ def run(args: argparse.Namespace) -> int:
     prof = _profile(sim)
     ten = _repeat(hour, 10)
     prog.update(1)
-    res: dict[str, float | str] = {"machine": _machine()}
+    res: Figures = {"machine": _machine()}
+    res.update(_loaded(prof, ten, args.repeat))
+    prog.update(2)
+    res.update(_streaming(prof, hour, args.repeat))
+    prog.update(3)
+    res.update(_identify_csv(sim, ten, args.workdir, args.repeat))
+    prog.update(4)
+    res.update(_memory())
+    prog.update(6)
+    if args.live > 0:
+        from agent.cli.bench_live import live_agent
+        res.update(live_agent(args.live))
+    try:
+        from agent.cli.bench_live import can_bench
+        res.update(can_bench())
+    except ImportError:
+        pass                                  # without the [can] extra
+    prog.close()
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"machine: {res['machine']}\n")
+    rows = _rows(res)
+    w = max(len(a) for a, _ in rows)
+    print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
+    return 0
 
-    def whole():
+
+def _loaded(prof: MachineProfile, ten: Samples, repeat: int) -> Figures:
+    """Identification of the loaded 10-hour log, and event detection alone (compiled
+    where built, and the numpy reference), M samples/s."""
+    res: Figures = {}
+
+    def whole() -> None:
         ident = Identifier(prof)
         ident.update(ten)
         ident.flush()
 
-    t = _best(whole, args.repeat)
+    t = _best(whole, repeat)
     res["identify_loaded_msps"] = len(ten) / t / 1e6
     blocks = list(ten.chunks(BLOCK))   # as the identifier feeds its front end
     for compiled in ([True] if fast.available() else []) + [False]:
-        def detect(compiled=compiled):
+        def detect(compiled: bool = compiled) -> None:
             fe = make_frontend(prof.identifier, prof.metres_per_shaft_rad, compiled)
             for b in blocks:
                 fe.update(b)
             fe.flush()
         key = "events_compiled_msps" if compiled else "events_reference_msps"
-        res[key] = len(ten) / _best(detect, args.repeat) / 1e6
-    prog.update(2)
+        res[key] = len(ten) / _best(detect, repeat) / 1e6
+    return res
+
+
+def _streaming(prof: MachineProfile, hour: Samples, repeat: int) -> Figures:
+    """The hour streamed in 1-second chunks, M samples/s."""
     chunks = list(hour.chunks(50))
 
-    def streaming():
+    def streaming() -> None:
         ident = Identifier(prof)
         for c in chunks:
             ident.update(c)
         ident.flush()
 
-    res["stream_1s_msps"] = len(hour) / _best(streaming, args.repeat) / 1e6
-    prog.update(3)
+    return {"stream_1s_msps": len(hour) / _best(streaming, repeat) / 1e6}
+
+
+def _identify_csv(sim: SimulatedLog, ten: Samples, workdir: str | None,
+                  repeat: int) -> Figures:
+    """`loader-agent identify` on the 10-hour CSV and DuckDB's bare read of it, s wall."""
+    res: Figures = {}
     with tempfile.TemporaryDirectory() as tmp:
-        work = Path(args.workdir or tmp)
+        work = Path(workdir or tmp)
         work.mkdir(parents=True, exist_ok=True)
         csv = work / "bench-10h-50hz.csv"
         if not csv.exists():
@@ -331,39 +243,38 @@ def run(args: argparse.Namespace) -> int:
         cmd = [sys.executable, "-m", "agent.cli.main", "identify", str(csv), "--machine",
                str(proff)]
 
-        def cli():
+        def cli() -> None:
             subprocess.run(cmd, stdout=subprocess.DEVNULL, check=True)
-        res["identify_csv_10h_s"] = _best(cli, args.repeat)
+        res["identify_csv_10h_s"] = _best(cli, repeat)
         # the same file read by DuckDB alone into numpy, in a child process as well: the
         # floor identify is measured against (it parses with DuckDB too)
         bare = [sys.executable, "-c", "import sys, duckdb; duckdb.connect().execute("
                 "'SELECT * FROM read_csv(?, header = true)', [sys.argv[1]]).fetchnumpy()",
                 str(csv)]
 
-        def duck():
+        def duck() -> None:
             subprocess.run(bare, stdout=subprocess.DEVNULL, check=True)
-        res["duckdb_read_csv_10h_s"] = _best(duck, args.repeat)
+        res["duckdb_read_csv_10h_s"] = _best(duck, repeat)
         res["csv_rows"] = len(ten)
         res["csv_mb"] = round(csv.stat().st_size / 1e6, 1)
-    prog.update(4)
+    return res
+
+
+def _memory() -> Figures:
+    """Resident memory and identifier state after 1 and 10 hours of streaming, in a
+    child process."""
     out = subprocess.run([sys.executable, "-m", "agent.cli.bench", "10"],
                          capture_output=True, text=True, check=True).stdout
     marks = json.loads(out)["marks"]
+    res: Figures = {}
     for h in ("1", "10"):
         res[f"stream_{h}h_rss_mb"] = marks[h]["rss_mb"]
         res[f"stream_{h}h_state_kb"] = marks[h]["state_kb"]
-    prog.update(6)
-    if args.live > 0:
-        res.update(live_agent(args.live))
-    try:
-        res.update(can_bench())
-    except ImportError:
-        pass                                  # without the [can] extra
-    prog.close()
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return 0
-    print(f"machine: {res['machine']}\n")
+    return res
+
+
+def _rows(res: Figures) -> list[tuple[str, str]]:
+    """The figures as (what, value) rows of the printed table."""
     rows = [
         ("identification, loaded 10-h 50 Hz log", f"{res['identify_loaded_msps']:.1f} M samples/s"),
         ("  event detection alone, compiled",
@@ -399,9 +310,7 @@ def run(args: argparse.Namespace) -> int:
         rows.append((f"CAN decode + resample, full 500 kbit/s bus "
                      f"({res['can_frames_per_s']} frames/s)",
                      f"{res['can_cpu_pct']:.2f} % of one core"))
-    w = max(len(a) for a, _ in rows)
-    print("\n".join(f"{a:<{w}}  {b}" for a, b in rows))
-    return 0
+    return rows
 
 
 if __name__ == "__main__":  # child process of the memory benchmark

@@ -11,6 +11,7 @@ import numpy as np
 
 from agent.simulate.machine import FINE_HZ, MachineSpec, lift_friction, random_machine, render
 from agent.simulate.scenario import MATERIALS, OPERATORS, Script, build_mission, operator
+from shared.signals import COLUMNS, LOG_COLUMNS, Samples
 
 __all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS",
            "FAMILY_SCENARIOS", "SCENARIO_SETS"]
@@ -92,10 +93,9 @@ class SimulatedLog:
 
     def samples(self):
         """The log's sensor columns as Samples (what a reader of the CSV gives)."""
-        from shared.signals import REQUIRED_COLUMNS, Samples
         c = self.columns
-        return Samples(**{f: c[f].astype(float) for f in REQUIRED_COLUMNS},
-                       operator=c["operator"])
+        return Samples.from_columns({**{f: c[f].astype(float) for f in COLUMNS},
+                                     "operator": c["operator"]})
 
 
 def simulate(sc: Scenario) -> SimulatedLog:
@@ -135,8 +135,8 @@ def simulate(sc: Scenario) -> SimulatedLog:
     return SimulatedLog(sc, spec, rate, cols, script.truth)
 
 
-COLUMN_ORDER = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle",
-                "ls_pressure", "fuel_rate", "lift_pressure", "operator")
+#: the columns of a written log, in order (shared/signals.py)
+COLUMN_ORDER = LOG_COLUMNS
 
 
 def write_log(log: SimulatedLog, out_dir: str | Path, stem: str = "log",

@@ -18,22 +18,26 @@ import logging
 import math
 import time
 import tomllib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from shared.errors import LogFormatError, UsageError
 from shared.extras import existing_log, need
-from shared.signals import EPOCH_THRESHOLD, REQUIRED_COLUMNS, Samples
+from shared.signals import EPOCH_THRESHOLD, Samples
 
 __all__ = ["CanMapping", "Resampler", "read_can_log", "CanBusSource", "CAN_SUFFIXES"]
 
 log = logging.getLogger("agent.can")
 
 CAN_SUFFIXES = (".log", ".asc", ".blf")
-_COLS = [c for c in REQUIRED_COLUMNS if c != "t"]
+#: one mapped signal: (log column, DBC signal, scale, offset)
+Signal = tuple[str, str, float, float]
+#: one frame: (time s, arbitration id, data)
+Frame = tuple[float, int, bytes]
 
 
 def _cantools():
@@ -44,8 +48,8 @@ def _cantools():
 class CanMapping:
     """Which DBC signal feeds which column; from the DBC and the mapping TOML."""
 
-    db: object
-    by_id: dict[int, tuple[object, list[tuple[str, str, float, float]]]]
+    db: Any                       # a cantools Database (cantools has no type information)
+    by_id: dict[int, tuple[Any, list[Signal]]]   # frame id -> (cantools Message, signals)
     gear: tuple[str, str]
     rate_hz: float = 50.0
     hold: float = 0.5
@@ -61,7 +65,7 @@ class CanMapping:
             m = tomllib.loads(Path(mapping).read_text("utf-8"))
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise UsageError(f"{mapping}: cannot read the CAN mapping: {e}") from None
-        by_id: dict[int, tuple[object, list]] = {}
+        by_id: dict[int, tuple[Any, list[Signal]]] = {}
 
         def add(col: str, msg_name: str, sig: str, scale: float, offset: float) -> None:
             try:
@@ -117,8 +121,11 @@ class Resampler:
             row = [g]
             for col in self._ORDER:
                 tv = self._last.get(col)
-                fresh = tv is not None and g - tv[0] <= hold
-                if tv is not None and not fresh and col not in self._stale:
+                if tv is None:
+                    row.append(math.nan)
+                    continue
+                fresh = g - tv[0] <= hold
+                if not fresh and col not in self._stale:
                     self._stale.add(col)
                     self.stats["stale"] += 1
                     log.warning("%s stopped updating at %.3f: marked as a gap", col, tv[0])
@@ -133,7 +140,7 @@ class Resampler:
             self._rows.append(tuple(row))
             self._next = g + period
 
-    def feed(self, t: float, arbitration_id: int, data: bytes) -> None:
+    def feed(self, t: float, arbitration_id: int, data: bytes | bytearray) -> None:
         self.stats["frames"] += 1
         self._emit_until(t, inclusive=False)
         self._last_frame = t
@@ -240,23 +247,23 @@ class CanBusSource:
 
 
 def encode_frames(samples: Samples, mapping: CanMapping,
-                  rates: dict[str, float] | None = None) -> Iterable[tuple[float, int, bytes]]:
+                  rates: dict[str, float] | None = None) -> list[Frame]:
     """The frames a machine would send for ``samples`` (for tests and simulation):
-    each message at its own rate (Hz)."""
+    each message at its own rate (Hz), in time order."""
     rates = rates or {}
-    db = mapping.db
     inv = {}
     for fid, (msg, cols) in mapping.by_id.items():
         inv[msg.name] = (fid, msg, cols)
-    out = []
+    out: list[Frame] = []
     t = samples.t
     for name, (fid, msg, cols) in inv.items():
         rate = rates.get(name, 50.0)
         grid = np.arange(t[0], t[-1], 1.0 / rate)
         idx = np.clip(np.searchsorted(t, grid, "right") - 1, 0, len(t) - 1)
         for g, i in zip(grid.tolist(), idx.tolist(), strict=True):
-            sig = {s.name: 0 for s in msg.signals}
+            sig: dict[str, float] = {s.name: 0 for s in msg.signals}
             gap = False
+            val: float
             for col, sname, scale, offset in cols:
                 if col == "_gear":
                     d, gr = samples.direction[i], samples.gear[i]
@@ -269,6 +276,5 @@ def encode_frames(samples: Samples, mapping: CanMapping,
                 sig[sname] = val
             if not gap:   # a sensor with no value sends nothing (the receiver sees a gap)
                 out.append((float(g), fid, msg.encode(sig, scaling=True, strict=False)))
-    del db
     out.sort(key=lambda x: x[0])
     return out

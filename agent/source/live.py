@@ -1,31 +1,29 @@
 """Live sources for ``loader-agent run``: anything that yields sample chunks as they come.
 
 A source has ``chunks() -> Iterator[Samples]`` and ``offset`` (seconds to add to
-its ``t`` for absolute time). Shipped: a log replayed at real-time pace (for
-bench tests and demos, optionally faster) and CSV lines on stdin. A CAN-bus
-reader plugs in the same way.
+its ``t`` for absolute time). Here: a log replayed at real-time pace (for bench
+tests and demos, optionally faster) and CSV lines on stdin; the live CAN bus is
+agent/source/can.py's CanBusSource.
 """
 
 from __future__ import annotations
 
 import csv
-import io
 import math
 import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, TextIO
 
 import numpy as np
 
 from agent.source.logfile import read_log, validate
 from shared.errors import LogFormatError
-from shared.signals import EPOCH_THRESHOLD, REQUIRED_COLUMNS, Samples
+from shared.signals import COLUMNS, EPOCH_THRESHOLD, REQUIRED_COLUMNS, Samples
 
 __all__ = ["Source", "RealtimeLog", "StdinCsv"]
 
-_NUM = [c for c in REQUIRED_COLUMNS]
 
 
 class Source(Protocol):
@@ -67,7 +65,7 @@ class StdinCsv:
     it arrives. Each line is validated as it comes; a bad line stops the source with an
     error that names the line."""
 
-    def __init__(self, stream: io.TextIOBase | None = None,
+    def __init__(self, stream: TextIO | None = None,
                  start_time: float | None = None) -> None:
         self.stream = stream or sys.stdin
         self.offset = 0.0
@@ -88,10 +86,10 @@ class StdinCsv:
         for rec in reader:
             line += 1
             try:
-                vals = [float(rec[idx[c]]) if rec[idx[c]].strip() else math.nan for c in _NUM]
+                vals = [float(rec[idx[c]]) if rec[idx[c]].strip() else math.nan for c in COLUMNS]
             except (ValueError, IndexError):
                 raise LogFormatError(f"stdin: line {line}: expected numbers in columns "
-                                     f"{', '.join(_NUM)}, got {rec!r}") from None
+                                     f"{', '.join(COLUMNS)}, got {rec!r}") from None
             if first:
                 self.offset = 0.0 if vals[0] > EPOCH_THRESHOLD else (
                     self._start_time or time.time()) - vals[0]
@@ -101,9 +99,11 @@ class StdinCsv:
                               line)
 
     @staticmethod
-    def _chunk(rows, ops, line) -> Samples:
+    def _chunk(rows: list[list[float]], ops: list[str], line: int) -> Samples:
         a = np.array(rows, dtype=np.float64)
-        s = Samples(*(np.ascontiguousarray(a[:, k]) for k in range(len(_NUM))),
-                    operator=np.array(ops) if any(ops) else None)
+        cols: dict[str, np.ndarray | None] = {
+            c: np.ascontiguousarray(a[:, k]) for k, c in enumerate(COLUMNS)}
+        cols["operator"] = np.array(ops) if any(ops) else None
+        s = Samples.from_columns(cols)
         validate(s, f"stdin (up to line {line})")
         return s

@@ -1,11 +1,11 @@
-"""Read a sensor log (CSV or Parquet, SPEC section 1) into :class:`Samples`, validated.
+"""Read a sensor log (CSV or Parquet, docs/log-format.md) into :class:`Samples`, validated.
 
 DuckDB parses the file (multi-threaded, typed), numpy validates it; no Python
 loop runs over rows. A file that breaks the contract raises
 :class:`LogFormatError` naming the file, the column and the first offending row
 (data rows count from 1; for CSV that is file line row+1).
 
-Handled, not refused (see README, "Input handling"):
+Handled, not refused (docs/log-format.md):
 - NaN or empty sensor cells are gaps: the identifier holds the last valid value.
 - Repeated timestamps: later duplicates are dropped by the identifier.
 - Jitter and missing samples: every rule works on time, not sample counts.
@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import LogFormatError
-from shared.signals import REQUIRED_COLUMNS, Samples
+from shared.signals import COLUMNS, REQUIRED_COLUMNS, SENSOR_COLUMNS, Samples
 
 __all__ = ["read_log", "validate"]
 
-_NUMERIC = [c for c in REQUIRED_COLUMNS] + ["lift_pressure"]
+_NUMERIC = [*COLUMNS, "lift_pressure"]
 
 
 def _columns(con, path: Path, is_parquet: bool) -> list[str]:
@@ -171,12 +171,8 @@ def read_log(path: str | Path) -> Samples:
     for c in numeric:
         arrays[c] = np.ascontiguousarray(res[c], dtype=np.float64)
     op = None if names is None else _operators(names, res["op_code"], res["op_other"])
-    s = Samples(
-        t=arrays["t"], shaft_speed=arrays["shaft_speed"], direction=arrays["direction"],
-        gear=arrays["gear"], lift_angle=arrays["lift_angle"], tilt_angle=arrays["tilt_angle"],
-        ls_pressure=arrays["ls_pressure"], fuel_rate=arrays["fuel_rate"],
-        lift_pressure=arrays.get("lift_pressure"), operator=op,
-    )
+    arrays["operator"] = op
+    s = Samples.from_columns(arrays)
     validate(s, str(path))
     return s
 
@@ -190,7 +186,7 @@ def _operators(names: list[str], code: np.ndarray, other: np.ndarray) -> np.ndar
     table = np.array(list(names) + [""], dtype=str)
     op = table[code]                                  # -1 picks the "" at the end
     rows = (np.flatnonzero(~np.ma.getmaskarray(other)) if np.ma.isMaskedArray(other)
-            else np.flatnonzero(np.not_equal(other, None)))
+            else np.flatnonzero(np.not_equal(other, np.array(None))))
     if rows.size:
         extra = np.asarray(np.ma.getdata(other)[rows], dtype=object).astype(str)
         if extra.dtype.itemsize > op.dtype.itemsize:
@@ -232,7 +228,7 @@ def validate(s: Samples, where: str) -> None:
         r = _first(off)
         raise LogFormatError(
             f"{where}: column 'direction', row {r}: expected -1, 0 or 1, found {float(d[r - 1]):g}")
-    for name in ("shaft_speed", "gear", "lift_angle", "tilt_angle", "ls_pressure", "fuel_rate"):
+    for name in (c for c in SENSOR_COLUMNS if c not in ("direction", "lift_pressure")):
         a = getattr(s, name)
         inf = np.isinf(a)
         if inf.any():

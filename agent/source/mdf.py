@@ -15,7 +15,7 @@ import numpy as np
 
 from shared.errors import LogFormatError, UsageError
 from shared.extras import existing_log, need
-from shared.signals import REQUIRED_COLUMNS, Samples
+from shared.signals import COLUMNS, Samples
 
 __all__ = ["read_mdf", "MDF_SUFFIXES"]
 
@@ -29,7 +29,7 @@ def read_mdf(path: str | Path, mapping: str | Path) -> Samples:
         spec = tomllib.loads(Path(mapping).read_text("utf-8"))["channels"]
     except (OSError, KeyError, tomllib.TOMLDecodeError) as e:
         raise UsageError(f"{mapping}: cannot read the MDF channel mapping: {e}") from None
-    cols = [c for c in REQUIRED_COLUMNS if c != "t"]
+    cols = [c for c in COLUMNS if c != "t"]
     missing = [c for c in cols if c not in spec]
     if missing:
         raise UsageError(f"{mapping}: [channels] lacks {', '.join(missing)}")
@@ -55,4 +55,4 @@ def read_mdf(path: str | Path, mapping: str | Path) -> Samples:
             out[c] = vals
     finally:
         mdf.close()
-    return Samples(t=t, **out)
+    return Samples.from_columns({"t": t, **out})
