@@ -14,10 +14,14 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from shared.errors import UsageError
+
+if TYPE_CHECKING:
+    from agent.identifier import Cycle
 
 __all__ = ["Bucket", "Fit", "read_known", "pair", "fit", "PARAMS", "MIN_SPAN", "COVER"]
 
@@ -99,14 +103,15 @@ def read_known(path: str | Path) -> list[Bucket]:
     return out
 
 
-def pair(buckets: list[Bucket], cycles) -> list:
+def pair(buckets: list[Bucket], cycles: list[Cycle]) -> list[Cycle]:
     """For each bucket, the loading cycle its span covers most (at least COVER of the
     cycle's duration). A span covering none, or two, is an error naming the span; so is
     a cycle claimed by two spans."""
     loading = [c for c in cycles if c.kind.endswith("loading")]
-    out, owner = [], {}
+    out: list[Cycle] = []
+    owner: dict[int, Bucket] = {}              # id of a cycle -> the bucket claiming it
     for bk in buckets:
-        cover = []
+        cover: list[tuple[float, Cycle]] = []
         for c in loading:
             dur = max(c.end - c.start, 1e-9)
             share = max(0.0, min(bk.end, c.end) - max(bk.start, c.start)) / dur

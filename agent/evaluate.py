@@ -111,6 +111,24 @@ class Score:
 def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) -> Score:
     """Compare identified ``cycles`` with ``truth`` records (kind, start, end[, load])."""
     sc = Score(name)
+    _count(sc, cycles, truth)
+    used_c: set[int] = set()
+    used_t: set[int] = set()
+    for i, j in _matches(cycles, truth):
+        used_c.add(i)
+        used_t.add(j)
+        _credit(sc, cycles[i], truth[j], max_load)
+    sc.false = len(cycles) - len(used_c)
+    for j, tr in enumerate(truth):
+        if j not in used_t and tr["kind"] in KINDS:
+            sc.missed.append((tr["kind"], tr["start"], tr["end"]))
+    _score_split(sc, cycles, truth)
+    sc.invented = sum(_invented(c, truth) for c in cycles)
+    return sc
+
+
+def _count(sc: Score, cycles: list[Cycle], truth: list[dict]) -> None:
+    """The true cycles (and their flags) and the identified cycles, per kind."""
     for tr in truth:
         if tr["kind"] in sc.true:
             sc.true[tr["kind"]] += 1
@@ -120,7 +138,11 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) ->
     for c in cycles:
         if c.kind in sc.identified:
             sc.identified[c.kind] += 1
-    # greedy one-to-one matching, same kind, best IoU first
+
+
+def _matches(cycles: list[Cycle], truth: list[dict]) -> list[tuple[int, int]]:
+    """Greedy one-to-one matching, same kind, IoU >= 0.5, best IoU first: (cycle index,
+    truth index) pairs."""
     pairs = []
     for i, c in enumerate(cycles):
         for j, tr in enumerate(truth):
@@ -131,47 +153,52 @@ def score(name: str, cycles: list[Cycle], truth: list[dict], max_load: float) ->
     pairs.sort(reverse=True)
     used_c: set[int] = set()
     used_t: set[int] = set()
+    out = []
     for _, i, j in pairs:
         if i in used_c or j in used_t:
             continue
         used_c.add(i)
         used_t.add(j)
-        sc.found[truth[j]["kind"]] += 1
-        for f in truth[j].get("flags", ()):
-            sc.flag_found[f] += 1
-        c = cycles[i]
-        if c.kind in LOADING and c.distance is not None and \
-                truth[j].get("distance") is not None:
-            sc.r_err.append((truth[j]["kind"], c.distance - truth[j]["distance"]))
-        if c.kind in LOADING and c.load is not None and truth[j].get("load") is not None:
-            sc.load_err.append((c.load - truth[j]["load"]) / max_load)
-            if c.load_sd:
-                sc.load_z.append((c.load - truth[j]["load"]) / c.load_sd)
-    sc.false = len(cycles) - len(used_c)
-    for j, tr in enumerate(truth):
-        if j not in used_t and tr["kind"] in KINDS:
-            sc.missed.append((tr["kind"], tr["start"], tr["end"]))
-    # short/long split on loading cycles matched by time alone
+        out.append((i, j))
+    return out
+
+
+def _credit(sc: Score, c: Cycle, tr: dict, max_load: float) -> None:
+    """A true cycle found: its kind and flags, and the errors of r and the load."""
+    sc.found[tr["kind"]] += 1
+    for f in tr.get("flags", ()):
+        sc.flag_found[f] += 1
+    if c.kind in LOADING and c.distance is not None and tr.get("distance") is not None:
+        sc.r_err.append((tr["kind"], c.distance - tr["distance"]))
+    if c.kind in LOADING and c.load is not None and tr.get("load") is not None:
+        sc.load_err.append((c.load - tr["load"]) / max_load)
+        if c.load_sd:
+            sc.load_z.append((c.load - tr["load"]) / c.load_sd)
+
+
+def _score_split(sc: Score, cycles: list[Cycle], truth: list[dict]) -> None:
+    """The short/long split on loading cycles matched by time alone."""
     for c in cycles:
         if c.kind not in LOADING:
             continue
         best = max(((iou(c.start, c.end, tr["start"], tr["end"]), tr) for tr in truth
-                    if tr["kind"] in LOADING), default=(0.0, None), key=lambda x: x[0])
-        if best[0] >= 0.5:
+                    if tr["kind"] in LOADING), default=None, key=lambda x: x[0])
+        if best is not None and best[0] >= 0.5:
             sc.split_n += 1
             sc.split_ok += best[1]["kind"] == c.kind
-    # invented: work cycles lying mostly inside unspecified or dormant truth
-    for c in cycles:
-        if c.kind == "dormant":
-            continue
-        dur = max(c.end - c.start, 1e-9)
-        for tr in truth:
-            if tr["kind"] in ("unspecified", "dormant"):
-                inter = max(0.0, min(c.end, tr["end"]) - max(c.start, tr["start"]))
-                if inter / dur > 0.5:
-                    sc.invented += 1
-                    break
-    return sc
+
+
+def _invented(c: Cycle, truth: list[dict]) -> bool:
+    """A work cycle lying mostly inside an unspecified or dormant true stretch."""
+    if c.kind == "dormant":
+        return False
+    dur = max(c.end - c.start, 1e-9)
+    for tr in truth:
+        if tr["kind"] in ("unspecified", "dormant"):
+            inter = max(0.0, min(c.end, tr["end"]) - max(c.start, tr["start"]))
+            if inter / dur > 0.5:
+                return True
+    return False
 
 
 def format_table(scores: list[Score], total: Score, paper_loads: Score | None = None) -> str:

@@ -42,7 +42,9 @@ class Summary(msgspec.Struct):
     tonnes_per_hour_band: float | None = None
 
 
-def _fuel_and_time(t: np.ndarray, fuel_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _time_and_fuel(t: np.ndarray, fuel_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(seconds, litres of fuel) of each sample: its time since the previous one and the
+    fuel used in it."""
     dt = np.diff(t, prepend=t[0])
     fr = np.nan_to_num(fuel_rate, nan=0.0)
     return dt, fr * dt / 3600.0
@@ -51,10 +53,10 @@ def _fuel_and_time(t: np.ndarray, fuel_rate: np.ndarray) -> tuple[np.ndarray, np
 def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
     t = samples.t
     total_s = float(t[-1] - t[0]) if len(t) else 0.0
-    dt, fuel = _fuel_and_time(t, samples.fuel_rate)
+    dt, fuel = _time_and_fuel(t, samples.fuel_rate)
     hours = total_s / 3600.0
-    busy = defaultdict(float)
-    count = defaultdict(int)
+    busy: defaultdict[str, float] = defaultdict(float)
+    count: defaultdict[str, int] = defaultdict(int)
     for c in cycles:
         busy[c.kind] += c.end - c.start
         count[c.kind] += 1
@@ -63,7 +65,8 @@ def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
     share["unspecified"] = max(0.0, 1.0 - sum(share.values()))
     loads = [c.load for c in cycles if c.load is not None]
     sds = [c.load_sd for c in cycles if c.load is not None]
-    band = None if None in sds else Z90 * float(np.sqrt(sum(x * x for x in sds)))
+    known = [x for x in sds if x is not None]
+    band = None if len(known) < len(sds) else Z90 * float(np.sqrt(sum(x * x for x in known)))
     tonnes = float(sum(loads))
     fuel_total = float(fuel.sum())
     ops: list[OperatorFigures] = []
@@ -71,7 +74,7 @@ def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
         names, inv = np.unique(samples.operator.astype(str), return_inverse=True)
         op_hours = np.bincount(inv, weights=dt) / 3600.0
         op_fuel = np.bincount(inv, weights=fuel)
-        op_tonnes = defaultdict(float)
+        op_tonnes: defaultdict[str, float] = defaultdict(float)
         for c in cycles:
             if c.load is not None and c.operator is not None:
                 op_tonnes[c.operator] += c.load

@@ -77,7 +77,8 @@ class Link:
         replies = self._session.get(key, payload=payload, timeout=self.timeout)
         for r in replies:
             if r.ok is None:
-                log.debug("error reply on %s: %s", key, r.err.payload.to_bytes()[:200])
+                err = r.err.payload.to_bytes()[:200] if r.err is not None else b""
+                log.debug("error reply on %s: %s", key, err)
                 continue
             try:
                 return wire.decode(r.ok.payload.to_bytes())

@@ -116,7 +116,8 @@ def simulate(sc: Scenario) -> SimulatedLog:
     script = Script(spec, operator(sc.operator), MATERIALS[sc.material], rng,
                     slope_roll=sc.slope_roll, stop_prob=sc.stop_prob, flags=tuple(sc.flags),
                     flag_prob=sc.flag_prob, flag_rng=np.random.default_rng([sc.seed, 13]),
-                    stop_time=tuple(sc.stop_time), medium_r=tuple(sc.medium_r))
+                    stop_time=(sc.stop_time[0], sc.stop_time[1]),
+                    medium_r=(sc.medium_r[0], sc.medium_r[1]))
     build_mission(script, sc.mission, sc.duration)
     tracks = script.tracks()
     cols = render(spec, tracks, rng, rate)
