@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from agent.simulate.machine import FINE_HZ, MachineSpec, lift_friction, random_machine, render
-from agent.simulate.scenario import MATERIALS, OPERATORS, Script, build_mission, operator
+from agent.simulate.scenario import MATERIALS, OPERATORS, build_mission, operator
+from agent.simulate.script import Script
 from shared.signals import COLUMNS, LOG_COLUMNS, Samples
 
 __all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS",
