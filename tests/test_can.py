@@ -88,6 +88,16 @@ def test_bus_faults_are_gaps_and_invent_nothing(sim, mapping, tmp_path, caplog):
     # nothing is identified inside the silence, and no more cycles than the clean log
     assert not any(t0 + 301 < c.start < t0 + 329 for c in got)
     assert len(got) <= len(ref)
+    # and away from the faults (a cycle's worth after each) the cycles of the clean log
+    # are all there, as they are (an empty result would pass the two checks above)
+    faults = [(t0 + 300, t0 + 330 + 60), (t0 + 500, t0 + 520 + 60)]
+    clear = [c for c in ref if not any(c.end > a and c.start < b for a, b in faults)]
+    assert len(clear) >= 10
+    for c in clear:
+        match = [g for g in got if abs(g.start - c.start) < 0.5 and abs(g.end - c.end) < 0.5]
+        assert [g.kind for g in match] == [c.kind], (c, match)
+        if c.load is not None:
+            assert match[0].load == pytest.approx(c.load, abs=0.5)
 
 
 def test_live_virtual_bus_gives_the_cycles_of_the_csv(mapping):
