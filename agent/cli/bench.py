@@ -33,7 +33,7 @@ from shared.signals import COLUMNS, LOG_COLUMNS, Samples
 #: the figures, by name (the keys of --json)
 Figures = dict[str, Any]
 
-HELP = "measure identification speed and streaming memory (figures for the README)"
+HELP = "measure identification speed and streaming memory (figures in docs/evaluation.md)"
 DESCRIPTION = """\
 Measures, on one simulated hour of mixed work at 50 Hz (repeated for 10 hours):
   - identification of an already-loaded 10-hour log (samples/s), and event

@@ -17,7 +17,7 @@ from shared.profile import load_profile
 HELP = "identify the work cycles in one sensor log (JSON Lines on stdout)"
 DESCRIPTION = """\
 Identify short loading, long loading, cleaning and dormant cycles in a sensor
-log (CSV or Parquet, columns as in the README's "Input handling") of the machine described by
+log (CSV or Parquet, columns as in docs/log-format.md) of the machine described by
 PROFILE (TOML). Prints one JSON object per cycle, in time order:
 kind, start, end, events, distance (m), load (t), fuel (l), and extras, among them
 load_sd (t): one standard deviation of load, from the spread of the pressure samples

@@ -14,12 +14,12 @@ from agent.simulate.scenario import FLAGS, MATERIALS, MISSIONS, OPERATORS
 HELP = "write simulated logs with ground truth (log, profile, truth)"
 DESCRIPTION = """\
 Simulate a wheel loader at work and write, into OUT:
-  <name>.csv (or .parquet)  the sensor log (README "Input handling"; with lift_pressure,
+  <name>.csv (or .parquet)  the sensor log (docs/log-format.md; with lift_pressure,
                             operator)
   <name>.log|.asc|.blf|.mf4 with --format candump|asc|blf|mf4: the same log as a CAN log
                             or an MDF4 file, with loader.dbc and can-mapping.toml (or
                             mdf-mapping.toml) beside it to read it back
-  <name>.profile.toml       the machine profile (README "Parameters and defaults")
+  <name>.profile.toml       the machine profile (docs/machine-profile.md)
   <name>.truth.jsonl        the true cycles: kind, start, end, load, distance, and the
                             disturbance flags each cycle got
   <name>.known.csv          the weighed buckets, for loader-agent calibrate
