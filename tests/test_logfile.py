@@ -149,3 +149,19 @@ def test_a_row_with_too_few_or_too_many_fields_is_refused(tmp_path, row):
     p = write(tmp_path, [GOOD[0], row])
     with pytest.raises(LogFormatError, match="cannot be parsed as a sensor log: .*Line: 3"):
         read_log(p)
+
+
+def test_one_column_list_for_samples_and_logs(tmp_path):
+    """shared.signals.LOG_COLUMNS is the one list: Samples' fields, a simulated log's
+    header, and what the reader gives back."""
+    from dataclasses import fields
+
+    from agent.simulate.generate import Scenario, simulate, write_log
+    from shared.signals import COLUMNS, LOG_COLUMNS, REQUIRED_COLUMNS, Samples
+    assert tuple(f.name for f in fields(Samples)) == LOG_COLUMNS
+    assert COLUMNS == tuple(REQUIRED_COLUMNS) and COLUMNS[0] == "t"
+    log = simulate(Scenario("cols", "experienced", "gravel", "short", duration=60, seed=1))
+    path = write_log(log, tmp_path)["log"]
+    assert tuple(path.read_text().splitlines()[0].split(",")) == LOG_COLUMNS
+    s = read_log(path)
+    assert s.lift_pressure is not None and s.operator is not None
