@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from agent.simulate.machine import FINE_HZ, MachineSpec, lift_friction, random_machine, render
-from agent.simulate.scenario import MATERIALS, OPERATORS, Script, build_mission, operator
+from agent.simulate.scenario import MATERIALS, OPERATORS, build_mission, operator
+from agent.simulate.script import Script
+from shared.signals import COLUMNS, LOG_COLUMNS, Samples
 
 __all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS",
            "FAMILY_SCENARIOS", "SCENARIO_SETS"]
@@ -92,10 +94,9 @@ class SimulatedLog:
 
     def samples(self):
         """The log's sensor columns as Samples (what a reader of the CSV gives)."""
-        from shared.signals import REQUIRED_COLUMNS, Samples
         c = self.columns
-        return Samples(**{f: c[f].astype(float) for f in REQUIRED_COLUMNS},
-                       operator=c["operator"])
+        return Samples.from_columns({**{f: c[f].astype(float) for f in COLUMNS},
+                                     "operator": c["operator"]})
 
 
 def simulate(sc: Scenario) -> SimulatedLog:
@@ -116,7 +117,8 @@ def simulate(sc: Scenario) -> SimulatedLog:
     script = Script(spec, operator(sc.operator), MATERIALS[sc.material], rng,
                     slope_roll=sc.slope_roll, stop_prob=sc.stop_prob, flags=tuple(sc.flags),
                     flag_prob=sc.flag_prob, flag_rng=np.random.default_rng([sc.seed, 13]),
-                    stop_time=tuple(sc.stop_time), medium_r=tuple(sc.medium_r))
+                    stop_time=(sc.stop_time[0], sc.stop_time[1]),
+                    medium_r=(sc.medium_r[0], sc.medium_r[1]))
     build_mission(script, sc.mission, sc.duration)
     tracks = script.tracks()
     cols = render(spec, tracks, rng, rate)
@@ -135,8 +137,8 @@ def simulate(sc: Scenario) -> SimulatedLog:
     return SimulatedLog(sc, spec, rate, cols, script.truth)
 
 
-COLUMN_ORDER = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle",
-                "ls_pressure", "fuel_rate", "lift_pressure", "operator")
+#: the columns of a written log, in order (shared/signals.py)
+COLUMN_ORDER = LOG_COLUMNS
 
 
 def write_log(log: SimulatedLog, out_dir: str | Path, stem: str = "log",

@@ -1,6 +1,6 @@
 """The agent's side of the fleet link: Zenoh session, acknowledged sends, live status.
 
-Delivery is not storage (ZENOH-NOTES): a put can vanish silently, so summaries
+Delivery is not storage (docs/fleet.md): a put can vanish silently, so summaries
 travel as the payload of a query on the machine's ingest key and the
 collector's reply, sent after its COMMIT, is the acknowledgement. A query that
 gets no reply (collector down, link broken, commit slower than the timeout) is
@@ -77,7 +77,8 @@ class Link:
         replies = self._session.get(key, payload=payload, timeout=self.timeout)
         for r in replies:
             if r.ok is None:
-                log.debug("error reply on %s: %s", key, r.err.payload.to_bytes()[:200])
+                err = r.err.payload.to_bytes()[:200] if r.err is not None else b""
+                log.debug("error reply on %s: %s", key, err)
                 continue
             try:
                 return wire.decode(r.ok.payload.to_bytes())
