@@ -1,0 +1,1 @@
+"""Access control: the fleet PKI (mutual TLS) and tenant-isolated queries."""

@@ -1,0 +1,1 @@
+"""`fleet-collector bench`: benchmarks of the installed collector (ingest throughput, views, lake, flood)."""

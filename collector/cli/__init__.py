@@ -1,0 +1,1 @@
+"""``fleet-collector``: the office side's command line, one module per command."""

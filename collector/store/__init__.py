@@ -1,0 +1,1 @@
+"""The fleet database (DuckDB file): schema, migrations and the ingest writes."""

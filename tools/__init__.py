@@ -1,0 +1,1 @@
+"""Tools that use both halves (agent and collector): the demo and the reconciliation evaluation."""
