@@ -13,7 +13,7 @@ setup: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 
 demo: setup
-	$(BIN)/python -m collector.demo
+	$(BIN)/python -m tools.demo
 
 # The identifier's tests, run a second time on the Python/numpy references alone
 # (LOADER_PUREPYTHON=1), so both paths of every stage are tested.

@@ -64,7 +64,7 @@ def tenant_db(tmp_path):
     """A fleet database with one machine of customer acme and three of its cycles."""
     import time
 
-    from collector.store import Store
+    from collector.store.db import Store
     from shared import wire
     from tests.test_rules import cycle
     st = Store(tmp_path / "t.duckdb")

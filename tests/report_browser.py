@@ -83,8 +83,8 @@ def build_fleet(path: str | Path, seed: int = 7, days: int = 2) -> Path:
     """A fleet database: MACHINES working ``days`` shifts each in their own time zone
     (the first a night shift over local midnight), operating hours reported, and
     weighbridge tickets for the trucks of the first machine."""
-    from collector.store import Store
-    from collector.tickets import Ticket, import_rows
+    from collector.store.db import Store
+    from collector.usage.tickets import Ticket, import_rows
     from shared import wire
     rng = np.random.default_rng(seed)
     path = Path(path)
@@ -118,7 +118,7 @@ def _tickets(rng, rows, machine: str) -> list:
     """One ticket per truck (a run of short loading cycles), weighed 150 s after its
     last bucket, at its true tonnes (the estimate divided by the machine's bias) with 1%
     scale noise."""
-    from collector.tickets import Ticket
+    from collector.usage.tickets import Ticket
     out, run = [], []
     for _, _, c in rows + [(None, None, None)]:
         if c is not None and c.kind == "short_loading":
@@ -222,8 +222,8 @@ def main(argv: list[str] | None = None) -> int:
                                                  "(with --customer)")
     ap.add_argument("--customer", default=CUSTOMER)
     args = ap.parse_args(argv)
-    from collector.cli import run_sql
-    from collector.report import SECTIONS, build_report
+    from collector.publish.report import SECTIONS, build_report
+    from collector.query.run import run_sql
     browser = chromium()
     if browser is None:
         print("error: no chromium on PATH (Debian: apt-get install -y chromium)",

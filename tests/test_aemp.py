@@ -25,9 +25,9 @@ import jsonschema
 import pytest
 from lxml import etree
 
-from collector import aemp
-from collector.cli import run_sql
-from collector.store import Store
+from collector.publish import aemp
+from collector.query.run import run_sql
+from collector.store.db import Store
 from shared import wire
 
 NS = "http://standards.iso.org/iso/15143/-3"
@@ -697,7 +697,7 @@ def test_machines_sets_the_header_fields(mixed):
 def test_admin_request_sets_a_field(tmp_path):
     """The collector's admin request (collector/admin.py) for a header field, and its
     refusals, on a Store as the ingest thread applies it."""
-    from collector.admin import apply
+    from collector.ingest.admin import apply
     st = Store(tmp_path / "a.duckdb")
     try:
         st.upsert_machine(wire.Hello(1, "c", "m1", "L120", 6.0, "t"), T0)

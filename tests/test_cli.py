@@ -181,7 +181,7 @@ def test_dash_reads_standard_input(simdir, tmp_path):
                           "--machine", str(prof)], input="t,shaft_speed\n0,1\n",
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.startswith("error: <stdin>"), bad.stderr
-    from collector.store import Store
+    from collector.store.db import Store
     Store(tmp_path / "f.duckdb").close()
     r = subprocess.run([sys.executable, "-m", "collector.cli", "sql", "--db",
                         str(tmp_path / "f.duckdb"), "--csv", "-"],

@@ -9,7 +9,7 @@ from zoneinfo import ZoneInfo
 import duckdb
 import pytest
 
-from collector.store import Store
+from collector.store.db import Store
 from shared import wire
 
 D = dt.date
@@ -146,7 +146,7 @@ def test_week_boundaries_are_local(tmp_path, zone):
 
 def test_report_and_profiles_follow_the_local_days(tmp_path):
     """The report's daily chart reads machine_day; machine_profile sums its local days."""
-    from collector.cli import run_sql
+    from collector.query.run import run_sql
     zone = "America/Chicago"
     cs = [cycle(i, at(zone, 2026, 1, 15, 20) + 600 * i) for i in range(12)]  # 20:00-21:50
     st = fleet(tmp_path / "f.duckdb", zone, cs)
@@ -187,7 +187,7 @@ CREATE TABLE machines (
 
 def old_file(path) -> None:
     """A database of the release before time zones: machines without ``tz``."""
-    from collector.store import table_ddl
+    from collector.store.schema import table_ddl
     con = duckdb.connect(str(path))
     con.execute(table_ddl()["cycles"]).fetchall()
     con.execute("ALTER TABLE cycles DROP COLUMN IF EXISTS load_sd").fetchall()  # schema 3
@@ -204,7 +204,7 @@ def old_file(path) -> None:
 def test_an_old_database_file(tmp_path):
     """A file without machines.tz reads as UTC days, read-only (sql, tenant sql); the new
     Store adds the column, keeps the rows and the zone then counts."""
-    from collector.cli import run_sql
+    from collector.query.run import run_sql
     db = tmp_path / "old.duckdb"
     old_file(db)
     q = "SELECT day, loads FROM machine_day"
@@ -227,7 +227,7 @@ def test_an_old_database_file(tmp_path):
 def test_export_partitions_by_utc_day(tmp_path):
     """The Parquet tree is partitioned by the UTC day (floored), whatever the machine's
     zone: a zone set later moves no file."""
-    from collector.export import export_parquet
+    from collector.publish.export import export_parquet
     cs = [cycle(0, at("UTC", 2026, 3, 2, 12, 0)), cycle(1, at("UTC", 2026, 3, 2, 23, 59)),
           cycle(2, at("UTC", 2026, 3, 3, 0, 0))]
     st = fleet(tmp_path / "f.duckdb", "America/Chicago", cs)
@@ -270,7 +270,7 @@ def test_machines_command(tmp_path):
     assert (r.returncode, r.stdout.strip()) == (0, "machine m1: time zone America/Chicago")
     row = json.loads(machines_cli(db, "--json").stdout)
     assert row["tz"] == "America/Chicago" and row["first_seen"].startswith("2026-")
-    from collector.cli import run_sql
+    from collector.query.run import run_sql
     assert run_sql(str(db), "SELECT day FROM machine_day").rows == [["2026-03-02"]]
     for args, msg in ((("m1", "Europe/Stokholm"), "error: unknown time zone 'Europe/Stokholm'"),
                       (("m1", "localtime"), "error: unknown time zone 'localtime'"),

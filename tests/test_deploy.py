@@ -73,7 +73,7 @@ def test_hardened_configs_have_security_on(name, mode):
 
 
 def test_generated_access_control_is_default_deny(tmp_path):
-    from collector import pki
+    from collector.access import pki
     pki.init(tmp_path, ["127.0.0.1"])
     pki.issue_machine(tmp_path, "acme", "m1")
     acl = pki.access_control(tmp_path)

@@ -8,7 +8,7 @@ import msgspec
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from collector.ingest import Ingestor
+from collector.ingest.plan import validate
 from shared import wire
 
 GOOD = wire.encode(wire.IngestBatch(1, "acme", "m1", [
@@ -16,15 +16,8 @@ GOOD = wire.encode(wire.IngestBatch(1, "acme", "m1", [
                       "flbfub", 2.0, 5.0, 0.08) for i in range(3)]))
 
 
-class _NoStore:
-    def machine_owner(self, machine):
-        return None
-
-
 def _validate(payload: bytes, key: str = "fleet/acme/m1/ingest"):
-    ing = Ingestor.__new__(Ingestor)
-    ing.store = _NoStore()
-    msg, reason = ing._validate(key, payload)
+    msg, reason = validate(key, payload)
     assert (msg is None) != (reason is None)
     if msg is not None and isinstance(msg, wire.IngestBatch):
         for c in msg.cycles:

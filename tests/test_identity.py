@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from collector.store import Store, mark_path
+from collector.store.db import Store, mark_path
 from shared import wire
 
 T0 = 1_765_700_000.0

@@ -14,10 +14,10 @@ from pathlib import Path
 import duckdb
 import pytest
 
-from collector import lake as lake_mod
-from collector.lake import export_lake, open_lake, shard_of
-from collector.store import Store
-from collector.views import VIEWS
+from collector.publish import lake as lake_mod
+from collector.publish.lake import export_lake, open_lake, shard_of
+from collector.store.db import Store
+from collector.usage.views import VIEWS
 from shared import wire
 
 NOW = 1.7747e9                     # received_at / first_seen of the built fleets
@@ -71,7 +71,7 @@ def build(st: Store, fleet: dict[str, dict[str, str | None]], seed: int) -> None
                 first = False
     # weighbridge tickets: most trucks weighed a few minutes after their last bucket
     # (a little heavier than estimated), some never, and one ticket no truck explains
-    from collector.tickets import MAX_LAG, MIN_LAG, Ticket, import_rows
+    from collector.usage.tickets import MAX_LAG, MIN_LAG, Ticket, import_rows
     trucks = st.con.execute("SELECT customer_id, machine_id, epoch(last_at), tonnes FROM "
                             "truck_loads WHERE tonnes IS NOT NULL AND list_contains(?, "
                             "customer_id) ORDER BY machine_id, truck", [list(fleet)]).fetchall()
@@ -394,7 +394,7 @@ def test_a_file_from_before_time_zones_and_operating_hours(tmp_path):
     con = duckdb.connect(str(old), read_only=True)
     try:
         export_lake(con, tmp_path / "lake", shard="0123456789ab")
-        from collector.views import create_views
+        from collector.usage.views import create_views
         create_views(con, temp=True)
         assert not (tmp_path / "lake" / "operating").exists()
         lake = open_lake(tmp_path / "lake")

@@ -11,8 +11,8 @@ import pytest
 from agent.cli.replay import to_summary
 from agent.identifier import identify
 from agent.simulate.generate import Scenario, simulate
-from collector.match import load_catalog, match
-from collector.store import Store
+from collector.store.db import Store
+from collector.usage.match import load_catalog, match
 from shared import wire
 from tests.conftest import profile_of, samples_of
 
@@ -146,8 +146,8 @@ def test_truck_loads(store):
 def test_report_numbers_trace_to_the_views(fleet_db, tmp_path):
     import re
 
-    from collector.cli import run_sql
-    from collector.report import MACHINE_COLS, OPERATOR_COLS, _fmt, build_report
+    from collector.publish.report import MACHINE_COLS, OPERATOR_COLS, _fmt, build_report
+    from collector.query.run import run_sql
     path, _ = fleet_db
     out = build_report(lambda q: run_sql(str(path), q), "pit", tmp_path)
     page = out.read_text()
@@ -169,8 +169,8 @@ def test_report_numbers_trace_to_the_views(fleet_db, tmp_path):
 def test_representative_cycle_is_the_medoid(fleet_db):
     import numpy as np
 
-    from collector.cli import run_sql
-    from collector.representative import representative
+    from collector.query.run import run_sql
+    from collector.usage.representative import representative
     path, expected = fleet_db
     r = representative(lambda q: run_sql(str(path), q), "pit", "long_loading")
     rows = run_sql(str(path), "SELECT duration_s, distance, load FROM cycle_facts WHERE "
@@ -188,8 +188,8 @@ def test_aemp_counters_are_cumulative(tmp_path):
     """A late cycle arriving after a snapshot raises the counters, never lowers them."""
     import json
 
-    from collector.aemp import snapshot
-    from collector.cli import run_sql
+    from collector.publish.aemp import snapshot
+    from collector.query.run import run_sql
     st = Store(tmp_path / "a.duckdb")
     t0 = 1765000000.0
     st.upsert_machine(wire.Hello(1, "c", "m1", "L120", 6.0, "t"), t0)
@@ -218,8 +218,8 @@ def test_aemp_counters_are_cumulative(tmp_path):
 
 
 def test_aemp_pages_of_one_hundred(tmp_path):
-    from collector.aemp import snapshot
-    from collector.cli import run_sql
+    from collector.publish.aemp import snapshot
+    from collector.query.run import run_sql
     st = Store(tmp_path / "p.duckdb")
     rows = [("c", f"m{i:03d}", wire.CycleSummary(0, "cleaning", 1765000000.0 + i,
                                                  1765000020.0 + i, "fub", None, None, 0.01))
@@ -241,8 +241,8 @@ def test_aemp_snapshot_served_over_http(tmp_path):
     import urllib.error
     import urllib.request
 
-    from collector.aemp import snapshot
-    from collector.cli import run_sql
+    from collector.publish.aemp import snapshot
+    from collector.query.run import run_sql
     from tests.fleet import free_port, wait_until
     db = tmp_path / "h.duckdb"
     st = Store(db)
@@ -320,8 +320,8 @@ def test_aemp_http_bounds_slow_and_idle_clients(tmp_path, monkeypatch):
     import threading
     import urllib.request
 
-    from collector import aemp
-    from collector.cli import run_sql
+    from collector.publish import aemp
+    from collector.query.run import run_sql
     monkeypatch.setattr(aemp, "REQUEST_TIMEOUT", 0.5)
     monkeypatch.setattr(aemp._Handler, "timeout", 0.5)
     monkeypatch.setattr(aemp, "MAX_CONNECTIONS", 8)

@@ -9,7 +9,7 @@ import time
 import msgspec
 import pytest
 
-from collector.store import Store
+from collector.store.db import Store
 from shared import wire
 from tests.fleet import free_port, sql
 from tests.test_rules import FakeQuery, ask, cycle
@@ -68,7 +68,7 @@ def test_a_poison_summary_is_rejected_alone(store, poison):
                                                             [cycle(0), bad]))
     q2 = FakeQuery("fleet/gravelco/G1/ingest", wire.IngestBatch(1, "gravelco", "G1",
                                                                 [cycle(0), cycle(1)]))
-    from collector.ingest import Ingestor
+    from collector.ingest.handler import Ingestor
     Ingestor(store)._process([("query", q1), ("query", q2)])
     assert len(q1.replies) == len(q2.replies) == 1, "the shared transaction was aborted"
     r1, r2 = q1.replies[0], q2.replies[0]
@@ -114,7 +114,7 @@ def test_a_deeply_nested_message_does_not_stall_ingest(store):
     deep = b"\x96\xa4rows\x01\x91\xa1a\x91\xa1x\x91" + _deep(100_000)
     q1 = FakeQuery("fleet/acme/P1/ingest", deep)
     q2 = FakeQuery("fleet/acme/G1/ingest", wire.IngestBatch(1, "acme", "G1", [cycle(0)]))
-    from collector.ingest import Ingestor
+    from collector.ingest.handler import Ingestor
     Ingestor(store)._process([("query", q1), ("query", q2)])
     assert len(q1.replies) == len(q2.replies) == 1
     assert isinstance(q1.replies[0], wire.Nack) and isinstance(q2.replies[0], wire.Ack)
@@ -123,7 +123,7 @@ def test_a_deeply_nested_message_does_not_stall_ingest(store):
 def test_many_invalid_summaries_are_rejected_at_once(store):
     """45 000 invalid summaries: well under a second, a bounded sample in rejected, all of
     them counted in rejected_counts."""
-    from collector.ingest import Ingestor
+    from collector.ingest.handler import Ingestor
     cycles = [cycle(i, load=float("nan")) for i in range(45_000)]
     q = FakeQuery("fleet/acme/P1/ingest", wire.IngestBatch(1, "acme", "P1", cycles))
     t = time.perf_counter()
@@ -212,7 +212,7 @@ def test_a_message_that_fails_in_the_database_costs_only_its_own_reply(store, mo
     """Should a message pass validation and still fail in the transaction (a fault of the
     collector), each message is written alone: the others are stored and acknowledged,
     the failing one gets a Nack and a row in rejected."""
-    from collector.ingest import Ingestor
+    from collector.ingest.handler import Ingestor
     real = Store.insert_cycles
 
     def broken(self, rows, now):
@@ -233,7 +233,7 @@ def test_a_message_that_fails_in_the_database_costs_only_its_own_reply(store, mo
 # -- per-machine rate limit and coalesced presence ---------------------------------------
 
 def test_the_rate_limit_at_its_edges():
-    from collector.ingest import RATE_BURST, RATE_PER_S, RateLimit
+    from collector.ingest.ratelimit import RATE_BURST, RATE_PER_S, RateLimit
     lim = RateLimit()
     t = 1000.0
     assert all(lim.take("acme/P1", 1.0, t) for _ in range(int(RATE_BURST)))
@@ -250,7 +250,8 @@ def test_the_rate_limit_at_its_edges():
 def test_a_flooding_machine_is_put_off_and_counted_not_queued(store):
     """Over its rate a machine's messages are answered 'busy' at once and never reach the
     ingest queue; the others' go on; each put-off message is counted."""
-    from collector.ingest import RATE_BURST, Ingestor
+    from collector.ingest.handler import Ingestor
+    from collector.ingest.ratelimit import RATE_BURST
     ing = Ingestor(store)
     put_off = []
     for i in range(int(RATE_BURST) + 50):
@@ -278,7 +279,7 @@ def test_an_agent_put_off_sends_again_and_quarantines_nothing(procs, tmp_path):
     """The agent's side of 'busy': sending one summary a message, as fast as the acks
     come, an agent goes over its rate; it is put off, sends the same again later and
     delivers everything, quarantining nothing."""
-    from collector.ingest import RATE_BURST
+    from collector.ingest.ratelimit import RATE_BURST
     from tests.test_fleet import make_log
     port, db = free_port(), tmp_path / "fleet.duckdb"
     procs.collector(db, port)
@@ -296,7 +297,7 @@ def test_an_agent_put_off_sends_again_and_quarantines_nothing(procs, tmp_path):
 def test_liveliness_churn_is_coalesced(store):
     """5 s of token churn used to queue a write per change, delaying other machines for
     minutes: now the latest state per machine is written, at most twice a second."""
-    from collector.ingest import Ingestor
+    from collector.ingest.handler import Ingestor
 
     class Sample:
         def __init__(self, key, kind):

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from collector.store import Store
+from collector.store.db import Store
 from shared import wire
 
 BAD_IDS = ["..", ".", ".hidden", "", "a/b", "a\x00b", "acme\u202egnp", "x" * 5000, "a b",
@@ -72,7 +72,7 @@ def wire_ok(x):
 
 
 def test_pki_paths_stay_under_machines_customer(tmp_path):
-    from collector import pki
+    from collector.access import pki
     from shared.errors import UsageError
     d = tmp_path / "pki"
     pki.init(d, ["127.0.0.1"])

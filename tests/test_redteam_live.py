@@ -183,7 +183,7 @@ def test_plain_tcp_beyond_loopback_keeps_sql_and_admin_on_loopback(tmp_path, mon
     """Without TLS nobody can be told apart: a collector listening beyond loopback offers
     its SQL and admin faces only on a loopback endpoint of their own. (The test listens
     on loopback and has the collector take it for a public address.)"""
-    from collector import serve as serve_mod
+    from collector.ingest import serve as serve_mod
     monkeypatch.setattr(serve_mod, "is_loopback", lambda ep: False)
     port, db = free_port(), tmp_path / "fleet.duckdb"
     ready, stop = threading.Event(), threading.Event()
@@ -213,7 +213,7 @@ def test_plain_tcp_beyond_loopback_keeps_sql_and_admin_on_loopback(tmp_path, mon
                                      ("tcp/10.0.0.5:7447", False),
                                      ("tcp/collector.example:7447", False)])
 def test_what_counts_as_loopback(ep, loop):
-    from collector.serve import is_loopback
+    from collector.ingest.serve import is_loopback
     assert is_loopback(ep) is loop
 
 

@@ -10,10 +10,11 @@ import time
 
 import pytest
 
-from collector import store as store_mod
-from collector.export import export_parquet
-from collector.store import check_read_only
-from collector.tenant import tenant_query
+from collector.access.tenant import tenant_query
+from collector.publish.export import export_parquet
+from collector.query import guard
+from collector.query import rows as rows_mod
+from collector.query.guard import check_read_only
 from tests.test_rules import cycle
 
 REFUSED = [
@@ -60,7 +61,7 @@ def db(tenant_db):
 @pytest.mark.parametrize("sql", REFUSED)
 def test_only_one_plain_query_passes_the_check(db, sql, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(store_mod.ReadOnlyError):
+    with pytest.raises(guard.ReadOnlyError):
         check_read_only(db.reader, sql)
     r = db.query(sql)
     assert r.error is not None, sql
@@ -78,7 +79,7 @@ def test_queries_pass(db, sql):
 def test_the_read_only_transaction_holds_without_the_check(db, monkeypatch):
     """Second wall: with the statement check switched off, the query's transaction still
     cannot write."""
-    monkeypatch.setattr(store_mod, "check_read_only", lambda con, sql: None)
+    monkeypatch.setattr(rows_mod, "check_read_only", lambda con, sql: None)
     for q in ("DELETE FROM cycles", "UPDATE cycles SET seq = seq + 100",
               "CREATE TABLE x AS SELECT 1", "INSERT INTO machines (machine_id) VALUES ('y')",
               "EXPLAIN ANALYZE DELETE FROM cycles"):
@@ -105,7 +106,7 @@ def test_a_confined_store_touches_no_file_but_its_own_and_the_export(db, tmp_pat
     assert r.error is not None and "disabled by configuration" in r.error, r
     r = db.query(f"SELECT * FROM read_csv('{tmp_path / 't.duckdb.commits'}')")
     assert r.error is not None and "disabled by configuration" in r.error, r
-    monkeypatch.setattr(store_mod, "check_read_only", lambda con, sql: None)
+    monkeypatch.setattr(rows_mod, "check_read_only", lambda con, sql: None)
     for q in (f"COPY cycles TO '{tmp_path / 'leak.csv'}'",
               "SET enable_external_access = true", "SET allowed_directories = ['/']",
               "SET lock_configuration = false"):

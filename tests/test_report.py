@@ -15,11 +15,11 @@ from zoneinfo import ZoneInfo
 import duckdb
 import pytest
 
-from collector.cli import run_sql
-from collector.match import load_catalog, match
-from collector.report import SECTIONS, _fmt, build_report, load_bins
-from collector.store import Store
-from collector.views import create_views
+from collector.publish.report import SECTIONS, _fmt, build_report, load_bins
+from collector.query.run import run_sql
+from collector.store.db import Store
+from collector.usage.match import load_catalog, match
+from collector.usage.views import create_views
 from shared import wire
 from tests.report_browser import (
     CUSTOMER,
@@ -267,7 +267,7 @@ def test_each_recommendation_says_what_it_rests_on(fleet):
     l120 = text[text.index("L120-NIGHT Next bucket") if "L120-NIGHT Next bucket" in text
                 else text.rindex("L120-NIGHT"):]
     assert "Next bucket size up" in l120.split("L90-CARRY")[0]
-    from collector.tickets import recalibration
+    from collector.usage.tickets import recalibration
     state = recalibration(lambda q: run_sql(str(db), q), CUSTOMER)["L120-NIGHT"]
     assert state["flag"] and state["ratio"] < 0.95           # the 8% bias, seen
     assert (f"Check first: this rests on the bucket-load estimate, and the weighbridge's "

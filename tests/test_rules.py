@@ -8,8 +8,9 @@ import time
 
 import pytest
 
-from collector.ingest import _MAX_PAYLOAD, Ingestor
-from collector.store import Store
+from collector.ingest.handler import Ingestor
+from collector.ingest.plan import MAX_PAYLOAD as _MAX_PAYLOAD
+from collector.store.db import Store
 from shared import wire
 
 
@@ -147,8 +148,8 @@ def test_payload_limit(store):
 def test_the_tenant_sandbox_locks_its_configuration(tenant_db, monkeypatch):
     """Inside the sandbox the configuration is locked: even with the statement check
     switched off (so only the sandbox stands), a configuration change is refused."""
-    from collector import store as store_mod
-    from collector import tenant
+    from collector.access import tenant
+    from collector.query import rows as rows_mod
     r = tenant.tenant_query(tenant_db.reader, "acme",
                             "SELECT current_setting('lock_configuration') AS locked, "
                             "current_setting('enable_external_access') AS ext")
@@ -156,7 +157,7 @@ def test_the_tenant_sandbox_locks_its_configuration(tenant_db, monkeypatch):
     for q in ("SET memory_limit = '1TB'", "EXPLAIN ANALYZE SET threads = 1"):
         r = tenant.tenant_query(tenant_db.reader, "acme", q)      # refused as a statement
         assert r.error is not None and "only queries" in r.error, r
-    monkeypatch.setattr(store_mod, "check_read_only", lambda con, sql: None)
+    monkeypatch.setattr(rows_mod, "check_read_only", lambda con, sql: None)
     monkeypatch.setattr(tenant, "check_read_only", lambda con, sql: None)
     for q in ("SET memory_limit = '1TB'", "SET threads = 1", "RESET threads",
               "SET lock_configuration = false", "SET allowed_directories = ['/']"):

@@ -143,7 +143,7 @@ def test_machines_use_only_their_own_keys(procs, tmp_path):
 def test_certificate_expiry_is_reported(tmp_path):
     import datetime as dt
 
-    from collector import pki as ca
+    from collector.access import pki as ca
     d = tmp_path / "pki"
     pki("init", "--dir", str(d))
     pki("issue", "--dir", str(d), "--customer", "acme", "--machine", "T1", "--days", "10")

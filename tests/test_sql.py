@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from collector.store import Store
+from collector.store.db import Store
 from shared import wire
 from tests.fleet import Procs, free_port, wait_until
 
@@ -147,11 +147,11 @@ def _part(i, rows, sent, last=False, left_out=0, exact=True, error=None):
 
 
 def _fetch(monkeypatch, replies):
-    from collector import cli
-    monkeypatch.setattr(cli, "_collector_info", lambda db: {
+    from collector.query import remote
+    monkeypatch.setattr(remote, "collector_info", lambda db: {
         "listen": ["tcp/127.0.0.1:1"], "sql_key": "fleet/collector/x/sql"})
-    monkeypatch.setattr(cli, "open_session", lambda conf, what: _Session(replies))
-    with cli._CollectorRows("x.duckdb", "SELECT 1", None, 5.0) as rows:
+    monkeypatch.setattr(remote, "open_session", lambda conf, what: _Session(replies))
+    with remote.CollectorRows("x.duckdb", "SELECT 1", None, 5.0) as rows:
         out = [r[0] for part in rows.chunks() for r in part]
         return out, rows.left_out, rows.exact
 
@@ -159,7 +159,7 @@ def _fetch(monkeypatch, replies):
 def test_the_collector_stream_is_checked(monkeypatch):
     """Parts in order ending with the end marker give the rows; a part missing, an end
     marker missing or a row count that does not add up is an error, never fewer rows."""
-    from collector.store import QueryError
+    from collector.query.guard import QueryError
     from shared.errors import UsageError
     good = [_part(0, [0, 1], 2), _part(1, [2], 3), _part(2, [], 3, True, 7, False)]
     assert _fetch(monkeypatch, good) == ([0, 1, 2], 7, False)
@@ -181,8 +181,8 @@ def test_the_collector_stream_is_checked(monkeypatch):
 def test_office_commands_refuse_a_partial_result(db):
     """match, report, aemp and representative work on every row of their queries: more
     rows than their cap is an error, not a report on part of the data."""
-    from collector.cli import _complete
+    from collector.query.run import complete
     from shared.errors import UsageError
-    assert len(_complete(str(db), N, 30.0)("SELECT * FROM cycles").rows) == N
+    assert len(complete(str(db), N, 30.0)("SELECT * FROM cycles").rows) == N
     with pytest.raises(UsageError, match=f"more than {N - 1} rows"):
-        _complete(str(db), N - 1, 30.0)("SELECT * FROM cycles")
+        complete(str(db), N - 1, 30.0)("SELECT * FROM cycles")

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from collector.store import Store
+from collector.store.db import Store
 from shared import wire
 from tests.fleet import Procs, free_port
 

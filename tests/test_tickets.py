@@ -14,8 +14,9 @@ from zoneinfo import ZoneInfo
 import duckdb
 import pytest
 
-from collector.store import SCHEMA, Store
-from collector.tickets import (
+from collector.store.db import Store
+from collector.store.schema import SCHEMA
+from collector.usage.tickets import (
     BAND,
     MAX_LAG,
     MIN_TRUCKS,
@@ -242,12 +243,12 @@ def test_import_through_a_running_collector(tmp_path, procs):
     assert [json.loads(x) for x in got][0] == {"ticket_id": "T0", "hauler": "H0",
                                                "max_lag_s": 900.0, "status": "no_truck"}
     # the collector checks what it is sent, whoever sends it
-    from collector.cli import _ask_admin
+    from collector.query.remote import ask_admin
     with pytest.raises(UsageError, match="net tonnes"):
-        _ask_admin(str(db), {"op": "import_tickets", "rows": [
+        ask_admin(str(db), {"op": "import_tickets", "rows": [
             ["c", "X1", T0, -5.0, None, None, 0.0, 60.0, "x"]]}, 10)
     with pytest.raises(UsageError, match="not an id"):
-        _ask_admin(str(db), {"op": "import_tickets", "rows": [
+        ask_admin(str(db), {"op": "import_tickets", "rows": [
             ["c/x", "X1", T0, 5.0, None, None, 0.0, 60.0, "x"]]}, 10)
 
 
@@ -343,7 +344,7 @@ def test_flag_band_from_both_sides(fleet, sign):
 def test_rolling_ratio_follows_a_step_over_its_window(fleet):
     """machine_drift: the ratio over the last DRIFT_WINDOW matched trucks, so a model
     that drifts mid-shift shows fully DRIFT_WINDOW trucks later, half-way at half."""
-    from collector.tickets import DRIFT_WINDOW
+    from collector.usage.tickets import DRIFT_WINDOW
     f = fleet()
     _shift(f, [1.0] * DRIFT_WINDOW + [1.10] * DRIFT_WINDOW)
     d = f.q("SELECT n, ratio, flag FROM machine_drift ORDER BY weighed_at")
@@ -435,8 +436,8 @@ def test_tenant_sees_its_own_tickets(fleet, tmp_path):
 def test_report_and_match_show_the_drift(fleet, tmp_path):
     import re
 
-    from collector.cli import run_sql
-    from collector.report import RECON_COLS, _fmt, build_report
+    from collector.publish.report import RECON_COLS, _fmt, build_report
+    from collector.query.run import run_sql
     f = fleet("m1", "m2")
     _shift(f, [0.92] * (MIN_TRUCKS + 2), "m1")
     _shift(f, [1.0] * (MIN_TRUCKS + 2), "m2", start=T0 + 150)
@@ -469,7 +470,7 @@ def test_drifted_machine_flagged_within_a_shift_and_reconciled(tmp_path):
     agents, a real collector and `tickets import`: the drifted one is flagged within the
     shift and its reconciled tonnage is within 1.5% of the truth; the calibrated one is
     never flagged."""
-    from collector.reconcile_eval import evaluate, targets
+    from tools.reconcile_eval import evaluate, targets
     res = evaluate(tmp_path / "rec")
     assert all(targets(res).values()), res
     ok, drifted = res["machines"]["L120-OK"], res["machines"]["L120-DRIFT"]

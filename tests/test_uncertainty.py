@@ -26,8 +26,8 @@ from agent.identifier import identify
 from agent.simulate.generate import Scenario, simulate, write_log
 from agent.source.logfile import read_log
 from agent.summary import summarize
-from collector.store import Store
-from collector.views import BAND_Z
+from collector.store.db import Store
+from collector.usage.views import BAND_Z
 from shared import wire
 from shared.profile import LoadModel, load_profile
 from tests.test_rules import ask
@@ -239,8 +239,8 @@ def test_a_machine_day_without_cycles_has_a_zero_band(store):
 def test_an_old_database_file_gets_the_column(tmp_path):
     """A file from before schema 4: read-only (sql, tenant sql) with this release's views
     its bands read NULL; the Store adds the column, old rows NULL, new rows stored."""
-    from collector.cli import run_sql
-    from collector.store import table_ddl
+    from collector.query.run import run_sql
+    from collector.store.schema import table_ddl
     db = tmp_path / "old.duckdb"
     con = duckdb.connect(str(db))
     for t in ("cycles", "machines", "operating"):

@@ -1,7 +1,7 @@
 """The README's main job on a built-in default: a local collector, a small simulated
 fleet of two customers delivering through real agents, and the usage profiles.
 
-    python -m collector.demo [--out DIR] [--duration SECONDS]
+    python -m tools.demo [--out DIR] [--duration SECONDS]
 
 Starts ``fleet-collector serve`` on a free loopback port, simulates four machines
 (a quarry loading trucks with shot rock, a gravel pit doing load & carry), runs one
@@ -17,12 +17,13 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from agent.cli.common import Progress
 from agent.simulate.generate import Scenario, simulate, write_log
-from collector.cli import format_result, run_sql
+from collector.cli.common import format_result
+from collector.publish.report import build_report
+from collector.query.run import run_sql
 
 FLEET = [
     ("acme-quarry", Scenario("acme-1", "experienced", "shot_rock", "short", seed=1,
@@ -67,7 +68,7 @@ def _free_port() -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m collector.demo", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m tools.demo", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="demo", help="working directory (default: ./demo)")
     ap.add_argument("--duration", type=float, default=3600.0,
@@ -84,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     logs = []
     for i, (customer, sc) in enumerate(FLEET):
         sc = Scenario(**{**sc.__dict__, "duration": args.duration})
-        logs.append((customer, write_log(simulate(sc), out / customer / sc.machine_id, "log")))
+        logs.append((customer, write_log(simulate(sc), out / customer / str(sc.machine_id), "log")))
         prog.update(i + 1)
     col_log = (out / "collector.log").open("wb")
     collector = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db",
@@ -121,7 +122,6 @@ def main(argv: list[str] | None = None) -> int:
         print("\nconfiguration recommendations (fleet-collector match --customer ID explains "
               "each):\n")
         print(format_result(recs, "table"))
-        from collector.report import build_report
         reports = [build_report(lambda q: run_sql(str(db), q), c, out / "reports" / c)
                    for c in sorted({c for c, _ in FLEET})]
         print("\nreports: " + ", ".join(str(r) for r in reports))
@@ -139,7 +139,6 @@ def main(argv: list[str] | None = None) -> int:
                 collector.wait(30)
             except subprocess.TimeoutExpired:
                 os.kill(collector.pid, signal.SIGKILL)
-        time.sleep(0)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Weighbridge reconciliation measured end to end, on simulated ground truth.
 
-    python -m collector.reconcile_eval [--out DIR] [--duration SECONDS] [--bias 0.08]
+    python -m tools.reconcile_eval [--out DIR] [--duration SECONDS] [--bias 0.08]
 
 Two wheel loaders of one customer load trucks at one site for a shift. Each is first
 calibrated in the field (``loader-agent calibrate`` on a run of weighed buckets at the
@@ -27,6 +27,7 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 from zoneinfo import ZoneInfo
 
 from agent.simulate.generate import Scenario, simulate, write_log
@@ -165,7 +166,7 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
         own[f"W{n + 1:06d}"] = (name, r["last"])
     correct = sum(1 for m in right if own[m["ticket_id"]][0] == m["machine_id"] and abs(
         dt.datetime.fromisoformat(m["last_at"]).timestamp() - own[m["ticket_id"]][1]) < 10)
-    res = {"imported": imported, "again": again, "status": status,
+    res: dict[str, Any] = {"imported": imported, "again": again, "status": status,
            "matched_right": correct, "matched": len(right), "machines": {}}
     dr = {d["machine_id"]: d for d in drift}
     um = {u["machine_id"]: u["n"] for u in unmatched}
@@ -221,7 +222,7 @@ def report(res: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m collector.reconcile_eval", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m tools.reconcile_eval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="reconcile", help="working directory")
     ap.add_argument("--duration", type=float, default=28800.0,

@@ -17,7 +17,10 @@ from contextlib import contextmanager
 
 import duckdb
 
-from collector.store import QueryError, Rows, check_read_only
+from collector.query.guard import QueryError, check_read_only
+from collector.query.rows import Rows
+from collector.store.schema import table_ddl, table_names
+from collector.usage.views import create_views
 from shared import wire
 from shared.ids import id_problem
 
@@ -45,7 +48,7 @@ def tenant_query(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
 def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
                 max_rows: int | None = None, timeout: float = 30.0,
                 memory: int = TENANT_MEMORY, **kw) -> Iterator[Rows]:
-    """``sql`` for ``customer``, read in chunks (collector.store.Rows) within ``timeout``
+    """``sql`` for ``customer``, read in chunks (collector.query.rows.Rows) within ``timeout``
     seconds, fetching included; raises QueryError."""
     why = id_problem(customer, "customer")
     if why is not None:
@@ -53,7 +56,6 @@ def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
     box = duckdb.connect(":memory:")
     try:
         check_read_only(box, sql)
-        from collector.store import table_ddl, table_names
         have = table_names(source)
         for table in TENANT_TABLES:
             if table not in have:           # a file of an older collector: none of these
@@ -66,7 +68,6 @@ def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
             casts = ", ".join(f'CAST("{name}" AS {typ}) AS "{name}"' for name, typ, *_ in schema)
             box.execute(f"CREATE TABLE {table} AS SELECT {casts} FROM _src").fetchall()
             box.unregister("_src")
-        from collector.views import create_views
         create_views(box)
         held = box.execute("SELECT sum(memory_usage_bytes) FROM duckdb_memory()").fetchall()
         box.execute(f"SET memory_limit = '{int(held[0][0] or 0) + int(memory)}B'").fetchall()

@@ -1,1 +1,1 @@
-"""`fleet-collector bench`: benchmarks of the installed collector (ingest throughput, views, lake, flood)."""
+"""`fleet-collector bench`: benchmarks of the installed collector (ingest, views, flood)."""

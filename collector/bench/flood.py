@@ -23,8 +23,10 @@ import threading
 import time
 from pathlib import Path
 
+import duckdb
 import zenoh
 
+from collector.bench.ingest import start_collector
 from shared import wire
 from shared.zconfig import agent_config, client_config
 
@@ -82,7 +84,7 @@ def _flooder(port: int, seconds: float) -> None:
             pending = []
             t0 = time.monotonic()
             while time.monotonic() < end:
-                pending.append(s.get("fleet/evil/X1/ingest", payload=poisons[k % 4],
+                pending.append(s.get(wire.keys.ingest("evil", "X1"), payload=poisons[k % 4],
                                      timeout=2))
                 k += 1
                 if len(pending) > 200:     # bound what this process holds
@@ -95,7 +97,7 @@ def _flooder(port: int, seconds: float) -> None:
             k = 0
             t0 = time.monotonic()
             while time.monotonic() < end:
-                s.liveliness().declare_token("fleet/evil/X1/alive").undeclare()
+                s.liveliness().declare_token(wire.keys.alive("evil", "X1")).undeclare()
                 k += 1
                 time.sleep(max(0.0, t0 + k / CHURN_RATE - time.monotonic()))
 
@@ -113,7 +115,6 @@ def _p(xs: list[float], q: float) -> float:
 
 
 def flood_bench(batches: int = 150, size: int = 100, procs: int = 1) -> dict:
-    from collector.bench import start_collector
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "bench.duckdb"
         col, port = start_collector(db, "ERROR")
@@ -121,7 +122,7 @@ def flood_bench(batches: int = 150, size: int = 100, procs: int = 1) -> dict:
             t0 = time.time() - 30 * 2 * batches * size - 3600
             quiet = _honest(port, batches, size, 0, t0)
             floods = [subprocess.Popen(["nice", "-n", "10", sys.executable, "-m",
-                                        "collector.floodbench", "--child", str(port),
+                                        "collector.bench.flood", "--child", str(port),
                                         "3600"],
                                        stdout=subprocess.PIPE, text=True)
                       for _ in range(procs)]
@@ -136,12 +137,11 @@ def flood_bench(batches: int = 150, size: int = 100, procs: int = 1) -> dict:
         finally:
             os.kill(col.pid, signal.SIGTERM)
             col.wait(120)
-        import duckdb
         con = duckdb.connect(str(db), read_only=True)
         stored = con.execute("SELECT count(*) FROM cycles WHERE machine_id = 'H1'"
-                             ).fetchone()[0]
+                             ).fetchall()[0][0]
         put_off = con.execute("SELECT coalesce(sum(count), 0) FROM rejected_counts"
-                              ).fetchone()[0]
+                              ).fetchall()[0][0]
         con.close()
     return {"batches": batches, "size": size, "stored": stored,
             "expected": 2 * batches * size, "flood_seconds": round(took, 1),

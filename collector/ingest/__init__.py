@@ -1,1 +1,1 @@
-"""The Zenoh endpoint (`fleet-collector serve`): receiving, validating, storing and acknowledging summaries; the SQL and admin faces."""
+"""The Zenoh endpoint (`serve`): receive, validate, store and acknowledge; SQL and admin."""

@@ -9,7 +9,7 @@ on its connection between batches, so it never races an ingest transaction.
 
 Request and reply are small JSON objects: ``{"op": "set_tz", "machine": M, "tz": Z}``
 or ``{"op": "set_field", "machine": M, "field": F, "value": V}`` (F one of the AEMP
-header fields in collector.store.MACHINE_FIELDS, V null or "" to clear it), answered by
+header fields in collector.store.fields.MACHINE_FIELDS, V null or "" to clear it), answered by
 ``{"ok": TEXT}`` or ``{"error": TEXT}``; ``{"op": "import_tickets", ...}``
 (``fleet-collector tickets import``) is answered by ``{"ok": {"stored": n, ...}}``.
 """
@@ -19,10 +19,15 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import time
+from typing import Any
 
 import duckdb
 
-from collector.ingest import Ingestor
+from collector.ingest.handler import Ingestor, Item
+from collector.store.db import Store
+from collector.usage.tickets import check_row, import_rows
+from shared import wire
 
 __all__ = ["AdminIngestor", "admin_key", "apply", "MAX_TICKETS"]
 
@@ -30,10 +35,10 @@ log = logging.getLogger("collector.admin")
 
 
 def admin_key(name: str) -> str:
-    return f"fleet/collector/{name}/admin"
+    return f"{wire.keys.ROOT}/collector/{name}/admin"
 
 
-def apply(store, req: dict) -> str:
+def apply(store: Store, req: Any) -> str | dict[str, Any]:
     """Apply one admin request to ``store``; what was done, or ValueError."""
     if isinstance(req, dict) and req.get("op") == "set_field":
         return _set_field(store, req)
@@ -55,7 +60,7 @@ def field_done(machine: str, field: str, value: str | None) -> str:
     return f"machine {machine}: {what} {value}" if value else f"machine {machine}: {what} cleared"
 
 
-def _set_field(store, req: dict) -> str:
+def _set_field(store: Store, req: dict[str, Any]) -> str:
     machine, field, value = req.get("machine"), req.get("field"), req.get("value")
     if not isinstance(machine, str) or not isinstance(field, str) \
             or not (value is None or isinstance(value, str)):
@@ -70,12 +75,9 @@ def _set_field(store, req: dict) -> str:
 MAX_TICKETS = 50_000
 
 
-def _import_tickets(store, req: dict) -> dict:
+def _import_tickets(store: Store, req: dict[str, Any]) -> dict[str, Any]:
     """``{"op": "import_tickets", "atomic": bool, "rows": [[...ROW_FIELDS], ...]}``:
-    every row checked, then stored in one transaction (collector/tickets.py)."""
-    import time
-
-    from collector.tickets import check_row, import_rows
+    every row checked, then stored in one transaction (collector/usage/tickets.py)."""
     rows = req.get("rows")
     if not isinstance(rows, list) or len(rows) > MAX_TICKETS:
         raise ValueError(f"import_tickets takes a list of at most {MAX_TICKETS} ticket rows "
@@ -96,14 +98,14 @@ class AdminIngestor(Ingestor):
     """The ingest thread, also taking admin requests (each applied on the ingest
     connection, before the batch it arrived with)."""
 
-    def on_admin(self, query) -> None:
+    def on_admin(self, query: Any) -> None:
         try:
             self.q.put_nowait(("admin", query))
         except queue.Full:
             query.drop()
 
-    def _process(self, items: list) -> None:
-        rest = []
+    def _process(self, items: list[Item]) -> None:
+        rest: list[Item] = []
         for kind, item in items:
             if kind == "admin":
                 self._admin(item)
@@ -112,11 +114,11 @@ class AdminIngestor(Ingestor):
         if rest:
             super()._process(rest)
 
-    def _admin(self, query) -> None:
+    def _admin(self, query: Any) -> None:
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             try:
-                reply = {"ok": apply(self.store, json.loads(payload))}
+                reply: dict[str, Any] = {"ok": apply(self.store, json.loads(payload))}
                 log.info("admin: %s", reply["ok"])
             except (ValueError, duckdb.Error) as e:   # JSONDecodeError is a ValueError
                 reply = {"error": str(e)}

@@ -1,18 +1,17 @@
 """The ingest thread: decode, validate, commit, then acknowledge.
 
-Zenoh callbacks only enqueue (a slow callback stalls the link, ZENOH-NOTES); this
+Zenoh callbacks only enqueue (a slow callback stalls the link: docs/fleet.md); this
 thread takes what is queued, at most ``max_batch`` queries or ``linger`` seconds
 at a time, writes it all in one transaction and only after COMMIT replies to each
 query. A message that cannot be decoded, has an unsupported version, or claims
 another machine or customer than its key is recorded in ``rejected`` with the
 reason and the sender's key; the service keeps going.
 
-One machine cannot crowd out the others: each key's machine (customer/machine; under
-TLS, one certificate) has a token bucket of RATE_BURST messages refilled at RATE_PER_S a
-second, a message costing one token plus one per full RATE_BYTES of payload; one over
-it is answered at once, in the callback, with a Nack starting "busy:" (the agent sends
-it again later, unchanged; nothing is quarantined) and counted in rejected_counts, and
-never reaches the ingest queue. Presence (liveliness) is coalesced off the queue: the
+One machine cannot crowd out the others: each key's machine has a token bucket
+(collector/ingest/ratelimit.py); a message over it is answered at once, in the
+callback, with a Nack starting "busy:" (the agent sends it again later, unchanged;
+nothing is quarantined) and counted in rejected_counts, and never reaches the ingest
+queue. Presence (liveliness) is coalesced off the queue: the
 latest state per machine, written at most every PRESENCE_EVERY seconds.
 """
 
@@ -22,25 +21,32 @@ import logging
 import queue
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
 
-from collector.store import Store
+from collector.ingest.plan import Plan, plan_item
+from collector.ingest.ratelimit import MAX_SOURCES, RATE_BYTES, RATE_PER_S, RateLimit
+from collector.store.cycles import Row
+from collector.store.db import Store
+from collector.store.rejects import Payload
 from shared import wire
-from shared.ids import id_problem, is_id
 
-__all__ = ["Ingestor"]
+__all__ = ["Ingestor", "Item"]
 
 log = logging.getLogger("collector.ingest")
 
-_MAX_PAYLOAD = 4 << 20   # bytes
-#: per machine: messages a second on average, the burst, and the payload bytes that
-#: cost one more message (an honest agent waits for each ack: a few a second at most)
-RATE_PER_S = 10.0
-RATE_BURST = 30.0
-RATE_BYTES = 256 << 10
 #: seconds between writes of the coalesced presence
 PRESENCE_EVERY = 0.5
-_MAX_SOURCES = 100_000   # machines tracked by the rate limit and the presence
 _MAX_RANGES = 10_000     # acknowledged ranges of a hello the collector looks at
+
+#: a queued item: ("query", a Zenoh query), ("presence", (key, kind)), ("busy", key),
+#: ("admin", a Zenoh query: collector/ingest/admin.py)
+Item = tuple[str, Any]
+#: a rejection to record: key, reason, payload (or a function making it)
+Reject = tuple[str, str, Payload]
+#: the reply due to a query: a message, or a batch's rows [a, b) and its bad summaries
+Reply = wire.Message | tuple[int, int, list[tuple[int, str]]]
 
 
 def _span(seqs: list[int]) -> str:
@@ -48,34 +54,25 @@ def _span(seqs: list[int]) -> str:
     return ", ".join(map(str, seqs)) if len(seqs) <= 2 else f"{min(seqs)} .. {max(seqs)}"
 
 
-class RateLimit:
-    """Token buckets per source, refilled continuously; thread-safe; bounded in size
-    (full, idle buckets are forgotten first)."""
-
-    def __init__(self, rate: float = RATE_PER_S, burst: float = RATE_BURST) -> None:
-        self.rate, self.burst = rate, burst
-        self._b: dict[str, tuple[float, float]] = {}    # source -> (tokens, at)
-        self._lock = threading.Lock()
-
-    def take(self, source: str, cost: float, now: float | None = None) -> bool:
-        now = time.monotonic() if now is None else now
-        with self._lock:
-            tokens, at = self._b.get(source, (self.burst, now))
-            tokens = min(self.burst, tokens + (now - at) * self.rate)
-            ok = tokens >= cost
-            self._b[source] = (tokens - cost if ok else tokens, now)
-            if len(self._b) > _MAX_SOURCES:
-                full = [k for k, (t, a) in self._b.items()
-                        if t + (now - a) * self.rate >= self.burst]
-                for k in full[:len(self._b) - _MAX_SOURCES // 2] or list(self._b)[:1]:
-                    del self._b[k]
-            return ok
-
-
 def _source(key: str) -> str | None:
     """customer/machine of fleet/<customer>/<machine>/<leaf>, or None."""
     parts = key.split("/")
-    return f"{parts[1]}/{parts[2]}" if len(parts) == 4 and parts[0] == "fleet" else None
+    return f"{parts[1]}/{parts[2]}" if len(parts) == 4 and parts[0] == wire.keys.ROOT \
+        else None
+
+
+@dataclass
+class _Txn:
+    """What one ingest transaction writes, and the replies due after its COMMIT."""
+
+    replies: list[tuple[Any, Reply]] = field(default_factory=list)
+    rows: list[Row] = field(default_factory=list)
+    ops: list[tuple[str, str, wire.OperatingHour]] = field(default_factory=list)
+    rejects: list[Reject] = field(default_factory=list)
+    #: the rejects that are whole messages (logged one by one)
+    messages: list[int] = field(default_factory=list)
+    #: machines registered in this transaction, with their customer
+    owners: dict[str, str] = field(default_factory=dict)
 
 
 class Ingestor(threading.Thread):
@@ -83,7 +80,7 @@ class Ingestor(threading.Thread):
                  checkpoint_every: float = 60.0) -> None:
         super().__init__(name="ingest", daemon=True)
         self.store = store
-        self.q: queue.Queue = queue.Queue(maxsize=100_000)
+        self.q: queue.Queue[Item] = queue.Queue(maxsize=100_000)
         self.max_batch, self.linger = max_batch, linger
         self._stop_evt = threading.Event()
         self.stats = {"batches": 0, "stored": 0, "duplicates": 0, "rejected": 0,
@@ -98,14 +95,14 @@ class Ingestor(threading.Thread):
         self._presence_at = 0.0
 
     # called from Zenoh's threads: enqueue (or put off) only
-    def on_query(self, query) -> None:
+    def on_query(self, query: Any) -> None:
         key = str(query.key_expr)
         source = _source(key)
         if source is not None:
             size = len(query.payload) if query.payload is not None else 0
             if not self.limit.take(source, 1.0 + size // RATE_BYTES):
                 with self._side:
-                    if len(self._busy) < _MAX_SOURCES:
+                    if len(self._busy) < MAX_SOURCES:
                         self._busy.append(key)
                 _reply(query, wire.Nack(wire.SCHEMA_VERSION,
                                         f"{wire.BUSY} {source} is over {RATE_PER_S:g} "
@@ -117,19 +114,19 @@ class Ingestor(threading.Thread):
             log.warning("ingest queue full: dropping a query (the agent will resend)")
             query.drop()
 
-    def on_presence(self, sample) -> None:
+    def on_presence(self, sample: Any) -> None:
         key, kind = str(sample.key_expr), str(sample.kind)
         with self._side:
-            if key in self._presence or len(self._presence) < _MAX_SOURCES:
+            if key in self._presence or len(self._presence) < MAX_SOURCES:
                 self._presence[key] = kind
 
-    def _side_items(self, force: bool = False) -> list:
+    def _side_items(self, force: bool = False) -> list[Item]:
         """The coalesced presence (at most every PRESENCE_EVERY s) and the messages put
         off since the last call, as queue items."""
         now = time.monotonic()
         with self._side:
             busy, self._busy = self._busy, []
-            pres = {}
+            pres: dict[str, str] = {}
             if self._presence and (force or now - self._presence_at >= PRESENCE_EVERY):
                 pres, self._presence, self._presence_at = self._presence, {}, now
         return [("presence", kv) for kv in pres.items()] + [("busy", k) for k in busy]
@@ -142,7 +139,7 @@ class Ingestor(threading.Thread):
         while True:
             self._maybe_checkpoint()
             try:
-                items = [self.q.get(timeout=0.1)]
+                items: list[Item] = [self.q.get(timeout=0.1)]
             except queue.Empty:
                 items = self._side_items(force=self._stop_evt.is_set())
                 if not items:
@@ -176,13 +173,13 @@ class Ingestor(threading.Thread):
         except Exception:
             log.exception("checkpoint failed; the WAL keeps the data")
 
-    def _process(self, items: list) -> None:
+    def _process(self, items: list[Item]) -> None:
         """Validate every message and summary on its own, then write what passed in one
         transaction and reply after COMMIT. Should the transaction still fail, each
         message is written in a transaction of its own, so one bad message costs only
         its own reply (a Nack, recorded in ``rejected``), never the others'."""
         now = time.time()
-        plans = [self._plan(kind, item, now) for kind, item in items]
+        plans = [plan_item(kind, item, now) for kind, item in items]
         try:
             self._commit(plans, now)
         except Exception:
@@ -194,141 +191,104 @@ class Ingestor(threading.Thread):
                 except Exception as e:
                     self._fail(plan, e, now)
 
-    def _plan(self, kind: str, item, now: float) -> dict:
-        """What to do with one queued item, decided without writing anything; whatever
-        the item holds, this does not raise."""
-        if kind == "busy":
-            return {"kind": "busy", "key": item}
-        if kind == "presence":
-            key, skind = item
-            try:
-                cust, mach, _ = wire.keys.parse(key)
-            except wire.WireError:
-                return {"kind": "skip"}
-            if not (is_id(cust) and is_id(mach)):
-                return {"kind": "skip"}
-            return {"kind": "presence", "customer": cust, "machine": mach,
-                    "online": skind.upper().endswith("PUT")}
-        query = item
-        key = str(query.key_expr)
-        plan = {"kind": "reject", "query": query, "key": key, "payload": b""}
-        try:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            plan["payload"] = payload
-            msg, reason = self._validate(key, payload)
-            if reason is not None:
-                plan["reason"] = reason
-                return plan
-            plan["msg"] = msg
-            if isinstance(msg, wire.Hello):
-                plan["kind"] = "hello"
-                return plan
-            good, bad, ops, bad_ops = [], [], [], []
-            for c in msg.cycles:
-                why = wire.check_summary(c, now)
-                if why is None:
-                    good.append(c)
-                else:
-                    bad.append((c, why))
-            for h in msg.operating:
-                why = wire.check_operating(h, now)
-                (ops if why is None else bad_ops).append(h if why is None else (h, why))
-            plan.update(kind="batch", good=good, bad=bad, ops=ops, bad_ops=bad_ops)
-        except Exception as e:         # a fault of this collector: this message's alone
-            log.exception("could not validate a message on %s", key)
-            plan["kind"], plan["reason"] = "reject", f"internal error: {type(e).__name__}"
-        return plan
-
-    def _commit(self, plans: list[dict], now: float) -> None:
+    def _commit(self, plans: list[Plan], now: float) -> None:
         st = self.store
-        replies: list[tuple[object, object]] = []
-        rows: list[tuple[str, str, wire.CycleSummary]] = []
-        ops: list[tuple[str, str, wire.OperatingHour]] = []
-        rejects: list[tuple[str, str, object]] = []   # key, reason, payload (or a maker)
-        messages: list[int] = []                       # rejects that are whole messages
-        owners: dict[str, str] = {}                    # registered in this transaction
+        txn = _Txn()
         st.begin()
         try:
             for plan in plans:
-                kind = plan["kind"]
-                if kind == "skip":
-                    continue
-                if kind == "busy":
-                    rejects.append((plan["key"], f"{wire.BUSY} over the rate limit", b""))
-                    continue
-                if kind == "presence":
-                    cust, mach, online = plan["customer"], plan["machine"], plan["online"]
-                    st.presence(cust, mach, online, now)
-                    log.info("machine %s/%s %s", cust, mach, "online" if online else "offline")
-                    continue
-                query, key = plan["query"], plan["key"]
-                reason = plan.get("reason")
-                msg = plan.get("msg")
-                if reason is None:
-                    owner = owners.get(msg.machine) or st.machine_owner(msg.machine)
-                    if owner is not None and owner != msg.customer:
-                        reason = f"machine {msg.machine} belongs to customer {owner}, " \
-                                 f"not {msg.customer}"
-                if reason is not None:
-                    messages.append(len(rejects))
-                    rejects.append((key, reason, plan["payload"]))
-                    replies.append((query, wire.Nack(wire.SCHEMA_VERSION, reason)))
-                    continue
-                if kind == "hello":
-                    st.upsert_machine(msg, now)
-                    owners.setdefault(msg.machine, msg.customer)
-                    acked = [(a, b) for a, b in msg.acked[:_MAX_RANGES] if a <= b]
-                    replies.append((query, wire.Ack(
-                        wire.SCHEMA_VERSION, 0, 0, max_seq=st.machine_seq(msg.machine),
-                        missing=st.missing(msg.machine, acked), instance=st.instance)))
-                    continue
-                for c, why in plan["bad"]:
-                    rejects.append((key, f"seq {c.seq}: {why}", _one(msg, [c], [])))
-                for h, why in plan["bad_ops"]:
-                    rejects.append((key, f"operating hour {h.hour}: {why}",
-                                    _one(msg, [], [h])))
-                first = len(rows)
-                rows += [(msg.customer, msg.machine, c) for c in plan["good"]]
-                ops += [(msg.customer, msg.machine, h) for h in plan["ops"]]
-                replies.append((query, (first, len(rows), [(c.seq, why)
-                                                           for c, why in plan["bad"]])))
-            status = st.insert_cycles(rows, now)
-            st.upsert_operating(ops, now)
-            kept = st.reject_many(rejects, now)
+                self._stage(plan, txn, now)
+            status = st.insert_cycles(txn.rows, now)
+            st.upsert_operating(txn.ops, now)
+            kept = st.reject_many(txn.rejects, now)
             st.commit()
         except Exception:
             st.rollback()
             raise
-        self.stats["rejected"] += len(rejects)
-        self._log_rejections(rejects, messages, kept, now)
-        # only now, after COMMIT, acknowledge
-        for query, r in replies:
-            if isinstance(r, tuple):
-                a, b, bad = r
-                mine_st = status[a:b]
-                conflicts = [rows[a + k][2].seq for k, x in enumerate(mine_st)
-                             if x == "conflict"]
-                if conflicts:
-                    log.error("machine %s sent %d summaries whose numbers hold other cycles "
-                              "here (seq %s): kept in the quarantine table", rows[a][1],
-                              len(conflicts), _span(conflicts))
-                r = wire.Ack(wire.SCHEMA_VERSION, mine_st.count("new"),
-                             mine_st.count("duplicate"), bad, conflicts=conflicts,
-                             instance=st.instance)
-                self.stats["conflicts"] += len(conflicts)
-            _reply(query, r)
+        self.stats["rejected"] += len(txn.rejects)
+        self._log_rejections(txn.rejects, txn.messages, kept, now)
+        self._acknowledge(txn, status)     # only now, after COMMIT
         new = status.count("new")
         self.stats["batches"] += 1
         self.stats["stored"] += new
         self.stats["duplicates"] += status.count("duplicate")
-        if rows:
-            log.debug("committed %d new cycles (%d duplicates)", new, len(rows) - new)
+        if txn.rows:
+            log.debug("committed %d new cycles (%d duplicates)", new, len(txn.rows) - new)
 
-    def _fail(self, plan: dict, e: Exception, now: float) -> None:
+    def _stage(self, plan: Plan, txn: _Txn, now: float) -> None:
+        """Write (within the transaction) or set aside what one plan holds."""
+        st = self.store
+        if plan.kind == "skip":
+            return
+        if plan.kind == "busy":
+            txn.rejects.append((plan.key, f"{wire.BUSY} over the rate limit", b""))
+            return
+        if plan.kind == "presence":
+            st.presence(plan.customer, plan.machine, plan.online, now)
+            log.info("machine %s/%s %s", plan.customer, plan.machine,
+                     "online" if plan.online else "offline")
+            return
+        msg, reason = plan.msg, plan.reason
+        if msg is not None and reason is None:
+            owner = txn.owners.get(msg.machine) or st.machine_owner(msg.machine)
+            if owner is not None and owner != msg.customer:
+                reason = f"machine {msg.machine} belongs to customer {owner}, " \
+                         f"not {msg.customer}"
+        if msg is None or reason is not None:
+            reason = reason or "no message"
+            txn.messages.append(len(txn.rejects))
+            txn.rejects.append((plan.key, reason, plan.payload))
+            txn.replies.append((plan.query, wire.Nack(wire.SCHEMA_VERSION, reason)))
+        elif isinstance(msg, wire.Hello):
+            self._stage_hello(plan.query, msg, txn, now)
+        else:
+            self._stage_batch(plan, msg, txn)
+
+    def _stage_hello(self, query: Any, msg: wire.Hello, txn: _Txn, now: float) -> None:
+        st = self.store
+        st.upsert_machine(msg, now)
+        txn.owners.setdefault(msg.machine, msg.customer)
+        acked = [(a, b) for a, b in msg.acked[:_MAX_RANGES] if a <= b]
+        txn.replies.append((query, wire.Ack(
+            wire.SCHEMA_VERSION, 0, 0, max_seq=st.machine_seq(msg.machine),
+            missing=st.missing(msg.machine, acked), instance=st.instance)))
+
+    @staticmethod
+    def _stage_batch(plan: Plan, msg: wire.IngestBatch, txn: _Txn) -> None:
+        for c, why in plan.bad:
+            txn.rejects.append((plan.key, f"seq {c.seq}: {why}", _one(msg, [c], [])))
+        for h, why in plan.bad_ops:
+            txn.rejects.append((plan.key, f"operating hour {h.hour}: {why}",
+                                _one(msg, [], [h])))
+        first = len(txn.rows)
+        txn.rows += [(msg.customer, msg.machine, c) for c in plan.good]
+        txn.ops += [(msg.customer, msg.machine, h) for h in plan.ops]
+        txn.replies.append((plan.query, (first, len(txn.rows),
+                                         [(c.seq, why) for c, why in plan.bad])))
+
+    def _acknowledge(self, txn: _Txn, status: list[str]) -> None:
+        """Reply to every query of a committed transaction."""
+        for query, r in txn.replies:
+            if isinstance(r, tuple):
+                a, b, bad = r
+                mine_st = status[a:b]
+                conflicts = [txn.rows[a + k][2].seq for k, x in enumerate(mine_st)
+                             if x == "conflict"]
+                if conflicts:
+                    log.error("machine %s sent %d summaries whose numbers hold other cycles "
+                              "here (seq %s): kept in the quarantine table", txn.rows[a][1],
+                              len(conflicts), _span(conflicts))
+                r = wire.Ack(wire.SCHEMA_VERSION, mine_st.count("new"),
+                             mine_st.count("duplicate"), bad, conflicts=conflicts,
+                             instance=self.store.instance)
+                self.stats["conflicts"] += len(conflicts)
+            _reply(query, r)
+
+    def _fail(self, plan: Plan, e: Exception, now: float) -> None:
         """A message that could not be written even alone: recorded, answered with a
         Nack (an item that is no query is dropped)."""
-        if "query" not in plan:
-            log.error("could not record %s: %s", plan.get("kind"), e)
+        if plan.query is None:
+            log.error("could not record %s: %s", plan.kind, e)
             return
         reason = f"internal error: {type(e).__name__}"
         try:
@@ -337,7 +297,7 @@ class Ingestor(threading.Thread):
             pass
         try:
             self.store.begin()
-            self.store.reject_many([(plan["key"], reason, plan["payload"])], now)
+            self.store.reject_many([(plan.key, reason, plan.payload)], now)
             self.store.commit()
         except Exception:
             log.exception("could not record a rejection")
@@ -346,9 +306,9 @@ class Ingestor(threading.Thread):
             except Exception:
                 pass
         self.stats["rejected"] += 1
-        _reply(plan["query"], wire.Nack(wire.SCHEMA_VERSION, reason))
+        _reply(plan.query, wire.Nack(wire.SCHEMA_VERSION, reason))
 
-    def _log_rejections(self, rejects: list, messages: list[int], kept: list[bool],
+    def _log_rejections(self, rejects: list[Reject], messages: list[int], kept: list[bool],
                         now: float) -> None:
         """A warning for each rejected message recorded in ``rejected``; the rest only
         counted, in one line a minute."""
@@ -364,44 +324,15 @@ class Ingestor(threading.Thread):
             self._rej_minute, self._rej_unlogged = minute, 0
         self._rej_unlogged += sum(1 for k in kept if not k)
 
-    def _validate(self, key: str, payload: bytes) -> tuple[wire.Message | None, str | None]:
-        if len(payload) > _MAX_PAYLOAD:
-            return None, f"payload of {len(payload)} bytes exceeds {_MAX_PAYLOAD}"
-        try:
-            cust, mach, leaf = wire.keys.parse(key)
-        except wire.WireError as e:
-            return None, str(e)
-        for part, what in ((cust, "customer"), (mach, "machine id")):
-            why = id_problem(part, what)
-            if why is not None:
-                return None, why
-        try:
-            msg = wire.decode(payload)
-        except wire.WireError as e:
-            return None, str(e)
-        expected = {"ingest": wire.IngestBatch, "hello": wire.Hello}.get(leaf)
-        if expected is None or not isinstance(msg, expected):
-            return None, f"a {type(msg).__name__} message does not belong on {key}"
-        if not wire.MIN_VERSION <= msg.v <= wire.MAX_ACCEPTED:
-            return None, f"schema version {msg.v} not accepted ({wire.MIN_VERSION}-" \
-                         f"{wire.MAX_ACCEPTED})"
-        if msg.customer != cust or msg.machine != mach:
-            return None, (f"payload names {ascii(msg.customer)[1:-1][:80]}/"
-                          f"{ascii(msg.machine)[1:-1][:80]} but was sent on {cust}/{mach}")
-        if isinstance(msg, wire.Hello):
-            why = wire.check_hello(msg)
-            if why is not None:
-                return None, why
-        return msg, None
 
-
-def _one(msg: wire.IngestBatch, cycles: list, hours: list):
+def _one(msg: wire.IngestBatch, cycles: list[wire.CycleSummary],
+         hours: list[wire.OperatingHour]) -> Callable[[], bytes]:
     """The payload recorded for one rejected summary or hour, made only if it is kept."""
     return lambda: wire.encode(wire.IngestBatch(msg.v, msg.customer, msg.machine, cycles,
                                                 hours))
 
 
-def _reply(query, msg: wire.Message) -> None:
+def _reply(query: Any, msg: wire.Message) -> None:
     try:
         query.reply(query.key_expr, wire.encode(msg))
     except Exception as e:   # the requester may have gone: it will resend

@@ -154,7 +154,7 @@ class Snapshot:
         if not 1 <= k <= n:
             raise IndexError(f"no page {k}; pages 1 to {n}")
 
-        def href(i: int) -> dict:
+        def href(i: int) -> str:
             return f"{base}/Fleet/{i}{suffix}"
         links = [{"rel": "self", "href": href(k)}]
         if k > 1:
@@ -339,7 +339,8 @@ class _Server(ThreadingHTTPServer):
             return self._snap
 
     def own_host(self) -> str:
-        host, port = self.server_address[:2]
+        addr, port = self.server_address[:2]
+        host = addr.decode() if isinstance(addr, bytes) else addr    # (a str on IP sockets)
         return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
 

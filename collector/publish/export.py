@@ -20,7 +20,7 @@ from pathlib import Path
 
 import duckdb
 
-from collector.lake import ExportStats, export_lake
+from collector.publish.lake import ExportStats, export_lake
 
 __all__ = ["export_parquet", "export_lake", "ExportStats"]
 

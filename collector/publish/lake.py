@@ -33,7 +33,6 @@ import datetime as dt
 import json
 import os
 import re
-import secrets
 import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -42,8 +41,13 @@ from pathlib import Path
 
 import duckdb
 
+from collector.access.tenant import tenant_rows
+from collector.query.rows import Rows
+from collector.store.schema import SHARD_KEY, table_ddl
+from collector.usage.views import create_views, local_day
+
 __all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "open_lake", "lake_rows",
-           "shard_of", "new_shard_id", "SHARD_KEY", "check_lake"]
+           "shard_of", "check_lake"]
 
 #: the tables the views read, in the order they are written (the registry first, so a
 #: reader never meets a cycle of a machine it does not know), with the column whose UTC
@@ -53,7 +57,6 @@ LAKE_TABLES: dict[str, str | None] = {"machines": None, "operating": "hour",
 #: manifest format; a reader refuses a newer one
 FORMAT = 1
 #: collector_state's key for the shard id (a BIGINT, shown as 12 hex digits)
-SHARD_KEY = "lake_shard"
 MANIFESTS = "_manifests"
 STAGING = "_staging"
 _SHARD = re.compile(r"[0-9a-f]{12}")
@@ -63,11 +66,6 @@ _LEGACY = re.compile(r"data_\d+\.parquet")
 
 class LakeError(ValueError):
     """A lake that cannot be read or written as asked: its message is for the user."""
-
-
-def new_shard_id() -> int:
-    """A fresh shard id (48 random bits)."""
-    return secrets.randbits(48)
 
 
 def shard_of(con: duckdb.DuckDBPyConnection) -> str:
@@ -101,7 +99,6 @@ def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str]) -> tuple
     partitioned by day, ``local_day`` for cycles), and the partition columns. Days are
     floored from the epoch seconds (the UTC day, as strftime of the UTC wall time gives
     it, at a fraction of the cost), local days as the views compute them."""
-    from collector.views import _local_day
     cols = [c for c, _ in _columns(con, table)]
     sel = ", ".join(f't."{c}"' for c in cols)
     when = LAKE_TABLES[table]
@@ -117,7 +114,7 @@ def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str]) -> tuple
             join = " LEFT JOIN machines m USING (machine_id)"
             if "tz" in {c for c, _ in _columns(con, "machines")}:
                 zone = "m.tz"
-        sel += f", DATE '1970-01-01' + {_local_day('t.started_at', zone)} AS local_day"
+        sel += f", DATE '1970-01-01' + {local_day('t.started_at', zone)} AS local_day"
     return f"SELECT {sel} FROM {table} t{join}", parts
 
 
@@ -292,7 +289,7 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
         if not isinstance(b, dict) or b.get("rows") != n or b.get("hash") != h:
             return False
         names = b.get("files")
-        return bool(names) and all(isinstance(f, str) and (out / table / k / f).is_file()
+        return isinstance(names, list) and bool(names) and all(isinstance(f, str) and (out / table / k / f).is_file()
                                    for f in names)
 
     changed = sorted(k for k, (n, h) in now.items() if not held(k, n, h))
@@ -375,8 +372,6 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
     columns and types of the collector's tables and this release's views over them.
     ``confine``: afterwards the connection reads no file outside the lake and its
     configuration is locked."""
-    from collector.store import table_ddl
-    from collector.views import create_views
     lake, manifests = _manifests(path)
     lake = lake.resolve()
     con = duckdb.connect(":memory:")
@@ -428,11 +423,9 @@ def _columns_of(con: duckdb.DuckDBPyConnection, sql: str) -> list[tuple[str, str
 def lake_rows(path: str | Path, sql: str, max_rows: int | None = None,
               timeout: float = 30.0, customer: str | None = None,
               count_for: float | None = None) -> Iterator:
-    """A read-only query's rows over the lake, as ``collector.cli.open_rows`` gives them
+    """A read-only query's rows over the lake, as ``collector.query.run.open_rows`` gives them
     over a database file; with ``customer``, only that customer's rows (the tenant
     sandbox of collector/tenant.py, on copies of its rows)."""
-    from collector.store import Rows
-    from collector.tenant import tenant_rows
     if count_for is None:
         count_for = timeout / 2
     con = open_lake(path)

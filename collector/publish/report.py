@@ -24,7 +24,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from zoneinfo import ZoneInfo
 
-from collector.match import Condition, Recommendation, load_catalog, match, rows_of
+from collector.usage.match import Condition, Recommendation, load_catalog, match, rows_of
+from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, recalibration
 from shared import wire
 from shared.profile import IdentifierParams
 
@@ -171,7 +172,6 @@ def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
     """The weighbridge section: per machine the rolling ratio ticket/estimate over time
     with the flag's band (machine_drift), the daily reconciliation table
     (machine_reconciliation) and the unmatched counts; empty without tickets."""
-    from collector.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER
     try:
         drift = rows_of(query(f"SELECT machine_id, weighed_at, n, ratio, flag FROM "
                               f"machine_drift WHERE customer_id = '{esc}' "
@@ -320,7 +320,6 @@ def build_report(query: Query, customer: str, out: str | Path,
                            + f" FROM truck_loads WHERE customer_id = '{esc}'"))[0]
     _, recs = match(query, load_catalog(catalog_path), customer)
     zones = _zones(query, esc)
-    from collector.tickets import recalibration
     try:
         drift = recalibration(query, customer)
     except ValueError:                   # a collector of an older release: no such view
@@ -525,19 +524,19 @@ pause of more than 30 s or by other work.</dd>
     ax.legend(fontsize=7)
     rows = []
     for d in daily:
-        m, day = str(d["machine_id"]), str(d["day"])
-        where = (f"WHERE customer_id = '{esc}' AND machine_id = {_q(m)} AND "
+        mid, day = str(d["machine_id"]), str(d["day"])
+        where = (f"WHERE customer_id = '{esc}' AND machine_id = {_q(mid)} AND "
                  f"day = DATE {_q(day)}")
         rows.append(
-            f"<tr><th>{html.escape(day)}</th><th>{html.escape(m)}</th>"
+            f"<tr><th>{html.escape(day)}</th><th>{html.escape(mid)}</th>"
             + _cell("td", d["hours"], ".1f", "machine_day", "hours",
-                    f"SELECT hours FROM machine_day {where}", machine=m, day=day)
+                    f"SELECT hours FROM machine_day {where}", machine=mid, day=day)
             + _cell("td", d["tonnes"], ".1f", "machine_day", "tonnes",
-                    f"SELECT tonnes FROM machine_day {where}", machine=m, day=day)
+                    f"SELECT tonnes FROM machine_day {where}", machine=mid, day=day)
             + _cell("td", d["tonnes"] / d["hours"] if d["hours"] else None, ".1f",
                     "machine_day", "tonnes_per_h",
                     f"SELECT tonnes / nullif(hours, 0) FROM machine_day {where}",
-                    machine=m, day=day)
+                    machine=mid, day=day)
             + "</tr>")
     daily_html = ('<section id="daily"><h2>Daily productivity</h2>'
                   + _figure(_svg(fig), f"Tonnes moved per hour of operation, per machine and "

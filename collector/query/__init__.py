@@ -1,1 +1,1 @@
-"""SQL execution: the read-only guard, chunked result rows, and running a query on the file or through a running collector."""
+"""SQL execution: the read-only guard, result rows, queries on the file or a collector."""

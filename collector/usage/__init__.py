@@ -1,1 +1,1 @@
-"""Usage analytics over the stored cycles: the SQL views, configuration matching, representative cycles and weighbridge reconciliation."""
+"""Usage analytics: the SQL views, option matching, typical cycles, weighbridge tickets."""

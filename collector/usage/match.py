@@ -1,6 +1,6 @@
 """Configuration matching: which of a maker's options suit how each machine is used.
 
-The catalog (``collector/catalog.toml``, or ``--catalog FILE``) states each option's
+The catalog (``collector/usage/catalog.toml``, or ``--catalog FILE``) states each option's
 conditions over ``machine_profile`` figures; here they become SQL, so the same rules
 give ``fleet-collector match`` and the ``recommendations`` view.
 """
@@ -65,7 +65,7 @@ class Recommendation:
 
 
 def load_catalog(path: str | Path | None = None) -> list[Option]:
-    data, where = read_toml(path, "collector", "catalog.toml", "the catalog", UsageError)
+    data, where = read_toml(path, "collector.usage", "catalog.toml", "the catalog", UsageError)
     out = []
     for i, o in enumerate(data.get("option", [])):
         at = f"{where}: option[{i}]"

@@ -5,6 +5,7 @@ who want to simulate what the customer really does."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ def representative(query: Callable[[str], wire.SqlResult], customer: str, kind: 
                 "ORDER BY machine_id, seq")
     if res.error:
         raise ValueError(res.error)
-    rows = res.rows
+    rows: list[list[Any]] = res.rows
     if not rows:
         raise ValueError(f"no {kind} cycles of customer {customer!r}")
     if len(rows) > MAX_CANDIDATES:

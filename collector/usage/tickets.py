@@ -8,12 +8,12 @@ weighbridge weighs every truck that leaves the site, so its tickets are the refe
                    read_tickets            import_rows      (views.py)        machine_drift, flag
 
 ``fleet-collector tickets import FILE.csv`` writes the tickets through the collector's
-single writer when one runs on the file (collector/admin.py), else into the file.
+single writer when one runs on the file (collector/ingest/admin.py), else into the file.
 Tickets are identified by (customer, ticket id): a ticket already stored is never
 changed, so importing the same file again adds nothing, and a row that gives a stored
 id other content is refused.
 
-The matching and the flag are SQL views (collector/views.py) with the constants below.
+The matching and the flag are SQL views (collector/usage/views.py) with the constants below.
 """
 
 from __future__ import annotations
@@ -24,17 +24,20 @@ import io
 import math
 import re
 import zoneinfo
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import duckdb
 
+from collector.store.fields import check_zone
+from collector.usage.match import rows_of
 from shared.errors import UsageError
 from shared.ids import id_problem
 
 __all__ = ["Ticket", "BadRow", "read_tickets", "import_rows", "check_row", "ROW_FIELDS",
            "MIN_LAG", "MAX_LAG", "TIE", "OUTLIER", "BAND", "MIN_TRUCKS", "DRIFT_WINDOW",
-           "MAX_NET", "recalibration", "run_import"]
+           "MAX_NET", "recalibration", "recalibration_text", "REQUIRED", "OPTIONAL"]
 
 #: s: default matching window. A truck is weighed after its last bucket: at least
 #: MIN_LAG later (set it to the shortest drive from the loading point to the scale with
@@ -69,7 +72,7 @@ _EPOCH_MIN = 946684800.0
 
 REQUIRED = ("ticket_id", "customer", "weighed_at", "net_t")
 OPTIONAL = ("hauler", "machine")
-#: the fields of a row as the admin request carries them (collector/admin.py)
+#: the fields of a row as the admin request carries them (collector/ingest/admin.py)
 ROW_FIELDS = ("customer", "ticket_id", "weighed_at", "net_t", "hauler", "machine",
               "min_lag_s", "max_lag_s", "source")
 
@@ -184,7 +187,6 @@ def read_tickets(path: str | Path, tz: str | None = None, min_lag: float = MIN_L
     p = Path(path)
     zone = None
     if tz is not None:
-        from collector.store import check_zone
         zone = zoneinfo.ZoneInfo(check_zone(tz))
     if not 0 <= min_lag < max_lag <= 86400:
         raise UsageError(f"--min-lag {min_lag:g} / --max-lag {max_lag:g}: need 0 <= min lag "
@@ -196,19 +198,7 @@ def read_tickets(path: str | Path, tz: str | None = None, min_lag: float = MIN_L
     first = text.split("\n", 1)[0]
     semi = ";" in first and "," not in first
     rd = csv.reader(io.StringIO(text), delimiter=";" if semi else ",")
-    try:
-        header = next(rd)
-    except StopIteration:
-        raise UsageError(f"{p}:1: empty file (expected a header: "
-                         f"{', '.join(REQUIRED + OPTIONAL)})") from None
-    names = [h.strip().lower() for h in header]
-    missing = [c for c in REQUIRED if c not in names]
-    if missing:
-        raise UsageError(f"{p}:1: the header lacks column {', '.join(missing)} (expected "
-                         f"{', '.join(REQUIRED)}, optionally {', '.join(OPTIONAL)})")
-    dup = sorted({n for n in names if names.count(n) > 1 and n})
-    if dup:
-        raise UsageError(f"{p}:1: column {', '.join(dup)} appears twice in the header")
+    names = _header(p, rd)
     col = {n: i for i, n in enumerate(names)}
     out: list[Ticket] = []
     bad: list[BadRow] = []
@@ -222,30 +212,9 @@ def read_tickets(path: str | Path, tz: str | None = None, min_lag: float = MIN_L
             continue
         cell = {n: rec[i].strip() for n, i in col.items()}
         try:
-            c = "customer"
-            why = id_problem(cell[c], "customer")
-            if why:
-                raise ValueError(why)
-            c = "ticket_id"
-            if not _TEXT.fullmatch(cell[c]):
-                raise ValueError(f"ticket id {cell[c]!r}: 1-64 printable ASCII characters")
-            c = "weighed_at"
-            at = _parse_time(cell[c], zone)
-            if at < _EPOCH_MIN:
-                raise ValueError(f"{cell[c]!r} is before 2000-01-01")
-            c = "net_t"
-            net = _tonnes(cell[c], semi)
-            c = "hauler"
-            hauler = cell.get(c) or None
-            if hauler is not None and not _TEXT.fullmatch(hauler):
-                raise ValueError(f"hauler {hauler!r}: 1-64 printable ASCII characters")
-            c = "machine"
-            machine = cell.get(c) or None
-            why = None if machine is None else id_problem(machine, "machine id")
-            if why:
-                raise ValueError(why)
-        except ValueError as e:
-            bad.append(BadRow(line, c, str(e)))
+            at, net, hauler, machine = _cells(cell, zone, semi)
+        except _BadCell as e:
+            bad.append(BadRow(line, e.column, str(e)))
             continue
         t = Ticket(line, cell["customer"], cell["ticket_id"], at, net, hauler, machine,
                    float(min_lag), float(max_lag), p.name)
@@ -258,6 +227,64 @@ def read_tickets(path: str | Path, tz: str | None = None, min_lag: float = MIN_L
         seen[k] = t
         out.append(t)
     return out, bad
+
+
+def _header(p: Path, rd: Iterator[list[str]]) -> list[str]:
+    """The column names of the header row, checked (UsageError naming line 1)."""
+    try:
+        header = next(rd)
+    except StopIteration:
+        raise UsageError(f"{p}:1: empty file (expected a header: "
+                         f"{', '.join(REQUIRED + OPTIONAL)})") from None
+    names = [h.strip().lower() for h in header]
+    missing = [c for c in REQUIRED if c not in names]
+    if missing:
+        raise UsageError(f"{p}:1: the header lacks column {', '.join(missing)} (expected "
+                         f"{', '.join(REQUIRED)}, optionally {', '.join(OPTIONAL)})")
+    dup = sorted({n for n in names if names.count(n) > 1 and n})
+    if dup:
+        raise UsageError(f"{p}:1: column {', '.join(dup)} appears twice in the header")
+    return names
+
+
+class _BadCell(ValueError):
+    """A cell that breaks its column's rule (``column``)."""
+
+    def __init__(self, column: str, why: str) -> None:
+        super().__init__(why)
+        self.column = column
+
+
+def _cells(cell: dict[str, str], zone: zoneinfo.ZoneInfo | None,
+           comma: bool) -> tuple[float, float, str | None, str | None]:
+    """A row's weighed_at, net_t, hauler and machine, each checked in the order of the
+    columns (the customer and ticket id first); _BadCell for the first bad one."""
+    c = "customer"
+    try:
+        why = id_problem(cell[c], "customer")
+        if why:
+            raise ValueError(why)
+        c = "ticket_id"
+        if not _TEXT.fullmatch(cell[c]):
+            raise ValueError(f"ticket id {cell[c]!r}: 1-64 printable ASCII characters")
+        c = "weighed_at"
+        at = _parse_time(cell[c], zone)
+        if at < _EPOCH_MIN:
+            raise ValueError(f"{cell[c]!r} is before 2000-01-01")
+        c = "net_t"
+        net = _tonnes(cell[c], comma)
+        c = "hauler"
+        hauler = cell.get(c) or None
+        if hauler is not None and not _TEXT.fullmatch(hauler):
+            raise ValueError(f"hauler {hauler!r}: 1-64 printable ASCII characters")
+        c = "machine"
+        machine = cell.get(c) or None
+        why = None if machine is None else id_problem(machine, "machine id")
+        if why:
+            raise ValueError(why)
+    except ValueError as e:
+        raise _BadCell(c, str(e)) from None
+    return at, net, hauler, machine
 
 
 def _content(t: Ticket) -> tuple:
@@ -321,7 +348,6 @@ def recalibration(query, customer: str | None = None) -> dict[str, dict]:
     ``match`` and ``report``: the rolling ratio over its last DRIFT_WINDOW matched
     trucks (machine_drift) and whether it is flagged. Machines without tickets are
     absent."""
-    from collector.match import rows_of
     where = "" if customer is None else \
         " WHERE customer_id = '" + customer.replace("'", "''") + "'"
     rows = rows_of(query(
@@ -344,138 +370,3 @@ def recalibration_text(state: dict) -> str:
     if state["n"] < MIN_TRUCKS:
         return f"{base} (the flag needs {MIN_TRUCKS})"
     return f"{base}, within +-{100 * BAND:.0f}%"
-
-
-# -- the command ----------------------------------------------------------------------------
-
-def add_parser(sub) -> None:
-    import argparse
-    tk = sub.add_parser("tickets", help="weighbridge tickets: import for reconciliation",
-                        description=IMPORT_HELP,
-                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    tks = tk.add_subparsers(dest="tickets_command", required=True, metavar="ACTION")
-    im = tks.add_parser("import", help="import a weighbridge CSV file",
-                        description=IMPORT_HELP, epilog=IMPORT_EPILOG,
-                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    im.add_argument("file", metavar="FILE.csv", help="the weighbridge's tickets")
-    im.add_argument("--db", required=True, metavar="FILE", help="fleet database (DuckDB)")
-    im.add_argument("--tz", metavar="ZONE",
-                    help="IANA zone of times without a UTC offset (e.g. Europe/Stockholm); "
-                         "without it such a time is a bad row")
-    im.add_argument("--min-lag", type=float, default=MIN_LAG, metavar="SECONDS",
-                    help="the shortest time from a truck's last bucket to its weighing: "
-                         f"the drive to the scale (default: {MIN_LAG:g})")
-    im.add_argument("--max-lag", type=float, default=MAX_LAG, metavar="SECONDS",
-                    help=f"the longest such time (default: {MAX_LAG:g})")
-    im.add_argument("--skip-bad", action="store_true",
-                    help="store the good rows and list the bad ones (default: a file with "
-                         "a bad row stores nothing)")
-    im.add_argument("--timeout", type=float, default=30.0,
-                    help="seconds to wait for a running collector")
-    tk.set_defaults(run=run_import)
-    im.set_defaults(run=run_import)
-    return tk, im
-
-
-IMPORT_HELP = f"""\
-Import weighbridge tickets for reconciliation of the load estimate. FILE.csv has a
-header row naming its columns (any order, any case):
-
-  ticket_id   the scale's ticket number (1-64 printable characters)
-  customer    the customer id the load was for
-  weighed_at  ISO 8601 time, with a UTC offset (2026-12-14T08:12:31+01:00 or ...Z);
-              without one it is read in --tz ZONE
-  net_t       net weight in tonnes, a decimal with '.' (a file split by ';' may use
-              decimal commas)
-  hauler      optional: the truck or hauling company
-  machine     optional: the loader that loaded it, where the scale records it
-
-Each ticket is matched to the truck load (truck_loads) of its customer (and machine,
-if named) whose last bucket ended closest before weighed_at, between --min-lag and
---max-lag seconds before (a truck two tickets claim goes to the first weighed; a
-ticket whose two latest trucks ended less than {TIE:g} s apart is ambiguous). A machine
-whose ratio ticket/estimate differs from 1 by more than {100 * BAND:g}% over at least
-{MIN_TRUCKS} matched trucks is flagged for recalibration (fleet-collector match says so;
-the report plots the ratio). See the views ticket_matches, machine_reconciliation,
-machine_drift, unmatched_tickets and unmatched_trucks (README "Weighbridge
-reconciliation").
-
-example:
-  fleet-collector tickets import --db fleet.duckdb --min-lag 120 scale-2026-12-14.csv
-"""
-
-IMPORT_EPILOG = """\
-Tickets are identified by customer and ticket id: importing a file again adds nothing,
-and a stored ticket is never changed (a row giving its id other content is a bad row).
-Works while `serve` runs on the same file (the tickets then go through the collector).
-
-exit status: 0 imported (with --skip-bad, bad rows are listed on stderr); 2 bad input:
-one "error: FILE:LINE: column C: ..." line per bad row (at most 20, then a count) and
-nothing stored, an unreadable file or header, or a collector that cannot be reached;
-3 internal error.
-"""
-
-#: bad rows listed one a line, then counted
-SHOW_BAD = 20
-
-
-def run_import(args) -> int:
-    import sys
-    import time
-
-    from collector.store import Store
-    if getattr(args, "tickets_command", None) != "import":
-        raise UsageError("fleet-collector tickets import FILE.csv --db FILE")
-    if not Path(args.db).exists():
-        raise UsageError(f"{args.db}: no such database")
-    try:
-        tickets, bad = read_tickets(args.file, args.tz, args.min_lag, args.max_lag)
-    except FileNotFoundError:
-        raise UsageError(f"{args.file}: no such file") from None
-    name = str(args.file)
-    if bad:
-        for b in bad[:SHOW_BAD]:
-            print(f"{'refused' if args.skip_bad else 'error'}: {b.text(name)}", file=sys.stderr)
-        if len(bad) > SHOW_BAD:
-            print(f"... and {len(bad) - SHOW_BAD} more bad rows", file=sys.stderr)
-        if not args.skip_bad:
-            raise UsageError(f"{name}: {len(bad)} bad row{'s' if len(bad) != 1 else ''} "
-                             "(listed above); nothing stored")
-    atomic = not args.skip_bad
-    try:
-        st = Store(args.db)
-    except duckdb.IOException:              # held by a running collector: ask it
-        st = None
-    if st is None:
-        from collector.admin import MAX_TICKETS
-        from collector.cli import _ask_admin
-        if len(tickets) > MAX_TICKETS:
-            raise UsageError(f"{name}: {len(tickets)} tickets; through a running collector "
-                             f"at most {MAX_TICKETS} go in one import (one transaction): "
-                             "split the file, or import while no collector holds the "
-                             "database")
-        res = _ask_admin(args.db, {"op": "import_tickets", "atomic": atomic,
-                                   "rows": [t.row() for t in tickets]}, args.timeout)
-        if not isinstance(res, dict):
-            raise UsageError(f"{args.db}: the running collector does not import tickets "
-                             f"(an older release?): {res}")
-    else:
-        try:
-            res = import_rows(st.con, tickets, time.time(), atomic)
-        finally:
-            st.close()
-    line_of = {t.ticket_id: t.line for t in tickets}
-    if res["conflicts"]:
-        for tid in res["conflicts"][:SHOW_BAD]:
-            print(f"{'refused' if args.skip_bad else 'error'}: {name}:{line_of.get(tid, '?')}:"
-                  f" column ticket_id: ticket {tid} is stored with other content (a stored "
-                  "ticket is never changed)", file=sys.stderr)
-        if not args.skip_bad:
-            raise UsageError(f"{name}: {len(res['conflicts'])} ticket(s) already stored with "
-                             "other content (listed above); nothing stored")
-    print(f"{name}: {res['stored']} tickets stored, {res['duplicates']} already held"
-          + (f", {len(bad) + len(res['conflicts'])} refused" if args.skip_bad else ""))
-    for c in res.get("unknown_customers", []):
-        print(f"note: customer {c} has no machine in the registry yet: its tickets match "
-              "once its machines deliver", file=sys.stderr)
-    return 0

@@ -5,7 +5,7 @@ with samples, i.e. ignition on, reported per hour), or, for days without such re
 (older agents), the span from the first cycle's start to the last cycle's end;
 ``unspecified`` is what the identified cycles leave of it. All durations in hours,
 loads in tonnes, fuel in litres, distances in metres. Every view is documented in the
-README, column by column.
+docs/database.md, column by column.
 
 Days and weeks are the machine's local ones: its time zone is ``machines.tz`` (an IANA
 name; NULL means UTC). A cycle counts on the local calendar day it started, an
@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import duckdb
 
-from collector.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, TIE
+from collector.store.schema import table_ddl, table_names
+from collector.usage.match import load_catalog, recommendations_sql
+from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, TIE
 
-__all__ = ["create_views", "VIEWS", "TRUCK_GAP", "TICKET_VIEWS", "BAND_Z"]
+__all__ = ["create_views", "local_day", "VIEWS", "TRUCK_GAP", "TICKET_VIEWS", "BAND_Z"]
 
 #: the views' tonnage bands are two-sided 90% bands: +-BAND_Z standard deviations of the
 #: total, the root-sum-square of its cycles' load_sd (their random errors independent)
@@ -30,7 +32,7 @@ BAND_Z = 1.6449
 TRUCK_GAP = 30
 
 
-def _local_day(ts: str, tz: str = "m.tz") -> str:
+def local_day(ts: str, tz: str = "m.tz") -> str:
     """SQL: the local calendar day of the instant ``ts`` in zone ``tz`` (NULL or 'UTC':
     UTC), as INTEGER days since 1970-01-01. UTC machines take a fast path on the epoch
     seconds, floored; the others go through ICU (``timezone()``: DST-aware)."""
@@ -81,7 +83,7 @@ VIEWS = {
                started_at, ended_at, duration_s, is_loading, load, fuel, distance, fill,
                load_sd
         FROM (SELECT c.customer_id, c.machine_id, c.seq, c.kind, c.events, c.operator,
-                     {_local_day("c.started_at")} AS d,
+                     {local_day("c.started_at")} AS d,
                      c.started_at, c.ended_at,
                      (epoch(c.ended_at) - epoch(c.started_at)) AS duration_s,
                      c.kind LIKE '%loading' AS is_loading,
@@ -95,7 +97,7 @@ VIEWS = {
         WITH c AS (
             SELECT c.customer_id, c.machine_id, c.kind, c.load, c.fuel, c.load_sd,
                    epoch(c.started_at) AS s, epoch(c.ended_at) AS e,
-                   {_local_day("c.started_at")} AS d
+                   {local_day("c.started_at")} AS d
             FROM cycles c LEFT JOIN machines m USING (machine_id)),
         cd AS (
             SELECT customer_id, machine_id, d, (max(e) - min(s)) / 3600 AS span_h,
@@ -113,7 +115,7 @@ VIEWS = {
                    AS tonnes_band
             FROM c GROUP BY customer_id, machine_id, d),
         od AS (
-            SELECT o.customer_id, o.machine_id, {_local_day("o.hour")} AS d,
+            SELECT o.customer_id, o.machine_id, {local_day("o.hour")} AS d,
                    sum(o.logged_s) / 3600 AS logged_h, sum(o.engine_s) / 3600 AS engine_h,
                    sum(o.fuel_l) AS fuel_total
             FROM operating o LEFT JOIN machines m USING (machine_id)
@@ -192,7 +194,7 @@ VIEWS = {
 }
 
 
-# Weighbridge reconciliation (collector/tickets.py; README "Weighbridge reconciliation").
+# Weighbridge reconciliation (collector/usage/tickets.py; docs/reconciliation.md).
 # A ticket of customer C weighed at T is matched to the truck load of C (and of its
 # machine, if the ticket names one) whose last bucket ended latest within
 # [T - max_lag_s, T - min_lag_s]; it is ambiguous when the next latest such truck ended
@@ -201,7 +203,7 @@ VIEWS = {
 TICKET_VIEWS = {
     "ticket_matches": f"""
         WITH tr AS (
-            SELECT t.*, epoch(t.last_at) AS e, {_local_day("t.first_at")} AS d
+            SELECT t.*, epoch(t.last_at) AS e, {local_day("t.first_at")} AS d
             FROM truck_loads t LEFT JOIN machines m USING (machine_id)
             WHERE t.customer_id IN (SELECT customer_id FROM tickets)),
         cand AS (
@@ -271,7 +273,7 @@ TICKET_VIEWS = {
     # outliers left out), the day's estimated tonnage reconciled by it, and the flag
     "machine_reconciliation": f"""
         WITH tr AS (
-            SELECT t.customer_id, t.machine_id, {_local_day("t.first_at")} AS d, t.tonnes
+            SELECT t.customer_id, t.machine_id, {local_day("t.first_at")} AS d, t.tonnes
             FROM truck_loads t LEFT JOIN machines m USING (machine_id)
             WHERE t.customer_id IN (SELECT customer_id FROM tickets)),
         est AS (
@@ -316,8 +318,6 @@ def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
     shadow the stored ones for this session, so a file written by an older collector
     is read with this release's definitions (a table it lacks reads as empty; a
     ``machines`` table without ``tz``, from before time zones, reads as all UTC)."""
-    from collector.match import load_catalog, recommendations_sql
-    from collector.store import table_ddl, table_names
     if temp:
         have = table_names(con)
         for name, ddl in table_ddl().items():

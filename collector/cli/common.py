@@ -1,0 +1,114 @@
+"""What the office commands share: their common options, the one table printer, the
+formats of a query's rows (table, CSV, JSON Lines) and the id check of every option."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from shared import wire
+from shared.ids import check_id
+
+__all__ = ["CERT_HELP", "office", "cert_only", "format_result", "left_out_text",
+           "json_lines", "aligned", "pct", "num", "ids_checked"]
+
+CERT_HELP = ("a customer's office certificate (fleet-collector pki issue --office; its "
+             "key beside it, .key): query through the running collector as that "
+             "customer, seeing only its rows")
+
+#: DuckDB types whose values a table aligns to the right
+_NUMERIC = ("BIGINT", "INTEGER", "DOUBLE", "FLOAT", "HUGEINT", "SMALLINT", "TINYINT",
+            "UBIGINT", "DECIMAL")
+
+
+def office(p: argparse.ArgumentParser, customer: bool = True, timeout: float = 60.0) -> None:
+    """The options every office query command shares."""
+    p.add_argument("--db", required=True, metavar="FILE", help="fleet database (DuckDB)")
+    if customer:
+        p.add_argument("--customer", required=True, metavar="ID")
+    p.add_argument("--timeout", type=float, default=timeout,
+                   help="seconds to wait for a running collector")
+    p.add_argument("--cert", metavar="PEM", help=CERT_HELP)
+
+
+def cert_only(args: argparse.Namespace) -> str | None:
+    """The customer to check a --cert against (the commands that narrow by customer
+    themselves run office-wide otherwise)."""
+    return args.customer if args.cert else None
+
+
+def aligned(header: Sequence[str], rows: Sequence[Sequence[str]],
+            right: Sequence[bool] | None = None, rule: bool = False) -> list[str]:
+    """Text cells as aligned columns two spaces apart: the header, with ``rule`` a line
+    of dashes under it, then the rows; a column of ``right`` is aligned to the right."""
+    widths = [max([len(c)] + [len(r[i]) for r in rows]) for i, c in enumerate(header)]
+    flush = right or [False] * len(header)
+
+    def line(vals: Sequence[str]) -> str:
+        return "  ".join(v.rjust(w) if n else v.ljust(w)
+                         for v, w, n in zip(vals, widths, flush, strict=True)).rstrip()
+    out = [line(header)]
+    if rule:
+        out.append("  ".join("-" * w for w in widths))
+    return out + [line(r) for r in rows]
+
+
+def _cell(v: Any) -> str:
+    return "NULL" if v is None else f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def format_result(res: wire.SqlResult, fmt: str, left_out: int | None = None,
+                  exact: bool = True) -> str:
+    """The rows as JSON Lines, CSV or an aligned table; the table's footer says how many
+    rows were left out (``left_out``, at least that many unless ``exact``)."""
+    if fmt == "json":
+        return "\n".join(json_lines(res.columns, res.rows))
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(res.columns)
+        w.writerows(res.rows)
+        return buf.getvalue().rstrip("\n")
+    num_cols = [t.upper() in _NUMERIC or t.upper().startswith("DECIMAL") for t in res.types]
+    out = aligned(res.columns, [[_cell(v) for v in r] for r in res.rows], num_cols, rule=True)
+    n = len(res.rows)
+    if left_out is None:
+        left_out, exact = int(res.truncated), not res.truncated
+    more = f"; {left_out_text(left_out, exact)}" if left_out else ""
+    out.append(f"({n} row{'s' if n != 1 else ''}{more})")
+    return "\n".join(out)
+
+
+def left_out_text(n: int, exact: bool) -> str:
+    return f"{'' if exact else 'at least '}{n} more row{'s' if n != 1 or not exact else ''} " \
+           "left out"
+
+
+def json_lines(columns: list[str], rows: list[list[Any]]) -> Iterator[str]:
+    for r in rows:
+        yield json.dumps(dict(zip(columns, r, strict=True)))
+
+
+def pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def num(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f}"
+
+
+def ids_checked(run: Callable[[argparse.Namespace], int]
+                ) -> Callable[[argparse.Namespace], int]:
+    """Every --customer and --machine of the office commands is an id (shared/ids.py):
+    checked before the command does anything (a bad one: one error line, exit 2)."""
+    def checked(args: argparse.Namespace) -> int:
+        for opt in ("customer", "machine"):
+            value = getattr(args, opt, None)
+            if value is not None:
+                check_id(value, "customer" if opt == "customer" else "machine id")
+        return run(args)
+    return checked

@@ -1,0 +1,68 @@
+"""The read-only guard: which statements a query may be.
+
+This is the first of three walls: the SQL face also runs each query in a read-only
+transaction (collector.query.rows.Rows), on a database whose file access is off
+(collector.store.db.Store.confine).
+"""
+
+from __future__ import annotations
+
+import re
+
+import duckdb
+
+__all__ = ["QueryError", "ReadOnlyError", "check_read_only"]
+
+
+class QueryError(ValueError):
+    """A query that cannot run or stopped: its message is for the user."""
+
+
+class ReadOnlyError(QueryError):
+    """A statement that would write, or is not a query."""
+
+
+_LEADING_COMMENT = re.compile(r"\s*(--[^\n]*(\n|$)|/\*.*?\*/)", re.S)
+_EXPLAIN = re.compile(r"\s*EXPLAIN\b(\s+(?P<analyze>ANALY[SZ]E)\b)?\s*(\([^()]*\))?", re.I)
+
+
+def _explained(text: str) -> tuple[str, bool] | None:
+    """The statement an EXPLAIN statement explains and whether it is EXPLAIN ANALYZE,
+    or None if it cannot be told."""
+    while m := _LEADING_COMMENT.match(text):
+        text = text[m.end():]
+    m = _EXPLAIN.match(text)
+    return (text[m.end():], m.group("analyze") is not None) if m else None
+
+
+def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
+    """One query: a SELECT (WITH ... SELECT, FROM-first and VALUES included), or EXPLAIN
+    of one. Refused: more than one statement, EXPLAIN ANALYZE (it runs what it explains),
+    and every other statement type (PRAGMA, COPY, ATTACH, SET, CALL, writes, DDL...).
+    This is the first of three walls: the SQL face also runs each query in a read-only
+    transaction, on a database whose file access is off (Store.confine)."""
+    try:
+        stmts = con.extract_statements(sql)
+    except duckdb.Error as e:
+        raise ReadOnlyError(f"cannot parse: {e}") from None
+    if not stmts:
+        raise ReadOnlyError("no statement")
+    if len(stmts) > 1:
+        raise ReadOnlyError(f"one statement at a time, not {len(stmts)}")
+    s = stmts[0]
+    name = str(s.type).rsplit(".", 1)[-1]
+    if name == "EXPLAIN":
+        inner = _explained(s.query)
+        if inner is None:
+            raise ReadOnlyError("only EXPLAIN of a query is allowed here")
+        if inner[1]:
+            raise ReadOnlyError("only queries are allowed here, not EXPLAIN ANALYZE "
+                                "(it runs the statement; EXPLAIN without ANALYZE shows "
+                                "the plan)")
+        try:
+            check_read_only(con, inner[0])
+        except ReadOnlyError as e:
+            raise ReadOnlyError(f"EXPLAIN: {e}") from None
+    elif name != "SELECT":
+        raise ReadOnlyError(f"only queries are allowed here, not {name}")
+
