@@ -135,6 +135,13 @@ def test_machines_use_only_their_own_keys(procs, tmp_path):
     assert procs.term(col) == 0
     start()
     assert ask(tls("acme", "T1", copy), "fleet/acme/T1/ingest", batch) == []
+    # the control: the same request with T1's valid (new) certificate, in the same state,
+    # is answered (an Ack: seq 0 is held already), so the empty answer above is a refusal,
+    # not a collector that answers nobody
+    same = ask(tls("acme", "T1"), "fleet/acme/T1/ingest", batch)
+    assert len(same) == 1
+    ack = wire.decode(same[0].ok.payload.to_bytes())
+    assert isinstance(ack, wire.Ack) and (ack.stored, ack.duplicates) == (0, 1), ack
     again = wire.IngestBatch(1, "acme", "T1", [wire.CycleSummary(
         1, "cleaning", now - 20, now - 10, "fub", None, None, 0.01)])
     assert len(ask(tls("acme", "T1"), "fleet/acme/T1/ingest", again)) == 1

@@ -25,6 +25,11 @@ def db(tmp_path_factory):
                                                        t0 + 40 * i + 30, "flbfub", 2.0, 5.0,
                                                        0.1)) for i in range(n)]
     st.insert_cycles(rows, t0)
+    # measured operating time: half an hour of acme's, a whole hour of rival's
+    hour = int(t0 // 3600 * 3600)
+    st.upsert_operating([("acme", "acme-m", wire.OperatingHour("s", hour, 1800.0, 1700.0, 9.0)),
+                         ("rival", "rival-m", wire.OperatingHour("s", hour, 3600.0, 3500.0,
+                                                                 20.0))], t0)
     st.close()
     return path
 
@@ -55,6 +60,18 @@ def test_sees_only_its_rows_offline(db):
     r = sql(db, "SELECT count(*) AS n FROM machine_profile")
     assert r.stdout.splitlines() == ["n", "1"]
     assert sql(db, "SELECT count(*) AS n FROM machines").stdout.splitlines() == ["n", "1"]
+
+
+def test_the_tenant_copy_holds_its_operating_hours_and_views_over_them(db):
+    """The copy holds the customer's own operating hours (not the other's), and the views
+    read them: acme's 7 cycles of 30 s with 5 t each, over its measured half hour."""
+    r = sql(db, "SELECT count(*) AS n, sum(logged_s) AS s, sum(fuel_l) AS l FROM operating")
+    assert r.returncode == 0 and r.stdout.splitlines() == ["n,s,l", "1,1800.0,9.0"], r.stderr
+    r = sql(db, "SELECT machine_id, operating_h, round(short_loading_h, 4) AS short_h, "
+                "loads, tonnes, tonnes_per_h, engine_h, fuel_total_l FROM machine_profile")
+    assert r.stdout.splitlines() == [
+        "machine_id,operating_h,short_h,loads,tonnes,tonnes_per_h,engine_h,fuel_total_l",
+        "acme-m,0.5,0.0583,7,35.0,70.0,0.4722222222222222,9.0"], r.stdout
 
 
 @pytest.mark.parametrize("query,needle", HOSTILE)

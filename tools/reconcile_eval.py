@@ -26,6 +26,7 @@ import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo
@@ -66,18 +67,12 @@ def _calibrated(out: Path, name: str, machine_seed: int, oil: float, seed: int) 
     return prof
 
 
-def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int = 2026,
-             oil: float = 45.0, transit: float = TRANSIT, slack: float = SLACK,
-             min_lag: float | None = None, name_machine: bool = False) -> dict:
-    """Run the whole chain; the measured figures per machine (see the module doc)."""
-    out.mkdir(parents=True, exist_ok=True)
-    db = out / "fleet.duckdb"
-    for f in (db, Path(str(db) + ".wal")):
-        f.unlink(missing_ok=True)
-    start = dt.datetime(2026, 3, 2, 6, 0, tzinfo=ZoneInfo(ZONE))   # a day shift, local
-    t0 = start.timestamp()
-    machines = {"L120-OK": (seed + 1, 0.0), "L120-DRIFT": (seed + 2, bias)}
-    logs, truth = {}, {}
+def _shifts(out: Path, machines: dict[str, tuple[int, float]], duration: float, oil: float,
+            seed: int) -> tuple[dict[str, tuple[Path, Path]], dict[str, Any]]:
+    """Each machine's calibrated (then biased) profile and simulated shift log, and the
+    simulator's truth."""
+    logs: dict[str, tuple[Path, Path]] = {}
+    truth: dict[str, Any] = {}
     for k, (name, (mseed, b)) in enumerate(machines.items()):
         prof = _calibrated(out, name, mseed, oil, seed + 10 + k)
         if b:
@@ -88,8 +83,15 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
                                 rate_hz=20))
         logs[name] = (write_log(sim, out / name / "shift", "log")["log"], prof)
         truth[name] = sim.truth
-    # one weighbridge at the site: both loaders' trucks, in the order they are weighed
-    rows = []
+    return logs, truth
+
+
+def _weighbridge(out: Path, machines: dict[str, tuple[int, float]], truth: dict[str, Any],
+                 t0: float, seed: int, transit: float, slack: float,
+                 name_machine: bool) -> tuple[Path, list[Any]]:
+    """One weighbridge at the site: both loaders' trucks, in the order they are weighed,
+    in one CSV file; the file and its tickets (weighed_at, header, ticket, machine)."""
+    rows: list[Any] = []
     for k, name in enumerate(machines):
         part = out / name / "tickets.csv"
         for r in write_tickets(truth[name], part, CUSTOMER, t0, seed=seed + 30 + k,
@@ -103,6 +105,32 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
             when = dt.datetime.fromtimestamp(round(at), dt.UTC).astimezone(ZoneInfo(ZONE))
             fh.write(f"W{n + 1:06d},{CUSTOMER},{when.isoformat()},{r['net_t']:.2f},"
                      f"{r['hauler']}" + (f",{name}\n" if name_machine else "\n"))
+    return site, rows
+
+
+def _wait_for(col: subprocess.Popen[bytes], db: Path, out: Path) -> None:
+    """Until the collector announces itself (at most 30 s); RuntimeError if it does not."""
+    side = Path(str(db) + ".collector.json")
+    end = time.monotonic() + 30
+    while not side.exists() and col.poll() is None and time.monotonic() < end:
+        time.sleep(0.05)
+    if not side.exists():
+        raise RuntimeError(f"the collector did not start: see {out / 'collector.log'}")
+
+
+def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int = 2026,
+             oil: float = 45.0, transit: float = TRANSIT, slack: float = SLACK,
+             min_lag: float | None = None, name_machine: bool = False) -> dict:
+    """Run the whole chain; the measured figures per machine (see the module doc)."""
+    out.mkdir(parents=True, exist_ok=True)
+    db = out / "fleet.duckdb"
+    for f in (db, Path(str(db) + ".wal")):
+        f.unlink(missing_ok=True)
+    start = dt.datetime(2026, 3, 2, 6, 0, tzinfo=ZoneInfo(ZONE))   # a day shift, local
+    t0 = start.timestamp()
+    machines = {"L120-OK": (seed + 1, 0.0), "L120-DRIFT": (seed + 2, bias)}
+    logs, truth = _shifts(out, machines, duration, oil, seed)
+    site, rows = _weighbridge(out, machines, truth, t0, seed, transit, slack, name_machine)
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     log = (out / "collector.log").open("wb")
@@ -111,13 +139,7 @@ def evaluate(out: Path, duration: float = 28800.0, bias: float = 0.08, seed: int
     col = subprocess.Popen([sys.executable, "-m", "collector.cli", "serve", "--db", str(db),
                             "--listen", ep], stdout=log, stderr=subprocess.STDOUT)
     try:
-        side = Path(str(db) + ".collector.json")
-        import time
-        end = time.monotonic() + 30
-        while not side.exists() and col.poll() is None and time.monotonic() < end:
-            time.sleep(0.05)
-        if not side.exists():
-            raise RuntimeError(f"the collector did not start: see {out / 'collector.log'}")
+        _wait_for(col, db, out)
         agents += [subprocess.Popen(
             [sys.executable, "-m", "agent.cli.main", "replay", str(lg), "--machine", str(pf),
              "--customer", CUSTOMER, "--connect", ep, "--spool", str(out / name / "spool"),

@@ -66,7 +66,16 @@ def run(args: argparse.Namespace) -> int:
     through the running collector that holds it."""
     if not Path(args.db).exists():
         raise UsageError(f"{args.db}: no such database")
-    changes: list[tuple[dict, str]] = []     # (admin request, what it does)
+    changes = _changes(args)
+    if changes:
+        _apply(args, changes)
+        return 0
+    return _list(args)
+
+
+def _changes(args: argparse.Namespace) -> list[tuple[dict[str, Any], str]]:
+    """The changes the options ask for, each checked: (admin request, what it does)."""
+    changes: list[tuple[dict[str, Any], str]] = []
     if args.tz:
         machine, zone = args.tz
         check_id(machine, "machine id")
@@ -82,23 +91,29 @@ def run(args: argparse.Namespace) -> int:
                 raise UsageError(f"--{option} {machine}: {e}") from None
             changes.append(({"op": "set_field", "machine": machine, "field": field,
                              "value": value}, field_done(machine, field, value)))
-    if changes:
-        try:
-            st = Store(args.db)
-        except duckdb.IOException:            # held by a running collector: ask it
-            for req, _ in changes:
-                print(ask_admin(args.db, req, args.timeout))
-            return 0
-        try:
-            for req, done in changes:
-                if req["op"] == "set_tz":
-                    st.set_machine_tz(req["machine"], req["tz"])
-                else:
-                    st.set_machine_field(req["machine"], req["field"], req["value"])
-                print(done)
-        finally:
-            st.close()
-        return 0
+    return changes
+
+
+def _apply(args: argparse.Namespace, changes: list[tuple[dict[str, Any], str]]) -> None:
+    """Make the changes in the file, or through the running collector holding it."""
+    try:
+        st = Store(args.db)
+    except duckdb.IOException:            # held by a running collector: ask it
+        for req, _ in changes:
+            print(ask_admin(args.db, req, args.timeout))
+        return
+    try:
+        for req, done in changes:
+            if req["op"] == "set_tz":
+                st.set_machine_tz(req["machine"], req["tz"])
+            else:
+                st.set_machine_field(req["machine"], req["field"], req["value"])
+            print(done)
+    finally:
+        st.close()
+
+
+def _list(args: argparse.Namespace) -> int:
     res = run_sql(args.db, "SELECT * FROM machines ORDER BY machine_id", 1_000_000,
                   args.timeout)
     if res.error:

@@ -289,8 +289,8 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
         if not isinstance(b, dict) or b.get("rows") != n or b.get("hash") != h:
             return False
         names = b.get("files")
-        return isinstance(names, list) and bool(names) and all(isinstance(f, str) and (out / table / k / f).is_file()
-                                   for f in names)
+        return isinstance(names, list) and bool(names) and all(
+            isinstance(f, str) and (out / table / k / f).is_file() for f in names)
 
     changed = sorted(k for k, (n, h) in now.items() if not held(k, n, h))
     gone = sorted(set(before) - set(now))

@@ -22,6 +22,7 @@ import re
 from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 from zoneinfo import ZoneInfo
 
 from collector.usage.match import Condition, Recommendation, load_catalog, match, rows_of
@@ -295,6 +296,169 @@ def _recommendations(recs: list[Recommendation], names: list[str], esc: str,
     return "".join(out)
 
 
+def _machines_section(query: Query, esc: str, machines: list[dict[str, Any]],
+                      zones: dict[str, str]) -> str:
+    """The Machines section: the registry and each machine's figures."""
+    # -- machines -----------------------------------------------------------------------
+    spans = {r["machine_id"]: r for r in rows_of(query(
+        "SELECT machine_id, CAST(min(day) AS VARCHAR) AS first_day, CAST(max(day) AS VARCHAR)"
+        f" AS last_day FROM machine_day WHERE customer_id = '{esc}' GROUP BY machine_id"))}
+    mrows = []
+    for m in machines:
+        k = m["machine_id"]
+        where = f"WHERE customer_id = '{esc}' AND machine_id = {_q(k)}"
+        mrows.append(
+            f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(m.get('model') or '-'))}</td>"
+            + _cell("td", m.get("max_load"), ".1f", "machine_profile", "max_load",
+                    f"SELECT max_load FROM machine_profile {where}", machine=k)
+            + f"<td>{html.escape(zones.get(k, 'UTC'))}</td>"
+            + _cell("td", spans[k]["first_day"], "s", "machine_day", "day",
+                    f"SELECT CAST(min(day) AS VARCHAR) FROM machine_day {where}", machine=k)
+            + _cell("td", spans[k]["last_day"], "s", "machine_day", "day",
+                    f"SELECT CAST(max(day) AS VARCHAR) FROM machine_day {where}", machine=k)
+            + "</tr>")
+    registry = ("<table><tr><th>machine</th><th>model</th><th>rated payload, t</th>"
+                "<th>time zone</th><th>first day</th><th>last day</th></tr>"
+                + "".join(mrows) + "</table>")
+    figures = _table("machine_profile", "machine_id", "machine", machines, MACHINE_COLS, esc)
+    machines_html = (f'<section id="machines"><h2>Machines</h2>{registry}{figures}'
+                     f'<p class="note">Short and long loading, cleaning and idle: shares of '
+                     f'hours of operation. Median carry distance: of the long loading '
+                     f'cycles.</p></section>')
+    return machines_html
+
+
+def _distance_hist(ax: Any, names: list[str], rhist: list[dict[str, Any]],
+                   psi: str) -> dict[str, dict[str, Any]]:
+    """The loaded distance histogram in 5 m bins, per machine; the bins drawn."""
+    r_drawn: dict[str, dict[str, Any]] = {}
+    r_bins = sorted({float(h["r_from_m"]) for h in rhist})
+    if r_bins:
+        edges = [r_bins[0] + 5 * i for i in range(int((r_bins[-1] - r_bins[0]) / 5) + 2)]
+        for m in names:
+            got = {float(h["r_from_m"]): h["cycles"] for h in rhist if h["machine_id"] == m}
+            counts = [got.get(e, 0) for e in edges[:-1]]
+            if any(counts):
+                ax.stairs(counts, edges, label=m, lw=1.5)
+                r_drawn[m] = {"edges": edges, "counts": counts}
+        ax.axvline(LONG_DISTANCE, color="k", lw=0.8, ls=":")
+        ax.annotate(f"{psi}: short | long loading", (LONG_DISTANCE, 1), xycoords=(
+            "data", "axes fraction"), xytext=(3, -10), textcoords="offset points", fontsize=7)
+    return r_drawn
+
+
+def _load_hist(ax: Any, query: Query, esc: str, machines: list[dict[str, Any]],
+               names: list[str]) -> dict[str, Any]:
+    """The bucket load histogram, the same bins for every machine, each machine's rated
+    payload dotted; the figure's data attributes (bins and counts)."""
+    lim = rows_of(query(f"SELECT min(load) AS lo, max(load) AS hi FROM cycle_facts WHERE "
+                        f"customer_id = '{esc}' AND is_loading AND load IS NOT NULL"))[0]
+    rated = max((m["max_load"] or 0) for m in machines)
+    bins_attr: dict[str, Any] = {}
+    drawn: dict[str, dict] = {}        # per machine the bins drawn, for a test to read
+    if lim["hi"] is not None:
+        w, lo, n = load_bins(float(lim["lo"]), max(float(lim["hi"]), rated))
+        lsql = (f"SELECT machine_id, CAST(floor((load - {lo!r}) / {w!r}) AS INTEGER) AS bin, "
+                f"count(*) AS cycles FROM cycle_facts WHERE customer_id = '{esc}' AND "
+                f"is_loading AND load IS NOT NULL GROUP BY ALL ORDER BY ALL")
+        lh = rows_of(query(lsql))
+        edges = [lo + w * i for i in range(n + 1)]
+        for m in names:
+            counts = [0] * n
+            for h in lh:
+                if h["machine_id"] == m:
+                    counts[h["bin"]] = h["cycles"]
+            if any(counts):
+                ax.stairs(counts, edges, label=m, lw=1.5)
+                drawn[m] = {"edges": [round(e, 6) for e in edges], "counts": counts}
+        for mach in machines:          # each machine's rated payload, in its colour
+            line = [a for a in ax.patches if a.get_label() == mach["machine_id"]]
+            if mach["max_load"] and line:
+                ax.axvline(mach["max_load"], color=line[0].get_edgecolor(), lw=0.8,
+                           ls=":", label=f"{mach['machine_id']}: rated payload "
+                           f"{mach['max_load']:g} t")
+        ax.set_xlabel(f"bucket load, t ({w:g} t bins)")
+        bins_attr = {"bin-width": f"{w:g}", "first-edge": f"{lo:g}", "bins": n,
+                     "counts-sql": lsql, "drawn": json.dumps(drawn)}
+    return bins_attr
+
+
+def _distributions(query: Query, esc: str, machines: list[dict[str, Any]], names: list[str],
+                   rhist: list[dict[str, Any]], plt: Any) -> str:
+    """Loaded distance and bucket load histograms, the same bins for every machine."""
+    psi = f"{LONG_DISTANCE:.0f} m"
+    # -- distributions: the same bins for every machine -----------------------------------
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
+    r_drawn = _distance_hist(axs[0], names, rhist, psi)
+    axs[0].set_xlabel("distance driven with the filled bucket, m (5 m bins)")
+    axs[0].set_ylabel("loading cycles")
+    bins_attr = _load_hist(axs[1], query, esc, machines, names)
+    bins_attr["r-drawn"] = json.dumps(r_drawn)
+    axs[1].set_ylabel("loading cycles")
+    for a in axs:
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7)
+    caption = (f"Left: how far each loading cycle carried the filled bucket, from the pile "
+               f"to where it was emptied; at most {psi} (the dotted line) counts as short "
+               f"loading (truck loading), more as long loading (load &amp; carry). Right: the "
+               f"estimated load of each bucket; dotted: each machine's rated payload. Both "
+               f"charts use the same bins for every machine.")
+    distributions = ('<section id="distributions"><h2>Loaded distance and bucket load</h2>'
+                     + _figure(_svg(fig), caption, view="r_histogram cycle_facts",
+                               col="r_from_m cycles load", **bins_attr)
+                     + "</section>")
+    return distributions
+
+
+def _daily(daily: list[dict[str, Any]], names: list[str], esc: str, zone_text: str,
+           plt: Any) -> str:
+    """Daily productivity over each machine's local days."""
+    # -- daily productivity over each machine's local days -------------------------------
+    day_list = sorted({str(d["day"]) for d in daily})
+    fig, ax = plt.subplots(figsize=(max(6.0, min(12.0, 2 + 0.35 * len(day_list) *
+                                                 len(names))), 3.0))
+    width = 0.8 / len(names)
+    bars: list[list] = []          # [machine, day, t/h] of each bar, for a test to read
+    for j, m in enumerate(names):
+        mine = {str(d["day"]): d for d in daily if d["machine_id"] == m}
+        xs = [i for i, day in enumerate(day_list) if day in mine]
+        ys = [mine[day_list[i]]["tonnes"] / mine[day_list[i]]["hours"]
+              if mine[day_list[i]]["hours"] else 0 for i in xs]
+        ax.bar([x - 0.4 + width * (j + 0.5) for x in xs], ys, width=width, label=m)
+        bars += [[m, day_list[x], round(y, 3)] for x, y in zip(xs, ys, strict=True)]
+    step = max(1, len(day_list) // 15)
+    ax.set_xticks(range(0, len(day_list), step), day_list[::step], rotation=30, fontsize=7)
+    ax.set_xlim(-0.6, len(day_list) - 0.4)
+    ax.set_ylabel("tonnes per hour\nof operation")
+    ax.legend(fontsize=7)
+    rows = []
+    for d in daily:
+        mid, day = str(d["machine_id"]), str(d["day"])
+        where = (f"WHERE customer_id = '{esc}' AND machine_id = {_q(mid)} AND "
+                 f"day = DATE {_q(day)}")
+        rows.append(
+            f"<tr><th>{html.escape(day)}</th><th>{html.escape(mid)}</th>"
+            + _cell("td", d["hours"], ".1f", "machine_day", "hours",
+                    f"SELECT hours FROM machine_day {where}", machine=mid, day=day)
+            + _cell("td", d["tonnes"], ".1f", "machine_day", "tonnes",
+                    f"SELECT tonnes FROM machine_day {where}", machine=mid, day=day)
+            + _cell("td", d["tonnes"] / d["hours"] if d["hours"] else None, ".1f",
+                    "machine_day", "tonnes_per_h",
+                    f"SELECT tonnes / nullif(hours, 0) FROM machine_day {where}",
+                    machine=mid, day=day)
+            + "</tr>")
+    daily_html = ('<section id="daily"><h2>Daily productivity</h2>'
+                  + _figure(_svg(fig), f"Tonnes moved per hour of operation, per machine and "
+                            f"day. Days are calendar days in {zone_text}.",
+                            view="machine_day", col="tonnes hours",
+                            bars=json.dumps(bars))
+                  + "<details><summary>The figures per day</summary><table><tr><th>day</th>"
+                    "<th>machine</th><th>hours of operation</th><th>tonnes</th>"
+                    "<th>tonnes per hour</th></tr>" + "".join(rows)
+                  + "</table></details></section>")
+    return daily_html
+
+
 def build_report(query: Query, customer: str, out: str | Path,
                  catalog_path: str | None = None) -> Path:
     import matplotlib
@@ -409,93 +573,9 @@ pause of more than 30 s or by other work.</dd>
                           "cleaning_h dormant_h unspecified_h")
                 + "</section>")
 
-    # -- machines -----------------------------------------------------------------------
-    spans = {r["machine_id"]: r for r in rows_of(query(
-        "SELECT machine_id, CAST(min(day) AS VARCHAR) AS first_day, CAST(max(day) AS VARCHAR)"
-        f" AS last_day FROM machine_day WHERE customer_id = '{esc}' GROUP BY machine_id"))}
-    mrows = []
-    for m in machines:
-        k = m["machine_id"]
-        where = f"WHERE customer_id = '{esc}' AND machine_id = {_q(k)}"
-        mrows.append(
-            f"<tr><th>{html.escape(k)}</th><td>{html.escape(str(m.get('model') or '-'))}</td>"
-            + _cell("td", m.get("max_load"), ".1f", "machine_profile", "max_load",
-                    f"SELECT max_load FROM machine_profile {where}", machine=k)
-            + f"<td>{html.escape(zones.get(k, 'UTC'))}</td>"
-            + _cell("td", spans[k]["first_day"], "s", "machine_day", "day",
-                    f"SELECT CAST(min(day) AS VARCHAR) FROM machine_day {where}", machine=k)
-            + _cell("td", spans[k]["last_day"], "s", "machine_day", "day",
-                    f"SELECT CAST(max(day) AS VARCHAR) FROM machine_day {where}", machine=k)
-            + "</tr>")
-    registry = ("<table><tr><th>machine</th><th>model</th><th>rated payload, t</th>"
-                "<th>time zone</th><th>first day</th><th>last day</th></tr>"
-                + "".join(mrows) + "</table>")
-    figures = _table("machine_profile", "machine_id", "machine", machines, MACHINE_COLS, esc)
-    machines_html = (f'<section id="machines"><h2>Machines</h2>{registry}{figures}'
-                     f'<p class="note">Short and long loading, cleaning and idle: shares of '
-                     f'hours of operation. Median carry distance: of the long loading '
-                     f'cycles.</p></section>')
+    machines_html = _machines_section(query, esc, machines, zones)
 
-    # -- distributions: the same bins for every machine -----------------------------------
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
-    r_bins = sorted({float(h["r_from_m"]) for h in rhist})
-    r_drawn: dict[str, dict] = {}
-    if r_bins:
-        edges = [r_bins[0] + 5 * i for i in range(int((r_bins[-1] - r_bins[0]) / 5) + 2)]
-        for m in names:
-            got = {float(h["r_from_m"]): h["cycles"] for h in rhist if h["machine_id"] == m}
-            counts = [got.get(e, 0) for e in edges[:-1]]
-            if any(counts):
-                axs[0].stairs(counts, edges, label=m, lw=1.5)
-                r_drawn[m] = {"edges": edges, "counts": counts}
-        axs[0].axvline(LONG_DISTANCE, color="k", lw=0.8, ls=":")
-        axs[0].annotate(f"{psi}: short | long loading", (LONG_DISTANCE, 1), xycoords=(
-            "data", "axes fraction"), xytext=(3, -10), textcoords="offset points", fontsize=7)
-    axs[0].set_xlabel("distance driven with the filled bucket, m (5 m bins)")
-    axs[0].set_ylabel("loading cycles")
-    lim = rows_of(query(f"SELECT min(load) AS lo, max(load) AS hi FROM cycle_facts WHERE "
-                        f"customer_id = '{esc}' AND is_loading AND load IS NOT NULL"))[0]
-    rated = max((m["max_load"] or 0) for m in machines)
-    bins_attr = {}
-    drawn: dict[str, dict] = {}        # per machine the bins drawn, for a test to read
-    if lim["hi"] is not None:
-        w, lo, n = load_bins(float(lim["lo"]), max(float(lim["hi"]), rated))
-        lsql = (f"SELECT machine_id, CAST(floor((load - {lo!r}) / {w!r}) AS INTEGER) AS bin, "
-                f"count(*) AS cycles FROM cycle_facts WHERE customer_id = '{esc}' AND "
-                f"is_loading AND load IS NOT NULL GROUP BY ALL ORDER BY ALL")
-        lh = rows_of(query(lsql))
-        edges = [lo + w * i for i in range(n + 1)]
-        for m in names:
-            counts = [0] * n
-            for h in lh:
-                if h["machine_id"] == m:
-                    counts[h["bin"]] = h["cycles"]
-            if any(counts):
-                axs[1].stairs(counts, edges, label=m, lw=1.5)
-                drawn[m] = {"edges": [round(e, 6) for e in edges], "counts": counts}
-        for m in machines:          # each machine's rated payload, in its colour
-            line = [a for a in axs[1].patches if a.get_label() == m["machine_id"]]
-            if m["max_load"] and line:
-                axs[1].axvline(m["max_load"], color=line[0].get_edgecolor(), lw=0.8,
-                               ls=":", label=f"{m['machine_id']}: rated payload "
-                               f"{m['max_load']:g} t")
-        axs[1].set_xlabel(f"bucket load, t ({w:g} t bins)")
-        bins_attr = {"bin-width": f"{w:g}", "first-edge": f"{lo:g}", "bins": n,
-                     "counts-sql": lsql, "drawn": json.dumps(drawn)}
-    bins_attr["r-drawn"] = json.dumps(r_drawn)
-    axs[1].set_ylabel("loading cycles")
-    for a in axs:
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=7)
-    caption = (f"Left: how far each loading cycle carried the filled bucket, from the pile "
-               f"to where it was emptied; at most {psi} (the dotted line) counts as short "
-               f"loading (truck loading), more as long loading (load &amp; carry). Right: the "
-               f"estimated load of each bucket; dotted: each machine's rated payload. Both "
-               f"charts use the same bins for every machine.")
-    distributions = ('<section id="distributions"><h2>Loaded distance and bucket load</h2>'
-                     + _figure(_svg(fig), caption, view="r_histogram cycle_facts",
-                               col="r_from_m cycles load", **bins_attr)
-                     + "</section>")
+    distributions = _distributions(query, esc, machines, names, rhist, plt)
 
     # -- operators --------------------------------------------------------------------
     ops = _table("operator_profile", "operator", "operator", operators, OPERATOR_COLS, esc)
@@ -504,49 +584,7 @@ pause of more than 30 s or by other work.</dd>
                       f'work cycles, so idle and travel time do not count against an '
                       f'operator.</p></section>')
 
-    # -- daily productivity over each machine's local days -------------------------------
-    day_list = sorted({str(d["day"]) for d in daily})
-    fig, ax = plt.subplots(figsize=(max(6.0, min(12.0, 2 + 0.35 * len(day_list) *
-                                                 len(names))), 3.0))
-    width = 0.8 / len(names)
-    bars: list[list] = []          # [machine, day, t/h] of each bar, for a test to read
-    for j, m in enumerate(names):
-        mine = {str(d["day"]): d for d in daily if d["machine_id"] == m}
-        xs = [i for i, day in enumerate(day_list) if day in mine]
-        ys = [mine[day_list[i]]["tonnes"] / mine[day_list[i]]["hours"]
-              if mine[day_list[i]]["hours"] else 0 for i in xs]
-        ax.bar([x - 0.4 + width * (j + 0.5) for x in xs], ys, width=width, label=m)
-        bars += [[m, day_list[x], round(y, 3)] for x, y in zip(xs, ys, strict=True)]
-    step = max(1, len(day_list) // 15)
-    ax.set_xticks(range(0, len(day_list), step), day_list[::step], rotation=30, fontsize=7)
-    ax.set_xlim(-0.6, len(day_list) - 0.4)
-    ax.set_ylabel("tonnes per hour\nof operation")
-    ax.legend(fontsize=7)
-    rows = []
-    for d in daily:
-        mid, day = str(d["machine_id"]), str(d["day"])
-        where = (f"WHERE customer_id = '{esc}' AND machine_id = {_q(mid)} AND "
-                 f"day = DATE {_q(day)}")
-        rows.append(
-            f"<tr><th>{html.escape(day)}</th><th>{html.escape(mid)}</th>"
-            + _cell("td", d["hours"], ".1f", "machine_day", "hours",
-                    f"SELECT hours FROM machine_day {where}", machine=mid, day=day)
-            + _cell("td", d["tonnes"], ".1f", "machine_day", "tonnes",
-                    f"SELECT tonnes FROM machine_day {where}", machine=mid, day=day)
-            + _cell("td", d["tonnes"] / d["hours"] if d["hours"] else None, ".1f",
-                    "machine_day", "tonnes_per_h",
-                    f"SELECT tonnes / nullif(hours, 0) FROM machine_day {where}",
-                    machine=mid, day=day)
-            + "</tr>")
-    daily_html = ('<section id="daily"><h2>Daily productivity</h2>'
-                  + _figure(_svg(fig), f"Tonnes moved per hour of operation, per machine and "
-                            f"day. Days are calendar days in {zone_text}.",
-                            view="machine_day", col="tonnes hours",
-                            bars=json.dumps(bars))
-                  + "<details><summary>The figures per day</summary><table><tr><th>day</th>"
-                    "<th>machine</th><th>hours of operation</th><th>tonnes</th>"
-                    "<th>tonnes per hour</th></tr>" + "".join(rows)
-                  + "</table></details></section>")
+    daily_html = _daily(daily, names, esc, zone_text, plt)
 
     recs_html = (f'<section id="recommendations"><h2>Configuration recommendations</h2>'
                  f"<p>Options of the manufacturer's catalog that suit how each machine was "
