@@ -36,6 +36,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from shared import wire
 from shared.errors import UsageError
 from shared.ids import check_id, is_id
 
@@ -46,6 +47,9 @@ __all__ = ["init", "issue_machine", "machine_cn", "common_name", "revoke", "revo
 
 #: certificates expiring within this many days are warned about
 EXPIRY_WARN_DAYS = 30
+
+#: the root of the key space the access control divides
+_ROOT = wire.keys.ROOT
 
 
 def _x():
@@ -264,7 +268,7 @@ def access_control(d: str | Path) -> dict:
     certificate (the collector's) may use all of fleet/**; everything else is denied."""
     ms = machines(d)
     rules = [{"id": f"m{i}", "messages": _MACHINE_MESSAGES, "flows": ["ingress", "egress"],
-              "permission": "allow", "key_exprs": [f"fleet/{c}/{m}/**"]}
+              "permission": "allow", "key_exprs": [f"{wire.keys.machine(c, m)}/**"]}
              for i, (c, m) in enumerate(ms)]
     # each machine's current certificate by its own common name (with its serial's tag):
     # an older certificate of the same machine, revoked or replaced, matches no subject
@@ -274,13 +278,13 @@ def access_control(d: str | Path) -> dict:
     for i, c in enumerate(offices(d)):
         rules.append({"id": f"o{i}", "messages": _MACHINE_MESSAGES,
                       "flows": ["ingress", "egress"], "permission": "allow",
-                      "key_exprs": [f"fleet/collector/*/sql/{c}",
-                                    f"fleet/collector/*/sql/{c}/reader/*"]})
+                      "key_exprs": [f"{_ROOT}/collector/*/sql/{c}",
+                                    f"{_ROOT}/collector/*/sql/{c}/reader/*"]})
         subjects.append({"id": f"t{i}",
                          "cert_common_names": [common_name(office_paths(d, c)[0])]})
         policies.append({"rules": [f"o{i}"], "subjects": [f"t{i}"]})
     rules.append({"id": "office", "messages": _MACHINE_MESSAGES, "flows": ["ingress", "egress"],
-                  "permission": "allow", "key_exprs": ["fleet/**"]})
+                  "permission": "allow", "key_exprs": [f"{_ROOT}/**"]})
     subjects.append({"id": "office", "cert_common_names": [OFFICE_CN]})
     policies.append({"rules": ["office"], "subjects": ["office"]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
