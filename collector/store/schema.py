@@ -11,6 +11,8 @@ import secrets
 
 import duckdb
 
+from collector.store.fields import MACHINE_FIELDS
+
 __all__ = ["SCHEMA", "table_ddl", "table_names", "migrate", "SHARD_KEY", "new_shard_id"]
 
 SCHEMA = """
@@ -130,7 +132,6 @@ def table_ddl() -> dict[str, str]:
 def migrate(con: duckdb.DuckDBPyConnection) -> None:
     """Bring a file of an earlier release to this release's tables: what SCHEMA lacks
     is created, and the columns added since are added at the end, in SCHEMA's order."""
-    from collector.store.fields import MACHINE_FIELDS
     con.execute(SCHEMA).fetchall()
     # a file from before time zones: the column at the end, as in SCHEMA
     con.execute("ALTER TABLE machines ADD COLUMN IF NOT EXISTS tz VARCHAR").fetchall()
