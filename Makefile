@@ -15,7 +15,7 @@ setup: $(BIN)/python
 	@$(BIN)/python -m agent.accel >/dev/null 2>&1 || $(BIN)/python -m agent.accel || true
 
 demo: setup
-	$(BIN)/python -m collector.demo
+	$(BIN)/python -m tools.demo
 
 # The identifier's tests, run a second time on the Python/numpy references alone
 # (LOADER_PUREPYTHON=1), so both paths of every stage are tested.

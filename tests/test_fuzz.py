@@ -9,17 +9,12 @@ import msgspec
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from collector.ingest import Ingestor
+from collector.ingest.plan import validate
 from shared import wire
 
 GOOD = wire.encode(wire.IngestBatch(1, "acme", "m1", [
     wire.CycleSummary(i, "short_loading", 1765700000.0 + 40 * i, 1765700030.0 + 40 * i,
                       "flbfub", 2.0, 5.0, 0.08) for i in range(3)]))
-
-
-class _NoStore:
-    def machine_owner(self, machine):
-        return None
 
 
 def _plausible(c: wire.CycleSummary, now: float) -> bool:
@@ -36,9 +31,7 @@ def _validate(payload: bytes, key: str = "fleet/acme/m1/ingest"):
     """The ingestor's verdict, with what an accepted message must then satisfy: it came
     on its own key, in an accepted version, re-encodes to a message accepted alike; a
     refusal says why in words."""
-    ing = Ingestor.__new__(Ingestor)
-    ing.store = _NoStore()
-    msg, reason = ing._validate(key, payload)
+    msg, reason = validate(key, payload)
     assert (msg is None) != (reason is None)
     if msg is None:
         assert isinstance(reason, str) and reason.strip()
@@ -46,7 +39,7 @@ def _validate(payload: bytes, key: str = "fleet/acme/m1/ingest"):
     assert isinstance(msg, wire.IngestBatch if key.endswith("/ingest") else wire.Hello)
     assert (msg.customer, msg.machine) == tuple(key.split("/")[1:3])
     assert wire.MIN_VERSION <= msg.v <= wire.MAX_ACCEPTED
-    again, why = ing._validate(key, wire.encode(msg))
+    again, why = validate(key, wire.encode(msg))
     assert why is None and again == msg
     if isinstance(msg, wire.IngestBatch):
         now = time.time()

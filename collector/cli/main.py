@@ -1,0 +1,61 @@
+"""``fleet-collector``: the office side's command line."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+import duckdb
+
+from collector.cli.common import ids_checked
+from shared.cli import add_diagnostics, add_version, parse, run_command
+
+DESCRIPTION = """\
+Fleet collector: receives cycle summaries from loader agents over Zenoh, stores them
+exactly once in DuckDB, and answers SQL over the fleet data.
+
+start here:
+  fleet-collector serve --db fleet.duckdb --listen tcp/127.0.0.1:7447
+  fleet-collector sql --db fleet.duckdb "SELECT kind, count(*) FROM cycles GROUP BY kind"
+"""
+
+
+EPILOG = """\
+exit status: 0 success; 1 `pki status`: a certificate expired or expires within
+--warn-days; 2 bad input or a setting to fix (one "error: ..." line on stderr: a bad
+option, a malformed endpoint or a port outside 1-65535, a listen port already in use,
+a collector that cannot be reached, a refused or failed query); 3 internal error
+(logged; --debug shows the traceback); 130 interrupted.
+"""
+
+#: the subcommands (modules of collector.cli), in the order --help lists them
+SUBCOMMANDS = ("serve", "sql", "machines", "pki", "match", "report", "aemp", "representative",
+               "fetch-cycle", "export", "bench", "tickets")
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line, or with ``only`` just that subcommand's part of it (a
+    subcommand's module is imported only to add its part)."""
+    p = argparse.ArgumentParser(prog="fleet-collector", description=DESCRIPTION,
+                                epilog=EPILOG,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version(p)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in SUBCOMMANDS if only is None else (only,):
+        importlib.import_module(f"collector.cli.{name.replace('-', '_')}").add_parser(sub)
+    add_diagnostics(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    command = next((a for a in args if not a.startswith("-")), None)
+    only = command if command in SUBCOMMANDS else None   # else the whole line: --help, typos
+    parsed = parse(build_parser(only), argv)
+    parsed.run = ids_checked(parsed.run)
+    return run_command(parsed, (duckdb.Error,), "collector")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

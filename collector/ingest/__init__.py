@@ -1,0 +1,1 @@
+"""The Zenoh endpoint (`serve`): receive, validate, store and acknowledge; SQL and admin."""

@@ -1,0 +1,1 @@
+"""Usage analytics: the SQL views, option matching, typical cycles, weighbridge tickets."""
