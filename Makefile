@@ -25,7 +25,8 @@ IDENT_TESTS := tests/test_events.py tests/test_cycles.py tests/test_estimates.py
 	tests/test_matcher_compiled.py tests/test_fuzz.py tests/test_stage_checks.py
 
 test: setup
-	$(BIN)/ruff check agent collector shared tests
+	$(BIN)/ruff check agent collector shared tests tools
+	$(BIN)/mypy agent collector shared tools
 	$(BIN)/python -m pytest -q
 	LOADER_PUREPYTHON=1 $(BIN)/python -m pytest -q $(IDENT_TESTS)
 

@@ -1,4 +1,4 @@
-"""The lake (collector/lake.py): every view over the exported Parquet equals the same view
+"""The lake (collector/publish/lake.py): every view over the exported Parquet equals the same view
 over the DuckDB file, row for row, for one collector and for two exporting into one
 lake; exports are incremental, idempotent and atomic; old files and old lakes read."""
 

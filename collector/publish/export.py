@@ -1,4 +1,4 @@
-"""The Parquet export of a collector: its part of the lake (collector/lake.py).
+"""The Parquet export of a collector: its part of the lake (collector/publish/lake.py).
 
     OUT/cycles/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet
     OUT/operating/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet

@@ -425,7 +425,7 @@ def lake_rows(path: str | Path, sql: str, max_rows: int | None = None,
               count_for: float | None = None) -> Iterator:
     """A read-only query's rows over the lake, as ``collector.query.run.open_rows`` gives them
     over a database file; with ``customer``, only that customer's rows (the tenant
-    sandbox of collector/tenant.py, on copies of its rows)."""
+    sandbox of collector/access/tenant.py, on copies of its rows)."""
     if count_for is None:
         count_for = timeout / 2
     con = open_lake(path)
