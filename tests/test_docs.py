@@ -51,9 +51,6 @@ BIN = Path(sys.executable).parent
 AGENT = str(BIN / "loader-agent")
 COLLECTOR = str(BIN / "fleet-collector")
 
-#: links that may point to a document the lead writes after the merge; excused only
-#: while the file is missing (remove once it exists)
-PENDING = {"docs/layout.md"}
 #: flags every command has, documented once in docs/commands.md
 COMMON_FLAGS = {"--help", "--log-level", "--debug", "--version"}
 
@@ -321,7 +318,7 @@ def test_every_relative_link_resolves():
             rel = dest.relative_to(ROOT) if dest.is_relative_to(ROOT) else None
             if rel is None:
                 bad.append(f"{p.relative_to(ROOT)}: {target} leaves the repository")
-            elif not dest.exists() and str(rel) not in PENDING:
+            elif not dest.exists():
                 bad.append(f"{p.relative_to(ROOT)}: {target} does not exist")
     assert not bad, "\n".join(bad)
 

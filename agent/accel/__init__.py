@@ -7,9 +7,11 @@ Python/numpy reference, with the same results (the tests compare them):
 core       compiled module (source)    reference
 =========  ==========================  ==========================================
 detector   agent.events._fastdetect    agent/events/preprocess.py + detector.py
-           (agent/events/fastdetect.c, used by agent/events/fast.py)
+           (agent/events/fastdetect.c, binding fastdetect_module.c; used by
+           agent/events/fast.py)
 matcher    agent.cycles._fastmatch     agent/cycles/matcher.py ``PyThreads``
-           (agent/cycles/fastmatch.c, used by matcher.CThreads)
+           (agent/cycles/fastmatch.c, binding fastmatch_module.c; used by
+           matcher.CThreads)
 load       agent.estimates._fastload   agent/estimates/load.py (numpy code)
            (agent/estimates/fastload.c)
 =========  ==========================  ==========================================
