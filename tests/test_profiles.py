@@ -146,7 +146,8 @@ def test_truck_loads(store):
 def test_report_numbers_trace_to_the_views(fleet_db, tmp_path):
     import re
 
-    from collector.publish.report import MACHINE_COLS, OPERATOR_COLS, _fmt, build_report
+    from collector.publish.report import MACHINE_COLS, OPERATOR_COLS, build_report
+    from collector.publish.report_html import _fmt
     from collector.query.run import run_sql
     path, _ = fleet_db
     out = build_report(lambda q: run_sql(str(path), q), "pit", tmp_path)

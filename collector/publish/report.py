@@ -15,24 +15,19 @@ labels as text.
 from __future__ import annotations
 
 import html
-import io
 import json
 import math
-import re
-from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo
 
+from collector.publish.report_html import Query, _cell, _figure, _plural, _q, _svg, _table
 from collector.usage.match import Condition, Recommendation, load_catalog, match, rows_of
 from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, recalibration
-from shared import wire
 from shared.profile import IdentifierParams
 
 __all__ = ["build_report", "SECTIONS", "load_bins"]
-
-Query = Callable[[str], wire.SqlResult]
 
 #: m: the identifier's default split of loading cycles into short and long (psi)
 LONG_DISTANCE = IdentifierParams().long_distance
@@ -84,65 +79,6 @@ LOAD_FIGURES = {"load_mean", "load_p10", "load_p90", "fill_mean", "tonnes_per_h"
                 "tonnes_per_l"}
 _OP_WORDS = {">=": "{} or more", "<=": "{} or less", ">": "more than {}", "<": "less than {}"}
 
-
-def _fmt(v, spec: str) -> str:
-    if v is None:
-        return "-"
-    if spec == "s":
-        return str(v)
-    return format(int(v), "d") if spec == "d" else format(float(v), spec)
-
-
-def _plural(n, word: str) -> str:
-    return word if n == 1 else word + "s"
-
-
-def _q(s: str) -> str:
-    """A SQL string literal."""
-    return "'" + str(s).replace("'", "''") + "'"
-
-
-def _attr(s) -> str:
-    return html.escape(str(s), quote=True)
-
-
-def _cell(tag: str, value, spec: str, view: str, col: str, sql: str, **keys) -> str:
-    """One number in the page, with where it comes from in its attributes."""
-    extra = "".join(f' data-{k}="{_attr(v)}"' for k, v in keys.items())
-    return (f'<{tag} data-sql="{_attr(sql)}" data-fmt="{spec}" data-view="{view}"{extra} '
-            f'data-col="{col}">{html.escape(_fmt(value, spec))}</{tag}>')
-
-
-def _svg(fig) -> str:
-    """The figure as inline SVG, its text kept as text."""
-    import matplotlib.pyplot as plt
-    buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
-    plt.close(fig)
-    svg = buf.getvalue()
-    svg = svg[svg.index("<svg"):]                       # no XML prolog inside HTML
-    return re.sub(r'<svg ([^>]*?)width="([\d.]+)pt" height="([\d.]+)pt"',
-                  r'<svg \1width="\2pt" height="\3pt" style="max-width:100%;height:auto"',
-                  svg, count=1)
-
-
-def _figure(svg: str, caption: str, **data) -> str:
-    extra = "".join(f' data-{k}="{_attr(v)}"' for k, v in data.items())
-    return f'<figure{extra}>{svg}<figcaption>{caption}</figcaption></figure>'
-
-
-def _table(view: str, key: str, key_label: str, rows: list[dict], cols, esc: str) -> str:
-    head = "".join(f"<th>{html.escape(label)}</th>" for _, label, _ in cols)
-    body = []
-    for r in rows:
-        k = str(r[key])
-        cells = "".join(
-            _cell("td", r.get(c), spec, view, c,
-                  f"SELECT {c} FROM {view} WHERE customer_id = '{esc}' AND {key} = {_q(k)}",
-                  key=k) for c, _, spec in cols)
-        body.append(f"<tr><th>{html.escape(k)}</th>{cells}</tr>")
-    return (f"<table><tr><th>{html.escape(key_label)}</th>{head}</tr>"
-            f"{''.join(body)}</table>")
 
 
 def load_bins(lo: float, hi: float) -> tuple[float, float, int]:
