@@ -15,7 +15,8 @@ from zoneinfo import ZoneInfo
 import duckdb
 import pytest
 
-from collector.publish.report import SECTIONS, build_report, load_bins
+from collector.publish.report import SECTIONS, build_report
+from collector.publish.report_charts import load_bins
 from collector.publish.report_html import _fmt
 from collector.query.run import run_sql
 from collector.store.db import Store

@@ -436,7 +436,8 @@ def test_tenant_sees_its_own_tickets(fleet, tmp_path):
 def test_report_and_match_show_the_drift(fleet, tmp_path):
     import re
 
-    from collector.publish.report import RECON_COLS, build_report
+    from collector.publish.report import build_report
+    from collector.publish.report_charts import RECON_COLS
     from collector.publish.report_html import _fmt
     from collector.query.run import run_sql
     f = fleet("m1", "m2")
