@@ -25,7 +25,7 @@ import jsonschema
 import pytest
 from lxml import etree
 
-from collector.publish import aemp
+from collector.publish import aemp, aemp_http
 from collector.query.run import run_sql
 from collector.store.db import Store
 from shared import wire
@@ -556,7 +556,7 @@ def test_aemp_bad_options(mixed, tmp_path, args, msg):
 
 
 def test_negotiate():
-    n = aemp.negotiate
+    n = aemp_http.negotiate
     assert n(None) == n("") == n("*/*") == n("application/json") == "application/json"
     assert n("application/xml") == "application/xml" and n("text/xml") == "text/xml"
     assert n("text/*") == "text/xml" and n("application/*") == "application/json"
@@ -575,7 +575,7 @@ def test_negotiate():
 def server(mixed):
     """serve_snapshot on a free loopback port in this process; its base URL."""
     stop, url = threading.Event(), []
-    t = threading.Thread(target=aemp.serve_snapshot, args=(q(mixed), "127.0.0.1", 0, stop),
+    t = threading.Thread(target=aemp_http.serve_snapshot, args=(q(mixed), "127.0.0.1", 0, stop),
                          kwargs={"ready": url.append, "refresh": 0.0}, daemon=True)
     t.start()
     try:
@@ -643,7 +643,7 @@ def test_http_links_follow_the_host_header(server):
 
 def test_http_base_url_overrides_the_host(mixed):
     stop, url = threading.Event(), []
-    t = threading.Thread(target=aemp.serve_snapshot, args=(q(mixed), "127.0.0.1", 0, stop),
+    t = threading.Thread(target=aemp_http.serve_snapshot, args=(q(mixed), "127.0.0.1", 0, stop),
                          kwargs={"ready": url.append, "base_url": "https://proxy.example/aemp/",
                                  "oem": "Acme"}, daemon=True)
     t.start()

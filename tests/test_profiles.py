@@ -321,17 +321,17 @@ def test_aemp_http_bounds_slow_and_idle_clients(tmp_path, monkeypatch):
     import threading
     import urllib.request
 
-    from collector.publish import aemp
+    from collector.publish import aemp_http
     from collector.query.run import run_sql
-    monkeypatch.setattr(aemp, "REQUEST_TIMEOUT", 0.5)
-    monkeypatch.setattr(aemp._Handler, "timeout", 0.5)
-    monkeypatch.setattr(aemp, "MAX_CONNECTIONS", 8)
+    monkeypatch.setattr(aemp_http, "REQUEST_TIMEOUT", 0.5)
+    monkeypatch.setattr(aemp_http._Handler, "timeout", 0.5)
+    monkeypatch.setattr(aemp_http, "MAX_CONNECTIONS", 8)
     db = tmp_path / "f.duckdb"
     st = Store(db)
     st.upsert_machine(wire.Hello(1, "c", "m1", "L120", 6.0, "t"), 1.78e9)
     st.close()
     stop, url = threading.Event(), []
-    t = threading.Thread(target=aemp.serve_snapshot, args=(
+    t = threading.Thread(target=aemp_http.serve_snapshot, args=(
         lambda q: run_sql(str(db), q), "127.0.0.1", 0, stop), kwargs={"ready": url.append},
         daemon=True)
     t.start()

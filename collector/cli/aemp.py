@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from collector.cli.common import office
-from collector.publish.aemp import check_base_url, serve_snapshot, take, write_snapshot
+from collector.publish.aemp import check_base_url, take, write_snapshot
+from collector.publish.aemp_http import serve_snapshot
 from collector.query.run import complete
 from collector.store.fields import check_machine_field
 from shared.errors import UsageError

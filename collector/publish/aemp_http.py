@@ -1,0 +1,219 @@
+"""The AEMP fleet snapshot served read-only over HTTP (``fleet-collector aemp --serve
+HOST:PORT``): GET or HEAD /Fleet/1, /Fleet/2, ..., JSON or XML by the request's ``Accept``
+header, the snapshot taken again at most every ``--refresh`` seconds; every other
+method is answered 405. The pages and their two forms are collector/publish/aemp.py's.
+There is no authentication: bind to loopback, or put it behind the office's reverse
+proxy.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import logging
+import re
+import threading
+import time
+from collections.abc import Callable
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from urllib.parse import urlsplit
+
+from collector.publish.aemp import Snapshot, check_base_url, take, to_xml
+from shared import wire
+
+__all__ = ["serve_snapshot", "negotiate", "OFFERS", "MAX_CONNECTIONS", "REQUEST_TIMEOUT"]
+
+#: the log lines name the module the server was part of, as before (the log format
+#: shows the logger's name)
+log = logging.getLogger("collector.publish.aemp")
+
+#: the media types served, the first the default (no Accept, */*)
+OFFERS = ("application/json", "application/xml", "text/xml")
+
+
+def negotiate(accept: str | None) -> str | None:
+    """The media type to answer a request's ``Accept`` header with, or None (406).
+    Each offer takes the quality of the most specific range that matches it (RFC 9110);
+    the highest quality wins, then the more specific match, then the order of OFFERS."""
+    if accept is None or not accept.strip():
+        return OFFERS[0]
+    ranges = []
+    for part in accept.split(","):
+        media, *params = (x.strip() for x in part.split(";"))
+        if not media:
+            continue
+        q = 1.0
+        for p in params:
+            k, _, v = p.partition("=")
+            if k.strip().lower() == "q":
+                try:
+                    q = min(max(float(v), 0.0), 1.0)
+                except ValueError:
+                    q = 0.0
+        ranges.append((media.lower(), q))
+    best: tuple[tuple, str] | None = None
+    for i, offer in enumerate(OFFERS):
+        kind = offer.split("/")[0]
+        match = None
+        for media, q in ranges:
+            spec = (2 if media == offer else 1 if media == f"{kind}/*"
+                    else 0 if media in ("*/*", "*") else -1)
+            if spec >= 0 and (match is None or spec > match[0]):
+                match = (spec, q)
+        if match is not None and match[1] > 0:
+            key = (match[1], match[0], -i)
+            if best is None or key > best[0]:
+                best = (key, offer)
+    return best[1] if best else None
+
+
+#: a Host header that may go into a link: a name or address, an optional port
+_HOST = re.compile(r"(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+)(?::\d{1,5})?")
+
+
+#: connections served at once; more are closed at once (a slow client holds one thread)
+MAX_CONNECTIONS = 32
+#: s a connection may take to send its request (slow clients are cut off)
+REQUEST_TIMEOUT = 10.0
+
+
+class _Server(ThreadingHTTPServer):
+    daemon_threads = True
+
+    def __init__(self, addr, query, refresh: float, base_url: str | None = None,
+                 oem: str | None = None) -> None:
+        super().__init__(addr, _Handler)
+        self.query, self.refresh, self.base_url, self.oem = query, refresh, base_url, oem
+        self._slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
+        self._lock = threading.Lock()
+        self._snap: Snapshot | None = None
+        self._at = 0.0
+
+    def process_request(self, request, client_address) -> None:
+        if not self._slots.acquire(blocking=False):
+            log.warning("%d connections open: refusing %s", MAX_CONNECTIONS, client_address[0])
+            self.shutdown_request(request)
+            return
+        super().process_request(request, client_address)
+
+    def process_request_thread(self, request, client_address) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._slots.release()
+
+    def snapshot(self) -> Snapshot:
+        """The snapshot, taken again when older than ``refresh`` seconds."""
+        with self._lock:
+            if self._snap is None or time.monotonic() - self._at >= self.refresh:
+                self._snap = take(self.query, self.oem)
+                self._at = time.monotonic()
+            return self._snap
+
+    def own_host(self) -> str:
+        addr, port = self.server_address[:2]
+        host = addr.decode() if isinstance(addr, bytes) else addr    # (a str on IP sockets)
+        return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server: _Server
+    server_version = "fleet-collector-aemp/1"
+    timeout = REQUEST_TIMEOUT
+
+    def do_GET(self) -> None:  # noqa: N802  (http.server's names)
+        self._reply(body=True)
+
+    def do_HEAD(self) -> None:  # noqa: N802
+        self._reply(body=False)
+
+    def _refuse(self) -> None:
+        self._send(405, {"error": "read-only: GET or HEAD"}, True, {"Allow": "GET, HEAD"})
+
+    def __getattr__(self, name: str):
+        # every method but GET and HEAD (OPTIONS, TRACE, PROPFIND, ...): 405, not 501
+        if name.startswith("do_"):
+            return self._refuse
+        raise AttributeError(name)
+
+    def _base(self) -> str:
+        """The links' base: --base-url, else this request's Host (when it is a plain
+        host[:port]), else the address the server listens on."""
+        if self.server.base_url:
+            return self.server.base_url
+        host = (self.headers.get("Host") or "").strip()
+        if len(host) > 255 or not _HOST.fullmatch(host):
+            host = self.server.own_host()
+        return f"http://{host}"
+
+    def _reply(self, body: bool) -> None:
+        m = re.fullmatch(r"/Fleet(?:/(\d{1,9}))?", urlsplit(self.path).path.rstrip("/"))
+        if not m:
+            return self._send(404, {"error": "not found; the snapshot is at /Fleet/1"}, body)
+        ctype = negotiate(self.headers.get("Accept"))
+        if ctype is None:
+            return self._send(406, {"error": "not acceptable: the snapshot is served as "
+                                             + ", ".join(OFFERS)}, body)
+        try:
+            snap = self.server.snapshot()
+        except (ValueError, OSError) as e:
+            log.warning("snapshot failed: %s", e)
+            return self._send(503, {"error": f"snapshot unavailable: {e}"}, body)
+        k = int(m.group(1) or 1)
+        if not 1 <= k <= snap.n_pages:
+            return self._send(404, {"error": f"no page {k}; pages 1 to {snap.n_pages}"},
+                              body)
+        page = snap.page(k, self._base())
+        data = json.dumps(page).encode() if ctype == OFFERS[0] else to_xml(page)
+        self._send(200, page, body, {"Cache-Control": f"max-age={int(self.server.refresh)}",
+                                     "Vary": "Accept"},
+                   data=data, ctype=ctype if ctype == OFFERS[0] else f"{ctype}; charset=utf-8")
+
+    def _send(self, code: int, obj: dict, body: bool, headers: dict | None = None,
+              data: bytes | None = None, ctype: str = "application/json") -> None:
+        """Answer ``code`` with ``data`` (default: ``obj`` as JSON) of type ``ctype``."""
+        if data is None:
+            data = json.dumps(obj).encode()
+        self.send_response(code)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(data)))
+        for k, v in (headers or {}).items():
+            self.send_header(k, v)
+        self.end_headers()
+        if body:
+            self.wfile.write(data)
+
+    def log_message(self, fmt: str, *args) -> None:
+        log.info("%s %s", self.address_string(), fmt % args)
+
+
+def serve_snapshot(query: Callable[[str], wire.SqlResult], host: str, port: int,
+                   stop: threading.Event, refresh: float = 10.0,
+                   ready: Callable[[str], None] | None = None,
+                   base_url: str | None = None, oem: str | None = None) -> None:
+    """Serve the snapshot read-only over HTTP until ``stop`` is set; links under
+    ``base_url`` (behind a reverse proxy) or the request's Host. There is no
+    authentication: bind to loopback, or put it behind the office's reverse proxy."""
+    try:
+        public = not ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        public = host != "localhost"
+    if public:
+        log.warning("serving the fleet snapshot without authentication on %s: anyone who "
+                    "can reach it reads every machine's counters", host)
+    srv = _Server((host, port), query, refresh,
+                  check_base_url(base_url) if base_url else None, oem)
+    url = f"http://{host}:{srv.server_address[1]}/Fleet/1"
+    t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.2},
+                         name="aemp-http", daemon=True)
+    t.start()
+    log.info("AEMP snapshot served at %s (recomputed at most every %g s)", url, refresh)
+    if ready is not None:
+        ready(url)
+    try:
+        stop.wait()
+    finally:
+        srv.shutdown()
+        srv.server_close()
+        t.join(timeout=5)
+    log.info("AEMP server stopped")
