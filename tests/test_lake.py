@@ -15,7 +15,8 @@ import duckdb
 import pytest
 
 from collector.publish import lake as lake_mod
-from collector.publish.lake import export_lake, open_lake, shard_of
+from collector.publish.lake import export_lake, shard_of
+from collector.publish.lake_read import open_lake
 from collector.store.db import Store
 from collector.usage.views import VIEWS
 from shared import wire

@@ -13,7 +13,8 @@ from typing import Any
 
 import duckdb
 
-from collector.publish.lake import export_lake, open_lake
+from collector.publish.lake import export_lake
+from collector.publish.lake_read import open_lake
 from collector.store.db import Store
 from collector.store.schema import table_ddl
 

@@ -10,7 +10,7 @@ from contextlib import AbstractContextManager
 from typing import Any
 
 from collector.cli.common import CERT_HELP, format_result, json_lines, left_out_text
-from collector.publish.lake import lake_rows
+from collector.publish.lake_read import lake_rows
 from collector.query.remote import TABLE_ROWS
 from collector.query.run import ResultRows, open_rows
 from shared.errors import UsageError

@@ -1,0 +1,144 @@
+"""Reading the lake (``fleet-collector sql --lake DIR``): its layout and the export that
+writes it are collector/publish/lake.py's.
+
+``open_lake``: each table becomes a view over its files with exactly the columns and
+types of the DuckDB table (a column missing from older files reads as NULL, a table
+missing from the lake as empty), the registry deduplicated across collectors (a
+machine's latest row), then this release's views are defined over them unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import duckdb
+
+from collector.access.tenant import tenant_rows
+from collector.publish.lake import LAKE_TABLES, MANIFESTS, LakeError, _columns, _q, _read_manifest
+from collector.query.rows import Rows
+from collector.store.schema import table_ddl
+from collector.usage.views import create_views
+
+__all__ = ["open_lake", "lake_rows", "check_lake"]
+
+
+def _lake_files(lake: Path, table: str) -> str | None:
+    """The glob of ``table``'s files, or None when the lake has none."""
+    depth = 1 if LAKE_TABLES.get(table) is None else 2
+    pattern = "/".join(["*"] * depth) + "/*.parquet"
+    if next((lake / table).glob(pattern), None) is None:
+        return None
+    return str(lake / table / pattern)
+
+
+def check_lake(path: str | Path) -> Path:
+    """``path`` if it is a lake directory (LakeError otherwise)."""
+    return _manifests(path)[0]
+
+
+def _manifests(path: str | Path) -> tuple[Path, list[dict]]:
+    """The lake directory and its manifests (LakeError if it is none)."""
+    lake = Path(path)
+    if not lake.is_dir():
+        raise LakeError(f"{path}: no such lake directory")
+    if not any((lake / t).is_dir() for t in LAKE_TABLES) and not (lake / MANIFESTS).is_dir():
+        raise LakeError(f"{path}: not a lake (no {', '.join(LAKE_TABLES)} or {MANIFESTS} "
+                        "directory in it)")
+    # a newer format is refused, not misread
+    return lake, [_read_manifest(m) for m in sorted((lake / MANIFESTS).glob("*.json"))]
+
+
+def _shape(lake: Path, table: str, manifests: list[dict]) -> set[str] | None:
+    """The columns of ``table``'s files when the manifests list every one of them and
+    agree on the columns and their types (None otherwise: the files must be asked, all
+    of them)."""
+    listed: set[str] = set()
+    shapes = set()
+    for m in manifests:
+        t = m.get("tables", {}).get(table)
+        if not isinstance(t, dict):
+            continue
+        shapes.add(tuple(tuple(c) for c in t.get("columns", [])))
+        for part, p in t.get("partitions", {}).items():
+            listed |= {str(lake / table / part / f) for f in p.get("files", [])}
+    if len(shapes) != 1:
+        return None
+    depth = 1 if LAKE_TABLES.get(table) is None else 2
+    on_disk = {str(p) for p in (lake / table).glob("/".join(["*"] * depth) + "/*.parquet")}
+    return {c[0] for c in next(iter(shapes))} if on_disk <= listed else None
+
+
+def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnection:
+    """An in-memory DuckDB whose tables are views over the lake at ``path``, with the
+    columns and types of the collector's tables and this release's views over them.
+    ``confine``: afterwards the connection reads no file outside the lake and its
+    configuration is locked."""
+    lake, manifests = _manifests(path)
+    lake = lake.resolve()
+    con = duckdb.connect(":memory:")
+    try:
+        # every view binds the tables' scans again: read each file's footer once
+        con.execute("SET parquet_metadata_cache = true").fetchall()
+        for table, ddl in table_ddl().items():
+            files = _lake_files(lake, table) if table in LAKE_TABLES else None
+            if files is None:
+                con.execute(ddl).fetchall()    # not in the lake (yet): an empty table
+                continue
+            con.execute(ddl.replace(f"CREATE TABLE IF NOT EXISTS {table}",
+                                    f"CREATE TEMP TABLE _shape_{table}", 1)).fetchall()
+            want = _columns(con, f"_shape_{table}")
+            con.execute(f"DROP TABLE _shape_{table}").fetchall()
+            found = _shape(lake, table, manifests)
+            # files of one shape (as the manifests say) need not all be opened to bind
+            scan = (f"read_parquet({_q(files)}, hive_partitioning = true, "
+                    f"hive_types_autocast = false, union_by_name = {found is None})")
+            if found is None:
+                found = {c for c, _ in _columns_of(con, f"SELECT * FROM {scan}")}
+            sel = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"' if c in found
+                            else f'CAST(NULL AS {t}) AS "{c}"' for c, t in want)
+            body = f"SELECT {sel} FROM {scan}"
+            if table == "machines":             # one row per machine: its latest
+                body += (" QUALIFY row_number() OVER (PARTITION BY machine_id ORDER BY "
+                         "last_seen DESC NULLS LAST, first_seen DESC NULLS LAST, "
+                         "customer_id) = 1")
+            con.execute(f"CREATE VIEW {table} AS {body}").fetchall()
+        create_views(con)
+        if confine:
+            con.execute(f"SET allowed_directories = [{_q(str(lake) + '/')}]").fetchall()
+            con.execute("SET enable_external_access = false").fetchall()
+            con.execute("SET lock_configuration = true").fetchall()
+    except duckdb.Error as e:
+        con.close()
+        raise LakeError(f"{path}: cannot read the lake: {e}") from None
+    except BaseException:
+        con.close()
+        raise
+    return con
+
+
+def _columns_of(con: duckdb.DuckDBPyConnection, sql: str) -> list[tuple[str, str]]:
+    return [(r[0], r[1]) for r in con.execute(f"DESCRIBE {sql}").fetchall()]
+
+
+@contextmanager
+def lake_rows(path: str | Path, sql: str, max_rows: int | None = None,
+              timeout: float = 30.0, customer: str | None = None,
+              count_for: float | None = None) -> Iterator:
+    """A read-only query's rows over the lake, as ``collector.query.run.open_rows`` gives them
+    over a database file; with ``customer``, only that customer's rows (the tenant
+    sandbox of collector/access/tenant.py, on copies of its rows)."""
+    if count_for is None:
+        count_for = timeout / 2
+    con = open_lake(path)
+    try:
+        if customer is not None:
+            with tenant_rows(con, customer, sql, max_rows, timeout,
+                             count_for=count_for) as rows:
+                yield rows
+        else:
+            with Rows(con, sql, max_rows, count_for=count_for) as rows:
+                yield rows
+    finally:
+        con.close()
