@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from collector.access import pki
+from collector.cli.common import aligned
 from shared.ids import ID_RULE
 
 
@@ -86,9 +87,7 @@ def _pki_status(pki, args) -> int:
         rows.append((c.role, c.name, f"{c.serial:x}", c.not_after.strftime("%Y-%m-%d"),
                      f"{left:.0f}", state))
     head = ("role", "common name", "serial", "expires", "days left", "state")
-    w = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
-    for r in [head, *rows]:
-        print("  ".join(x.ljust(w[i]) for i, x in enumerate(r)).rstrip())
+    print("\n".join(aligned(head, rows)))
     if soon:
         print(f"{soon} certificate(s) expired or expiring within {args.warn_days} days",
               file=sys.stderr)
