@@ -9,10 +9,7 @@ import pytest
 
 from agent.simulate.generate import Scenario, SimulatedLog, simulate
 from shared.profile import MachineProfile, parse_profile
-from shared.signals import Samples
-
-COLS = ("t", "shaft_speed", "direction", "gear", "lift_angle", "tilt_angle", "ls_pressure",
-        "fuel_rate")
+from shared.signals import COLUMNS, Samples
 
 
 def profile_dict(**ident) -> dict:
@@ -28,7 +25,7 @@ def profile() -> MachineProfile:
 
 def samples_of(sim: SimulatedLog) -> Samples:
     c = sim.columns
-    return Samples(**{f: c[f].astype(float) for f in COLS}, operator=c["operator"])
+    return Samples(**{f: c[f].astype(float) for f in COLUMNS}, operator=c["operator"])
 
 
 def profile_of(sim: SimulatedLog) -> MachineProfile:
