@@ -129,7 +129,49 @@ def test_match_command(fleet_db, tmp_path):
     assert r.returncode == 2 and "no cycles of customer 'nobody'" in r.stderr
 
 
-def test_truck_loads(store):
+def test_truck_loads(tmp_path):
+    """A truck is a run of short loading cycles of one machine (in seq order) that ends
+    at any other cycle or at a pause of more than TRUCK_GAP s between two of them; the
+    truck number counts every such break, so it skips one where other work itself ends
+    after a long pause. Hand-built cycles, every row computed by hand."""
+    from collector.usage.views import TRUCK_GAP
+    assert TRUCK_GAP == 30
+    t0 = 1_780_000_000
+
+    def c(seq, kind, start, end, load=None):
+        return wire.CycleSummary(seq, kind, t0 + start, t0 + end, "flbfub", 3.0, load, 0.1)
+    m1 = [c(0, "short_loading", 0, 30, 5.0),
+          c(1, "short_loading", 60, 90, 5.5),        # 30 s after: the same truck
+          c(2, "short_loading", 119.5, 149.5, 6.0),  # 29.5 s: the same truck
+          c(3, "short_loading", 180, 210, 4.0),      # 30.5 s: the next truck (2)
+          c(4, "short_loading", 215, 245, 4.5),
+          c(5, "dormant", 250, 400),                 # other work ends truck 2 ...
+          c(6, "short_loading", 405, 435, 3.0),      # ... truck 3, one bucket
+          c(7, "cleaning", 500, 560),                # 65 s after: a break (4) ...
+          c(8, "short_loading", 565, 595, 2.0)]      # ... and the cleaning another: 5
+    m2 = [c(0, "short_loading", 10, 40, 5.0),        # in between m1's, its own truck
+          c(1, "short_loading", 70, 100, 5.0)]
+    st = Store(tmp_path / "f.duckdb")
+    try:
+        for m in ("m1", "m2"):
+            st.upsert_machine(wire.Hello(1, "c", m, "L120", 6.0, "t"), t0)
+        st.insert_cycles([("c", "m1", x) for x in m1] + [("c", "m2", x) for x in m2], t0)
+        rows = st.con.execute(
+            f"SELECT machine_id, truck, epoch(first_at) - {t0}, epoch(last_at) - {t0}, "
+            "buckets, tonnes, bucket_sd, loading_min FROM truck_loads "
+            "WHERE customer_id = 'c' ORDER BY machine_id, truck").fetchall()
+    finally:
+        st.close()
+    approx = pytest.approx
+    assert rows == [
+        ("m1", 1, 0.0, 149.5, 3, 16.5, approx(0.5), approx(149.5 / 60)),
+        ("m1", 2, 180.0, 245.0, 2, 8.5, approx(0.125 ** 0.5), approx(65 / 60)),
+        ("m1", 3, 405.0, 435.0, 1, 3.0, None, 0.5),
+        ("m1", 5, 565.0, 595.0, 1, 2.0, None, 0.5),
+        ("m2", 1, 10.0, 100.0, 2, 10.0, 0.0, 1.5)]
+
+
+def test_truck_loads_of_the_simulated_quarry(store):
     """The quarry loads trucks of 3-6 buckets between pauses (the simulator's trucks)."""
     st, _ = store
     rows = st.con.execute("SELECT buckets, tonnes, loading_min FROM truck_loads "
