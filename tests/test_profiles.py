@@ -129,6 +129,24 @@ def test_match_command(fleet_db, tmp_path):
     assert r.returncode == 2 and "no cycles of customer 'nobody'" in r.stderr
 
 
+#: s: the hand-built cycles' time origin (a whole second: their gaps are exact)
+T0 = 1_780_000_000
+
+
+def _cycle(seq, kind, start, end, load=None, distance=3.0):
+    """A cycle of customer c, ``start`` and ``end`` in s after T0."""
+    return wire.CycleSummary(seq, kind, T0 + start, T0 + end, "flbfub", distance, load, 0.1)
+
+
+def _hand_built(tmp_path, cycles: dict) -> Store:
+    """A Store holding ``cycles`` (machine -> its cycles) of customer c."""
+    st = Store(tmp_path / "f.duckdb")
+    for m in cycles:
+        st.upsert_machine(wire.Hello(1, "c", m, "L120", 6.0, "t"), T0)
+    st.insert_cycles([("c", m, x) for m, xs in cycles.items() for x in xs], T0)
+    return st
+
+
 def test_truck_loads(tmp_path):
     """A truck is a run of short loading cycles of one machine (in seq order) that ends
     at any other cycle or at a pause of more than TRUCK_GAP s between two of them; the
@@ -136,10 +154,8 @@ def test_truck_loads(tmp_path):
     after a long pause. Hand-built cycles, every row computed by hand."""
     from collector.usage.views import TRUCK_GAP
     assert TRUCK_GAP == 30
-    t0 = 1_780_000_000
-
-    def c(seq, kind, start, end, load=None):
-        return wire.CycleSummary(seq, kind, t0 + start, t0 + end, "flbfub", 3.0, load, 0.1)
+    t0 = T0
+    c = _cycle
     m1 = [c(0, "short_loading", 0, 30, 5.0),
           c(1, "short_loading", 60, 90, 5.5),        # 30 s after: the same truck
           c(2, "short_loading", 119.5, 149.5, 6.0),  # 29.5 s: the same truck
@@ -151,11 +167,8 @@ def test_truck_loads(tmp_path):
           c(8, "short_loading", 565, 595, 2.0)]      # ... and the cleaning another: 5
     m2 = [c(0, "short_loading", 10, 40, 5.0),        # in between m1's, its own truck
           c(1, "short_loading", 70, 100, 5.0)]
-    st = Store(tmp_path / "f.duckdb")
+    st = _hand_built(tmp_path, {"m1": m1, "m2": m2})
     try:
-        for m in ("m1", "m2"):
-            st.upsert_machine(wire.Hello(1, "c", m, "L120", 6.0, "t"), t0)
-        st.insert_cycles([("c", "m1", x) for x in m1] + [("c", "m2", x) for x in m2], t0)
         rows = st.con.execute(
             f"SELECT machine_id, truck, epoch(first_at) - {t0}, epoch(last_at) - {t0}, "
             "buckets, tonnes, bucket_sd, loading_min FROM truck_loads "
@@ -169,6 +182,30 @@ def test_truck_loads(tmp_path):
         ("m1", 3, 405.0, 435.0, 1, 3.0, None, 0.5),
         ("m1", 5, 565.0, 595.0, 1, 2.0, None, 0.5),
         ("m2", 1, 10.0, 100.0, 2, 10.0, 0.0, 1.5)]
+
+
+def test_r_histogram(tmp_path):
+    """Loaded distance in 5 m bins per machine, each bin from its lower edge: the loading
+    cycles with a distance only. Hand-built cycles, every bin computed by hand."""
+    c = _cycle
+    m1 = [c(0, "short_loading", 0, 30, 5.0, 0.0),
+          c(1, "short_loading", 40, 70, 5.0, 4.999),      # still the first bin
+          c(2, "short_loading", 80, 110, 5.0, 5.0),       # on an edge: the next bin
+          c(3, "short_loading", 120, 150, 5.0, 12.5),
+          c(4, "long_loading", 160, 250, 5.0, 85.0),
+          c(5, "long_loading", 260, 350, 5.0, 89.9),
+          c(6, "short_loading", 360, 390, 5.0, None),     # no distance: not counted
+          c(7, "cleaning", 400, 460, None, 7.0),          # not loading: not counted
+          c(8, "dormant", 470, 560, None, 0.0)]
+    m2 = [c(0, "long_loading", 0, 90, 4.0, 85.0)]
+    st = _hand_built(tmp_path, {"m1": m1, "m2": m2})
+    try:
+        rows = st.con.execute("SELECT customer_id, machine_id, r_from_m, cycles "
+                              "FROM r_histogram").fetchall()
+    finally:
+        st.close()
+    assert rows == [("c", "m1", 0.0, 2), ("c", "m1", 5.0, 1), ("c", "m1", 10.0, 1),
+                    ("c", "m1", 85.0, 2), ("c", "m2", 85.0, 1)]
 
 
 def test_truck_loads_of_the_simulated_quarry(store):
