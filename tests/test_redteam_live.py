@@ -156,7 +156,7 @@ def test_customers_office_certificates_see_only_their_own_rows(procs, tmp_path):
 
 @pytest.mark.xfail(strict=True, reason="Zenoh's TLS listener (1.10) pauses its accept loop "
                    "about 0.1 s after each failed handshake: 150 sockets closed before TLS "
-                   "keep new machines out for about 15 s (README, Security: known limits)")
+                   "keep new machines out for about 15 s (docs/fleet.md, Security)")
 def test_failed_handshakes_do_not_keep_machines_out(procs, tmp_path):
     d = tmp_path / "pki"
     pki("init", "--dir", str(d))

@@ -291,7 +291,7 @@ def _accuracy(tmp, prof, fam, oil, seed):
 
 @pytest.mark.parametrize("fam", ["lineloss", "margin"])
 def test_calibrated_at_working_temperature_holds_from_40_to_60_c(tmp_path, fam):
-    """README "Field calibration": calibrated at 50 C oil, logs at 40 C and 60 C (other
+    """docs/calibration.md: calibrated at 50 C oil, logs at 40 C and 60 C (other
     seeds) stay within 3% of max_load RMSE and 1.5% of tonnage."""
     prof = _calibrated(tmp_path, fam, 50.0)
     for oil in (40.0, 60.0):
@@ -301,7 +301,7 @@ def test_calibrated_at_working_temperature_holds_from_40_to_60_c(tmp_path, fam):
 
 @pytest.mark.xfail(strict=True, reason="issue 10's target is missed for a calibration "
                    "far from the working temperature: the production signals carry no "
-                   "hint of the lift friction (README \"Field calibration\")")
+                   "hint of the lift friction (docs/calibration.md)")
 def test_calibrated_cold_holds_warm_logs(tmp_path):
     prof = _calibrated(tmp_path, "margin", 15.0)
     rmse, tonnage = _accuracy(tmp_path, prof, "margin", 60.0, seed=32)

@@ -21,7 +21,7 @@ from collector.query.rows import Rows
 from collector.store.schema import table_ddl
 from collector.usage.views import create_views
 
-__all__ = ["open_lake", "lake_rows", "check_lake"]
+__all__ = ["open_lake", "lake_rows"]
 
 
 def _lake_files(lake: Path, table: str) -> str | None:
@@ -31,11 +31,6 @@ def _lake_files(lake: Path, table: str) -> str | None:
     if next((lake / table).glob(pattern), None) is None:
         return None
     return str(lake / table / pattern)
-
-
-def check_lake(path: str | Path) -> Path:
-    """``path`` if it is a lake directory (LakeError otherwise)."""
-    return _manifests(path)[0]
 
 
 def _manifests(path: str | Path) -> tuple[Path, list[dict]]:
