@@ -7,15 +7,17 @@ trace); 130 interrupted. ``--debug`` shows tracebacks instead.
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 
 from shared.errors import UsageError
 from shared.version import installed_version
 
-__all__ = ["run_command", "setup_logging", "add_version", "add_diagnostics", "parse"]
+__all__ = ["run_command", "setup_logging", "add_version", "add_diagnostics", "parse",
+           "command_line"]
 
 LEVELS = ["DEBUG", "INFO", "WARNING", "ERROR"]
 
@@ -70,6 +72,29 @@ def parse(p: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namesp
     if extra:
         _chosen(p, args).error(f"unrecognized arguments: {' '.join(extra)}")
     return args
+
+
+def command_line(prog: str, description: str, epilog: str, package: str,
+                 subcommands: Sequence[str], argv: list[str] | None) -> argparse.Namespace:
+    """A tool's command line parsed: ``--version``, one subcommand per module of
+    ``package`` (``add_parser(sub)`` of ``package.<name>``, a ``-`` in the name read as
+    ``_``), the diagnostics flags.
+
+    Only the named subcommand's module is imported where the line names one, so a
+    command does not load what the others need (a tenth of a second of every run);
+    --help and typos get the whole line.
+    """
+    args = sys.argv[1:] if argv is None else argv
+    command = next((a for a in args if not a.startswith("-")), None)
+    p = argparse.ArgumentParser(prog=prog, description=description, epilog=epilog,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version(p)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = [command] if command is not None and command in subcommands else subcommands
+    for name in chosen:
+        importlib.import_module(f"{package}.{name.replace('-', '_')}").add_parser(sub)
+    add_diagnostics(p)
+    return parse(p, argv)
 
 
 def setup_logging(level: str) -> None:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import pytest
 
 
 @dataclass
@@ -115,3 +116,16 @@ def check_types(a: Stage, b: Stage, stream: Any) -> None:
     bounds = partition(n, random.Random(9), 20)
     ra, rb = run(a, stream, bounds), run(b, stream, bounds)
     assert [signature(x) for x in ra] == [signature(x) for x in rb]
+
+
+def same_cycles(a: Sequence[Any], b: Sequence[Any]) -> None:
+    """The same cycles: kinds, times, events and edits exactly; distance, load and fuel
+    to 2e-3."""
+    assert [(c.kind, c.start, c.end, c.events, c.edits) for c in a] == \
+           [(c.kind, c.start, c.end, c.events, c.edits) for c in b]
+    for x, y in zip(a, b, strict=True):
+        for f in ("distance", "load", "fuel"):
+            u, v = getattr(x, f), getattr(y, f)
+            assert (u is None) == (v is None)
+            if u is not None:
+                assert u == pytest.approx(v, abs=2e-3)

@@ -89,15 +89,7 @@ def _same_matches(ra, rb):
 
 
 def _same_cycles(ra, rb):
-    a, b = _flat(ra), _flat(rb)
-    assert [(c.kind, c.start, c.end, c.events, c.edits) for c in a] == \
-           [(c.kind, c.start, c.end, c.events, c.edits) for c in b]
-    for x, y in zip(a, b, strict=True):
-        for f in ("distance", "load", "fuel"):
-            u, v = getattr(x, f), getattr(y, f)
-            assert (u is None) == (v is None)
-            if u is not None:
-                assert u == pytest.approx(v, abs=2e-3)
+    sc.same_cycles(_flat(ra), _flat(rb))
 
 
 class _Matching:

@@ -18,6 +18,7 @@ from agent.history import History
 from agent.identifier import Identifier
 from agent.simulate.generate import Scenario, simulate
 from tests.conftest import profile_of, samples_of
+from tests.stage_checks import same_cycles
 
 
 @pytest.fixture(scope="module")
@@ -56,17 +57,6 @@ def same_events(a, b):
            [(e.t, e.letters, e.optional, e.sign) for e in b]
     np.testing.assert_allclose([e.dist for e in a], [e.dist for e in b], atol=1e-6)
     np.testing.assert_allclose([e.fuel for e in a], [e.fuel for e in b], atol=1e-9)
-
-
-def same_cycles(a, b):
-    assert [(c.kind, c.start, c.end, c.events, c.edits) for c in a] == \
-           [(c.kind, c.start, c.end, c.events, c.edits) for c in b]
-    for x, y in zip(a, b, strict=True):
-        for f in ("distance", "load", "fuel"):
-            u, v = getattr(x, f), getattr(y, f)
-            assert (u is None) == (v is None)
-            if u is not None:
-                assert u == pytest.approx(v, abs=2e-3)
 
 
 @pytest.mark.skipif(not fast.available(), reason="compiled detector not in use")

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import sys
 
 import duckdb
 
 from collector.cli.common import ids_checked
-from shared.cli import add_diagnostics, add_version, parse, run_command
+from shared.cli import command_line, run_command
 
 DESCRIPTION = """\
 Fleet collector: receives cycle summaries from loader agents over Zenoh, stores them
@@ -34,25 +32,9 @@ SUBCOMMANDS = ("serve", "sql", "machines", "pki", "match", "report", "aemp", "re
                "fetch-cycle", "export", "bench", "tickets")
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The whole command line, or with ``only`` just that subcommand's part of it (a
-    subcommand's module is imported only to add its part)."""
-    p = argparse.ArgumentParser(prog="fleet-collector", description=DESCRIPTION,
-                                epilog=EPILOG,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_version(p)
-    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in SUBCOMMANDS if only is None else (only,):
-        importlib.import_module(f"collector.cli.{name.replace('-', '_')}").add_parser(sub)
-    add_diagnostics(p)
-    return p
-
-
 def main(argv: list[str] | None = None) -> int:
-    args = sys.argv[1:] if argv is None else argv
-    command = next((a for a in args if not a.startswith("-")), None)
-    only = command if command in SUBCOMMANDS else None   # else the whole line: --help, typos
-    parsed = parse(build_parser(only), argv)
+    parsed = command_line("fleet-collector", DESCRIPTION, EPILOG, "collector.cli",
+                          SUBCOMMANDS, argv)
     parsed.run = ids_checked(parsed.run)
     return run_command(parsed, (duckdb.Error,), "collector")
 
