@@ -188,3 +188,23 @@ def test_dash_reads_standard_input(simdir, tmp_path):
                        input="SELECT 6 * 7 AS answer\n", capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 0 and r.stdout.split() == ["answer", "42"], r.stderr
+
+
+def test_a_simulated_calibration_run_calibrates(tmp_path):
+    """docs/calibration.md's procedure on simulated data: `simulate --operator
+    calibration` fills buckets from about half to full, so its weighed buckets span the
+    40% of max_load that `calibrate` requires; the fit is written with its record."""
+    import tomllib
+    cli("simulate", "--out", str(tmp_path), "--operator", "calibration", "--mission", "short",
+        "--duration", "900", "--seed", "5")
+    loads = [float(line.split(",")[2])
+             for line in (tmp_path / "log.known.csv").read_text().splitlines()[1:]]
+    prof = tomllib.loads((tmp_path / "log.profile.toml").read_text())
+    max_load = prof.get("machine", prof)["max_load"]
+    assert len(loads) >= 10 and max(loads) - min(loads) >= 0.4 * max_load
+    r = cli("calibrate", str(tmp_path / "log.csv"), "--machine",
+            str(tmp_path / "log.profile.toml"), "--known", str(tmp_path / "log.known.csv"),
+            "--out", str(tmp_path / "cal.toml"))
+    fitted = tomllib.loads((tmp_path / "cal.toml").read_text())["load_model"]["fitted"]
+    assert fitted["buckets"] == len(loads) and fitted["rmse_t"] < 0.05 * max_load
+    assert "leave-one-out" in r.stderr

@@ -50,7 +50,10 @@ def add_parser(sub) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--name", default="log", help="file name stem (default: log)")
-    p.add_argument("--operator", choices=sorted(OPERATORS), default="experienced")
+    p.add_argument("--operator", choices=[*sorted(OPERATORS), "calibration"],
+                   default="experienced",
+                   help="operating style (default: experienced); 'calibration' is a field "
+                        "calibration run: normal cycles, buckets filled from about half to full")
     p.add_argument("--material", choices=sorted(MATERIALS), default="gravel")
     p.add_argument("--mission", choices=MISSIONS, default="short",
                    help="short: truck loading; long: load & carry; mixed: both; rehandle: "
