@@ -431,3 +431,37 @@ def test_aemp_http_bounds_slow_and_idle_clients(tmp_path, monkeypatch):
     finally:
         stop.set()
         t.join(10)
+
+
+def test_operator_profile(tmp_path):
+    """operator_profile, per customer and operator over every cycle: machines driven,
+    loading cycles, tonnes, fuel, cycle hours and the ratios; cycles without an operator
+    form their own row (NULL). Hand-built cycles, every figure computed by hand."""
+    def c(seq, kind, start, end, load, fuel, op):
+        return wire.CycleSummary(seq, kind, T0 + start, T0 + end, "flbfub", 3.0, load, fuel,
+                                 operator=op)
+    m1 = [c(0, "short_loading", 0, 36, 5.0, 0.2, "ann"),
+          c(1, "long_loading", 40, 112, 6.0, 0.4, "ann"),
+          c(2, "cleaning", 120, 300, None, 0.3, "ann"),      # no load: counts time and fuel
+          c(3, "short_loading", 400, 436, 4.0, 0.1, "bob")]
+    m2 = [c(0, "short_loading", 0, 36, 3.0, 0.1, "ann"),
+          c(1, "dormant", 40, 400, None, 0.05, None)]
+    st = _hand_built(tmp_path, {"m1": m1, "m2": m2})
+    try:
+        rows = st.con.execute(
+            "SELECT operator, machines, loads, tonnes, fuel_l, cycle_h, tonnes_per_cycle_h, "
+            "tonnes_per_l, load_mean FROM operator_profile WHERE customer_id = 'c' "
+            "ORDER BY operator NULLS LAST").fetchall()
+    finally:
+        st.close()
+    # ann: 36 + 72 + 180 + 36 = 324 s = 0.09 h; 14 t; 1.0 l; loads 5, 6, 3
+    # bob: 36 s = 0.01 h; 4 t; 0.1 l
+    # no operator: the dormant 360 s = 0.1 h, no tonnes, 0.05 l
+    want = [("ann", 2, 3, 14.0, 1.0, 0.09, 14.0 / 0.09, 14.0, 14.0 / 3),
+            ("bob", 1, 1, 4.0, 0.1, 0.01, 400.0, 40.0, 4.0),
+            (None, 1, 0, 0.0, 0.05, 0.1, 0.0, 0.0, None)]
+    assert len(rows) == len(want)
+    for got, exp in zip(rows, want, strict=True):
+        assert got[:3] == exp[:3]
+        assert got[3:8] == pytest.approx(exp[3:8], rel=1e-9)
+        assert got[8] == (None if exp[8] is None else pytest.approx(exp[8], rel=1e-9))
