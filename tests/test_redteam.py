@@ -121,21 +121,28 @@ def test_a_deeply_nested_message_does_not_stall_ingest(store):
 
 
 def test_many_invalid_summaries_are_rejected_at_once(store):
-    """45 000 invalid summaries: well under a second, a bounded sample in rejected, all of
-    them counted in rejected_counts."""
+    """45 000 invalid summaries in one batch: one Ack refusing each, a bounded sample in
+    rejected, all of them counted in rejected_counts, and time linear in their number
+    (against a tenth as many in the same run: a ratio, not a wall-clock limit, since the
+    machine is shared)."""
     from collector.ingest.handler import Ingestor
-    cycles = [cycle(i, load=float("nan")) for i in range(45_000)]
-    q = FakeQuery("fleet/acme/P1/ingest", wire.IngestBatch(1, "acme", "P1", cycles))
-    t = time.perf_counter()
-    Ingestor(store)._process([("query", q)])
-    took = time.perf_counter() - t
-    r = q.replies[0]
+
+    def reject(machine: str, n: int) -> tuple[wire.Ack | wire.Nack, float]:
+        cycles = [cycle(i, load=float("nan")) for i in range(n)]
+        q = FakeQuery(f"fleet/acme/{machine}/ingest", wire.IngestBatch(1, "acme", machine,
+                                                                       cycles))
+        t = time.perf_counter()
+        Ingestor(store)._process([("query", q)])
+        return q.replies[0], time.perf_counter() - t
+
+    r, took = reject("P1", 45_000)
     assert isinstance(r, wire.Ack) and r.stored == 0 and len(r.rejected) == 45_000
-    print(f"45k invalid summaries: {took:.3f} s")
-    assert took < 1.5
     n, size = store.query("SELECT count(*), max(octet_length(payload)) FROM rejected").rows[0]
     assert 1 <= n <= 20 and size <= 1024
     assert store.query("SELECT sum(count) FROM rejected_counts").rows == [[45_000]]
+    tenth = min(reject(f"Q{i}", 4_500)[1] for i in range(3))
+    print(f"45k invalid summaries: {took:.3f} s, 4.5k: {tenth:.3f} s")
+    assert took / tenth < 30, (took, tenth)      # linear: about 10; quadratic: about 100
 
 
 # -- a real collector -------------------------------------------------------------------
@@ -193,7 +200,7 @@ def test_floods_at_a_live_collector_are_bounded(procs, tmp_path):
         ack = wire.decode(got[0].ok.payload.to_bytes())
         assert isinstance(ack, wire.Ack) and len(ack.rejected) == 45_000
         print(f"45k invalid summaries through a live collector: {took:.3f} s")
-        assert took < 3.0
+        assert took < 10.0   # one reply well inside the 15 s timeout (speed: bench, not here)
         junk = os.urandom(65536)
         t = time.perf_counter()
         for i in range(400):

@@ -146,7 +146,7 @@ def test_customers_office_certificates_see_only_their_own_rows(procs, tmp_path):
             2, "cleaning", now - 100, now - 70, "fub", None, None, 0.01)])
         assert len(ask_collector(port, cred("machines", "acme", "T1"),
                                  "fleet/acme/T1/ingest", later)) == 1
-        assert time.monotonic() - t0 < 2.0
+        assert time.monotonic() - t0 < 5.0    # at once: a blocked listener takes ~15 s
     finally:
         for s in socks:
             s.close()
