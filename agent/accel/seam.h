@@ -51,6 +51,7 @@ typedef struct {
     double lift_rate_continue;
     double bin;
     double standby_quantile;
+    double min_rest;
     double min_idle;
     double nbins;
     double improved;
@@ -99,6 +100,7 @@ static const char *const LOAD_WINDOW_NAMES[] = {
     "lift_rate_continue",
     "bin",
     "standby_quantile",
+    "min_rest",
     "min_idle",
     "nbins",
     "improved",

@@ -90,6 +90,7 @@ class LoadWindow:
     lift_rate_continue: float
     bin: float                    # bar per histogram bin of the standby pressure
     standby_quantile: float
+    min_rest: int                 # samples at rest standing still, to use them alone
     min_idle: int                 # idle samples before the standby pressure is trusted
     nbins: int
     improved: bool                # the robust method (else equations (9)-(11) as published)

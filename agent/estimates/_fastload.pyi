@@ -17,7 +17,7 @@ def pressure(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, sos: np.ndarray,
     """p_theta (bar) of equations (9)-(11); ``gates`` is seam.pack(LiftGates)."""
 
 def standby(pls: np.ndarray, idle: np.ndarray, bin: float, nbins: int, quantile: float,
-            min_count: int, /) -> float | None: ...
+            min_rest: int, min_count: int, /) -> float | None: ...
 
 def estimate(t: np.ndarray, lift: np.ndarray, pls: np.ndarray, idle: np.ndarray,
              sos: np.ndarray, zi: np.ndarray, fs: float, exact: bool, window: np.ndarray,

@@ -152,18 +152,19 @@ static double pressure(const double *t, const double *lift, const double *pls, i
     return med;
 }
 
-/* the STANDBY quantile bin of the idle samples' pressure, or -1 with fewer than min_count
-   (as numpy's clipped integer cast: NaN, infinite and negative pressures count in bin 0,
-   the highest bin takes the rest) */
+/* the STANDBY quantile bin of the pressure of the samples whose rest code (idle) is at
+   least level, or -1 with fewer than min_count (as numpy's clipped integer cast: NaN,
+   infinite and negative pressures count in bin 0, the highest bin takes the rest) */
 static int64_t standby_bin(const double *pls, const uint8_t *idle, int64_t n, double bin,
-                           int nbins, double q, int64_t min_count, int64_t *hist) {
+                           int nbins, double q, int64_t min_count, uint8_t level,
+                           int64_t *hist) {
     memset(hist, 0, sizeof(int64_t) * (size_t)nbins);
     int64_t count = 0;
     int e2;
     /* a power-of-two bin: multiplying by its inverse is exact, and cheaper than dividing */
     double inv = frexp(bin, &e2) == 0.5 ? 1.0 / bin : 0.0;
     for (int64_t i = 0; i < n; i++) {
-        if (!idle[i]) continue;
+        if (idle[i] < level) continue;
         double x = inv != 0.0 ? pls[i] * inv : pls[i] / bin;
         int64_t k = isnan(x) || isinf(x) || x < 1.0 ? 0 : (x >= (double)nbins ? nbins - 1 : (int64_t)x);
         hist[k]++;
@@ -234,14 +235,25 @@ done:
     return ret;
 }
 
-/* standby(pls, idle, bin, nbins, quantile, min_count) -> (k + 0.5) * bin or None: the bin
-   where the cumulative histogram of the idle samples' pressure reaches the quantile */
+/* the standby bin: over the samples at rest with the machine standing still (code 2) if
+   there are min_rest of them, else over those with boom and bucket at rest (code >= 1) */
+static int64_t standby_rest_bin(const double *pls, const uint8_t *idle, int64_t n, double bin,
+                                int nbins, double q, int64_t min_rest, int64_t min_count,
+                                int64_t *hist) {
+    int64_t k = standby_bin(pls, idle, n, bin, nbins, q, min_rest, 2, hist);
+    return k >= 0 ? k : standby_bin(pls, idle, n, bin, nbins, q, min_count, 1, hist);
+}
+
+/* standby(pls, idle, bin, nbins, quantile, min_rest, min_count) -> (k + 0.5) * bin or None:
+   the bin where the cumulative histogram of the resting samples' pressure reaches the
+   quantile (standby_rest_bin) */
 static PyObject *py_standby(PyObject *self, PyObject *args) {
     Py_buffer bp, bi;
     double bin, q;
     int nbins;
-    Py_ssize_t min_count;
-    if (!PyArg_ParseTuple(args, "y*y*didn", &bp, &bi, &bin, &nbins, &q, &min_count)) return NULL;
+    Py_ssize_t min_rest, min_count;
+    if (!PyArg_ParseTuple(args, "y*y*didnn", &bp, &bi, &bin, &nbins, &q, &min_rest, &min_count))
+        return NULL;
     PyObject *ret = NULL;
     int64_t n = bp.len / (Py_ssize_t)sizeof(double);
     int64_t *hist = NULL;
@@ -251,7 +263,7 @@ static PyObject *py_standby(PyObject *self, PyObject *args) {
     }
     hist = (int64_t *)malloc(sizeof(int64_t) * (size_t)nbins);
     if (!hist) { PyErr_NoMemory(); goto done; }
-    int64_t k = standby_bin(bp.buf, bi.buf, n, bin, nbins, q, min_count, hist);
+    int64_t k = standby_rest_bin(bp.buf, bi.buf, n, bin, nbins, q, min_rest, min_count, hist);
     if (k < 0) { ret = Py_None; Py_INCREF(ret); }
     else ret = PyFloat_FromDouble(((double)k + 0.5) * bin);
 done:
@@ -334,8 +346,9 @@ static PyObject *py_estimate(PyObject *self, PyObject *args) {
         hist = (int64_t *)malloc(sizeof(int64_t) * (size_t)(nbins > 0 ? nbins : 1));
         if (!hist) { PyErr_NoMemory(); goto done; }
         int64_t s0 = bisect(t, n, t_u - sbw, 0), s1 = bisect(t, n, t_u, 1);
-        int64_t k = s1 > s0 ? standby_bin(pls + s0, idle + s0, s1 - s0, c->bin, nbins,
-                                          c->standby_quantile, (int64_t)c->min_idle, hist)
+        int64_t k = s1 > s0 ? standby_rest_bin(pls + s0, idle + s0, s1 - s0, c->bin, nbins,
+                                               c->standby_quantile, (int64_t)c->min_rest,
+                                               (int64_t)c->min_idle, hist)
                                : -1;
         if (k >= 0) sb = ((double)k + 0.5) * c->bin;
     }
@@ -356,7 +369,7 @@ static PyMethodDef methods[] = {
     {"pressure", py_pressure, METH_VARARGS,
      "pressure(t, lift, pls, sos, zi, t_b, t_u, params, robust) -> p_theta or None"},
     {"standby", py_standby, METH_VARARGS,
-     "standby(pls, idle, bin, nbins, quantile, min_count) -> bar or None"},
+     "standby(pls, idle, bin, nbins, quantile, min_rest, min_count) -> bar or None"},
     {"estimate", py_estimate, METH_VARARGS,
      "estimate(t, lift, pls, idle, sos, zi, fs, exact, consts) -> (done, p, standby, fs, "
      "spread, count)"},

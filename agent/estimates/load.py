@@ -16,7 +16,12 @@ Beyond the paper (``load_method = "robust"``, the default):
   pressure high by the margin, about 20 bar, i.e. a * 20 bar = 0.6 t on a 6 t
   machine. With no function active the pump idles at that same margin (standby), so
   the margin is measured online as the 20th percentile of pLs while boom and bucket
-  are at rest (steering raises some of those samples), and subtracted. Without that
+  are at rest and the machine stands still, and subtracted. Standing still matters:
+  the steering is a function too, and while driving it can hold the pump at the
+  steering pressure for most of the samples with boom and bucket at rest (a long
+  drive about, with turns), which put the 20th percentile 30-50 bar above the
+  standby and read heavy buckets 20% low. Only with fewer than MIN_REST samples at
+  rest standing still are all samples with boom and bucket at rest used. Without that
   key the method's own assumption holds (pLs approximates p_theta at the peaks) and
   nothing is subtracted: on a machine whose sensor reads the lift pressure plus line
   losses, subtracting a standby pressure would read every bucket low;
@@ -64,6 +69,12 @@ LIFT_RATE_START = 1.0     # deg/s: the boom is rising (the last such sample befo
 LIFT_RATE_CONTINUE = 0.5  # deg/s: ... and the lift began where the rate last fell below this
 CACHE = 16            # windows whose estimates are kept (a cycle's candidates share them)
 MIN_IDLE = 50         # idle samples (a few seconds) before the standby pressure is trusted
+#: samples at rest with the machine standing still (a few seconds at 10 Hz) before the
+#: standby pressure is taken from them alone
+MIN_REST = 25
+#: the idle mask's codes (agent.events.detector): boom and bucket at rest, and also the
+#: machine standing still
+STEADY, REST = 1, 2
 _NBINS = 600
 
 
@@ -81,21 +92,30 @@ def _gates(gamma: float, delta: float) -> np.ndarray:
     return _gates_cached(float(gamma), float(delta))
 
 
+def _codes(idle: np.ndarray) -> np.ndarray:
+    """The idle mask as its uint8 codes (a bool mask: True is STEADY)."""
+    return np.ascontiguousarray(idle, dtype=np.uint8)
+
+
 def standby_pressure(pls: np.ndarray, idle: np.ndarray,
                      compiled: bool | None = None) -> float | None:
-    """STANDBY_QUANTILE of ``pls`` (bar) over the ``idle`` samples, to the histogram bin
-    (None with fewer than MIN_IDLE idle samples). ``compiled`` as in estimate_pressure."""
+    """STANDBY_QUANTILE of ``pls`` (bar), to the histogram bin, over the samples at rest
+    with the machine standing still (``idle`` == REST) if there are MIN_REST of them,
+    else over those with boom and bucket at rest (``idle`` >= STEADY; a bool mask has no
+    REST); None with fewer than MIN_IDLE of those. ``compiled`` as in estimate_pressure."""
     if compiled is None:
         compiled = _core is not None
+    codes = _codes(idle)
     if compiled:
-        return _core.standby(_f64(pls), np.ascontiguousarray(idle, dtype=bool).view(np.uint8),
-                             _BIN, _NBINS, STANDBY_QUANTILE, MIN_IDLE)
-    bins = np.clip((pls[idle] / _BIN).astype(np.int64), 0, _NBINS - 1)
-    if bins.shape[0] < MIN_IDLE:
-        return None
-    hist = np.bincount(bins, minlength=_NBINS)
-    k = int(np.searchsorted(np.cumsum(hist), bins.shape[0] * STANDBY_QUANTILE))
-    return (k + 0.5) * _BIN
+        return _core.standby(_f64(pls), codes, _BIN, _NBINS, STANDBY_QUANTILE, MIN_REST,
+                             MIN_IDLE)
+    for level, need in ((REST, MIN_REST), (STEADY, MIN_IDLE)):
+        bins = np.clip((pls[codes >= level] / _BIN).astype(np.int64), 0, _NBINS - 1)
+        if bins.shape[0] >= need:
+            hist = np.bincount(bins, minlength=_NBINS)
+            k = int(np.searchsorted(np.cumsum(hist), bins.shape[0] * STANDBY_QUANTILE))
+            return (k + 0.5) * _BIN
+    return None
 
 
 @lru_cache(maxsize=32)
@@ -204,8 +224,9 @@ class LoadEstimate(msgspec.Struct, frozen=True):
 class LoadEstimator:
     """Streaming: ``update(t, lift, pls, idle)``; ``estimate(t_b, t_u) -> (load t, p bar)``.
 
-    ``idle`` marks samples with boom and bucket at rest: the pump then idles at its
-    standby pressure (or serves the steering, which the median ignores)."""
+    ``idle`` codes the samples: STEADY with boom and bucket at rest, REST when the
+    machine also stands still (the pump then idles at its standby pressure unless the
+    operator steers), 0 otherwise; a bool mask is read as STEADY."""
 
     def __init__(self, params: IdentifierParams, model: LoadModel,
                  compiled: bool | None = None) -> None:
@@ -224,7 +245,7 @@ class LoadEstimator:
     def reset(self) -> None:
         # the recent cleaned samples, ``history`` seconds of them
         self._hist = History({"t": np.float64, "lift": np.float64, "pls": np.float64,
-                              "idle": np.bool_})
+                              "idle": np.uint8})
         # the last CACHE windows estimated: candidates of one cycle share windows
         self._cache: dict[tuple[float, float], LoadEstimate] = {}
         # the sample rate (Hz) the compiled estimate last designed its filter for; a first
@@ -232,10 +253,10 @@ class LoadEstimator:
         self._fs = 50.0
 
     def update(self, t: np.ndarray, lift: np.ndarray, pls: np.ndarray, idle: np.ndarray) -> None:
-        """A cleaned chunk: times (s), lift angle (deg), pump pressure (bar), idle mask."""
+        """A cleaned chunk: times (s), lift angle (deg), pump pressure (bar), idle codes."""
         if not t.shape[0]:
             return
-        self._hist.append({"t": t, "lift": lift, "pls": pls, "idle": idle})
+        self._hist.append({"t": t, "lift": lift, "pls": pls, "idle": _codes(idle)})
         # relative to the chunk's start: events decided in this chunk may reach back
         self._hist.drop_before(float(t[0]) - self.p.history)
 
@@ -244,8 +265,8 @@ class LoadEstimator:
         return len(self._hist)
 
     def standby(self, at: float) -> float | None:
-        """Low quantile of the pump pressure (bar) of the idle samples in the
-        STANDBY_WINDOW seconds up to ``at``: the load-sensing margin. Counted in whole
+        """Low quantile of the pump pressure (bar) of the resting samples (standby_pressure)
+        in the STANDBY_WINDOW seconds up to ``at``: the load-sensing margin. Counted in whole
         samples of a window that is always on board, so exact whatever the chunking."""
         pls, idle = self._hist.columns(at - STANDBY_WINDOW, at, ("pls", "idle"))
         return standby_pressure(pls, idle, self.compiled) if pls.shape[0] else None
@@ -287,13 +308,14 @@ class LoadEstimator:
         if not t.shape[0]:
             return LoadEstimate(None, None)
         t, lift, pls = _f64(t), _f64(lift), _f64(pls)
-        idle = np.ascontiguousarray(idle, dtype=bool).view(np.uint8)
+        idle = _codes(idle)
         window = pack(LoadWindow(
             t_b=t_b, t_u=t_u, pad=pad, lift_lookback=LIFT_LOOKBACK,
             standby_window=STANDBY_WINDOW, lift_rate_gamma=prm.lift_rate_gamma,
             pressure_delta=prm.pressure_delta, min_lift=MIN_LIFT,
             lift_rate_start=LIFT_RATE_START, lift_rate_continue=LIFT_RATE_CONTINUE,
-            bin=_BIN, standby_quantile=STANDBY_QUANTILE, min_idle=MIN_IDLE, nbins=_NBINS,
+            bin=_BIN, standby_quantile=STANDBY_QUANTILE, min_rest=MIN_REST, min_idle=MIN_IDLE,
+            nbins=_NBINS,
             improved=improved))
         fs, exact = self._fs, False
         while True:

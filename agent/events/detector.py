@@ -135,9 +135,11 @@ class EventDetector:
     # -- public -----------------------------------------------------------------
     def update(self, c: Clean) -> list[Event]:
         """Detect on one cleaned chunk; return the events now final, in time order.
-        ``last_steady`` then marks the chunk's samples with boom and bucket at rest
-        (for the estimators: the pump idles at standby unless steering)."""
-        self.last_steady = np.zeros(len(c), dtype=bool)
+        ``last_steady`` then codes the chunk's samples for the load estimator: 1 with
+        boom and bucket at rest, 2 when the machine also stands still (no function but
+        perhaps the steering active: the pump idles at standby unless the operator
+        steers, and steering goes with driving), 0 otherwise."""
+        self.last_steady = np.zeros(len(c), dtype=np.uint8)
         if len(c):
             self._detect(c)
         return self._release(self._watermark())
@@ -228,7 +230,7 @@ class EventDetector:
         # the sample of a u is never still, so a u never lies inside a dormant period
         still[unloads] = False
         self._still_spans(c, still)
-        self.last_steady = steady
+        self.last_steady = steady.astype(np.uint8) + (steady & (np.abs(v) < vs))
 
         # extension: reversal candidates at speed dips with the selector unchanged
         if p.reversal_dip_speed > 0:

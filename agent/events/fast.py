@@ -77,11 +77,11 @@ class FastFrontEnd:
         # cleaned t, lift, pls only where they differ from the input (dropped samples,
         # held gaps), so a clean log is passed through without a copy
         out = np.empty(3 * cap)
-        steady = np.empty(cap, dtype=bool)
+        steady = np.empty(cap, dtype=np.uint8)
         t, lift, pls = _f64(s.t), _f64(s.lift_angle), _f64(s.ls_pressure)
         m, ne, wm_l, wm_d, copied, fuel = _core.update(
             self._s, t, _f64(s.shaft_speed), _f64(s.direction), lift, _f64(s.tilt_angle), pls,
-            _f64(s.fuel_rate), self._keep, out, steady.view(np.uint8), self._evf, self._evi)
+            _f64(s.fuel_rate), self._keep, out, steady, self._evf, self._evi)
         presorted = True
         if ne:
             ecap = self._evf.shape[0] // 4

@@ -259,7 +259,7 @@ int64_t wl_update(wl_state *restrict s, int64_t n,
         started = 1;
 
         if (copy) { o_t[m] = t; o_lift[m] = lift; o_pls[m] = pls; }
-        o_steady[m] = (uint8_t)steady;
+        o_steady[m] = (uint8_t)(steady ? (fabs(v) < vs ? 2 : 1) : 0);   /* 2: standing, too */
         m++;
     }
     s->last_t = last_t; s->last_shaft = l_shaft; s->last_dir = l_dir; s->last_lift = l_lift;

@@ -48,8 +48,9 @@ class Clean:
 @dataclass(slots=True)
 class Kept:
     """What the identifier keeps of a cleaned chunk (the front ends' output): the load
-    estimator's signals, the idle mask of rules (1)-(2) and the cumulative fuel (l) at
-    the chunk's last sample (NaN for an empty chunk)."""
+    estimator's signals, the idle codes of rules (1)-(2) (1 boom and bucket at rest, 2
+    also standing still, 0 otherwise) and the cumulative fuel (l) at the chunk's last
+    sample (NaN for an empty chunk)."""
 
     t: np.ndarray
     lift: np.ndarray
