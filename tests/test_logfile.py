@@ -162,6 +162,15 @@ def test_one_column_list_for_samples_and_logs(tmp_path):
     assert COLUMNS == tuple(REQUIRED_COLUMNS) and COLUMNS[0] == "t"
     log = simulate(Scenario("cols", "experienced", "gravel", "short", duration=60, seed=1))
     path = write_log(log, tmp_path)["log"]
+    # a run without an oil temperature has no oil_temp column (its logs as they were)
+    assert tuple(path.read_text().splitlines()[0].split(",")) == LOG_COLUMNS[:-1]
+    assert LOG_COLUMNS[-1] == "oil_temp"
+    s = read_log(path)
+    assert s.lift_pressure is not None and s.operator is not None and s.oil_temp is None
+    warm = simulate(Scenario("cols", "experienced", "gravel", "short", duration=60, seed=1,
+                             oil_temp=20.0, warm_to=50.0))
+    path = write_log(warm, tmp_path / "warm")["log"]
     assert tuple(path.read_text().splitlines()[0].split(",")) == LOG_COLUMNS
     s = read_log(path)
-    assert s.lift_pressure is not None and s.operator is not None
+    assert s.oil_temp is not None and 19.0 <= s.oil_temp.min() < s.oil_temp.max()
+    assert s.oil_temp.max() <= 50.0 - 30.0 * np.exp(-s.t[-1] / 900.0) + 1.5   # warming

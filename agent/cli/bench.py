@@ -136,7 +136,7 @@ def _write_csv(s: Samples, path: Path) -> None:
     arrays["lift_pressure"] = np.zeros(len(s))
     arrays["operator"] = s.operator
     con = duckdb.connect()
-    con.register("sim", {c: arrays[c] for c in LOG_COLUMNS})
+    con.register("sim", {c: arrays[c] for c in LOG_COLUMNS if c in arrays})
     con.execute(f"COPY (SELECT * FROM sim) TO '{path}' (FORMAT csv, HEADER)")
     con.close()
 

@@ -15,7 +15,7 @@ HELP = "write simulated logs with ground truth (log, profile, truth)"
 DESCRIPTION = """\
 Simulate a wheel loader at work and write, into OUT:
   <name>.csv (or .parquet)  the sensor log (docs/log-format.md; with lift_pressure,
-                            operator)
+                            operator, and oil_temp with --oil-temp)
   <name>.log|.asc|.blf|.mf4 with --format candump|asc|blf|mf4: the same log as a CAN log
                             or an MDF4 file, with loader.dbc and can-mapping.toml (or
                             mdf-mapping.toml) beside it to read it back
@@ -33,6 +33,8 @@ examples:
   loader-agent simulate --out sim --mission long --rate 10 --max-load 8.5 --seed 7
   loader-agent simulate --out sim --flag stepwise_dump --flag rollback --flag-prob 0.7
   loader-agent simulate --out sim --format blf   # also sim/log.blf + its DBC and mapping
+  loader-agent simulate --out sim --oil-temp 15 --warm-to 55 --duration 2700 \
+      --operator calibration                 # a cold start: the oil warms up as it works
   loader-agent simulate --out sim --all      # the paper-like evaluation scenarios
   loader-agent simulate --out sim --all --set families
   loader-agent simulate --out sim --tickets acme --start-time 2026-03-02T06:00:00+01:00 \
@@ -70,6 +72,20 @@ def add_parser(sub) -> None:
                    help="add a disturbance (repeatable): " + ", ".join(FLAGS))
     p.add_argument("--flag-prob", type=float, default=0.5,
                    help="probability of each --flag per cycle (default: 0.5)")
+    p.add_argument("--hydraulics", choices=["margin", "lineloss"], default="margin",
+                   help="what the pressure sensor reads during a lift: margin = a "
+                        "load-sensing pump's pressure, lineloss = the lift pressure plus "
+                        "2-6 bar (default: margin)")
+    p.add_argument("--oil-temp", type=float, default=None, metavar="C",
+                   help="hydraulic oil temperature at the start (deg C): lift-cylinder "
+                        "friction follows it, and the log gets an oil_temp column "
+                        "(default: no friction, no column)")
+    p.add_argument("--warm-to", type=float, default=None, metavar="C",
+                   help="with --oil-temp: the oil warms toward this working temperature "
+                        "during the run (a cold start)")
+    p.add_argument("--warm-tau", type=float, default=900.0, metavar="S",
+                   help="with --warm-to: the warm-up's time constant, s (default: 900; "
+                        "within 5%% of the way after three)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--machine-id", help="machine id for the profile (default: drawn)")
     p.add_argument("--operator-id", help="operator column value (default: the style name)")
@@ -98,6 +114,17 @@ def _check_range(name: str, v: float, lo: float, hi: float) -> None:
         raise ValueError(f"--{name} must lie in {lo}-{hi}, got {v}")
 
 
+def _check_oil(args: argparse.Namespace) -> None:
+    for name in ("oil_temp", "warm_to"):
+        v = getattr(args, name)
+        if v is not None and not -40.0 <= v <= 120.0:
+            raise ValueError(f"--{name.replace('_', '-')} must lie in -40-120 C, got {v}")
+    if args.warm_to is not None and args.oil_temp is None:
+        raise ValueError("--warm-to needs --oil-temp (the temperature the run starts at)")
+    if not args.warm_tau > 0:
+        raise ValueError(f"--warm-tau must be positive, got {args.warm_tau}")
+
+
 def run(args: argparse.Namespace) -> int:
     _check_range("rate", args.rate, 10, 50)
     _check_range("max-load", args.max_load, 3, 10)
@@ -105,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--duration must be positive, got {args.duration}")
     if not 0.0 <= args.flag_prob <= 1.0:
         raise ValueError(f"--flag-prob must lie in 0-1, got {args.flag_prob}")
+    _check_oil(args)
     if args.all and (args.tickets or args.load_bias):
         raise ValueError("--tickets and --load-bias are for one log, not with --all")
     if args.all:
@@ -123,7 +151,9 @@ def run(args: argparse.Namespace) -> int:
                   mission=args.mission, duration=args.duration, rate_hz=args.rate,
                   max_load=args.max_load, slope_roll=args.slope, seed=args.seed,
                   machine_id=args.machine_id, operator_id=args.operator_id,
-                  flags=tuple(dict.fromkeys(args.flag)), flag_prob=args.flag_prob)
+                  flags=tuple(dict.fromkeys(args.flag)), flag_prob=args.flag_prob,
+                  hydraulics=args.hydraulics, oil_temp=args.oil_temp, warm_to=args.warm_to,
+                  warm_tau=args.warm_tau)
     if not -0.5 < args.load_bias < 0.5:
         raise ValueError(f"--load-bias must lie in (-0.5, 0.5), got {args.load_bias}")
     sim = simulate(sc)

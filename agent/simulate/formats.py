@@ -28,9 +28,9 @@ __all__ = ["FORMATS", "write_format", "write_frames", "write_mf4", "FRAME_RATES"
 DEPLOY = Path(__file__).resolve().parent.parent.parent / "deploy"
 
 #: messages of deploy/loader.dbc and their rates on the bus (Hz)
-FRAME_RATES = {"ETC1": 50.0, "LOADER_HYD": 50.0, "ETC2": 10.0, "LFE": 20.0}
+FRAME_RATES = {"ETC1": 50.0, "LOADER_HYD": 50.0, "ETC2": 10.0, "LFE": 20.0, "VF": 1.0}
 #: MDF4: every n-th sample of a column is recorded (the rest of the time base is held)
-MDF_EVERY = {"direction": 5, "gear": 5, "fuel_rate": 2}
+MDF_EVERY = {"direction": 5, "gear": 5, "fuel_rate": 2, "oil_temp": 25}
 
 #: --format -> the log's suffix
 FORMATS = {"candump": ".log", "asc": ".asc", "blf": ".blf", "mf4": ".mf4"}
@@ -79,6 +79,8 @@ def write_mf4(samples: Samples, path: str | Path, mapping: str | Path) -> Path:
     mdf = asammdf.MDF(version="4.10")
     try:
         for col, ch in spec.items():
+            if getattr(samples, col) is None:
+                continue          # an optional column the log does not have
             every = MDF_EVERY.get(col, 1)
             x, t = getattr(samples, col)[::every], samples.t[::every]
             v = (x - float(ch.get("offset", 0.0))) / float(ch.get("scale", 1.0))

@@ -9,7 +9,15 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.simulate.machine import FINE_HZ, MachineSpec, lift_friction, random_machine, render
+from agent.simulate.machine import (
+    FINE_HZ,
+    MachineSpec,
+    lift_friction,
+    lift_frictions,
+    oil_warmup,
+    random_machine,
+    render,
+)
 from agent.simulate.scenario import MATERIALS, OPERATORS, build_mission, operator
 from agent.simulate.script import Script
 from shared.signals import COLUMNS, LOG_COLUMNS, Samples
@@ -40,6 +48,10 @@ class Scenario:
     #: deg C of the hydraulic oil: lift friction falls as the oil warms (None: no
     #: friction, the physics of earlier releases)
     oil_temp: float | None = None
+    #: deg C the oil warms toward from ``oil_temp`` during the run (a cold start; None:
+    #: it stays at ``oil_temp``), with the time constant ``warm_tau`` s
+    warm_to: float | None = None
+    warm_tau: float = 900.0
     #: draw the machine from this seed instead of ``seed``: one machine, many runs
     machine_seed: int | None = None
     #: disturbances added on top of the operator's habits (agent.simulate.scenario.FLAGS),
@@ -96,7 +108,7 @@ class SimulatedLog:
         """The log's sensor columns as Samples (what a reader of the CSV gives)."""
         c = self.columns
         return Samples.from_columns({**{f: c[f].astype(float) for f in COLUMNS},
-                                     "operator": c["operator"]})
+                                     "operator": c["operator"], "oil_temp": c.get("oil_temp")})
 
 
 def simulate(sc: Scenario) -> SimulatedLog:
@@ -121,7 +133,13 @@ def simulate(sc: Scenario) -> SimulatedLog:
                     medium_r=(sc.medium_r[0], sc.medium_r[1]))
     build_mission(script, sc.mission, sc.duration)
     tracks = script.tracks()
+    if sc.oil_temp is not None and sc.warm_to is not None:
+        grid = np.arange(tracks["v"].shape[0]) / FINE_HZ
+        temp = oil_warmup(grid, sc.oil_temp, sc.warm_to, sc.warm_tau)
+        tracks["lift_friction"] = lift_frictions(temp)
     cols = render(spec, tracks, rng, rate)
+    if sc.oil_temp is not None:
+        cols["oil_temp"] = _oil_sensor(sc, cols["t"])
     # true loaded distance r from the true velocity
     cum = np.concatenate(([0.0], np.cumsum(tracks["v"][1:] + tracks["v"][:-1]) / (2 * FINE_HZ)))
     for rec in script.truth:
@@ -137,7 +155,23 @@ def simulate(sc: Scenario) -> SimulatedLog:
     return SimulatedLog(sc, spec, rate, cols, script.truth)
 
 
-#: the columns of a written log, in order (shared/signals.py)
+#: deg C: the oil-temperature sensor's noise, before J1939's 1 degC resolution (SPN 1638)
+OIL_SENSOR_SD = 0.3
+
+
+def _oil_sensor(sc: Scenario, t: np.ndarray) -> np.ndarray:
+    assert sc.oil_temp is not None
+    """The oil-temperature column at the sample times ``t`` (s from the run's start): the
+    true temperature, a little noise (a stream of its own: the other columns stay as they
+    were), to the whole degree."""
+    true = (np.full(t.shape[0], sc.oil_temp) if sc.warm_to is None else
+            oil_warmup(t, sc.oil_temp, sc.warm_to, sc.warm_tau))
+    noise = np.random.default_rng([sc.seed, 17]).normal(0.0, OIL_SENSOR_SD, t.shape[0])
+    return np.round(true + noise)
+
+
+#: the columns of a written log, in order (shared/signals.py); an optional one the
+#: simulated run does not have (oil_temp without an oil temperature) is left out
 COLUMN_ORDER = LOG_COLUMNS
 
 
@@ -152,7 +186,7 @@ def write_log(log: SimulatedLog, out_dir: str | Path, stem: str = "log",
              "truth": out / f"{stem}.truth.jsonl"}
     con = duckdb.connect()
     try:
-        arrays = {c: log.columns[c] for c in COLUMN_ORDER}
+        arrays = {c: log.columns[c] for c in COLUMN_ORDER if c in log.columns}
         arrays["operator"] = arrays["operator"].astype(str)
         con.register("sim", arrays)  # DuckDB scans numpy columns directly
         target = str(paths["log"]).replace("'", "''")

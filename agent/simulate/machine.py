@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MachineSpec", "lift_friction", "random_machine", "render", "FINE_HZ"]
+__all__ = ["MachineSpec", "lift_friction", "lift_frictions", "oil_warmup", "random_machine",
+           "render", "FINE_HZ"]
 
 FINE_HZ = 100.0   # internal simulation rate
 G = 9.81
@@ -81,6 +82,18 @@ def lift_friction(oil_temp: float) -> float:
     return 4.0 + 10.0 * float(np.exp(-(oil_temp - 5.0) / 30.0))
 
 
+def lift_frictions(oil_temp: np.ndarray) -> np.ndarray:
+    """:func:`lift_friction` of each temperature of ``oil_temp`` (deg C), bar."""
+    return 4.0 + 10.0 * np.exp(-(np.asarray(oil_temp, dtype=np.float64) - 5.0) / 30.0)
+
+
+def oil_warmup(t: np.ndarray, start: float, working: float, tau: float) -> np.ndarray:
+    """deg C of the hydraulic oil ``t`` s into a run that starts at ``start`` and warms
+    toward ``working`` with the time constant ``tau`` s (first order: the oil takes up
+    the hydraulic losses and the cooler sheds more of them the warmer it gets)."""
+    return working + (start - working) * np.exp(-np.asarray(t, dtype=np.float64) / tau)
+
+
 def random_machine(rng: np.random.Generator, machine_id: str | None = None,
                    max_load: float | None = None) -> MachineSpec:
     m = float(max_load if max_load is not None else rng.uniform(3.0, 10.0))
@@ -120,7 +133,8 @@ def render(spec: MachineSpec, tracks: dict[str, np.ndarray], rng: np.random.Gene
     """Turn fine-grid actuator tracks into sensor columns at ``rate_hz``.
 
     ``tracks`` holds arrays on the FINE_HZ grid: v (true signed m/s), lift, tilt
-    (deg), direction, gear, steer (0-1), dig (0-1), load (t in bucket).
+    (deg), direction, gear, steer (0-1), dig (0-1), load (t in bucket) and, for oil that
+    warms up during the run, lift_friction (bar; else the spec's constant).
     """
     v = _smooth(tracks["v"], 0.4)
     lift = _smooth(tracks["lift"], 0.3)
@@ -137,7 +151,8 @@ def render(spec: MachineSpec, tracks: dict[str, np.ndarray], rng: np.random.Gene
     # lift cylinder: static + inertia + digging reaction
     p_static = spec.static_lift_pressure(lift, load)  # p_empty includes the bucket
     inertia = 0.12 * (spec.bucket_mass + load) / spec.max_load * ddlift
-    p_lift = p_static + inertia + dig * 60.0 + spec.lift_friction * (dlift > 0.5)
+    friction = tracks.get("lift_friction", spec.lift_friction)
+    p_lift = p_static + inertia + dig * 60.0 + friction * (dlift > 0.5)
     lift_up = dlift > 0.5
     curl = dtilt > 1.0
     dump = dtilt < -1.0

@@ -38,6 +38,8 @@ CAN_SUFFIXES = (".log", ".asc", ".blf")
 Signal = tuple[str, str, float, float]
 #: one frame: (time s, arbitration id, data)
 Frame = tuple[float, int, bytes]
+#: optional log columns a CAN mapping may feed (docs/log-format.md)
+OPTIONAL = ("oil_temp",)
 
 
 def _cantools():
@@ -53,6 +55,10 @@ class CanMapping:
     gear: tuple[str, str]
     rate_hz: float = 50.0
     hold: float = 0.5
+    #: the optional columns (OPTIONAL) the mapping feeds, in order
+    optional: tuple[str, ...] = ()
+    #: s: a column's own ``hold`` where its entry sets one (a slow signal)
+    holds: dict[str, float] = field(default_factory=dict)
 
     @staticmethod
     def load(dbc: str | Path, mapping: str | Path) -> CanMapping:
@@ -83,13 +89,21 @@ class CanMapping:
                 raise UsageError(f"{mapping}: [columns] has no {col}")
             add(col, spec["message"], spec["signal"], float(spec.get("scale", 1.0)),
                 float(spec.get("offset", 0.0)))
+        optional = tuple(c for c in OPTIONAL if c in cols)
+        holds = {}
+        for col in optional:
+            spec = cols[col]
+            add(col, spec["message"], spec["signal"], float(spec.get("scale", 1.0)),
+                float(spec.get("offset", 0.0)))
+            if "hold" in spec:
+                holds[col] = float(spec["hold"])
         g = m.get("gear", {})
         if "message" not in g or "signal" not in g:
             raise UsageError(f"{mapping}: [gear] needs message and signal")
         add("_gear", g["message"], g["signal"], 1.0, 0.0)
         r = m.get("resample", {})
         return CanMapping(db, by_id, (g["message"], g["signal"]), float(r.get("rate_hz", 50.0)),
-                          float(r.get("hold", 0.5)))
+                          float(r.get("hold", 0.5)), optional, holds)
 
 
 @dataclass
@@ -111,15 +125,19 @@ class Resampler:
 
     _ORDER = ("shaft_speed", "_gear", "lift_angle", "tilt_angle", "ls_pressure", "fuel_rate")
 
+    def _order(self) -> tuple[str, ...]:
+        """The columns of a row after ``t``: the required, then the mapped optional ones."""
+        return self._ORDER + self.mapping.optional
+
     def _emit_until(self, t: float, inclusive: bool) -> None:
         if self._next is None:
             return
         period = 1.0 / self.mapping.rate_hz
-        hold = self.mapping.hold
+        holds = [self.mapping.holds.get(c, self.mapping.hold) for c in self._order()]
         while self._next < t or (inclusive and self._next <= t):
             g = self._next
             row = [g]
-            for col in self._ORDER:
+            for col, hold in zip(self._order(), holds, strict=True):
                 tv = self._last.get(col)
                 if tv is None:
                     row.append(math.nan)
@@ -132,7 +150,7 @@ class Resampler:
                 elif fresh:
                     self._stale.discard(col)
                 row.append(tv[1] if fresh else math.nan)
-            silent = g - self._last_frame > hold
+            silent = g - self._last_frame > self.mapping.hold
             if silent and not self._silent:
                 self.stats["silences"] += 1
                 log.warning("CAN bus silent since %.3f: samples are gaps", self._last_frame)
@@ -158,7 +176,10 @@ class Resampler:
                             arbitration_id, t)
             return
         for col, sig, scale, offset in cols:
-            self._last[col] = (t, float(values[sig]) * scale + offset)
+            raw = float(values[sig])
+            if col in self.mapping.optional and _not_available(msg, sig, raw):
+                raw = math.nan
+            self._last[col] = (t, raw * scale + offset)
         if self._next is None:
             period = 1.0 / self.mapping.rate_hz
             self._next = math.ceil(t / period) * period
@@ -177,7 +198,16 @@ class Resampler:
                        lift_angle=np.ascontiguousarray(a[:, 3]),
                        tilt_angle=np.ascontiguousarray(a[:, 4]),
                        ls_pressure=np.ascontiguousarray(a[:, 5]),
-                       fuel_rate=np.ascontiguousarray(a[:, 6]))
+                       fuel_rate=np.ascontiguousarray(a[:, 6]),
+                       oil_temp=(np.ascontiguousarray(a[:, 7 + self.mapping.optional.index(
+                           "oil_temp")]) if "oil_temp" in self.mapping.optional else None))
+
+
+def _not_available(msg: Any, sig: str, value: float) -> bool:
+    """J1939 sends a value above the signal's range for "error" (0xFE) and "not
+    available" (0xFF): a gap, not a reading."""
+    mx = msg.get_signal_by_name(sig).maximum
+    return mx is not None and value > mx
 
 
 def read_can_log(path: str | Path, mapping: CanMapping) -> Samples:
@@ -206,7 +236,11 @@ def read_can_log(path: str | Path, mapping: CanMapping) -> Samples:
         raise LogFormatError(f"{path}: no decodable frames of the mapping's messages")
     log.info("%s: %d frames (%d unknown ids, %d undecodable), %d silences", path,
              rs.stats["frames"], rs.stats["unknown"], rs.stats["bad"], rs.stats["silences"])
-    return Samples.concat(parts)
+    out = Samples.concat(parts)
+    if out.oil_temp is not None:
+        from agent.source.logfile import check_oil_temp
+        check_oil_temp(out.oil_temp, str(path))
+    return out
 
 
 class CanBusSource:
@@ -257,6 +291,8 @@ def encode_frames(samples: Samples, mapping: CanMapping,
     out: list[Frame] = []
     t = samples.t
     for name, (fid, msg, cols) in inv.items():
+        if any(col != "_gear" and getattr(samples, col) is None for col, *_ in cols):
+            continue      # an optional column the samples do not have: never sent
         rate = rates.get(name, 50.0)
         grid = np.arange(t[0], t[-1], 1.0 / rate)
         idx = np.clip(np.searchsorted(t, grid, "right") - 1, 0, len(t) - 1)

@@ -60,6 +60,20 @@ class RealtimeLog:
                 time.sleep(self.period / self.speed if self.speed > 1 else self.period)
 
 
+def _optional_number(rec: list[str], idx: dict[str, int], col: str,
+                     line: int) -> float | None:
+    """An optional numeric column of one stdin line: None where the header lacks it,
+    NaN for an empty cell (a gap)."""
+    if col not in idx:
+        return None
+    try:
+        cell = rec[idx[col]].strip()
+        return float(cell) if cell else math.nan
+    except (ValueError, IndexError):
+        raise LogFormatError(f"stdin: line {line}, column {col}: expected a number, "
+                             f"got {rec!r}") from None
+
+
 class StdinCsv:
     """CSV sample lines on a stream (default stdin), header first, one chunk per line as
     it arrives. Each line is validated as it comes; a bad line stops the source with an
@@ -95,15 +109,18 @@ class StdinCsv:
                     self._start_time or time.time()) - vals[0]
                 first = False
             # one line, one chunk: a live stream must not wait for the next line
+            oil = _optional_number(rec, idx, "oil_temp", line)
             yield self._chunk([vals], [rec[idx["operator"]] if "operator" in idx else ""],
-                              line)
+                              line, oil)
 
     @staticmethod
-    def _chunk(rows: list[list[float]], ops: list[str], line: int) -> Samples:
+    def _chunk(rows: list[list[float]], ops: list[str], line: int,
+               oil: float | None = None) -> Samples:
         a = np.array(rows, dtype=np.float64)
         cols: dict[str, np.ndarray | None] = {
             c: np.ascontiguousarray(a[:, k]) for k, c in enumerate(COLUMNS)}
         cols["operator"] = np.array(ops) if any(ops) else None
+        cols["oil_temp"] = None if oil is None else np.full(a.shape[0], oil)
         s = Samples.from_columns(cols)
         validate(s, f"stdin (up to line {line})")
         return s

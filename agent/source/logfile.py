@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import LogFormatError
-from shared.signals import COLUMNS, REQUIRED_COLUMNS, SENSOR_COLUMNS, Samples
+from shared.signals import COLUMNS, OIL_TEMP_RANGE, REQUIRED_COLUMNS, SENSOR_COLUMNS, Samples
 
-__all__ = ["read_log", "validate"]
+__all__ = ["read_log", "validate", "check_oil_temp"]
 
-_NUMERIC = [*COLUMNS, "lift_pressure"]
+_NUMERIC = [*COLUMNS, "lift_pressure", "oil_temp"]
 
 
 def _columns(con, path: Path, is_parquet: bool) -> list[str]:
@@ -228,9 +228,24 @@ def validate(s: Samples, where: str) -> None:
         r = _first(off)
         raise LogFormatError(
             f"{where}: column 'direction', row {r}: expected -1, 0 or 1, found {float(d[r - 1]):g}")
-    for name in (c for c in SENSOR_COLUMNS if c not in ("direction", "lift_pressure")):
+    for name in (c for c in SENSOR_COLUMNS if c not in ("direction", "lift_pressure",
+                                                         "oil_temp")):
         a = getattr(s, name)
         inf = np.isinf(a)
         if inf.any():
             r = _first(inf)
             raise LogFormatError(f"{where}: column '{name}', row {r}: infinite value")
+    if s.oil_temp is not None:
+        check_oil_temp(s.oil_temp, where)
+
+
+def check_oil_temp(a: np.ndarray, where: str) -> None:
+    """``oil_temp`` (degC) within OIL_TEMP_RANGE; NaN is a gap and passes."""
+    lo, hi = OIL_TEMP_RANGE
+    with np.errstate(invalid="ignore"):
+        off = (a < lo) | (a > hi)
+    if off.any():
+        r = _first(off)
+        raise LogFormatError(
+            f"{where}: column 'oil_temp', row {r}: {float(a[r - 1]):g} degC is no hydraulic "
+            f"oil temperature (expected {lo:g} to {hi:g} degC; a Kelvin or Fahrenheit signal?)")

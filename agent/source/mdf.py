@@ -37,22 +37,34 @@ def read_mdf(path: str | Path, mapping: str | Path) -> Samples:
         mdf = MDF(str(path))
     except Exception as e:   # asammdf raises many kinds on a bad file
         raise LogFormatError(f"{path}: not a readable MDF file: {e}") from None
+    optional = [c for c in ("oil_temp",) if c in spec]
     try:
         ref = mdf.get(spec[cols[0]]["channel"])
         t = np.asarray(ref.timestamps, dtype=np.float64)
-        out: dict[str, np.ndarray] = {}
-        for c in cols:
+        out: dict[str, np.ndarray | None] = {}
+        for c in cols + optional:
             ch = spec[c]
             try:
                 sig = mdf.get(ch["channel"])
             except Exception:
+                if c in optional:      # mapped, but not recorded in this file: not known
+                    out[c] = None
+                    continue
                 raise LogFormatError(f"{path}: no channel {ch['channel']!r} (for {c})") from None
-            ts = np.asarray(sig.timestamps, dtype=np.float64)
-            v = np.asarray(sig.samples, dtype=np.float64) * float(ch.get("scale", 1.0)) \
-                + float(ch.get("offset", 0.0))
-            i = np.searchsorted(ts, t, "right") - 1
-            vals = np.where(i >= 0, v[np.clip(i, 0, len(v) - 1)], np.nan)
-            out[c] = vals
+            out[c] = _held(sig, ch, t)
     finally:
         mdf.close()
-    return Samples.from_columns({"t": t, **out})
+    s = Samples.from_columns({"t": t, **out})
+    if s.oil_temp is not None:
+        from agent.source.logfile import check_oil_temp
+        check_oil_temp(s.oil_temp, str(path))
+    return s
+
+
+def _held(sig, ch: dict, t: np.ndarray) -> np.ndarray:
+    """A channel's values (scaled) held onto the time base ``t``; NaN before its first."""
+    ts = np.asarray(sig.timestamps, dtype=np.float64)
+    v = np.asarray(sig.samples, dtype=np.float64) * float(ch.get("scale", 1.0)) \
+        + float(ch.get("offset", 0.0))
+    i = np.searchsorted(ts, t, "right") - 1
+    return np.where(i >= 0, v[np.clip(i, 0, len(v) - 1)], np.nan)
