@@ -2,7 +2,8 @@
 
     front end (clean, rules 1-6) -> Matcher -> estimates -> Cycle
     (the cleaned signals go to the load estimator's history; operator changes to an
-    OperatorTrack)
+    OperatorTrack; the oil temperature, where the log has it, to an OilTemperature,
+    which the load model's temperature term corrects each cycle's load with)
 
 ``Identifier.update(chunk) -> list[Cycle]`` for chunks of any size (the same
 cycles whatever the chunking; a long chunk is fed through in blocks of BLOCK
@@ -18,7 +19,8 @@ import msgspec
 from agent.cycles.matcher import Match, Matcher, ThreadState
 from agent.cycles.patterns import Pattern, default_patterns
 from agent.estimates.distance import loaded_distance, split_kind, unload_window
-from agent.estimates.load import LoadEstimator
+from agent.estimates.load import LoadEstimate, LoadEstimator
+from agent.estimates.temperature import OilTemperature
 from agent.estimates.uncertainty import load_sd
 from agent.events.detector import Event
 from agent.events.frontend import make_frontend
@@ -54,6 +56,9 @@ class Cycle(msgspec.Struct, kw_only=True, omit_defaults=False):
     operator: str | None = None
     #: t, one standard deviation of ``load`` (agent/estimates/uncertainty.py)
     load_sd: float | None = None
+    #: degC, the hydraulic oil at the cycle's load window (agent/estimates/temperature.py);
+    #: None without a load window or without the log's oil_temp column
+    oil_temp: float | None = None
 
 
 class LiveState(msgspec.Struct, kw_only=True):
@@ -83,6 +88,7 @@ class Identifier:
         self._fuel_last = 0.0
         self._last_event: Event | None = None
         self._operators = OperatorTrack()
+        self._oil = OilTemperature(self.params.history)
         self.n_samples = 0
 
     def reset(self) -> None:
@@ -106,6 +112,8 @@ class Identifier:
             self.n_samples += len(k)
         if chunk.operator is not None:
             self._operators.update(chunk.t, chunk.operator)
+        if chunk.oil_temp is not None:
+            self._oil.update(chunk.t, chunk.oil_temp)
         return self._push(events)
 
     def flush(self) -> list[Cycle]:
@@ -139,12 +147,22 @@ class Identifier:
         if m.pattern.estimate_load:
             w = unload_window(m.events, m.word)
             est = self._load.estimate_stats(*w) if w else None
-            load, p = (est.load, est.pressure) if est else (None, None)
+            oil = self._oil.at(*w) if w else None
+            load, p = (self._oil_load(est, oil), est.pressure) if est else (None, None)
             m.extra["load"], m.extra["pressure"], m.extra["estimate"] = load, p, est
+            m.extra["oil_temp"] = oil
             if m.cost > 0 and (load is None
                                or load < APPROX_MIN_LOAD_SHARE * self.profile.max_load):
                 return False
         return True
+
+    def _oil_load(self, est: LoadEstimate, oil: float | None) -> float | None:
+        """The estimate's load, with the load model's temperature term where the profile
+        has one and the cycle's oil temperature is known (else as estimated)."""
+        model = self.profile.load_model
+        if est.pressure is None or oil is None or model.temp_coeff is None:
+            return est.load
+        return max(model.load(est.pressure, oil), 0.0)
 
     def _finish(self, m: Match) -> Cycle:
         first = m.events[0]
@@ -169,6 +187,7 @@ class Identifier:
             duration=round(end_t - first.t, 3), edits=m.cost,
             pressure=_round(m.extra.get("pressure"), 1),
             operator=self._operators.at(first.t), load_sd=_round(sd, 3),
+            oil_temp=_round(m.extra.get("oil_temp"), 1),
         )
 
 

@@ -110,8 +110,14 @@ class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
 PUMP_MARGINS = ("none", "standby")
 
 
+#: degC: a ``temp_ref`` outside this range is refused (shared.signals.OIL_TEMP_RANGE)
+TEMP_REF_RANGE = (-50.0, 150.0)
+
+
 class LoadModel(msgspec.Struct, frozen=True, kw_only=True):
-    """Equation (8): load (t) = a * p_theta (bar) + b."""
+    """Equation (8): load (t) = a * p_theta (bar) + b; with a temperature term,
+    load = a * (p_theta - temp_coeff * (oil_temp - temp_ref)) + b: the pressure read at
+    the cycle's oil temperature brought to the reference temperature first."""
 
     a: float
     b: float
@@ -120,9 +126,22 @@ class LoadModel(msgspec.Struct, frozen=True, kw_only=True):
     #: how a and b were fitted in the field (``loader-agent calibrate``): date, buckets,
     #: rmse_t, loo_rmse_t, ...; empty for a static map or a maker's a and b
     fitted: tuple[tuple[str, Any], ...] = ()
+    #: bar/degC: how much more the sensor reads during a lift per degree of oil above
+    #: ``temp_ref`` (negative: the lift friction falls as the oil warms); None: no term
+    temp_coeff: float | None = None
+    #: degC: the oil temperature a and b hold at (None with temp_coeff None)
+    temp_ref: float | None = None
 
-    def load(self, pressure: float) -> float:
-        return self.a * pressure + self.b
+    def corrected(self, pressure: float, oil_temp: float | None = None) -> float:
+        """``pressure`` (bar) brought to ``temp_ref``: unchanged without a temperature term
+        or an oil temperature (None or NaN)."""
+        if self.temp_coeff is None or self.temp_ref is None or oil_temp is None \
+                or not math.isfinite(oil_temp):
+            return pressure
+        return pressure - self.temp_coeff * (oil_temp - self.temp_ref)
+
+    def load(self, pressure: float, oil_temp: float | None = None) -> float:
+        return self.a * self.corrected(pressure, oil_temp) + self.b
 
 
 class MachineProfile(msgspec.Struct, frozen=True, kw_only=True):
@@ -146,6 +165,8 @@ class _LoadTable(msgspec.Struct, kw_only=True):
     b: float | None = None
     calibration: list[tuple[float, float]] = []
     pump_margin: str = "none"
+    temp_coeff: float | None = None
+    temp_ref: float | None = None
     fitted: dict[str, str | int | float | list[float]] = {}
 
 
@@ -171,6 +192,19 @@ def fit_affine(calibration: list[tuple[float, float]]) -> tuple[float, float]:
     return a, (sy - a * sx) / n
 
 
+def _check_temp_term(lm: _LoadTable, source: str) -> None:
+    if (lm.temp_coeff is None) != (lm.temp_ref is None):
+        raise ProfileError(f"{source}: load_model needs both temp_coeff and temp_ref, or "
+                           "neither")
+    if lm.temp_coeff is not None and not math.isfinite(lm.temp_coeff):
+        raise ProfileError(f"{source}: load_model.temp_coeff must be a finite number "
+                           f"(bar/degC), got {lm.temp_coeff}")
+    lo, hi = TEMP_REF_RANGE
+    if lm.temp_ref is not None and not lo <= lm.temp_ref <= hi:
+        raise ProfileError(f"{source}: load_model.temp_ref must lie in {lo:g} to {hi:g} degC, "
+                           f"got {lm.temp_ref}")
+
+
 def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachineProfile:
     """Validate a decoded TOML document; errors name the file and the key."""
     try:
@@ -187,6 +221,7 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
     if lm.pump_margin not in PUMP_MARGINS:
         raise ProfileError(f"{source}: load_model.pump_margin must be one of "
                            f"{', '.join(PUMP_MARGINS)}, got {lm.pump_margin!r}")
+    _check_temp_term(lm, source)
     a, b = lm.a, lm.b
     if a is None or b is None:
         if (a is None) != (b is None):
@@ -204,7 +239,8 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
         id=m.id, model=m.model, max_load=m.max_load,
         metres_per_shaft_rad=m.metres_per_shaft_rad,
         load_model=LoadModel(a=a, b=b, calibration=tuple(lm.calibration),
-                             pump_margin=lm.pump_margin, fitted=tuple(lm.fitted.items())),
+                             pump_margin=lm.pump_margin, fitted=tuple(lm.fitted.items()),
+                             temp_coeff=lm.temp_coeff, temp_ref=lm.temp_ref),
         identifier=ident,
     )
 
@@ -254,6 +290,9 @@ def dump_profile(p: MachineProfile, identifier: dict[str, Any] | None = None) ->
         out.append(f"calibration = {_toml_value([list(c) for c in m.calibration])}")
     if m.pump_margin != "none":
         out.append(f"pump_margin = {_toml_value(m.pump_margin)}")
+    if m.temp_coeff is not None and m.temp_ref is not None:
+        out += [f"temp_coeff = {_toml_value(m.temp_coeff)}",
+                f"temp_ref = {_toml_value(m.temp_ref)}"]
     if m.fitted:
         out += ["", "[load_model.fitted]"] + [f"{k} = {_toml_value(v)}" for k, v in m.fitted]
     if identifier:
