@@ -174,11 +174,16 @@ def test_calibrate_on_twelve_weighed_buckets(families, fam, tmp_path):
                         str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stderr.count("line ") == 12 and "leave-one-out" in r.stderr
+    # the run's oil stayed at 15 C: a and b only, said in one line; the table shows it
+    assert ("a and b fitted without a temperature term: the buckets' oil temperature "
+            "spans") in r.stderr and "oil C" in r.stderr
     new = load_profile(out)
     before = load_profile(cp["profile"])
     assert (new.id, new.model, new.max_load) == (before.id, before.model, before.max_load)
     fitted = dict(new.load_model.fitted)
     assert fitted["buckets"] == 12 and fitted["rmse_t"] < 0.03 * new.max_load
+    assert new.load_model.temp_coeff is None and fitted["temp_term"] == "none"
+    assert 14.0 <= fitted["oil_temp_c"][0] <= fitted["oil_temp_c"][1] <= 16.0
     assert new.load_model.pump_margin == before.load_model.pump_margin
     # a later log of the same machine (other seed, same oil temperature)
     rmse, tonnage = _errors(new, ep["log"], ev.truth)
@@ -197,3 +202,123 @@ def test_calibrate_errors_are_one_line(families, tmp_path):
     assert r.stderr.strip().splitlines() == [
         "error: line 2 (1-3 s): no identified loading cycle in this span"]
     assert not (tmp_path / "x.toml").exists()
+
+
+# -- the temperature term -----------------------------------------------------------------
+
+
+def _temp_cycles(p, temps):
+    return [C(kind="short_loading", start=40 * i, end=40 * i + 30, pressure=x, load=None,
+              oil_temp=t) for i, (x, t) in enumerate(zip(p, temps, strict=True))]
+
+
+def _warm_buckets(slope=-0.15, span=(15.0, 55.0), noise=0.05, seed=3):
+    """12 buckets: load = 0.05 (p - slope (T - 35)) - 3, plus scale noise (t)."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(90, 190, 12)
+    temps = np.round(np.linspace(*span, 12))
+    loads = 0.05 * (p - slope * (temps - 35.0)) - 3.0 + rng.normal(0, noise, 12)
+    return p, temps, loads
+
+
+def test_fit_recovers_the_temperature_term_from_hand_built_buckets():
+    from agent.calibrate import MIN_TEMP_SPAN
+    p, temps, loads = _warm_buckets(noise=0.0)
+    f = fit(_buckets(loads), _temp_cycles(p, temps), max_load=8.0)
+    assert f.temp_coeff == pytest.approx(-0.15) and f.temp_ref == pytest.approx(35.0)
+    assert (f.a, f.b) == pytest.approx((0.05, -3.0)) and f.loo_rmse < 1e-9
+    assert f.loo_ab is not None and f.loo_ab > 0.05
+    assert f.note.startswith("oil temperature 15-55 C: temperature term fitted, -0.150 "
+                             "bar/degC at 35 C")
+    # with scale noise the term still wins its leave-one-out comparison
+    p, temps, loads = _warm_buckets()
+    f = fit(_buckets(loads), _temp_cycles(p, temps), max_load=8.0)
+    assert f.temp_coeff == pytest.approx(-0.15, abs=0.05) and f.loo_rmse < f.loo_ab
+    # just under the minimum span: a and b only, and why
+    p, temps, loads = _warm_buckets(span=(30.0, 30.0 + MIN_TEMP_SPAN - 1))
+    f = fit(_buckets(loads), _temp_cycles(p, temps), max_load=8.0)
+    assert f.temp_coeff is None and f.note == (
+        "a and b fitted without a temperature term: the buckets' oil temperature spans "
+        f"{MIN_TEMP_SPAN - 1:.0f} C (30-54 C), less than {MIN_TEMP_SPAN:.0f} C")
+    p, temps, loads = _warm_buckets(span=(30.0, 30.0 + MIN_TEMP_SPAN))
+    assert fit(_buckets(loads), _temp_cycles(p, temps), 8.0).temp_coeff is not None
+
+
+def test_a_term_that_does_not_lower_the_leave_one_out_rmse_is_not_kept():
+    p, temps, loads = _warm_buckets(slope=0.0, noise=0.08, seed=5)
+    f = fit(_buckets(loads), _temp_cycles(p, temps), max_load=8.0)
+    assert f.temp_coeff is None
+    assert "the temperature term does not lower the leave-one-out RMSE" in f.note
+    assert f.loo_rmse == pytest.approx(f.loo_ab)
+
+
+def test_without_temperatures_an_existing_term_is_kept_and_applied():
+    p, temps, loads = _warm_buckets(noise=0.0)
+    f = fit(_buckets(loads), _temp_cycles(p, [None] * 12), max_load=8.0)
+    assert f.temp_coeff is None and f.note.endswith("the log has no oil temperature")
+    gap = list(temps)
+    gap[3] = None
+    assert "1 bucket(s) without an oil temperature" in fit(
+        _buckets(loads), _temp_cycles(p, gap), 8.0).note
+    # buckets at 20-30 C, the profile's term known: fitted through the corrected pressures
+    p, temps, loads = _warm_buckets(span=(20.0, 30.0), noise=0.0)
+    f = fit(_buckets(loads), _temp_cycles(p, temps), 8.0, keep=(-0.15, 35.0))
+    assert (f.temp_coeff, f.temp_ref) == (-0.15, 35.0)
+    assert (f.a, f.b) == pytest.approx((0.05, -3.0)) and f.rmse < 1e-9
+    assert f.note.endswith("kept the profile's temp_coeff -0.150 bar/degC at 35 C")
+
+
+def test_the_cycle_oil_temperature_and_its_stream():
+    from agent.estimates.temperature import STALE, OilTemperature, cycle_oil_temp
+    t = np.arange(0.0, 100.0, 1.0)
+    temp = 20.0 + 0.1 * t
+    temp[50:60] = np.nan                                   # a gap
+    assert cycle_oil_temp(t, temp, 10.0, 20.0) == pytest.approx(21.5)   # the median
+    assert cycle_oil_temp(t, temp, 52.0, 58.0) == pytest.approx(24.9)   # the last before
+    assert cycle_oil_temp(t, temp, 150.0, 160.0) is None              # none in STALE
+    assert cycle_oil_temp(t, temp, 150.0, 99.0 + STALE) == pytest.approx(29.9)
+    assert cycle_oil_temp(t, np.full(100, np.nan), 10.0, 20.0) is None
+    whole = OilTemperature(300.0)
+    whole.update(t, temp)
+    parts = OilTemperature(300.0)
+    for k in range(0, 100, 7):
+        parts.update(t[k:k + 7], temp[k:k + 7])
+    for w in ((10.0, 20.0), (52.0, 58.0), (0.0, 99.0)):
+        assert whole.at(*w) == parts.at(*w) == cycle_oil_temp(t, temp, *w)
+    assert OilTemperature(300.0).at(10.0, 20.0) is None      # no column: not known
+    short = OilTemperature(240.0)                              # memory: the history only
+    t2 = np.arange(0.0, 2000.0, 0.02)
+    for k in range(0, t2.shape[0], 5000):
+        short.update(t2[k:k + 5000], np.full(5000, 30.0))
+    assert len(short._hist) < (240.0 + 2 * 100.0) / 0.02
+
+
+def test_the_identifier_corrects_each_cycle_by_its_oil_temperature():
+    import dataclasses
+
+    from agent.identifier import identify
+    from shared.profile import LoadModel
+    from tests.conftest import profile_of
+    sim = simulate(Scenario("oil", "intermediate", "gravel", "short", duration=400, seed=8,
+                            oil_temp=20.0))
+    prof = profile_of(sim)
+    s = sim.samples()
+    assert s.oil_temp is not None and np.median(s.oil_temp) == 20.0
+    plain = identify(s, prof)
+    lm = prof.load_model
+    term = msgspec.structs.replace(prof, load_model=LoadModel(
+        a=lm.a, b=lm.b, pump_margin=lm.pump_margin, temp_coeff=-0.2, temp_ref=40.0))
+    warm = identify(s, term)
+    loads = [(c, d) for c, d in zip(plain, warm, strict=True) if c.load is not None]
+    assert len(loads) >= 5
+    for c, d in loads:
+        assert c.oil_temp is not None and 19.0 <= c.oil_temp <= 21.0
+        # 20 C below temp_ref: the sensor read 0.2 x (40 - oil) bar of friction more
+        want = lm.a * (c.pressure - 0.2 * (40.0 - c.oil_temp)) + lm.b
+        assert d.load == pytest.approx(max(want, 0.0), abs=0.002)
+        assert d.pressure == c.pressure
+    # a log without the column: the cycles of the profile without the term
+    bare = dataclasses.replace(s, oil_temp=None)
+    assert [(c.start, c.load) for c in identify(bare, term)] == [
+        (c.start, c.load) for c in plain]
+    assert all(c.oil_temp is None for c in identify(bare, term))

@@ -174,3 +174,52 @@ def test_one_column_list_for_samples_and_logs(tmp_path):
     s = read_log(path)
     assert s.oil_temp is not None and 19.0 <= s.oil_temp.min() < s.oil_temp.max()
     assert s.oil_temp.max() <= 50.0 - 30.0 * np.exp(-s.t[-1] / 900.0) + 1.5   # warming
+
+
+# -- the optional oil_temp column --------------------------------------------------------
+
+
+def test_oil_temp_is_read_with_gaps_and_missing_means_not_known(tmp_path):
+    s = read_log(write(tmp_path, [r + c for r, c in zip(GOOD, (",41.5", ",", ",NaN"),
+                                                            strict=True)],
+                       header=HEADER + ",oil_temp"))
+    assert s.oil_temp is not None
+    np.testing.assert_allclose(s.oil_temp, [41.5, np.nan, np.nan])   # empty, NaN: gaps
+    assert read_log(write(tmp_path, GOOD, name="no.csv")).oil_temp is None
+    pq = tmp_path / "log.parquet"
+    src = write(tmp_path, [r + ",40" for r in GOOD], header=HEADER + ",oil_temp", name="p.csv")
+    duckdb.sql(f"COPY (SELECT * FROM read_csv('{src}')) TO '{pq}' (FORMAT parquet)")
+    np.testing.assert_allclose(read_log(pq).oil_temp, [40, 40, 40])
+
+
+@pytest.mark.parametrize("value, row", [("313.2", 2), ("-60", 3), ("inf", 2)])
+def test_an_implausible_oil_temp_names_file_column_and_row(tmp_path, value, row):
+    rows = [r + ",40" for r in GOOD]
+    rows[row - 1] = GOOD[row - 1] + "," + value
+    p = write(tmp_path, rows, header=HEADER + ",oil_temp")
+    with pytest.raises(LogFormatError, match=rf"log.csv: column 'oil_temp', row {row}: "
+                                             r".* degC is no hydraulic oil temperature"):
+        read_log(p)
+    # the limits themselves are plausible
+    ok = [r + c for r, c in zip(GOOD, (",-50", ",150", ",20"), strict=True)]
+    assert read_log(write(tmp_path, ok, header=HEADER + ",oil_temp")).oil_temp[1] == 150
+
+
+def test_stdin_reads_oil_temp(tmp_path):
+    import io
+
+    from agent.source.live import StdinCsv
+    text = HEADER + ",oil_temp\n" + "\n".join(r + c for r, c in zip(GOOD, (",30", ",", ",31"),
+                                                                     strict=True)) + "\n"
+    chunks = list(StdinCsv(io.StringIO(text), start_time=0.0).chunks())
+    got = np.concatenate([c.oil_temp for c in chunks])
+    np.testing.assert_allclose(got, [30, np.nan, 31])
+    assert all(c.oil_temp is None for c in StdinCsv(io.StringIO(HEADER + "\n" + GOOD[0]),
+                                                    start_time=0.0).chunks())
+    with pytest.raises(LogFormatError, match="stdin .*line 2.*oil_temp.*200"):
+        list(StdinCsv(io.StringIO(HEADER + ",oil_temp\n" + GOOD[0] + ",200\n"),
+                      start_time=0.0).chunks())
+    with pytest.raises(LogFormatError, match="stdin: line 2, column oil_temp: expected a "
+                                             "number"):
+        list(StdinCsv(io.StringIO(HEADER + ",oil_temp\n" + GOOD[0] + ",warm\n"),
+                      start_time=0.0).chunks())

@@ -53,3 +53,41 @@ def test_missing_keys_and_bad_toml(tmp_path):
     d["load_model"] = {"a": 0.03}
     with pytest.raises(ProfileError, match="both a and b"):
         parse_profile(d)
+
+
+def test_the_temperature_term_corrects_the_pressure_to_temp_ref():
+    import math
+
+    from shared.profile import LoadModel, dump_profile
+    m = LoadModel(a=0.04, b=-2.0, temp_coeff=-0.15, temp_ref=40.0)
+    # 20 C oil: the sensor read 0.15 x 20 = 3 bar of friction more than at 40 C
+    assert m.corrected(150.0, 20.0) == pytest.approx(147.0)
+    assert m.load(150.0, 20.0) == pytest.approx(0.04 * 147.0 - 2.0)
+    assert m.load(150.0, 60.0) == pytest.approx(0.04 * 153.0 - 2.0)
+    assert m.load(150.0, 40.0) == m.load(150.0) == pytest.approx(4.0)
+    for unknown in (None, math.nan):                   # no temperature: as at temp_ref
+        assert m.load(150.0, unknown) == pytest.approx(4.0)
+    plain = LoadModel(a=0.04, b=-2.0)                  # no term: the oil changes nothing
+    assert plain.load(150.0, 20.0) == plain.load(150.0) == pytest.approx(4.0)
+    d = profile_dict()
+    d["load_model"].update(temp_coeff=-0.15, temp_ref=40.0)
+    p = parse_profile(d)
+    assert (p.load_model.temp_coeff, p.load_model.temp_ref) == (-0.15, 40.0)
+    import tomllib
+    again = parse_profile(tomllib.loads(dump_profile(p)))
+    assert again.load_model == p.load_model
+    assert "temp_coeff" not in dump_profile(parse_profile(profile_dict()))
+
+
+@pytest.mark.parametrize("keys, needle", [
+    ({"temp_coeff": -0.1}, "both temp_coeff and temp_ref"),
+    ({"temp_ref": 40.0}, "both temp_coeff and temp_ref"),
+    ({"temp_coeff": float("nan"), "temp_ref": 40.0}, "temp_coeff must be a finite"),
+    ({"temp_coeff": -0.1, "temp_ref": 313.0}, r"temp_ref must lie in -50 to 150 degC"),
+    ({"temp_coeff": "x", "temp_ref": 40.0}, "temp_coeff"),
+])
+def test_a_bad_temperature_term_is_refused(keys, needle):
+    d = profile_dict()
+    d["load_model"].update(keys)
+    with pytest.raises(ProfileError, match=needle):
+        parse_profile(d, "m.toml")

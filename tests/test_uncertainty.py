@@ -72,9 +72,10 @@ MACHINE = 77
 
 
 def _sim(tmp, name, *, seed, hydraulics, oil, operator="intermediate", duration=900,
-         material="gravel"):
+         material="gravel", warm_to=None):
     sim = simulate(Scenario(name, operator, material, "short", duration=duration, seed=seed,
-                            hydraulics=hydraulics, oil_temp=oil, machine_seed=MACHINE))
+                            hydraulics=hydraulics, oil_temp=oil, machine_seed=MACHINE,
+                            warm_to=warm_to))
     return sim, write_log(sim, tmp / name, "log")
 
 
@@ -265,14 +266,21 @@ def test_an_old_database_file_gets_the_column(tmp_path):
 # -- oil temperature ----------------------------------------------------------------------
 
 
-def _calibrated(tmp, fam, oil):
-    _, cp = _sim(tmp, f"{fam}-cal{oil:g}", seed=31, hydraulics=fam, oil=oil,
-                 operator="calibration", duration=600)
+def _calibrated(tmp, fam, oil, warm_to=None, seed=31):
+    """Calibrated on 12 weighed buckets: the first 12 of a 600 s run at a constant oil
+    temperature, or 12 spread over a 2400 s cold start warming from ``oil`` toward
+    ``warm_to`` (time constant 900 s)."""
+    _, cp = _sim(tmp, f"{fam}-cal{oil:g}-{warm_to}-{seed}", seed=seed, hydraulics=fam,
+                 oil=oil, operator="calibration", duration=600 if warm_to is None else 2400,
+                 warm_to=warm_to)
     raw = load_profile(cp["profile"])
-    buckets = read_known(cp["known"])[:12]
+    known = read_known(cp["known"])
+    buckets = (known[:12] if warm_to is None else
+               [known[i] for i in np.linspace(0, len(known) - 1, 12).round().astype(int)])
     f = fit(buckets, pair(buckets, identify(read_log(cp["log"]), raw)), raw.max_load)
     return msgspec.structs.replace(raw, load_model=msgspec.structs.replace(
-        raw.load_model, a=f.a, b=f.b, fitted=(("loo_rmse_t", f.loo_rmse),)))
+        raw.load_model, a=f.a, b=f.b, temp_coeff=f.temp_coeff, temp_ref=f.temp_ref,
+        fitted=(("loo_rmse_t", f.loo_rmse),)))
 
 
 def _accuracy(tmp, prof, fam, oil, seed):
@@ -300,12 +308,39 @@ def test_calibrated_at_working_temperature_holds_from_40_to_60_c(tmp_path, fam):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 10's target is missed for a calibration "
-                   "far from the working temperature: the production signals carry no "
-                   "hint of the lift friction (docs/calibration.md)")
+                   "at one cold oil temperature: its buckets span no temperature, so the "
+                   "temperature term cannot be fitted, and the production signals carry "
+                   "no other hint of the lift friction (docs/calibration.md)")
 def test_calibrated_cold_holds_warm_logs(tmp_path):
     prof = _calibrated(tmp_path, "margin", 15.0)
+    assert prof.load_model.temp_coeff is None
     rmse, tonnage = _accuracy(tmp_path, prof, "margin", 60.0, seed=32)
     assert rmse <= 0.03 and abs(tonnage) <= 0.015, (rmse, tonnage)
+
+
+@pytest.mark.parametrize("fam", ["lineloss", "margin"])
+def test_calibrated_during_a_warm_up_holds_40_and_60_c(tmp_path, fam):
+    """docs/calibration.md: calibrated on 12 buckets weighed during a cold start (oil
+    15 C warming toward 55 C), with the temperature term; logs at 40 C and 60 C (other
+    seeds) within 3% of max_load RMSE and 1.5% of tonnage."""
+    prof = _calibrated(tmp_path, fam, 15.0, warm_to=55.0)
+    assert prof.load_model.temp_coeff is not None and prof.load_model.temp_coeff < 0
+    for oil in (40.0, 60.0):
+        rmse, tonnage = _accuracy(tmp_path, prof, fam, oil, seed=32)
+        assert rmse <= 0.03 and abs(tonnage) <= 0.015, (oil, rmse, tonnage)
+
+
+def test_warm_up_calibrations_of_other_runs(tmp_path):
+    """Four more warm-up calibrations (other runs of the same machine): 40 C holds the
+    target in each; 60 C, 5 C beyond the warmest bucket, holds 3% RMSE but the linear
+    term's extrapolation reads up to about 3% of tonnage high (docs/calibration.md)."""
+    for seed in (41, 51, 61, 71):
+        prof = _calibrated(tmp_path, "margin", 15.0, warm_to=55.0, seed=seed)
+        assert prof.load_model.temp_coeff is not None
+        rmse, tonnage = _accuracy(tmp_path, prof, "margin", 40.0, seed=32)
+        assert rmse <= 0.03 and abs(tonnage) <= 0.015, (seed, 40, rmse, tonnage)
+        rmse, tonnage = _accuracy(tmp_path, prof, "margin", 60.0, seed=32)
+        assert rmse <= 0.03 and -0.015 <= tonnage <= 0.03, (seed, 60, rmse, tonnage)
 
 
 def test_identify_widens_edited_cycles_and_replay_sends_load_sd():
