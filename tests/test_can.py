@@ -166,3 +166,36 @@ def test_identify_command_reads_a_candump_file(sim, mapping, tmp_path):
                           "--can-map", str(DEPLOY / "can-mapping.toml")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "cannot load the DBC" in bad.stderr
+
+
+def test_oil_temp_through_j1939_vehicle_fluids(mapping, tmp_path):
+    """oil_temp as SPN 1638 at 1 Hz: held 5 s (never a gap between frames), 0xFF (not
+    available) a gap; samples without it send no VF frame."""
+    assert mapping.optional == ("oil_temp",) and mapping.holds == {"oil_temp": 5.0}
+    s = simulate(Scenario("oil", "intermediate", "gravel", "short", duration=120,
+                          rate_hz=50, seed=4, oil_temp=20.0, warm_to=60.0)).samples()
+    frames = encode_frames(s, mapping, {"ETC1": 50.0, "LOADER_HYD": 50.0, "ETC2": 10.0,
+                                        "LFE": 20.0, "VF": 1.0})
+    vf = mapping.db.get_message_by_name("VF").frame_id
+    assert 100 < sum(f[1] == vf for f in frames) < 300
+    got = read_can_log(write_candump(frames, tmp_path / "oil.log"), mapping)
+    assert got.oil_temp is not None
+    ok = got.t > got.t[0] + 1.0
+    assert np.isfinite(got.oil_temp[ok]).all()
+    ref = np.interp(got.t[ok], s.t, s.oil_temp)
+    assert np.abs(got.oil_temp[ok] - ref).max() <= 2.0    # held a second, 1 degC steps
+    bad = [(t, fid, b"\xff" * 8 if fid == vf and 30 < t < 40 else d) for t, fid, d in frames]
+    gaps = read_can_log(write_candump(bad, tmp_path / "na.log"), mapping)
+    assert np.isnan(gaps.oil_temp[(gaps.t > 31) & (gaps.t < 40)]).all()
+    plain = encode_frames(samples_of(simulate(Scenario("p", duration=60, seed=4))), mapping)
+    assert not any(f[1] == vf for f in plain)
+
+
+def test_an_implausible_oil_temp_on_the_bus_names_the_log(mapping, tmp_path):
+    s = simulate(Scenario("oil", "intermediate", "gravel", "short", duration=60,
+                          rate_hz=50, seed=4, oil_temp=20.0)).samples()
+    s.oil_temp[:] = 200.0                       # in the DBC's range, no oil's
+    path = write_candump(encode_frames(s, mapping, {"VF": 1.0}), tmp_path / "hot.log")
+    from shared.errors import LogFormatError
+    with pytest.raises(LogFormatError, match=r"hot.log: column 'oil_temp', row \d+: 200 degC"):
+        read_can_log(path, mapping)

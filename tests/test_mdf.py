@@ -43,3 +43,16 @@ def test_mdf4_gives_the_cycles_of_the_csv(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "agent.cli.main", "identify", str(path),
                           "--machine", str(pf)], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "needs --mdf-map" in bad.stderr
+
+
+def test_mdf4_carries_oil_temp_when_recorded(tmp_path):
+    import numpy as np
+    s = simulate(Scenario("oil", "intermediate", "gravel", "short", duration=120,
+                          rate_hz=50, seed=6, oil_temp=20.0, warm_to=60.0)).samples()
+    got = read_mdf(write_mf4(s, tmp_path / "oil.mf4"), DEPLOY / "mdf-mapping.toml")
+    assert got.oil_temp is not None
+    ref = np.interp(got.t, s.t, s.oil_temp)                    # held between recordings
+    assert np.isfinite(got.oil_temp).all() and np.abs(got.oil_temp - ref).max() <= 2.0
+    plain = simulate(Scenario("p", duration=60, seed=6)).samples()
+    got = read_mdf(write_mf4(plain, tmp_path / "plain.mf4"), DEPLOY / "mdf-mapping.toml")
+    assert got.oil_temp is None                               # not recorded: not known
