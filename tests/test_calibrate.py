@@ -274,6 +274,9 @@ def test_the_cycle_oil_temperature_and_its_stream():
     temp = 20.0 + 0.1 * t
     temp[50:60] = np.nan                                   # a gap
     assert cycle_oil_temp(t, temp, 10.0, 20.0) == pytest.approx(21.5)   # the median
+    spiked = temp.copy()
+    spiked[12] = 90.0                                      # one bad reading moves it a step
+    assert cycle_oil_temp(t, spiked, 10.0, 20.0) == pytest.approx(21.6)
     assert cycle_oil_temp(t, temp, 52.0, 58.0) == pytest.approx(24.9)   # the last before
     assert cycle_oil_temp(t, temp, 150.0, 160.0) is None              # none in STALE
     assert cycle_oil_temp(t, temp, 150.0, 99.0 + STALE) == pytest.approx(29.9)
