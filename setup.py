@@ -1,4 +1,4 @@
-"""The build hook of the compiled cores; everything else is in pyproject.toml.
+"""The compiled cores and their build hook; everything else is in pyproject.toml.
 
 The three cores (agent/accel says which) are optional extensions: where one cannot be
 built (no C compiler, no Python headers) the install goes on and the agent runs the
@@ -12,8 +12,27 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-from setuptools import setup
+from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
+
+
+def _core(name: str, sources: list[str], headers: list[str]) -> Extension:
+    """A compiled core: optional (the Python reference runs where it is not built),
+    built with the generated seam header on its include path."""
+    return Extension(name, sources, optional=True, include_dirs=["agent/accel"],
+                     depends=["agent/accel/seam.h", *headers], extra_compile_args=["-O2"])
+
+
+#: the event detector, the matcher's thread set and the load estimator
+CORES = [
+    _core("agent.events._fastdetect",
+          ["agent/events/fastdetect.c", "agent/events/fastdetect_module.c"],
+          ["agent/events/fastdetect.h"]),
+    _core("agent.cycles._fastmatch",
+          ["agent/cycles/fastmatch.c", "agent/cycles/fastmatch_module.c"],
+          ["agent/cycles/fastmatch.h"]),
+    _core("agent.estimates._fastload", ["agent/estimates/fastload.c"], []),
+]
 
 
 class OptionalBuildExt(build_ext):
@@ -37,4 +56,4 @@ class OptionalBuildExt(build_ext):
 
 
 if __name__ == "__main__":
-    setup(cmdclass={"build_ext": OptionalBuildExt})
+    setup(ext_modules=CORES, cmdclass={"build_ext": OptionalBuildExt})
