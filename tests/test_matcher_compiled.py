@@ -26,7 +26,8 @@ STRESS = parse_patterns({"pattern": [
      "max_edits": 2, "pause_max": 20.0, "max_duration": 120.0, "estimate_load": True},
     {"kind": "cleaning", "regex": "f l* (u b | b u)", "priority": 20, "max_edits": 1,
      "edit_letters": "fbu", "max_duration": 60.0},
-    {"kind": "carry", "regex": "f l b (f | b)* u", "priority": 20, "pause_max": 5.0},
+    {"kind": "carry", "regex": "f l b (f | b)* u", "priority": 20, "pause_max": 5.0,
+     "min_lead": 2.0},
     {"kind": "dormant", "regex": "d+ a", "priority": 10},
 ]}, "stress")
 

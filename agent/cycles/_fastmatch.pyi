@@ -10,13 +10,13 @@ DETECTOR_PARAMS: tuple[str, ...]
 LIFT_GATES: tuple[str, ...]
 LOAD_WINDOW: tuple[str, ...]
 
-_Table = tuple[int, int, float, float, list[int], list[bool], list[bool],
+_Table = tuple[int, int, float, float, float, list[int], list[bool], list[bool],
                list[list[list[int]]], list[list[list[int]]]]
 _Accepted = tuple[int, str, tuple[int, ...], int, int]
 _Exported = tuple[int, int, int, float, int, str, tuple[int, ...], float | None, bool]
 
 def new(tables: Sequence[_Table], /) -> CapsuleType:
-    """A thread set for the patterns (matcher.pattern_tables)."""
+    """A thread set for the patterns (tables.pattern_tables)."""
 
 def step(h: CapsuleType, i: int, code: int, t: float, optional: bool, /) -> list[_Accepted]: ...
 def drop_upto(h: CapsuleType, idx: int, /) -> None: ...

@@ -17,7 +17,7 @@
 void fm_free(fm_state *s) {
     if (!s) return;
     free(s->base); free(s->priority); free(s->max_edits); free(s->pause_max); free(s->max_dur);
-    free(s->edit_mask); free(s->accept); free(s->follows);
+    free(s->min_lead); free(s->edit_mask); free(s->accept); free(s->follows);
     free(s->soff); free(s->stgt); free(s->koff); free(s->ktgt);
     free(s->th); free(s->nx); free(s->slot); free(s->nodes);
     free(s);
@@ -100,6 +100,10 @@ int fm_step(fm_state *s, int64_t i, int code, double t, int optional, int *acc) 
         const thread_t *th = &s->th[k];
         int P = th->pat;
         if (t - th->start_t > s->max_dur[P]) continue;
+        if (th->len == 1 && t - th->start_t < s->min_lead[P]) {
+            if (optional) add(s, th);  /* too soon after the first event: skipped, or the end */
+            continue;
+        }
         if (!isnan(th->paused)) {
             if (optional) add(s, th);
             else if (code == EV_A && t - th->paused <= s->pause_max[P]) {

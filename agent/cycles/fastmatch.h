@@ -31,6 +31,7 @@ typedef struct {
     int *base;                 /* first global state of each pattern */
     int *priority, *max_edits;
     double *pause_max, *max_dur;
+    double *min_lead;          /* s: a thread's second event at least this after its first */
     uint8_t *edit_mask;        /* per pattern: bit c set if event code c may be an edit */
     uint8_t *accept, *follows; /* per global state */
     int *soff, *stgt, *koff, *ktgt;   /* CSR (global state * NLET + letter) -> states */

@@ -74,8 +74,8 @@ static int csr(PyObject *tab, fm_state *s, int P, int nq, int *off, int **tgt, i
     return 0;
 }
 
-/* new([(priority, max_edits, pause_max, max_duration, edit_codes, accept[nq], follows[nq],
-        step[nq][6][...], skip[nq][6][...]), ...]) -> handle */
+/* new([(priority, max_edits, pause_max, max_duration, min_lead, edit_codes, accept[nq],
+        follows[nq], step[nq][6][...], skip[nq][6][...]), ...]) -> handle */
 static PyObject *py_new(PyObject *self, PyObject *args) {
     PyObject *pats;
     if (!PyArg_ParseTuple(args, "O!", &PyList_Type, &pats)) return NULL;
@@ -88,14 +88,16 @@ static PyObject *py_new(PyObject *self, PyObject *args) {
     s->max_edits = (int *)calloc((size_t)np + 1, sizeof(int));
     s->pause_max = (double *)calloc((size_t)np + 1, sizeof(double));
     s->max_dur = (double *)calloc((size_t)np + 1, sizeof(double));
+    s->min_lead = (double *)calloc((size_t)np + 1, sizeof(double));
     s->edit_mask = (uint8_t *)calloc((size_t)np + 1, 1);
     if (!s->base || !s->priority || !s->max_edits || !s->pause_max || !s->max_dur ||
-        !s->edit_mask) goto nomem;
+        !s->min_lead || !s->edit_mask) goto nomem;
     for (int P = 0; P < np; P++) {
         PyObject *it = PyList_GET_ITEM(pats, P);
         PyObject *codes, *acc, *fol, *st, *sk;
-        if (!PyArg_ParseTuple(it, "iiddOOOOO", &s->priority[P], &s->max_edits[P],
-                              &s->pause_max[P], &s->max_dur[P], &codes, &acc, &fol, &st, &sk))
+        if (!PyArg_ParseTuple(it, "iidddOOOOO", &s->priority[P], &s->max_edits[P],
+                              &s->pause_max[P], &s->max_dur[P], &s->min_lead[P], &codes, &acc,
+                              &fol, &st, &sk))
             goto fail;
         if (!PyList_Check(acc)) { PyErr_SetString(PyExc_ValueError, "accept: a list"); goto fail; }
         s->base[P + 1] = s->base[P] + (int)PyList_GET_SIZE(acc);
@@ -126,14 +128,14 @@ static PyObject *py_new(PyObject *self, PyObject *args) {
         int nq = s->base[P + 1] - s->base[P];
         int *tmp = (int *)malloc(sizeof(int) * ((size_t)nq + 1));
         if (!tmp) goto nomem;
-        int bad = int_list(PyTuple_GET_ITEM(it, 5), tmp, nq, "accept");
+        int bad = int_list(PyTuple_GET_ITEM(it, 6), tmp, nq, "accept");
         for (int q = 0; !bad && q < nq; q++) s->accept[s->base[P] + q] = tmp[q] != 0;
-        bad = bad || int_list(PyTuple_GET_ITEM(it, 6), tmp, nq, "follows");
+        bad = bad || int_list(PyTuple_GET_ITEM(it, 7), tmp, nq, "follows");
         for (int q = 0; !bad && q < nq; q++) s->follows[s->base[P] + q] = tmp[q] != 0;
         free(tmp);
         if (bad) goto fail;
-        if (csr(PyTuple_GET_ITEM(it, 7), s, P, nq, s->soff, &s->stgt, &nst, &cst)) goto fail;
-        if (csr(PyTuple_GET_ITEM(it, 8), s, P, nq, s->koff, &s->ktgt, &nkt, &ckt)) goto fail;
+        if (csr(PyTuple_GET_ITEM(it, 8), s, P, nq, s->soff, &s->stgt, &nst, &cst)) goto fail;
+        if (csr(PyTuple_GET_ITEM(it, 9), s, P, nq, s->koff, &s->ktgt, &nkt, &ckt)) goto fail;
     }
     s->soff[ns * NLET] = nst;
     s->koff[ns * NLET] = nkt;

@@ -15,7 +15,9 @@ cycle is emitted as soon as it is decided:
 - Beyond the paper: optional events (weak l, reversal candidates) may be used
   or skipped at no cost; ``max_edits`` tolerates extra or missing events inside
   a cycle; a stop d ... a shorter than ``pause_max`` is absorbed by a cycle in
-  progress; ``max_duration`` bounds every thread, so memory stays bounded.
+  progress; ``max_duration`` bounds every thread, so memory stays bounded; a thread's
+  second event comes at least ``min_lead`` after its first (an l as the machine pulls off
+  is not a fill: it stays in the cycle in progress).
 
 The threads live in a *thread set*: ``PyThreads`` (Python, the reference) or
 ``CThreads`` (the compiled ``_fastmatch``, same steps and results); the candidates
@@ -26,11 +28,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any
 
 from agent.accel import core
-from agent.accel.seam import CODE, EVENT_LETTERS
+from agent.accel.seam import CODE
 from agent.cycles.patterns import Pattern
+from agent.cycles.tables import pattern_tables, transition_tables
 from agent.events.detector import Event
 
 if TYPE_CHECKING:   # the stub (_fastmatch.pyi): calls into C are type-checked
@@ -80,10 +83,6 @@ Accepted = tuple[int, str, tuple[int, ...], int, int]
 #: A thread as a plain tuple: (pattern, state, start index, start time, edits, word,
 #: event indices, paused since or None, resumed)
 Exported = tuple[int, int, int, float, int, str, tuple[int, ...], float | None, bool]
-#: Per pattern, per state: letter -> the states reached
-Table = list[list[dict[str, tuple[int, ...]]]]
-
-
 @dataclass(slots=True)
 class _Thread:
     pat: int
@@ -121,6 +120,10 @@ class PyThreads:
         for th in self._threads:
             p = self.patterns[th.pat]
             if e.t - th.start_t > p.max_duration:
+                continue
+            if len(th.taken) == 1 and e.t - th.start_t < p.min_lead:
+                if e.optional:  # too soon after the first event: skipped, or the end
+                    _add(nxt, th)
                 continue
             if th.paused is not None:
                 _resume(nxt, th, p, i, e)
@@ -221,58 +224,6 @@ def _resume(nxt: dict[tuple[int, int, int], _Thread], th: _Thread, p: Pattern, i
     elif e.letters == "a" and e.t - th.paused <= p.pause_max:
         _add(nxt, _Thread(th.pat, th.pos, th.start, th.start_t, th.cost, th.word + "a",
                           th.taken + (i,), resumed=True))
-
-
-def transition_tables(patterns: list[Pattern]) -> tuple[Table, Table]:
-    """Per pattern and state: letter -> next states, and letter -> states reached by
-    skipping one expected edit letter before reading the letter."""
-    step_tab: Table = []
-    skip_tab: Table = []
-    for p in patterns:
-        A = p.automaton
-        step: list[dict[str, list[int]]] = [{} for _ in A.sym]
-        skip: list[dict[str, list[int]]] = [{} for _ in A.sym]
-        for q0 in range(len(A.sym)):
-            for q in A.follow[q0]:
-                step[q0].setdefault(A.sym[q], []).append(q)
-                if A.sym[q] in p.edit_letters:
-                    for r in A.follow[q]:
-                        skip[q0].setdefault(A.sym[r], []).append(r)
-        step_tab.append([{k: tuple(v) for k, v in d.items()} for d in step])
-        skip_tab.append([{k: tuple(v) for k, v in d.items()} for d in skip])
-    return step_tab, skip_tab
-
-
-class PatternTable(NamedTuple):
-    """One pattern as the compiled thread set reads it (fastmatch.c ``new``); the
-    per-letter rows are indexed by event code (seam.EVENT_LETTERS)."""
-
-    priority: int
-    max_edits: int
-    pause_max: float
-    max_duration: float
-    edit_codes: list[int]
-    accept: list[bool]          # per state
-    follows: list[bool]         # per state: it can go on
-    step: list[list[list[int]]]  # per state, per one-letter code: next states
-    skip: list[list[list[int]]]  # ... reached by skipping one expected edit letter
-
-
-def pattern_tables(patterns: list[Pattern]) -> list[PatternTable]:
-    """The patterns as the compiled thread set reads them."""
-    step_tab, skip_tab = transition_tables(patterns)
-    single = [x for x in EVENT_LETTERS if len(x) == 1]
-    tabs = []
-    for pi, p in enumerate(patterns):
-        A = p.automaton
-        states = range(len(A.sym))
-        tabs.append(PatternTable(
-            p.priority, p.max_edits, float(p.pause_max), float(p.max_duration),
-            [CODE[x] for x in EVENT_LETTERS if x in p.edit_letters],
-            [q in A.last for q in states], [bool(A.follow[q]) for q in states],
-            [[list(step_tab[pi][q].get(x, ())) for x in single] for q in states],
-            [[list(skip_tab[pi][q].get(x, ())) for x in single] for q in states]))
-    return tabs
 
 
 class CThreads(PyThreads):

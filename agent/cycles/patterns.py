@@ -41,6 +41,7 @@ class Pattern:
     edit_letters: str = "fbl"
     pause_max: float = 0.0
     max_duration: float = 1e9
+    min_lead: float = 0.0
     split_by_distance: bool = False
     estimate_load: bool = False
     automaton: Automaton = field(repr=False, default=None)  # type: ignore[assignment]
@@ -149,7 +150,7 @@ def compile_regex(regex: str, where: str = "pattern") -> Automaton:
 #: a kind, with short_/long_ in front, fits the collector's rule (shared/wire.py)
 _KIND = re.compile(r"[a-z][a-z0-9_]{0,57}")
 _KEYS = {"kind", "regex", "priority", "max_edits", "edit_letters", "pause_max", "max_duration",
-         "split_by_distance", "estimate_load"}
+         "min_lead", "split_by_distance", "estimate_load"}
 
 
 def parse_patterns(data: dict[str, Any], source: str) -> list[Pattern]:
@@ -185,7 +186,7 @@ def _parse_pattern(it: object, where: str) -> Pattern:
 
 def _check_options(kw: dict[str, Any], where: str) -> None:
     """The optional keys: durations to floats, edits and their letters in range."""
-    for key in ("pause_max", "max_duration"):
+    for key in ("pause_max", "max_duration", "min_lead"):
         if key in kw:
             if not isinstance(kw[key], int | float) or kw[key] < 0:
                 raise PatternError(f"{where}: '{key}' must be a number of seconds >= 0")
