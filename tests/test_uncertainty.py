@@ -322,7 +322,8 @@ def test_calibrated_cold_holds_warm_logs(tmp_path):
 def test_calibrated_during_a_warm_up_holds_40_and_60_c(tmp_path, fam):
     """docs/calibration.md: calibrated on 12 buckets weighed during a cold start (oil
     15 C warming toward 55 C), with the temperature term; logs at 40 C and 60 C (other
-    seeds) within 3% of max_load RMSE and 1.5% of tonnage."""
+    seeds) within 3% of max_load RMSE and 1.5% of tonnage (this run; others at 60 C:
+    test_warm_up_calibrations_extrapolate_to_60_c)."""
     prof = _calibrated(tmp_path, fam, 15.0, warm_to=55.0)
     assert prof.load_model.temp_coeff is not None and prof.load_model.temp_coeff < 0
     for oil in (40.0, 60.0):
@@ -331,16 +332,26 @@ def test_calibrated_during_a_warm_up_holds_40_and_60_c(tmp_path, fam):
 
 
 def test_warm_up_calibrations_of_other_runs(tmp_path):
-    """Four more warm-up calibrations (other runs of the same machine): 40 C holds the
-    target in each; 60 C, 5 C beyond the warmest bucket, holds 3% RMSE but the linear
-    term's extrapolation reads up to about 3% of tonnage high (docs/calibration.md)."""
+    """Four more warm-up calibrations (other runs of the same machine): a 40 C log, inside
+    the calibrated temperatures, holds the target after each."""
     for seed in (41, 51, 61, 71):
         prof = _calibrated(tmp_path, "margin", 15.0, warm_to=55.0, seed=seed)
         assert prof.load_model.temp_coeff is not None
         rmse, tonnage = _accuracy(tmp_path, prof, "margin", 40.0, seed=32)
+        print(f"seed {seed}: 40 C {rmse:.4f} {tonnage:+.4f}")
         assert rmse <= 0.03 and abs(tonnage) <= 0.015, (seed, 40, rmse, tonnage)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10's target is missed beyond the calibrated "
+                   "temperatures: at 60 C, 5 C above the warmest bucket, the linear term's "
+                   "slope (fixed by 12 buckets to about +-0.05 bar/degC) reads some runs "
+                   "2-4% of tonnage high (docs/calibration.md)")
+def test_warm_up_calibrations_extrapolate_to_60_c(tmp_path):
+    for seed in (31, 41, 51, 61, 71):
+        prof = _calibrated(tmp_path, "margin", 15.0, warm_to=55.0, seed=seed)
         rmse, tonnage = _accuracy(tmp_path, prof, "margin", 60.0, seed=32)
-        assert rmse <= 0.03 and -0.015 <= tonnage <= 0.03, (seed, 60, rmse, tonnage)
+        print(f"seed {seed}: 60 C {rmse:.4f} {tonnage:+.4f}")
+        assert rmse <= 0.03 and abs(tonnage) <= 0.015, (seed, 60, rmse, tonnage)
 
 
 def test_identify_widens_edited_cycles_and_replay_sends_load_sd():
