@@ -185,8 +185,13 @@ def _operators(names: list[str], code: np.ndarray, other: np.ndarray) -> np.ndar
     """
     table = np.array(list(names) + [""], dtype=str)
     op = table[code]                                  # -1 picks the "" at the end
-    rows = (np.flatnonzero(~np.ma.getmaskarray(other)) if np.ma.isMaskedArray(other)
-            else np.flatnonzero(np.not_equal(other, np.array(None))))
+    # only a row coded -1 can hold other text: look at those alone (a comparison of
+    # every row's object with None cost a tenth of a second on a 10-hour log)
+    cand = np.flatnonzero(code == -1)
+    if np.ma.isMaskedArray(other):
+        rows = cand[~np.ma.getmaskarray(other)[cand]]
+    else:
+        rows = cand[np.not_equal(other[cand], np.array(None))]
     if rows.size:
         extra = np.asarray(np.ma.getdata(other)[rows], dtype=object).astype(str)
         if extra.dtype.itemsize > op.dtype.itemsize:
