@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -77,8 +78,12 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     db = out / "fleet.duckdb"
-    for f in (db, Path(str(db) + ".wal")):
+    for f in (db, *(Path(str(db) + ext) for ext in (".wal", ".commits", ".collector.json"))):
         f.unlink(missing_ok=True)
+    # a fresh fleet: the machines' spools go with the database (kept, a spool would send
+    # an earlier run's summaries to the new collector again, in that run's schema)
+    for spool in out.glob("*/*/spool"):
+        shutil.rmtree(spool)
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     prog = Progress(len(FLEET) + 2, "demo")
