@@ -289,6 +289,12 @@ def test_the_cycle_oil_temperature_and_its_stream():
     for w in ((10.0, 20.0), (52.0, 58.0), (0.0, 99.0)):
         assert whole.at(*w) == parts.at(*w) == cycle_oil_temp(t, temp, *w)
     assert OilTemperature(300.0).at(10.0, 20.0) is None      # no column: not known
+    # stamps that go back are dropped against every earlier one, not only the previous
+    back = OilTemperature(300.0)
+    back.update(np.array([1.0, 3.0, 2.0, 2.5]), np.array([20.0, 21.0, 90.0, 90.0]))
+    back.update(np.array([2.8, 4.0]), np.array([90.0, 22.0]))
+    kept_t, kept_temp = back._hist.columns(0.0, 10.0, ("t", "temp"))
+    assert list(kept_t) == [1.0, 3.0, 4.0] and list(kept_temp) == [20.0, 21.0, 22.0]
     short = OilTemperature(240.0)                              # memory: the history only
     t2 = np.arange(0.0, 2000.0, 0.02)
     for k in range(0, t2.shape[0], 5000):

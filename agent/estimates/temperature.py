@@ -55,14 +55,16 @@ class OilTemperature:
         self.seen = True
         t = np.asarray(t, dtype=np.float64)
         temp = np.asarray(temp, dtype=np.float64)
-        keep = np.isfinite(temp) & (t > self._t_last)   # times that went back: dropped
+        if t.shape[0] == 0:
+            return
+        # a stamp not after every one before it (repeated, or gone back) is dropped: the
+        # history stays ascending, whatever the chunking
+        before = np.maximum.accumulate(np.concatenate(([self._t_last], t[:-1])))
+        keep = np.isfinite(temp) & (t > before)
+        self._t_last = max(self._t_last, float(t.max()))
         if not keep.any():
             return
         t, temp = t[keep], temp[keep]
-        if t.shape[0] > 1 and not (np.diff(t) > 0).all():
-            first = np.concatenate(([True], np.diff(t) > 0))
-            t, temp = t[first], temp[first]
-        self._t_last = float(t[-1])
         self._hist.append({"t": t, "temp": temp})
         self._hist.drop_before(float(t[0]) - self.history)
 
