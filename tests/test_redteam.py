@@ -127,15 +127,12 @@ def test_many_invalid_summaries_are_rejected_at_once(store):
     wall-clock limit, and even a ratio against a tenth as many, failed in CI)."""
     from collector.ingest.handler import Ingestor
 
-    def reject(machine: str, n: int) -> tuple[wire.Ack | wire.Nack, float]:
-        cycles = [cycle(i, load=float("nan")) for i in range(n)]
-        q = FakeQuery(f"fleet/acme/{machine}/ingest", wire.IngestBatch(1, "acme", machine,
-                                                                       cycles))
-        t = time.perf_counter()
-        Ingestor(store)._process([("query", q)])
-        return q.replies[0], time.perf_counter() - t
-
-    r, took = reject("P1", 45_000)
+    cycles = [cycle(i, load=float("nan")) for i in range(45_000)]
+    q = FakeQuery("fleet/acme/P1/ingest", wire.IngestBatch(1, "acme", "P1", cycles))
+    t = time.perf_counter()
+    Ingestor(store)._process([("query", q)])
+    took = time.perf_counter() - t
+    r = q.replies[0]
     assert isinstance(r, wire.Ack) and r.stored == 0 and len(r.rejected) == 45_000
     n, size = store.query("SELECT count(*), max(octet_length(payload)) FROM rejected "
                           "WHERE key LIKE '%/P1/%'").rows[0]
