@@ -131,26 +131,43 @@ def summarised(con: duckdb.DuckDBPyConnection) -> bool:
     return "cycle_days" in sql
 
 
+def counted(con: duckdb.DuckDBPyConnection) -> bool:
+    """machine_profile over the lake takes its distributions from the customers' counts,
+    not from every loading cycle."""
+    sql = con.execute("SELECT sql FROM duckdb_views() WHERE view_name = 'machine_profile'"
+                      ).fetchall()[0][0]
+    return "cycle_dists" in sql
+
+
 def assert_lake_same(db: duckdb.DuckDBPyConnection, out: Path,
-                     summaries: bool | None = None, why: str = "") -> None:
+                     summaries: bool | None = None, why: str = "",
+                     counts: bool | None = None) -> None:
     """Every view over the lake ``out`` equals the same view over ``db``; ``summaries``:
-    machine_day over the lake groups the day summaries (True) or the cycles (False)."""
+    machine_day over the lake groups the day summaries (True) or the cycles (False);
+    ``counts`` (by default as ``summaries``): machine_profile's distributions are of the
+    customers' counts (True) or of the cycles (False)."""
     con = open_lake(out)
     try:
         if summaries is not None:
             assert summarised(con) is summaries, why
+        counts = summaries if counts is None else counts
+        if counts is not None:
+            assert counted(con) is counts, why
         assert_same(db, con)
     finally:
         con.close()
 
 
 def assert_same_as_from_cycles(lake: duckdb.DuckDBPyConnection) -> None:
-    """The views over the lake's day summaries equal the views over its cycles."""
+    """The views over the lake's day summaries and counts equal the views over its
+    cycles."""
     views = ["machine_day", "machine_profile", "machine_week", "customer_profile",
              "recommendations"]
     got = [snapshot(lake, v) for v in views]
     lake.execute(f"CREATE OR REPLACE TEMP VIEW machine_day AS {VIEWS['machine_day']}"
                  ).fetchall()
+    lake.execute("CREATE OR REPLACE TEMP VIEW machine_profile AS "
+                 f"{VIEWS['machine_profile']}").fetchall()
     for v, g in zip(views, got, strict=True):
         assert g == snapshot(lake, v), v
     assert len(got[0][1]) > 10
@@ -267,12 +284,14 @@ def test_exports_are_incremental_and_idempotent(shard_a, tmp_path):
         last[0] + 1 + i, "short_loading", last[1] + 60 * i + 1, last[1] + 60 * i + 40,
         "flbfub", 3.0, 5.5, 0.1)) for i in range(3)], NOW + 300)
     s = export_lake(shard_a.con, out)
-    assert s.tables["cycles"]["written"] == 1 and s.written() == 2, s.summary()
+    assert s.tables["cycles"]["written"] == 1 and s.written() == 3, s.summary()
     assert s.tables["cycle_days"]["written"] == 1             # its day summaries with it
+    assert s.tables["cycle_dists"]["written"] == 1            # and its customer's counts
     now = check()
     changed = {k for k in now if now[k] != before.get(k)}
     assert sorted(k.split("/")[:3] for k in changed) == [
         ["cycle_days", "customer_id=gravel", f"day={last_day}"],
+        ["cycle_dists", "customer_id=gravel", f"{shard_of(shard_a.con)}.parquet"],
         ["cycles", "customer_id=gravel", f"day={last_day}"]]
     # an operating hour replaced by a later report: its partition, no duplicate row
     h = shard_a.con.execute("SELECT epoch(min(hour)) FROM operating WHERE machine_id = 'A3'"
@@ -621,8 +640,47 @@ def test_summaries_without_their_cycles_are_not_read(shard_a, tmp_path):
         else:
             days[next(iter(days))]["cycles"] = "12345"
         mpath.write_text(json.dumps(m))
-        assert_lake_same(shard_a.con, out, summaries=False, why=broken)
+        assert_lake_same(shard_a.con, out, summaries=False, why=broken, counts=True)
     s = export_lake(shard_a.con, out)
     assert s.tables["cycle_days"]["written"] == s.tables["cycle_days"]["partitions"]
     assert s.tables["cycles"]["written"] == 0
     assert_lake_same(shard_a.con, out, summaries=True)
+
+
+def test_counts_without_their_cycles_are_not_read(shard_a, tmp_path):
+    """The customers' counts are read only where the manifest says they count the very
+    cycles the lake holds: counts of other cycles (an export stopped between a
+    customer's cycles and its counts), a customer without them, a cycles partition the
+    counts do not know, an older collector's part without any; and then machine_profile
+    is that over the cycles. The next export writes the counts again, and only them."""
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    mpath = next((out / "_manifests").glob("*.json"))
+    good = json.loads(mpath.read_text())
+    assert_lake_same(shard_a.con, out, summaries=True, counts=True)
+    for broken in ("other cycles", "a customer without", "unknown partition", "none"):
+        m = json.loads(json.dumps(good))
+        counts = m["tables"]["cycle_dists"]["partitions"]
+        first = next(iter(counts))
+        if broken == "none":
+            del m["tables"]["cycle_dists"]
+        elif broken == "a customer without":
+            del counts[first]
+        elif broken == "unknown partition":
+            cycles = m["tables"]["cycles"]["partitions"]
+            k = next(k for k in cycles if k.startswith(first + "/"))
+            cycles[k.replace("day=", "day=1") ] = cycles[k]
+        else:
+            counts[first]["hash"] = "1:2:12345"
+        mpath.write_text(json.dumps(m))
+        assert_lake_same(shard_a.con, out, summaries=None, why=broken, counts=False)
+    mpath.write_text(json.dumps(good))
+    before = files(out)
+    (out / "cycle_dists" / first / next(iter(good["tables"]["cycle_dists"]["partitions"][
+        first]["files"]))).unlink()
+    assert_lake_same(shard_a.con, out, summaries=True, counts=False, why="file gone")
+    s = export_lake(shard_a.con, out)
+    assert s.tables["cycle_dists"]["written"] == 1 and s.written() == 1, s.summary()
+    assert {k for k, v in files(out).items() if before.get(k) != v} == {
+        k for k in before if k.startswith(f"cycle_dists/{first}/")}
+    assert_lake_same(shard_a.con, out, summaries=True, counts=True)

@@ -8,6 +8,8 @@ Layout (one file per partition and collector; ``day`` is the UTC day of the row'
     DIR/operating/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet     (by ``hour``)
     DIR/cycles/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet        (by ``started_at``)
     DIR/tickets/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet       (by ``weighed_at``)
+    DIR/cycle_days/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet    (lake_days.py)
+    DIR/cycle_dists/customer_id=<c>/<shard>.parquet                    (lake_dists.py)
     DIR/_manifests/<shard>.json
 
 ``<shard>`` names the collector database the rows come from (an id kept in its
@@ -21,7 +23,8 @@ into place with a rename, so a reader sees each partition whole, before or after
 crash leaves the previous files readable and the next export finishes the work.
 Directories starting with ``_`` are ignored by Spark, Hive and Trino.
 
-Reading the lake (``open_lake``, ``lake_rows``): collector/publish/lake_read.py.
+Reading the lake (``open_lake``, ``lake_rows``): collector/publish/lake_read.py; the
+manifests and placing the files: lake_files.py.
 """
 
 from __future__ import annotations
@@ -37,28 +40,30 @@ from pathlib import Path
 import duckdb
 
 from collector.publish.lake_days import DAY_COLUMNS, DAYS, DAYS_VERSION, days_select
+from collector.publish.lake_dists import DIST_COLUMNS, DISTS, customer_key, digests, dists_select
+from collector.publish.lake_files import (
+    FORMAT,
+    MANIFESTS,
+    STAGING,
+    LakeError,
+    _held,
+    _place,
+    _q,
+    _read_manifest,
+    _remove_partition,
+    _write_atomic,
+)
 from collector.store.schema import SHARD_KEY
 from collector.usage.views import local_day
 
-__all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of"]
+__all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of", "FORMAT"]
 
 #: the tables the views read, in the order they are written (the registry first, so a
 #: reader never meets a cycle of a machine it does not know), with the column whose UTC
 #: day partitions them (None: by customer only)
 LAKE_TABLES: dict[str, str | None] = {"machines": None, "operating": "hour",
                                       "cycles": "started_at", "tickets": "weighed_at"}
-#: manifest format; a reader refuses a newer one
-FORMAT = 1
-#: collector_state's key for the shard id (a BIGINT, shown as 12 hex digits)
-MANIFESTS = "_manifests"
-STAGING = "_staging"
 _SHARD = re.compile(r"[0-9a-f]{12}")
-#: files of the release before the lake (one data_0.parquet per partition): replaced
-_LEGACY = re.compile(r"data_\d+\.parquet")
-
-
-class LakeError(ValueError):
-    """A lake that cannot be read or written as asked: its message is for the user."""
 
 
 def shard_of(con: duckdb.DuckDBPyConnection) -> str:
@@ -72,10 +77,6 @@ def shard_of(con: duckdb.DuckDBPyConnection) -> str:
         raise LakeError("the database has no lake name yet: open it once with this release "
                         "(fleet-collector export or serve do)")
     return f"{int(rows[0][0]) & (2**48 - 1):012x}"
-
-
-def _q(s: str | Path) -> str:
-    return "'" + str(s).replace("'", "''") + "'"
 
 
 def _columns(con: duckdb.DuckDBPyConnection, table: str) -> list[tuple[str, str]]:
@@ -139,86 +140,6 @@ class ExportStats:
                          for name, t in self.tables.items())
 
 
-def _read_manifest(path: Path) -> dict:
-    try:
-        m = json.loads(path.read_text())
-    except FileNotFoundError:
-        return {}
-    except (OSError, ValueError) as e:
-        raise LakeError(f"{path}: not a lake manifest ({e})") from None
-    if not isinstance(m, dict) or not isinstance(m.get("tables", {}), dict):
-        raise LakeError(f"{path}: not a lake manifest")
-    if m.get("format", 0) > FORMAT:
-        raise LakeError(f"{path}: lake format {m.get('format')}, newer than this release "
-                        f"reads ({FORMAT})")
-    return m
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _fsync(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def _ours(shard: str, name: str) -> bool:
-    """A file this shard wrote: <shard>.parquet or <shard>-<n>.parquet."""
-    return name == f"{shard}.parquet" or (name.startswith(f"{shard}-")
-                                          and name.endswith(".parquet"))
-
-
-def _place(staged: Path, final: Path, shard: str) -> list[str]:
-    """Move the staged files of one partition into its directory, each with a rename (a
-    reader sees the partition before or after, never half of it); remove this shard's
-    other files there and the previous release's. The new files' names."""
-    final.mkdir(parents=True, exist_ok=True)
-    new = sorted(staged.glob("*.parquet"))
-    names = [f"{shard}.parquet" if i == 0 else f"{shard}-{i}.parquet"
-             for i in range(len(new))]
-    legacy = sorted(p for p in final.iterdir() if _LEGACY.fullmatch(p.name))
-    for i, (src, name) in enumerate(zip(new, names, strict=True)):
-        _fsync(src)
-        if i == 0 and legacy and not (final / name).exists():
-            # an export of the release before: its file is replaced by ours in one
-            # rename, then renamed, so at no instant are both visible
-            os.replace(src, legacy[0])
-            os.replace(legacy[0], final / name)
-            legacy = legacy[1:]
-        else:
-            try:
-                os.replace(src, final / name)
-            except FileNotFoundError:     # another collector removed the emptied directory
-                final.mkdir(parents=True, exist_ok=True)
-                os.replace(src, final / name)
-    for p in final.iterdir():
-        if (_ours(shard, p.name) and p.name not in names) or _LEGACY.fullmatch(p.name):
-            p.unlink()
-    return names
-
-
-def _remove_partition(final: Path, shard: str) -> None:
-    if not final.is_dir():
-        return
-    for p in final.iterdir():
-        if _ours(shard, p.name) or _LEGACY.fullmatch(p.name):
-            p.unlink()
-    for d in (final, final.parent):         # empty directories go too
-        try:
-            d.rmdir()
-        except OSError:
-            break
-
-
 def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
                 shard: str | None = None) -> ExportStats:
     """Bring this database's part of the lake at ``out`` up to date: the tables of
@@ -266,18 +187,6 @@ def _manifest(shard: str, tables: dict) -> dict:
             "tables": tables}
 
 
-def _held(before: dict, out: Path, table: str, k: str, n: int | None, h: str) -> bool:
-    """The lake holds partition k as the database has it (its files still there; rows
-    not compared where ``n`` is None)."""
-    b = before.get(k)
-    if not isinstance(b, dict) or (n is not None and b.get("rows") != n) or \
-            b.get("hash") != h:
-        return False
-    names = b.get("files")
-    return isinstance(names, list) and bool(names) and all(
-        isinstance(f, str) and (out / table / k / f).is_file() for f in names)
-
-
 def _fingerprints(con, src: str, parts: list[str], hashed: str, days: str | None):
     """Per partition of ``src``: its values, (rows, fingerprint) and, with ``days`` (the
     cycles: a temporary table to hold their day summaries), the fingerprint of those
@@ -304,10 +213,10 @@ def _fingerprints(con, src: str, parts: list[str], hashed: str, days: str | None
 
 
 def _stage(con, select: str, target: Path, parts: list[str], keys: list[str],
-           values: dict, every: bool = False) -> dict[str, int]:
+           values: dict, every: bool = False, params: list | None = None) -> dict[str, int]:
     """Write the rows of ``select`` in the partitions ``keys`` under ``target``, one
-    directory per partition: their rows. ``every``: the keys are all of the partitions
-    (a first export), none to pick."""
+    directory per partition: their rows. ``every``: the rows of ``select`` (with
+    ``params``) are those of the keys, none to pick (a first export)."""
     lists = [[values[k][i] for k in keys] for i in range(len(parts))]
     types = {"customer_id": "VARCHAR[]", "day": "DATE[]"}
     pick = ", ".join(f"unnest(?::{types[p]}) AS {p}" for p in parts)
@@ -316,7 +225,7 @@ def _stage(con, select: str, target: Path, parts: list[str], keys: list[str],
     rows: dict[str, int] = {}
     for r in con.execute(f"COPY ({sql}) TO {_q(target)} (FORMAT parquet, PARTITION_BY "
                          f"({', '.join(parts)}), FILENAME_PATTERN 'part_{{i}}', RETURN_STATS)",
-                         None if every else lists).fetchall():
+                         params if every else lists).fetchall():
         k = _key(parts, tuple(r[5][p] for p in parts))
         rows[k] = rows.get(k, 0) + int(r[1])
     for k in keys:
@@ -324,6 +233,27 @@ def _stage(con, select: str, target: Path, parts: list[str], keys: list[str],
             raise LakeError(f"partition {k} was not written where expected "
                             f"({target / k}); an id the path cannot hold?")
     return rows
+
+
+def _stage_dists(con, table: str, now: dict, values: dict, before: dict, out: Path,
+                 stage: Path) -> tuple[dict, dict, list[str], dict[str, int]]:
+    """The customers' counts of the cycles (lake_dists.py), staged where their cycles
+    changed: their fingerprints now and in the manifest, the customers to write and
+    their rows."""
+    if table != "cycles":
+        return {}, {}, [], {}
+    xnow = digests((k, h) for k, (_, h) in now.items())
+    xold = before.get(DISTS, {}).get("partitions", {})
+    xchanged = sorted(c for c, h in xnow.items() if not _held(xold, out, DISTS, c, None, h))
+    if not xchanged:
+        return xnow, xold, [], {}
+    names = {customer_key(k): v[0] for k, v in values.items()}
+    every = len(xchanged) == len(xnow)
+    rows = _stage(con, dists_select(None if every else [names[c] for c in xchanged]),
+                  stage / DISTS, ["customer_id"], xchanged,
+                  {c: [names[c]] for c in xchanged}, every=True,
+                  params=None if every else [[names[c] for c in xchanged]])
+    return xnow, xold, xchanged, rows
 
 
 def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard: str,
@@ -361,18 +291,28 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
     dcols = ", ".join(f"s.{c}" for c in ["customer_id", "day"] + [c for c, _ in DAY_COLUMNS])
     drows = _stage(con, f"SELECT {dcols} FROM {days} s {{CHANGED}}", stage / DAYS, parts,
                    dchanged, values, len(dchanged) == len(dnow)) if dchanged else {}
+    xnow, xold, xchanged, xrows = _stage_dists(con, table, now, values, before, out, stage)
+    xresult = {c: v for c, v in xold.items() if c in xnow}
+    by_customer: dict[str, list[str]] = {}
     for k in sorted(set(changed) | set(dchanged)):
-        if k in rows:
-            result[k] = {"rows": now[k][0], "hash": now[k][1],
-                         "files": _place(stage / table / k, out / table / k, shard)}
-        if k in drows:
-            dresult[k] = {"rows": drows[k], "hash": dnow[k],
-                          "files": _place(stage / DAYS / k, out / DAYS / k, shard)}
+        by_customer.setdefault(customer_key(k), []).append(k)
+    for c in sorted(set(by_customer) | set(xchanged)):
+        for k in by_customer.get(c, []):
+            if k in rows:
+                result[k] = {"rows": now[k][0], "hash": now[k][1],
+                             "files": _place(stage / table / k, out / table / k, shard)}
+            if k in drows:
+                dresult[k] = {"rows": drows[k], "hash": dnow[k],
+                              "files": _place(stage / DAYS / k, out / DAYS / k, shard)}
+        if c in xrows:          # after the customer's cycles: the counts of those
+            xresult[c] = {"rows": xrows[c], "hash": xnow[c],
+                          "files": _place(stage / DISTS / c, out / DISTS / c, shard)}
     for k in set(dresult):
         dresult[k]["cycles"] = now[k][1]    # the cycles they sum (lake_read checks)
     gone = sorted(set(old) - set(now))
     dgone = sorted(set(dold) - set(dnow))
-    for t, ks in ((table, gone), (DAYS, dgone)):
+    xgone = sorted(set(xold) - set(xnow))
+    for t, ks in ((table, gone), (DAYS, dgone), (DISTS, xgone)):
         for k in ks:
             _remove_partition(out / t / k, shard)
     stats.tables[table] = {"rows": sum(n for n, _ in now.values()), "partitions": len(now),
@@ -385,4 +325,9 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
                               "removed": len(dgone)}
         entries[DAYS] = {"columns": [list(c) for c in DAY_COLUMNS],
                          "partitions": dict(sorted(dresult.items()))}
+        stats.tables[DISTS] = {"rows": sum(p["rows"] for p in xresult.values()),
+                               "partitions": len(xnow), "written": len(xchanged),
+                               "removed": len(xgone)}
+        entries[DISTS] = {"columns": [list(c) for c in DIST_COLUMNS],
+                          "partitions": dict(sorted(xresult.items()))}
     return entries

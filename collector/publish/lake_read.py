@@ -16,19 +16,28 @@ from pathlib import Path
 import duckdb
 
 from collector.access.tenant import tenant_rows
-from collector.publish.lake import LAKE_TABLES, MANIFESTS, LakeError, _columns, _q, _read_manifest
+from collector.publish.lake import LAKE_TABLES, _columns
 from collector.publish.lake_days import DAY_COLUMNS, DAYS, lake_cycle_days
+from collector.publish.lake_dists import DIST_COLUMNS, DISTS, digests
+from collector.publish.lake_files import MANIFESTS, LakeError, _q, _read_manifest
 from collector.query.rows import Rows
 from collector.store.schema import table_ddl
-from collector.usage.views import create_views, machine_day_sql
+from collector.usage.distributions import dist_from_counts
+from collector.usage.views import create_views, machine_day_sql, machine_profile_sql
 
 __all__ = ["open_lake", "lake_rows"]
 
 
+def _pattern(table: str) -> str:
+    """The glob of ``table``'s files under its directory: by customer, or by customer
+    and day."""
+    by_customer = table == DISTS or (table in LAKE_TABLES and LAKE_TABLES[table] is None)
+    return "*/*.parquet" if by_customer else "*/*/*.parquet"
+
+
 def _lake_files(lake: Path, table: str) -> str | None:
     """The glob of ``table``'s files, or None when the lake has none."""
-    depth = 1 if LAKE_TABLES.get(table) is None else 2
-    pattern = "/".join(["*"] * depth) + "/*.parquet"
+    pattern = _pattern(table)
     if next((lake / table).glob(pattern), None) is None:
         return None
     return str(lake / table / pattern)
@@ -61,8 +70,7 @@ def _shape(lake: Path, table: str, manifests: list[dict]) -> set[str] | None:
             listed |= {str(lake / table / part / f) for f in p.get("files", [])}
     if len(shapes) != 1:
         return None
-    depth = 1 if table in LAKE_TABLES and LAKE_TABLES[table] is None else 2
-    on_disk = {str(p) for p in (lake / table).glob("/".join(["*"] * depth) + "/*.parquet")}
+    on_disk = {str(p) for p in (lake / table).glob(_pattern(table))}
     return {c[0] for c in next(iter(shapes))} if on_disk <= listed else None
 
 
@@ -103,6 +111,8 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
         create_views(con)
         if _summarised(lake, manifests):
             _use_days(con, lake)
+        if _counted(lake, manifests):
+            _use_counts(con, lake)
         if confine:
             con.execute(f"SET allowed_directories = [{_q(str(lake) + '/')}]").fetchall()
             con.execute("SET enable_external_access = false").fetchall()
@@ -146,6 +156,38 @@ def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> None:
     con.execute(f"CREATE VIEW {DAYS} AS {body}").fetchall()
     con.execute(f"CREATE OR REPLACE VIEW machine_day AS {machine_day_sql(lake_cycle_days())}"
                 ).fetchall()
+
+
+def _counted(lake: Path, manifests: list[dict]) -> bool:
+    """Every cycles file of the lake is listed in a manifest, and each customer's cycles
+    in each manifest have their counts (lake_dists.py), of those very cycles."""
+    if next((lake / DISTS).glob(_pattern(DISTS)), None) is None or \
+            _shape(lake, "cycles", manifests) is None or _shape(lake, DISTS, manifests) is None:
+        return False
+    for m in manifests:
+        tables = m.get("tables", {})
+        cycles = tables.get("cycles", {}).get("partitions", {})
+        counts = tables.get(DISTS, {}).get("partitions", {})
+        want = digests((k, p.get("hash")) for k, p in cycles.items())
+        if set(counts) != set(want):
+            return False
+        for c, p in counts.items():
+            if not isinstance(p, dict) or p.get("hash") != want[c] or not all(
+                    (lake / DISTS / c / f).is_file() for f in p.get("files", [])):
+                return False
+    return True
+
+
+def _use_counts(con: duckdb.DuckDBPyConnection, lake: Path) -> None:
+    """machine_profile's distributions from the customers' counts instead of every
+    loading cycle."""
+    cols = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"'
+                     for c, t in [("customer_id", "VARCHAR"), *DIST_COLUMNS])
+    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DISTS / _pattern(DISTS)))}, "
+            "hive_partitioning = true, hive_types_autocast = false)")
+    con.execute(f"CREATE VIEW {DISTS} AS {body}").fetchall()
+    con.execute("CREATE OR REPLACE VIEW machine_profile AS "
+                + machine_profile_sql(dist_from_counts(DISTS))).fetchall()
 
 
 def _columns_of(con: duckdb.DuckDBPyConnection, sql: str) -> list[tuple[str, str]]:

@@ -19,11 +19,12 @@ from __future__ import annotations
 import duckdb
 
 from collector.store.schema import table_ddl, table_names
+from collector.usage.distributions import DIST_FROM_CYCLES
 from collector.usage.match import load_catalog, recommendations_sql
 from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, TIE
 
 __all__ = ["create_views", "local_day", "machine_day_sql", "CYCLE_DAYS", "VIEWS", "TRUCK_GAP",
-           "TICKET_VIEWS", "BAND_Z"]
+           "TICKET_VIEWS", "BAND_Z", "machine_profile_sql"]
 
 #: the views' tonnage bands are two-sided 90% bands: +-BAND_Z standard deviations of the
 #: total, the root-sum-square of its cycles' load_sd (their random errors independent)
@@ -126,6 +127,22 @@ def machine_day_sql(cycle_days: str = CYCLE_DAYS) -> str:
     return f"WITH {cycle_days},\n{_MACHINE_DAY}"
 
 
+def machine_profile_sql(dist: str = DIST_FROM_CYCLES) -> str:
+    """SQL of the machine_profile view, its distributions from the CTEs ``dist`` (the
+    cycles', or over a lake the counts its export keeps: collector/usage/distributions.py)."""
+    return f"""
+        WITH d AS (SELECT customer_id, machine_id, {_FIGURES}, {_BANDS} FROM machine_day
+                   GROUP BY customer_id, machine_id),
+        {dist}
+        SELECT d.* EXCLUDE (tonnes_band, tonnes_per_h_band),
+               dist.load_mean, dist.load_q[1] AS load_p10, dist.load_q[2] AS load_p90,
+               dist.load_mean / nullif(m.max_load, 0) AS fill_mean,
+               dist.cycle_q[1] AS cycle_s_median, dist.cycle_q[2] AS cycle_s_p90,
+               dist.carry_m_median, dist.r_m_median,
+               m.model, m.max_load, d.tonnes_band, d.tonnes_per_h_band
+        FROM d LEFT JOIN dist USING (machine_id) LEFT JOIN machines m USING (machine_id)"""
+
+
 VIEWS = {
     # one row per cycle, with the figures profiles are made of
     "cycle_facts": f"""
@@ -147,27 +164,7 @@ VIEWS = {
     # than via dates.
     "machine_day": machine_day_sql(),
     # per machine over all its data, with distributions of the loading cycles
-    "machine_profile": f"""
-        WITH d AS (SELECT customer_id, machine_id, {_FIGURES}, {_BANDS} FROM machine_day
-                   GROUP BY customer_id, machine_id),
-        dist AS (   -- loading cycles only (a machine without any gets NULLs)
-            SELECT machine_id,
-                   avg(load) AS load_mean,
-                   quantile_cont(load, [0.1, 0.9]) AS load_q,
-                   quantile_cont(dur, [0.5, 0.9]) AS cycle_q,
-                   median(distance) FILTER (kind = 'long_loading') AS carry_m_median,
-                   median(distance) AS r_m_median
-            FROM (SELECT machine_id, kind, load, distance,
-                         epoch(ended_at) - epoch(started_at) AS dur
-                  FROM cycles WHERE kind LIKE '%loading')
-            GROUP BY machine_id)
-        SELECT d.* EXCLUDE (tonnes_band, tonnes_per_h_band),
-               dist.load_mean, dist.load_q[1] AS load_p10, dist.load_q[2] AS load_p90,
-               dist.load_mean / nullif(m.max_load, 0) AS fill_mean,
-               dist.cycle_q[1] AS cycle_s_median, dist.cycle_q[2] AS cycle_s_p90,
-               dist.carry_m_median, dist.r_m_median,
-               m.model, m.max_load, d.tonnes_band, d.tonnes_per_h_band
-        FROM d LEFT JOIN dist USING (machine_id) LEFT JOIN machines m USING (machine_id)""",
+    "machine_profile": machine_profile_sql(),
     "customer_profile": f"""
         SELECT customer_id, count(DISTINCT machine_id) AS machines, {_FIGURES}, {_BANDS}
         FROM machine_day GROUP BY customer_id""",

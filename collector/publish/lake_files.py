@@ -1,0 +1,124 @@
+"""The lake's files (collector/publish/lake.py writes them, lake_read.py reads them):
+the manifests, and each partition's files placed with a rename, removed, and checked
+against the manifest.
+
+A collector writes and removes only its own files (``<shard>.parquet``, or
+``<shard>-<n>.parquet`` where one partition took several), and replaces a file of the
+release before the lake (``data_0.parquet``) in one rename.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from pathlib import Path
+
+__all__ = ["FORMAT", "MANIFESTS", "STAGING", "LakeError"]
+
+#: manifest format; a reader refuses a newer one
+FORMAT = 1
+MANIFESTS = "_manifests"
+STAGING = "_staging"
+#: files of the release before the lake (one data_0.parquet per partition): replaced
+_LEGACY = re.compile(r"data_\d+\.parquet")
+
+
+class LakeError(ValueError):
+    """A lake that cannot be read or written as asked: its message is for the user."""
+
+
+def _q(s: str | Path) -> str:
+    return "'" + str(s).replace("'", "''") + "'"
+
+
+def _read_manifest(path: Path) -> dict:
+    try:
+        m = json.loads(path.read_text())
+    except FileNotFoundError:
+        return {}
+    except (OSError, ValueError) as e:
+        raise LakeError(f"{path}: not a lake manifest ({e})") from None
+    if not isinstance(m, dict) or not isinstance(m.get("tables", {}), dict):
+        raise LakeError(f"{path}: not a lake manifest")
+    if m.get("format", 0) > FORMAT:
+        raise LakeError(f"{path}: lake format {m.get('format')}, newer than this release "
+                        f"reads ({FORMAT})")
+    return m
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _ours(shard: str, name: str) -> bool:
+    """A file this shard wrote: <shard>.parquet or <shard>-<n>.parquet."""
+    return name == f"{shard}.parquet" or (name.startswith(f"{shard}-")
+                                          and name.endswith(".parquet"))
+
+
+def _place(staged: Path, final: Path, shard: str) -> list[str]:
+    """Move the staged files of one partition into its directory, each with a rename (a
+    reader sees the partition before or after, never half of it); remove this shard's
+    other files there and the previous release's. The new files' names."""
+    final.mkdir(parents=True, exist_ok=True)
+    new = sorted(staged.glob("*.parquet"))
+    names = [f"{shard}.parquet" if i == 0 else f"{shard}-{i}.parquet"
+             for i in range(len(new))]
+    legacy = sorted(p for p in final.iterdir() if _LEGACY.fullmatch(p.name))
+    for i, (src, name) in enumerate(zip(new, names, strict=True)):
+        _fsync(src)
+        if i == 0 and legacy and not (final / name).exists():
+            # an export of the release before: its file is replaced by ours in one
+            # rename, then renamed, so at no instant are both visible
+            os.replace(src, legacy[0])
+            os.replace(legacy[0], final / name)
+            legacy = legacy[1:]
+        else:
+            try:
+                os.replace(src, final / name)
+            except FileNotFoundError:     # another collector removed the emptied directory
+                final.mkdir(parents=True, exist_ok=True)
+                os.replace(src, final / name)
+    for p in final.iterdir():
+        if (_ours(shard, p.name) and p.name not in names) or _LEGACY.fullmatch(p.name):
+            p.unlink()
+    return names
+
+
+def _remove_partition(final: Path, shard: str) -> None:
+    if not final.is_dir():
+        return
+    for p in final.iterdir():
+        if _ours(shard, p.name) or _LEGACY.fullmatch(p.name):
+            p.unlink()
+    for d in (final, final.parent):         # empty directories go too
+        try:
+            d.rmdir()
+        except OSError:
+            break
+
+
+def _held(before: dict, out: Path, table: str, k: str, n: int | None, h: str) -> bool:
+    """The lake holds partition k as the database has it (its files still there; rows
+    not compared where ``n`` is None)."""
+    b = before.get(k)
+    if not isinstance(b, dict) or (n is not None and b.get("rows") != n) or \
+            b.get("hash") != h:
+        return False
+    names = b.get("files")
+    return isinstance(names, list) and bool(names) and all(
+        isinstance(f, str) and (out / table / k / f).is_file() for f in names)

@@ -1,0 +1,110 @@
+"""machine_profile's distributions of the loading cycles: load p10/p90, cycle time
+median/p90, the median carry (long loading cycles' r) and the median r of all loading
+cycles, each over the values at a fixed resolution (``RESOLUTION``), and the mean of
+the exact loads.
+
+The resolution: loads to the nearest 10 kg, durations to the nearest 0.1 s, distances
+to the nearest 0.1 m (halves up; a load or distance first to the kg or mm, as the agent
+reports them; a duration from the exact microseconds). Rounding is monotone, so every
+order statistic, and each interpolation between two, is within half of it of the figure
+over the exact values: well below what the figures resolve (a bucket's load_sd is
+0.05-0.15 t). It bounds what the distributions need: a machine has a few thousand values
+at that resolution whatever its number of cycles, where at the agent's precision (kg,
+ms, mm) nearly every one is distinct.
+
+One computation from counts per machine, figure and value (``dist_from_counts``): over
+the database those are counted from its cycles (``DIST_FROM_CYCLES``), over a lake they
+are the counts its export keeps per customer (collector/publish/lake_dists.py), so both
+give the same figures to the last bit (the mean: to the last bits, a sum in another
+order). The order statistics are found by running counts, interpolated as DuckDB's
+quantile_cont and median interpolate for a DOUBLE: position h = (n - 1) p, lo and hi
+the values at floor(h) and ceil(h), lo (1 - d) + hi d with d = h - floor(h) (lo itself
+where h is whole); quantile_cont's own result can differ in the last bit (it may fuse a
+multiplication and an addition: tests/test_distributions.py).
+
+The counts' figures ``q``: 1 loads (t, the bin's sum of exact loads in ``s``), 2 cycle
+durations (s), 3 distances of long loading cycles, 4 distances of the other loading
+cycles (m); their bins are integers (``bin`` / BIN_DIVISOR[q] is the value).
+"""
+
+from __future__ import annotations
+
+__all__ = ["RESOLUTION", "BIN_DIVISOR", "DIST_FROM_CYCLES", "dist_from_counts", "counts_select"]
+
+#: the values' resolution (their unit's fraction), as documented in docs/database.md
+RESOLUTION = {"load_t": 0.01, "cycle_s": 0.1, "distance_m": 0.1}
+#: q -> the divisor that turns a bin into its value
+BIN_DIVISOR = {1: 100, 2: 10, 3: 10, 4: 10, 5: 10}
+
+#: a loading cycle's bins (columns load, distance, started_at, ended_at)
+_LB = "CAST(floor((round(load * 1000) + 5) / 10) AS BIGINT)"
+_DB = "CAST(floor((epoch_us(ended_at) - epoch_us(started_at) + 50000) / 100000) AS BIGINT)"
+_RB = "CAST(floor((round(distance * 1000) + 50) / 100) AS BIGINT)"
+
+def _at(h: str) -> str:
+    """SQL: the interpolated value at position ``h`` from the value at floor(h) (lo_h)
+    and at ceil(h) (hi_h), as quantile_cont computes it for a DOUBLE."""
+    return (f"CASE WHEN floor({h}) = ceil({h}) THEN lo_{h} "
+            f"ELSE lo_{h} * (1.0 - ({h} - floor({h}))) + hi_{h} * ({h} - floor({h})) END")
+
+
+def dist_from_counts(counts: str) -> str:
+    """The CTE ``dist`` (as DIST_FROM_CYCLES) from the table ``counts``: machine_id, q,
+    bin, n (cycles), s (for q = 1: the sum of their exact loads), rows of one machine
+    and value in several (customers, collectors) added up."""
+    return f"""qv AS (     -- q 5: the distances of every loading cycle (3 and 4)
+            SELECT machine_id, q, bin / (CASE q WHEN 1 THEN {BIN_DIVISOR[1]}
+                                         ELSE {BIN_DIVISOR[2]} END) AS v,
+                   sum(n) AS n, sum(s) AS s
+            FROM (SELECT machine_id, unnest(CASE q WHEN 3 THEN [3, 5] WHEN 4 THEN [5]
+                                                ELSE [q] END) AS q, bin, n, s
+                  FROM {counts} WHERE q BETWEEN 1 AND 4)
+            GROUP BY machine_id, q, bin),
+        rk AS (     -- c: the cycles up to this value; m: their number less one
+            SELECT *, sum(n) OVER (PARTITION BY machine_id, q ORDER BY v
+                                   ROWS UNBOUNDED PRECEDING) AS c,
+                   CAST(sum(n) OVER (PARTITION BY machine_id, q) - 1 AS DOUBLE) AS m
+            FROM qv),
+        pos AS (    -- the positions wanted: ha (p10, median) and hb (p90)
+            SELECT *, m * (CASE q WHEN 1 THEN 0.1 ELSE 0.5 END)::DOUBLE AS ha,
+                   m * 0.9::DOUBLE AS hb
+            FROM rk),
+        pick AS (
+            SELECT machine_id, q, sum(s) / sum(n) AS mean, any_value(ha) AS ha,
+                   any_value(hb) AS hb,
+                   min(v) FILTER (c > floor(ha)) AS lo_ha, min(v) FILTER (c > ceil(ha)) AS hi_ha,
+                   min(v) FILTER (c > floor(hb)) AS lo_hb, min(v) FILTER (c > ceil(hb)) AS hi_hb
+            FROM pos GROUP BY machine_id, q),
+        qs AS (SELECT machine_id, q, mean, {_at("ha")} AS a, {_at("hb")} AS b FROM pick),
+        dist AS (
+            SELECT machine_id, any_value(mean) FILTER (q = 1) AS load_mean,
+                   CASE WHEN count(*) FILTER (q = 1) > 0
+                        THEN [any_value(a) FILTER (q = 1), any_value(b) FILTER (q = 1)]
+                   END AS load_q,
+                   [any_value(a) FILTER (q = 2), any_value(b) FILTER (q = 2)] AS cycle_q,
+                   any_value(a) FILTER (q = 3) AS carry_m_median,
+                   any_value(a) FILTER (q = 5) AS r_m_median
+            FROM qs GROUP BY machine_id)"""
+
+
+def counts_select(src: str, by: str = "customer_id, ") -> str:
+    """SQL: the counts of ``dist_from_counts`` per customer_id, of the cycles ``src``
+    (with customer_id, machine_id, kind, load, distance, started_at, ended_at)."""
+    return f"""
+        WITH l AS NOT MATERIALIZED (SELECT * FROM ({src}) s WHERE kind LIKE '%loading')
+        SELECT {by}machine_id, q, bin, count(*) AS n, sum(load) AS s
+        FROM (SELECT {by}machine_id, 1 AS q, {_LB} AS bin, load FROM l WHERE load IS NOT NULL
+              UNION ALL
+              SELECT {by}machine_id, 2, {_DB}, NULL FROM l
+              UNION ALL
+              SELECT {by}machine_id, CASE WHEN kind = 'long_loading' THEN 3 ELSE 4 END,
+                     {_RB}, NULL
+              FROM l WHERE distance IS NOT NULL)
+        GROUP BY {by}machine_id, q, bin"""
+
+
+#: the CTEs ending in ``dist`` over the cycles: machine_id, load_mean, load_q [p10,
+#: p90], cycle_q [median, p90], carry_m_median, r_m_median (a machine without loading
+#: cycles: no row)
+DIST_FROM_CYCLES = (f"cycle_counts AS ({counts_select('SELECT * FROM cycles', by='')}),\n"
+                    f"        {dist_from_counts('cycle_counts')}")
