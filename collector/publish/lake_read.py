@@ -9,6 +9,7 @@ machine's latest row), then this release's views are defined over them unchanged
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -35,12 +36,37 @@ def _pattern(table: str) -> str:
     return "*/*.parquet" if by_customer else "*/*/*.parquet"
 
 
-def _lake_files(lake: Path, table: str) -> str | None:
+class _Disk:
+    """The lake's Parquet files, per table as paths relative to its directory
+    (``customer_id=<c>[/day=<d>]/<file>``), each table listed once (while opening)."""
+
+    def __init__(self, lake: Path):
+        self.lake = lake
+        self._files: dict[str, set[str]] = {}
+
+    def __call__(self, table: str) -> set[str]:
+        if table not in self._files:
+            todo = [("", str(self.lake / table))]
+            for _ in range(_pattern(table).count("/")):
+                todo = [(rel + e.name + "/", e.path) for rel, d in todo for e in _entries(d)
+                        if not e.name.startswith((".", "_")) and e.is_dir()]
+            self._files[table] = {rel + e.name for rel, d in todo for e in _entries(d)
+                                  if e.name.endswith(".parquet") and e.is_file()}
+        return self._files[table]
+
+
+def _entries(d: str) -> list[os.DirEntry]:
+    try:
+        return list(os.scandir(d))
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+
+
+def _lake_files(disk: _Disk, table: str) -> str | None:
     """The glob of ``table``'s files, or None when the lake has none."""
-    pattern = _pattern(table)
-    if next((lake / table).glob(pattern), None) is None:
+    if not disk(table):
         return None
-    return str(lake / table / pattern)
+    return str(disk.lake / table / _pattern(table))
 
 
 def _manifests(path: str | Path) -> tuple[Path, list[dict]]:
@@ -55,7 +81,7 @@ def _manifests(path: str | Path) -> tuple[Path, list[dict]]:
     return lake, [_read_manifest(m) for m in sorted((lake / MANIFESTS).glob("*.json"))]
 
 
-def _shape(lake: Path, table: str, manifests: list[dict]) -> set[str] | None:
+def _shape(disk: _Disk, table: str, manifests: list[dict]) -> set[str] | None:
     """The columns of ``table``'s files when the manifests list every one of them and
     agree on the columns and their types (None otherwise: the files must be asked, all
     of them)."""
@@ -67,11 +93,17 @@ def _shape(lake: Path, table: str, manifests: list[dict]) -> set[str] | None:
             continue
         shapes.add(tuple(tuple(c) for c in t.get("columns", [])))
         for part, p in t.get("partitions", {}).items():
-            listed |= {str(lake / table / part / f) for f in p.get("files", [])}
+            listed |= {f"{part}/{f}" for f in p.get("files", [])}
     if len(shapes) != 1:
         return None
-    on_disk = {str(p) for p in (lake / table).glob(_pattern(table))}
-    return {c[0] for c in next(iter(shapes))} if on_disk <= listed else None
+    return {c[0] for c in next(iter(shapes))} if disk(table) <= listed else None
+
+
+def _all_there(disk: _Disk, table: str, part: str, p: object) -> bool:
+    """The manifest entry ``p`` of partition ``part`` lists files, all in the lake."""
+    files = disk(table)
+    return isinstance(p, dict) and all(isinstance(f, str) and f"{part}/{f}" in files
+                                       for f in p.get("files", []))
 
 
 def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnection:
@@ -81,12 +113,13 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
     configuration is locked."""
     lake, manifests = _manifests(path)
     lake = lake.resolve()
+    disk = _Disk(lake)
     con = duckdb.connect(":memory:")
     try:
         # every view binds the tables' scans again: read each file's footer once
         con.execute("SET parquet_metadata_cache = true").fetchall()
         for table, ddl in table_ddl().items():
-            files = _lake_files(lake, table) if table in LAKE_TABLES else None
+            files = _lake_files(disk, table) if table in LAKE_TABLES else None
             if files is None:
                 con.execute(ddl).fetchall()    # not in the lake (yet): an empty table
                 continue
@@ -94,7 +127,7 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
                                     f"CREATE TEMP TABLE _shape_{table}", 1)).fetchall()
             want = _columns(con, f"_shape_{table}")
             con.execute(f"DROP TABLE _shape_{table}").fetchall()
-            found = _shape(lake, table, manifests)
+            found = _shape(disk, table, manifests)
             # files of one shape (as the manifests say) need not all be opened to bind
             scan = (f"read_parquet({_q(files)}, hive_partitioning = true, "
                     f"hive_types_autocast = false, union_by_name = {found is None})")
@@ -109,9 +142,9 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
                          "customer_id) = 1")
             con.execute(f"CREATE VIEW {table} AS {body}").fetchall()
         create_views(con)
-        if _summarised(lake, manifests):
+        if _summarised(disk, manifests):
             _use_days(con, lake)
-        if _counted(lake, manifests):
+        if _counted(disk, manifests):
             _use_counts(con, lake)
         if confine:
             con.execute(f"SET allowed_directories = [{_q(str(lake) + '/')}]").fetchall()
@@ -126,12 +159,12 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
     return con
 
 
-def _summarised(lake: Path, manifests: list[dict]) -> bool:
+def _summarised(disk: _Disk, manifests: list[dict]) -> bool:
     """Every cycles file of the lake is listed in a manifest, and each of its partitions
     has the day summaries of those very cycles (an older collector's, or one whose export
     stopped between the two, has not)."""
-    if next((lake / DAYS).glob("*/*/*.parquet"), None) is None or \
-            _shape(lake, "cycles", manifests) is None or _shape(lake, DAYS, manifests) is None:
+    if not disk(DAYS) or \
+            _shape(disk, "cycles", manifests) is None or _shape(disk, DAYS, manifests) is None:
         return False
     for m in manifests:
         tables = m.get("tables", {})
@@ -141,8 +174,7 @@ def _summarised(lake: Path, manifests: list[dict]) -> bool:
             return False
         for k, p in cycles.items():
             d = days[k]
-            if not isinstance(d, dict) or d.get("cycles") != p.get("hash") or not all(
-                    (lake / DAYS / k / f).is_file() for f in d.get("files", [])):
+            if not _all_there(disk, DAYS, k, d) or d.get("cycles") != p.get("hash"):
                 return False
     return True
 
@@ -158,11 +190,11 @@ def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> None:
                 ).fetchall()
 
 
-def _counted(lake: Path, manifests: list[dict]) -> bool:
+def _counted(disk: _Disk, manifests: list[dict]) -> bool:
     """Every cycles file of the lake is listed in a manifest, and each customer's cycles
     in each manifest have their counts (lake_dists.py), of those very cycles."""
-    if next((lake / DISTS).glob(_pattern(DISTS)), None) is None or \
-            _shape(lake, "cycles", manifests) is None or _shape(lake, DISTS, manifests) is None:
+    if not disk(DISTS) or \
+            _shape(disk, "cycles", manifests) is None or _shape(disk, DISTS, manifests) is None:
         return False
     for m in manifests:
         tables = m.get("tables", {})
@@ -172,8 +204,7 @@ def _counted(lake: Path, manifests: list[dict]) -> bool:
         if set(counts) != set(want):
             return False
         for c, p in counts.items():
-            if not isinstance(p, dict) or p.get("hash") != want[c] or not all(
-                    (lake / DISTS / c / f).is_file() for f in p.get("files", [])):
+            if not _all_there(disk, DISTS, c, p) or p.get("hash") != want[c]:
                 return False
     return True
 

@@ -36,6 +36,10 @@ RESOLUTION = {"load_t": 0.01, "cycle_s": 0.1, "distance_m": 0.1}
 #: q -> the divisor that turns a bin into its value
 BIN_DIVISOR = {1: 100, 2: 10, 3: 10, 4: 10, 5: 10}
 
+#: the order statistics are found in two steps: the block of _BLOCK bins holding each,
+#: then the value in it (running counts over a few blocks, not over every value)
+_BLOCK = 32
+
 #: a loading cycle's bins (columns load, distance, started_at, ended_at)
 _LB = "CAST(floor((round(load * 1000) + 5) / 10) AS BIGINT)"
 _DB = "CAST(floor((epoch_us(ended_at) - epoch_us(started_at) + 50000) / 100000) AS BIGINT)"
@@ -53,28 +57,51 @@ def dist_from_counts(counts: str) -> str:
     bin, n (cycles), s (for q = 1: the sum of their exact loads), rows of one machine
     and value in several (customers, collectors) added up."""
     return f"""qv AS (     -- q 5: the distances of every loading cycle (3 and 4)
-            SELECT machine_id, q, bin / (CASE q WHEN 1 THEN {BIN_DIVISOR[1]}
-                                         ELSE {BIN_DIVISOR[2]} END) AS v,
+            SELECT machine_id, q, bin, bin / (CASE q WHEN 1 THEN {BIN_DIVISOR[1]}
+                                              ELSE {BIN_DIVISOR[2]} END) AS v,
                    sum(n) AS n, sum(s) AS s
             FROM (SELECT machine_id, unnest(CASE q WHEN 3 THEN [3, 5] WHEN 4 THEN [5]
                                                 ELSE [q] END) AS q, bin, n, s
                   FROM {counts} WHERE q BETWEEN 1 AND 4)
             GROUP BY machine_id, q, bin),
-        rk AS (     -- c: the cycles up to this value; m: their number less one
-            SELECT *, sum(n) OVER (PARTITION BY machine_id, q ORDER BY v
-                                   ROWS UNBOUNDED PRECEDING) AS c,
-                   CAST(sum(n) OVER (PARTITION BY machine_id, q) - 1 AS DOUBLE) AS m
-            FROM qv),
-        pos AS (    -- the positions wanted: ha (p10, median) and hb (p90)
-            SELECT *, m * (CASE q WHEN 1 THEN 0.1 ELSE 0.5 END)::DOUBLE AS ha,
-                   m * 0.9::DOUBLE AS hb
-            FROM rk),
+        tot AS (    -- per machine and figure: the positions wanted, ha (p10 or median)
+                    -- and hb (p90), from m, the number of cycles less one
+            SELECT machine_id, q, sum(s) / sum(n) AS mean,
+                   CAST(sum(n) - 1 AS DOUBLE) * (CASE q WHEN 1 THEN 0.1 ELSE 0.5 END)::DOUBLE
+                       AS ha,
+                   CAST(sum(n) - 1 AS DOUBLE) * 0.9::DOUBLE AS hb
+            FROM qv GROUP BY machine_id, q),
+        want AS (   -- the ranks (from 0) of the values wanted: at floor and ceil of each
+            SELECT machine_id, q, unnest([1, 2, 3, 4]) AS w,
+                   CAST(unnest([floor(ha), ceil(ha), floor(hb), ceil(hb)]) AS BIGINT) AS r
+            FROM tot),
+        coarse AS ( -- the counts in blocks of {_BLOCK} bins, those before each block (b0)
+            SELECT *, sum(n) OVER (PARTITION BY machine_id, q ORDER BY k
+                                   ROWS UNBOUNDED PRECEDING) - n AS b0
+            FROM (SELECT machine_id, q, CAST(floor(bin / {_BLOCK}) AS BIGINT) AS k, sum(n) AS n
+                  FROM qv GROUP BY ALL)),
+        hit AS (    -- the block of each rank, and the rank within it
+            SELECT w.machine_id, w.q, w.w, c.k, w.r - c.b0 AS o
+            FROM want w JOIN coarse c ON c.machine_id = w.machine_id AND c.q = w.q
+                 AND w.r >= c.b0 AND w.r < c.b0 + c.n),
+        fine AS (   -- the values of those blocks, c: the cycles up to each in its block
+            SELECT machine_id, q, k, v, sum(n) OVER (PARTITION BY machine_id, q, k ORDER BY v
+                                                     ROWS UNBOUNDED PRECEDING) AS c
+            FROM (SELECT *, CAST(floor(bin / {_BLOCK}) AS BIGINT) AS k FROM qv)
+            WHERE (machine_id, q, k) IN (SELECT (machine_id, q, k) FROM hit)),
+        val AS (
+            SELECT h.machine_id, h.q, h.w, min(f.v) AS v
+            FROM hit h JOIN fine f ON f.machine_id = h.machine_id AND f.q = h.q
+                 AND f.k = h.k AND f.c > h.o
+            GROUP BY h.machine_id, h.q, h.w),
         pick AS (
-            SELECT machine_id, q, sum(s) / sum(n) AS mean, any_value(ha) AS ha,
-                   any_value(hb) AS hb,
-                   min(v) FILTER (c > floor(ha)) AS lo_ha, min(v) FILTER (c > ceil(ha)) AS hi_ha,
-                   min(v) FILTER (c > floor(hb)) AS lo_hb, min(v) FILTER (c > ceil(hb)) AS hi_hb
-            FROM pos GROUP BY machine_id, q),
+            SELECT t.machine_id, t.q, t.mean, t.ha, t.hb,
+                   any_value(v.v) FILTER (v.w = 1) AS lo_ha,
+                   any_value(v.v) FILTER (v.w = 2) AS hi_ha,
+                   any_value(v.v) FILTER (v.w = 3) AS lo_hb,
+                   any_value(v.v) FILTER (v.w = 4) AS hi_hb
+            FROM tot t JOIN val v USING (machine_id, q)
+            GROUP BY t.machine_id, t.q, t.mean, t.ha, t.hb),
         qs AS (SELECT machine_id, q, mean, {_at("ha")} AS a, {_at("hb")} AS b FROM pick),
         dist AS (
             SELECT machine_id, any_value(mean) FILTER (q = 1) AS load_mean,
