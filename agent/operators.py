@@ -1,20 +1,18 @@
 """Who was driving: the operator column's changes, so each cycle names its operator.
 
-``OperatorTrack.update(t, names)`` takes a chunk's raw times and operator names and
-keeps the (time, name) of each change, the last ``KEEP`` of them (bounded memory);
-``at(t)`` names the operator at time ``t``. A change is stamped at its sample's time,
-or at the previous change's if that is later (repeated or backward timestamps), so the
-record stays ordered. Fixed-width name columns (as the log reader makes them) are
-compared row by row in C where the extension was built.
+``OperatorTrack.update(t, ops)`` takes a chunk's raw times and its operator column
+(coded, :class:`shared.signals.OperatorColumn`) and keeps the (time, name) of each
+change, the last ``KEEP`` of them (bounded memory); ``at(t)`` names the operator at
+time ``t``. A change is stamped at its sample's time, or at the previous change's if
+that is later (repeated or backward timestamps), so the record stays ordered. A change
+is a change of code (each name has one code), found by numpy over 4 bytes a row.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from agent.accel import core
-
-_c = core("agent.events._fastdetect")   # None: not built, or LOADER_PUREPYTHON
+from shared.signals import OperatorColumn
 
 __all__ = ["OperatorTrack"]
 
@@ -22,26 +20,19 @@ __all__ = ["OperatorTrack"]
 KEEP = 64
 
 
-def _changes(names: np.ndarray) -> list[int]:
-    """Indices k >= 1 where names[k] != names[k - 1]."""
-    if _c is not None and names.dtype.kind in "US" and names.flags.c_contiguous:
-        return _c.changes(names.view(np.uint8), names.dtype.itemsize)
-    return (np.flatnonzero(names[1:] != names[:-1]) + 1).tolist()
-
-
 class OperatorTrack:
     def __init__(self) -> None:
         self._log: list[tuple[float, str]] = []
 
-    def update(self, t: np.ndarray, names: np.ndarray) -> None:
-        if not names.shape[0]:
+    def update(self, t: np.ndarray, ops: OperatorColumn) -> None:
+        codes = ops.codes
+        if not codes.shape[0]:
             return
         last = self._log[-1][1] if self._log else None
-        idx = [0] if last is None or names[0] != last else []
-        idx += _changes(names)
+        idx = [0] if last is None or ops.name(0) != last else []
+        idx += (np.flatnonzero(codes[1:] != codes[:-1]) + 1).tolist()
         for k in idx[-KEEP:]:
-            name = names[k]
-            self._add(float(t[k]), "" if name is None else str(name))
+            self._add(float(t[k]), ops.name(k))
 
     def _add(self, t: float, name: str) -> None:
         if self._log and not t > self._log[-1][0]:   # NaN, repeated or backward time

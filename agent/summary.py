@@ -9,7 +9,7 @@ import numpy as np
 
 from agent.estimates.uncertainty import Z90
 from agent.identifier import Cycle
-from shared.signals import Samples
+from shared.signals import OperatorColumn, Samples
 
 __all__ = ["Summary", "summarize", "format_summary", "KIND_ORDER"]
 
@@ -50,6 +50,28 @@ def _time_and_fuel(t: np.ndarray, fuel_rate: np.ndarray) -> tuple[np.ndarray, np
     return dt, fr * dt / 3600.0
 
 
+def _operator_figures(op: OperatorColumn, dt: np.ndarray, fuel: np.ndarray,
+                      cycles: list[Cycle]) -> list[OperatorFigures]:
+    """A row per operator met in the samples, by name ("" for the rows without one)."""
+    labels = [*op.names, ""]
+    inv = op.codes.astype(np.intp)
+    inv[inv < 0] = len(op.names)                  # no operator: the "" at the end
+    rows = np.bincount(inv, minlength=len(labels))
+    op_hours = np.bincount(inv, weights=dt, minlength=len(labels)) / 3600.0
+    op_fuel = np.bincount(inv, weights=fuel, minlength=len(labels))
+    op_tonnes: defaultdict[str, float] = defaultdict(float)
+    for c in cycles:
+        if c.load is not None and c.operator is not None:
+            op_tonnes[c.operator] += c.load
+    ops = []
+    for i in sorted((i for i in range(len(labels)) if rows[i]), key=labels.__getitem__):
+        h, f, m = float(op_hours[i]), float(op_fuel[i]), op_tonnes.get(labels[i], 0.0)
+        ops.append(OperatorFigures(labels[i], round(h, 3), round(m, 2), round(f, 2),
+                                   round(m / h, 1) if h > 0 else None,
+                                   round(m / f, 2) if f > 0 else None))
+    return ops
+
+
 def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
     t = samples.t
     total_s = float(t[-1] - t[0]) if len(t) else 0.0
@@ -69,20 +91,8 @@ def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
     band = None if len(known) < len(sds) else Z90 * float(np.sqrt(sum(x * x for x in known)))
     tonnes = float(sum(loads))
     fuel_total = float(fuel.sum())
-    ops: list[OperatorFigures] = []
-    if samples.operator is not None and len(t):
-        names, inv = np.unique(samples.operator.astype(str), return_inverse=True)
-        op_hours = np.bincount(inv, weights=dt) / 3600.0
-        op_fuel = np.bincount(inv, weights=fuel)
-        op_tonnes: defaultdict[str, float] = defaultdict(float)
-        for c in cycles:
-            if c.load is not None and c.operator is not None:
-                op_tonnes[c.operator] += c.load
-        for i, name in enumerate(names):
-            h, f, m = float(op_hours[i]), float(op_fuel[i]), op_tonnes.get(str(name), 0.0)
-            ops.append(OperatorFigures(str(name), round(h, 3), round(m, 2), round(f, 2),
-                                       round(m / h, 1) if h > 0 else None,
-                                       round(m / f, 2) if f > 0 else None))
+    ops = ([] if samples.operator is None or not len(t)
+           else _operator_figures(samples.operator, dt, fuel, cycles))
     return Summary(
         hours=round(hours, 3), fuel=round(fuel_total, 2),
         time_share={k: round(v, 4) for k, v in share.items()},

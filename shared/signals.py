@@ -9,13 +9,14 @@ column. Streaming stages take chunks of any length, including zero.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 __all__ = ["REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "COLUMNS", "LOG_COLUMNS", "SENSOR_COLUMNS",
-           "Samples", "EPOCH_THRESHOLD", "OIL_TEMP_RANGE"]
+           "Samples", "OperatorColumn", "EPOCH_THRESHOLD", "OIL_TEMP_RANGE"]
 
 #: Columns every log must have, with their unit, in contract order.
 REQUIRED_COLUMNS: dict[str, str] = {
@@ -45,13 +46,71 @@ OIL_TEMP_RANGE = (-50.0, 150.0)
 EPOCH_THRESHOLD = 1e9
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class OperatorColumn:
+    """The ``operator`` column, coded: row k is ``names[codes[k]]``, no operator (an empty
+    cell) where the code is -1. ``names`` holds each name once and never the empty one,
+    so two rows have the same operator exactly when their codes are equal.
+
+    A log's operator column is a few names repeated over millions of rows: the codes
+    cost 4 bytes a row, where text of fixed width cost 4 bytes a character of the longest
+    name (79 MB for a 10-hour log at 50 Hz).
+    """
+
+    codes: np.ndarray            # int32, shape (n,)
+    names: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return int(self.codes.shape[0])
+
+    def __getitem__(self, key: Any) -> OperatorColumn:
+        """The rows ``key`` selects (a slice, a mask, indices), against the same names."""
+        return OperatorColumn(self.codes[key], self.names)
+
+    def name(self, k: int) -> str:
+        """Row ``k``'s operator, "" for none."""
+        c = int(self.codes[k])
+        return self.names[c] if c >= 0 else ""
+
+    def text(self) -> np.ndarray:
+        """Every row's operator as a unicode array, "" for none (for writing a log)."""
+        return np.take(np.array([*self.names, ""]), self.codes)   # -1: the "" at the end
+
+    @staticmethod
+    def of(values: Iterable[Any] | np.ndarray) -> OperatorColumn:
+        """Coded from one name per row (text; "" or None for none), in time linear in the
+        rows: only the first row of each run of one name is looked at in Python."""
+        a = np.asarray(values)
+        n = a.shape[0]
+        if n == 0:
+            return OperatorColumn(np.empty(0, dtype=np.int32), ())
+        starts = np.concatenate(([0], np.flatnonzero(a[1:] != a[:-1]) + 1))
+        runs = ["" if v is None else str(v) for v in a[starts].tolist()]
+        names = sorted(set(runs) - {""})
+        index = {name: i for i, name in enumerate(names)} | {"": -1}
+        codes = np.array([index[r] for r in runs], dtype=np.int32)
+        return OperatorColumn(np.repeat(codes, np.diff(np.append(starts, n))), tuple(names))
+
+    @staticmethod
+    def concat(parts: list[OperatorColumn]) -> OperatorColumn:
+        """The parts one after the other, coded against the names of them all."""
+        if parts and all(p.names == parts[0].names for p in parts):
+            return OperatorColumn(np.concatenate([p.codes for p in parts]), parts[0].names)
+        names = sorted({name for p in parts for name in p.names})
+        index = {name: i for i, name in enumerate(names)}
+        codes = [np.array([index[x] for x in p.names] + [-1], dtype=np.int32)[p.codes]
+                 for p in parts]
+        return OperatorColumn(np.concatenate(codes) if codes else np.empty(0, dtype=np.int32),
+                              tuple(names))
+
+
 @dataclass(slots=True)
 class Samples:
     """One chunk of samples; every array has shape (n,).
 
     Units: t s, shaft_speed rad/s (magnitude), direction -1/0/1, gear 0-4,
     lift_angle and tilt_angle deg, ls_pressure bar, fuel_rate l/h; the optional
-    lift_pressure bar, operator text, oil_temp degC.
+    lift_pressure bar, operator (names, coded: :class:`OperatorColumn`), oil_temp degC.
     """
 
     t: np.ndarray
@@ -63,7 +122,7 @@ class Samples:
     ls_pressure: np.ndarray
     fuel_rate: np.ndarray
     lift_pressure: np.ndarray | None = None
-    operator: np.ndarray | None = None
+    operator: OperatorColumn | None = None
     oil_temp: np.ndarray | None = None
 
     def __len__(self) -> int:
@@ -71,17 +130,18 @@ class Samples:
 
     def slice(self, start: int, stop: int) -> Samples:
         """Rows ``start:stop`` as a new chunk (views, no copy)."""
-        return self._map(lambda a: a[start:stop])
+        return self.take(slice(start, stop))
 
-    def _map(self, f: Callable[[np.ndarray], np.ndarray]) -> Samples:
-        """Every column through ``f``."""
+    def take(self, rows: Any) -> Samples:
+        """The rows ``rows`` selects (a slice: views; a mask or indices: copies)."""
         return Samples(
-            t=f(self.t), shaft_speed=f(self.shaft_speed), direction=f(self.direction),
-            gear=f(self.gear), lift_angle=f(self.lift_angle), tilt_angle=f(self.tilt_angle),
-            ls_pressure=f(self.ls_pressure), fuel_rate=f(self.fuel_rate),
-            lift_pressure=None if self.lift_pressure is None else f(self.lift_pressure),
-            operator=None if self.operator is None else f(self.operator),
-            oil_temp=None if self.oil_temp is None else f(self.oil_temp))
+            t=self.t[rows], shaft_speed=self.shaft_speed[rows], direction=self.direction[rows],
+            gear=self.gear[rows], lift_angle=self.lift_angle[rows],
+            tilt_angle=self.tilt_angle[rows], ls_pressure=self.ls_pressure[rows],
+            fuel_rate=self.fuel_rate[rows],
+            lift_pressure=None if self.lift_pressure is None else self.lift_pressure[rows],
+            operator=None if self.operator is None else self.operator[rows],
+            oil_temp=None if self.oil_temp is None else self.oil_temp[rows])
 
     def chunks(self, size: int) -> Iterator[Samples]:
         """Yield consecutive chunks of ``size`` rows (the last may be shorter)."""
@@ -90,20 +150,25 @@ class Samples:
             yield self.slice(i, min(i + size, n))
 
     @staticmethod
-    def from_columns(cols: Mapping[str, np.ndarray | None]) -> Samples:
+    def from_columns(cols: Mapping[str, np.ndarray | None],
+                     operator: OperatorColumn | None = None) -> Samples:
         """A chunk of named columns: every one of COLUMNS (KeyError naming a missing one),
-        ``lift_pressure``, ``operator`` and ``oil_temp`` where present (and not None)."""
+        ``lift_pressure`` and ``oil_temp`` where present (and not None); ``operator`` the
+        coded column, or else coded from the names of ``cols["operator"]`` if present."""
 
         def req(name: str) -> np.ndarray:
             a = cols[name]
             if a is None:
                 raise KeyError(name)
             return a
+        names = cols.get("operator")
+        if operator is None and names is not None:
+            operator = OperatorColumn.of(names)
         return Samples(
             t=req("t"), shaft_speed=req("shaft_speed"), direction=req("direction"),
             gear=req("gear"), lift_angle=req("lift_angle"), tilt_angle=req("tilt_angle"),
             ls_pressure=req("ls_pressure"), fuel_rate=req("fuel_rate"),
-            lift_pressure=cols.get("lift_pressure"), operator=cols.get("operator"),
+            lift_pressure=cols.get("lift_pressure"), operator=operator,
             oil_temp=cols.get("oil_temp"))
 
     @staticmethod
@@ -111,6 +176,9 @@ class Samples:
         """The parts one after the other; an optional column only if every part has it."""
         kw: dict[str, np.ndarray | None] = {}
         for name in LOG_COLUMNS:
-            arrs = [getattr(p, name) for p in parts]
-            kw[name] = None if any(a is None for a in arrs) else np.concatenate(arrs)
-        return Samples.from_columns(kw)
+            if name != "operator":
+                arrs = [getattr(p, name) for p in parts]
+                kw[name] = None if any(a is None for a in arrs) else np.concatenate(arrs)
+        ops = [p.operator for p in parts if p.operator is not None]
+        return Samples.from_columns(
+            kw, OperatorColumn.concat(ops) if len(ops) == len(parts) else None)

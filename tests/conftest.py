@@ -9,7 +9,7 @@ import pytest
 
 from agent.simulate.generate import Scenario, SimulatedLog, simulate
 from shared.profile import MachineProfile, parse_profile
-from shared.signals import COLUMNS, Samples
+from shared.signals import COLUMNS, OperatorColumn, Samples
 
 
 def profile_dict(**ident) -> dict:
@@ -25,7 +25,8 @@ def profile() -> MachineProfile:
 
 def samples_of(sim: SimulatedLog) -> Samples:
     c = sim.columns
-    return Samples(**{f: c[f].astype(float) for f in COLUMNS}, operator=c["operator"])
+    return Samples(**{f: c[f].astype(float) for f in COLUMNS},
+                   operator=OperatorColumn.of(c["operator"]))
 
 
 def profile_of(sim: SimulatedLog) -> MachineProfile:

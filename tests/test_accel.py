@@ -20,14 +20,14 @@ from tests.conftest import profile_of, samples_of
 
 _PROBE = textwrap.dedent("""
     import json, sys
-    from agent import accel, operators
+    from agent import accel
     from agent.cycles import matcher
     from agent.estimates import load
     from agent.events import fast
     from agent.identifier import Identifier
     print(json.dumps({"pure": accel.PURE_PYTHON, "detector": fast.available(),
                       "matcher": matcher.available(), "load": load.available(),
-                      "operators": operators._c is not None, "missing": accel.missing()}))
+                      "missing": accel.missing()}))
 """)
 
 #: makes the compiled cores unimportable, as on a machine without a C compiler
@@ -54,7 +54,7 @@ def test_the_switch_puts_every_stage_on_its_reference():
     r = _run(_PROBE, LOADER_PUREPYTHON="1")
     got = json.loads(r.stdout)
     assert got == {"pure": True, "detector": False, "matcher": False, "load": False,
-                   "operators": False, "missing": []}
+                   "missing": []}
     assert r.stderr == ""          # chosen on purpose: nothing to say
     for off in ("0", ""):
         got = json.loads(_run(_PROBE, LOADER_PUREPYTHON=off).stdout)
@@ -73,9 +73,9 @@ def test_a_core_that_was_not_built_is_said_once_on_stderr(short_sim, tmp_path):
     r = _run(code)
     out = r.stdout.splitlines()
     got = json.loads(out[0])
-    assert got["detector"] is got["matcher"] is got["load"] is got["operators"] is False
+    assert got["detector"] is got["matcher"] is got["load"] is False
     assert sorted(got["missing"]) == ["agent.cycles._fastmatch", "agent.estimates._fastload",
-                                      "agent.events._fastdetect", "agent.events._fastdetect"]
+                                      "agent.events._fastdetect"]
     assert int(out[1]) > 0         # and the identifier works on its references
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and "not built" in lines[0] and "LOADER_PUREPYTHON" in lines[0]

@@ -36,7 +36,17 @@ def test_reads_parquet_with_optional_columns(tmp_path):
     duckdb.sql(f"COPY (SELECT * FROM read_csv('{csv}')) TO '{pq}' (FORMAT parquet)")
     s = read_log(pq)
     np.testing.assert_allclose(s.lift_pressure, [100, 101, 102])
-    assert list(s.operator) == ["op0", "op1", "op0"]
+    assert s.operator.text().tolist() == ["op0", "op1", "op0"]
+
+
+def test_empty_and_null_operators_in_parquet_are_no_operator(tmp_path):
+    pq = tmp_path / "log.parquet"
+    duckdb.sql(f"""COPY (SELECT i * 0.1 AS t, 10.0 AS shaft_speed, 1.0 AS direction, 2.0 AS gear,
+                   -30.0 AS lift_angle, 0.0 AS tilt_angle, 25.0 AS ls_pressure,
+                   6.0 AS fuel_rate, ['a', '', NULL, 'b', 'a'][i + 1] AS operator
+                   FROM range(5) r(i)) TO '{pq}' (FORMAT parquet)""")
+    op = read_log(pq).operator
+    assert op.names == ("a", "b") and op.codes.tolist() == [0, -1, -1, 1, 0]
 
 
 def test_gaps_and_repeated_timestamps_are_accepted(tmp_path):
@@ -100,9 +110,13 @@ def test_operator_names_whatever_the_guess(tmp_path, monkeypatch, guess):
     rows = [f"{i * 0.02:.2f},10,1,2,-30,0,25,6,{n}" for i, n in enumerate(NAMES)]
     p = write(tmp_path, rows, header=HEADER + ",operator")
     s = read_log(p)
-    assert s.operator.dtype.kind == "U"
     want = _operator_oracle(p)
-    assert list(s.operator) == want
+    assert s.operator.text().tolist() == want
+    # coded: each name once (a guessed one met nowhere too), never the empty one, 4 bytes
+    # a row
+    names = s.operator.names
+    assert len(set(names)) == len(names) and "" not in names and set(want) - {""} <= set(names)
+    assert s.operator.codes.dtype == np.int32
     assert "Östen, the night shift" in want and "x" * 40 in want and want.count("") == 2
 
 
@@ -112,7 +126,7 @@ def test_numeric_operator_ids_read_as_duckdb_reads_them(tmp_path):
     for ids in (["007"] * 5 + ["12"], ["7", "7", "12", "", "3"], ["1.50", "2", "1.50"]):
         rows = [f"{i * 0.02:.2f},10,1,2,-30,0,25,6,{n}" for i, n in enumerate(ids)]
         p = write(tmp_path, rows, header=HEADER + ",operator")
-        assert list(read_log(p).operator) == _operator_oracle(p)
+        assert read_log(p).operator.text().tolist() == _operator_oracle(p)
 
 
 NUMERIC = HEADER.split(",")

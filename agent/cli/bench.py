@@ -134,7 +134,7 @@ def _write_csv(s: Samples, path: Path) -> None:
     import duckdb
     arrays = {c: getattr(s, c) for c in COLUMNS}
     arrays["lift_pressure"] = np.zeros(len(s))
-    arrays["operator"] = s.operator
+    arrays["operator"] = None if s.operator is None else s.operator.text()
     con = duckdb.connect()
     con.register("sim", {c: arrays[c] for c in LOG_COLUMNS if c in arrays})
     con.execute(f"COPY (SELECT * FROM sim) TO '{path}' (FORMAT csv, HEADER)")

@@ -18,7 +18,7 @@ from agent.simulate.generate import SCENARIO_SETS, simulate
 from agent.simulate.machine import FRICTION_LAWS
 from agent.source.logfile import read_log
 from shared.profile import IdentifierParams, load_profile, parse_profile
-from shared.signals import Samples
+from shared.signals import OperatorColumn, Samples
 
 HELP = "score the identifier against ground truth (a table like the paper's Table 1)"
 DESCRIPTION = """\
@@ -106,7 +106,8 @@ def _cases(args):
                                  friction=getattr(args, "friction", "exponential"))
         sim = simulate(sc)
         c = sim.columns
-        samples = Samples(**{f: c[f].astype(float) for f in _COLS}, operator=c["operator"])
+        samples = Samples(**{f: c[f].astype(float) for f in _COLS},
+                          operator=OperatorColumn.of(c["operator"]))
         profile = parse_profile(tomllib.loads(sim.machine.profile_toml()), sc.name)
         yield sc.name, samples, profile, sim.truth
 

@@ -16,11 +16,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from shared.signals import Samples
+from shared.signals import OperatorColumn, Samples
 
 __all__ = ["Clean", "Kept", "Preprocessor"]
 
@@ -39,7 +38,7 @@ class Clean:
     pls: np.ndarray
     dist: np.ndarray
     fuel: np.ndarray
-    operator: np.ndarray | None
+    operator: OperatorColumn | None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -97,9 +96,7 @@ class Preprocessor:
         if n and not (t[0] > self._last_t and (n == 1 or bool(np.all(t[1:] > t[:-1])))):
             prev = np.concatenate(([self._last_t], np.maximum.accumulate(t)[:-1]))
             keep = t > prev
-            rows: dict[str, Any] = {f: (None if getattr(s, f) is None else getattr(s, f)[keep])
-                                    for f in s.__slots__}
-            s = Samples(**rows)
+            s = s.take(keep)
             t = s.t
             n = t.shape[0]
         if n == 0:

@@ -20,7 +20,7 @@ import numpy as np
 
 from agent.source.logfile import read_log, validate
 from shared.errors import LogFormatError
-from shared.signals import COLUMNS, EPOCH_THRESHOLD, REQUIRED_COLUMNS, Samples
+from shared.signals import COLUMNS, EPOCH_THRESHOLD, REQUIRED_COLUMNS, OperatorColumn, Samples
 
 __all__ = ["Source", "RealtimeLog", "StdinCsv"]
 
@@ -110,17 +110,16 @@ class StdinCsv:
                 first = False
             # one line, one chunk: a live stream must not wait for the next line
             oil = _optional_number(rec, idx, "oil_temp", line)
-            yield self._chunk([vals], [rec[idx["operator"]] if "operator" in idx else ""],
-                              line, oil)
+            yield self._chunk(vals, rec[idx["operator"]] if "operator" in idx else "", line, oil)
 
     @staticmethod
-    def _chunk(rows: list[list[float]], ops: list[str], line: int,
-               oil: float | None = None) -> Samples:
-        a = np.array(rows, dtype=np.float64)
+    def _chunk(row: list[float], op: str, line: int, oil: float | None = None) -> Samples:
+        """One line's sample; ``op`` its operator, "" for none."""
+        a = np.array([row], dtype=np.float64)
         cols: dict[str, np.ndarray | None] = {
             c: np.ascontiguousarray(a[:, k]) for k, c in enumerate(COLUMNS)}
-        cols["operator"] = np.array(ops) if any(ops) else None
-        cols["oil_temp"] = None if oil is None else np.full(a.shape[0], oil)
-        s = Samples.from_columns(cols)
+        cols["oil_temp"] = None if oil is None else np.full(1, oil)
+        s = Samples.from_columns(
+            cols, OperatorColumn(np.zeros(1, dtype=np.int32), (op,)) if op else None)
         validate(s, f"stdin (up to line {line})")
         return s

@@ -19,7 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from shared.errors import LogFormatError
-from shared.signals import COLUMNS, OIL_TEMP_RANGE, REQUIRED_COLUMNS, SENSOR_COLUMNS, Samples
+from shared.signals import (
+    COLUMNS,
+    OIL_TEMP_RANGE,
+    REQUIRED_COLUMNS,
+    SENSOR_COLUMNS,
+    OperatorColumn,
+    Samples,
+)
 
 __all__ = ["read_log", "validate", "check_oil_temp"]
 
@@ -94,9 +101,9 @@ def _sampled_names(path: Path, cols: list[str], head: int = 1000, spread: int = 
 
     A guess, never trusted: the reader dictionary-encodes the operator column in DuckDB
     against the names it expects, a name missing from the guess still comes through
-    (as text, only slower) and a wrong one costs nothing. Operators drive for hours, so
-    lines spread over the file meet nearly all of them (the first rows alone would miss
-    a second shift's).
+    (found by a second pass over the file, only slower) and a wrong one costs nothing.
+    Operators drive for hours, so lines spread over the file meet nearly all of them
+    (the first rows alone would miss a second shift's).
     """
     k = cols.index("operator")
     size = path.stat().st_size
@@ -111,15 +118,16 @@ def _sampled_names(path: Path, cols: list[str], head: int = 1000, spread: int = 
 
 
 def _operator_names(con, path: Path, is_parquet: bool, src: str, cols: list[str]) -> list[str]:
-    """The names to dictionary-encode the operator column against (see _sampled_names)."""
+    """The names to dictionary-encode the operator column against (see _sampled_names),
+    never the empty one (an empty cell is no operator)."""
     if not is_parquet:
-        return sorted(_sampled_names(path, cols))
+        return sorted(_sampled_names(path, cols) - {""})
     import duckdb
     try:   # columnar: the whole column is cheap to read, so the guess is exact
         rows = con.execute(f'SELECT DISTINCT CAST("operator" AS VARCHAR) FROM {src}').fetchall()
     except duckdb.Error:
         return []    # the typed read below fails and says why
-    return sorted(r[0] for r in rows if r[0] is not None)
+    return sorted(r[0] for r in rows if r[0])
 
 
 def read_log(path: str | Path) -> Samples:
@@ -149,55 +157,52 @@ def read_log(path: str | Path) -> Samples:
                         for c in numeric)
         if "operator" in cols:
             # dictionary-encoded in DuckDB: a small integer per row against the names
-            # expected, and the text only of rows whose name was not expected (a Python
-            # string per row and its conversion cost more than the whole typed read)
+            # expected (a Python string per row and its conversion cost more than the
+            # whole typed read); -2 marks a name not expected, read in a second pass
             con.execute("CREATE TEMP TABLE op_guess (name VARCHAR)")
             con.execute("INSERT INTO op_guess SELECT unnest(?::VARCHAR[])",
                         [_operator_names(con, path, is_parquet, src, cols)])
             con.execute("CREATE TYPE op_names AS ENUM (SELECT name FROM op_guess)")
-            name = 'CAST("operator" AS VARCHAR)'
-            sel += (f", COALESCE(CAST(enum_code(TRY_CAST({name} AS op_names)) AS INTEGER), -1)"
-                    f' AS "op_code", CASE WHEN TRY_CAST({name} AS op_names) IS NULL THEN {name}'
-                    ' END AS "op_other"')
+            sel += (f", COALESCE(CAST(enum_code(TRY_CAST({_NAME} AS op_names)) AS INTEGER), "
+                    f'CASE WHEN {_NAME} IS NULL THEN -1 ELSE -2 END) AS "op_code"')
         try:
             res = con.sql(f"SELECT {sel} FROM {src}").fetchnumpy()
         except duckdb.Error as e:
             raise _find_bad_value(con, path, is_parquet, numeric, e) from None
-        names = (con.execute("SELECT enum_range(NULL::op_names)").fetchall()[0][0]
-                 if "operator" in cols else None)
+        op = _operators(con, src, res.pop("op_code")) if "operator" in cols else None
     finally:
         con.close()
     arrays: dict[str, np.ndarray | None] = {}
     for c in numeric:
         arrays[c] = np.ascontiguousarray(res[c], dtype=np.float64)
-    op = None if names is None else _operators(names, res["op_code"], res["op_other"])
-    arrays["operator"] = op
-    s = Samples.from_columns(arrays)
+    s = Samples.from_columns(arrays, op)
     validate(s, str(path))
     return s
 
 
-def _operators(names: list[str], code: np.ndarray, other: np.ndarray) -> np.ndarray:
-    """The operator column as a fixed-width unicode array (compared in C downstream).
+#: the operator cell as text (a column of numbers may have been sniffed as numbers), an
+#: empty one as NULL (a Parquet file may hold "")
+_NAME = 'NULLIF(CAST("operator" AS VARCHAR), \'\')'
 
-    ``code`` indexes ``names`` (-1: not one of them, or empty: ""); ``other`` holds the
-    text of the rows whose name was not among ``names`` and NULL elsewhere.
+
+def _operators(con, src: str, code: np.ndarray) -> OperatorColumn:
+    """The operator column, coded against the ENUM ``op_names``.
+
+    ``code`` indexes its names, -1 for an empty cell, -2 for a name not among them: only
+    then is the column read again, the text of those rows alone (NULL elsewhere), and
+    their names are coded after the expected ones.
     """
-    table = np.array(list(names) + [""], dtype=str)
-    op = table[code]                                  # -1 picks the "" at the end
-    # only a row coded -1 can hold other text: look at those alone (a comparison of
-    # every row's object with None cost a tenth of a second on a 10-hour log)
-    cand = np.flatnonzero(code == -1)
-    if np.ma.isMaskedArray(other):
-        rows = cand[~np.ma.getmaskarray(other)[cand]]
-    else:
-        rows = cand[np.not_equal(other[cand], np.array(None))]
+    names = list(con.execute("SELECT enum_range(NULL::op_names)").fetchall()[0][0])
+    codes = np.ascontiguousarray(code, dtype=np.int32)
+    rows = np.flatnonzero(codes == -2)
     if rows.size:
-        extra = np.asarray(np.ma.getdata(other)[rows], dtype=object).astype(str)
-        if extra.dtype.itemsize > op.dtype.itemsize:
-            op = op.astype(extra.dtype)
-        op[rows] = extra
-    return op
+        other = con.sql(f"SELECT CASE WHEN TRY_CAST({_NAME} AS op_names) IS NULL THEN {_NAME}"
+                        f' END AS "other" FROM {src}').fetchnumpy()["other"]
+        extra, inv = np.unique(np.asarray(np.ma.getdata(other)[rows], dtype=object).astype(str),
+                               return_inverse=True)
+        codes[rows] = len(names) + inv.astype(np.int32)
+        names += extra.tolist()
+    return OperatorColumn(codes, tuple(names))
 
 
 def _first(mask: np.ndarray) -> int:
