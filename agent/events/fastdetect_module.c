@@ -112,32 +112,7 @@ static PyObject *py_restore(PyObject *self, PyObject *args) {
     return PyCapsule_New(s, "wl_state", capsule_free);
 }
 
-/* changes(rows, itemsize) -> [k, ...]: the indices k >= 1 where fixed-width row k of the
-   buffer differs from row k - 1 (operator names: a fixed-width string column) */
-static PyObject *py_changes(PyObject *self, PyObject *args) {
-    Py_buffer b;
-    Py_ssize_t w;
-    if (!PyArg_ParseTuple(args, "y*n", &b, &w)) return NULL;
-    PyObject *out = NULL;
-    if (w <= 0 || b.len % w) {
-        PyErr_SetString(PyExc_ValueError, "buffer is not a whole number of rows");
-    } else if ((out = PyList_New(0)) != NULL) {
-        const char *p = (const char *)b.buf;
-        Py_ssize_t n = b.len / w;
-        for (Py_ssize_t k = 1; k < n; k++) {
-            if (memcmp(p + (k - 1) * w, p + k * w, (size_t)w) != 0) {
-                PyObject *i = PyLong_FromSsize_t(k);
-                if (!i || PyList_Append(out, i) < 0) { Py_XDECREF(i); Py_CLEAR(out); break; }
-                Py_DECREF(i);
-            }
-        }
-    }
-    PyBuffer_Release(&b);
-    return out;
-}
-
 static PyMethodDef methods[] = {
-    {"changes", py_changes, METH_VARARGS, "changes(rows, itemsize) -> indices of changed rows"},
     {"new", py_new, METH_VARARGS, "new(params) -> state"},
     {"update", py_update, METH_VARARGS, "update(state, 7 inputs, keep, out, steady, ev_f, ev_i)"},
     {"flush", py_flush, METH_VARARGS, "flush(state) -> (t, dist, fuel) or None"},
