@@ -67,8 +67,7 @@ def load_samples(args: argparse.Namespace):
     with --mdf-map."""
     from pathlib import Path
 
-    from agent.source.can import CAN_SUFFIXES
-    from agent.source.mdf import MDF_SUFFIXES
+    from agent.source import CAN_SUFFIXES, MDF_SUFFIXES
     if Path(args.log).suffix.lower() in MDF_SUFFIXES:
         if not args.mdf_map:
             raise ValueError(f"{args.log}: an MDF file needs --mdf-map")

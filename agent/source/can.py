@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from agent.source import CAN_SUFFIXES
 from shared.errors import LogFormatError, UsageError
 from shared.extras import existing_log, need
 from shared.signals import EPOCH_THRESHOLD, Samples
@@ -33,7 +34,6 @@ __all__ = ["CanMapping", "Resampler", "read_can_log", "CanBusSource", "CAN_SUFFI
 
 log = logging.getLogger("agent.can")
 
-CAN_SUFFIXES = (".log", ".asc", ".blf")
 #: one mapped signal: (log column, DBC signal, scale, offset)
 Signal = tuple[str, str, float, float]
 #: one frame: (time s, arbitration id, data)

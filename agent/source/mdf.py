@@ -13,13 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.source import MDF_SUFFIXES
 from shared.errors import LogFormatError, UsageError
 from shared.extras import existing_log, need
 from shared.signals import COLUMNS, Samples
 
 __all__ = ["read_mdf", "MDF_SUFFIXES"]
-
-MDF_SUFFIXES = (".mf4", ".mdf")
 
 
 def read_mdf(path: str | Path, mapping: str | Path) -> Samples:
