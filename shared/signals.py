@@ -77,9 +77,12 @@ class OperatorColumn:
         return np.take(np.array([*self.names, ""]), self.codes)   # -1: the "" at the end
 
     @staticmethod
-    def of(values: Iterable[Any] | np.ndarray) -> OperatorColumn:
+    def of(values: OperatorColumn | Iterable[Any] | np.ndarray) -> OperatorColumn:
         """Coded from one name per row (text; "" or None for none), in time linear in the
-        rows: only the first row of each run of one name is looked at in Python."""
+        rows: only the first row of each run of one name is looked at in Python. A column
+        coded already is itself (numpy would take it for a sequence of its rows)."""
+        if isinstance(values, OperatorColumn):
+            return values
         a = np.asarray(values)
         n = a.shape[0]
         if n == 0:

@@ -70,6 +70,15 @@ def test_samples_keep_the_coded_column_through_slices_and_concat():
     assert whole.operator.text().tolist() == ["anna", "anna", "bo", "", "c"]
     # a part without the column: the whole has none
     assert Samples.concat([s.slice(0, 2), Samples.from_columns(rest)]).operator is None
+    # a coded column given as a column (a copy of a chunk's columns, as bench makes its
+    # 10-hour log) is kept as it is, not taken for a sequence of rows
+    again = Samples.from_columns({"t": t, **cols, "operator": s.operator})
+    assert again.operator is s.operator
+
+    from agent.cli.bench import _repeat
+    two = _repeat(s, 2)
+    assert two.operator is not None and two.operator.names == ("anna", "bertil")
+    assert two.operator.text().tolist() == names.tolist() * 2
 
 
 def test_empty_names_mean_no_operator():
