@@ -651,29 +651,37 @@ def test_counts_without_their_cycles_are_not_read(shard_a, tmp_path):
     """The customers' counts are read only where the manifest says they count the very
     cycles the lake holds: counts of other cycles (an export stopped between a
     customer's cycles and its counts), a customer without them, a cycles partition the
-    counts do not know, an older collector's part without any; and then machine_profile
-    is that over the cycles. The next export writes the counts again, and only them."""
+    counts do not know, an older collector's part without any, an entry that is none;
+    and then machine_profile is that over the cycles. The next export writes the counts
+    again, and only them."""
     out = tmp_path / "lake"
     export_lake(shard_a.con, out)
     mpath = next((out / "_manifests").glob("*.json"))
     good = json.loads(mpath.read_text())
     assert_lake_same(shard_a.con, out, summaries=True, counts=True)
-    for broken in ("other cycles", "a customer without", "unknown partition", "none"):
+    for broken in ("other cycles", "a customer without", "unknown partition", "none",
+                   "not an entry"):
         m = json.loads(json.dumps(good))
         counts = m["tables"]["cycle_dists"]["partitions"]
         first = next(iter(counts))
         if broken == "none":
             del m["tables"]["cycle_dists"]
-        elif broken == "a customer without":
-            del counts[first]
+        elif broken == "a customer without":      # neither listed nor there
+            for f in counts.pop(first)["files"]:
+                (out / "cycle_dists" / first / f).rename(tmp_path / f)
         elif broken == "unknown partition":
             cycles = m["tables"]["cycles"]["partitions"]
             k = next(k for k in cycles if k.startswith(first + "/"))
-            cycles[k.replace("day=", "day=1") ] = cycles[k]
+            cycles[k.replace("day=", "day=1")] = cycles[k]
+        elif broken == "not an entry":          # as no export writes it: no traceback
+            cycles = m["tables"]["cycles"]["partitions"]
+            cycles[next(k for k in cycles if k.startswith(first + "/"))] = "garbage"
         else:
             counts[first]["hash"] = "1:2:12345"
         mpath.write_text(json.dumps(m))
         assert_lake_same(shard_a.con, out, summaries=None, why=broken, counts=False)
+        for f in tmp_path.glob("*.parquet"):
+            f.rename(out / "cycle_dists" / first / f.name)
     mpath.write_text(json.dumps(good))
     before = files(out)
     (out / "cycle_dists" / first / next(iter(good["tables"]["cycle_dists"]["partitions"][

@@ -45,7 +45,7 @@ def customer_key(partition: str) -> str:
     return partition.split("/", 1)[0]
 
 
-def digests(partitions: Iterable[tuple[str, str]]) -> dict[str, str]:
+def digests(partitions: Iterable[tuple[str, str | None]]) -> dict[str, str]:
     """Per customer key: the fingerprint of its counts, from its cycles partitions'
     (key, fingerprint) pairs (their sum, which is the sum of the rows' hashes: the same
     however the rows are split into partitions, and their number)."""
@@ -53,9 +53,9 @@ def digests(partitions: Iterable[tuple[str, str]]) -> dict[str, str]:
     bad = set()
     for k, h in partitions:
         s = sums.setdefault(customer_key(k), [0, 0])
-        try:
+        if isinstance(h, str) and h.lstrip("-").isdigit():
             s[0] += int(h)
-        except (TypeError, ValueError):     # a manifest not written by an export
+        else:                               # a manifest not written by an export
             bad.add(customer_key(k))
         s[1] += 1
     return {c: "" if c in bad else f"{DISTS_VERSION}:{n}:{total}"

@@ -91,8 +91,13 @@ def _shape(disk: _Disk, table: str, manifests: list[dict]) -> set[str] | None:
         t = m.get("tables", {}).get(table)
         if not isinstance(t, dict):
             continue
+        parts = t.get("partitions", {})
+        if not isinstance(parts, dict) or not all(
+                isinstance(p, dict) and isinstance(p.get("files", []), list)
+                for p in parts.values()):
+            return None                 # not as an export writes it: ask the files
         shapes.add(tuple(tuple(c) for c in t.get("columns", [])))
-        for part, p in t.get("partitions", {}).items():
+        for part, p in parts.items():
             listed |= {f"{part}/{f}" for f in p.get("files", [])}
     if len(shapes) != 1:
         return None
@@ -141,11 +146,12 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
                          "last_seen DESC NULLS LAST, first_seen DESC NULLS LAST, "
                          "customer_id) = 1")
             con.execute(f"CREATE VIEW {table} AS {body}").fetchall()
-        create_views(con)
+        instead = {}
         if _summarised(disk, manifests):
-            _use_days(con, lake)
+            instead["machine_day"] = _use_days(con, lake)
         if _counted(disk, manifests):
-            _use_counts(con, lake)
+            instead["machine_profile"] = _use_counts(con, lake)
+        create_views(con, instead=instead)
         if confine:
             con.execute(f"SET allowed_directories = [{_q(str(lake) + '/')}]").fetchall()
             con.execute("SET enable_external_access = false").fetchall()
@@ -174,20 +180,21 @@ def _summarised(disk: _Disk, manifests: list[dict]) -> bool:
             return False
         for k, p in cycles.items():
             d = days[k]
-            if not _all_there(disk, DAYS, k, d) or d.get("cycles") != p.get("hash"):
+            if not isinstance(p, dict) or not _all_there(disk, DAYS, k, d) or \
+                    d.get("cycles") != p.get("hash"):
                 return False
     return True
 
 
-def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> None:
-    """machine_day over the cycles' day summaries instead of every cycle."""
+def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
+    """The view of the cycles' day summaries, and machine_day over them instead of
+    every cycle (its SQL)."""
     cols = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"'
                      for c, t in [("customer_id", "VARCHAR"), *DAY_COLUMNS])
-    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DAYS / '*/*/*.parquet'))}, "
+    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DAYS / _pattern(DAYS)))}, "
             "hive_partitioning = true, hive_types_autocast = false)")
     con.execute(f"CREATE VIEW {DAYS} AS {body}").fetchall()
-    con.execute(f"CREATE OR REPLACE VIEW machine_day AS {machine_day_sql(lake_cycle_days())}"
-                ).fetchall()
+    return machine_day_sql(lake_cycle_days())
 
 
 def _counted(disk: _Disk, manifests: list[dict]) -> bool:
@@ -200,7 +207,8 @@ def _counted(disk: _Disk, manifests: list[dict]) -> bool:
         tables = m.get("tables", {})
         cycles = tables.get("cycles", {}).get("partitions", {})
         counts = tables.get(DISTS, {}).get("partitions", {})
-        want = digests((k, p.get("hash")) for k, p in cycles.items())
+        want = digests((k, p.get("hash") if isinstance(p, dict) else None)
+                       for k, p in cycles.items())
         if set(counts) != set(want):
             return False
         for c, p in counts.items():
@@ -209,16 +217,15 @@ def _counted(disk: _Disk, manifests: list[dict]) -> bool:
     return True
 
 
-def _use_counts(con: duckdb.DuckDBPyConnection, lake: Path) -> None:
-    """machine_profile's distributions from the customers' counts instead of every
-    loading cycle."""
+def _use_counts(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
+    """The view of the customers' counts, and machine_profile with its distributions
+    from them instead of every loading cycle (its SQL)."""
     cols = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"'
                      for c, t in [("customer_id", "VARCHAR"), *DIST_COLUMNS])
     body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DISTS / _pattern(DISTS)))}, "
             "hive_partitioning = true, hive_types_autocast = false)")
     con.execute(f"CREATE VIEW {DISTS} AS {body}").fetchall()
-    con.execute("CREATE OR REPLACE VIEW machine_profile AS "
-                + machine_profile_sql(dist_from_counts(DISTS))).fetchall()
+    return machine_profile_sql(dist_from_counts(DISTS))
 
 
 def _columns_of(con: duckdb.DuckDBPyConnection, sql: str) -> list[tuple[str, str]]:

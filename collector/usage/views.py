@@ -326,11 +326,13 @@ TICKET_VIEWS = {
 VIEWS.update(TICKET_VIEWS)
 
 
-def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
+def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False,
+                 instead: dict[str, str] | None = None) -> None:
     """Create (or refresh) the views; ``temp`` for a read-only connection, where they
     shadow the stored ones for this session, so a file written by an older collector
     is read with this release's definitions (a table it lacks reads as empty; a
-    ``machines`` table without ``tz``, from before time zones, reads as all UTC)."""
+    ``machines`` table without ``tz``, from before time zones, reads as all UTC).
+    ``instead``: other definitions of some views (a lake's, over its summaries)."""
     if temp:
         have = table_names(con)
         for name, ddl in table_ddl().items():
@@ -343,6 +345,7 @@ def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False) -> None:
                          "table_name = 'cycles' AND column_name = 'load_sd'").fetchall()[0][0]
     kind = "TEMP VIEW" if temp else "VIEW"
     for name, sql in VIEWS.items():
+        sql = (instead or {}).get(name, sql)
         if not has_tz:
             sql = sql.replace("m.tz", "CAST(NULL AS VARCHAR)")
         if not has_sd:
