@@ -106,6 +106,19 @@ def test_machines_without_loads_distances_or_loading_cycles():
                                ("B", 2.0, 2.0, 2.0, 30.0, 30.0, None, None)]
 
 
+def test_equal_neighbours_and_negative_values():
+    """Between two equal values the figure is that value to the last bit (0.07, not
+    0.07000000000000002); a negative distance (the wire allows them: a machine that
+    backed out further than it drove in) is rounded halves up as any other, -0.16 m to
+    -0.2 and -0.15 m to -0.1."""
+    con = _cycles([_cycle("A", 0, 0.07, 30000, -0.16), _cycle("A", 1, 0.07, 30000, -0.16),
+                   _cycle("B", 0, 1.0, 30000, -0.15)])
+    for got in _both(con):
+        by = {r[0]: r[1:] for r in got}
+        assert by["A"][1:3] == (0.07, 0.07)
+        assert by["A"][6] == -0.2 and by["B"][6] == -0.1
+
+
 def _rounded(x: float | None, unit: int, res: int) -> float | None:
     """x (in units of 1/unit) to the nearest res of those, halves up; in x's units."""
     if x is None:
@@ -173,8 +186,8 @@ def test_counts_and_cycles_give_quantile_cont_of_the_rounded_values():
 def test_the_counts_need_no_memory_per_cycle():
     """The counts group the machines' values at the resolution, not a list of every
     value per machine (quantile_cont's): 4 M loading cycles of 20 machines, nearly every
-    duration, load and distance distinct, counted and their figures taken in 64 MB,
-    where quantile_cont over the exact values runs out of memory."""
+    duration, load and distance distinct, counted and their figures taken in 64 MB; a
+    few thousand counts per machine."""
     con = duckdb.connect()
     con.execute("SET memory_limit = '64MB'").fetchall()
     con.execute("SET threads = 2").fetchall()
@@ -190,7 +203,6 @@ def test_the_counts_need_no_memory_per_cycle():
     got = con.execute(f"WITH {dist_from_counts('counts')} SELECT machine_id, load_q, "
                       "cycle_q, r_m_median FROM dist ORDER BY machine_id").fetchall()
     assert len(got) == 20 and got[0][1][0] is not None
-    with pytest.raises(duckdb.OutOfMemoryException):
-        con.execute("SELECT machine_id, quantile_cont(load, [0.1, 0.9]), "
-                    "quantile_cont(epoch(ended_at) - epoch(started_at), [0.5, 0.9]), "
-                    "median(distance) FROM cycles GROUP BY machine_id").fetchall()
+    per_machine = con.execute("SELECT max(n) FROM (SELECT machine_id, count(*) AS n "
+                              "FROM counts GROUP BY machine_id)").fetchall()[0][0]
+    assert per_machine < 3000         # 601 loads, 951 durations, 601 + 601 distances

@@ -363,6 +363,79 @@ def test_a_crash_mid_export_leaves_a_readable_lake(shard_a, tmp_path, monkeypatc
     assert export_lake(shard_a.con, out).written() == 0
 
 
+@pytest.mark.parametrize("dies_at", ["cycle_days", "cycle_dists", "removing"])
+def test_a_crash_before_the_summaries_or_counts_reads_the_cycles(shard_a, tmp_path,
+                                                                 monkeypatch, dies_at):
+    """More cycles of G1 on a day the lake has, and G1's first day deleted: the export
+    dies after placing G1's new cycles, before their day summaries, before its
+    customer's counts, or before removing the deleted day. Whatever the lake then holds,
+    its views are those of its own cycles (the manifest written before any file was
+    placed no longer lists the summaries and counts being replaced), and the next export
+    brings it back to the database's, summaries and counts read."""
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    last = shard_a.con.execute("SELECT max(seq), epoch(max(ended_at)) FROM cycles WHERE "
+                               "machine_id = 'G1'").fetchall()[0]
+    shard_a.insert_cycles([("gravel", "G1", wire.CycleSummary(
+        last[0] + 1 + i, "short_loading", last[1] + 60 * i + 1, last[1] + 60 * i + 40,
+        "flbfub", 0.2 + i / 50, 5.5, 0.1)) for i in range(60)], NOW + 300)
+    shard_a.con.execute("DELETE FROM cycles WHERE customer_id = 'gravel' AND "
+                        "floor(epoch(started_at) / 86400) = (SELECT min(floor(epoch("
+                        "started_at) / 86400)) FROM cycles WHERE customer_id = 'gravel')"
+                        ).fetchall()
+    real_place, real_remove = lake_mod._place, lake_mod._remove_partition
+
+    def place(staged, final, shard):
+        if dies_at != "removing" and dies_at in final.parts:
+            raise OSError("disk gone")
+        return real_place(staged, final, shard)
+
+    def remove(final, shard):
+        if dies_at == "removing":
+            raise OSError("disk gone")
+        return real_remove(final, shard)
+
+    monkeypatch.setattr(lake_mod, "_place", place)
+    monkeypatch.setattr(lake_mod, "_remove_partition", remove)
+    with pytest.raises(OSError, match="disk gone"):
+        export_lake(shard_a.con, out)
+    con = open_lake(out)
+    try:
+        assert not summarised(con) or dies_at == "cycle_dists"
+        assert not counted(con)
+        assert_same_as_from_cycles(con)
+        g1 = con.execute("SELECT load_p10 FROM machine_profile WHERE machine_id = 'G1'"
+                         ).fetchall()
+        assert g1 == con.execute(f"SELECT load_p10 FROM ({VIEWS['machine_profile']}) "
+                                 "WHERE machine_id = 'G1'").fetchall()
+    finally:
+        con.close()
+    monkeypatch.setattr(lake_mod, "_place", real_place)
+    monkeypatch.setattr(lake_mod, "_remove_partition", real_remove)
+    assert export_lake(shard_a.con, out).written() > 0
+    assert_lake_same(shard_a.con, out, summaries=True, counts=True)
+
+
+def test_a_customer_without_loading_cycles_has_counts(tmp_path):
+    """A customer whose machines only cleaned: its counts file holds no value, the lake
+    reads the counts, and its machine gets no distributions, as over the database."""
+    st = Store(tmp_path / "c.duckdb")
+    try:
+        build(st, SHARD_A, 1)
+        st.con.execute("UPDATE cycles SET kind = 'cleaning' WHERE customer_id = 'gravel'"
+                       ).fetchall()
+        out = tmp_path / "lake"
+        s = export_lake(st.con, out)
+        assert s.tables["cycle_dists"]["partitions"] == 2
+        assert duckdb.sql(f"SELECT q, n FROM read_parquet('{out}/cycle_dists/"
+                          "customer_id=gravel/*.parquet')").fetchall() == [(0, 0)]
+        assert_lake_same(st.con, out, summaries=True, counts=True)
+        assert st.con.execute("SELECT count(*) FROM machine_profile WHERE customer_id = "
+                              "'gravel' AND load_p10 IS NULL").fetchall()[0][0] > 0
+    finally:
+        st.close()
+
+
 def test_a_machine_in_two_collectors_reads_once(shard_a, tmp_path):
     """A machine whose customer moved to another collector's part of the key space has
     a registry row in both: the lake reads its latest, once, so no cycle is counted
@@ -660,7 +733,7 @@ def test_counts_without_their_cycles_are_not_read(shard_a, tmp_path):
     good = json.loads(mpath.read_text())
     assert_lake_same(shard_a.con, out, summaries=True, counts=True)
     for broken in ("other cycles", "a customer without", "unknown partition", "none",
-                   "not an entry"):
+                   "not an entry", "a cycles file gone"):
         m = json.loads(json.dumps(good))
         counts = m["tables"]["cycle_dists"]["partitions"]
         first = next(iter(counts))
@@ -673,12 +746,27 @@ def test_counts_without_their_cycles_are_not_read(shard_a, tmp_path):
             cycles = m["tables"]["cycles"]["partitions"]
             k = next(k for k in cycles if k.startswith(first + "/"))
             cycles[k.replace("day=", "day=1")] = cycles[k]
+        elif broken == "a cycles file gone":    # listed, not there
+            cycles = m["tables"]["cycles"]["partitions"]
+            k = next(k for k in cycles if k.startswith(first + "/"))
+            for f in cycles[k]["files"]:
+                (out / "cycles" / k / f).rename(tmp_path / f)
         elif broken == "not an entry":          # as no export writes it: no traceback
             cycles = m["tables"]["cycles"]["partitions"]
             cycles[next(k for k in cycles if k.startswith(first + "/"))] = "garbage"
         else:
             counts[first]["hash"] = "1:2:12345"
         mpath.write_text(json.dumps(m))
+        if broken == "a cycles file gone":
+            con = open_lake(out)
+            try:
+                assert not counted(con) and not summarised(con)
+                assert_same_as_from_cycles(con)
+            finally:
+                con.close()
+            for f in tmp_path.glob("*.parquet"):
+                f.rename(out / "cycles" / k / f.name)
+            continue
         assert_lake_same(shard_a.con, out, summaries=None, why=broken, counts=False)
         for f in tmp_path.glob("*.parquet"):
             f.rename(out / "cycle_dists" / first / f.name)

@@ -51,6 +51,7 @@ from collector.publish.lake_files import (
     _q,
     _read_manifest,
     _remove_partition,
+    _sweep,
     _write_atomic,
 )
 from collector.store.schema import SHARD_KEY
@@ -160,16 +161,23 @@ def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
     stage.mkdir(parents=True, exist_ok=True)
     stats = ExportStats(shard)
     tables_out = dict(manifest.get("tables", {}))
+
+    def save(entries: dict) -> None:
+        _write_atomic(mpath, json.dumps(_manifest(shard, {**tables_out, **entries}), indent=1))
+
     con.execute("BEGIN TRANSACTION READ ONLY").fetchall()
     try:
         have = _tables(con)
         for table in LAKE_TABLES:
             if table not in have:
                 continue
-            tables_out.update(_export_table(con, table, have, out, stage, shard,
-                                            tables_out, stats))
+            entries = _export_table(con, table, have, out, stage, shard, tables_out,
+                                    stats, save)
+            tables_out.update(entries)
             # progress is kept table by table
             _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
+            for t, e in entries.items():
+                _sweep(out, t, shard, e, 1 if t in (DISTS, "machines") else 2)
         _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
     finally:
         con.execute("ROLLBACK").fetchall()
@@ -257,7 +265,7 @@ def _stage_dists(con, table: str, now: dict, values: dict, before: dict, out: Pa
 
 
 def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard: str,
-                  before: dict, stats: ExportStats) -> dict[str, dict]:
+                  before: dict, stats: ExportStats, save) -> dict[str, dict]:
     """Bring ``table``'s partitions up to date (for the cycles, their day summaries
     too, each partition's right after its cycles'): the manifest entries."""
     src, parts = _source(con, table, have)
@@ -267,16 +275,32 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
     days = f"_lake_days_{os.getpid()}" if table == "cycles" else None
     try:
         return _export_partitions(con, table, src, parts, cols, extra, hashed, days, out,
-                                  stage, shard, before, stats)
+                                  stage, shard, before, stats, save)
     finally:
         if days is not None:
             con.execute(f"DROP TABLE IF EXISTS {days}").fetchall()
 
 
+def _invalidate(before: dict, save, keys: set[str], customers: set[str]) -> None:
+    """Before the cycles partitions ``keys`` are replaced or removed: a manifest without
+    their day summaries and without the counts of ``customers`` (and theirs), so that a
+    reader meanwhile, or after a crash, groups the cycles instead (lake_read checks)."""
+    if not keys and not customers:
+        return
+    customers = customers | {customer_key(k) for k in keys}
+    entries = {}
+    for t, drop in ((DAYS, keys), (DISTS, customers)):
+        if isinstance(before.get(t), dict):
+            entries[t] = {**before[t], "partitions": {
+                k: v for k, v in before[t].get("partitions", {}).items() if k not in drop}}
+    if entries:
+        save(entries)
+
+
 def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[str],
                        extra: list[str], hashed: str, days: str | None, out: Path,
                        stage: Path, shard: str, before: dict,
-                       stats: ExportStats) -> dict[str, dict]:
+                       stats: ExportStats, save) -> dict[str, dict]:
     now, values, dnow = _fingerprints(con, src, parts, hashed, days)
     old = before.get(table, {}).get("partitions", {})
     dold = before.get(DAYS, {}).get("partitions", {}) if table == "cycles" else {}
@@ -293,6 +317,12 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
                    dchanged, values, len(dchanged) == len(dnow)) if dchanged else {}
     xnow, xold, xchanged, xrows = _stage_dists(con, table, now, values, before, out, stage)
     xresult = {c: v for c, v in xold.items() if c in xnow}
+    gone = sorted(set(old) - set(now))
+    dgone = sorted(set(dold) - set(dnow))
+    xgone = sorted(set(xold) - set(xnow))
+    if table == "cycles":
+        _invalidate(before, save, set(changed) | set(dchanged) | set(gone) | set(dgone),
+                    set(xchanged) | set(xgone))
     by_customer: dict[str, list[str]] = {}
     for k in sorted(set(changed) | set(dchanged)):
         by_customer.setdefault(customer_key(k), []).append(k)
@@ -309,9 +339,6 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
                           "files": _place(stage / DISTS / c, out / DISTS / c, shard)}
     for k in set(dresult):
         dresult[k]["cycles"] = now[k][1]    # the cycles they sum (lake_read checks)
-    gone = sorted(set(old) - set(now))
-    dgone = sorted(set(dold) - set(dnow))
-    xgone = sorted(set(xold) - set(xnow))
     for t, ks in ((table, gone), (DAYS, dgone), (DISTS, xgone)):
         for k in ks:
             _remove_partition(out / t / k, shard)

@@ -122,3 +122,24 @@ def _held(before: dict, out: Path, table: str, k: str, n: int | None, h: str) ->
     names = b.get("files")
     return isinstance(names, list) and bool(names) and all(
         isinstance(f, str) and (out / table / k / f).is_file() for f in names)
+
+
+def _sweep(out: Path, table: str, shard: str, entry: dict, depth: int) -> int:
+    """Remove this shard's files of ``table`` that its manifest ``entry`` does not list
+    (a crashed export's, placed before its manifest was written and no longer wanted);
+    ``depth``: 1 for partitions by customer, 2 by customer and day. The files removed."""
+    listed = {f"{k}/{f}" for k, p in entry.get("partitions", {}).items()
+              for f in p.get("files", [])}
+    dirs = [("", out / table)]
+    for _ in range(depth):
+        dirs = [(f"{rel}{d.name}/", d) for rel, top in dirs if top.is_dir()
+                for d in top.iterdir() if d.is_dir()]
+    gone = 0
+    for rel, d in dirs:
+        stray = [p for p in d.iterdir() if _ours(shard, p.name) and f"{rel}{p.name}" not in listed]
+        for p in stray:
+            p.unlink()
+        if stray and not any(d.iterdir()):
+            _remove_partition(d, shard)     # an emptied directory goes too
+        gone += len(stray)
+    return gone

@@ -46,10 +46,10 @@ class _Disk:
 
     def __call__(self, table: str) -> set[str]:
         if table not in self._files:
-            todo = [("", str(self.lake / table))]
+            todo = [("", str(self.lake / table))]      # every file the glob reads
             for _ in range(_pattern(table).count("/")):
                 todo = [(rel + e.name + "/", e.path) for rel, d in todo for e in _entries(d)
-                        if not e.name.startswith((".", "_")) and e.is_dir()]
+                        if e.is_dir()]
             self._files[table] = {rel + e.name for rel, d in todo for e in _entries(d)
                                   if e.name.endswith(".parquet") and e.is_file()}
         return self._files[table]
@@ -58,7 +58,7 @@ class _Disk:
 def _entries(d: str) -> list[os.DirEntry]:
     try:
         return list(os.scandir(d))
-    except (FileNotFoundError, NotADirectoryError):
+    except OSError:         # gone, or unreadable: DuckDB's glob says so when it reads
         return []
 
 
@@ -180,7 +180,7 @@ def _summarised(disk: _Disk, manifests: list[dict]) -> bool:
             return False
         for k, p in cycles.items():
             d = days[k]
-            if not isinstance(p, dict) or not _all_there(disk, DAYS, k, d) or \
+            if not _all_there(disk, "cycles", k, p) or not _all_there(disk, DAYS, k, d) or \
                     d.get("cycles") != p.get("hash"):
                 return False
     return True
@@ -209,7 +209,8 @@ def _counted(disk: _Disk, manifests: list[dict]) -> bool:
         counts = tables.get(DISTS, {}).get("partitions", {})
         want = digests((k, p.get("hash") if isinstance(p, dict) else None)
                        for k, p in cycles.items())
-        if set(counts) != set(want):
+        if set(counts) != set(want) or not all(
+                _all_there(disk, "cycles", k, p) for k, p in cycles.items()):
             return False
         for c, p in counts.items():
             if not _all_there(disk, DISTS, c, p) or p.get("hash") != want[c]:

@@ -47,8 +47,9 @@ _RB = "CAST(floor((round(distance * 1000) + 50) / 100) AS BIGINT)"
 
 def _at(h: str) -> str:
     """SQL: the interpolated value at position ``h`` from the value at floor(h) (lo_h)
-    and at ceil(h) (hi_h), as quantile_cont computes it for a DOUBLE."""
-    return (f"CASE WHEN floor({h}) = ceil({h}) THEN lo_{h} "
+    and at ceil(h) (hi_h), as quantile_cont computes it for a DOUBLE (two equal values:
+    that value, where the formula may miss it in the last bit)."""
+    return (f"CASE WHEN floor({h}) = ceil({h}) OR lo_{h} = hi_{h} THEN lo_{h} "
             f"ELSE lo_{h} * (1.0 - ({h} - floor({h}))) + hi_{h} * ({h} - floor({h})) END")
 
 
