@@ -15,6 +15,7 @@ import duckdb
 import pytest
 
 from collector.publish import lake as lake_mod
+from collector.publish import lake_files, lake_read
 from collector.publish.lake import export_lake, shard_of
 from collector.publish.lake_read import open_lake
 from collector.store.db import Store
@@ -413,6 +414,87 @@ def test_a_crash_before_the_summaries_or_counts_reads_the_cycles(shard_a, tmp_pa
     monkeypatch.setattr(lake_mod, "_place", real_place)
     monkeypatch.setattr(lake_mod, "_remove_partition", real_remove)
     assert export_lake(shard_a.con, out).written() > 0
+    assert_lake_same(shard_a.con, out, summaries=True, counts=True)
+
+
+def test_the_sweep_removes_only_this_shards_unlisted_files(shard_a, tmp_path, monkeypatch):
+    """A file of this shard that no manifest lists (an export died before writing its
+    manifest) goes at the next export; another collector's files and a file of the
+    release before stay, and a directory another collector removes meanwhile is passed
+    over."""
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    shard = shard_of(shard_a.con)
+    day = sorted((out / "cycles" / "customer_id=acme").iterdir())[0]
+    listed = day / f"{shard}.parquet"
+    stray, other = day / f"{shard}-7.parquet", day / "0123456789ab.parquet"
+    new_day = out / "cycle_days" / "customer_id=acme" / "day=2020-01-01"
+    new_day.mkdir()
+    orphan = new_day / f"{shard}.parquet"
+    for p in (stray, other, orphan):
+        p.write_bytes(listed.read_bytes())
+    gone_dir = out / "operating" / "customer_id=acme" / "day=2020-01-02"
+    gone_dir.mkdir()
+    real_scan = lake_files._scan
+
+    def scan(d):
+        if d == str(gone_dir):
+            gone_dir.rmdir()            # another collector's cleanup
+        return real_scan(d)
+
+    monkeypatch.setattr(lake_files, "_scan", scan)
+    assert export_lake(shard_a.con, out).written() == 0
+    assert listed.exists() and other.exists()
+    assert not stray.exists() and not orphan.exists() and not new_day.exists()
+    other.unlink()
+    assert_lake_same(shard_a.con, out, summaries=True, counts=True)
+
+
+def test_exports_of_one_shard_run_one_at_a_time(shard_a, tmp_path):
+    """Two exports of the same database at once (a serving collector may queue a second
+    before the first is done) run one after the other: the lake is whole."""
+    import threading
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    shard_a.set_machine_tz("A1", "Asia/Tokyo")
+    errors = []
+
+    def run():
+        try:
+            export_lake(shard_a.con.cursor(), out)
+        except Exception as e:          # noqa: BLE001 - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=run) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(60)
+    assert not errors and not any(t.is_alive() for t in threads)
+    assert_lake_same(shard_a.con, out, summaries=True, counts=True)
+    assert_files_as_listed(shard_a.con, out)
+
+
+def test_a_lake_changed_while_opened_reads_the_cycles(shard_a, tmp_path, monkeypatch):
+    """An export that runs while a reader checks the manifests (its files replaced
+    under names the reader already listed): the reader groups the cycles."""
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    real = lake_read._counted
+
+    def counted_then_export(disk, manifests):
+        ok = real(disk, manifests)
+        shard_a.set_machine_tz("A1", "Asia/Tokyo")
+        export_lake(shard_a.con, out)
+        return ok
+
+    monkeypatch.setattr(lake_read, "_counted", counted_then_export)
+    con = open_lake(out)
+    try:
+        assert not summarised(con) and not counted(con)
+    finally:
+        con.close()
+    monkeypatch.setattr(lake_read, "_counted", real)
     assert_lake_same(shard_a.con, out, summaries=True, counts=True)
 
 

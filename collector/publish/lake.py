@@ -30,7 +30,9 @@ manifests and placing the files: lake_files.py.
 from __future__ import annotations
 
 import datetime as dt
+import fcntl
 import json
+import logging
 import os
 import re
 import shutil
@@ -65,6 +67,7 @@ __all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of",
 LAKE_TABLES: dict[str, str | None] = {"machines": None, "operating": "hour",
                                       "cycles": "started_at", "tickets": "weighed_at"}
 _SHARD = re.compile(r"[0-9a-f]{12}")
+log = logging.getLogger("collector.lake")
 
 
 def shard_of(con: duckdb.DuckDBPyConnection) -> str:
@@ -153,6 +156,13 @@ def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
     if not _SHARD.fullmatch(shard):
         raise LakeError(f"shard name {shard!r}: expected 12 hex digits")
     (out / MANIFESTS).mkdir(parents=True, exist_ok=True)
+    with open(out / MANIFESTS / f".{shard}.lock", "a") as lock:
+        # one export of a shard at a time (a serving collector may queue two)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _export_locked(con, out, shard)
+
+
+def _export_locked(con: duckdb.DuckDBPyConnection, out: Path, shard: str) -> ExportStats:
     mpath = out / MANIFESTS / f"{shard}.json"
     manifest = _read_manifest(mpath)
     stage = out / STAGING / f"{shard}-{os.getpid()}"
@@ -177,7 +187,10 @@ def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
             # progress is kept table by table
             _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
             for t, e in entries.items():
-                _sweep(out, t, shard, e, 1 if t in (DISTS, "machines") else 2)
+                try:
+                    _sweep(out, t, shard, e, 1 if t in (DISTS, "machines") else 2)
+                except OSError as err:      # a cleanup: it never fails the export
+                    log.warning("lake: stray files of %s left in %s (%s)", t, out, err)
         _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
     finally:
         con.execute("ROLLBACK").fetchall()

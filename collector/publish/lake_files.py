@@ -127,19 +127,31 @@ def _held(before: dict, out: Path, table: str, k: str, n: int | None, h: str) ->
 def _sweep(out: Path, table: str, shard: str, entry: dict, depth: int) -> int:
     """Remove this shard's files of ``table`` that its manifest ``entry`` does not list
     (a crashed export's, placed before its manifest was written and no longer wanted);
-    ``depth``: 1 for partitions by customer, 2 by customer and day. The files removed."""
+    ``depth``: 1 for partitions by customer, 2 by customer and day. The files removed.
+    Directories that vanish or cannot be read meanwhile (another collector's) are
+    passed over."""
     listed = {f"{k}/{f}" for k, p in entry.get("partitions", {}).items()
               for f in p.get("files", [])}
-    dirs = [("", out / table)]
+    dirs = [("", str(out / table))]
     for _ in range(depth):
-        dirs = [(f"{rel}{d.name}/", d) for rel, top in dirs if top.is_dir()
-                for d in top.iterdir() if d.is_dir()]
+        dirs = [(f"{rel}{e.name}/", e.path) for rel, d in dirs for e in _scan(d)
+                if e.is_dir(follow_symlinks=False)]
     gone = 0
     for rel, d in dirs:
-        stray = [p for p in d.iterdir() if _ours(shard, p.name) and f"{rel}{p.name}" not in listed]
-        for p in stray:
-            p.unlink()
-        if stray and not any(d.iterdir()):
-            _remove_partition(d, shard)     # an emptied directory goes too
-        gone += len(stray)
+        stray = [e for e in _scan(d) if _ours(shard, e.name) and f"{rel}{e.name}" not in listed]
+        for e in stray:
+            try:
+                os.unlink(e.path)
+                gone += 1
+            except FileNotFoundError:
+                pass
+        if stray and not _scan(d):
+            _remove_partition(Path(d), shard)     # an emptied directory goes too
     return gone
+
+
+def _scan(d: str) -> list[os.DirEntry]:
+    try:
+        return list(os.scandir(d))
+    except (FileNotFoundError, NotADirectoryError, PermissionError):
+        return []

@@ -151,6 +151,8 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
             instead["machine_day"] = _use_days(con, lake)
         if _counted(disk, manifests):
             instead["machine_profile"] = _use_counts(con, lake)
+        if instead and _manifests(path)[1] != manifests:
+            instead = {}        # an export ran meanwhile: the cycles themselves
         create_views(con, instead=instead)
         if confine:
             con.execute(f"SET allowed_directories = [{_q(str(lake) + '/')}]").fetchall()
