@@ -167,25 +167,34 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
     return con
 
 
-def _summarised(disk: _Disk, manifests: list[dict]) -> bool:
-    """Every cycles file of the lake is listed in a manifest, and each of its partitions
-    has the day summaries of those very cycles (an older collector's, or one whose export
-    stopped between the two, has not)."""
-    if not disk(DAYS) or \
-            _shape(disk, "cycles", manifests) is None or _shape(disk, DAYS, manifests) is None:
-        return False
+def _beside_cycles(disk: _Disk, manifests: list[dict],
+                   table: str) -> list[tuple[dict, dict]] | None:
+    """Per manifest, its cycles partitions and its partitions of ``table`` (the day
+    summaries or the counts); None unless the lake has files of ``table``, every cycles
+    and ``table`` file of the lake is listed in a manifest of one shape, and every
+    cycles file listed is there."""
+    if not disk(table) or \
+            _shape(disk, "cycles", manifests) is None or _shape(disk, table, manifests) is None:
+        return None
+    pairs = []
     for m in manifests:
         tables = m.get("tables", {})
         cycles = tables.get("cycles", {}).get("partitions", {})
-        days = tables.get(DAYS, {}).get("partitions", {})
-        if set(days) != set(cycles):
-            return False
-        for k, p in cycles.items():
-            d = days[k]
-            if not _all_there(disk, "cycles", k, p) or not _all_there(disk, DAYS, k, d) or \
-                    d.get("cycles") != p.get("hash"):
-                return False
-    return True
+        if not all(_all_there(disk, "cycles", k, p) for k, p in cycles.items()):
+            return None
+        pairs.append((cycles, tables.get(table, {}).get("partitions", {})))
+    return pairs
+
+
+def _summarised(disk: _Disk, manifests: list[dict]) -> bool:
+    """Each cycles partition of the lake has the day summaries of those very cycles
+    (an older collector's, or one whose export stopped between the two, has not)."""
+    pairs = _beside_cycles(disk, manifests, DAYS)
+    return pairs is not None and all(
+        set(days) == set(cycles) and all(
+            _all_there(disk, DAYS, k, days[k]) and days[k].get("cycles") == p.get("hash")
+            for k, p in cycles.items())
+        for cycles, days in pairs)
 
 
 def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
@@ -200,23 +209,17 @@ def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
 
 
 def _counted(disk: _Disk, manifests: list[dict]) -> bool:
-    """Every cycles file of the lake is listed in a manifest, and each customer's cycles
-    in each manifest have their counts (lake_dists.py), of those very cycles."""
-    if not disk(DISTS) or \
-            _shape(disk, "cycles", manifests) is None or _shape(disk, DISTS, manifests) is None:
+    """Each customer's cycles in each manifest have their counts (lake_dists.py), of
+    those very cycles."""
+    pairs = _beside_cycles(disk, manifests, DISTS)
+    if pairs is None:
         return False
-    for m in manifests:
-        tables = m.get("tables", {})
-        cycles = tables.get("cycles", {}).get("partitions", {})
-        counts = tables.get(DISTS, {}).get("partitions", {})
-        want = digests((k, p.get("hash") if isinstance(p, dict) else None)
-                       for k, p in cycles.items())
+    for cycles, counts in pairs:
+        want = digests((k, p.get("hash")) for k, p in cycles.items())
         if set(counts) != set(want) or not all(
-                _all_there(disk, "cycles", k, p) for k, p in cycles.items()):
+                _all_there(disk, DISTS, c, p) and p.get("hash") == want[c]
+                for c, p in counts.items()):
             return False
-        for c, p in counts.items():
-            if not _all_there(disk, DISTS, c, p) or p.get("hash") != want[c]:
-                return False
     return True
 
 
