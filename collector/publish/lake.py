@@ -45,6 +45,7 @@ from collector.publish.lake_days import DAY_COLUMNS, DAYS, DAYS_VERSION, days_se
 from collector.publish.lake_dists import DIST_COLUMNS, DISTS, customer_key, digests, dists_select
 from collector.publish.lake_files import (
     FORMAT,
+    LAKE_TABLES,
     MANIFESTS,
     STAGING,
     LakeError,
@@ -61,11 +62,6 @@ from collector.usage.views import local_day
 
 __all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of", "FORMAT"]
 
-#: the tables the views read, in the order they are written (the registry first, so a
-#: reader never meets a cycle of a machine it does not know), with the column whose UTC
-#: day partitions them (None: by customer only)
-LAKE_TABLES: dict[str, str | None] = {"machines": None, "operating": "hour",
-                                      "cycles": "started_at", "tickets": "weighed_at"}
 _SHARD = re.compile(r"[0-9a-f]{12}")
 log = logging.getLogger("collector.lake")
 
@@ -184,14 +180,13 @@ def _export_locked(con: duckdb.DuckDBPyConnection, out: Path, shard: str) -> Exp
             entries = _export_table(con, table, have, out, stage, shard, tables_out,
                                     stats, save)
             tables_out.update(entries)
-            # progress is kept table by table
-            _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
+            save({})                        # progress is kept table by table
             for t, e in entries.items():
                 try:
-                    _sweep(out, t, shard, e, 1 if t in (DISTS, "machines") else 2)
+                    _sweep(out, t, shard, e)
                 except OSError as err:      # a cleanup: it never fails the export
                     log.warning("lake: stray files of %s left in %s (%s)", t, out, err)
-        _write_atomic(mpath, json.dumps(_manifest(shard, tables_out), indent=1))
+        save({})
     finally:
         con.execute("ROLLBACK").fetchall()
         shutil.rmtree(stage, ignore_errors=True)

@@ -14,7 +14,16 @@ import os
 import re
 from pathlib import Path
 
-__all__ = ["FORMAT", "MANIFESTS", "STAGING", "LakeError"]
+from collector.publish.lake_dists import DISTS
+
+__all__ = ["LAKE_TABLES", "FORMAT", "MANIFESTS", "STAGING", "LakeError", "pattern",
+           "table_files"]
+
+#: the tables the views read, in the order they are written (the registry first, so a
+#: reader never meets a cycle of a machine it does not know), with the column whose UTC
+#: day partitions them (None: by customer only)
+LAKE_TABLES: dict[str, str | None] = {"machines": None, "operating": "hour",
+                                      "cycles": "started_at", "tickets": "weighed_at"}
 
 #: manifest format; a reader refuses a newer one
 FORMAT = 1
@@ -26,6 +35,32 @@ _LEGACY = re.compile(r"data_\d+\.parquet")
 
 class LakeError(ValueError):
     """A lake that cannot be read or written as asked: its message is for the user."""
+
+
+def pattern(table: str) -> str:
+    """The glob of ``table``'s files under its directory: by customer (the registry, the
+    counts), or by customer and day (the others, the day summaries too)."""
+    by_customer = table == DISTS or (table in LAKE_TABLES and LAKE_TABLES[table] is None)
+    return "*/*.parquet" if by_customer else "*/*/*.parquet"
+
+
+def table_files(lake: Path, table: str) -> set[str]:
+    """``table``'s Parquet files in the lake, as the glob of ``pattern`` reads them, as
+    paths relative to its directory (``customer_id=<c>[/day=<d>]/<file>``); a directory
+    that is gone or cannot be read meanwhile holds none."""
+    dirs = [("", str(lake / table))]
+    for _ in range(pattern(table).count("/")):
+        dirs = [(rel + e.name + "/", e.path) for rel, d in dirs for e in _scan(d)
+                if e.is_dir()]
+    return {rel + e.name for rel, d in dirs for e in _scan(d)
+            if e.name.endswith(".parquet") and e.is_file()}
+
+
+def _scan(d: str) -> list[os.DirEntry]:
+    try:
+        return list(os.scandir(d))
+    except OSError:
+        return []
 
 
 def _q(s: str | Path) -> str:
@@ -124,34 +159,23 @@ def _held(before: dict, out: Path, table: str, k: str, n: int | None, h: str) ->
         isinstance(f, str) and (out / table / k / f).is_file() for f in names)
 
 
-def _sweep(out: Path, table: str, shard: str, entry: dict, depth: int) -> int:
+def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
     """Remove this shard's files of ``table`` that its manifest ``entry`` does not list
-    (a crashed export's, placed before its manifest was written and no longer wanted);
-    ``depth``: 1 for partitions by customer, 2 by customer and day. The files removed.
-    Directories that vanish or cannot be read meanwhile (another collector's) are
-    passed over."""
+    (a crashed export's, placed before its manifest was written and no longer wanted).
+    The files removed. Files and directories that vanish meanwhile (another collector's
+    cleanup) are passed over."""
     listed = {f"{k}/{f}" for k, p in entry.get("partitions", {}).items()
               for f in p.get("files", [])}
-    dirs = [("", str(out / table))]
-    for _ in range(depth):
-        dirs = [(f"{rel}{e.name}/", e.path) for rel, d in dirs for e in _scan(d)
-                if e.is_dir(follow_symlinks=False)]
     gone = 0
-    for rel, d in dirs:
-        stray = [e for e in _scan(d) if _ours(shard, e.name) and f"{rel}{e.name}" not in listed]
-        for e in stray:
-            try:
-                os.unlink(e.path)
-                gone += 1
-            except FileNotFoundError:
-                pass
-        if stray and not _scan(d):
-            _remove_partition(Path(d), shard)     # an emptied directory goes too
+    for rel in sorted(table_files(out, table) - listed):
+        part, name = rel.rsplit("/", 1)
+        if not _ours(shard, name):
+            continue
+        try:
+            (out / table / rel).unlink()
+            gone += 1
+        except FileNotFoundError:
+            continue
+        if not _scan(str(out / table / part)):
+            _remove_partition(out / table / part, shard)     # an emptied directory goes too
     return gone
-
-
-def _scan(d: str) -> list[os.DirEntry]:
-    try:
-        return list(os.scandir(d))
-    except (FileNotFoundError, NotADirectoryError, PermissionError):
-        return []

@@ -9,7 +9,6 @@ machine's latest row), then this release's views are defined over them unchanged
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -17,23 +16,24 @@ from pathlib import Path
 import duckdb
 
 from collector.access.tenant import tenant_rows
-from collector.publish.lake import LAKE_TABLES, _columns
+from collector.publish.lake import _columns
 from collector.publish.lake_days import DAY_COLUMNS, DAYS, lake_cycle_days
 from collector.publish.lake_dists import DIST_COLUMNS, DISTS, digests
-from collector.publish.lake_files import MANIFESTS, LakeError, _q, _read_manifest
+from collector.publish.lake_files import (
+    LAKE_TABLES,
+    MANIFESTS,
+    LakeError,
+    _q,
+    _read_manifest,
+    pattern,
+    table_files,
+)
 from collector.query.rows import Rows
 from collector.store.schema import table_ddl
 from collector.usage.distributions import dist_from_counts
 from collector.usage.views import create_views, machine_day_sql, machine_profile_sql
 
 __all__ = ["open_lake", "lake_rows"]
-
-
-def _pattern(table: str) -> str:
-    """The glob of ``table``'s files under its directory: by customer, or by customer
-    and day."""
-    by_customer = table == DISTS or (table in LAKE_TABLES and LAKE_TABLES[table] is None)
-    return "*/*.parquet" if by_customer else "*/*/*.parquet"
 
 
 class _Disk:
@@ -45,28 +45,17 @@ class _Disk:
         self._files: dict[str, set[str]] = {}
 
     def __call__(self, table: str) -> set[str]:
+        # a directory gone or unreadable lists nothing: DuckDB's glob says so when it reads
         if table not in self._files:
-            todo = [("", str(self.lake / table))]      # every file the glob reads
-            for _ in range(_pattern(table).count("/")):
-                todo = [(rel + e.name + "/", e.path) for rel, d in todo for e in _entries(d)
-                        if e.is_dir()]
-            self._files[table] = {rel + e.name for rel, d in todo for e in _entries(d)
-                                  if e.name.endswith(".parquet") and e.is_file()}
+            self._files[table] = table_files(self.lake, table)
         return self._files[table]
-
-
-def _entries(d: str) -> list[os.DirEntry]:
-    try:
-        return list(os.scandir(d))
-    except OSError:         # gone, or unreadable: DuckDB's glob says so when it reads
-        return []
 
 
 def _lake_files(disk: _Disk, table: str) -> str | None:
     """The glob of ``table``'s files, or None when the lake has none."""
     if not disk(table):
         return None
-    return str(disk.lake / table / _pattern(table))
+    return str(disk.lake / table / pattern(table))
 
 
 def _manifests(path: str | Path) -> tuple[Path, list[dict]]:
@@ -202,7 +191,7 @@ def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
     every cycle (its SQL)."""
     cols = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"'
                      for c, t in [("customer_id", "VARCHAR"), *DAY_COLUMNS])
-    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DAYS / _pattern(DAYS)))}, "
+    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DAYS / pattern(DAYS)))}, "
             "hive_partitioning = true, hive_types_autocast = false)")
     con.execute(f"CREATE VIEW {DAYS} AS {body}").fetchall()
     return machine_day_sql(lake_cycle_days())
@@ -228,7 +217,7 @@ def _use_counts(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
     from them instead of every loading cycle (its SQL)."""
     cols = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"'
                      for c, t in [("customer_id", "VARCHAR"), *DIST_COLUMNS])
-    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DISTS / _pattern(DISTS)))}, "
+    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DISTS / pattern(DISTS)))}, "
             "hive_partitioning = true, hive_types_autocast = false)")
     con.execute(f"CREATE VIEW {DISTS} AS {body}").fetchall()
     return machine_profile_sql(dist_from_counts(DISTS))
