@@ -291,7 +291,7 @@ def test_exports_are_incremental_and_idempotent(shard_a, tmp_path):
     now = check()
     changed = {k for k in now if now[k] != before.get(k)}
     assert sorted(k.split("/")[:3] for k in changed) == [
-        ["cycle_days", "customer_id=gravel", f"day={last_day}"],
+        ["cycle_days", "customer_id=gravel", f"{shard_of(shard_a.con)}.parquet"],
         ["cycle_dists", "customer_id=gravel", f"{shard_of(shard_a.con)}.parquet"],
         ["cycles", "customer_id=gravel", f"day={last_day}"]]
     # an operating hour replaced by a later report: its partition, no duplicate row
@@ -680,6 +680,64 @@ def test_a_lake_of_the_release_before(shard_a, tmp_path):
     export_lake(shard_a.con, out)
     assert not list(out.rglob("data_*.parquet"))
     assert_lake_same(shard_a.con, out)
+
+
+def old_day_summaries(out: Path) -> list[Path]:
+    """Turn the lake's day summaries into those of the release before: a file per cycles
+    partition (customer_id=<c>/day=<d>/<shard>.parquet, the day from the path), listed
+    so in the manifest; their files."""
+    mpath = next((out / "_manifests").glob("*.json"))
+    m = json.loads(mpath.read_text())
+    shard = mpath.stem
+    entries, made = {}, []
+    for k, p in m["tables"]["cycles"]["partitions"].items():
+        customer, day = k.split("/")
+        (out / "cycle_days" / k).mkdir(parents=True)
+        f = out / "cycle_days" / k / f"{shard}.parquet"
+        n = duckdb.sql(f"COPY (SELECT * EXCLUDE (day) FROM read_parquet('{out}/cycle_days/"
+                       f"{customer}/{shard}.parquet') WHERE day = DATE '{day[4:]}') TO "
+                       f"'{f}' (FORMAT parquet, RETURN_STATS)").fetchall()[0][1]
+        entries[k] = {"rows": n, "hash": "1:5", "files": [f.name], "cycles": p["hash"]}
+        made.append(f)
+    for f in (out / "cycle_days").glob("*/*.parquet"):
+        f.unlink()
+    m["tables"]["cycle_days"] = {"columns": m["tables"]["cycle_days"]["columns"][1:],
+                                 "partitions": entries}
+    mpath.write_text(json.dumps(m))
+    return made
+
+
+@pytest.mark.parametrize("dies", [False, True])
+def test_day_summaries_of_the_release_before(shard_a, tmp_path, monkeypatch, dies):
+    """The release before kept a day-summary file per cycles partition: a lake with them
+    reads its cycles instead (no reader's glob sees them), and the next export replaces
+    them with a file per customer and removes every one of them, also after an export
+    that died replacing them (they are no longer listed then: the sweep removes them)."""
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    made = old_day_summaries(out)
+    assert len(made) == 6 and all(f.exists() for f in made)
+    assert_lake_same(shard_a.con, out, summaries=False, counts=True)
+    if dies:
+        real = lake_mod._place
+
+        def place(staged, final, shard):
+            if "cycle_days" in final.parts:
+                raise OSError("disk gone")
+            return real(staged, final, shard)
+
+        monkeypatch.setattr(lake_mod, "_place", place)
+        with pytest.raises(OSError, match="disk gone"):
+            export_lake(shard_a.con, out)
+        assert all(f.exists() for f in made)
+        assert_lake_same(shard_a.con, out, summaries=False, counts=True)
+        monkeypatch.setattr(lake_mod, "_place", real)
+    s = export_lake(shard_a.con, out)
+    assert s.tables["cycle_days"]["written"] == 2 and s.tables["cycles"]["written"] == 0
+    assert not any(f.exists() or f.parent.exists() for f in made)
+    assert not list((out / "cycle_days").glob("*/*/*"))
+    assert_lake_same(shard_a.con, out, summaries=True)
+    assert_files_as_listed(shard_a.con, out)
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:

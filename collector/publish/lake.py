@@ -8,7 +8,7 @@ Layout (one file per partition and collector; ``day`` is the UTC day of the row'
     DIR/operating/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet     (by ``hour``)
     DIR/cycles/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet        (by ``started_at``)
     DIR/tickets/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet       (by ``weighed_at``)
-    DIR/cycle_days/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet    (lake_days.py)
+    DIR/cycle_days/customer_id=<c>/<shard>.parquet                     (lake_days.py)
     DIR/cycle_dists/customer_id=<c>/<shard>.parquet                    (lake_dists.py)
     DIR/_manifests/<shard>.json
 
@@ -205,10 +205,11 @@ def _manifest(shard: str, tables: dict) -> dict:
 
 def _fingerprints(con, src: str, parts: list[str], hashed: str, days: str | None):
     """Per partition of ``src``: its values, (rows, fingerprint) and, with ``days`` (the
-    cycles: a temporary table to hold their day summaries), the fingerprint of those
-    (the rows with the zone their local days were computed in), all in one pass over
-    the rows: the summaries are computed in it too, the partitions' fingerprints summed
-    from theirs (sums of integers: the same whatever the grouping)."""
+    cycles: a temporary table to hold their day summaries), the sum of the hashes of its
+    rows with the zone their local days were computed in (what the summaries'
+    fingerprints sum), all in one pass over the rows: the summaries are computed in it
+    too, the partitions' fingerprints summed from theirs (sums of integers: the same
+    whatever the grouping)."""
     by = ", ".join(parts)
     if days is None:
         sql = (f"SELECT {by}, count(*), CAST(sum(h) AS VARCHAR) FROM (SELECT {by}, "
@@ -224,7 +225,7 @@ def _fingerprints(con, src: str, parts: list[str], hashed: str, days: str | None
         k = _key(parts, tuple(v))
         now[k], values[k] = (int(rest[0]), str(rest[1])), v
         if days is not None:
-            dnow[k] = f"{DAYS_VERSION}:{rest[2]}"
+            dnow[k] = str(rest[2])
     return now, values, dnow
 
 
@@ -265,10 +266,9 @@ def _stage_dists(con, table: str, now: dict, values: dict, before: dict, out: Pa
         return xnow, xold, [], {}
     names = {customer_key(k): v[0] for k, v in values.items()}
     every = len(xchanged) == len(xnow)
-    rows = _stage(con, dists_select(None if every else [names[c] for c in xchanged]),
-                  stage / DISTS, ["customer_id"], xchanged,
+    rows = _stage(con, dists_select(every), stage / DISTS, ["customer_id"], xchanged,
                   {c: [names[c]] for c in xchanged}, every=True,
-                  params=None if every else [[names[c] for c in xchanged]])
+                  params=[[names[c] for c in xchanged]])
     return xnow, xold, xchanged, rows
 
 
@@ -289,18 +289,21 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
             con.execute(f"DROP TABLE IF EXISTS {days}").fetchall()
 
 
-def _invalidate(before: dict, save, keys: set[str], customers: set[str]) -> None:
+def _invalidate(before: dict, save, keys: set[str]) -> None:
     """Before the cycles partitions ``keys`` are replaced or removed: a manifest without
-    their day summaries and without the counts of ``customers`` (and theirs), so that a
-    reader meanwhile, or after a crash, groups the cycles instead (lake_read checks)."""
-    if not keys and not customers:
+    the day summaries and counts of their customers, so that a reader meanwhile, or
+    after a crash, groups the cycles instead (lake_read checks). Summaries or counts
+    replaced while their customer's cycles stay need not go: the file a reader finds,
+    the one before or the new one, sums those very cycles."""
+    if not keys:
         return
-    customers = customers | {customer_key(k) for k in keys}
+    drop = {customer_key(k) for k in keys}
     entries = {}
-    for t, drop in ((DAYS, keys), (DISTS, customers)):
+    for t in (DAYS, DISTS):
         if isinstance(before.get(t), dict):
             entries[t] = {**before[t], "partitions": {
-                k: v for k, v in before[t].get("partitions", {}).items() if k not in drop}}
+                k: v for k, v in before[t].get("partitions", {}).items()
+                if customer_key(k) not in drop}}
     if entries:
         save(entries)
 
@@ -309,7 +312,8 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
                        extra: list[str], hashed: str, days: str | None, out: Path,
                        stage: Path, shard: str, before: dict,
                        stats: ExportStats, save) -> dict[str, dict]:
-    now, values, dnow = _fingerprints(con, src, parts, hashed, days)
+    now, values, zh = _fingerprints(con, src, parts, hashed, days)
+    dnow = digests(zh.items(), DAYS_VERSION)            # per customer, as the counts
     old = before.get(table, {}).get("partitions", {})
     dold = before.get(DAYS, {}).get("partitions", {}) if table == "cycles" else {}
     changed = sorted(k for k, (n, h) in now.items() if not _held(old, out, table, k, n, h))
@@ -320,33 +324,35 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
                      + (["s.day"] if "day" in parts else []))
     rows = _stage(con, f"SELECT {keep} FROM ({src}) s {{CHANGED}}", stage / table, parts,
                   changed, values, len(changed) == len(now)) if changed else {}
-    dcols = ", ".join(f"s.{c}" for c in ["customer_id", "day"] + [c for c, _ in DAY_COLUMNS])
-    drows = _stage(con, f"SELECT {dcols} FROM {days} s {{CHANGED}}", stage / DAYS, parts,
-                   dchanged, values, len(dchanged) == len(dnow)) if dchanged else {}
+    dcols = ", ".join(f"s.{c}" for c in ["customer_id"] + [c for c, _ in DAY_COLUMNS])
+    names = {customer_key(k): v[:1] for k, v in values.items()}
+    drows = _stage(con, f"SELECT {dcols} FROM {days} s {{CHANGED}}", stage / DAYS,
+                   ["customer_id"], dchanged, names,
+                   len(dchanged) == len(dnow)) if dchanged else {}
     xnow, xold, xchanged, xrows = _stage_dists(con, table, now, values, before, out, stage)
     xresult = {c: v for c, v in xold.items() if c in xnow}
     gone = sorted(set(old) - set(now))
     dgone = sorted(set(dold) - set(dnow))
     xgone = sorted(set(xold) - set(xnow))
     if table == "cycles":
-        _invalidate(before, save, set(changed) | set(dchanged) | set(gone) | set(dgone),
-                    set(xchanged) | set(xgone))
+        _invalidate(before, save, set(changed) | set(gone))
     by_customer: dict[str, list[str]] = {}
-    for k in sorted(set(changed) | set(dchanged)):
+    for k in changed:
         by_customer.setdefault(customer_key(k), []).append(k)
-    for c in sorted(set(by_customer) | set(xchanged)):
+    for c in sorted(set(by_customer) | set(dchanged) | set(xchanged)):
         for k in by_customer.get(c, []):
             if k in rows:
                 result[k] = {"rows": now[k][0], "hash": now[k][1],
                              "files": _place(stage / table / k, out / table / k, shard)}
-            if k in drows:
-                dresult[k] = {"rows": drows[k], "hash": dnow[k],
-                              "files": _place(stage / DAYS / k, out / DAYS / k, shard)}
-        if c in xrows:          # after the customer's cycles: the counts of those
+        # after the customer's cycles: the summaries and counts of those
+        if c in drows:
+            dresult[c] = {"rows": drows[c], "hash": dnow[c],
+                          "files": _place(stage / DAYS / c, out / DAYS / c, shard)}
+        if c in xrows:
             xresult[c] = {"rows": xrows[c], "hash": xnow[c],
                           "files": _place(stage / DISTS / c, out / DISTS / c, shard)}
-    for k in set(dresult):
-        dresult[k]["cycles"] = now[k][1]    # the cycles they sum (lake_read checks)
+    for c in set(dresult):
+        dresult[c]["cycles"] = xnow[c]      # the cycles they sum (lake_read checks)
     for t, ks in ((table, gone), (DAYS, dgone), (DISTS, xgone)):
         for k in ks:
             _remove_partition(out / t / k, shard)

@@ -1,19 +1,27 @@
 """The lake's day summaries of the cycles (``cycle_days``): what machine_day needs of
-every cycle, summed per cycles partition, machine and local day at export, so that the
-views over a lake group some hundred thousand rows instead of every cycle.
+every cycle, summed at export per cycles partition (customer, UTC day), machine and local
+day, so that the views over a lake group some hundred thousand rows instead of every
+cycle.
 
-Each row sums the cycles of one partition (customer, UTC day) of one machine that count
-on one local day, with the time zone the exporting collector computed that day in
-(``tz``, NULL for UTC). Every figure is one machine_day takes apart (counts, minima,
-maxima and sums, which add up across partitions to what it computes from the cycles):
-the views over the lake group these rows by machine and local day as machine_day groups
-the cycles. A machine whose rows were made in another zone than the lake's registry now
+Each row sums the cycles of one partition (its UTC ``day``) of one machine that count on
+one local day, with the time zone the exporting collector computed that day in (``tz``,
+NULL for UTC). Every figure is one machine_day takes apart (counts, minima, maxima and
+sums, which add up across partitions to what it computes from the cycles): the views
+over the lake group these rows by machine and local day as machine_day groups the
+cycles. A machine whose rows were made in another zone than the lake's registry now
 gives it (a registry row of another collector, the latest) is grouped from its cycles as
 before, so the result is machine_day's either way.
 
-Layout, as the cycles'::
+One file per customer and collector, as the counts (lake_dists.py): a few rows per
+machine and day, so a file per cycles partition would be mostly its footer. Its manifest
+entry's fingerprint sums those of the rows with their zone (``zh``), and ``cycles`` is
+the fingerprint of the customer's cycles it sums (``digests`` of their partitions'); a
+reader uses the summaries only where every customer's matches the cycles the manifests
+list.
 
-    DIR/cycle_days/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet
+Layout::
+
+    DIR/cycle_days/customer_id=<c>/<shard>.parquet
 """
 
 from __future__ import annotations
@@ -23,12 +31,13 @@ from collector.usage.views import BAND_Z, local_day
 __all__ = ["DAYS", "DAYS_VERSION", "DAY_COLUMNS", "days_select", "lake_cycle_days"]
 
 DAYS = "cycle_days"
-#: part of each partition's fingerprint: a release that sums differently rewrites them
-DAYS_VERSION = "1"
+#: part of each fingerprint: a release that sums differently rewrites them (1: a file
+#: per cycles partition)
+DAYS_VERSION = "2"
 
-#: the summary's columns and types (besides customer_id and day, from the path)
+#: the summary's columns and types (besides customer_id, from the path)
 DAY_COLUMNS: list[tuple[str, str]] = [
-    ("machine_id", "VARCHAR"), ("local_day", "DATE"), ("tz", "VARCHAR"),
+    ("day", "DATE"), ("machine_id", "VARCHAR"), ("local_day", "DATE"), ("tz", "VARCHAR"),
     ("cycles", "BIGINT"), ("s_min", "DOUBLE"), ("e_max", "DOUBLE"),
     ("short_s", "DOUBLE"), ("long_s", "DOUBLE"), ("cleaning_s", "DOUBLE"),
     ("dormant_s", "DOUBLE"), ("loads", "BIGINT"), ("tonnes", "DOUBLE"), ("fuel", "DOUBLE"),

@@ -45,10 +45,12 @@ def customer_key(partition: str) -> str:
     return partition.split("/", 1)[0]
 
 
-def digests(partitions: Iterable[tuple[str, str | None]]) -> dict[str, str]:
-    """Per customer key: the fingerprint of its counts, from its cycles partitions'
-    (key, fingerprint) pairs (their sum, which is the sum of the rows' hashes: the same
-    however the rows are split into partitions, and their number)."""
+def digests(partitions: Iterable[tuple[str, str | None]],
+            version: str = DISTS_VERSION) -> dict[str, str]:
+    """Per customer key: the fingerprint of its counts (or, with the day summaries'
+    ``version``, of those), from its cycles partitions' (key, fingerprint) pairs: their
+    sum, which is the sum of the rows' hashes (the same however the rows are split into
+    partitions), and their number."""
     sums: dict[str, list[int]] = {}
     bad = set()
     for k, h in partitions:
@@ -58,19 +60,19 @@ def digests(partitions: Iterable[tuple[str, str | None]]) -> dict[str, str]:
         else:                               # a manifest not written by an export
             bad.add(customer_key(k))
         s[1] += 1
-    return {c: "" if c in bad else f"{DISTS_VERSION}:{n}:{total}"
+    return {c: "" if c in bad else f"{version}:{n}:{total}"
             for c, (total, n) in sums.items()}
 
 
-def dists_select(customers: list[str] | None) -> str:
-    """SQL: the counts of the cycles of ``customers`` (all: None; else one parameter,
-    their list), per customer, and for each customer a row of q 0 (no cycles), so that a
-    customer without loading cycles has its file too."""
-    where = "" if customers is None else " WHERE customer_id IN (SELECT unnest(?::VARCHAR[]))"
+def dists_select(every: bool) -> str:
+    """SQL: the counts of the cycles of the customers its one parameter lists (``every``:
+    all the database's customers, so no filter), per customer, and for each of them a
+    row of q 0 (no cycles), so that a customer without loading cycles has its file too."""
+    where = "" if every else " WHERE customer_id IN (SELECT unnest($1::VARCHAR[]))"
     cols = ", ".join(c for c, _ in DIST_COLUMNS)
     return f"""
-        WITH c AS NOT MATERIALIZED (SELECT customer_id, machine_id, kind, load, distance,
-                                           started_at, ended_at FROM cycles{where})
-        SELECT customer_id, {cols} FROM ({counts_select("SELECT * FROM c")})
+        SELECT customer_id, {cols} FROM ({counts_select(
+            "SELECT customer_id, machine_id, kind, load, distance, started_at, ended_at "
+            f"FROM cycles{where}")})
         UNION ALL
-        SELECT DISTINCT customer_id, NULL, 0, NULL, 0, NULL FROM c"""
+        SELECT unnest($1::VARCHAR[]), NULL, 0, NULL, 0, NULL"""

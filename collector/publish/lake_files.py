@@ -14,6 +14,7 @@ import os
 import re
 from pathlib import Path
 
+from collector.publish.lake_days import DAYS
 from collector.publish.lake_dists import DISTS
 
 __all__ = ["LAKE_TABLES", "FORMAT", "MANIFESTS", "STAGING", "LakeError", "pattern",
@@ -39,8 +40,8 @@ class LakeError(ValueError):
 
 def pattern(table: str) -> str:
     """The glob of ``table``'s files under its directory: by customer (the registry, the
-    counts), or by customer and day (the others, the day summaries too)."""
-    by_customer = table == DISTS or (table in LAKE_TABLES and LAKE_TABLES[table] is None)
+    day summaries, the counts), or by customer and day (the others)."""
+    by_customer = table in (DAYS, DISTS) or (table in LAKE_TABLES and LAKE_TABLES[table] is None)
     return "*/*.parquet" if by_customer else "*/*/*.parquet"
 
 
@@ -167,6 +168,8 @@ def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
     listed = {f"{k}/{f}" for k, p in entry.get("partitions", {}).items()
               for f in p.get("files", [])}
     gone = 0
+    if table == DAYS:       # the release before's, a directory per day (no reader's glob
+        gone += _sweep_days_before(out / table, shard)      # sees them)
     for rel in sorted(table_files(out, table) - listed):
         part, name = rel.rsplit("/", 1)
         if not _ours(shard, name):
@@ -178,4 +181,27 @@ def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
             continue
         if not _scan(str(out / table / part)):
             _remove_partition(out / table / part, shard)     # an emptied directory goes too
+    return gone
+
+
+def _sweep_days_before(days: Path, shard: str) -> int:
+    """Remove this shard's day summaries in the layout of the release before (a file per
+    cycles partition, ``customer_id=<c>/day=<d>/``), left by an export that died while
+    it replaced them; the emptied directories go too."""
+    gone = 0
+    for c in _scan(str(days)):
+        for d in _scan(c.path) if c.is_dir() else []:
+            if not d.is_dir():
+                continue
+            for f in _scan(d.path):
+                if _ours(shard, f.name):
+                    try:
+                        os.unlink(f.path)
+                        gone += 1
+                    except FileNotFoundError:
+                        continue
+            try:
+                os.rmdir(d.path)
+            except OSError:
+                pass
     return gone

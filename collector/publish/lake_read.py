@@ -176,14 +176,10 @@ def _beside_cycles(disk: _Disk, manifests: list[dict],
 
 
 def _summarised(disk: _Disk, manifests: list[dict]) -> bool:
-    """Each cycles partition of the lake has the day summaries of those very cycles
-    (an older collector's, or one whose export stopped between the two, has not)."""
-    pairs = _beside_cycles(disk, manifests, DAYS)
-    return pairs is not None and all(
-        set(days) == set(cycles) and all(
-            _all_there(disk, DAYS, k, days[k]) and days[k].get("cycles") == p.get("hash")
-            for k, p in cycles.items())
-        for cycles, days in pairs)
+    """Each customer's cycles in each manifest have their day summaries (lake_days.py),
+    of those very cycles (an older collector's, or one whose export stopped between the
+    two, have not)."""
+    return _per_customer(disk, manifests, DAYS, "cycles")
 
 
 def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
@@ -200,14 +196,20 @@ def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
 def _counted(disk: _Disk, manifests: list[dict]) -> bool:
     """Each customer's cycles in each manifest have their counts (lake_dists.py), of
     those very cycles."""
-    pairs = _beside_cycles(disk, manifests, DISTS)
+    return _per_customer(disk, manifests, DISTS, "hash")
+
+
+def _per_customer(disk: _Disk, manifests: list[dict], table: str, key: str) -> bool:
+    """Each manifest has a file of ``table`` for each customer of its cycles, all there,
+    whose entry's ``key`` is the fingerprint (``digests``) of that customer's cycles."""
+    pairs = _beside_cycles(disk, manifests, table)
     if pairs is None:
         return False
-    for cycles, counts in pairs:
+    for cycles, entries in pairs:
         want = digests((k, p.get("hash")) for k, p in cycles.items())
-        if set(counts) != set(want) or not all(
-                _all_there(disk, DISTS, c, p) and p.get("hash") == want[c]
-                for c, p in counts.items()):
+        if set(entries) != set(want) or not all(
+                _all_there(disk, table, c, p) and p.get(key) == want[c]
+                for c, p in entries.items()):
             return False
     return True
 
