@@ -339,11 +339,11 @@ def test_a_crash_mid_export_leaves_a_readable_lake(shard_a, tmp_path, monkeypatc
     shard_a.set_machine_tz("A1", "Asia/Tokyo")     # rewrites the registry and A1's cycles
     real, placed = lake_mod._place, []
 
-    def dying(staged, final, shard):
+    def dying(staged, final, shard, *synced):
         if len(placed) == 3:
             raise OSError("disk gone")
         placed.append(final)
-        return real(staged, final, shard)
+        return real(staged, final, shard, *synced)
 
     monkeypatch.setattr(lake_mod, "_place", dying)
     with pytest.raises(OSError, match="disk gone"):
@@ -386,10 +386,10 @@ def test_a_crash_before_the_summaries_or_counts_reads_the_cycles(shard_a, tmp_pa
                         ).fetchall()
     real_place, real_remove = lake_mod._place, lake_mod._remove_partition
 
-    def place(staged, final, shard):
+    def place(staged, final, shard, *synced):
         if dies_at != "removing" and dies_at in final.parts:
             raise OSError("disk gone")
-        return real_place(staged, final, shard)
+        return real_place(staged, final, shard, *synced)
 
     def remove(final, shard):
         if dies_at == "removing":
@@ -721,10 +721,10 @@ def test_day_summaries_of_the_release_before(shard_a, tmp_path, monkeypatch, die
     if dies:
         real = lake_mod._place
 
-        def place(staged, final, shard):
+        def place(staged, final, shard, *synced):
             if "cycle_days" in final.parts:
                 raise OSError("disk gone")
-            return real(staged, final, shard)
+            return real(staged, final, shard, *synced)
 
         monkeypatch.setattr(lake_mod, "_place", place)
         with pytest.raises(OSError, match="disk gone"):
@@ -810,6 +810,10 @@ def test_a_partition_directory_removed_meanwhile(shard_a, tmp_path, monkeypatch)
     """Another collector may remove a partition directory it emptied just as this one
     places a file there: the directory is made again, nothing is lost."""
     import os
+    scratch, out = tmp_path / "scratch", tmp_path / "lake"
+    export_lake(shard_a.con, scratch)
+    for d in scratch.glob("cycles/*/*"):        # the other collector's, emptied
+        (out / d.relative_to(scratch)).mkdir(parents=True)
     real, gone = os.replace, []
 
     def racing(src, dst):
@@ -820,14 +824,38 @@ def test_a_partition_directory_removed_meanwhile(shard_a, tmp_path, monkeypatch)
         return real(src, dst)
 
     monkeypatch.setattr(os, "replace", racing)
-    export_lake(shard_a.con, tmp_path / "lake")
+    export_lake(shard_a.con, out)
     monkeypatch.setattr(os, "replace", real)
     assert gone
-    con = open_lake(tmp_path / "lake")
-    try:
-        assert_same(shard_a.con, con)
-    finally:
-        con.close()
+    assert_lake_same(shard_a.con, out, summaries=True)
+
+
+def test_a_partition_directory_made_meanwhile(shard_a, tmp_path, monkeypatch):
+    """A partition the lake has no directory of gets the staged one, renamed whole; if
+    another collector makes it meanwhile and places its file there, the files are moved
+    in one by one instead, and both collectors' files stay."""
+    import os
+    out = tmp_path / "lake"
+    real, made = os.rename, []
+    other = "0123456789ab.parquet"
+
+    def racing(src, dst):
+        d = Path(dst)
+        if not made and "_staging" in Path(src).parts and d.parent.parent.name == "cycles":
+            d.mkdir(parents=True)
+            (d / other).write_bytes(b"")     # not Parquet: only to be left alone
+            made.append(d)
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "rename", racing)
+    export_lake(shard_a.con, out)
+    monkeypatch.setattr(os, "rename", real)
+    assert made and sorted(p.name for p in made[0].iterdir()) == sorted(
+        [other, f"{shard_of(shard_a.con)}.parquet"])
+    (made[0] / other).unlink()
+    assert_lake_same(shard_a.con, out, summaries=True)
+    assert_files_as_listed(shard_a.con, out)
+    assert not (out / "_staging").exists()
 
 
 def test_summaries_without_their_cycles_are_not_read(shard_a, tmp_path):

@@ -55,6 +55,7 @@ from collector.publish.lake_files import (
     _read_manifest,
     _remove_partition,
     _sweep,
+    _sync_staged,
     _write_atomic,
 )
 from collector.store.schema import SHARD_KEY
@@ -334,6 +335,8 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
     gone = sorted(set(old) - set(now))
     dgone = sorted(set(dold) - set(dnow))
     xgone = sorted(set(xold) - set(xnow))
+    _sync_staged([stage / table, stage / DAYS, stage / DISTS] if table == "cycles"
+                 else [stage / table])
     if table == "cycles":
         _invalidate(before, save, set(changed) | set(gone))
     by_customer: dict[str, list[str]] = {}
@@ -343,14 +346,14 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
         for k in by_customer.get(c, []):
             if k in rows:
                 result[k] = {"rows": now[k][0], "hash": now[k][1],
-                             "files": _place(stage / table / k, out / table / k, shard)}
+                             "files": _place(stage / table / k, out / table / k, shard, True)}
         # after the customer's cycles: the summaries and counts of those
         if c in drows:
             dresult[c] = {"rows": drows[c], "hash": dnow[c],
-                          "files": _place(stage / DAYS / c, out / DAYS / c, shard)}
+                          "files": _place(stage / DAYS / c, out / DAYS / c, shard, True)}
         if c in xrows:
             xresult[c] = {"rows": xrows[c], "hash": xnow[c],
-                          "files": _place(stage / DISTS / c, out / DISTS / c, shard)}
+                          "files": _place(stage / DISTS / c, out / DISTS / c, shard, True)}
     for c in set(dresult):
         dresult[c]["cycles"] = xnow[c]      # the cycles they sum (lake_read checks)
     for t, ks in ((table, gone), (DAYS, dgone), (DISTS, xgone)):

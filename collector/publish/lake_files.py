@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from collector.publish.lake_days import DAYS
@@ -100,23 +101,41 @@ def _fsync(path: Path) -> None:
         os.close(fd)
 
 
+def _sync_staged(dirs: list[Path]) -> None:
+    """Flush every staged file under ``dirs`` to disk at once (a few threads: the disk
+    takes them together, a quarter of the time of one after the other), so that placing
+    them renames files already there (its own fsync then finds nothing to write)."""
+    files = [p for d in dirs if d.is_dir() for p in d.rglob("*.parquet")]
+    if files:
+        with ThreadPoolExecutor(max_workers=8) as pool:
+            list(pool.map(_fsync, files))
+
+
 def _ours(shard: str, name: str) -> bool:
     """A file this shard wrote: <shard>.parquet or <shard>-<n>.parquet."""
     return name == f"{shard}.parquet" or (name.startswith(f"{shard}-")
                                           and name.endswith(".parquet"))
 
 
-def _place(staged: Path, final: Path, shard: str) -> list[str]:
+def _place(staged: Path, final: Path, shard: str, synced: bool = False) -> list[str]:
     """Move the staged files of one partition into its directory, each with a rename (a
     reader sees the partition before or after, never half of it); remove this shard's
-    other files there and the previous release's. The new files' names."""
-    final.mkdir(parents=True, exist_ok=True)
+    other files there and the previous release's. A partition the lake has no directory
+    of yet gets the staged directory, renamed whole. ``synced``: the staged files are on
+    disk already (``_sync_staged``). The new files' names."""
     new = sorted(staged.glob("*.parquet"))
     names = [f"{shard}.parquet" if i == 0 else f"{shard}-{i}.parquet"
              for i in range(len(new))]
+    if not synced:
+        for src in new:
+            _fsync(src)
+    if not final.exists() and _place_new(staged, new, names, final):
+        return names
+    new = [staged / n if (staged / n).exists() else src for src, n in zip(new, names,
+                                                                          strict=True)]
+    final.mkdir(parents=True, exist_ok=True)
     legacy = sorted(p for p in final.iterdir() if _LEGACY.fullmatch(p.name))
     for i, (src, name) in enumerate(zip(new, names, strict=True)):
-        _fsync(src)
         if i == 0 and legacy and not (final / name).exists():
             # an export of the release before: its file is replaced by ours in one
             # rename, then renamed, so at no instant are both visible
@@ -133,6 +152,21 @@ def _place(staged: Path, final: Path, shard: str) -> list[str]:
         if (_ours(shard, p.name) and p.name not in names) or _LEGACY.fullmatch(p.name):
             p.unlink()
     return names
+
+
+def _place_new(staged: Path, new: list[Path], names: list[str], final: Path) -> bool:
+    """Name the staged files as placed and rename their directory to ``final``, which
+    the lake has none of; False (the files renamed, still staged) when another collector
+    made it meanwhile and put a file in it (renaming onto an empty directory replaces
+    it, and a file it moves there afterwards lands in ours)."""
+    for src, name in zip(new, names, strict=True):
+        os.replace(src, staged / name)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.rename(staged, final)
+    except OSError:
+        return False
+    return True
 
 
 def _remove_partition(final: Path, shard: str) -> None:

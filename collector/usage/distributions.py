@@ -117,18 +117,20 @@ def dist_from_counts(counts: str) -> str:
 
 def counts_select(src: str, by: str = "customer_id, ") -> str:
     """SQL: the counts of ``dist_from_counts`` per customer_id, of the cycles ``src``
-    (with customer_id, machine_id, kind, load, distance, started_at, ended_at)."""
+    (with customer_id, machine_id, kind, load, distance, started_at, ended_at). Each
+    figure is grouped on its own (three tables of a third of the values each group
+    faster than one of them all)."""
     return f"""
         WITH l AS NOT MATERIALIZED (SELECT * FROM ({src}) s WHERE kind LIKE '%loading')
-        SELECT {by}machine_id, q, bin, count(*) AS n, sum(load) AS s
-        FROM (SELECT {by}machine_id, 1 AS q, {_LB} AS bin, load FROM l WHERE load IS NOT NULL
-              UNION ALL
-              SELECT {by}machine_id, 2, {_DB}, NULL FROM l
-              UNION ALL
-              SELECT {by}machine_id, CASE WHEN kind = 'long_loading' THEN 3 ELSE 4 END,
-                     {_RB}, NULL
-              FROM l WHERE distance IS NOT NULL)
-        GROUP BY {by}machine_id, q, bin"""
+        SELECT {by}machine_id, 1 AS q, {_LB} AS bin, count(*) AS n, sum(load) AS s
+        FROM l WHERE load IS NOT NULL GROUP BY {by}machine_id, bin
+        UNION ALL
+        SELECT {by}machine_id, 2, {_DB} AS bin, count(*), NULL FROM l
+        GROUP BY {by}machine_id, bin
+        UNION ALL
+        SELECT {by}machine_id, CASE WHEN kind = 'long_loading' THEN 3 ELSE 4 END AS q,
+               {_RB} AS bin, count(*), NULL
+        FROM l WHERE distance IS NOT NULL GROUP BY {by}machine_id, q, bin"""
 
 
 #: the CTEs ending in ``dist`` over the cycles: machine_id, load_mean, load_q [p10,
