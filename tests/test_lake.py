@@ -858,6 +858,57 @@ def test_a_partition_directory_made_meanwhile(shard_a, tmp_path, monkeypatch):
     assert not (out / "_staging").exists()
 
 
+def test_new_partition_directories_follow_the_umask(shard_a, tmp_path):
+    """A partition directory renamed into place whole has the mode a directory made
+    there has (DuckDB makes its directories 0755 whatever the umask): a lake a group
+    shares stays writable by the group."""
+    import os
+    import stat
+    old = os.umask(0o002)
+    try:
+        export_lake(shard_a.con, tmp_path / "lake")
+        (tmp_path / "made").mkdir()
+    finally:
+        os.umask(old)
+    want = stat.S_IMODE((tmp_path / "made").stat().st_mode)
+    assert want == 0o775
+    dirs = [d for d in (tmp_path / "lake").rglob("*") if d.is_dir()]
+    assert len(dirs) > 20
+    assert {d.relative_to(tmp_path): stat.S_IMODE(d.stat().st_mode) for d in dirs
+            if stat.S_IMODE(d.stat().st_mode) != want} == {}
+
+
+def test_a_crash_after_replacing_summaries_of_the_same_cycles(shard_a, tmp_path,
+                                                              monkeypatch):
+    """A zone set that moves no local day replaces a customer's day summaries but not
+    its cycles; the export dies right after placing them, and the zone is set back: the
+    next export writes the summaries again (their entry went from the manifest before
+    they were replaced), so the lake's are those of the zone the registry gives."""
+    out = tmp_path / "lake"
+    export_lake(shard_a.con, out)
+    shard_a.set_machine_tz("A1", "Europe/Oslo")         # Stockholm's offsets, every day
+    real = lake_mod._place
+
+    def place(staged, final, shard, *synced):
+        names = real(staged, final, shard, *synced)
+        if "cycle_days" in final.parts:
+            raise OSError("disk gone")
+        return names
+
+    monkeypatch.setattr(lake_mod, "_place", place)
+    with pytest.raises(OSError, match="disk gone"):
+        export_lake(shard_a.con, out)
+    monkeypatch.setattr(lake_mod, "_place", real)
+    assert_lake_same(shard_a.con, out, summaries=False, counts=True)
+    shard_a.set_machine_tz("A1", "Europe/Stockholm")
+    s = export_lake(shard_a.con, out)
+    assert s.tables["cycle_days"]["written"] == 1 and s.tables["cycles"]["written"] == 0
+    zones = duckdb.sql(f"SELECT DISTINCT tz FROM read_parquet('{out}/cycle_days/"
+                       "customer_id=acme/*.parquet') WHERE machine_id = 'A1'").fetchall()
+    assert zones == [("Europe/Stockholm",)]
+    assert_lake_same(shard_a.con, out, summaries=True)
+
+
 def test_summaries_without_their_cycles_are_not_read(shard_a, tmp_path):
     """The day summaries are read only where the manifest says they sum the very cycles
     the lake holds: an export stopped between a partition's cycles and its summaries

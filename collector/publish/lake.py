@@ -275,8 +275,8 @@ def _stage_dists(con, table: str, now: dict, values: dict, before: dict, out: Pa
 
 def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard: str,
                   before: dict, stats: ExportStats, save) -> dict[str, dict]:
-    """Bring ``table``'s partitions up to date (for the cycles, their day summaries
-    too, each partition's right after its cycles'): the manifest entries."""
+    """Bring ``table``'s partitions up to date (for the cycles, their day summaries and
+    counts too, each customer's right after its cycles'): the manifest entries."""
     src, parts = _source(con, table, have)
     cols = [c for c, _ in _columns(con, table)]
     extra = ["local_day"] if table == "cycles" else []
@@ -290,21 +290,23 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
             con.execute(f"DROP TABLE IF EXISTS {days}").fetchall()
 
 
-def _invalidate(before: dict, save, keys: set[str]) -> None:
-    """Before the cycles partitions ``keys`` are replaced or removed: a manifest without
-    the day summaries and counts of their customers, so that a reader meanwhile, or
-    after a crash, groups the cycles instead (lake_read checks). Summaries or counts
-    replaced while their customer's cycles stay need not go: the file a reader finds,
-    the one before or the new one, sums those very cycles."""
-    if not keys:
+def _invalidate(before: dict, save, keys: set[str], replaced: dict[str, set[str]]) -> None:
+    """Before the cycles partitions ``keys`` are replaced or removed, and the files of
+    ``replaced[table]`` (the day summaries' and counts' keys): a manifest without the
+    summaries and counts of the customers of ``keys`` and without those, so that a
+    reader meanwhile, or after a crash, groups the cycles instead (lake_read checks),
+    and the next export writes again what this one may have replaced (a summaries file
+    of another zone is of the same cycles: were that zone set back, its entry would be
+    held again)."""
+    if not keys and not any(replaced.values()):
         return
-    drop = {customer_key(k) for k in keys}
+    ours = {customer_key(k) for k in keys}
     entries = {}
     for t in (DAYS, DISTS):
         if isinstance(before.get(t), dict):
             entries[t] = {**before[t], "partitions": {
                 k: v for k, v in before[t].get("partitions", {}).items()
-                if customer_key(k) not in drop}}
+                if customer_key(k) not in ours and k not in replaced[t]}}
     if entries:
         save(entries)
 
@@ -338,7 +340,8 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
     _sync_staged([stage / table, stage / DAYS, stage / DISTS] if table == "cycles"
                  else [stage / table])
     if table == "cycles":
-        _invalidate(before, save, set(changed) | set(gone))
+        _invalidate(before, save, set(changed) | set(gone),
+                    {DAYS: set(dchanged) | set(dgone), DISTS: set(xchanged) | set(xgone)})
     by_customer: dict[str, list[str]] = {}
     for k in changed:
         by_customer.setdefault(customer_key(k), []).append(k)

@@ -104,7 +104,7 @@ def _fsync(path: Path) -> None:
 def _sync_staged(dirs: list[Path]) -> None:
     """Flush every staged file under ``dirs`` to disk at once (a few threads: the disk
     takes them together, a quarter of the time of one after the other), so that placing
-    them renames files already there (its own fsync then finds nothing to write)."""
+    them renames files already there (``_place(..., synced=True)``)."""
     files = [p for d in dirs if d.is_dir() for p in d.rglob("*.parquet")]
     if files:
         with ThreadPoolExecutor(max_workers=8) as pool:
@@ -162,6 +162,9 @@ def _place_new(staged: Path, new: list[Path], names: list[str], final: Path) -> 
     for src, name in zip(new, names, strict=True):
         os.replace(src, staged / name)
     final.parent.mkdir(parents=True, exist_ok=True)
+    # DuckDB made it 0755 whatever the umask: the mode of the directory it goes into,
+    # as a directory made there would have (a lake shared by a group stays so)
+    os.chmod(staged, final.parent.stat().st_mode & 0o2777)
     try:
         os.rename(staged, final)
     except OSError:
