@@ -64,6 +64,11 @@ from collector.usage.views import local_day
 __all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of", "FORMAT"]
 
 _SHARD = re.compile(r"[0-9a-f]{12}")
+#: a column of a file with at most this many distinct values is dictionary-encoded
+#: (kind, machine, operator, event strings, local day), the others plain at once: the
+#: writer no longer builds a dictionary of the first thousands of times, loads or
+#: sequence numbers to throw it away (a sixth of a first export's cycles COPY)
+DICTIONARY = 256
 log = logging.getLogger("collector.lake")
 
 
@@ -242,7 +247,8 @@ def _stage(con, select: str, target: Path, parts: list[str], keys: list[str],
     sql = select.replace("{CHANGED}", "" if every else f"JOIN (SELECT {pick}) ch ON {on}")
     rows: dict[str, int] = {}
     for r in con.execute(f"COPY ({sql}) TO {_q(target)} (FORMAT parquet, PARTITION_BY "
-                         f"({', '.join(parts)}), FILENAME_PATTERN 'part_{{i}}', RETURN_STATS)",
+                         f"({', '.join(parts)}), FILENAME_PATTERN 'part_{{i}}', "
+                         f"DICTIONARY_SIZE_LIMIT {DICTIONARY}, RETURN_STATS)",
                          params if every else lists).fetchall():
         k = _key(parts, tuple(r[5][p] for p in parts))
         rows[k] = rows.get(k, 0) + int(r[1])
