@@ -60,6 +60,7 @@ from collector.publish.lake_files import (
 )
 from collector.store.schema import SHARD_KEY
 from collector.usage.views import local_day
+from collector.usage.zone_hours import local_day_by_hour, zone_hour, zone_hours_sql
 
 __all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of", "FORMAT"]
 
@@ -94,11 +95,13 @@ def _tables(con: duckdb.DuckDBPyConnection) -> set[str]:
         "SELECT table_name FROM information_schema.tables").fetchall()}
 
 
-def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str]) -> tuple[str, list[str]]:
+def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str],
+            zones: str | None = None) -> tuple[str, list[str]]:
     """The SELECT whose rows go into ``table``'s files (its columns, ``day`` where it is
     partitioned by day, ``local_day`` for cycles), and the partition columns. Days are
     floored from the epoch seconds (the UTC day, as strftime of the UTC wall time gives
-    it, at a fraction of the cost), local days as the views compute them."""
+    it, at a fraction of the cost), local days as the views compute them, with
+    ``zones`` (the cycles: a table of ``zone_hours_sql``) from its offsets."""
     cols = [c for c, _ in _columns(con, table)]
     sel = ", ".join(f't."{c}"' for c in cols)
     when = LAKE_TABLES[table]
@@ -114,7 +117,12 @@ def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str]) -> tuple
             join = " LEFT JOIN machines m USING (machine_id)"
             if "tz" in {c for c, _ in _columns(con, "machines")}:
                 zone = "m.tz"
-        sel += f", DATE '1970-01-01' + {local_day('t.started_at', zone)} AS local_day"
+        day = local_day("t.started_at", zone)
+        if zones is not None and zone == "m.tz":
+            join += (f" LEFT JOIN {zones} z ON z.tz = m.tz AND "
+                     f"z.h = {zone_hour('t.started_at')}")
+            day = local_day_by_hour("t.started_at", zone, "z")
+        sel += f", DATE '1970-01-01' + {day} AS local_day"
         # for the day summaries (lake_days.py): the zone, a load_sd a file before schema
         # 4 lacks
         sel += f", {zone} AS zone" + ("" if "load_sd" in cols else
@@ -283,17 +291,25 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
                   before: dict, stats: ExportStats, save) -> dict[str, dict]:
     """Bring ``table``'s partitions up to date (for the cycles, their day summaries and
     counts too, each customer's right after its cycles'): the manifest entries."""
-    src, parts = _source(con, table, have)
+    zoned = table == "cycles" and "machines" in have and \
+        "tz" in {c for c, _ in _columns(con, "machines")}
+    # the cycles: temporary tables of the zones' offsets hour by hour, and of the day
+    # summaries
+    zones = f"_lake_zones_{os.getpid()}" if zoned else None
+    days = f"_lake_days_{os.getpid()}" if table == "cycles" else None
     cols = [c for c, _ in _columns(con, table)]
     extra = ["local_day"] if table == "cycles" else []
     hashed = ", ".join(f'"{c}"' for c in cols + extra)
-    days = f"_lake_days_{os.getpid()}" if table == "cycles" else None
     try:
+        if zones is not None:
+            con.execute(zone_hours_sql(zones)).fetchall()
+        src, parts = _source(con, table, have, zones)
         return _export_partitions(con, table, src, parts, cols, extra, hashed, days, out,
                                   stage, shard, before, stats, save)
     finally:
-        if days is not None:
-            con.execute(f"DROP TABLE IF EXISTS {days}").fetchall()
+        for t in (days, zones):
+            if t is not None:
+                con.execute(f"DROP TABLE IF EXISTS {t}").fetchall()
 
 
 def _invalidate(before: dict, save, keys: set[str], replaced: dict[str, set[str]]) -> None:

@@ -1,0 +1,61 @@
+"""Local days of many cycles at once, with the time-zone rules looked up once per zone and
+UTC hour instead of once per cycle (the lake's export: collector/publish/lake.py).
+
+``local_day`` (views.py) takes a zoned machine's cycle through ICU's rules
+(``timezone()``), some 45 ns a row: 0.45 s for each pass over 10 M cycles. A zone's
+offset from UTC changes only at its transitions, months apart, so over nearly every UTC
+hour it is one value; ``zone_hours_sql`` tabulates, for each zone of the registry and
+each UTC hour that starts a cycle, the offset at the hour's first and last microsecond,
+and keeps it where the two agree (a transition inside the hour, as in zones whose
+changes fall on a half hour of UTC, leaves it NULL). ``local_day_by_hour`` then floors
+the cycle's local time, its instant plus that offset, to the day, and goes through ICU
+where the hour has none: the same day ``local_day`` gives (tests/test_zone_hours.py
+compares them over zones with half-hour and 45-minute offsets, 30-minute daylight
+saving and changes of rule).
+"""
+
+from __future__ import annotations
+
+from collector.usage.views import local_day
+
+__all__ = ["zone_hours_sql", "local_day_by_hour", "zone_hour"]
+
+_HOUR_US = 3_600_000_000
+_DAY_US = 86_400_000_000
+
+
+def _hour(ts: str) -> str:
+    return f"CAST(floor(epoch_us({ts}) / {_HOUR_US}) AS BIGINT)"
+
+
+def zone_hours_sql(name: str) -> str:
+    """SQL: a temporary table ``name`` (tz, h, off_us): for each zone of ``machines.tz``
+    but UTC and each UTC hour h (hours since the epoch) in which a cycle starts, the
+    zone's offset in microseconds all through the hour, NULL where it changes in it."""
+    return f"""
+        CREATE OR REPLACE TEMP TABLE {name} AS
+        WITH z AS (SELECT DISTINCT tz FROM machines WHERE tz IS NOT NULL AND tz <> 'UTC'),
+             hs AS (SELECT DISTINCT {_hour('started_at')} AS h FROM cycles),
+             o AS (SELECT tz, h,
+                          epoch_us(timezone(tz, to_timestamp(h * 3600))) - h * {_HOUR_US}
+                              AS first_us,
+                          epoch_us(timezone(tz, to_timestamp(h * 3600)
+                                                + to_microseconds({_HOUR_US - 1})))
+                              - (h * {_HOUR_US} + {_HOUR_US - 1}) AS last_us
+                   FROM z, hs)
+        SELECT tz, h, CASE WHEN first_us = last_us THEN first_us END AS off_us FROM o"""
+
+
+def local_day_by_hour(ts: str, tz: str, z: str) -> str:
+    """SQL: ``local_day(ts, tz)`` (INTEGER days since 1970-01-01) where ``z`` is the row
+    of ``zone_hours_sql``'s table joined on the zone and ``zone_hour(ts)``: the instant
+    plus the hour's offset, floored to the day; through ICU where the hour has no
+    offset (or no row: a zone not in the table)."""
+    return (f"CASE WHEN {tz} IS NULL OR {tz} = 'UTC' OR {z}.off_us IS NULL "
+            f"THEN {local_day(ts, tz)} "
+            f"ELSE CAST(floor((epoch_us({ts}) + {z}.off_us) / {_DAY_US}) AS INTEGER) END")
+
+
+def zone_hour(ts: str) -> str:
+    """SQL: the UTC hour of ``ts`` as ``zone_hours_sql``'s table keys it."""
+    return _hour(ts)
