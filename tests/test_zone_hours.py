@@ -80,3 +80,34 @@ def test_an_hour_with_a_change_inside_has_no_offset(con):
         FROM (SELECT TIMESTAMPTZ '2011-09-21 19:45:00+00' AS t) LEFT JOIN zh z
              ON z.tz = 'Asia/Tehran' AND z.h = {zone_hour("t")}""").fetchall()
     assert day == [(15238,)]        # 2011-09-21
+
+
+def test_centuries_away_the_day_is_still_exact():
+    """A device with a wrong clock may send any year: the days and hours are counted in
+    integers (a DOUBLE's division put the last microsecond before a local midnight on
+    the next day from 1684 back and 2255 on), and the table holds only the hours of a
+    zone's own machines' cycles."""
+    c = duckdb.connect(":memory:")
+    try:
+        c.execute("CREATE TABLE machines AS SELECT * FROM (VALUES ('K', 'Asia/Kolkata'), "
+                  "('S', 'Europe/Stockholm'), ('U', 'UTC')) m(machine_id, tz)")
+        c.execute("""
+            CREATE TABLE cycles AS
+            SELECT machine_id, timezone(tz, make_timestamp(y, 6, 1, 0, 0, 0))
+                               + to_microseconds(d) AS started_at
+            FROM machines, (SELECT unnest(range(1600, 2401, 50)) AS y),
+                 (SELECT unnest([-1, 0]) AS d)""")
+        c.execute(zone_hours_sql("zh"))
+        # the hours of the two zoned machines' 68 cycles, none of the UTC one's
+        n, zones = c.execute("SELECT count(*), list(DISTINCT tz ORDER BY tz) FROM zh"
+                             ).fetchall()[0]
+        assert 34 <= n <= 68 and zones == ["Asia/Kolkata", "Europe/Stockholm"]
+        fast = local_day_by_hour("c.started_at", "m.tz", "z")
+        got = c.execute(f"""
+            SELECT m.tz, c.started_at, {local_day('c.started_at')} AS want, {fast} AS got
+            FROM cycles c JOIN machines m USING (machine_id)
+            LEFT JOIN zh z ON z.tz = m.tz AND z.h = {zone_hour('c.started_at')}
+            WHERE m.tz <> 'UTC'""").fetchall()
+        assert len(got) == 2 * 17 * 2 and [r for r in got if r[2] != r[3]] == []
+    finally:
+        c.close()

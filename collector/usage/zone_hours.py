@@ -24,25 +24,33 @@ _HOUR_US = 3_600_000_000
 _DAY_US = 86_400_000_000
 
 
+def _floor_div(x: str, d: int) -> str:
+    """SQL: x // d floored, in integers (``/`` on a BIGINT is a DOUBLE's, inexact past
+    2^53 microseconds, years 1684 and 2255; ``//`` truncates toward zero)."""
+    return f"(({x}) - ((({x}) % {d}) + {d}) % {d}) // {d}"
+
+
 def _hour(ts: str) -> str:
-    return f"CAST(floor(epoch_us({ts}) / {_HOUR_US}) AS BIGINT)"
+    return _floor_div(f"epoch_us({ts})", _HOUR_US)
 
 
 def zone_hours_sql(name: str) -> str:
     """SQL: a temporary table ``name`` (tz, h, off_us): for each zone of ``machines.tz``
-    but UTC and each UTC hour h (hours since the epoch) in which a cycle starts, the
-    zone's offset in microseconds all through the hour, NULL where it changes in it."""
+    but UTC and each UTC hour h (hours since the epoch) in which a cycle of a machine in
+    that zone starts, the zone's offset in microseconds all through the hour, NULL where
+    it changes in it (no more rows than cycles, however many zones and years)."""
     return f"""
         CREATE OR REPLACE TEMP TABLE {name} AS
-        WITH z AS (SELECT DISTINCT tz FROM machines WHERE tz IS NOT NULL AND tz <> 'UTC'),
-             hs AS (SELECT DISTINCT {_hour('started_at')} AS h FROM cycles),
+        WITH zh AS (SELECT DISTINCT m.tz, {_hour('c.started_at')} AS h
+                    FROM cycles c JOIN machines m USING (machine_id)
+                    WHERE m.tz IS NOT NULL AND m.tz <> 'UTC'),
              o AS (SELECT tz, h,
                           epoch_us(timezone(tz, to_timestamp(h * 3600))) - h * {_HOUR_US}
                               AS first_us,
                           epoch_us(timezone(tz, to_timestamp(h * 3600)
                                                 + to_microseconds({_HOUR_US - 1})))
                               - (h * {_HOUR_US} + {_HOUR_US - 1}) AS last_us
-                   FROM z, hs)
+                   FROM zh)
         SELECT tz, h, CASE WHEN first_us = last_us THEN first_us END AS off_us FROM o"""
 
 
@@ -53,7 +61,7 @@ def local_day_by_hour(ts: str, tz: str, z: str) -> str:
     offset (or no row: a zone not in the table)."""
     return (f"CASE WHEN {tz} IS NULL OR {tz} = 'UTC' OR {z}.off_us IS NULL "
             f"THEN {local_day(ts, tz)} "
-            f"ELSE CAST(floor((epoch_us({ts}) + {z}.off_us) / {_DAY_US}) AS INTEGER) END")
+            f"ELSE CAST({_floor_div(f'epoch_us({ts}) + {z}.off_us', _DAY_US)} AS INTEGER) END")
 
 
 def zone_hour(ts: str) -> str:
