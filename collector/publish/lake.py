@@ -112,13 +112,11 @@ def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str],
         parts.append("day")
     if table == "cycles":
         # the local calendar day the views count the cycle on (machines.tz; UTC: none)
-        zone = "CAST(NULL AS VARCHAR)"
+        zone = "m.tz" if _zoned(con, have) else "CAST(NULL AS VARCHAR)"
         if "machines" in have:
             join = " LEFT JOIN machines m USING (machine_id)"
-            if "tz" in {c for c, _ in _columns(con, "machines")}:
-                zone = "m.tz"
         day = local_day("t.started_at", zone)
-        if zones is not None and zone == "m.tz":
+        if zones is not None:
             join += (f" LEFT JOIN {zones} z ON z.tz = m.tz AND "
                      f"z.h = {zone_hour('t.started_at')}")
             day = local_day_by_hour("t.started_at", zone, "z")
@@ -128,6 +126,11 @@ def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str],
         sel += f", {zone} AS zone" + ("" if "load_sd" in cols else
                                       ", CAST(NULL AS DOUBLE) AS load_sd")
     return f"SELECT {sel} FROM {table} t{join}", parts
+
+
+def _zoned(con: duckdb.DuckDBPyConnection, have: set[str]) -> bool:
+    """The registry gives the machines' time zones (``machines.tz``)."""
+    return "machines" in have and "tz" in {c for c, _ in _columns(con, "machines")}
 
 
 def _key(parts: list[str], values: tuple) -> str:
@@ -267,7 +270,7 @@ def _stage(con, select: str, target: Path, parts: list[str], keys: list[str],
     return rows
 
 
-def _stage_dists(con, table: str, now: dict, values: dict, before: dict, out: Path,
+def _stage_dists(con, table: str, now: dict, names: dict[str, str], before: dict, out: Path,
                  stage: Path) -> tuple[dict, dict, list[str], dict[str, int]]:
     """The customers' counts of the cycles (lake_dists.py), staged where their cycles
     changed: their fingerprints now and in the manifest, the customers to write and
@@ -279,7 +282,6 @@ def _stage_dists(con, table: str, now: dict, values: dict, before: dict, out: Pa
     xchanged = sorted(c for c, h in xnow.items() if not _held(xold, out, DISTS, c, None, h))
     if not xchanged:
         return xnow, xold, [], {}
-    names = {customer_key(k): v[0] for k, v in values.items()}
     every = len(xchanged) == len(xnow)
     rows = _stage(con, dists_select(every), stage / DISTS, ["customer_id"], xchanged,
                   {c: [names[c]] for c in xchanged}, every=True,
@@ -291,11 +293,9 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
                   before: dict, stats: ExportStats, save) -> dict[str, dict]:
     """Bring ``table``'s partitions up to date (for the cycles, their day summaries and
     counts too, each customer's right after its cycles'): the manifest entries."""
-    zoned = table == "cycles" and "machines" in have and \
-        "tz" in {c for c, _ in _columns(con, "machines")}
     # the cycles: temporary tables of the zones' offsets hour by hour, and of the day
     # summaries
-    zones = f"_lake_zones_{os.getpid()}" if zoned else None
+    zones = f"_lake_zones_{os.getpid()}" if table == "cycles" and _zoned(con, have) else None
     days = f"_lake_days_{os.getpid()}" if table == "cycles" else None
     cols = [c for c, _ in _columns(con, table)]
     extra = ["local_day"] if table == "cycles" else []
@@ -350,11 +350,11 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
     rows = _stage(con, f"SELECT {keep} FROM ({src}) s {{CHANGED}}", stage / table, parts,
                   changed, values, len(changed) == len(now)) if changed else {}
     dcols = ", ".join(f"s.{c}" for c in ["customer_id"] + [c for c, _ in DAY_COLUMNS])
-    names = {customer_key(k): v[:1] for k, v in values.items()}
+    names = {customer_key(k): v[0] for k, v in values.items()}     # customer: its id
     drows = _stage(con, f"SELECT {dcols} FROM {days} s {{CHANGED}}", stage / DAYS,
-                   ["customer_id"], dchanged, names,
+                   ["customer_id"], dchanged, {c: [n] for c, n in names.items()},
                    len(dchanged) == len(dnow)) if dchanged else {}
-    xnow, xold, xchanged, xrows = _stage_dists(con, table, now, values, before, out, stage)
+    xnow, xold, xchanged, xrows = _stage_dists(con, table, now, names, before, out, stage)
     xresult = {c: v for c, v in xold.items() if c in xnow}
     gone = sorted(set(old) - set(now))
     dgone = sorted(set(dold) - set(dnow))
@@ -371,14 +371,14 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
         for k in by_customer.get(c, []):
             if k in rows:
                 result[k] = {"rows": now[k][0], "hash": now[k][1],
-                             "files": _place(stage / table / k, out / table / k, shard, True)}
+                             "files": _place(stage / table / k, out / table / k, shard)}
         # after the customer's cycles: the summaries and counts of those
         if c in drows:
             dresult[c] = {"rows": drows[c], "hash": dnow[c],
-                          "files": _place(stage / DAYS / c, out / DAYS / c, shard, True)}
+                          "files": _place(stage / DAYS / c, out / DAYS / c, shard)}
         if c in xrows:
             xresult[c] = {"rows": xrows[c], "hash": xnow[c],
-                          "files": _place(stage / DISTS / c, out / DISTS / c, shard, True)}
+                          "files": _place(stage / DISTS / c, out / DISTS / c, shard)}
     for c in set(dresult):
         dresult[c]["cycles"] = xnow[c]      # the cycles they sum (lake_read checks)
     for t, ks in ((table, gone), (DAYS, dgone), (DISTS, xgone)):

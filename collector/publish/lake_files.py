@@ -50,8 +50,13 @@ def table_files(lake: Path, table: str) -> set[str]:
     """``table``'s Parquet files in the lake, as the glob of ``pattern`` reads them, as
     paths relative to its directory (``customer_id=<c>[/day=<d>]/<file>``); a directory
     that is gone or cannot be read meanwhile holds none."""
-    dirs = [("", str(lake / table))]
-    for _ in range(pattern(table).count("/")):
+    return _files_under(lake / table, pattern(table).count("/"))
+
+
+def _files_under(root: Path, depth: int) -> set[str]:
+    """The Parquet files ``depth`` directories below ``root``, relative to it."""
+    dirs = [("", str(root))]
+    for _ in range(depth):
         dirs = [(rel + e.name + "/", e.path) for rel, d in dirs for e in _scan(d)
                 if e.is_dir()]
     return {rel + e.name for rel, d in dirs for e in _scan(d)
@@ -104,7 +109,7 @@ def _fsync(path: Path) -> None:
 def _sync_staged(dirs: list[Path]) -> None:
     """Flush every staged file under ``dirs`` to disk at once (a few threads: the disk
     takes them together, a quarter of the time of one after the other), so that placing
-    them renames files already there (``_place(..., synced=True)``)."""
+    them renames files already there (``_place``)."""
     files = [p for d in dirs if d.is_dir() for p in d.rglob("*.parquet")]
     if files:
         with ThreadPoolExecutor(max_workers=8) as pool:
@@ -117,22 +122,19 @@ def _ours(shard: str, name: str) -> bool:
                                           and name.endswith(".parquet"))
 
 
-def _place(staged: Path, final: Path, shard: str, synced: bool = False) -> list[str]:
-    """Move the staged files of one partition into its directory, each with a rename (a
-    reader sees the partition before or after, never half of it); remove this shard's
-    other files there and the previous release's. A partition the lake has no directory
-    of yet gets the staged directory, renamed whole. ``synced``: the staged files are on
-    disk already (``_sync_staged``). The new files' names."""
+def _place(staged: Path, final: Path, shard: str) -> list[str]:
+    """Move the staged files of one partition, flushed to disk (``_sync_staged``), into
+    its directory, each with a rename (a reader sees the partition before or after,
+    never half of it); remove this shard's other files there and the previous release's.
+    A partition the lake has no directory of yet gets the staged directory, renamed
+    whole. The new files' names."""
     new = sorted(staged.glob("*.parquet"))
     names = [f"{shard}.parquet" if i == 0 else f"{shard}-{i}.parquet"
              for i in range(len(new))]
-    if not synced:
-        for src in new:
-            _fsync(src)
-    if not final.exists() and _place_new(staged, new, names, final):
-        return names
-    new = [staged / n if (staged / n).exists() else src for src, n in zip(new, names,
-                                                                          strict=True)]
+    if not final.exists():
+        if _place_new(staged, new, names, final):
+            return names
+        new = [staged / n for n in names]       # named as placed, still staged
     final.mkdir(parents=True, exist_ok=True)
     legacy = sorted(p for p in final.iterdir() if _LEGACY.fullmatch(p.name))
     for i, (src, name) in enumerate(zip(new, names, strict=True)):
@@ -204,10 +206,13 @@ def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
     cleanup) are passed over."""
     listed = {f"{k}/{f}" for k, p in entry.get("partitions", {}).items()
               for f in p.get("files", [])}
+    found = table_files(out, table)
+    if table == DAYS:
+        # the release before's, a file per cycles partition (customer_id=<c>/day=<d>/),
+        # which no reader's glob sees: left by an export that died replacing them
+        found |= _files_under(out / table, 2)
     gone = 0
-    if table == DAYS:       # the release before's, a directory per day (no reader's glob
-        gone += _sweep_days_before(out / table, shard)      # sees them)
-    for rel in sorted(table_files(out, table) - listed):
+    for rel in sorted(found - listed):
         part, name = rel.rsplit("/", 1)
         if not _ours(shard, name):
             continue
@@ -220,25 +225,3 @@ def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
             _remove_partition(out / table / part, shard)     # an emptied directory goes too
     return gone
 
-
-def _sweep_days_before(days: Path, shard: str) -> int:
-    """Remove this shard's day summaries in the layout of the release before (a file per
-    cycles partition, ``customer_id=<c>/day=<d>/``), left by an export that died while
-    it replaced them; the emptied directories go too."""
-    gone = 0
-    for c in _scan(str(days)):
-        for d in _scan(c.path) if c.is_dir() else []:
-            if not d.is_dir():
-                continue
-            for f in _scan(d.path):
-                if _ours(shard, f.name):
-                    try:
-                        os.unlink(f.path)
-                        gone += 1
-                    except FileNotFoundError:
-                        continue
-            try:
-                os.rmdir(d.path)
-            except OSError:
-                pass
-    return gone

@@ -30,7 +30,9 @@ def _floor_div(x: str, d: int) -> str:
     return f"(({x}) - ((({x}) % {d}) + {d}) % {d}) // {d}"
 
 
-def _hour(ts: str) -> str:
+def zone_hour(ts: str) -> str:
+    """SQL: the UTC hour of ``ts`` (hours since the epoch), as ``zone_hours_sql``'s table
+    keys it."""
     return _floor_div(f"epoch_us({ts})", _HOUR_US)
 
 
@@ -41,7 +43,7 @@ def zone_hours_sql(name: str) -> str:
     it changes in it (no more rows than cycles, however many zones and years)."""
     return f"""
         CREATE OR REPLACE TEMP TABLE {name} AS
-        WITH zh AS (SELECT DISTINCT m.tz, {_hour('c.started_at')} AS h
+        WITH zh AS (SELECT DISTINCT m.tz, {zone_hour('c.started_at')} AS h
                     FROM cycles c JOIN machines m USING (machine_id)
                     WHERE m.tz IS NOT NULL AND m.tz <> 'UTC'),
              o AS (SELECT tz, h,
@@ -57,13 +59,7 @@ def zone_hours_sql(name: str) -> str:
 def local_day_by_hour(ts: str, tz: str, z: str) -> str:
     """SQL: ``local_day(ts, tz)`` (INTEGER days since 1970-01-01) where ``z`` is the row
     of ``zone_hours_sql``'s table joined on the zone and ``zone_hour(ts)``: the instant
-    plus the hour's offset, floored to the day; through ICU where the hour has no
-    offset (or no row: a zone not in the table)."""
-    return (f"CASE WHEN {tz} IS NULL OR {tz} = 'UTC' OR {z}.off_us IS NULL "
-            f"THEN {local_day(ts, tz)} "
+    plus the hour's offset, floored to the day; ``local_day`` where the hour has no
+    offset or no row (UTC and NULL have none: their fast path)."""
+    return (f"CASE WHEN {z}.off_us IS NULL THEN {local_day(ts, tz)} "
             f"ELSE CAST({_floor_div(f'epoch_us({ts}) + {z}.off_us', _DAY_US)} AS INTEGER) END")
-
-
-def zone_hour(ts: str) -> str:
-    """SQL: the UTC hour of ``ts`` as ``zone_hours_sql``'s table keys it."""
-    return _hour(ts)
