@@ -126,6 +126,44 @@ def test_a_shift_over_local_midnight(tmp_path, zone):
         st.close()
 
 
+@pytest.mark.parametrize("zone,splits", [
+    ("Asia/Kolkata", 3), ("America/St_Johns", 3), ("Australia/Adelaide", 3),
+    ("Asia/Kathmandu", 3), ("Pacific/Chatham", 3), ("Australia/Lord_Howe", 1),
+    ("Europe/Stockholm", 0), ("UTC", 0)])
+def test_an_hour_over_local_midnight_is_split(tmp_path, zone, splits):
+    """In a zone off the whole hour, local midnight falls inside a UTC hour: the hour's
+    seconds, running time and fuel go to the two days in proportion to the part of the
+    hour on each, and both days are measured (the day after is not given its cycles'
+    span on top: that counted the time after midnight twice)."""
+    day, split = dt.timedelta(days=1), 0
+    for d in (D(2026, 1, 20), D(2026, 7, 20), D(2040, 1, 20)):        # DST or not; past 2038
+        midnight = at(zone, d.year, d.month, d.day) + 86400
+        h0 = int(midnight - 1) // 3600 * 3600                           # the hour before it
+        before = (midnight - h0) / 3600                                 # 1.0: on the hour
+        assert before in (0.25, 0.5, 1.0), (zone, d, before)            # (45 min: Chatham 45')
+        cs = [cycle(i, h0 + 60 * i + 1) for i in range(50)]             # 50 min of cycles
+        st = fleet(tmp_path / f"{zone.replace('/', '_')}{d.year}{d.month}.duckdb", zone, cs,
+                   [wire.OperatingHour("src", h0, 3600.0, 1800.0, 12.0)])
+        try:
+            h, fuel = days(st, "hours"), days(st, "fuel_total")
+            engine, measured = days(st, "engine_h"), days(st, "measured")
+            assert sum(days(st).values()) == 50
+            assert st.con.execute("SELECT operating_h, engine_h, fuel_total_l "
+                                  "FROM machine_profile").fetchall() == [
+                pytest.approx((1.0, 0.5, 12.0))]
+            if before == 1.0:
+                assert h == {d: 1.0} and fuel == {d: 12.0} and engine == {d: 0.5}
+                continue
+            split += 1
+            assert h == pytest.approx({d: before, d + day: 1.0 - before}), (zone, d)
+            assert fuel == pytest.approx({d: 12.0 * before, d + day: 12.0 * (1 - before)})
+            assert engine == pytest.approx({d: 0.5 * before, d + day: 0.5 * (1 - before)})
+            assert measured == {d: True, d + day: True}
+        finally:
+            st.close()
+    assert split == splits
+
+
 @pytest.mark.parametrize("zone", ZONES)
 def test_week_boundaries_are_local(tmp_path, zone):
     """Sunday 23:59 local is in the week before Monday 00:00 local (ISO: Monday first)."""

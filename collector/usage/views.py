@@ -9,7 +9,8 @@ docs/database.md, column by column.
 
 Days and weeks are the machine's local ones: its time zone is ``machines.tz`` (an IANA
 name; NULL means UTC). A cycle counts on the local calendar day it started, an
-operating hour on the local day of the hour's start; a week starts on the local Monday.
+operating hour on the local day of the hour's start (split between two where local
+midnight falls inside it); a week starts on the local Monday.
 Days are floored, never rounded (``CAST`` of a DOUBLE rounds, ``//`` on a DOUBLE is
 plain division: tests/test_sql_semantics.py pins both).
 """
@@ -101,14 +102,33 @@ CYCLE_DAYS = f"""
                    AS tonnes_band
             FROM c GROUP BY customer_id, machine_id, d)"""
 
-#: the rest of machine_day: the operating hours per machine and local day, joined
+#: the rest of machine_day: the operating hours per machine and local day, joined. A UTC
+#: hour lies on one local day unless the zone is off the whole hour (India, Nepal, Iran,
+#: Newfoundland, South Australia...) and local midnight falls inside it: then its
+#: seconds, running time and fuel are split between the two days in proportion to the
+#: part of the hour on each (w0: the share before midnight, at the hour's start offset)
 _MACHINE_DAY = f"""
+        oh AS (
+            SELECT o.customer_id, o.machine_id, o.logged_s, o.engine_s, o.fuel_l,
+                   {local_day("o.hour")} AS d0,
+                   {local_day("o.hour + INTERVAL 3599999999 MICROSECONDS")} AS d1,
+                   m.tz AS tz,
+                   o.hour
+            FROM operating o LEFT JOIN machines m USING (machine_id)),
         od AS (
-            SELECT o.customer_id, o.machine_id, {local_day("o.hour")} AS d,
-                   sum(o.logged_s) / 3600 AS logged_h, sum(o.engine_s) / 3600 AS engine_h,
-                   sum(o.fuel_l) AS fuel_total
-            FROM operating o LEFT JOIN machines m USING (machine_id)
-            GROUP BY o.customer_id, o.machine_id, d)
+            SELECT customer_id, machine_id, d, sum(logged_s * w) / 3600 AS logged_h,
+                   sum(engine_s * w) / 3600 AS engine_h, sum(fuel_l * w) AS fuel_total
+            FROM (SELECT customer_id, machine_id, logged_s, engine_s, fuel_l,
+                         CASE WHEN after THEN d1 ELSE d0 END AS d,
+                         CASE WHEN d1 = d0 THEN 1.0
+                              WHEN after THEN 1.0 - w0 ELSE w0 END AS w
+                  FROM (SELECT *, CASE WHEN d1 = d0 THEN 1.0 ELSE least(greatest(
+                                     ((CAST(d0 AS BIGINT) + 1) * 86400
+                                      - epoch(timezone(tz, hour))) / 3600, 0.0), 1.0)
+                                  END AS w0 FROM oh),
+                       (VALUES (false), (true)) s(after)
+                  WHERE NOT after OR d1 <> d0)
+            GROUP BY customer_id, machine_id, d)
         SELECT customer_id, machine_id, DATE '1970-01-01' + d AS day,
                CAST(date_trunc('week', DATE '1970-01-01' + d) AS DATE) AS week,
                coalesce(logged_h, span_h) AS hours,
