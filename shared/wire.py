@@ -27,11 +27,11 @@ __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "Ing
            "OperatingHour", "check_operating", "check_hello", "SEQ_MAX", "EDITS_MAX",
            "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "CycleRequest",
            "CycleSignals", "Message", "Encodable", "encode", "decode", "decode_as", "keys",
-           "WireError"]
+           "WireError", "LOGS_MAX", "LOG_KEY_MAX"]
 
 #: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance;
-#: 4: CycleSummary.load_sd
-SCHEMA_VERSION = 4
+#: 4: CycleSummary.load_sd; 5: IngestBatch.logs, Hello.ask, Ack.logs
+SCHEMA_VERSION = 5
 MIN_VERSION = 1
 #: A collector accepts messages up to this version: newer agents only append fields.
 MAX_ACCEPTED = 9
@@ -84,6 +84,8 @@ class IngestBatch(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
     machine: str
     cycles: list[CycleSummary]
     operating: list[OperatingHour] = []
+    #: (schema 5) the spool's latest replayed logs: (content key, start time in Unix s)
+    logs: list[tuple[str, float]] = []
 
 
 class Hello(msgspec.Struct, array_like=True, frozen=True, tag="hello"):
@@ -98,6 +100,9 @@ class Hello(msgspec.Struct, array_like=True, frozen=True, tag="hello"):
     #: (schema 3) inclusive seq ranges the agent still holds as acknowledged (its
     #: retention): the collector answers with those it no longer has
     acked: list[tuple[int, int]] = []
+    #: (schema 5) content keys of logs about to be replayed: the collector answers with
+    #: the start time each was first replayed with (Ack.logs)
+    ask: list[str] = []
 
 
 class Ack(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
@@ -110,7 +115,9 @@ class Ack(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
     collector holds for the machine (-1: none), so a new spool numbers after it;
     ``missing`` the ranges of the Hello's ``acked`` that the collector no longer has
     (a restored backup, a lost WAL tail), to be sent again; ``instance`` changes
-    whenever the collector restarts, so an agent says hello again to compare."""
+    whenever the collector restarts, so an agent says hello again to compare. In schema
+    5, ``logs``: the (key, start time) of each log a Hello asked for that the collector
+    knows (a new spool replays it with that start, so it adds no rows)."""
 
     v: int
     stored: int
@@ -120,6 +127,7 @@ class Ack(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
     missing: list[tuple[int, int]] = []
     conflicts: list[int] = []
     instance: str = ""
+    logs: list[tuple[str, float]] = []
 
 
 #: a Nack whose reason begins so is no refusal: the sender is over its rate, and sends
@@ -241,6 +249,8 @@ _EVENTS = re.compile(r"[abdflu]+")
 HELLO_LOAD_MAX = 100.0
 MODEL_MAX = 64
 SOFTWARE_MAX = 128
+#: replayed logs' registrations per message, and a content key's length
+LOGS_MAX, LOG_KEY_MAX = 16, 64
 
 
 def _int_in(x: object, lo: int, hi: int) -> bool:
@@ -327,6 +337,8 @@ def check_hello(h: Hello) -> str | None:
     for a, b in h.acked:
         if not (_int_in(a, 0, SEQ_MAX) and _int_in(b, 0, SEQ_MAX)):
             return f"acked range {a}..{b} outside 0..{SEQ_MAX}"
+    if len(h.ask) > LOGS_MAX or not all(_text_ok(k, LOG_KEY_MAX) for k in h.ask):
+        return f"ask: at most {LOGS_MAX} log keys of at most {LOG_KEY_MAX} characters"
     return None
 
 

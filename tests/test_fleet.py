@@ -371,3 +371,33 @@ def test_operating_hours_make_profiles_exact(procs, tmp_path):
     assert prof_row[0] == pytest.approx(hours)
     assert prof_row[1] == pytest.approx(hours - in_cycles)
     assert_exactly_once(db, "T-OP", n)
+
+
+def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path):
+    """A log in relative time replayed with no --start-time (t = 0 at the replay's start),
+    then through fresh spools, with no start time or another: the collector knows the
+    log by its content and gives each new spool its first start, so no row is added and
+    no hour counts twice. Another log of the machine still adds its cycles."""
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "rel", "R1", 900, 43, "short")
+    before = time.time()
+    a = procs.replay(log, prof, "acme", port, tmp_path / "s0", "--timeout", "60")
+    assert a.wait(90) == 0, a.log_path.read_text()
+    first = identify(read_log(log), load_profile(prof))[0]
+    q = ("SELECT count(*), epoch(min(started_at)), epoch(max(ended_at)) FROM cycles "
+         "WHERE machine_id = 'R1'")
+    stored = sql(db, q)[0]
+    assert stored[0] == n and before <= stored[1] - first.start <= time.time()
+    hours = sql(db, "SELECT count(*), sum(logged_s) FROM operating")[0]
+    time.sleep(1.5)                                 # a later replay starts at another time
+    for k, extra in enumerate(([], ["--start-time", "2026-03-01T08:00:00Z"])):
+        again = procs.replay(log, prof, "acme", port, tmp_path / f"new{k}", "--timeout", "60",
+                             *extra)
+        assert again.wait(90) == 0, again.log_path.read_text()
+        assert sql(db, q)[0] == stored
+        assert sql(db, "SELECT count(*), sum(logged_s) FROM operating")[0] == hours
+    other, oprof, m = make_log(tmp_path / "other", "R1", 600, 44, "short")
+    b = procs.replay(other, oprof, "acme", port, tmp_path / "new0", "--timeout", "60")
+    assert b.wait(90) == 0, b.log_path.read_text()
+    assert sql(db, "SELECT count(*), count(DISTINCT seq) FROM cycles") == [[n + m, n + m]]

@@ -7,10 +7,12 @@ from __future__ import annotations
 import json
 import shutil
 import sqlite3
+import time
 from pathlib import Path
 
 import pytest
 
+from agent.delivery.service import log_key
 from agent.delivery.spool import Spool
 from agent.source.logfile import read_log
 from tests.fleet import free_port, sql, wait_until
@@ -81,6 +83,7 @@ def test_a_number_holding_another_cycle_is_quarantined_not_dropped(procs, tmp_pa
     before = sql(db, "SELECT seq, epoch(started_at), events FROM cycles ORDER BY seq")
     stale = Spool(tmp_path / "s2", "M", "acme")
     stale._db.execute("INSERT INTO meta VALUES ('synced', '1')")   # as if it had synced
+    stale.register_log(log_key(Path(lb)), time.time(), 10**6)       # and numbered B from 0
     stale.close()
     rc, out = _replay(procs, lb, pa, port, tmp_path / "s2")
     assert rc == 5, out

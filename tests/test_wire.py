@@ -14,14 +14,58 @@ SUMMARY = wire.CycleSummary(seq=42, kind="short_loading", start=1765700000.5, en
 
 def test_golden_bytes_are_pinned():
     """A change to these bytes is a wire-format change: bump SCHEMA_VERSION on purpose."""
-    assert wire.SCHEMA_VERSION == 4
-    batch = wire.IngestBatch(4, "acme", "L120-1", [SUMMARY_V4], [HOUR])
+    assert wire.SCHEMA_VERSION == 5
+    batch = wire.IngestBatch(5, "acme", "L120-1", [SUMMARY_V4], [HOUR], [LOG])
     b = wire.encode(batch)
-    assert b.hex() == GOLDEN
+    assert b.hex() == GOLDEN_V5
     assert wire.decode(b) == batch
 
 
+def test_schema_4_batches_still_decode():
+    got = wire.decode(bytes.fromhex(GOLDEN))
+    assert got == wire.IngestBatch(4, "acme", "L120-1", [SUMMARY_V4], [HOUR])
+    assert got.logs == []
+
+
+class BatchV4(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
+    """What a schema-4 collector decodes: no logs."""
+
+    v: int
+    customer: str
+    machine: str
+    cycles: list[wire.CycleSummary]
+    operating: list[wire.OperatingHour] = []
+
+
+class HelloV4(msgspec.Struct, array_like=True, frozen=True, tag="hello"):
+    v: int
+    customer: str
+    machine: str
+    model: str
+    max_load: float
+    software: str
+    acked: list[tuple[int, int]] = []
+
+
+def test_schema_5_to_a_schema_4_peer():
+    """An older collector ignores a batch's logs and a hello's ask; an older agent the
+    ack's logs (its reply then reads as: the collector knows none of them)."""
+    got = msgspec.msgpack.decode(bytes.fromhex(GOLDEN_V5), type=BatchV4)
+    assert got == BatchV4(5, "acme", "L120-1", [SUMMARY_V4], [HOUR])
+    hello = wire.Hello(5, "acme", "m1", "L", 6.0, "x", [(0, 41)], ["ab12"])
+    assert wire.encode(hello).hex() == ("99a568656c6c6f05a461636d65a26d31a14ccb4018000000000000"
+                                        "a178 9192002991a461623132".replace(" ", ""))
+    assert msgspec.msgpack.decode(wire.encode(hello), type=HelloV4) == HelloV4(
+        5, "acme", "m1", "L", 6.0, "x", [(0, 41)])
+    old_hello = wire.decode(msgspec.msgpack.encode(HelloV4(4, "acme", "m1", "L", 6.0, "x")))
+    assert old_hello == wire.Hello(4, "acme", "m1", "L", 6.0, "x") and old_hello.ask == []
+    ack = wire.Ack(5, 0, 0, max_seq=41, instance="ab", logs=[LOG])
+    assert msgspec.msgpack.decode(wire.encode(ack), type=AckV2) == AckV2(5, 0, 0)
+    assert wire.decode(wire.encode(ack)) == ack
+
+
 HOUR = wire.OperatingHour("log:ab12", 1765699200, 3540.5, 3100.25, 21.5)
+LOG = ("ab12", 1765699200.5)
 #: schema 4: the load's standard deviation appended
 SUMMARY_V4 = msgspec.structs.replace(SUMMARY, load_sd=0.125)
 
@@ -32,6 +76,10 @@ GOLDEN = ("96 a56261746368 04 a461636d65 a64c3132302d31 91 9b 2a ad73686f72745f6
           " cb4015000000000000 cb3fb0000000000000 00 a4616e6e61 cb3fc0000000000000"
           " 91 95 a86c6f673a61623132 ce693e6e80 cb40aba90000000000 cb40a8388000000000"
           " cb4035800000000000").replace(" ", "")
+
+#: schema 5: the spool's replayed logs appended, [["ab12", 1765699200.5]]
+GOLDEN_V5 = GOLDEN.replace("96", "97", 1).replace("a5626174636804", "a5626174636805", 1) + (
+    "91 92 a461623132 cb41da4f9ba0200000".replace(" ", ""))
 
 #: what a schema-2/3 agent sent (no load_sd): still decoded, load_sd None (NULL in the
 #: cycles table)
@@ -86,14 +134,16 @@ class BatchV2(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
     machine: str
     cycles: list[SummaryV2]
     operating: list[wire.OperatingHour] = []
+    logs: list[tuple[str, float]] = []
     agent_build: str = ""
 
 
 def test_newer_agent_older_collector():
-    newer = BatchV2(3, "acme", "m1", [SummaryV2(**msgspec.structs.asdict(SUMMARY),
-                                               bucket_fill=0.93)], [HOUR], "3.0.1")
+    newer = BatchV2(6, "acme", "m1", [SummaryV2(**msgspec.structs.asdict(SUMMARY),
+                                               bucket_fill=0.93)], [HOUR], [LOG], "3.0.1")
     got = wire.decode(msgspec.msgpack.encode(newer))
-    assert isinstance(got, wire.IngestBatch) and got.v == 3 and got.operating == [HOUR]
+    assert isinstance(got, wire.IngestBatch) and got.v == 6 and got.operating == [HOUR]
+    assert got.logs == [LOG]
     assert got.cycles[0] == SUMMARY          # the appended fields are ignored
 
 
@@ -203,5 +253,5 @@ def test_schema_3_hello_and_ack_both_ways():
     h = wire.decode(hello2)
     assert h == wire.Hello(2, "acme", "m1", "L", 6.0, "x") and h.acked == []
     h3 = wire.Hello(3, "acme", "m1", "L", 6.0, "x", [(0, 41), (50, 50)])
-    assert wire.encode(h3).hex() == ("98a568656c6c6f03a461636d65a26d31a14ccb4018000000000000"
-                                     "a178929200299232 32".replace(" ", ""))
+    assert wire.encode(h3).hex() == ("99a568656c6c6f03a461636d65a26d31a14ccb4018000000000000"
+                                     "a178929200299232 32 90".replace(" ", ""))

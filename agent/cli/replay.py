@@ -133,22 +133,25 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.log)
     samples = load_samples(args)
     key = log_key(path)
-    with delivering(fleet_settings(args), profile) as (spool, uplink, stop):
+    relative = float(samples.t[0]) <= EPOCH_THRESHOLD
+    with delivering(fleet_settings(args), profile, [key]) as (spool, uplink, stop):
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         quarantined = len(spool.quarantined())
-        if not wait_synced(uplink, spool, stop, args.connect, deadline):
+        if not wait_synced(uplink, spool, stop, args.connect, deadline,
+                           key if relative else None):
             if stop.is_set():
                 return 130
             print(f"error: timed out after {args.timeout:g} s: the collector at "
                   f"{', '.join(args.connect)} did not answer; nothing was identified or "
                   "spooled", file=sys.stderr)
             return EXIT_TIMEOUT
-        first, start_time = register(spool, key, samples, parse_time(args.start_time))
+        first, start_time = register(spool, key, samples, parse_time(args.start_time),
+                                     uplink.known_logs)
         if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
             log.warning("this log was first replayed with start time %s; keeping it so its "
                         "cycles keep their identity",
                         datetime.fromtimestamp(start_time, UTC))
-        offset = 0.0 if samples.t[0] > EPOCH_THRESHOLD else start_time
+        offset = 0.0 if not relative else start_time
         spooled = spool_log(samples, Identifier(profile, patterns), spool, uplink, stop,
                             first, offset, key)
         if spooled is None:

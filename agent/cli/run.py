@@ -161,14 +161,20 @@ def run(args: argparse.Namespace) -> int:
     check_fleet_ids(args.customer, profile, args.machine)
     start = parse_time(args.start_time) if args.start_time else None
     source = open_source(args, start)
-    with delivering(fleet_settings(args), profile) as (spool, uplink, stop):
-        if not wait_synced(uplink, spool, stop, args.connect):
+    key, relative = None, False
+    if isinstance(source, RealtimeLog):
+        key = log_key(Path(args.realtime))
+        relative = float(source.samples.t[0]) <= EPOCH_THRESHOLD
+    with delivering(fleet_settings(args), profile, [key] if key else None) as (
+            spool, uplink, stop):
+        if not wait_synced(uplink, spool, stop, args.connect,
+                           log_key=key if relative else None):
             return 0
-        key = None
         log_first = None      # a recorded log keeps its numbers and start across restarts
         if isinstance(source, RealtimeLog):
-            key = log_key(Path(args.realtime))
-            log_first, start_time = register(spool, key, source.samples, start or time.time())
+            assert key is not None
+            log_first, start_time = register(spool, key, source.samples, start or time.time(),
+                                             uplink.known_logs)
             t0 = float(source.samples.t[0])
             source.offset = 0.0 if t0 > EPOCH_THRESHOLD else start_time - t0
         ring = SignalRing(args.cycle_ring)

@@ -31,6 +31,7 @@ class _RawBatch(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
     machine: str
     cycles: list[msgspec.Raw]
     operating: list[wire.OperatingHour] = []
+    logs: list[tuple[str, float]] = []
 
 
 class SendResult(msgspec.Struct, frozen=True):
@@ -101,11 +102,12 @@ class Link:
         return None
 
     def send(self, items: list[tuple[int, bytes]],
-             operating: list[wire.OperatingHour] | None = None) -> SendResult:
-        """Send (seq, encoded summary) pairs and operating hours as one batch; ok once
-        they are committed."""
+             operating: list[wire.OperatingHour] | None = None,
+             logs: list[tuple[str, float]] | None = None) -> SendResult:
+        """Send (seq, encoded summary) pairs, operating hours and the spool's replayed
+        logs as one batch; ok once they are committed."""
         batch = _RawBatch(wire.SCHEMA_VERSION, self.customer, self.machine,
-                          [msgspec.Raw(p) for _, p in items], operating or [])
+                          [msgspec.Raw(p) for _, p in items], operating or [], logs or [])
         reply = self._query(self._ingest, self._enc.encode(batch))
         if isinstance(reply, wire.Ack):
             return SendResult(True, list(reply.rejected), conflicts=list(reply.conflicts),

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 
+import msgspec
+
 from agent import __version__
 from agent.delivery.spool import Spool
 from agent.delivery.uplink import Uplink
@@ -35,6 +37,8 @@ __all__ = ["FleetSettings", "to_summary", "store", "delivering", "register", "wa
            "report_quarantine", "check_fleet_ids", "hello_for", "log_key", "WAIT_NOTICE"]
 
 log = logging.getLogger("agent.replay")
+#: s a spool that met a collector waits to hear whether it knows a new log
+ASK_WAIT = 10.0
 #: s between two "waiting for the collector" lines
 WAIT_NOTICE = 30.0
 
@@ -97,14 +101,16 @@ def tls_files(fleet: FleetSettings, machine: str) -> tuple[str, str, str] | None
 
 
 @contextmanager
-def delivering(fleet: FleetSettings,
-               profile: MachineProfile) -> Iterator[tuple[Spool, Uplink, threading.Event]]:
-    """The spool, a running uplink to the collector, and an event set by SIGINT/SIGTERM;
-    all torn down (signals restored) on exit."""
+def delivering(fleet: FleetSettings, profile: MachineProfile, ask: list[str] | None = None
+               ) -> Iterator[tuple[Spool, Uplink, threading.Event]]:
+    """The spool, a running uplink to the collector (its hello asking after the logs
+    ``ask``), and an event set by SIGINT/SIGTERM; all torn down (signals restored) on
+    exit."""
     spool = Spool(fleet.spool, profile.id, fleet.customer, retain_days=fleet.retain_days,
                   retain_max=fleet.retain_max)
     tls = tls_files(fleet, profile.id)
-    uplink = Uplink(spool, fleet.connect, hello_for(profile, fleet.customer),
+    hello = msgspec.structs.replace(hello_for(profile, fleet.customer), ask=ask or [])
+    uplink = Uplink(spool, fleet.connect, hello,
                     batch=fleet.batch, config_file=fleet.config, tls=tls)
     stop = threading.Event()
 
@@ -126,22 +132,34 @@ def delivering(fleet: FleetSettings,
             signal.signal(s, h)
 
 
-def register(spool: Spool, key: str, samples: Samples, start_time: float) -> tuple[int, float]:
+def register(spool: Spool, key: str, samples: Samples, start_time: float,
+             known: dict[str, float] | None = None) -> tuple[int, float]:
     """(first seq, start time) of a recorded log in the spool, the same whenever it is
     replayed (or run --realtime) again. A log in epoch time numbers its cycles from its
     own start (in 0.1 s), whatever the spool: a cycle lasts more than 0.1 s, so logs of
-    one machine cannot overlap."""
+    one machine cannot overlap. A log in relative time new to the spool that the
+    collector knows (``known``: key -> start, Uplink.known_logs) keeps the start it was
+    first replayed with, so its cycles are the ones stored already."""
     t0 = float(samples.t[0])
     own = int(math.floor(t0 * 10)) if t0 > EPOCH_THRESHOLD else None
+    if own is None and known and key in known and not spool.has_log(key):
+        start_time = known[key]
+        log.info("the collector has this log, replayed before from another spool: "
+                 "keeping its start time")
     return spool.register_log(key, start_time, len(samples) + 1, own)
 
 
 def wait_synced(uplink: Uplink, spool: Spool, stop: threading.Event, connect: list[str],
-                deadline: float | None = None) -> bool:
+                deadline: float | None = None, log_key: str | None = None) -> bool:
     """Before numbering anything, a spool that never met a collector learns where the
     machine's sequence stands there. Says so once, then every WAIT_NOTICE s. False when
-    stopped or past ``deadline`` (time.monotonic)."""
+    stopped or past ``deadline`` (time.monotonic). With ``log_key`` (a log in relative
+    time the spool has not registered), a spool that has met one waits up to ASK_WAIT s
+    for this run's hello to learn whether the collector knows the log (replayed through
+    another spool: ``uplink.known_logs``), then goes on without (identified offline)."""
     if spool.synced():
+        if log_key is not None and not spool.has_log(log_key):
+            _ask(uplink, stop, connect, deadline)
         return True
     where = ", ".join(connect)
     log.warning("new spool %s: waiting for the collector at %s to learn where this "
@@ -154,6 +172,21 @@ def wait_synced(uplink: Uplink, spool: Spool, stop: threading.Event, connect: li
             notice += WAIT_NOTICE
             log.warning("still waiting for the collector at %s", where)
     return True
+
+
+def _ask(uplink: Uplink, stop: threading.Event, connect: list[str],
+         deadline: float | None) -> None:
+    until = time.monotonic() + ASK_WAIT
+    if deadline is not None:
+        until = min(until, deadline)
+    while not uplink.synced.wait(0.05):
+        if stop.is_set():
+            return
+        if time.monotonic() > until:
+            log.warning("the collector at %s did not answer: this log gets its own start "
+                        "time (had another spool replayed it there, its cycles would be "
+                        "stored again at the new times)", ", ".join(connect))
+            return
 
 
 def report_quarantine(spool: Spool, before: int) -> int:

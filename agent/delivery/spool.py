@@ -163,6 +163,16 @@ class Spool:
             self._set("reserved_by", log_key)
             return first, start_time
 
+    def has_log(self, log_key: str) -> bool:
+        return self._db.execute("SELECT 1 FROM logs WHERE log_key = ?",
+                                (log_key,)).fetchone() is not None
+
+    def recent_logs(self, n: int) -> list[tuple[str, float]]:
+        """(key, start time) of the ``n`` logs registered last, sent with every batch so
+        the collector can give a new spool the same start for the same log."""
+        return [(str(k), float(t)) for k, t in self._db.execute(
+            "SELECT log_key, start_time FROM logs ORDER BY rowid DESC LIMIT ?", (n,))]
+
     def finish_log(self, log_key: str, n_cycles: int) -> None:
         """The log was identified to its end: give back the unused reserved numbers if
         nothing was reserved after it."""

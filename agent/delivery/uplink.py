@@ -74,6 +74,8 @@ class Uplink(threading.Thread):
         self.link: Link | None = None
         self.ready = threading.Event()
         self.synced = threading.Event()   # the collector told where the sequence stands
+        #: the start time of each log the hello asked of (hello.ask) that the collector knows
+        self.known_logs: dict[str, float] = {}
         self._instance = ""
 
     @property
@@ -116,7 +118,8 @@ class Uplink(threading.Thread):
                     self._wake.wait(0.2)
                     self._wake.clear()
                     continue
-                r = self.open_link.send(items, [wire.OperatingHour(*o[:5]) for o in ops])
+                r = self.open_link.send(items, [wire.OperatingHour(*o[:5]) for o in ops],
+                                        self.spool.recent_logs(wire.LOGS_MAX))
                 if r.ok:
                     self._acknowledged(items, ops, r)
                     need_hello = bool(r.instance) and r.instance != self._instance
@@ -156,6 +159,7 @@ class Uplink(threading.Thread):
             if self.spool.resend_operating():
                 self._wake.set()
         self._instance = ack.instance
+        self.known_logs = {str(k): float(t) for k, t in ack.logs}
         self.synced.set()
         return True
 

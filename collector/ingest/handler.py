@@ -68,6 +68,8 @@ class _Txn:
     replies: list[tuple[Any, Reply]] = field(default_factory=list)
     rows: list[Row] = field(default_factory=list)
     ops: list[tuple[str, str, wire.OperatingHour]] = field(default_factory=list)
+    #: replayed logs' start times, by (machine, log key)
+    logs: dict[tuple[str, str], float] = field(default_factory=dict)
     rejects: list[Reject] = field(default_factory=list)
     #: the rejects that are whole messages (logged one by one)
     messages: list[int] = field(default_factory=list)
@@ -200,6 +202,7 @@ class Ingestor(threading.Thread):
                 self._stage(plan, txn, now)
             status = st.insert_cycles(txn.rows, now)
             st.upsert_operating(txn.ops, now)
+            st.register_logs(txn.logs, now)
             kept = st.reject_many(txn.rejects, now)
             st.commit()
         except Exception:
@@ -251,7 +254,8 @@ class Ingestor(threading.Thread):
         acked = [(a, b) for a, b in msg.acked[:_MAX_RANGES] if a <= b]
         txn.replies.append((query, wire.Ack(
             wire.SCHEMA_VERSION, 0, 0, max_seq=st.machine_seq(msg.machine),
-            missing=st.missing(msg.machine, acked), instance=st.instance)))
+            missing=st.missing(msg.machine, acked), instance=st.instance,
+            logs=st.replayed_logs(msg.machine, list(msg.ask)))))
 
     @staticmethod
     def _stage_batch(plan: Plan, msg: wire.IngestBatch, txn: _Txn) -> None:
@@ -263,6 +267,8 @@ class Ingestor(threading.Thread):
         first = len(txn.rows)
         txn.rows += [(msg.customer, msg.machine, c) for c in plan.good]
         txn.ops += [(msg.customer, msg.machine, h) for h in plan.ops]
+        for key, start in plan.logs:
+            txn.logs.setdefault((msg.machine, key), start)
         txn.replies.append((plan.query, (first, len(txn.rows),
                                          [(c.seq, why) for c, why in plan.bad])))
 

@@ -41,6 +41,8 @@ class Plan:
     bad: list[tuple[wire.CycleSummary, str]] = field(default_factory=list)
     ops: list[wire.OperatingHour] = field(default_factory=list)
     bad_ops: list[tuple[wire.OperatingHour, str]] = field(default_factory=list)
+    #: the batch's replayed logs (key, start time) that are plausible; others are dropped
+    logs: list[tuple[str, float]] = field(default_factory=list)
 
 
 def plan_item(kind: str, item: Any, now: float) -> Plan:
@@ -75,11 +77,18 @@ def plan_item(kind: str, item: Any, now: float) -> Plan:
                 plan.ops.append(h)
             else:
                 plan.bad_ops.append((h, why))
+        plan.logs = [(k, t) for k, t in msg.logs[:wire.LOGS_MAX] if _log_ok(k, t)]
         plan.kind = "batch"
     except Exception as e:         # a fault of this collector: this message's alone
         log.exception("could not validate a message on %s", key)
         plan.kind, plan.reason = "reject", f"internal error: {type(e).__name__}"
     return plan
+
+
+def _log_ok(key: object, start: object) -> bool:
+    """A replayed log's registration is a content key and a start time since 1970."""
+    return (isinstance(key, str) and 0 < len(key) <= wire.LOG_KEY_MAX and key.isprintable()
+            and isinstance(start, float) and 0.0 <= start < 1e11)
 
 
 def _presence(key: str, sample_kind: str) -> Plan:

@@ -126,6 +126,20 @@ class Store(CycleWrites, RejectWrites):
         rows = self._run("SELECT customer_id FROM machines WHERE machine_id = ?", [machine])
         return rows[0][0] if rows else None
 
+    def register_logs(self, rows: dict[tuple[str, str], float], now: float) -> None:
+        """Keep the start time of each (machine, log key) replayed; the first one stays."""
+        for (machine, key), start in rows.items():
+            self._run("INSERT OR IGNORE INTO replayed_logs VALUES (?, ?, ?, to_timestamp(?))",
+                      [machine, key, start, now])
+
+    def replayed_logs(self, machine: str, keys: list[str]) -> list[tuple[str, float]]:
+        """(key, start time) of those of ``keys`` the machine has replayed before."""
+        if not keys:
+            return []
+        return [(k, float(t)) for k, t in self._run(
+            "SELECT log_key, start_time FROM replayed_logs WHERE machine_id = ? "
+            "AND list_contains(?, log_key) ORDER BY log_key", [machine, keys])]
+
     def upsert_operating(self, rows: list[tuple[str, str, wire.OperatingHour]],
                          now: float) -> None:
         """Store (customer, machine, operating hour) rows; a later report of the same

@@ -69,6 +69,13 @@ CREATE TABLE IF NOT EXISTS operating (
     received_at TIMESTAMPTZ NOT NULL,
     PRIMARY KEY (machine_id, source, hour)
 );
+CREATE TABLE IF NOT EXISTS replayed_logs (
+    machine_id  VARCHAR NOT NULL,
+    log_key     VARCHAR NOT NULL,       -- the log's content hash
+    start_time  DOUBLE NOT NULL,        -- Unix s of its t = 0, as first replayed
+    received_at TIMESTAMPTZ NOT NULL,
+    PRIMARY KEY (machine_id, log_key)
+);
 CREATE TABLE IF NOT EXISTS quarantine (
     received_at TIMESTAMPTZ NOT NULL,
     customer_id VARCHAR NOT NULL,
