@@ -245,6 +245,20 @@ def test_fit_recovers_the_temperature_term_from_hand_built_buckets():
     assert fit(_buckets(loads), _temp_cycles(p, temps), 8.0).temp_coeff is not None
 
 
+def test_the_temperature_term_needs_five_buckets():
+    """Three parameters need PARAMS + 3 = 5 buckets (a leave-one-out fit of 3 parameters
+    on 3 buckets fits anything): on 4 spanning 30 C, a and b alone, and why; on 5, the
+    term."""
+    p, temps, loads = _warm_buckets(noise=0.0)
+    pick = np.array([0, 11, 3, 8, 5])                  # 15-55 C among the first four
+    assert np.ptp(temps[pick[:4]]) >= 25.0
+    f = fit(_buckets(loads[pick[:4]]), _temp_cycles(p[pick[:4]], temps[pick[:4]]), 8.0)
+    assert f.temp_coeff is None and f.note.endswith("4 buckets are too few for a third "
+                                                    "parameter"), f.note
+    f = fit(_buckets(loads[pick]), _temp_cycles(p[pick], temps[pick]), 8.0)
+    assert f.temp_coeff == pytest.approx(-0.15)
+
+
 def test_heavy_buckets_weighed_cold_are_warned_of():
     """Loads and oil temperatures that go together confound the term's slope with the
     load's: warned of beyond a correlation of 0.6 either way, not below."""

@@ -60,6 +60,9 @@ def test_repeats_within_one_batch(st):
         ["new", "duplicate", "duplicate", "conflict"]
     assert st._run("SELECT count(*) FROM cycles") == [(1,)]
     assert st._run("SELECT count(*) FROM quarantine") == [(1,)]
+    # the same number and start with another event word is another cycle: a conflict
+    assert put(st, S(5, 500), S(5, 500, events="flbfu")) == ["new", "conflict"]
+    assert st._run("SELECT count(*) FROM quarantine") == [(2,)]
 
 
 def test_machines_are_separate(st):

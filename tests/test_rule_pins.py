@@ -109,6 +109,20 @@ def test_rule_1_dormant_after_epsilon(compiled, still_for, expect):
 
 
 @pytest.mark.parametrize("compiled", DETECTORS)
+@pytest.mark.parametrize("still_to, expect", [(7.75, ""), (8.0, "da")])
+def test_rule_1_still_for_exactly_epsilon_is_dormant(compiled, still_to, expect):
+    """Still for epsilon (5 s) or more is dormant: samples every 0.25 s, the machine
+    stopped from 3.0 s to ``still_to`` inclusive (4.75 s: not yet; exactly 5.0 s: d)."""
+    assert P.dormant_time == 5.0
+    t = np.arange(0, 20, 0.25)
+    v = np.where((t >= 3.0) & (t <= still_to), 0.0, 2.0)
+    ev = detect(build(t, shaft_speed=v / K), compiled)
+    assert word(ev, only="da") == expect
+    if expect:
+        assert ev[0].t == 3.0
+
+
+@pytest.mark.parametrize("compiled", DETECTORS)
 @pytest.mark.parametrize("channel, step, expect", [
     ("lift_angle", 1.8, "da"), ("lift_angle", 2.4, ""),    # still_lift_tol 2 deg
     ("tilt_angle", 5.5, "da"), ("tilt_angle", 6.6, ""),    # still_tilt_tol 6 deg
@@ -145,13 +159,14 @@ def test_a_u_is_action_even_when_the_tilt_moves_slowly(compiled):
 # -- rule (5): xi and the re-arm ------------------------------------------------------------
 
 @pytest.mark.parametrize("compiled", DETECTORS)
-@pytest.mark.parametrize("low, n", [(P.unload_tilt + 1.0, 0), (P.unload_tilt - 1.0, 1)])
+@pytest.mark.parametrize("low, n", [(P.unload_tilt + 1.0, 0), (P.unload_tilt, 0),
+                                    (P.unload_tilt - 1.0, 1)])
 def test_rule_5_unload_below_xi(compiled, low, n):
     t = np.arange(0, 10, 0.05)
     tilt = pw(t, [(0, 30), (2, 30), (4, low), (6, low), (8, 30), (10, 30)])
     ev = [e for e in detect(build(t, tilt_angle=tilt), compiled) if e.letters == "u"]
     assert len(ev) == n
-    if n:   # crosses xi = -20 deg: 50 deg of 51 down, over 2 s
+    if n:   # below xi = -20 deg (at it is not): 50 deg of 51 down, over 2 s
         assert ev[0].t == pytest.approx(2 + 2 * 50 / 51, abs=0.06)
 
 
@@ -180,6 +195,7 @@ def _curl(t, rise_s, dlift, dtilt, t0=8.0):
 @pytest.mark.parametrize("dlift, dtilt, strict", [
     (P.load_lift + 0.6, P.load_tilt + 1.0, True),
     (P.load_lift - 0.6, P.load_tilt + 20.0, False),   # alpha not exceeded
+    (P.load_lift, P.load_tilt + 20.0, False),         # alpha reached, not exceeded
     (P.load_lift + 10.0, P.load_tilt - 1.0, False),   # beta not exceeded
 ])
 def test_rule_6_alpha_and_beta(compiled, dlift, dtilt, strict):
@@ -334,10 +350,10 @@ def test_priority_loading_over_the_cleaning_at_its_end(compiled):
 
 
 @pytest.mark.parametrize("compiled", MATCHERS)
-@pytest.mark.parametrize("pause, found", [(89.0, True), (91.0, False)])
-def test_loading_absorbs_a_stop_shorter_than_pause_max(compiled, pause, found):
-    """pause_max = 90 s: d ... a inside a loading cycle is part of it; a longer stop
-    splits it (the stop is then a dormant cycle of its own)."""
+@pytest.mark.parametrize("pause, found", [(89.0, True), (90.0, True), (91.0, False)])
+def test_loading_absorbs_a_stop_up_to_pause_max(compiled, pause, found):
+    """pause_max = 90 s: d ... a inside a loading cycle, up to 90 s, is part of it; a
+    longer stop splits it (the stop is then a dormant cycle of its own)."""
     assert default_patterns()[0].pause_max == 90.0
     d = 30.0
     out = run(evs(f"f@0 l@2 b@5 f@9 d@{d} a@{d + pause} u@{d + pause + 8} "
@@ -456,6 +472,31 @@ def test_standby_is_the_floor_of_the_idle_pressure(compiled):
     assert sb == pytest.approx(22.0, abs=1.0)
     assert np.median(pls) > 40.0          # the median would read the steering
     assert standby_pressure(pls[:49], idle[:49], compiled) is None   # MIN_IDLE samples
+
+
+@pytest.mark.parametrize("compiled", LOADS)
+@pytest.mark.parametrize("level, expect", [(22.3, 22.5), (22.0, 22.5), (22.99, 22.5),
+                                           (23.0, 23.5)])
+def test_standby_is_read_to_the_middle_of_its_1_bar_bin(compiled, level, expect):
+    """A constant idle pressure reads as the middle of its 1 bar histogram bin [k, k+1):
+    within half a bar of the truth."""
+    assert standby_pressure(np.full(200, level), np.ones(200, dtype=bool), compiled) == \
+        pytest.approx(expect)
+
+
+def test_the_robust_spread_is_1_4826_median_absolute_deviations():
+    """The spread of the lift-window samples (robust): 1.4826 x their MAD. Pressures
+    cycling 146/150/154 bar: median 150, MAD 4, spread 5.930; the plain one their
+    standard deviation (3.27)."""
+    t = np.arange(0, 10, 0.02)
+    lift = np.interp(t, [0, 3, 7, 10], [0, 0, 40, 40])
+    pat = np.array([146.0, 150.0, 154.0])[np.arange(t.shape[0]) % 3]
+    pls = np.where((t > 3) & (t < 7), pat, 20.0)
+    p, spread, n = load.pressure_stats(t, lift, pls, 2.0, 8.0, P, robust=True)
+    assert p == pytest.approx(150.0) and spread == pytest.approx(1.4826 * 4.0)
+    assert n > 100
+    _, plain, _ = load.pressure_stats(t, lift, pls, 2.0, 8.0, P, robust=False)
+    assert plain == pytest.approx(np.sqrt(32 / 3), rel=0.02)
 
 
 @pytest.mark.parametrize("compiled", LOADS)

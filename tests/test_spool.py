@@ -134,6 +134,11 @@ def test_a_new_spool_numbers_after_the_collector(tmp_path):
     assert sp.next_seq() == 501
     sp.close()
     assert Spool(tmp_path, "M1", "acme").synced()         # durable
+    edge = Spool(tmp_path / "edge", "M1", "acme")
+    assert edge.allocate(43) == 0 and edge.next_seq() == 43
+    assert edge.sync(43) and edge.next_seq() == 44         # it holds 43: 44 is next
+    assert not edge.sync(43) and edge.next_seq() == 44
+    edge.close()
 
 
 def test_quarantine_takes_a_summary_out_of_the_way(tmp_path):

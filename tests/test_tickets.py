@@ -295,8 +295,9 @@ def test_closest_truck_before_and_one_ticket_per_truck(fleet):
 
 
 def test_two_loaders_finishing_together_are_ambiguous(fleet):
-    """Two machines of the customer end trucks TIE seconds apart or less: which one the
-    ticket weighed is not known (unless the ticket names the loader)."""
+    """Two machines of the customer end trucks less than TIE seconds apart: which one the
+    ticket weighed is not known (unless the ticket names the loader); TIE apart or more,
+    the later one (closest before the ticket) is matched."""
     f = fleet("m1", "m2")
     a = f.truck("m1", T0)
     f.truck("m2", T0 + TIE - 1)
@@ -309,6 +310,10 @@ def test_two_loaders_finishing_together_are_ambiguous(fleet):
         ("trucks of m2 and m1 ended 44.0 s apart",)]
     f.tickets(("named", T0 + 301, 20), machine="m1")         # the scale knows the loader
     assert f.status()["named"] == ("matched", "m1", a)
+    f.truck("m1", T0 + 2000)
+    c = f.truck("m2", T0 + 2000 + TIE)                        # exactly TIE apart
+    f.tickets(("tie", T0 + 2300, 20))
+    assert f.status()["tie"] == ("matched", "m2", c)
 
 
 # -- the ratio and the flag ---------------------------------------------------------------
@@ -361,6 +366,21 @@ def test_flag_needs_min_trucks(fleet):
     enough = fleet()
     _shift(enough, [1.10] * MIN_TRUCKS)
     assert _day(few)[0][-1] is False and _day(enough)[0][-1] is True
+    # an outlier is matched but not used: it does not make up the MIN_TRUCKS
+    odd = fleet()
+    _shift(odd, [1.10] * (MIN_TRUCKS - 1) + [1.60])
+    assert _day(odd)[0] == (MIN_TRUCKS, MIN_TRUCKS, 1, MIN_TRUCKS - 1, pytest.approx(1.10),
+                            pytest.approx(MIN_TRUCKS * 22.0), False)   # every truck x ratio
+
+
+def test_outliers_are_judged_against_their_own_days_median(fleet):
+    """The median an outlier is measured from is the machine's of that day: a day whose
+    model read 40% low after one that read right has no outliers on either."""
+    f = fleet()
+    _shift(f, [1.0] * 10, start=T0 + 3600)
+    _shift(f, [1.40] * 11, start=T0 + 86400 + 3600, prefix="j")
+    rows = f.q("SELECT day, matched, outliers, ratio FROM machine_reconciliation ORDER BY day")
+    assert [r[1:] for r in rows] == [(10, 0, pytest.approx(1.0)), (11, 0, pytest.approx(1.4))]
 
 
 def test_outliers_leave_the_ratio(fleet):

@@ -205,6 +205,12 @@ def test_implausible_summaries():
                            ({"fuel": -0.1}, "fuel -0.1 l outside 0..1000"),
                            ({"seq": -3}, "seq -3 outside 0..")]:
         assert needle in wire.check_summary(msgspec.structs.replace(SUMMARY, **change), now)
+    # a cycle lasts at most a week: a night's dormant cycle (10 h) is plausible
+    start = SUMMARY.start
+    for length, why in ((10 * 3600.0, None), (7 * 86400.0, None),
+                        (7 * 86400.0 + 1, "cycle longer than a week")):
+        c = msgspec.structs.replace(SUMMARY, end=start + length)
+        assert wire.check_summary(c, start + 8 * 86400) == why, length
 
 
 def test_key_space():
