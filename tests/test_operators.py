@@ -81,7 +81,9 @@ def test_samples_keep_the_coded_column_through_slices_and_concat():
     assert two.operator.text().tolist() == names.tolist() * 2
 
 
-def test_empty_names_mean_no_operator():
+def test_empty_cells_are_gaps():
+    """Before the first name nobody drove; an empty cell after one is a gap in the
+    column (a logger that writes the operator now and then): the operator stays."""
     t = np.arange(10.0)
     tr = OperatorTrack()
     tr.update(t, coded(np.array([""] * 10)))
@@ -89,6 +91,17 @@ def test_empty_names_mean_no_operator():
     tr = OperatorTrack()
     tr.update(t, coded(np.array([None] * 5 + ["anna"] * 5, dtype=object)))
     assert tr.at(2.0) is None and tr.at(7.0) == "anna"
+    for text in (["anna"] + [""] * 9, ["anna", "", "", "bo", "", "", "", "", "bo", ""]):
+        tr = OperatorTrack()
+        tr.update(t, coded(np.array(text)))
+        assert [tr.at(x) for x in (0.0, 1.5, 2.5)] == ["anna"] * 3
+        assert tr.at(9.5) == ("bo" if "bo" in text else "anna")
+    every7 = np.array(["anna" if k % 7 else "" for k in range(7000)])
+    tr = OperatorTrack()
+    tr.update(np.arange(7000.0), coded(every7))
+    assert tr._log == [(1.0, "anna")]
+    tr.update(np.arange(7000.0, 7010.0), coded(np.array([""] * 10)))   # a chunk of gaps
+    assert tr._log == [(1.0, "anna")] and tr.at(7005.0) == "anna"
 
 
 def test_repeated_and_backward_times_keep_the_record_ordered():
@@ -103,12 +116,12 @@ def test_repeated_and_backward_times_keep_the_record_ordered():
 
 def test_memory_is_bounded_by_the_last_changes():
     t = np.arange(10_000) * 0.1
-    names = coded(np.array([f"op{k // 10}" for k in range(10_000)]))
+    names = coded(np.array([f"op{k // 4}" for k in range(10_000)]))    # 2500 changes
     tr = OperatorTrack()
     for i in range(0, len(t), 333):
         tr.update(t[i:i + 333], names[i:i + 333])
-    assert len(tr._log) == KEEP
-    assert tr.at(t[-1]) == "op999"
+    assert KEEP == 1024 and len(tr._log) == KEEP
+    assert tr.at(t[-1]) == "op2499" and tr._log[0] == (t[4 * (2500 - KEEP)], "op1476")
 
 
 @settings(max_examples=40, deadline=None)
