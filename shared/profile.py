@@ -19,7 +19,7 @@ import msgspec
 from shared.errors import ProfileError
 
 __all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "PUMP_MARGINS", "dump_profile",
-           "load_profile", "parse_profile"]
+           "load_profile", "parse_profile", "SYMBOLS"]
 
 
 class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -248,7 +248,7 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
         except ValueError as e:
             raise ProfileError(f"{source}: load_model: {e}") from None
     try:
-        ident = msgspec.convert(raw.identifier, IdentifierParams)
+        ident = msgspec.convert(_by_names(raw.identifier, source), IdentifierParams)
     except (msgspec.ValidationError, ValueError) as e:
         msg = str(e).replace("$.", "identifier.")
         raise ProfileError(f"{source}: [identifier] {msg}") from None
@@ -289,6 +289,25 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise ValueError(f"{v!r} cannot be written to a profile")
+
+
+#: the paper's symbols for the identifier's parameters, accepted as [identifier] keys
+#: (same units: s, deg, m)
+SYMBOLS = {"epsilon": "dormant_time", "xi": "unload_tilt", "alpha": "load_lift",
+           "beta": "load_tilt", "L": "load_window", "gamma": "lift_rate_gamma",
+           "delta": "pressure_delta", "psi": "long_distance"}
+
+
+def _by_names(table: dict[str, Any], source: str) -> dict[str, Any]:
+    """The [identifier] table with the paper's symbols (SYMBOLS) put as the names."""
+    out = dict(table)
+    for sym, name in SYMBOLS.items():
+        if sym in out:
+            if name in out:
+                raise ProfileError(f"{source}: [identifier] gives both {sym} and {name} "
+                                   "(the same parameter)")
+            out[name] = out.pop(sym)
+    return out
 
 
 def dump_profile(p: MachineProfile, identifier: dict[str, Any] | None = None) -> str:

@@ -40,6 +40,20 @@ def test_bad_identifier_settings(ident, needle):
     assert needle in str(ei.value) and "m.toml" in str(ei.value)
 
 
+def test_the_papers_symbols_name_the_parameters_too():
+    """SPEC names the tunables by the paper's symbols: epsilon (rule 1), xi (rule 5),
+    alpha, beta, L (rule 6), gamma, delta (equations 9-10), psi (section 4.3.1)."""
+    given = {"epsilon": 7.0, "xi": -25.0, "alpha": 3.0, "beta": 9.0, "L": 2.0,
+             "gamma": 0.7, "delta": 0.4, "psi": 25.0}
+    p = parse_profile(profile_dict(**given), "m.toml").identifier
+    assert (p.dormant_time, p.unload_tilt, p.load_lift, p.load_tilt, p.load_window,
+            p.lift_rate_gamma, p.pressure_delta, p.long_distance) == tuple(given.values())
+    with pytest.raises(ProfileError, match="gives both psi and long_distance"):
+        parse_profile(profile_dict(psi=25.0, long_distance=30.0), "m.toml")
+    with pytest.raises(ProfileError, match="gamma must lie in"):
+        parse_profile(profile_dict(gamma=1.5), "m.toml")
+
+
 def test_missing_keys_and_bad_toml(tmp_path):
     d = profile_dict()
     del d["machine"]["max_load"]
