@@ -5,7 +5,9 @@
 change, the last ``KEEP`` of them (bounded memory); ``at(t)`` names the operator at
 time ``t``. A change is stamped at its sample's time, or at the previous change's if
 that is later (repeated or backward timestamps), so the record stays ordered. A change
-is a change of code (each name has one code), found by numpy over 4 bytes a row.
+is a change of code (each name has one code), found by numpy over 4 bytes a row. An
+empty cell is a gap, as in the sensor columns: the operator stays who it was (nobody
+before the first name).
 """
 
 from __future__ import annotations
@@ -16,8 +18,9 @@ from shared.signals import OperatorColumn
 
 __all__ = ["OperatorTrack"]
 
-#: changes kept: a cycle starts well within the last few operator changes
-KEEP = 64
+#: changes kept: a cycle starts well within the last few operator changes (a chunk of a
+#: batch identification can hold many: a log of one driver per minute over 17 hours)
+KEEP = 1024
 
 
 class OperatorTrack:
@@ -25,13 +28,15 @@ class OperatorTrack:
         self._log: list[tuple[float, str]] = []
 
     def update(self, t: np.ndarray, ops: OperatorColumn) -> None:
-        codes = ops.codes
-        if not codes.shape[0]:
+        rows = np.flatnonzero(ops.codes >= 0)          # the cells with a name
+        if not rows.shape[0]:
             return
+        codes = ops.codes[rows]
         last = self._log[-1][1] if self._log else None
-        idx = [0] if last is None or ops.name(0) != last else []
+        idx = [0] if last is None or ops.name(int(rows[0])) != last else []
         idx += (np.flatnonzero(codes[1:] != codes[:-1]) + 1).tolist()
-        for k in idx[-KEEP:]:
+        for j in idx[-KEEP:]:
+            k = int(rows[j])
             self._add(float(t[k]), ops.name(k))
 
     def _add(self, t: float, name: str) -> None:

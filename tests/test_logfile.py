@@ -86,6 +86,35 @@ def test_missing_file_and_garbage_parquet(tmp_path):
         read_log(bad)
 
 
+def test_a_spreadsheet_s_byte_order_mark_and_padded_numbers_read(tmp_path):
+    """A CSV saved with a UTF-8 byte order mark (as spreadsheets write it) and one whose
+    writer pads its fields with spaces read as the plain file does; a padded cell that
+    is no number is still named with its row."""
+    plain = read_log(write(tmp_path, GOOD))
+    bom = tmp_path / "bom.csv"
+    bom.write_bytes(b"\xef\xbb\xbf" + write(tmp_path, GOOD).read_bytes())
+    padded = tmp_path / "pad.csv"                         # CRLF, as spreadsheets save
+    padded.write_bytes((HEADER + "\r\n" + "".join(" , ".join(r.split(",")) + " \r\n"
+                                                  for r in GOOD)).encode())
+    for p in (bom, padded):
+        s = read_log(p)
+        for c in ("t", "shaft_speed", "lift_angle", "ls_pressure", "fuel_rate"):
+            np.testing.assert_array_equal(getattr(s, c), getattr(plain, c), err_msg=f"{p} {c}")
+    blank = write(tmp_path, [GOOD[0], "0.1, ,1,2,-30,0,25,6 "], name="blank.csv")
+    assert np.isnan(read_log(blank).shaft_speed[1])          # a cell of spaces: a gap
+    bad = write(tmp_path, [GOOD[0], " 0.1 , fast ,1,2,-30,0,25,6"], name="badpad.csv")
+    with pytest.raises(LogFormatError, match="column 'shaft_speed', row 2: expected a "
+                                             "number, found 'fast'"):
+        read_log(bad)
+
+
+def test_parquet_is_known_by_its_magic_bytes_whatever_its_name(tmp_path):
+    csv = write(tmp_path, GOOD)
+    pq = tmp_path / "log.bin"
+    duckdb.sql(f"COPY (SELECT * FROM read_csv('{csv}')) TO '{pq}' (FORMAT parquet)")
+    np.testing.assert_array_equal(read_log(pq).lift_angle, read_log(csv).lift_angle)
+
+
 def _operator_oracle(path):
     """The operator column as DuckDB reads it, row by row: text, empty or NULL as ""."""
     from agent.source.logfile import _source

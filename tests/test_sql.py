@@ -186,3 +186,30 @@ def test_office_commands_refuse_a_partial_result(db):
     assert len(complete(str(db), N, 30.0)("SELECT * FROM cycles").rows) == N
     with pytest.raises(UsageError, match=f"more than {N - 1} rows"):
         complete(str(db), N - 1, 30.0)("SELECT * FROM cycles")
+
+
+def test_query_errors_are_one_line_with_their_place(db, tmp_path):
+    """DuckDB's multi-line messages (a LINE and a caret under it) come as one line that
+    says where: line and column."""
+    for query, head, where in [
+            ("SELECT nonsense FROM cycles", 'Referenced column "nonsense" not found',
+             "(line 1, column 8: SELECT nonsense FROM cycles)"),
+            ("SELEC 1", 'syntax error at or near "SELEC"', "(line 1, column 1: SELEC 1)"),
+            ("SELECT 1\nFROM nothere", "Table with name nothere does not exist",
+             "(line 2, column 6: FROM nothere)")]:
+        r = sql(db, query)
+        assert r.returncode == 2 and r.stdout == ""
+        assert len(r.stderr.splitlines()) == 1 and r.stderr.startswith("error: "), r.stderr
+        assert head in r.stderr and r.stderr.rstrip().endswith(where), r.stderr
+
+
+def test_a_file_that_is_no_database_is_named_as_such(tmp_path):
+    """Not 'in use by another process': what it is, in one line, exit 2."""
+    bad = tmp_path / "notes.duckdb"
+    bad.write_text("t,shaft_speed\n0,1\n")
+    for args in (["sql", "--db", str(bad), "SELECT 1"], ["machines", "--db", str(bad)]):
+        r = subprocess.run([sys.executable, "-m", "collector.cli", *args],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+        assert "cannot be opened" in r.stderr and "not a valid DuckDB database file" in \
+            r.stderr and "in use" not in r.stderr

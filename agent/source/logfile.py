@@ -37,7 +37,7 @@ def _columns(con, path: Path, is_parquet: bool) -> list[str]:
     if is_parquet:
         rel = con.sql("SELECT * FROM read_parquet(?) LIMIT 0", params=[str(path)])
         return list(rel.columns)
-    with path.open(newline="", encoding="utf-8", errors="replace") as fh:
+    with path.open(newline="", encoding="utf-8-sig", errors="replace") as fh:   # a BOM
         header = next(csv.reader(fh), None)
     if not header:
         raise LogFormatError(f"{path}: empty file, expected a CSV header row")
@@ -71,10 +71,12 @@ def _source(path: Path, is_parquet: bool, numeric: list[str], all_varchar: bool 
 
 
 def _find_bad_value(con, path: Path, is_parquet: bool, present: list[str],
-                    error: Exception) -> LogFormatError:
+                    error: Exception) -> LogFormatError | None:
     """Slow path, only after a failed typed read (``error``): find the first cell that is
-    not a number; a file that is not even text in columns (a row with too few or too many
-    fields) is refused with DuckDB's own account of where, not an internal error."""
+    not a number, even with the spaces around it trimmed; a file that is not even text
+    in columns (a row with too few or too many fields) is refused with DuckDB's own
+    account of where, not an internal error. None: every cell is a number once trimmed
+    (a writer that pads its fields): read it so (``_padded``)."""
     import duckdb
     src = _source(path, is_parquet, present, all_varchar=True)
     best: tuple[int, str, str] | None = None
@@ -91,9 +93,24 @@ def _find_bad_value(con, path: Path, is_parquet: bool, present: list[str],
         if row and (best is None or row[0] < best[0]):
             best = (int(row[0]), col, str(row[1]))
     if best is None:
-        return LogFormatError(f"{path}: cannot be parsed as a sensor log")
+        return None
     rn, col, v = best
     return LogFormatError(f"{path}: column '{col}', row {rn}: expected a number, found {v!r}")
+
+
+def _padded(con, path: Path, is_parquet: bool, numeric: list[str], sel: str) -> dict:
+    """The log read as text, its numbers trimmed of the spaces around them (slower; only
+    where the typed read failed and every cell is a number once trimmed)."""
+    import duckdb
+    src = _source(path, is_parquet, numeric, all_varchar=True)
+    trimmed = ", ".join(f"NULLIF(trim(\"{c}\"), '') AS \"{c}\"" for c in numeric)
+    try:
+        return con.sql(f"SELECT {sel} FROM (SELECT * REPLACE ({trimmed}) FROM {src})"
+                       ).fetchnumpy()
+    except duckdb.Error as e:
+        first = str(e).strip().splitlines()
+        raise LogFormatError(f"{path}: cannot be parsed as a sensor log"
+                             + (f": {first[0]}" if first else "")) from None
 
 
 def _sampled_names(path: Path, cols: list[str], head: int = 1000, spread: int = 64) -> set[str]:
@@ -137,7 +154,8 @@ def read_log(path: str | Path) -> Samples:
     path = Path(path)
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
-    is_parquet = path.suffix.lower() in (".parquet", ".pq")
+    with path.open("rb") as fh:            # Parquet by its name, or by its magic bytes
+        is_parquet = path.suffix.lower() in (".parquet", ".pq") or fh.read(4) == b"PAR1"
     con = duckdb.connect()
     try:
         try:
@@ -168,7 +186,10 @@ def read_log(path: str | Path) -> Samples:
         try:
             res = con.sql(f"SELECT {sel} FROM {src}").fetchnumpy()
         except duckdb.Error as e:
-            raise _find_bad_value(con, path, is_parquet, numeric, e) from None
+            bad = _find_bad_value(con, path, is_parquet, numeric, e)
+            if bad is not None:
+                raise bad from None
+            res = _padded(con, path, is_parquet, numeric, sel)
         op = _operators(con, src, res.pop("op_code")) if "operator" in cols else None
     finally:
         con.close()

@@ -9,6 +9,7 @@ from typing import Any
 import duckdb
 
 from collector.publish.lake import export_lake
+from collector.store.base import held
 from collector.store.db import Store
 from shared.errors import UsageError
 
@@ -37,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.db}: no such database")
     try:
         st = Store(args.db)     # as the collector opens it: an older file gets its lake name
-    except duckdb.IOException:
+    except duckdb.IOException as e:
+        held(e, args.db)
         raise UsageError(f"{args.db}: in use by a running collector; start it with "
                          "--export DIR to keep an export fresh") from None
     try:

@@ -13,6 +13,7 @@ from collector.cli.common import format_result
 from collector.ingest.admin import field_done
 from collector.query.remote import ask_admin
 from collector.query.run import run_sql
+from collector.store.base import held
 from collector.store.db import Store
 from collector.store.fields import check_machine_field, check_zone
 from shared import wire
@@ -98,7 +99,8 @@ def _apply(args: argparse.Namespace, changes: list[tuple[dict[str, Any], str]]) 
     """Make the changes in the file, or through the running collector holding it."""
     try:
         st = Store(args.db)
-    except duckdb.IOException:            # held by a running collector: ask it
+    except duckdb.IOException as e:       # held by a running collector: ask it
+        held(e, args.db)
         for req, _ in changes:
             print(ask_admin(args.db, req, args.timeout))
         return

@@ -13,6 +13,7 @@ import duckdb
 
 from collector.ingest.admin import MAX_TICKETS
 from collector.query.remote import ask_admin
+from collector.store.base import held
 from collector.store.db import Store
 from collector.usage.tickets import (
     BAND,
@@ -141,7 +142,8 @@ def _store(args: argparse.Namespace, name: str, tickets: list[Ticket],
     """Store the tickets in the file, or through the running collector that holds it."""
     try:
         st = Store(args.db)
-    except duckdb.IOException:              # held by a running collector: ask it
+    except duckdb.IOException as e:         # held by a running collector: ask it
+        held(e, args.db)
         st = None
     if st is not None:
         try:

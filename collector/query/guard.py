@@ -11,7 +11,26 @@ import re
 
 import duckdb
 
-__all__ = ["QueryError", "ReadOnlyError", "check_read_only"]
+__all__ = ["QueryError", "ReadOnlyError", "check_read_only", "one_line"]
+
+_AT_LINE = re.compile(r"LINE (\d+): (.*)")
+
+
+def one_line(e: object) -> str:
+    """DuckDB's message in one line: its "LINE n: ..." and caret lines as (line n,
+    column c: ...)."""
+    lines = [ln.rstrip() for ln in str(e).splitlines() if ln.strip()]
+    out, where = [], ""
+    for i, ln in enumerate(lines):
+        m = _AT_LINE.match(ln)
+        if m and not where:
+            nxt = lines[i + 1] if i + 1 < len(lines) else ""
+            col = len(nxt) - len(nxt.lstrip()) - (len(ln) - len(m.group(2))) + 1
+            where = f" (line {m.group(1)}" + (f", column {col}" if "^" in nxt and col > 0
+                                              else "") + f": {m.group(2).strip()})"
+        elif not m and set(ln.strip()) != {"^"}:
+            out.append(ln.strip())
+    return " ".join(out) + where
 
 
 class QueryError(ValueError):
@@ -44,7 +63,7 @@ def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
     try:
         stmts = con.extract_statements(sql)
     except duckdb.Error as e:
-        raise ReadOnlyError(f"cannot parse: {e}") from None
+        raise ReadOnlyError(f"cannot parse: {one_line(e)}") from None
     if not stmts:
         raise ReadOnlyError("no statement")
     if len(stmts) > 1:

@@ -13,7 +13,7 @@ from typing import Any
 
 import duckdb
 
-from collector.query.guard import QueryError, check_read_only
+from collector.query.guard import QueryError, check_read_only, one_line
 from shared import wire
 
 __all__ = ["Rows", "plain"]
@@ -80,7 +80,7 @@ class Rows:
     def _error(self, e: duckdb.Error) -> QueryError:
         if isinstance(e, duckdb.InterruptException) and self.timeout is not None:
             return QueryError(f"query stopped after the {self.timeout:g} s limit")
-        return QueryError(str(e))
+        return QueryError(one_line(e))
 
     def close(self) -> None:
         if self._timer is not None:

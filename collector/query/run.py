@@ -14,6 +14,7 @@ from collector.ingest.sidecar import sidecar_path
 from collector.query.guard import QueryError
 from collector.query.remote import CollectorRows, cert_customer
 from collector.query.rows import Rows
+from collector.store.base import held
 from collector.usage.views import create_views
 from shared import wire
 from shared.errors import UsageError
@@ -33,8 +34,10 @@ def open_read_only(db: str | Path, views: bool = True) -> duckdb.DuckDBPyConnect
     collector holds the file."""
     try:
         con = duckdb.connect(str(db), read_only=True)
-    except duckdb.IOException:
-        return None
+    except duckdb.IOException as e:
+        if held(e, db):                # a running collector's lock: ask it
+            return None
+        raise
     if not views:
         return con
     try:

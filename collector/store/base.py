@@ -6,7 +6,19 @@ from typing import Any
 
 import duckdb
 
-__all__ = ["Connected"]
+__all__ = ["Connected", "held"]
+
+
+def held(e: duckdb.IOException, db: object) -> bool:
+    """Is this failure to open ``db`` another process's lock on it (a running collector)?
+    Any other (not a database file, unreadable) is the user's to know, in one line:
+    raised as UsageError."""
+    from shared.errors import UsageError
+    text = str(e)
+    if "lock" in text.lower():
+        return True
+    first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
+    raise UsageError(f"{db}: cannot be opened: {first.removeprefix('IO Error: ')}") from None
 
 
 class Connected:
