@@ -401,3 +401,29 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
     b = procs.replay(other, oprof, "acme", port, tmp_path / "new0", "--timeout", "60")
     assert b.wait(90) == 0, b.log_path.read_text()
     assert sql(db, "SELECT count(*), count(DISTINCT seq) FROM cycles") == [[n + m, n + m]]
+
+
+def test_a_collector_that_cannot_listen_leaves_no_database_behind(procs, tmp_path):
+    """The port taken: serve exits 2 with one line saying so, and a database it was to
+    create is not left behind empty (one that existed is kept as it was)."""
+    from collector.store.db import Store
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    old = tmp_path / "old.duckdb"
+    Store(old).close()
+    for other in (tmp_path / "new.duckdb", old):
+        before = other.stat().st_size if other.exists() else None
+        p = procs.start("collector.cli", "serve", "--db", str(other), "--listen",
+                        f"tcp/127.0.0.1:{port}", name="second")
+        assert p.wait(60) == 2
+        err = [ln for ln in p.log_path.read_text().splitlines() if ln.startswith("error:")]
+        assert len(err) == 1 and f"cannot listen on tcp/127.0.0.1:{port}" in err[0], err
+        if before is None:
+            assert not other.exists() and not Path(f"{other}.commits").exists()
+        else:
+            assert other.exists() and other.stat().st_size == before
+    p = procs.start("collector.cli", "serve", "--db", str(db), "--listen",
+                    f"tcp/127.0.0.1:{free_port()}", name="third")    # the file is held
+    assert p.wait(60) == 2
+    assert p.log_path.read_text().strip().splitlines()[-1] == (
+        f"error: {db}: held by another process (a collector serving it already?)")

@@ -32,13 +32,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import duckdb
 import zenoh
 
 from collector.access.pki import access_control, expiry_warnings
 from collector.ingest.admin import AdminIngestor, admin_key
 from collector.ingest.sidecar import collector_name, sidecar_path
 from collector.ingest.sqlface import SQL_TIMEOUT, SqlFace
-from collector.store.db import Store
+from collector.store.base import held
+from collector.store.db import Store, mark_path
 from shared import wire
 from shared.errors import UsageError
 from shared.zconfig import collector_config, zenoh_reason
@@ -132,7 +134,12 @@ def _tls_files(tls_dir: str | None, tls_key: str | None) -> tuple[str, str, str]
 
 
 def _open_store(db: str, export_dir: str | None, memory_limit: str | None) -> Store:
-    store = Store(db)
+    try:
+        store = Store(db)
+    except duckdb.IOException as e:
+        held(e, db)
+        raise UsageError(f"{db}: held by another process (a collector serving it "
+                         "already?)") from None
     if store.lost_commits:
         log.warning("%s holds %d fewer ingest transactions than this collector committed "
                     "(a WAL cut short, or a database restored from a backup): rows may be "
@@ -291,6 +298,7 @@ def serve(db: str, listen: list[str], subscribe: str = ALL_KEYS,
     base = subscribe.rstrip("/")
     if not base.endswith("**"):
         raise ValueError(f"--subscribe {subscribe!r} must end with /** (e.g. fleet/acme/**)")
+    fresh = not Path(db).exists()
     store = _open_store(db, export_dir, memory_limit)
     ingest = AdminIngestor(store, checkpoint_every=checkpoint_every)
     sqlw = SqlFace(store, wire.keys.collector_sql(collector_name(db)), sql_workers,
@@ -301,6 +309,7 @@ def serve(db: str, listen: list[str], subscribe: str = ALL_KEYS,
             signal.signal(s, lambda signum, frame: stop.set())
     ingest.start()
     sqlw.start()
+    served = False
     try:
         svc = _Service(db, listen, base, ingest, sqlw, stop, {
             "tls_dir": tls_dir, "config_file": config_file, "connect": connect,
@@ -314,9 +323,14 @@ def serve(db: str, listen: list[str], subscribe: str = ALL_KEYS,
         if export_dir:
             sqlw.export(export_dir)
         sqlw.stop()
+        served = True
     finally:
         sidecar_path(db).unlink(missing_ok=True)
         store.close()
+        if fresh and not served and not ingest.stats["batches"]:
+            # it never served (the port taken, a bad config): leave no empty file behind
+            for f in (Path(db), Path(f"{db}.wal"), mark_path(db)):
+                f.unlink(missing_ok=True)
     log.info("stopped: %(stored)d cycles stored, %(duplicates)d duplicates, "
              "%(rejected)d rejected", ingest.stats)
     return 0
