@@ -30,7 +30,7 @@ __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "Ing
            "WireError", "LOGS_MAX", "LOG_KEY_MAX"]
 
 #: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance;
-#: 4: CycleSummary.load_sd; 5: IngestBatch.logs, Hello.ask, Ack.logs
+#: 4: CycleSummary.load_sd; 5: IngestBatch.logs, Hello.ask/claim, Ack.logs
 SCHEMA_VERSION = 5
 MIN_VERSION = 1
 #: A collector accepts messages up to this version: newer agents only append fields.
@@ -101,8 +101,11 @@ class Hello(msgspec.Struct, array_like=True, frozen=True, tag="hello"):
     #: retention): the collector answers with those it no longer has
     acked: list[tuple[int, int]] = []
     #: (schema 5) content keys of logs about to be replayed: the collector answers with
-    #: the start time each was first replayed with (Ack.logs)
+    #: the start time each was first replayed with (Ack.logs); and the start this agent
+    #: gives those it has not registered, which the collector keeps for a log it does
+    #: not know yet (the first hello wins: two spools starting the same log agree)
     ask: list[str] = []
+    claim: list[tuple[str, float]] = []
 
 
 class Ack(msgspec.Struct, array_like=True, frozen=True, tag="ack"):
@@ -337,7 +340,8 @@ def check_hello(h: Hello) -> str | None:
     for a, b in h.acked:
         if not (_int_in(a, 0, SEQ_MAX) and _int_in(b, 0, SEQ_MAX)):
             return f"acked range {a}..{b} outside 0..{SEQ_MAX}"
-    if len(h.ask) > LOGS_MAX or not all(_text_ok(k, LOG_KEY_MAX) for k in h.ask):
+    if len(h.ask) > LOGS_MAX or not all(_text_ok(k, LOG_KEY_MAX) for k in h.ask) \
+            or len(h.claim) > LOGS_MAX:
         return f"ask: at most {LOGS_MAX} log keys of at most {LOG_KEY_MAX} characters"
     return None
 

@@ -164,6 +164,36 @@ def test_an_hour_over_local_midnight_is_split(tmp_path, zone, splits):
     assert split == splits
 
 
+@pytest.mark.parametrize("zone,around", [
+    ("America/Goose_Bay", D(2006, 10, 29)), ("America/Moncton", D(2006, 10, 29)),
+    ("America/St_Johns", D(2006, 10, 29)), ("America/St_Johns", D(2006, 4, 2)),
+    ("Asia/Tehran", D(2008, 3, 21)), ("Asia/Tehran", D(2008, 9, 21)),
+    ("Australia/Lord_Howe", D(2020, 4, 5)), ("Australia/Lord_Howe", D(2020, 10, 4)),
+    ("Pacific/Chatham", D(2021, 4, 4)), ("Pacific/Apia", D(2011, 12, 30)),
+    ("Asia/Kathmandu", D(2024, 6, 1)), ("Europe/Stockholm", D(2025, 3, 30))])
+def test_every_hour_is_shared_by_the_local_day_of_each_of_its_minutes(tmp_path, zone,
+                                                                      around):
+    """Every UTC hour of four days around a clock change or a midnight off the whole
+    hour, logged whole: each local day gets the minutes of those hours that fall on it
+    (the day of each minute by Python's zoneinfo), whatever the change: forward or back,
+    across local midnight and back (Goose Bay and St John's changed at 00:01), at 24:00
+    (Tehran), by 30 minutes (Lord Howe), a day skipped (Apia)."""
+    t0 = int(dt.datetime(around.year, around.month, around.day, tzinfo=dt.UTC).timestamp())
+    hours = [t0 + 3600 * (k - 48) for k in range(96)]
+    want: dict[dt.date, float] = {}
+    for h in hours:
+        for m in range(60):
+            day = dt.datetime.fromtimestamp(h + 60 * m, ZoneInfo(zone)).date()
+            want[day] = want.get(day, 0.0) + 1 / 60
+    st = fleet(tmp_path / "f.duckdb", zone, (), [hour(h) for h in hours])
+    try:
+        got = days(st, "hours")
+        assert got.keys() == want.keys() and got == pytest.approx(want, abs=1e-9), zone
+        assert sum(got.values()) == pytest.approx(96.0)
+    finally:
+        st.close()
+
+
 @pytest.mark.parametrize("zone", ZONES)
 def test_week_boundaries_are_local(tmp_path, zone):
     """Sunday 23:59 local is in the week before Monday 00:00 local (ISO: Monday first)."""

@@ -201,16 +201,32 @@ def test_live_run_publishes_status_and_continues_its_sequence(procs, tmp_path):
     again = procs.start(*args, name="run")   # the same recorded log again: nothing new
     assert again.wait(120) == 0
     assert_exactly_once(db, "LIVE-1", n)
+    # a log whose first sample is 3.5 s after t = 0, run, then replayed through a new
+    # spool: the same t = 0 for both (run placed its first sample at the start once)
+    import duckdb
+    late = log.with_name("late.csv")
+    duckdb.sql(f"COPY (SELECT * REPLACE (t + 3.5 AS t) FROM '{log}') TO '{late}' (HEADER)")
+    ran = procs.start(*[str(late) if a == str(log) else a for a in args[:-1]],
+                      str(tmp_path / "late-spool"), name="run")
+    assert ran.wait(120) == 0, ran.log_path.read_text()
+    runs = sql(db, "SELECT count(*), epoch(min(started_at)) FROM cycles WHERE seq >= "
+                   f"{n} AND machine_id = 'LIVE-1'")[0]
+    assert runs[0] == n
+    rep = procs.replay(late, prof, "acme", port, tmp_path / "fresh", "--timeout", "60")
+    assert rep.wait(90) == 0, rep.log_path.read_text()
+    assert sql(db, "SELECT count(*) FROM cycles WHERE machine_id = 'LIVE-1'") == [[2 * n]]
+    n = 2 * n
     # another log through the same spool continues the machine's sequence
     log2, _, n2 = make_log(tmp_path / "logs2", "LIVE-1", 600, 6, "short")
     other = procs.start(*[str(log2) if a == str(log) else a for a in args], name="run")
     assert other.wait(120) == 0, other.log_path.read_text()
-    assert_exactly_once(db, "LIVE-1", n + n2)
+    assert sql(db, "SELECT count(*), count(DISTINCT seq) FROM cycles WHERE machine_id = "
+                   "'LIVE-1'") == [[n + n2, n + n2]]
     # each log's operating time counted once, however often it ran
     ops = sql(db, "SELECT count(DISTINCT source), sum(logged_s), min(source) FROM operating "
                   "WHERE machine_id = 'LIVE-1'")[0]
-    span = sum(float(read_log(lg).t[-1] - read_log(lg).t[0]) for lg in (log, log2))
-    assert ops[0] == 2 and ops[2].startswith("log:")
+    span = sum(float(read_log(lg).t[-1] - read_log(lg).t[0]) for lg in (log, late, log2))
+    assert ops[0] == 3 and ops[2].startswith("log:")
     assert ops[1] == pytest.approx(span, rel=0.02)
 
 
@@ -427,3 +443,24 @@ def test_a_collector_that_cannot_listen_leaves_no_database_behind(procs, tmp_pat
     assert p.wait(60) == 2
     assert p.log_path.read_text().strip().splitlines()[-1] == (
         f"error: {db}: held by another process (a collector serving it already?)")
+
+
+def test_two_new_spools_replaying_one_log_at_once_agree(procs, tmp_path):
+    """Both ask before either has stored a cycle: the first hello's claim of a start time
+    is kept and given to the second, so both exit 0 and each cycle is stored once (no
+    conflicts in quarantine), through fresh spools and through ones that met the
+    collector before."""
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "rel", "R2", 900, 45, "short")
+    other, oprof, m = make_log(tmp_path / "other", "R2", 600, 46, "short")
+    runs = [procs.replay(log, prof, "acme", port, tmp_path / f"a{k}", "--timeout", "90")
+            for k in range(2)]
+    assert [r.wait(120) for r in runs] == [0, 0], [r.log_path.read_text() for r in runs]
+    assert sql(db, "SELECT count(*) FROM cycles") == [[n]]
+    assert sql(db, "SELECT count(*) FROM quarantine") == [[0]]
+    runs = [procs.replay(other, oprof, "acme", port, tmp_path / f"a{k}", "--timeout", "90")
+            for k in range(2)]                       # the spools know the collector now
+    assert [r.wait(120) for r in runs] == [0, 0], [r.log_path.read_text() for r in runs]
+    assert sql(db, "SELECT count(*), count(DISTINCT (started_at, events)) FROM cycles") == [
+        [n + m, n + m]]

@@ -82,6 +82,18 @@ def test_structured_garbage(tag, fields):
     _validate(msgspec.msgpack.encode([tag, *fields]))
 
 
+def test_replayed_logs_registrations_are_checked():
+    """A registration is kept only with a content key and a start its cycles may have
+    (2000-01-01 to a day ahead: a start beyond would refuse the log's every replay)."""
+    from collector.ingest.plan import log_ok
+    now = 1.78e9
+    assert log_ok("ab12", 1.7e9, now) and log_ok("k" * 64, now + 86400.0, now)
+    for key, start in [("ab12", now + 86401.0), ("ab12", 946684799.0), ("", 1.7e9),
+                       ("k" * 65, 1.7e9), ("a\nb", 1.7e9), ("ab12", float("nan")),
+                       (3, 1.7e9), ("ab12", "x")]:
+        assert not log_ok(key, start, now), (key, start)
+
+
 def test_deep_nesting_and_huge_payloads():
     deep = b"\x91" * 100000 + b"\x00"              # an array nested 100000 deep
     assert _validate(deep)[1] is not None

@@ -121,6 +121,33 @@ def test_retention_forgets_by_age_then_by_count(tmp_path, monkeypatch):
     assert sp.acked_ranges() == [(10, 10)] and sp.pending_count() == 9
 
 
+def test_registrations_are_reported_until_the_collector_has_them(tmp_path):
+    """Every log in relative time the spool registers is sent to the collector until a
+    batch carrying it is committed, oldest first, however many wait; an epoch-time log's
+    start means nothing and is never sent. A spool from before keeps its logs, to send."""
+    import sqlite3
+    sp = Spool(tmp_path / "a", "M1", "acme")
+    for k in range(20):
+        sp.register_log(f"log{k}", 1.7e9 + k, block=10)
+    sp.register_log("epoch", 0.0, block=10, first=123, report=False)
+    first = sp.unreported_logs(16)
+    assert first == [(f"log{k}", 1.7e9 + k) for k in range(16)]
+    sp.logs_reported([k for k, _ in first])
+    assert sp.unreported_logs(16) == [(f"log{k}", 1.7e9 + k) for k in range(16, 20)]
+    sp.logs_reported(["log16", "log17", "log18", "log19"])
+    assert sp.unreported_logs(16) == []
+    sp.close()
+    old = tmp_path / "old"
+    old.mkdir()
+    with sqlite3.connect(old / "spool.sqlite3") as con:          # a spool of the release before
+        con.execute("CREATE TABLE logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT NULL,"
+                    " start_time REAL NOT NULL, n_cycles INTEGER)")
+        con.execute("INSERT INTO logs VALUES ('was', 0, 1.7e9, 5)")
+    again = Spool(old, "M1", "acme")
+    assert again.unreported_logs(16) == [("was", 1.7e9)] and again.has_log("was")
+    again.close()
+
+
 def test_a_new_spool_numbers_after_the_collector(tmp_path):
     sp = Spool(tmp_path, "M1", "acme")
     assert not sp.synced()

@@ -205,7 +205,8 @@ def test_query_errors_are_one_line_with_their_place(db, tmp_path):
 
 def test_a_file_that_is_no_database_is_named_as_such(tmp_path):
     """Not 'in use by another process': what it is, in one line, exit 2."""
-    bad = tmp_path / "notes.duckdb"
+    bad = tmp_path / "blocks" / "notes.duckdb"                # "lock" in its path
+    bad.parent.mkdir()
     bad.write_text("t,shaft_speed\n0,1\n")
     for args in (["sql", "--db", str(bad), "SELECT 1"], ["machines", "--db", str(bad)]):
         r = subprocess.run([sys.executable, "-m", "collector.cli", *args],

@@ -52,9 +52,10 @@ def test_schema_5_to_a_schema_4_peer():
     ack's logs (its reply then reads as: the collector knows none of them)."""
     got = msgspec.msgpack.decode(bytes.fromhex(GOLDEN_V5), type=BatchV4)
     assert got == BatchV4(5, "acme", "L120-1", [SUMMARY_V4], [HOUR])
-    hello = wire.Hello(5, "acme", "m1", "L", 6.0, "x", [(0, 41)], ["ab12"])
-    assert wire.encode(hello).hex() == ("99a568656c6c6f05a461636d65a26d31a14ccb4018000000000000"
-                                        "a178 9192002991a461623132".replace(" ", ""))
+    hello = wire.Hello(5, "acme", "m1", "L", 6.0, "x", [(0, 41)], ["ab12"], [LOG])
+    assert wire.encode(hello).hex() == ("9aa568656c6c6f05a461636d65a26d31a14ccb4018000000000000"
+                                        "a178 9192002991a461623132 9192a461623132"
+                                        "cb41da4f9ba0200000".replace(" ", ""))
     assert msgspec.msgpack.decode(wire.encode(hello), type=HelloV4) == HelloV4(
         5, "acme", "m1", "L", 6.0, "x", [(0, 41)])
     old_hello = wire.decode(msgspec.msgpack.encode(HelloV4(4, "acme", "m1", "L", 6.0, "x")))
@@ -259,5 +260,5 @@ def test_schema_3_hello_and_ack_both_ways():
     h = wire.decode(hello2)
     assert h == wire.Hello(2, "acme", "m1", "L", 6.0, "x") and h.acked == []
     h3 = wire.Hello(3, "acme", "m1", "L", 6.0, "x", [(0, 41), (50, 50)])
-    assert wire.encode(h3).hex() == ("99a568656c6c6f03a461636d65a26d31a14ccb4018000000000000"
-                                     "a178929200299232 32 90".replace(" ", ""))
+    assert wire.encode(h3).hex() == ("9aa568656c6c6f03a461636d65a26d31a14ccb4018000000000000"
+                                     "a178929200299232 32 90 90".replace(" ", ""))

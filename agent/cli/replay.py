@@ -134,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
     samples = load_samples(args)
     key = log_key(path)
     relative = float(samples.t[0]) <= EPOCH_THRESHOLD
-    with delivering(fleet_settings(args), profile, [key]) as (spool, uplink, stop):
+    proposed = parse_time(args.start_time)
+    with delivering(fleet_settings(args), profile,
+                    [(key, proposed)] if relative else None) as (spool, uplink, stop):
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
         quarantined = len(spool.quarantined())
         if not wait_synced(uplink, spool, stop, args.connect, deadline,
@@ -145,8 +147,7 @@ def run(args: argparse.Namespace) -> int:
                   f"{', '.join(args.connect)} did not answer; nothing was identified or "
                   "spooled", file=sys.stderr)
             return EXIT_TIMEOUT
-        first, start_time = register(spool, key, samples, parse_time(args.start_time),
-                                     uplink.known_logs)
+        first, start_time = register(spool, key, samples, proposed, uplink.known_logs)
         if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
             log.warning("this log was first replayed with start time %s; keeping it so its "
                         "cycles keep their identity",

@@ -7,6 +7,7 @@ import argparse
 import logging
 import sys
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 from agent.cli.replay import add_fleet_options, fleet_settings, parse_time
@@ -165,18 +166,23 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(source, RealtimeLog):
         key = log_key(Path(args.realtime))
         relative = float(source.samples.t[0]) <= EPOCH_THRESHOLD
-    with delivering(fleet_settings(args), profile, [key] if key else None) as (
-            spool, uplink, stop):
+    proposed = start or time.time()
+    with delivering(fleet_settings(args), profile,
+                    [(key, proposed)] if key and relative else None) as (spool, uplink, stop):
         if not wait_synced(uplink, spool, stop, args.connect,
                            log_key=key if relative else None):
             return 0
         log_first = None      # a recorded log keeps its numbers and start across restarts
         if isinstance(source, RealtimeLog):
             assert key is not None
-            log_first, start_time = register(spool, key, source.samples, start or time.time(),
+            log_first, start_time = register(spool, key, source.samples, proposed,
                                              uplink.known_logs)
-            t0 = float(source.samples.t[0])
-            source.offset = 0.0 if t0 > EPOCH_THRESHOLD else start_time - t0
+            if start is not None and relative and abs(start - start_time) > 1e-6:
+                log.warning("this log was first replayed with start time %s; keeping it "
+                            "so its cycles keep their identity",
+                            datetime.fromtimestamp(start_time, UTC))
+            # t = 0 at the start time, as replay places it (the same registration)
+            source.offset = start_time if relative else 0.0
         ring = SignalRing(args.cycle_ring)
         uplink.open_link.serve_cycles(ring)
         # this run's operating hours (a recorded log's: the same source at every restart)

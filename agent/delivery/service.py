@@ -101,15 +101,20 @@ def tls_files(fleet: FleetSettings, machine: str) -> tuple[str, str, str] | None
 
 
 @contextmanager
-def delivering(fleet: FleetSettings, profile: MachineProfile, ask: list[str] | None = None
+def delivering(fleet: FleetSettings, profile: MachineProfile,
+               ask: list[tuple[str, float]] | None = None
                ) -> Iterator[tuple[Spool, Uplink, threading.Event]]:
     """The spool, a running uplink to the collector (its hello asking after the logs
-    ``ask``), and an event set by SIGINT/SIGTERM; all torn down (signals restored) on
-    exit."""
+    ``ask``, (key, the start this run would give it), and claiming that start for those
+    the spool has not registered), and an event set by SIGINT/SIGTERM; all torn down
+    (signals restored) on exit."""
     spool = Spool(fleet.spool, profile.id, fleet.customer, retain_days=fleet.retain_days,
                   retain_max=fleet.retain_max)
     tls = tls_files(fleet, profile.id)
-    hello = msgspec.structs.replace(hello_for(profile, fleet.customer), ask=ask or [])
+    ask = ask or []
+    hello = msgspec.structs.replace(hello_for(profile, fleet.customer),
+                                    ask=[k for k, _ in ask],
+                                    claim=[(k, t) for k, t in ask if not spool.has_log(k)])
     uplink = Uplink(spool, fleet.connect, hello,
                     batch=fleet.batch, config_file=fleet.config, tls=tls)
     stop = threading.Event()
@@ -146,7 +151,7 @@ def register(spool: Spool, key: str, samples: Samples, start_time: float,
         start_time = known[key]
         log.info("the collector has this log, replayed before from another spool: "
                  "keeping its start time")
-    return spool.register_log(key, start_time, len(samples) + 1, own)
+    return spool.register_log(key, start_time, len(samples) + 1, own, report=own is None)
 
 
 def wait_synced(uplink: Uplink, spool: Spool, stop: threading.Event, connect: list[str],

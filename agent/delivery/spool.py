@@ -52,7 +52,8 @@ CREATE TABLE IF NOT EXISTS outbox (seq INTEGER PRIMARY KEY, payload BLOB NOT NUL
 CREATE TABLE IF NOT EXISTS quarantine (seq INTEGER NOT NULL, payload BLOB,
                                        reason TEXT NOT NULL, at REAL NOT NULL);
 CREATE TABLE IF NOT EXISTS logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT NULL,
-                                 start_time REAL NOT NULL, n_cycles INTEGER);
+                                 start_time REAL NOT NULL, n_cycles INTEGER,
+                                 reported INTEGER NOT NULL DEFAULT 0);
 CREATE TABLE IF NOT EXISTS operating (source TEXT NOT NULL, hour INTEGER NOT NULL,
                                       logged_s REAL NOT NULL, engine_s REAL NOT NULL,
                                       fuel_l REAL NOT NULL, rev INTEGER NOT NULL,
@@ -91,6 +92,10 @@ class Spool:
                 self._db.execute("ALTER TABLE outbox ADD COLUMN acked REAL")
             if "acked" not in {r[1] for r in self._db.execute("PRAGMA table_info(operating)")}:
                 self._db.execute("ALTER TABLE operating ADD COLUMN acked REAL")
+            if "reported" not in {r[1] for r in self._db.execute("PRAGMA table_info(logs)")}:
+                # a spool from before the collector kept replayed logs: report them all
+                self._db.execute("ALTER TABLE logs ADD COLUMN reported INTEGER NOT NULL "
+                                 "DEFAULT 0")
             self._db.executescript(_INDEXES)
         except (OSError, sqlite3.Error) as e:
             raise SpoolError(f"{directory}: cannot open the spool: {e}") from None
@@ -144,7 +149,7 @@ class Spool:
 
     # -- logs and sequence numbers -------------------------------------------------------
     def register_log(self, log_key: str, start_time: float, block: int,
-                     first: int | None = None) -> tuple[int, float]:
+                     first: int | None = None, report: bool = True) -> tuple[int, float]:
         """(first_seq, start_time) for a replayed log. The first registration reserves
         ``block`` numbers (an upper bound of its cycles: its sample count) from
         ``first`` if given (a number the log itself determines), else from next_seq, and
@@ -157,21 +162,31 @@ class Spool:
                 return int(row[0]), float(row[1])
             if first is None:
                 first = self.next_seq()
-            self._db.execute("INSERT INTO logs VALUES (?, ?, ?, NULL)",
-                             (log_key, first, start_time))
+            self._db.execute("INSERT INTO logs VALUES (?, ?, ?, NULL, ?)",
+                             (log_key, first, start_time, 0 if report else 1))
             self._set("next_seq", str(max(self.next_seq(), first + block)))
             self._set("reserved_by", log_key)
             return first, start_time
 
     def has_log(self, log_key: str) -> bool:
-        return self._db.execute("SELECT 1 FROM logs WHERE log_key = ?",
-                                (log_key,)).fetchone() is not None
+        with self._lock:
+            return self._db.execute("SELECT 1 FROM logs WHERE log_key = ?",
+                                    (log_key,)).fetchone() is not None
 
-    def recent_logs(self, n: int) -> list[tuple[str, float]]:
-        """(key, start time) of the ``n`` logs registered last, sent with every batch so
-        the collector can give a new spool the same start for the same log."""
-        return [(str(k), float(t)) for k, t in self._db.execute(
-            "SELECT log_key, start_time FROM logs ORDER BY rowid DESC LIMIT ?", (n,))]
+    def unreported_logs(self, n: int) -> list[tuple[str, float]]:
+        """(key, start time) of up to ``n`` registered logs in relative time the collector
+        has not acknowledged yet, the oldest first: sent with the batches so it can give
+        a new spool the same start for the same log."""
+        with self._lock:
+            return [(str(k), float(t)) for k, t in self._db.execute(
+                "SELECT log_key, start_time FROM logs WHERE reported = 0 ORDER BY rowid "
+                "LIMIT ?", (n,))]
+
+    def logs_reported(self, keys: list[str]) -> None:
+        """The collector committed these registrations."""
+        with self._tx():
+            self._db.executemany("UPDATE logs SET reported = 1 WHERE log_key = ?",
+                                 [(k,) for k in keys])
 
     def finish_log(self, log_key: str, n_cycles: int) -> None:
         """The log was identified to its end: give back the unused reserved numbers if

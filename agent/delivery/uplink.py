@@ -114,14 +114,16 @@ class Uplink(threading.Thread):
                     continue
                 items = self._readable(self.spool.pending(self.batch))
                 ops = self.spool.pending_operating(self.batch)
-                if not items and not ops:
+                if not items and not ops and not self.spool.unreported_logs(1):
                     self._wake.wait(0.2)
                     self._wake.clear()
                     continue
+                logs = self.spool.unreported_logs(wire.LOGS_MAX)
                 r = self.open_link.send(items, [wire.OperatingHour(*o[:5]) for o in ops],
-                                        self.spool.recent_logs(wire.LOGS_MAX))
+                                        logs)
                 if r.ok:
                     self._acknowledged(items, ops, r)
+                    self.spool.logs_reported([k for k, _ in logs])
                     need_hello = bool(r.instance) and r.instance != self._instance
                     delay = self.backoff_min
                 elif r.busy:              # over the machine's rate: the same, shortly

@@ -25,7 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from collector.ingest.plan import Plan, plan_item
+from collector.ingest.plan import Plan, log_ok, plan_item
 from collector.ingest.ratelimit import MAX_SOURCES, RATE_BYTES, RATE_PER_S, RateLimit
 from collector.store.cycles import Row
 from collector.store.db import Store
@@ -252,6 +252,8 @@ class Ingestor(threading.Thread):
         st.upsert_machine(msg, now)
         txn.owners.setdefault(msg.machine, msg.customer)
         acked = [(a, b) for a, b in msg.acked[:_MAX_RANGES] if a <= b]
+        claims = {(msg.machine, k): t for k, t in msg.claim if log_ok(k, t, now)}
+        st.register_logs(claims, now)          # now, so a hello after it sees them
         txn.replies.append((query, wire.Ack(
             wire.SCHEMA_VERSION, 0, 0, max_seq=st.machine_seq(msg.machine),
             missing=st.missing(msg.machine, acked), instance=st.instance,

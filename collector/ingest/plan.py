@@ -15,7 +15,7 @@ from typing import Any
 from shared import wire
 from shared.ids import id_problem, is_id
 
-__all__ = ["Plan", "plan_item", "validate", "MAX_PAYLOAD"]
+__all__ = ["Plan", "plan_item", "validate", "log_ok", "MAX_PAYLOAD"]
 
 log = logging.getLogger("collector.ingest")
 
@@ -77,7 +77,7 @@ def plan_item(kind: str, item: Any, now: float) -> Plan:
                 plan.ops.append(h)
             else:
                 plan.bad_ops.append((h, why))
-        plan.logs = [(k, t) for k, t in msg.logs[:wire.LOGS_MAX] if _log_ok(k, t)]
+        plan.logs = [(k, t) for k, t in msg.logs[:wire.LOGS_MAX] if log_ok(k, t, now)]
         plan.kind = "batch"
     except Exception as e:         # a fault of this collector: this message's alone
         log.exception("could not validate a message on %s", key)
@@ -85,10 +85,12 @@ def plan_item(kind: str, item: Any, now: float) -> Plan:
     return plan
 
 
-def _log_ok(key: object, start: object) -> bool:
-    """A replayed log's registration is a content key and a start time since 1970."""
+def log_ok(key: object, start: object, now: float) -> bool:
+    """A replayed log's registration is a content key and a start time its cycles may
+    have (2000-01-01 to a day ahead: summaries outside are refused, and a start kept
+    for them would refuse the log's every later replay)."""
     return (isinstance(key, str) and 0 < len(key) <= wire.LOG_KEY_MAX and key.isprintable()
-            and isinstance(start, float) and 0.0 <= start < 1e11)
+            and isinstance(start, float) and 946684800.0 <= start <= now + 86400.0)
 
 
 def _presence(key: str, sample_kind: str) -> Plan:

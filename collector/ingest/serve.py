@@ -160,6 +160,8 @@ class _Service:
     def __init__(self, db: str, listen: list[str], base: str, ingest: AdminIngestor,
                  sqlw: SqlFace, stop: threading.Event, opts: dict[str, Any]) -> None:
         self.db, self.listen, self.base = db, listen, base
+        #: it opened its Zenoh session once (else it never served: see serve)
+        self.listened = False
         self.ingest, self.sqlw, self.stop = ingest, sqlw, stop
         self.opts = opts
         self.tls_dir: str | None = opts["tls_dir"]
@@ -196,6 +198,7 @@ class _Service:
         zconf = self._config(tls)
         with _open(zconf, self.stop, self.listen, 15.0 if reopen else 0.0) as session, \
                 _office_session(self.office_eps, self.stop) as office:
+            self.listened = True
             face = office or session
             ingest, sqlw = self.ingest, self.sqlw
             handles: list[Any] = [
@@ -309,7 +312,7 @@ def serve(db: str, listen: list[str], subscribe: str = ALL_KEYS,
             signal.signal(s, lambda signum, frame: stop.set())
     ingest.start()
     sqlw.start()
-    served = False
+    svc: _Service | None = None
     try:
         svc = _Service(db, listen, base, ingest, sqlw, stop, {
             "tls_dir": tls_dir, "config_file": config_file, "connect": connect,
@@ -323,11 +326,10 @@ def serve(db: str, listen: list[str], subscribe: str = ALL_KEYS,
         if export_dir:
             sqlw.export(export_dir)
         sqlw.stop()
-        served = True
     finally:
         sidecar_path(db).unlink(missing_ok=True)
         store.close()
-        if fresh and not served and not ingest.stats["batches"]:
+        if fresh and (svc is None or not svc.listened):
             # it never served (the port taken, a bad config): leave no empty file behind
             for f in (Path(db), Path(f"{db}.wal"), mark_path(db)):
                 f.unlink(missing_ok=True)

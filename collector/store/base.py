@@ -15,7 +15,7 @@ def held(e: duckdb.IOException, db: object) -> bool:
     raised as UsageError."""
     from shared.errors import UsageError
     text = str(e)
-    if "lock" in text.lower():
+    if "Could not set lock on file" in text:       # DuckDB's words for another's lock
         return True
     first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
     raise UsageError(f"{db}: cannot be opened: {first.removeprefix('IO Error: ')}") from None

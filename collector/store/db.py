@@ -128,9 +128,10 @@ class Store(CycleWrites, RejectWrites):
 
     def register_logs(self, rows: dict[tuple[str, str], float], now: float) -> None:
         """Keep the start time of each (machine, log key) replayed; the first one stays."""
-        for (machine, key), start in rows.items():
-            self._run("INSERT OR IGNORE INTO replayed_logs VALUES (?, ?, ?, to_timestamp(?))",
-                      [machine, key, start, now])
+        if rows:
+            self._run("INSERT OR IGNORE INTO replayed_logs SELECT unnest(?), unnest(?), "
+                      "unnest(?), to_timestamp(?)",
+                      [[m for m, _ in rows], [k for _, k in rows], list(rows.values()), now])
 
     def replayed_logs(self, machine: str, keys: list[str]) -> list[tuple[str, float]]:
         """(key, start time) of those of ``keys`` the machine has replayed before."""

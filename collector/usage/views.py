@@ -103,31 +103,34 @@ CYCLE_DAYS = f"""
             FROM c GROUP BY customer_id, machine_id, d)"""
 
 #: the rest of machine_day: the operating hours per machine and local day, joined. A UTC
-#: hour lies on one local day unless the zone is off the whole hour (India, Nepal, Iran,
-#: Newfoundland, South Australia...) and local midnight falls inside it: then its
-#: seconds, running time and fuel are split between the two days in proportion to the
-#: part of the hour on each (w0: the share before midnight, at the hour's start offset)
+#: hour lies on the local day it starts on, unless local midnight falls inside it (a zone
+#: off the whole hour: India, Nepal, Iran, Newfoundland, South Australia...) or its
+#: offset changes inside it (a clock change, which may cross midnight and back: Goose
+#: Bay and St John's changed at 00:01 until 2011): such an hour's seconds, running time
+#: and fuel are shared between its local days by its minutes on each (clock changes fall
+#: on whole minutes), the logged time taken as spread evenly over the hour
+_LAST_US = "o.hour + INTERVAL 3599999999 MICROSECONDS"
 _MACHINE_DAY = f"""
         oh AS (
-            SELECT o.customer_id, o.machine_id, o.logged_s, o.engine_s, o.fuel_l,
-                   {local_day("o.hour")} AS d0,
-                   {local_day("o.hour + INTERVAL 3599999999 MICROSECONDS")} AS d1,
-                   m.tz AS tz,
-                   o.hour
+            SELECT o.customer_id, o.machine_id, o.source, o.hour, o.logged_s, o.engine_s,
+                   o.fuel_l, m.tz AS tz, {local_day("o.hour")} AS d,
+                   CASE WHEN m.tz IS NULL OR m.tz = 'UTC' THEN false
+                        ELSE {local_day(_LAST_US)} <> {local_day("o.hour")}
+                             OR epoch(timezone(m.tz, {_LAST_US})) - epoch({_LAST_US})
+                                <> epoch(timezone(m.tz, o.hour)) - epoch(o.hour) END AS odd
             FROM operating o LEFT JOIN machines m USING (machine_id)),
+        om AS (
+            SELECT customer_id, machine_id, logged_s, engine_s, fuel_l, d, count(*) / 60 AS w
+            FROM (SELECT customer_id, machine_id, source, hour, logged_s, engine_s, fuel_l,
+                         {local_day("hour + to_minutes(k)", "tz")} AS d
+                  FROM (SELECT *, unnest(range(60)) AS k FROM oh WHERE odd))
+            GROUP BY customer_id, machine_id, source, hour, logged_s, engine_s, fuel_l, d),
         od AS (
             SELECT customer_id, machine_id, d, sum(logged_s * w) / 3600 AS logged_h,
                    sum(engine_s * w) / 3600 AS engine_h, sum(fuel_l * w) AS fuel_total
-            FROM (SELECT customer_id, machine_id, logged_s, engine_s, fuel_l,
-                         CASE WHEN after THEN d1 ELSE d0 END AS d,
-                         CASE WHEN d1 = d0 THEN 1.0
-                              WHEN after THEN 1.0 - w0 ELSE w0 END AS w
-                  FROM (SELECT *, CASE WHEN d1 = d0 THEN 1.0 ELSE least(greatest(
-                                     ((CAST(d0 AS BIGINT) + 1) * 86400
-                                      - epoch(timezone(tz, hour))) / 3600, 0.0), 1.0)
-                                  END AS w0 FROM oh),
-                       (VALUES (false), (true)) s(after)
-                  WHERE NOT after OR d1 <> d0)
+            FROM (SELECT customer_id, machine_id, logged_s, engine_s, fuel_l, d, 1.0 AS w
+                  FROM oh WHERE NOT odd
+                  UNION ALL SELECT * FROM om)
             GROUP BY customer_id, machine_id, d)
         SELECT customer_id, machine_id, DATE '1970-01-01' + d AS day,
                CAST(date_trunc('week', DATE '1970-01-01' + d) AS DATE) AS week,
