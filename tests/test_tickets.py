@@ -178,6 +178,36 @@ def test_local_times_across_daylight_saving(tmp_path):
         read_tickets(f, tz="Mars/Olympus")
 
 
+@pytest.mark.parametrize("zone,wall,n", [
+    ("America/Vancouver", dt.datetime(2026, 12, 15, 12, 0), 1),
+    ("America/Vancouver", dt.datetime(2026, 7, 1, 8, 30, 15, 250000), 1),
+    ("Asia/Kolkata", dt.datetime(2026, 3, 1, 23, 59, 59), 1),
+    ("Europe/Stockholm", dt.datetime(2026, 3, 29, 2, 30), 0),
+    ("Europe/Stockholm", dt.datetime(2026, 10, 25, 2, 30), 2),
+    ("America/Goose_Bay", dt.datetime(2006, 10, 28, 23, 30), 2),
+    ("Pacific/Apia", dt.datetime(2011, 12, 30, 12, 0), 0)])
+def test_local_times_become_instants_by_the_views_rules(tmp_path, zone, wall, n):
+    """A local time read in --tz is an instant whose wall time, as the views read it
+    (DuckDB's ICU), is the time written: none where the clocks skipped it, two where they
+    repeated it (Python's zoneinfo reads the system's tz database, which may be older:
+    where a zone's rules changed lately, tickets and views would be an hour apart)."""
+    from collector.usage.local_time import IcuZone
+    z = IcuZone(zone)
+    try:
+        got = z.instants(wall)
+    finally:
+        z.close()
+    assert len(got) == n
+    for at in got:
+        back = duckdb.sql(f"SELECT timezone('{zone}', to_timestamp({at!r}))").fetchall()[0][0]
+        assert back == wall, (zone, wall, at)
+    f = tmp_path / "t.csv"                                   # and so reads the import
+    f.write_text(HEAD + f"A1,c,{wall.isoformat()},5,\n")
+    tickets, bad = read_tickets(f, tz=zone)
+    assert [t.weighed_at for t in tickets] == (got if n == 1 else [])
+    assert len(bad) == (n != 1)
+
+
 # -- the command: nothing or the rest stored, idempotent, through a collector ---------------
 
 def test_import_command_refuses_bad_files_whole_and_is_idempotent(fleet, tmp_path):

@@ -23,7 +23,6 @@ import datetime as dt
 import io
 import math
 import re
-import zoneinfo
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +30,7 @@ from pathlib import Path
 import duckdb
 
 from collector.store.fields import check_zone
+from collector.usage.local_time import IcuZone
 from collector.usage.match import rows_of
 from shared.errors import UsageError
 from shared.ids import id_problem
@@ -106,8 +106,9 @@ class BadRow:
         return f"{path}:{self.line}:{col} {self.why}"
 
 
-def _parse_time(text: str, zone: zoneinfo.ZoneInfo | None) -> float:
-    """Unix s of an ISO 8601 time; one without a UTC offset is read in ``zone``."""
+def _parse_time(text: str, zone: IcuZone | None) -> float:
+    """Unix s of an ISO 8601 time; one without a UTC offset is read in ``zone`` (by the
+    rules the views count local days with)."""
     s = text.strip()
     try:
         t = dt.datetime.fromisoformat(s)
@@ -117,14 +118,13 @@ def _parse_time(text: str, zone: zoneinfo.ZoneInfo | None) -> float:
     if t.tzinfo is None:
         if zone is None:
             raise ValueError(f"{s!r} has no UTC offset: give one (+01:00, Z) or --tz ZONE")
-        a, b = t.replace(tzinfo=zone, fold=0), t.replace(tzinfo=zone, fold=1)
-        if a.utcoffset() != b.utcoffset():
-            back = a.astimezone(dt.UTC).astimezone(zone).replace(tzinfo=None)
-            if back != t:
-                raise ValueError(f"{s!r} does not exist in {zone.key} (clocks went forward)")
+        at = zone.instants(t)
+        if not at:
+            raise ValueError(f"{s!r} does not exist in {zone.key} (clocks went forward)")
+        if len(at) > 1:
             raise ValueError(f"{s!r} is ambiguous in {zone.key} (clocks went back): give "
                              "its UTC offset")
-        t = a
+        return at[0]
     return t.timestamp()
 
 
@@ -184,10 +184,16 @@ def read_tickets(path: str | Path, tz: str | None = None, min_lag: float = MIN_L
     with decimal commas) is read with ';' and decimal commas. Blank lines are skipped.
     A ticket id that repeats in the file with the same content is read once; with other
     content, the later row is bad."""
-    p = Path(path)
-    zone = None
-    if tz is not None:
-        zone = zoneinfo.ZoneInfo(check_zone(tz))
+    zone = IcuZone(check_zone(tz)) if tz is not None else None
+    try:
+        return _read_rows(Path(path), zone, min_lag, max_lag)
+    finally:
+        if zone is not None:
+            zone.close()
+
+
+def _read_rows(p: Path, zone: IcuZone | None, min_lag: float, max_lag: float
+               ) -> tuple[list[Ticket], list[BadRow]]:
     if not 0 <= min_lag < max_lag <= 86400:
         raise UsageError(f"--min-lag {min_lag:g} / --max-lag {max_lag:g}: need 0 <= min lag "
                          "< max lag <= 86400 s")
@@ -255,7 +261,7 @@ class _BadCell(ValueError):
         self.column = column
 
 
-def _cells(cell: dict[str, str], zone: zoneinfo.ZoneInfo | None,
+def _cells(cell: dict[str, str], zone: IcuZone | None,
            comma: bool) -> tuple[float, float, str | None, str | None]:
     """A row's weighed_at, net_t, hauler and machine, each checked in the order of the
     columns (the customer and ticket id first); _BadCell for the first bad one."""
