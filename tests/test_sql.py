@@ -196,11 +196,14 @@ def test_query_errors_are_one_line_with_their_place(db, tmp_path):
              "(line 1, column 8: SELECT nonsense FROM cycles)"),
             ("SELEC 1", 'syntax error at or near "SELEC"', "(line 1, column 1: SELEC 1)"),
             ("SELECT 1\nFROM nothere", "Table with name nothere does not exist",
-             "(line 2, column 6: FROM nothere)")]:
+             "(line 2, column 6: FROM nothere)"),
+            ("SELECT " + "seq, " * 30 + "nonsense FROM cycles", '"nonsense" not found',
+             "seq, seq, nonsense FROM cycles)")]:
         r = sql(db, query)
         assert r.returncode == 2 and r.stdout == ""
         assert len(r.stderr.splitlines()) == 1 and r.stderr.startswith("error: "), r.stderr
         assert head in r.stderr and r.stderr.rstrip().endswith(where), r.stderr
+        assert "column" not in r.stderr.split("(line")[-1] or "..." not in r.stderr
 
 
 def test_a_file_that_is_no_database_is_named_as_such(tmp_path):

@@ -26,8 +26,9 @@ def one_line(e: object) -> str:
         if m and not where:
             nxt = lines[i + 1] if i + 1 < len(lines) else ""
             col = len(nxt) - len(nxt.lstrip()) - (len(ln) - len(m.group(2))) + 1
+            cut = m.group(2).startswith("...")       # DuckDB shortened it: no column
             where = f" (line {m.group(1)}" + (f", column {col}" if "^" in nxt and col > 0
-                                              else "") + f": {m.group(2).strip()})"
+                                              and not cut else "") + f": {m.group(2).strip()})"
         elif not m and set(ln.strip()) != {"^"}:
             out.append(ln.strip())
     return " ".join(out) + where
