@@ -310,3 +310,16 @@ def test_the_check_catches_what_it_is_for():
     assert internal_names("share of operating time, machine_profile") == ["machine_profile"]
     assert internal_names("long_loading_h 3.0, see README") == ["README", "long_loading_h"]
     assert internal_names("long loading (load & carry), L120-0042, op-1, 2026-03-02") == []
+
+
+def test_the_drift_plot_draws_times_by_the_views_zone_rules():
+    """Its time axis is the machines' wall time as the views count it (DuckDB's ICU):
+    America/Vancouver stayed on -07:00 from November 2026 in ICU's rules, where an older
+    system tz database goes back to -08:00."""
+    from collector.publish.report_charts import local_walls
+    got = local_walls("America/Vancouver", ["2026-12-15T20:00:00+00:00",
+                                            "2026-07-01T20:00:00+00:00"])
+    want = [duckdb.sql(f"SELECT timezone('America/Vancouver', TIMESTAMPTZ '{t}')")
+            .fetchall()[0][0] for t in ("2026-12-15 20:00:00+00", "2026-07-01 20:00:00+00")]
+    assert got == want and got[1] == dt.datetime(2026, 7, 1, 13, 0)
+    assert local_walls("UTC", ["2026-12-15T20:00:00+00:00"]) == [dt.datetime(2026, 12, 15, 20)]

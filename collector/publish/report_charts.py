@@ -11,11 +11,11 @@ from __future__ import annotations
 import html
 import json
 import math
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
-from zoneinfo import ZoneInfo
 
 from collector.publish.report_html import Query, _cell, _figure, _q, _svg
+from collector.usage.local_time import IcuZone
 from collector.usage.match import rows_of
 from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER
 from shared.profile import IdentifierParams
@@ -40,6 +40,17 @@ ACTIVITIES = [("short_loading_h", "short loading", "#4c72b0"),
 #: s: the drift plot's line breaks where no truck was weighed for longer
 GAP_S = 3600
 
+
+
+def local_walls(zone: str, instants: list[str]) -> list[datetime]:
+    """ISO instants as naive wall times in ``zone`` by the views' zone rules (DuckDB's
+    ICU, not the system's tz database: collector/usage/local_time.py)."""
+    icu = IcuZone(zone)
+    try:
+        walls = icu.walls([datetime.fromisoformat(t).timestamp() for t in instants])
+    finally:
+        icu.close()
+    return [datetime.fromtimestamp(w, UTC).replace(tzinfo=None) for w in walls]
 
 def load_bins(lo: float, hi: float) -> tuple[float, float, int]:
     """(width, first edge, bins) of the load histogram over loads in [lo, hi]: the
@@ -101,13 +112,12 @@ def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
     # the instants in the machines' zone where they share one, else in UTC
     zone_names = {zones.get(m, "UTC") for m in {d["machine_id"] for d in drift}} or {"UTC"}
     zone = zone_names.pop() if len(zone_names) == 1 else "UTC"
-    tz = ZoneInfo(zone)
     fig, ax = plt.subplots(figsize=(8, 3.2))
     for m in sorted({d["machine_id"] for d in drift}):
         pts = [d for d in drift if d["machine_id"] == m and d["n"] >= MIN_TRUCKS]
         if not pts:
             continue
-        x = [datetime.fromisoformat(str(d["weighed_at"])).astimezone(tz) for d in pts]
+        x = local_walls(zone, [str(d["weighed_at"]) for d in pts])
         lx, ly = [], []                  # the line broken where no truck was weighed
         for i, (t, d) in enumerate(zip(x, pts, strict=True)):
             if i and (t - x[i - 1]).total_seconds() > GAP_S:
@@ -127,7 +137,7 @@ def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
     ax.set_ylabel(f"weighed / estimated,\nlast {DRIFT_WINDOW} trucks")
     ax.set_xlabel(f"time weighed ({zone})")
     import matplotlib.dates as mdates
-    ax.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d %H:%M", tz=tz))
+    ax.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d %H:%M", tz=UTC))  # walls
     ax.tick_params(axis="x", rotation=30, labelsize=7)
     ax.legend(fontsize=7)
     svg = _svg(fig)

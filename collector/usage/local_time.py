@@ -32,7 +32,7 @@ class IcuZone:
     def close(self) -> None:
         self._con.close()
 
-    def _walls(self, instants: list[float]) -> list[float]:
+    def walls(self, instants: list[float]) -> list[float]:
         """Each instant's wall time in the zone, as seconds of a UTC clock."""
         rows = self._con.execute(
             "SELECT epoch(timezone(?, to_timestamp(x))) FROM unnest(?::DOUBLE[]) "
@@ -43,7 +43,7 @@ class IcuZone:
         """The instants (Unix s) whose wall time here is ``wall`` (naive), ascending."""
         w = wall.replace(tzinfo=dt.UTC).timestamp()
         probes = [w - _AROUND, w, w + _AROUND]
-        offsets = {round(x - p, 6) for x, p in zip(self._walls(probes), probes, strict=True)}
+        offsets = {round(x - p, 6) for x, p in zip(self.walls(probes), probes, strict=True)}
         cands = sorted(w - off for off in offsets)
-        return [c for c, back in zip(cands, self._walls(cands), strict=True)
+        return [c for c, back in zip(cands, self.walls(cands), strict=True)
                 if abs(back - w) < 1e-6]
