@@ -69,7 +69,8 @@ def add_parser(sub) -> None:
     p.add_argument("log", help="sensor log, .csv or .parquet")
     add_fleet_options(p)
     p.add_argument("--start-time", help="ISO 8601 time of t = 0 for a log with relative time "
-                                        "(default: when the replay first ran)")
+                                        "(default: when the replay first ran; a log the "
+                                        "collector has from another spool keeps its start)")
     from agent.cli.identify import add_can_options
     add_can_options(p)
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
