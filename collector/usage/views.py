@@ -9,8 +9,8 @@ docs/database.md, column by column.
 
 Days and weeks are the machine's local ones: its time zone is ``machines.tz`` (an IANA
 name; NULL means UTC). A cycle counts on the local calendar day it started, an
-operating hour on the local day of the hour's start (split between two where local
-midnight falls inside it); a week starts on the local Monday.
+operating hour on the local day of the hour's start (shared by its minutes where local
+midnight or a clock change falls inside it); a week starts on the local Monday.
 Days are floored, never rounded (``CAST`` of a DOUBLE rounds, ``//`` on a DOUBLE is
 plain division: tests/test_sql_semantics.py pins both).
 """
@@ -24,8 +24,8 @@ from collector.usage.distributions import DIST_FROM_CYCLES
 from collector.usage.match import load_catalog, recommendations_sql
 from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, TIE
 
-__all__ = ["create_views", "local_day", "machine_day_sql", "CYCLE_DAYS", "VIEWS", "TRUCK_GAP",
-           "TICKET_VIEWS", "BAND_Z", "machine_profile_sql"]
+__all__ = ["create_views", "local_day", "utc_offset_us", "machine_day_sql", "CYCLE_DAYS",
+           "VIEWS", "TRUCK_GAP", "TICKET_VIEWS", "BAND_Z", "machine_profile_sql"]
 
 #: the views' tonnage bands are two-sided 90% bands: +-BAND_Z standard deviations of the
 #: total, the root-sum-square of its cycles' load_sd (their random errors independent)
@@ -42,6 +42,11 @@ def local_day(ts: str, tz: str = "m.tz") -> str:
     return (f"CASE WHEN {tz} IS NULL OR {tz} = 'UTC' "
             f"THEN CAST(floor(epoch({ts}) / 86400) AS INTEGER) "
             f"ELSE CAST(CAST(timezone({tz}, {ts}) AS DATE) - DATE '1970-01-01' AS INTEGER) END")
+
+
+def utc_offset_us(ts: str, tz: str = "m.tz") -> str:
+    """SQL: zone ``tz``'s offset from UTC at the instant ``ts``, in microseconds (ICU)."""
+    return f"(epoch_us(timezone({tz}, {ts})) - epoch_us({ts}))"
 
 _FIGURES = """
     sum(hours)                                                   AS operating_h,
@@ -115,9 +120,9 @@ _MACHINE_DAY = f"""
             SELECT o.customer_id, o.machine_id, o.source, o.hour, o.logged_s, o.engine_s,
                    o.fuel_l, m.tz AS tz, {local_day("o.hour")} AS d,
                    CASE WHEN m.tz IS NULL OR m.tz = 'UTC' THEN false
-                        ELSE {local_day(_LAST_US)} <> {local_day("o.hour")}
-                             OR epoch(timezone(m.tz, {_LAST_US})) - epoch({_LAST_US})
-                                <> epoch(timezone(m.tz, o.hour)) - epoch(o.hour) END AS odd
+                        ELSE {local_day(_LAST_US)} <> d     -- d: the alias just above
+                             OR {utc_offset_us(_LAST_US)} <> {utc_offset_us("o.hour")}
+                        END AS odd
             FROM operating o LEFT JOIN machines m USING (machine_id)),
         om AS (
             SELECT customer_id, machine_id, logged_s, engine_s, fuel_l, d, count(*) / 60 AS w

@@ -16,7 +16,7 @@ saving and changes of rule).
 
 from __future__ import annotations
 
-from collector.usage.views import local_day
+from collector.usage.views import local_day, utc_offset_us
 
 __all__ = ["zone_hours_sql", "local_day_by_hour", "zone_hour"]
 
@@ -41,17 +41,16 @@ def zone_hours_sql(name: str) -> str:
     but UTC and each UTC hour h (hours since the epoch) in which a cycle of a machine in
     that zone starts, the zone's offset in microseconds all through the hour, NULL where
     it changes in it (no more rows than cycles, however many zones and years)."""
+    start = "to_timestamp(h * 3600)"
+    last = f"({start} + to_microseconds({_HOUR_US - 1}))"
     return f"""
         CREATE OR REPLACE TEMP TABLE {name} AS
         WITH zh AS (SELECT DISTINCT m.tz, {zone_hour('c.started_at')} AS h
                     FROM cycles c JOIN machines m USING (machine_id)
                     WHERE m.tz IS NOT NULL AND m.tz <> 'UTC'),
              o AS (SELECT tz, h,
-                          epoch_us(timezone(tz, to_timestamp(h * 3600))) - h * {_HOUR_US}
-                              AS first_us,
-                          epoch_us(timezone(tz, to_timestamp(h * 3600)
-                                                + to_microseconds({_HOUR_US - 1})))
-                              - (h * {_HOUR_US} + {_HOUR_US - 1}) AS last_us
+                          {utc_offset_us(start, 'tz')} AS first_us,
+                          {utc_offset_us(last, 'tz')} AS last_us
                    FROM zh)
         SELECT tz, h, CASE WHEN first_us = last_us THEN first_us END AS off_us FROM o"""
 
