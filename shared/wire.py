@@ -84,7 +84,7 @@ class IngestBatch(msgspec.Struct, array_like=True, frozen=True, tag="batch"):
     machine: str
     cycles: list[CycleSummary]
     operating: list[OperatingHour] = []
-    #: (schema 5) the spool's latest replayed logs: (content key, start time in Unix s)
+    #: (schema 5) replayed logs the collector has not committed: (content key, start, s)
     logs: list[tuple[str, float]] = []
 
 

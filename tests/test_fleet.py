@@ -413,6 +413,8 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
         assert again.wait(90) == 0, again.log_path.read_text()
         assert sql(db, q)[0] == stored
         assert sql(db, "SELECT count(*), sum(logged_s) FROM operating")[0] == hours
+        warned = "first replayed with start time" in again.log_path.read_text()
+        assert warned is bool(extra)                # said only when another was asked for
     other, oprof, m = make_log(tmp_path / "other", "R1", 600, 44, "short")
     b = procs.replay(other, oprof, "acme", port, tmp_path / "new0", "--timeout", "60")
     assert b.wait(90) == 0, b.log_path.read_text()

@@ -148,12 +148,9 @@ def run(args: argparse.Namespace) -> int:
                   f"{', '.join(args.connect)} did not answer; nothing was identified or "
                   "spooled", file=sys.stderr)
             return EXIT_TIMEOUT
-        first, start_time = register(spool, key, samples, proposed, uplink.known_logs)
-        if args.start_time and abs(parse_time(args.start_time) - start_time) > 1e-6:
-            log.warning("this log was first replayed with start time %s; keeping it so its "
-                        "cycles keep their identity",
-                        datetime.fromtimestamp(start_time, UTC))
-        offset = 0.0 if not relative else start_time
+        first, start_time = register(spool, key, samples, proposed, uplink.known_logs,
+                                     proposed if args.start_time else None)
+        offset = start_time if relative else 0.0
         spooled = spool_log(samples, Identifier(profile, patterns), spool, uplink, stop,
                             first, offset, key)
         if spooled is None:

@@ -7,7 +7,6 @@ import argparse
 import logging
 import sys
 import time
-from datetime import UTC, datetime
 from pathlib import Path
 
 from agent.cli.replay import add_fleet_options, fleet_settings, parse_time
@@ -176,11 +175,7 @@ def run(args: argparse.Namespace) -> int:
         if isinstance(source, RealtimeLog):
             assert key is not None
             log_first, start_time = register(spool, key, source.samples, proposed,
-                                             uplink.known_logs)
-            if start is not None and relative and abs(start - start_time) > 1e-6:
-                log.warning("this log was first replayed with start time %s; keeping it "
-                            "so its cycles keep their identity",
-                            datetime.fromtimestamp(start_time, UTC))
+                                             uplink.known_logs, start)
             # t = 0 at the start time, as replay places it (the same registration)
             source.offset = start_time if relative else 0.0
         ring = SignalRing(args.cycle_ring)

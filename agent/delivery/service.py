@@ -18,6 +18,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
 
@@ -138,20 +139,25 @@ def delivering(fleet: FleetSettings, profile: MachineProfile,
 
 
 def register(spool: Spool, key: str, samples: Samples, start_time: float,
-             known: dict[str, float] | None = None) -> tuple[int, float]:
+             known: dict[str, float] | None = None,
+             given: float | None = None) -> tuple[int, float]:
     """(first seq, start time) of a recorded log in the spool, the same whenever it is
     replayed (or run --realtime) again. A log in epoch time numbers its cycles from its
     own start (in 0.1 s), whatever the spool: a cycle lasts more than 0.1 s, so logs of
     one machine cannot overlap. A log in relative time new to the spool that the
     collector knows (``known``: key -> start, Uplink.known_logs) keeps the start it was
-    first replayed with, so its cycles are the ones stored already."""
+    first replayed with, so its cycles are the ones stored already. ``given``: the
+    --start-time asked for, warned of when another start is kept."""
     t0 = float(samples.t[0])
     own = int(math.floor(t0 * 10)) if t0 > EPOCH_THRESHOLD else None
     if own is None and known and key in known and not spool.has_log(key):
         start_time = known[key]
-        log.info("the collector has this log, replayed before from another spool: "
-                 "keeping its start time")
-    return spool.register_log(key, start_time, len(samples) + 1, own, report=own is None)
+    first, kept = spool.register_log(key, start_time, len(samples) + 1, own,
+                                     report=own is None)
+    if own is None and given is not None and abs(given - kept) > 1e-6:
+        log.warning("this log was first replayed with start time %s; keeping it so its "
+                    "cycles keep their identity", datetime.fromtimestamp(kept, UTC))
+    return first, kept
 
 
 def wait_synced(uplink: Uplink, spool: Spool, stop: threading.Event, connect: list[str],

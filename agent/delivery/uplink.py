@@ -114,11 +114,11 @@ class Uplink(threading.Thread):
                     continue
                 items = self._readable(self.spool.pending(self.batch))
                 ops = self.spool.pending_operating(self.batch)
-                if not items and not ops and not self.spool.unreported_logs(1):
+                logs = self.spool.unreported_logs(wire.LOGS_MAX)
+                if not items and not ops and not logs:
                     self._wake.wait(0.2)
                     self._wake.clear()
                     continue
-                logs = self.spool.unreported_logs(wire.LOGS_MAX)
                 r = self.open_link.send(items, [wire.OperatingHour(*o[:5]) for o in ops],
                                         logs)
                 if r.ok:
