@@ -27,7 +27,7 @@ __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "Ing
            "OperatingHour", "check_operating", "check_hello", "SEQ_MAX", "EDITS_MAX",
            "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "CycleRequest",
            "CycleSignals", "Message", "Encodable", "encode", "decode", "decode_as", "keys",
-           "WireError", "LOGS_MAX", "LOG_KEY_MAX"]
+           "WireError", "LOGS_MAX", "LOG_KEY_MAX", "EPOCH_MIN"]
 
 #: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance;
 #: 4: CycleSummary.load_sd; 5: IngestBatch.logs, Hello.ask/claim, Ack.logs
@@ -252,8 +252,9 @@ _EVENTS = re.compile(r"[abdflu]+")
 HELLO_LOAD_MAX = 100.0
 MODEL_MAX = 64
 SOFTWARE_MAX = 128
-#: replayed logs' registrations per message, and a content key's length
-LOGS_MAX, LOG_KEY_MAX = 16, 64
+#: replayed logs' registrations per message, and a content key's length; the earliest
+#: time a message may carry (Unix s of 2000-01-01)
+LOGS_MAX, LOG_KEY_MAX, EPOCH_MIN = 16, 64, 946684800
 
 
 def _int_in(x: object, lo: int, hi: int) -> bool:
@@ -292,7 +293,7 @@ def _check_finite(c: CycleSummary) -> str | None:
 
 
 def _check_times(c: CycleSummary, now: float) -> str | None:
-    if not 946684800.0 <= c.start <= now + 86400.0:
+    if not EPOCH_MIN <= c.start <= now + 86400.0:
         return f"start {c.start} outside 2000-01-01 .. now + 1 day"
     if c.end < c.start:
         return f"end {c.end} before start {c.start}"
@@ -351,7 +352,7 @@ def check_operating(h: OperatingHour, now: float) -> str | None:
     for name in ("logged_s", "engine_s", "fuel_l"):
         if not math.isfinite(getattr(h, name)) or getattr(h, name) < 0:
             return f"{name} {getattr(h, name)} is not a finite number >= 0"
-    if h.hour % 3600 or not 946684800 <= h.hour <= now + 86400:
+    if h.hour % 3600 or not EPOCH_MIN <= h.hour <= now + 86400:
         return f"hour {h.hour} is not the start of an hour in 2000-01-01 .. now + 1 day"
     if h.logged_s > 3601.0 or h.engine_s > h.logged_s + 1.0:
         return f"{h.logged_s} s logged, {h.engine_s} s running do not fit in an hour"

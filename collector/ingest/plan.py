@@ -90,7 +90,7 @@ def log_ok(key: object, start: object, now: float) -> bool:
     have (2000-01-01 to a day ahead: summaries outside are refused, and a start kept
     for them would refuse the log's every later replay)."""
     return (isinstance(key, str) and 0 < len(key) <= wire.LOG_KEY_MAX and key.isprintable()
-            and isinstance(start, float) and 946684800.0 <= start <= now + 86400.0)
+            and isinstance(start, float) and wire.EPOCH_MIN <= start <= now + 86400.0)
 
 
 def _presence(key: str, sample_kind: str) -> Plan:

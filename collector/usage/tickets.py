@@ -32,6 +32,7 @@ import duckdb
 from collector.store.fields import check_zone
 from collector.usage.local_time import IcuZone
 from collector.usage.match import rows_of
+from shared import wire
 from shared.errors import UsageError
 from shared.ids import id_problem
 
@@ -68,7 +69,7 @@ MAX_NET = 400.0
 #: printable ASCII for ticket ids and haulers, 1-64 characters
 _TEXT = re.compile(r"[\x21-\x7e](?:[\x20-\x7e]{0,62}[\x21-\x7e])?")
 #: times a ticket may carry (epoch s): from 2000-01-01 to a day ahead of now
-_EPOCH_MIN = 946684800.0
+_EPOCH_MIN = float(wire.EPOCH_MIN)
 
 REQUIRED = ("ticket_id", "customer", "weighed_at", "net_t")
 OPTIONAL = ("hauler", "machine")
