@@ -4,6 +4,7 @@
     ├── LogFormatError               a sensor log breaks docs/log-format.md
     ├── ProfileError                 a machine profile breaks docs/machine-profile.md
     └── PatternError                 a cycle pattern file is malformed
+    WireError (ValueError)           a message that cannot be decoded or fails validation
 
 Every message says what was expected, what was found and where
 (file, column, row / key), so the CLI can print it as ``error: ...``.
@@ -11,7 +12,7 @@ Every message says what was expected, what was found and where
 
 from __future__ import annotations
 
-__all__ = ["UsageError", "LogFormatError", "ProfileError", "PatternError"]
+__all__ = ["UsageError", "LogFormatError", "ProfileError", "PatternError", "WireError"]
 
 
 class UsageError(ValueError):
@@ -28,3 +29,7 @@ class ProfileError(UsageError):
 
 class PatternError(UsageError):
     """A cycle pattern file that cannot be compiled."""
+
+
+class WireError(ValueError):
+    """A message that cannot be decoded or fails validation; says what and where."""

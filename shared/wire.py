@@ -21,7 +21,9 @@ from typing import TypeVar
 
 import msgspec
 
+from shared.errors import WireError
 from shared.ids import id_problem
+from shared.keys import keys
 
 __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "IngestBatch",
            "OperatingHour", "check_operating", "check_hello", "SEQ_MAX", "EDITS_MAX",
@@ -35,10 +37,6 @@ SCHEMA_VERSION = 5
 MIN_VERSION = 1
 #: A collector accepts messages up to this version: newer agents only append fields.
 MAX_ACCEPTED = 9
-
-
-class WireError(ValueError):
-    """A message that cannot be decoded or fails validation; says what and where."""
 
 
 class CycleSummary(msgspec.Struct, array_like=True, frozen=True):
@@ -361,59 +359,3 @@ def check_operating(h: OperatingHour, now: float) -> str | None:
     if not 0 < len(h.source) <= 200:
         return "source must be 1..200 characters"
     return None
-
-
-class keys:  # noqa: N801  (a namespace)
-    """The key space (docs/wire.md)."""
-
-    #: the first chunk of every key
-    ROOT = "fleet"
-
-    @staticmethod
-    def machine(customer: str, machine: str) -> str:
-        from shared.ids import check_id
-        check_id(customer, "customer")
-        check_id(machine, "machine id")
-        return f"{keys.ROOT}/{customer}/{machine}"
-
-    @staticmethod
-    def ingest(customer: str, machine: str) -> str:
-        return keys.machine(customer, machine) + "/ingest"
-
-    @staticmethod
-    def hello(customer: str, machine: str) -> str:
-        return keys.machine(customer, machine) + "/hello"
-
-    @staticmethod
-    def status(customer: str, machine: str) -> str:
-        return keys.machine(customer, machine) + "/status"
-
-    @staticmethod
-    def cycle(customer: str, machine: str) -> str:
-        return keys.machine(customer, machine) + "/cycle"
-
-    @staticmethod
-    def alive(customer: str, machine: str) -> str:
-        return keys.machine(customer, machine) + "/alive"
-
-    @staticmethod
-    def every_machine(customer: str, leaf: str) -> str:
-        """The key expression of ``leaf`` of every machine of ``customer`` ("*": of every
-        customer)."""
-        return f"{keys.ROOT}/{customer}/*/{leaf}"
-
-    @staticmethod
-    def parse(key: str) -> tuple[str, str, str]:
-        """fleet/<customer>/<machine>/<leaf> -> (customer, machine, leaf)."""
-        parts = str(key).split("/")
-        if len(parts) != 4 or parts[0] != keys.ROOT:
-            raise WireError(f"key {key!r} is not fleet/<customer>/<machine>/<leaf>")
-        return parts[1], parts[2], parts[3]
-
-    @staticmethod
-    def collector_sql(name: str) -> str:
-        return f"{keys.ROOT}/collector/{name}/sql"
-
-    @staticmethod
-    def collector_alive(name: str) -> str:
-        return f"{keys.ROOT}/collector/{name}/alive"

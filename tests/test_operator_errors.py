@@ -98,8 +98,12 @@ def test_replay_to_nobody_and_fetch_from_nobody(log, tmp_path):
     one_error_line(r, "timed out after 2 s", f"the collector at {ep}", code=4)
     assert r.elapsed < 20
     r = run("collector.cli", "fetch-cycle", "--machine", "E1", "--seq", "0", "--out",
-            str(tmp_path / "c.parquet"), "--connect", ep)
+            str(tmp_path / "c.parquet"), "--connect", ep, "--customer", "acme")
     one_error_line(r, f"cannot reach {ep}")
+    # no customer known: refused before any session (never a key expression)
+    r = run("collector.cli", "fetch-cycle", "--machine", "E1", "--seq", "0", "--out",
+            str(tmp_path / "c.parquet"), "--connect", ep)
+    one_error_line(r, "give --customer")
 
 
 def test_version_and_exit_codes_in_help():

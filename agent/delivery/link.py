@@ -140,6 +140,9 @@ class Link:
                 if query is None:
                     return
                 try:
+                    if not wire.keys.concrete(str(query.key_expr)):
+                        raise wire.WireError("ask on the machine's own key, not a key "
+                                             "expression")
                     req = wire.decode(query.payload.to_bytes() if query.payload else b"")
                     if not isinstance(req, wire.CycleRequest):
                         raise wire.WireError("expected a getcycle message")
@@ -149,8 +152,7 @@ class Link:
                 except wire.WireError as e:
                     reply = wire.Nack(wire.SCHEMA_VERSION, str(e))
                 try:
-                    # on this machine's own key: the query's may be a wildcard
-                    # (fleet/*/<machine>/cycle), which the access control does not pass
+                    # on this machine's own key (the query's, a wildcard, is refused)
                     query.reply(wire.keys.cycle(self.customer, self.machine),
                                 wire.encode(reply))
                 finally:

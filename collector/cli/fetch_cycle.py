@@ -14,6 +14,7 @@ from collector.query.remote import tls_of
 from collector.query.run import run_sql
 from shared import wire
 from shared.errors import UsageError
+from shared.ids import check_id
 from shared.zconfig import client_config, open_session
 
 
@@ -25,7 +26,7 @@ def add_parser(sub: Any) -> None:
     fc.add_argument("--machine", required=True, metavar="ID")
     fc.add_argument("--customer", metavar="ID",
                     help="the machine's customer (default: from --db's machine registry; "
-                         "needed through a TLS collector without --db)")
+                         "needed without --db)")
     fc.add_argument("--seq", required=True, type=int)
     fc.add_argument("--out", required=True, metavar="FILE.parquet")
     fc.add_argument("--db", metavar="FILE", help="a running collector's database (to find "
@@ -44,14 +45,20 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError, TypeError):
             raise UsageError("give --connect ENDPOINT, or --db of a running collector") from None
         eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+    machine = check_id(args.machine, "--machine")
     customer = args.customer
     if customer is None and args.db:
-        # the machine's own key: under TLS the access control passes no wildcard to it
         rows = run_sql(args.db, "SELECT customer_id FROM machines WHERE machine_id = "
-                       f"'{args.machine}'", 1, args.timeout).rows
-        customer = rows[0][0] if rows else None
-    key = wire.keys.cycle(customer, args.machine) if customer else \
-        f"{wire.keys.ROOT}/*/{args.machine}/cycle"
+                       f"'{machine}'", 1, args.timeout).rows
+        if not rows:
+            raise UsageError(f"machine {machine} is not in {args.db}'s registry; "
+                             "give --customer")
+        customer = rows[0][0]
+    if customer is None:
+        raise UsageError("give --customer ID (or --db of the collector that knows the "
+                         "machine)")
+    # the machine's own key: an agent answers on no key expression (docs/wire.md)
+    key = wire.keys.cycle(check_id(customer, "--customer"), machine)
     with open_session(client_config(eps, tls_of(info)),
                       f"cannot reach {', '.join(eps)}") as s:
         reply: wire.Message | None = None

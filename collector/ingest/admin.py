@@ -99,6 +99,13 @@ class AdminIngestor(Ingestor):
     connection, before the batch it arrived with)."""
 
     def on_admin(self, query: Any) -> None:
+        if not wire.keys.concrete(str(query.key_expr)):
+            try:    # a key expression reaches every collector's face at once
+                query.reply_err(json.dumps(
+                    {"error": "the admin face answers on its own key only"}).encode())
+            finally:
+                query.drop()
+            return
         try:
             self.q.put_nowait(("admin", query))
         except queue.Full:

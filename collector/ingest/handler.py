@@ -38,9 +38,12 @@ log = logging.getLogger("collector.ingest")
 
 #: seconds between writes of the coalesced presence
 PRESENCE_EVERY = 0.5
+#: the reason recorded for a message on a key expression (refused in the callback)
+WILDCARD = "refused: a key expression with a wildcard names no machine"
 _MAX_RANGES = 10_000     # acknowledged ranges of a hello the collector looks at
 
-#: a queued item: ("query", a Zenoh query), ("presence", (key, kind)), ("busy", key),
+#: a queued item: ("query", a Zenoh query), ("presence", (key, kind)), ("busy", (key,
+#: why)),
 #: ("admin", a Zenoh query: collector/ingest/admin.py)
 Item = tuple[str, Any]
 #: a rejection to record: key, reason, payload (or a function making it)
@@ -91,7 +94,7 @@ class Ingestor(threading.Thread):
         self.checkpoint_every = checkpoint_every
         self._checkpointed = time.monotonic()
         self.limit = RateLimit()
-        self._busy: list[str] = []              # keys of messages put off, to count
+        self._busy: list[tuple[str, str]] = []  # messages put off (key, why), to count
         self._presence: dict[str, str] = {}     # key -> latest kind, to write
         self._side = threading.Lock()
         self._presence_at = 0.0
@@ -99,13 +102,21 @@ class Ingestor(threading.Thread):
     # called from Zenoh's threads: enqueue (or put off) only
     def on_query(self, query: Any) -> None:
         key = str(query.key_expr)
+        if not wire.keys.concrete(key):
+            # before the rate limit and the queue: a key expression names no machine,
+            # so no bucket would hold it back (fleet/acme/m/**/ingest)
+            self._put_off(key, WILDCARD)
+            try:
+                query.reply_err(wire.encode(wire.Nack(
+                    wire.SCHEMA_VERSION, f"{WILDCARD}: send on the machine's own key")))
+            finally:
+                query.drop()
+            return
         source = _source(key)
         if source is not None:
             size = len(query.payload) if query.payload is not None else 0
             if not self.limit.take(source, 1.0 + size // RATE_BYTES):
-                with self._side:
-                    if len(self._busy) < MAX_SOURCES:
-                        self._busy.append(key)
+                self._put_off(key, f"{wire.BUSY} over the rate limit")
                 _reply(query, wire.Nack(wire.SCHEMA_VERSION,
                                         f"{wire.BUSY} {source} is over {RATE_PER_S:g} "
                                         "messages a second; send it again later"))
@@ -115,6 +126,13 @@ class Ingestor(threading.Thread):
         except queue.Full:
             log.warning("ingest queue full: dropping a query (the agent will resend)")
             query.drop()
+
+    def _put_off(self, key: str, reason: str) -> None:
+        """Count a message answered in the callback (at most MAX_SOURCES between two
+        writes: a flood costs no memory)."""
+        with self._side:
+            if len(self._busy) < MAX_SOURCES:
+                self._busy.append((key, reason))
 
     def on_presence(self, sample: Any) -> None:
         key, kind = str(sample.key_expr), str(sample.kind)
@@ -224,7 +242,7 @@ class Ingestor(threading.Thread):
         if plan.kind == "skip":
             return
         if plan.kind == "busy":
-            txn.rejects.append((plan.key, f"{wire.BUSY} over the rate limit", b""))
+            txn.rejects.append((plan.key, plan.reason or wire.BUSY, b""))
             return
         if plan.kind == "presence":
             st.presence(plan.customer, plan.machine, plan.online, now)

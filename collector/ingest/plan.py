@@ -46,10 +46,10 @@ class Plan:
 
 
 def plan_item(kind: str, item: Any, now: float) -> Plan:
-    """What to do with one queued item (kind "busy": a key; "presence": (key, sample
+    """What to do with one queued item (kind "busy": (key, why); "presence": (key, sample
     kind); "query": a Zenoh query), decided without writing anything; never raises."""
     if kind == "busy":
-        return Plan("busy", key=item)
+        return Plan("busy", key=item[0], reason=item[1])
     if kind == "presence":
         return _presence(*item)
     query = item
@@ -98,8 +98,8 @@ def _presence(key: str, sample_kind: str) -> Plan:
         cust, mach, _ = wire.keys.parse(key)
     except wire.WireError:
         return Plan("skip")
-    if not (is_id(cust) and is_id(mach)):
-        return Plan("skip")
+    if id_problem(cust, "customer") is not None or not is_id(mach):
+        return Plan("skip")     # the collectors' own tokens (fleet/collector/<name>/alive)
     return Plan("presence", customer=cust, machine=mach,
                 online=sample_kind.upper().endswith("PUT"))
 

@@ -53,7 +53,8 @@ class SqlFace:
     waiting or running. Each query runs in a read-only transaction, within the time cap
     and (tenants) the memory cap.
 
-    The tenant comes from the key a query arrives on: ``<sql_key>/<customer>`` is the
+    The tenant comes from the key a query arrives on, which must be concrete (no
+    wildcard: refused before anything else): ``<sql_key>/<customer>`` is the
     face of one customer (with TLS, the access control lets a customer's office
     certificate reach only its own), where ``SqlQuery.customer`` can only repeat it;
     on ``<sql_key>`` itself (the office, with the collector's certificate) it may name
@@ -65,7 +66,9 @@ class SqlFace:
         self.timeout = timeout
         self.tenant_memory = TENANT_MEMORY if tenant_memory is None else tenant_memory
         self.session: Any = None     # the open Zenoh session (to see a requester leave)
-        self.q: queue.Queue[tuple[Any, str | None] | None] = queue.Queue(maxsize=SQL_QUEUE)
+        #: (query, tenant, when it arrived), or None to stop
+        self.q: queue.Queue[tuple[Any, str | None, float] | None] = \
+            queue.Queue(maxsize=SQL_QUEUE)
         self._lock = threading.Lock()
         self._tenants: set[str] = set()     # customers with a query waiting or running
         self.threads = [threading.Thread(target=self._work, args=(store.reader_cursor(),),
@@ -83,7 +86,7 @@ class SqlFace:
             t.join(timeout)
 
     def export(self, directory: str) -> None:
-        self.q.put((_EXPORT, directory))
+        self.q.put((_EXPORT, directory, time.monotonic()))
 
     def _refuse(self, query: Any, why: str) -> None:
         try:
@@ -92,13 +95,30 @@ class SqlFace:
         finally:
             query.drop()
 
+    @staticmethod
+    def _refuse_expression(query: Any) -> None:
+        """An error reply (a key expression is no key to answer on), then done."""
+        try:
+            query.reply_err(wire.encode(wire.SqlResult(
+                wire.SCHEMA_VERSION, [], [], [],
+                error="the SQL face answers on one concrete key "
+                      "(<collector>/sql/<customer>), not a key expression")))
+        finally:
+            query.drop()
+
     def on_query(self, query: Any) -> None:
         key = str(query.key_expr)
         tenant = None
+        if not wire.keys.concrete(key):
+            # before any tenant is chosen: the access control passes a wildcard that
+            # lies inside a customer's allowed key (fleet/collector/t$*/sql/acme)
+            log.warning("sql: a query on the key expression %r refused", key[:200])
+            self._refuse_expression(query)
+            return
         if key != self.sql_key:
-            tenant = key[len(self.sql_key) + 1:]
-            if id_problem(tenant, "customer") is not None:
-                self._refuse(query, f"{tenant!r} is not a customer id")
+            tenant = key.removeprefix(self.sql_key + "/")
+            if tenant == key or id_problem(tenant, "customer") is not None:
+                self._refuse(query, f"{key[:200]!r} is not {self.sql_key}/<customer>")
                 return
             with self._lock:
                 if tenant in self._tenants:
@@ -107,7 +127,7 @@ class SqlFace:
                     return
                 self._tenants.add(tenant)
         try:
-            self.q.put_nowait((query, tenant))
+            self.q.put_nowait((query, tenant, time.monotonic()))
         except queue.Full:
             self._done(tenant)
             log.warning("sql: %d queries waiting; one more refused", SQL_QUEUE)
@@ -124,7 +144,7 @@ class SqlFace:
                 item = self.q.get()
                 if item is None:
                     return
-                query, tenant = item
+                query, tenant, arrived = item
                 if query is _EXPORT:
                     try:
                         n = export_parquet(con, str(tenant))
@@ -133,7 +153,7 @@ class SqlFace:
                         log.exception("export to %s failed", tenant)
                     continue
                 try:
-                    self._answer(con, query, tenant)
+                    self._answer(con, query, tenant, arrived)
                 except Exception:
                     log.exception("sql query failed")
                 finally:
@@ -142,7 +162,12 @@ class SqlFace:
         finally:
             con.close()
 
-    def _answer(self, con: duckdb.DuckDBPyConnection, query: Any, tenant: str | None) -> None:
+    def _answer(self, con: duckdb.DuckDBPyConnection, query: Any, tenant: str | None,
+                arrived: float) -> None:
+        """Answer one query within its time, counted from its arrival: a query that waited
+        in the queue past the time its requester gives it is answered at once with an
+        error and not run (its requester has given up: a storm of abandoned queries
+        costs the queue's wait, not their run time)."""
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
             msg = wire.decode(payload)
@@ -155,7 +180,10 @@ class SqlFace:
                                          f"query customer {customer}")
                 customer = tenant
             cap = min(self.timeout, TENANT_TIMEOUT) if customer is not None else self.timeout
-            timeout = min(max(msg.timeout, 0.1), cap)
+            timeout = min(max(msg.timeout, 0.1), cap) - (time.monotonic() - arrived)
+            if timeout <= 0:
+                raise wire.WireError(f"busy: the query waited {time.monotonic() - arrived:.0f}"
+                                     " s for a worker, past its timeout; not run")
             chunk = query.parameters.get("stream")
             if chunk is not None:
                 self._stream(con, query, msg, chunk, customer, timeout)
@@ -181,19 +209,23 @@ class SqlFace:
         reader = query.parameters.get("reader")
         reader_key = f"{query.key_expr}/reader/{reader}" if reader and \
             _READER.match(reader) else None
-        next_look = time.monotonic() + 0.5
+        next_look = 0.0
+        left = [False]
 
         def gone() -> bool:
-            """The requester's liveliness token is gone: it stopped reading (`| head`)."""
+            """The requester's liveliness token is gone: it stopped reading (`| head`) or
+            gave up (asked at most every 0.5 s, first before the query runs)."""
             nonlocal next_look
             if reader_key is None or self.session is None or time.monotonic() < next_look:
-                return False
+                return left[0]
             next_look = time.monotonic() + 0.5
             try:
-                return not any(r.ok is not None for r in
-                               self.session.liveliness().get(reader_key, timeout=2))
+                left[0] = left[0] or not any(
+                    r.ok is not None for r in
+                    self.session.liveliness().get(reader_key, timeout=2))
             except zenoh.ZError:
-                return False
+                pass
+            return left[0]
         part = 0
         sent = 0
 
@@ -206,13 +238,19 @@ class SqlFace:
             part += 1
 
         ctx: AbstractContextManager[Rows]
+        if gone():
+            log.info("sql: the requester left before its query ran; not run")
+            reply(wire.SqlResult(wire.SCHEMA_VERSION, [], [], [],
+                                 error="not run: the requester had gone"), True)
+            return
         try:
             if customer is not None:
                 ctx = tenant_rows(con, customer, msg.sql, cap, timeout, chunk=size,
-                                  count_for=timeout / 2, memory=self.tenant_memory)
+                                  count_for=timeout / 2, memory=self.tenant_memory,
+                                  cancel=gone)
             else:
                 ctx = self.store.rows(msg.sql, cap, con=con, chunk=size, timeout=timeout,
-                                      count_for=timeout / 2)
+                                      count_for=timeout / 2, cancel=gone)
             with ctx as rows:
                 for block in rows.chunks():
                     if gone():
@@ -225,6 +263,9 @@ class SqlFace:
                 reply(wire.SqlResult(wire.SCHEMA_VERSION, rows.columns, rows.types, [],
                                      truncated=rows.left_out > 0), True, rows)
         except QueryError as e:
+            if left[0]:
+                log.info("sql: the requester left after %d rows; query stopped", sent)
+                return
             reply(wire.SqlResult(wire.SCHEMA_VERSION, [], [], [],
                                  error=f"{e} ({sent} rows sent before)" if sent else str(e)),
                   True)
