@@ -7,6 +7,7 @@ transaction (collector.query.rows.Rows), on a database whose file access is off
 
 from __future__ import annotations
 
+import json
 import re
 
 import duckdb
@@ -85,4 +86,48 @@ def check_read_only(con: duckdb.DuckDBPyConnection, sql: str) -> None:
             raise ReadOnlyError(f"EXPLAIN: {e}") from None
     elif name != "SELECT":
         raise ReadOnlyError(f"only queries are allowed here, not {name}")
+    else:
+        _check_functions(con, s.query)
+
+
+#: functions that act rather than read (a checkpoint, logging, profiling, resources) or
+#: run SQL of their own from a string, or scan the server's Python objects: refused
+#: anywhere in a query, whatever the walls behind would make of them
+SIDE_EFFECTS = frozenset({
+    "checkpoint", "force_checkpoint", "enable_logging", "disable_logging",
+    "truncate_duckdb_logs", "enable_profiling", "disable_profiling", "query", "query_table",
+    "json_execute_serialized_sql", "register_external_resource",
+    "register_external_resource_type", "create_external_resource",
+    "deregister_external_resource", "destroy_external_resource", "add_grammar_extension",
+    "remove_grammar_extension", "arrow_scan", "arrow_scan_dumb", "python_arrow_scan",
+    "pandas_scan", "python_map_function"})
+
+
+def _function_names(tree: object, out: set[str]) -> set[str]:
+    stack = [tree]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, dict):
+            name = node.get("function_name")
+            if isinstance(name, str):
+                out.add(name.lower())
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return out
+
+
+def _check_functions(con: duckdb.DuckDBPyConnection, sql: str) -> None:
+    """Refuse a query that calls a function of SIDE_EFFECTS (table or scalar, at any
+    depth), read from DuckDB's own parse tree of it."""
+    try:
+        tree = con.execute("SELECT json_serialize_sql(?)", [sql]).fetchall()
+        parsed = json.loads(tree[0][0]) if tree else {}
+    except (duckdb.Error, ValueError) as e:
+        raise ReadOnlyError(f"cannot check the query: {one_line(e)}") from None
+    if parsed.get("error"):
+        raise ReadOnlyError(f"cannot check the query: {parsed.get('error_message', '')}")
+    bad = sorted(_function_names(parsed, set()) & SIDE_EFFECTS)
+    if bad:
+        raise ReadOnlyError(f"only queries that read are allowed here: {bad[0]}() acts")
 
