@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -465,3 +466,50 @@ def test_operator_profile(tmp_path):
         assert got[:3] == exp[:3]
         assert got[3:8] == pytest.approx(exp[3:8], rel=1e-9)
         assert got[8] == (None if exp[8] is None else pytest.approx(exp[8], rel=1e-9))
+
+
+def _catalog(tmp_path, weights):
+    """A catalog whose every option holds for every machine, weights as given."""
+    lines = []
+    for i, w in enumerate(weights):
+        lines += ["[[option]]", f'id = "opt_{i}"', f'name = "Option {i}"', f"weight = {w}",
+                  'why = "pinned"',
+                  'conditions = [{ figure = "operating_h", op = ">=", value = 0, '
+                  'label = "hours" }]', ""]
+    p = tmp_path / "cat.toml"
+    p.write_text("\n".join(lines))
+    return p
+
+
+WEIGHTS = [20, 95, 50, 5, 70, 60]
+
+
+def test_recommendations_rank_by_descending_weight(fleet_db, tmp_path):
+    path, _ = fleet_db
+    cat = _catalog(tmp_path, WEIGHTS)
+    st = Store(path)
+    try:
+        _, recs = match(st.query, load_catalog(str(cat)))
+    finally:
+        st.close()
+    by: dict[str, list[int]] = {}
+    for r in recs:
+        by.setdefault(r.machine_id, []).append(r.option.weight)
+    assert by and all(w == sorted(WEIGHTS, reverse=True) for w in by.values()), by
+    # the CLI: numbered in that order, and its JSON Lines too
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "match", "--db", str(path),
+                        "--customer", "pit", "--catalog", str(cat)], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    shown = [ln.strip() for ln in r.stdout.splitlines() if ln.startswith("  ") and
+             ln.strip()[:1].isdigit()]
+    order = [WEIGHTS[int(s.split("Option ")[1].split(":")[0].split()[0])] for s in shown]
+    n = len(WEIGHTS)
+    assert len(order) == 2 * n and order[:n] == sorted(WEIGHTS, reverse=True), shown
+    assert [s.split(".")[0] for s in shown[:n]] == [str(i) for i in range(1, n + 1)]
+    j = subprocess.run([sys.executable, "-m", "collector.cli", "match", "--db", str(path),
+                        "--customer", "pit", "--catalog", str(cat), "--json"],
+                       capture_output=True, text=True, timeout=60)
+    rows = [json.loads(x) for x in j.stdout.splitlines()]
+    first = [x["weight"] for x in rows if x["machine_id"] == rows[0]["machine_id"]]
+    assert first == sorted(WEIGHTS, reverse=True)
