@@ -62,7 +62,9 @@ def test_a_long_query_holds_neither_the_others_nor_past_the_server_cap(procs, tm
                        "only queries are allowed"),
                       (f"EXPLAIN ANALYZE COPY (SELECT 1) TO '{side}'", "EXPLAIN ANALYZE"),
                       (f"SELECT content FROM read_text('{side}')", "disabled by configuration"),
-                      ("SELECT 1; SELECT 2", "one statement")):
+                      # a script's every statement is checked: the second is refused
+                      (f"SELECT 1; COPY (SELECT 'x' AS a) TO '{side}' (FORMAT json)",
+                       "only queries are allowed")):
         r = sql(db, "--csv", q)
         assert r.returncode == 2 and needle in r.stderr, (q, r.stderr)
     assert side.read_text() == before

@@ -49,7 +49,7 @@ HOSTILE = [
     ("INSTALL httpfs", "only queries are allowed"),
     ("SET enable_external_access = true", "only queries are allowed"),
     ("DELETE FROM cycles", "only queries are allowed"),
-    ("SELECT 1; DROP TABLE cycles", "one statement at a time"),
+    ("SELECT 1; DROP TABLE cycles", "only queries are allowed"),   # statement by statement
     ("CREATE TABLE x AS SELECT 1", "only queries are allowed"),
 ]
 

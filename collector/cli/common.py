@@ -14,14 +14,14 @@ from shared import wire
 from shared.ids import check_id
 
 __all__ = ["CERT_HELP", "office", "cert_only", "format_result", "left_out_text",
-           "json_lines", "aligned", "pct", "num", "ids_checked"]
+           "json_lines", "aligned", "cell", "numeric", "pct", "num", "ids_checked"]
 
 CERT_HELP = ("a customer's office certificate (fleet-collector pki issue --office; its "
              "key beside it, .key): query through the running collector as that "
              "customer, seeing only its rows")
 
 #: DuckDB types whose values a table aligns to the right
-_NUMERIC = ("BIGINT", "INTEGER", "DOUBLE", "FLOAT", "HUGEINT", "SMALLINT", "TINYINT",
+NUMERIC_TYPES = ("BIGINT", "INTEGER", "DOUBLE", "FLOAT", "HUGEINT", "SMALLINT", "TINYINT",
             "UBIGINT", "DECIMAL")
 
 
@@ -57,8 +57,14 @@ def aligned(header: Sequence[str], rows: Sequence[Sequence[str]],
     return out + [line(r) for r in rows]
 
 
-def _cell(v: Any) -> str:
+def cell(v: Any) -> str:
+    """A value as a table shows it: NULL, six significant digits, or its text."""
     return "NULL" if v is None else f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def numeric(types: Sequence[str]) -> list[bool]:
+    """Which columns of these DuckDB types a table aligns to the right."""
+    return [t.upper() in NUMERIC_TYPES or t.upper().startswith("DECIMAL") for t in types]
 
 
 def format_result(res: wire.SqlResult, fmt: str, left_out: int | None = None,
@@ -73,8 +79,8 @@ def format_result(res: wire.SqlResult, fmt: str, left_out: int | None = None,
         w.writerow(res.columns)
         w.writerows(res.rows)
         return buf.getvalue().rstrip("\n")
-    num_cols = [t.upper() in _NUMERIC or t.upper().startswith("DECIMAL") for t in res.types]
-    out = aligned(res.columns, [[_cell(v) for v in r] for r in res.rows], num_cols, rule=True)
+    out = aligned(res.columns, [[cell(v) for v in r] for r in res.rows], numeric(res.types),
+                  rule=True)
     n = len(res.rows)
     if left_out is None:
         left_out, exact = int(res.truncated), not res.truncated
