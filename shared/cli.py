@@ -11,6 +11,7 @@ import importlib
 import logging
 import os
 import sys
+import traceback
 from collections.abc import Iterator, Sequence
 
 from shared.errors import UsageError
@@ -128,14 +129,14 @@ def run_command(args: argparse.Namespace, user_errors: tuple[type[BaseException]
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     except (UsageError, ValueError, OSError) + user_errors as e:
-        if args.debug:
-            raise
+        if args.debug:                 # the traceback too; the exit status stays
+            traceback.print_exc()
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return 130
-    except Exception:  # an unexpected fault: say so, keep the trace for --debug
         if args.debug:
-            raise
+            traceback.print_exc()
+        return 130
+    except Exception:  # an unexpected fault: say so, with its traceback (logged)
         logging.getLogger(logger).exception("internal error")
         return 3

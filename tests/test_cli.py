@@ -147,11 +147,36 @@ def test_diagnostics_flags_before_and_after_the_subcommand_at_every_depth(tmp_pa
                   ["pki", "--log-level", "ERROR", "init", "--dir", str(tmp_path / "c")]):
         r = _run("fleet-collector", *where)
         assert r.returncode == 0, (where, r.stderr)
-    # --debug after a nested subcommand really is --debug: a traceback, not one line
+    # --debug after a nested subcommand really is --debug: a traceback before the error
+    # line, and the same exit status as without it
     r = _run("fleet-collector", "pki", "status", "--dir", str(tmp_path / "none"), "--debug")
-    assert r.returncode != 0 and "Traceback" in r.stderr
+    assert r.returncode == 2 and "Traceback" in r.stderr, r.stderr
+    line = r.stderr.strip().splitlines()[-1]
     r = _run("fleet-collector", "pki", "status", "--dir", str(tmp_path / "none"))
     assert r.returncode == 2 and r.stderr.startswith("error:") and "Traceback" not in r.stderr
+    assert r.stderr.strip() == line
+
+
+def test_debug_never_changes_an_exit_status(tmp_path):
+    """Bad input (2), an internal error (3), an interrupt (130): with and without
+    --debug alike (a user error, a bug and Ctrl-C run through shared.cli.run_command)."""
+    import argparse
+
+    from shared.cli import run_command
+    from shared.errors import UsageError
+
+    def bad(args):
+        raise UsageError("bad input")
+
+    def bug(args):
+        raise RuntimeError("a bug")
+
+    def stop(args):
+        raise KeyboardInterrupt
+    for fn, code in ((bad, 2), (bug, 3), (stop, 130)):
+        for debug in (False, True):
+            args = argparse.Namespace(run=fn, debug=debug, log_level="ERROR")
+            assert run_command(args) == code, (fn.__name__, debug)
     r = _run("loader-agent", "--log-level", "DEBUG", "simulate", "--help")
     assert r.returncode == 0
 
