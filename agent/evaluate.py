@@ -201,6 +201,16 @@ def _invented(c: Cycle, truth: list[dict]) -> bool:
     return False
 
 
+#: what the table's columns hold, printed under it
+TABLE_LEGEND = (
+    "short, long, cleaning, dormant: cycles identified (true cycles) of that kind; "
+    "detect: true cycles\n"
+    "found by an identified cycle of their kind (IoU >= 0.5); false: identified cycles "
+    "matching no\n"
+    "true one; load%: RMS error of the bucket load, % of max_load (- : no loading "
+    "cycle to score)")
+
+
 def format_table(scores: list[Score], total: Score, paper_loads: Score | None = None) -> str:
     head = (f"{'scenario':<28} {'short':>9} {'long':>9} {'cleaning':>9} {'dormant':>9} "
             f"{'detect':>7} {'false':>6} {'load%':>6}")
@@ -218,7 +228,7 @@ def format_table(scores: list[Score], total: Score, paper_loads: Score | None = 
     lines += [row(s) for s in scores]
     lines.append("-" * len(head))
     lines.append(row(total))
-    lines.append("")
+    lines += [TABLE_LEGEND, ""]
     lines.append(f"detection ratio      {total.detection():.1%} of {total.n_true()} true cycles "
                  f"(worst scenario {min(s.detection() for s in scores):.1%})")
     lines.append(f"false cycles         {total.false} ({total.false_rate():.1%} of true cycles); "

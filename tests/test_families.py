@@ -85,6 +85,9 @@ def test_simulate_writes_the_flags_and_evaluate_reports_them(tmp_path):
     stepwise = [r for r in truth if "stepwise_dump" in r.get("flags", ())]
     assert stepwise and all(r["kind"] == "cleaning" for r in stepwise)
     assert "quick_start" in truth[0].get("flags", ())
+    table = cli("evaluate", str(tmp_path))
+    from agent.evaluate import TABLE_LEGEND
+    assert TABLE_LEGEND in table and "identified (true cycles)" in table and "load%: RMS" in table
     out = json.loads(cli("evaluate", str(tmp_path), "--json"))
     assert out["flags"]["stepwise_dump"]["true"] == len(stepwise)
     assert out["flags"]["quick_start"]["true"] == 1

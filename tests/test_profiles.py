@@ -263,6 +263,12 @@ def test_representative_cycle_is_the_medoid(fleet_db):
     for j in range(3):
         lo, hi = np.percentile(x[:, j], [20, 80])
         assert lo <= chosen[j] <= hi, (j, chosen[j], med[j])
+    # a kind the customer has none of: the error names the kinds it has
+    with pytest.raises(ValueError, match=r"no long cycles of customer 'pit'; its cycles' "
+                                         r"kinds: cleaning \(\d+\), .*long_loading \(\d+\)"):
+        representative(lambda q: run_sql(str(path), q), "pit", "long")
+    with pytest.raises(ValueError, match="customer 'nobody' has no cycles"):
+        representative(lambda q: run_sql(str(path), q), "nobody", "long")
 
 
 def test_aemp_counters_are_cumulative(tmp_path):

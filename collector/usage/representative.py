@@ -16,6 +16,17 @@ __all__ = ["representative", "MAX_CANDIDATES"]
 MAX_CANDIDATES = 3000   # the medoid is O(n^2): a deterministic spread sample beyond this
 
 
+def _none_of(query: Callable[[str], wire.SqlResult], customer: str, kind: str) -> str:
+    """Why there is no cycle to pick, naming the kinds the customer's cycles have."""
+    esc = customer.replace("'", "''")
+    res = query("SELECT kind, count(*) FROM cycle_facts "
+                f"WHERE customer_id = '{esc}' GROUP BY 1 ORDER BY 1")
+    if res.error or not res.rows:
+        return f"customer {customer!r} has no cycles"
+    have = ", ".join(f"{k} ({n})" for k, n in res.rows)
+    return f"no {kind} cycles of customer {customer!r}; its cycles' kinds: {have}"
+
+
 def representative(query: Callable[[str], wire.SqlResult], customer: str, kind: str) -> dict:
     esc, kesc = customer.replace("'", "''"), kind.replace("'", "''")
     res = query("SELECT machine_id, seq, started_at, duration_s, distance, load, events "
@@ -25,7 +36,7 @@ def representative(query: Callable[[str], wire.SqlResult], customer: str, kind: 
         raise ValueError(res.error)
     rows: list[list[Any]] = res.rows
     if not rows:
-        raise ValueError(f"no {kind} cycles of customer {customer!r}")
+        raise ValueError(_none_of(query, customer, kind))
     if len(rows) > MAX_CANDIDATES:
         step = len(rows) / MAX_CANDIDATES
         rows = [rows[int(i * step)] for i in range(MAX_CANDIDATES)]
