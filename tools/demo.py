@@ -28,37 +28,24 @@ from collector.query.run import run_sql
 
 FLEET = [
     ("acme-quarry", Scenario("acme-1", "experienced", "shot_rock", "short", seed=1,
-                             machine_id="L120-ACME-1", operator_id="anna")),
+                             machine_id="L120-ACME-1", operator_id="anna", max_load=6.0)),
     ("acme-quarry", Scenario("acme-2", "beginner", "shot_rock", "short", seed=2,
-                             machine_id="L120-ACME-2", operator_id="bert")),
+                             machine_id="L120-ACME-2", operator_id="bert", max_load=6.0)),
     ("gravel-co", Scenario("gc-1", "intermediate", "gravel", "long", seed=3,
-                           machine_id="L90-GC-1", operator_id="carl")),
+                           machine_id="L90-GC-1", operator_id="carl", max_load=4.5)),
     ("gravel-co", Scenario("gc-2", "experienced", "gravel", "mixed", seed=4,
-                           machine_id="L90-GC-2", operator_id="dora")),
+                           machine_id="L90-GC-2", operator_id="dora", max_load=4.5)),
 ]
 
+#: the demo's table: machine_profile's own figures (the view every face reads), rounded
+#: for the screen; the names are the view's (docs/database.md)
 PROFILE_SQL = """
-WITH c AS (
-    SELECT customer_id, machine_id, kind, epoch(ended_at) - epoch(started_at) AS s,
-           load, fuel FROM cycles),
-span AS (
-    SELECT machine_id, (epoch(max(ended_at)) - epoch(min(started_at))) / 3600 AS hours
-    FROM cycles GROUP BY machine_id),
-m AS (
-    SELECT c.customer_id AS customer, c.machine_id AS machine, any_value(hours) AS h,
-           coalesce(sum(s) FILTER (kind = 'short_loading'), 0) / 36 AS short_s,
-           coalesce(sum(s) FILTER (kind = 'long_loading'), 0) / 36 AS long_s,
-           coalesce(sum(s) FILTER (kind = 'cleaning'), 0) / 36 AS clean_s,
-           coalesce(sum(s) FILTER (kind = 'dormant'), 0) / 36 AS dormant_s,
-           count(*) FILTER (kind LIKE '%loading') AS loads,
-           avg(load) AS bucket, sum(load) AS tonnes, sum(fuel) AS litres
-    FROM c JOIN span USING (machine_id) GROUP BY ALL)
-SELECT customer, machine, round(h, 2) AS h, round(short_s / h, 1) AS "short %",
-       round(long_s / h, 1) AS "long %", round(clean_s / h, 1) AS "clean %",
-       round(dormant_s / h, 1) AS "dormant %", round(loads / h, 1) AS "loads/h",
-       round(bucket, 2) AS "bucket t", round(tonnes / h, 1) AS "t/h",
-       round(tonnes / litres, 1) AS "t/l"
-FROM m ORDER BY customer, machine
+SELECT customer_id AS customer, machine_id AS machine, round(operating_h, 2) AS operating_h,
+       round(100 * short_share, 1) AS "short %", round(100 * long_share, 1) AS "long %",
+       round(100 * cleaning_share, 1) AS "cleaning %", round(100 * idle_share, 1) AS "idle %",
+       round(loads_per_h, 1) AS loads_per_h, round(load_mean, 2) AS load_mean,
+       round(tonnes_per_h, 1) AS tonnes_per_h, round(tonnes_per_l, 1) AS tonnes_per_l
+FROM machine_profile ORDER BY customer, machine
 """
 
 
