@@ -319,3 +319,34 @@ def test_liveliness_churn_is_coalesced(store):
     ing.on_presence(Sample("fleet/acme/P1/alive", "DELETE"))
     assert ing._side_items() == []            # within PRESENCE_EVERY of the last write
     assert len(ing._side_items(force=True)) == 1
+
+
+def test_a_forged_number_cannot_end_a_machines_sequence(store):
+    """Red team 3: one valid summary numbered 2^53 - 1 used to become the machine's
+    highest number, so every later fresh spool numbered past the bound and had all its
+    cycles quarantined. A summary may be at most SEQ_JUMP past the machine's highest
+    number (or a day-ahead epoch log's): the forged one is refused alone, the highest
+    number a hello reports stays the honest one, and a number just within is taken."""
+    def numbered(seq: int) -> wire.CycleSummary:
+        return msgspec.structs.replace(cycle(3), seq=seq)
+    key, two = "fleet/acme/P1/ingest", cycle(2)
+    assert ask(store, key, wire.IngestBatch(1, "acme", "P1", [cycle(0), cycle(1)])).stored == 2
+    now = time.time()
+    ceiling = wire.seq_ceiling(1, now)
+    assert wire.SEQ_JUMP < ceiling < wire.SEQ_SYNC_MAX
+    for seq in (wire.SEQ_MAX, wire.SEQ_SYNC_MAX, ceiling + 1000):
+        r = ask(store, key, wire.IngestBatch(1, "acme", "P1", [two, numbered(seq)]))
+        assert isinstance(r, wire.Ack) and [s for s, _ in r.rejected] == [seq], r
+        assert "the most this machine may number now" in r.rejected[0][1]
+    hello = ask(store, "fleet/acme/P1/hello", wire.Hello(5, "acme", "P1", "L", 5.0, "x"))
+    assert isinstance(hello, wire.Ack) and hello.max_seq == 2
+    r = ask(store, key, wire.IngestBatch(1, "acme", "P1", [numbered(ceiling - 10)]))
+    assert isinstance(r, wire.Ack) and r.stored == 1 and not r.rejected
+    assert store.machine_seq("P1") == ceiling - 10
+    # each accepted step moves the ceiling by at most SEQ_JUMP: a chain of forgeries
+    # needs about 2^20 messages (29 h at the rate limit) to reach SEQ_SYNC_MAX
+    held = ceiling - 10
+    far = ask(store, key, wire.IngestBatch(1, "acme", "P1", [numbered(held + wire.SEQ_JUMP + 1)]))
+    assert [s for s, _ in far.rejected] == [held + wire.SEQ_JUMP + 1]
+    edge = ask(store, key, wire.IngestBatch(1, "acme", "P1", [numbered(held + wire.SEQ_JUMP)]))
+    assert edge.stored == 1 and not edge.rejected

@@ -201,3 +201,42 @@ def test_a_spool_written_before_retention_still_opens(tmp_path):
     assert sp.pending(10) == [(0, b"\x01"), (1, b"\x02")] and not sp.synced()
     sp.ack([0])
     assert sp.acked_ranges() == [(0, 0)] and sp.next_seq() == 2
+
+
+def test_a_hostile_collectors_huge_number_moves_nothing(tmp_path, caplog):
+    """Red team 3: a plain-TCP "collector" answering a highest number of 2^62 made a
+    fresh spool number past the bound, so every cycle was quarantined. A claim past
+    SEQ_SYNC_MAX moves nothing and leaves a new spool unsynced (one error line); the
+    uplink does not report it synced, so replay numbers nothing. A spool synced before
+    keeps its numbering."""
+    import logging
+
+    from agent.delivery.uplink import Uplink
+    from shared import wire
+
+    class Link:
+        def __init__(self, max_seq):
+            self.max_seq = max_seq
+
+        def hello(self, msg):
+            return wire.Ack(wire.SCHEMA_VERSION, 0, 0, max_seq=self.max_seq, instance="i")
+
+    hello = wire.Hello(wire.SCHEMA_VERSION, "acme", "M1", "L", 5.0, "x")
+    sp = Spool(tmp_path / "new", "M1", "acme")
+    up = Uplink(sp, ["tcp/127.0.0.1:1"], hello)
+    up.link = Link(2**62)
+    with caplog.at_level(logging.ERROR, logger="agent.spool"):
+        assert up._hello()
+    assert not up.synced.is_set() and not sp.synced() and sp.next_seq() == 0
+    assert up.implausible_max == 2**62
+    assert [r.message for r in caplog.records if "2^62" in r.message or
+            str(2**62) in r.message] and len(caplog.records) == 1
+    up.link = Link(wire.SEQ_SYNC_MAX)                   # the bound itself is followed
+    assert up._hello() and up.synced.is_set() and sp.next_seq() == wire.SEQ_SYNC_MAX + 1
+    assert up.implausible_max is None
+    old = Spool(tmp_path / "old", "M1", "acme")
+    old.sync(41)
+    assert not old.sync(2**62) and old.next_seq() == 42 and old.synced()
+    with pytest.raises(SpoolError, match="sequence bound"):
+        old.register_log("huge", 0.0, block=2**53)
+    assert old.next_seq() == 42

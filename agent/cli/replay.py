@@ -144,8 +144,11 @@ def run(args: argparse.Namespace) -> int:
                            key if relative else None):
             if stop.is_set():
                 return 130
+            why = ("did not answer" if uplink.implausible_max is None else
+                   f"answered only with the implausible highest number "
+                   f"{uplink.implausible_max}")
             print(f"error: timed out after {args.timeout:g} s: the collector at "
-                  f"{', '.join(args.connect)} did not answer; nothing was identified or "
+                  f"{', '.join(args.connect)} {why}; nothing was identified or "
                   "spooled", file=sys.stderr)
             return EXIT_TIMEOUT
         first, start_time = register(spool, key, samples, proposed, uplink.known_logs,

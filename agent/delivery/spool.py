@@ -39,6 +39,7 @@ import threading
 import time
 from pathlib import Path
 
+from shared import wire
 from shared.errors import UsageError
 
 __all__ = ["Spool", "SpoolError"]
@@ -162,6 +163,7 @@ class Spool:
                 return int(row[0]), float(row[1])
             if first is None:
                 first = self.next_seq()
+            self._room(first, block)
             self._db.execute("INSERT INTO logs VALUES (?, ?, ?, NULL, ?)",
                              (log_key, first, start_time, 0 if report else 1))
             self._set("next_seq", str(max(self.next_seq(), first + block)))
@@ -200,10 +202,17 @@ class Spool:
                 self._set("next_seq", str(int(first) + n_cycles))
                 self._set("reserved_by", "")
 
+    def _room(self, first: int, n: int) -> None:
+        """SpoolError unless numbers first .. first + n - 1 are within the wire's bound."""
+        if first < 0 or first + n - 1 > wire.SEQ_MAX:
+            raise SpoolError(f"{self.dir}: numbers {first} .. {first + n - 1} would pass "
+                             f"the sequence bound {wire.SEQ_MAX} (docs/wire.md)")
+
     def allocate(self, n: int = 1) -> int:
         """Reserve n sequence numbers for live operation; returns the first."""
         with self._tx():
             first = self.next_seq()
+            self._room(first, n)
             self._set("next_seq", str(first + n))
             self._set("reserved_by", "")
             return first
@@ -293,7 +302,17 @@ class Spool:
 
     def sync(self, collector_max_seq: int) -> bool:
         """The collector holds numbers up to ``collector_max_seq`` for this machine:
-        number after it from now on. True when that moved the next number up."""
+        number after it from now on. True when that moved the next number up. A claim
+        past SEQ_SYNC_MAX (a hostile collector, or a forged summary there) moves
+        nothing and leaves a spool that never synced unsynced, numbering nothing: an
+        error line says so (docs/wire.md#sequence-numbers)."""
+        if collector_max_seq > wire.SEQ_SYNC_MAX:
+            log.error("the collector claims this machine's highest sequence number is %d, "
+                      "past %d: not numbering after it (%s)", collector_max_seq,
+                      wire.SEQ_SYNC_MAX, "keeping this spool's numbering" if self.synced()
+                      else "this new spool numbers nothing until a collector answers "
+                           "with a plausible number")
+            return False
         with self._tx():
             moved = collector_max_seq + 1 > self.next_seq()
             if moved:

@@ -76,6 +76,8 @@ class Uplink(threading.Thread):
         self.synced = threading.Event()   # the collector told where the sequence stands
         #: the start time of each log the hello asked of (hello.ask) that the collector knows
         self.known_logs: dict[str, float] = {}
+        #: the last hello's max_seq when implausible (past wire.SEQ_SYNC_MAX), else None
+        self.implausible_max: int | None = None
         self._instance = ""
 
     @property
@@ -149,6 +151,7 @@ class Uplink(threading.Thread):
         if ack is None:
             return False
         self.spool.sync(ack.max_seq)
+        self.implausible_max = ack.max_seq if ack.max_seq > wire.SEQ_SYNC_MAX else None
         if ack.missing:
             n = self.spool.resend([(int(a), int(b)) for a, b in ack.missing])
             if n:
@@ -162,7 +165,8 @@ class Uplink(threading.Thread):
                 self._wake.set()
         self._instance = ack.instance
         self.known_logs = {str(k): float(t) for k, t in ack.logs}
-        self.synced.set()
+        if self.spool.synced():      # not after an implausible max_seq (Spool.sync)
+            self.synced.set()
         return True
 
     def _readable(self, items: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:

@@ -245,7 +245,7 @@ class Ingestor(threading.Thread):
         elif isinstance(msg, wire.Hello):
             self._stage_hello(plan.query, msg, txn, now)
         else:
-            self._stage_batch(plan, msg, txn)
+            self._stage_batch(plan, msg, txn, now)
 
     def _stage_hello(self, query: Any, msg: wire.Hello, txn: _Txn, now: float) -> None:
         st = self.store
@@ -259,8 +259,8 @@ class Ingestor(threading.Thread):
             missing=st.missing(msg.machine, acked), instance=st.instance,
             logs=st.replayed_logs(msg.machine, list(msg.ask)))))
 
-    @staticmethod
-    def _stage_batch(plan: Plan, msg: wire.IngestBatch, txn: _Txn) -> None:
+    def _stage_batch(self, plan: Plan, msg: wire.IngestBatch, txn: _Txn, now: float) -> None:
+        self._refuse_far_numbers(plan, msg.machine, now)
         for c, why in plan.bad:
             txn.rejects.append((plan.key, f"seq {c.seq}: {why}", _one(msg, [c], [])))
         for h, why in plan.bad_ops:
@@ -273,6 +273,21 @@ class Ingestor(threading.Thread):
             txn.logs.setdefault((msg.machine, key), start)
         txn.replies.append((plan.query, (first, len(txn.rows),
                                          [(c.seq, why) for c, why in plan.bad])))
+
+    def _refuse_far_numbers(self, plan: Plan, machine: str, now: float) -> None:
+        """Move the summaries numbered more than SEQ_JUMP past the machine's highest
+        number (as committed: a batch cannot build on one of the same transaction) from
+        ``plan.good`` to ``plan.bad``. The database is asked only when a number lies
+        past the ceiling of a machine with no number yet, which honest batches never do."""
+        if not plan.good or max(c.seq for c in plan.good) <= wire.seq_ceiling(-1, now):
+            return
+        ceiling = wire.seq_ceiling(self.store.machine_seq(machine), now)
+        far = [c for c in plan.good if c.seq > ceiling]
+        if far:
+            plan.good = [c for c in plan.good if c.seq <= ceiling]
+            plan.bad += [(c, f"seq {c.seq} past {ceiling}, the most this machine may "
+                             f"number now ({wire.SEQ_JUMP} past its highest number)")
+                         for c in far]
 
     def _acknowledge(self, txn: _Txn, status: list[str]) -> None:
         """Reply to every query of a committed transaction."""
