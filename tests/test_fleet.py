@@ -4,9 +4,11 @@ by killing them: everything arrives exactly once."""
 from __future__ import annotations
 
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import pytest
 import zenoh
 
@@ -404,7 +406,9 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
     q = ("SELECT count(*), epoch(min(started_at)), epoch(max(ended_at)) FROM cycles "
          "WHERE machine_id = 'R1'")
     stored = sql(db, q)[0]
-    assert stored[0] == n and before <= stored[1] - first.start <= time.time()
+    last = float(read_log(log).t[-1])        # the log ends at the moment of the replay
+    assert stored[0] == n and before <= stored[1] - first.start + last <= time.time()
+    assert stored[2] <= time.time()
     hours = sql(db, "SELECT count(*), sum(logged_s) FROM operating")[0]
     time.sleep(1.5)                                 # a later replay starts at another time
     for k, extra in enumerate(([], ["--start-time", "2026-03-01T08:00:00Z"])):
@@ -419,6 +423,47 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
     b = procs.replay(other, oprof, "acme", port, tmp_path / "new0", "--timeout", "60")
     assert b.wait(90) == 0, b.log_path.read_text()
     assert sql(db, "SELECT count(*), count(DISTINCT seq) FROM cycles") == [[n + m, n + m]]
+
+
+def test_a_long_relative_log_lands_before_the_replay_not_after():
+    """Red team 3: a 64-hour log replayed without --start-time began at the replay's
+    moment, so its cycles after now + 1 day (3,195 of 5,406) were refused and
+    quarantined. Without --start-time the last sample lies at the replay's moment, so
+    every time of the log passes the collector's check; a --start-time that places it
+    past now + 1 day, or before 2000, is refused with one line."""
+    from agent.cli.replay import placed_start
+    from shared.errors import UsageError
+    from tests.conftest import build
+    hours = 64
+    s = build(np.arange(0.0, hours * 3600.0 + 0.05, 0.1))
+    now = time.time()
+    start = placed_start(s, None, now)
+    assert start + float(s.t[-1]) == pytest.approx(now) and start + float(s.t[-1]) <= now
+    late = wire.CycleSummary(0, "short_loading", start + float(s.t[-1]) - 30,
+                             start + float(s.t[-1]), "flbfub", 2.0, 5.0, 0.1)
+    assert wire.check_summary(late, now) is None
+    ahead = datetime.fromtimestamp(now, UTC).isoformat()      # 64 h from now: refused
+    with pytest.raises(UsageError, match="outside 2000-01-01 .. now . 1 day"):
+        placed_start(s, ahead, now)
+    with pytest.raises(UsageError, match="--start-time 1999"):
+        placed_start(s, "1999-12-31T23:00:00Z", now)
+    fine = now - hours * 3600 + 3600                                # ends an hour ahead
+    assert placed_start(s, datetime.fromtimestamp(fine, UTC).isoformat(), now) == \
+        pytest.approx(fine)
+
+
+def test_a_kept_start_in_the_future_is_named_once(caplog):
+    import logging
+
+    from agent.cli.replay import warn_future_tail
+    from tests.conftest import build
+    s = build(np.arange(0.0, 64 * 3600.0, 1.0))
+    now = time.time()
+    with caplog.at_level(logging.WARNING, logger="agent.replay"):
+        warn_future_tail(s, now - 64 * 3600.0, now)
+        assert not caplog.records
+        warn_future_tail(s, now, now)              # as a replay before this release placed it
+    assert len(caplog.records) == 1 and "quarantine --release" in caplog.records[0].message
 
 
 def test_a_collector_that_cannot_listen_leaves_no_database_behind(procs, tmp_path):

@@ -27,6 +27,8 @@ from agent.delivery.spool import Spool
 from agent.delivery.uplink import Uplink
 from agent.identifier import Identifier
 from agent.operating import OperatingMeter
+from shared import wire
+from shared.errors import UsageError
 from shared.ids import ID_RULE
 from shared.profile import load_profile
 from shared.signals import EPOCH_THRESHOLD, Samples
@@ -39,7 +41,8 @@ once the collector has acknowledged all of them as committed. The collector may 
 down at the start or restart meanwhile: the replay waits and resends. Replaying the
 same log again (same spool) gives its cycles the same sequence numbers: no new rows.
 The log's operating hours (per UTC hour: time logged, engine running, fuel) go along,
-keyed by the log's content, so they too are stored once.
+keyed by the log's content, so they too are stored once. A log in relative time ends
+at the moment it is first replayed, unless --start-time places it.
 
 example:
   loader-agent replay shift.csv --machine m.toml --customer acme \\
@@ -69,8 +72,9 @@ def add_parser(sub) -> None:
     p.add_argument("log", help="sensor log, .csv or .parquet")
     add_fleet_options(p)
     p.add_argument("--start-time", help="ISO 8601 time of t = 0 for a log with relative time "
-                                        "(default: when the replay first ran; a log the "
-                                        "collector has from another spool keeps its start)")
+                                        "(default: the log's last sample at the moment the "
+                                        "replay first ran; a log the collector has from "
+                                        "another spool keeps its start)")
     from agent.cli.identify import add_can_options
     add_can_options(p)
     p.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
@@ -118,6 +122,43 @@ def parse_time(text: str | None) -> float:
     return dt.timestamp()
 
 
+def placed_start(samples: Samples, text: str | None, now: float) -> float:
+    """The time of t = 0 for a log in relative time: ``--start-time`` (``text``), or
+    without it ``now`` less the last sample's t, so the log ends at the moment it is
+    replayed and none of its cycles lies ahead (the collector refuses those more than a
+    day ahead). UsageError when --start-time places a sample before 2000-01-01 or past
+    now + 1 day, the times a summary may have."""
+    last = float(samples.t[-1])
+    if text is None:
+        return now - last
+    start = parse_time(text)
+    first_at, last_at = start + float(samples.t[0]), start + last
+    if first_at < wire.EPOCH_MIN or last_at > now + 86400.0:
+        raise UsageError(
+            f"--start-time {text}: places the log at {_iso(first_at)} .. {_iso(last_at)}, "
+            "outside 2000-01-01 .. now + 1 day, where the collector refuses cycles "
+            "(without --start-time the log ends now)")
+    return start
+
+
+def warn_future_tail(samples: Samples, start: float, now: float) -> None:
+    """One line when the start this log keeps (first replayed with it, before a replay
+    without --start-time ended the log at its moment) puts samples past now + 1 day."""
+    if start + float(samples.t[-1]) > now + 86400.0:
+        log.warning("this log keeps the start time %s it was first replayed with: its "
+                    "cycles after %s lie more than a day ahead and the collector refuses "
+                    "them; they wait in the spool's quarantine (`loader-agent quarantine "
+                    "--release` once their time has come)", _iso(start),
+                    _iso(now + 86400.0))
+
+
+def _iso(t: float) -> str:
+    try:
+        return datetime.fromtimestamp(t, UTC).isoformat(timespec="seconds")
+    except (OverflowError, OSError, ValueError):
+        return f"{t:g} s"
+
+
 def fleet_settings(args: argparse.Namespace) -> FleetSettings:
     """The fleet options (add_fleet_options) as delivery settings."""
     return FleetSettings(customer=args.customer, connect=args.connect, spool=args.spool,
@@ -135,7 +176,8 @@ def run(args: argparse.Namespace) -> int:
     samples = load_samples(args)
     key = log_key(path)
     relative = float(samples.t[0]) <= EPOCH_THRESHOLD
-    proposed = parse_time(args.start_time)
+    now = time.time()
+    proposed = placed_start(samples, args.start_time, now) if relative else now
     with delivering(fleet_settings(args), profile,
                     [(key, proposed)] if relative else None) as (spool, uplink, stop):
         deadline = None if args.timeout is None else time.monotonic() + args.timeout
@@ -154,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
         first, start_time = register(spool, key, samples, proposed, uplink.known_logs,
                                      proposed if args.start_time else None)
         offset = start_time if relative else 0.0
+        if relative:
+            warn_future_tail(samples, start_time, time.time())
         spooled = spool_log(samples, Identifier(profile, patterns), spool, uplink, stop,
                             first, offset, key)
         if spooled is None:
