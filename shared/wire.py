@@ -27,8 +27,7 @@ __all__ = ["SCHEMA_VERSION", "MIN_VERSION", "MAX_ACCEPTED", "CycleSummary", "Ing
            "OperatingHour", "check_operating", "check_hello", "SEQ_MAX", "EDITS_MAX",
            "Hello", "Ack", "Nack", "Status", "SqlQuery", "SqlResult", "CycleRequest",
            "CycleSignals", "Message", "Encodable", "encode", "decode", "decode_as", "keys",
-           "WireError", "LOGS_MAX", "LOG_KEY_MAX", "EPOCH_MIN", "SEQ_JUMP", "SEQ_SYNC_MAX",
-           "seq_ceiling"]
+           "WireError", "LOGS_MAX", "LOG_KEY_MAX", "EPOCH_MIN"]
 
 #: 2: IngestBatch.operating; 3: Hello.acked, Ack.max_seq/missing/conflicts/instance;
 #: 4: CycleSummary.load_sd; 5: IngestBatch.logs, Hello.ask/claim, Ack.logs
@@ -241,15 +240,6 @@ def _tag(kind: type[msgspec.Struct]) -> str:
 #: are exact in JSON (2**53 - 1); edits are per cycle; distance is the loaded distance
 #: in metres (signed: reversing); load in tonnes; fuel in litres per cycle.
 SEQ_MAX = 2**53 - 1
-#: Room for the numbering (docs/wire.md#sequence-numbers). A summary may be numbered at
-#: most SEQ_JUMP past the higher of its machine's highest number and the numbering of an
-#: epoch-time log starting a day ahead (tenths of a second): an honest spool is never
-#: further ahead than the cycles and one log's samples it numbered offline, and one
-#: forged summary moves the machine's highest number by at most this. An agent numbers
-#: after a collector's highest number only up to SEQ_SYNC_MAX, so half the range stays
-#: in reserve whatever a collector claims.
-SEQ_JUMP = 2**32
-SEQ_SYNC_MAX = 2**52 - 1
 EDITS_MAX = 10_000
 DISTANCE_MAX = 10_000.0
 LOAD_MAX = 200.0
@@ -269,14 +259,6 @@ LOGS_MAX, LOG_KEY_MAX, EPOCH_MIN = 16, 64, 946684800
 
 def _int_in(x: object, lo: int, hi: int) -> bool:
     return type(x) is int and lo <= x <= hi
-
-
-def seq_ceiling(held: int, now: float) -> int:
-    """The highest number a summary of a machine whose highest number is ``held`` (-1:
-    none) may have at ``now`` (Unix s): SEQ_JUMP past the higher of ``held`` and the
-    number an epoch-time log starting a day ahead gets, never past SEQ_MAX."""
-    epoch = int(math.floor((now + 86400.0) * 10))
-    return min(max(held, epoch) + SEQ_JUMP, SEQ_MAX)
 
 
 def _text_ok(x: str, most: int) -> bool:

@@ -466,6 +466,39 @@ def test_a_kept_start_in_the_future_is_named_once(caplog):
     assert len(caplog.records) == 1 and "quarantine --release" in caplog.records[0].message
 
 
+def test_released_summaries_are_stored_once(procs, tmp_path):
+    """The way back from quarantine, end to end: summaries quarantined in a spool (as the
+    tail of a log placed a day ahead was) and released with `loader-agent quarantine
+    --release` are sent by the next replay through that spool and stored once; a second
+    release and replay add nothing."""
+    import subprocess
+
+    from tests.fleet import PY
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "rel", "Q1", 600, 47, "short")
+    spool = tmp_path / "s"
+    assert procs.replay(log, prof, "acme", port, spool, "--timeout", "60").wait(90) == 0
+    sp = Spool(spool, "Q1", "acme")
+    first, now = sp.allocate(3), time.time()
+    held = [(first + k, wire.encode(wire.CycleSummary(
+        first + k, "short_loading", now - 7200 + 40 * k, now - 7170 + 40 * k, "flbfub", 2.0,
+        5.0, 0.1))) for k in range(3)]
+    sp.put(held)
+    for seq, _ in held:
+        sp.quarantine(seq, "refused by the collector: start outside 2000-01-01 .. now + 1 day")
+    sp.close()
+    for k in range(2):
+        r = subprocess.run([PY, "-m", "agent.cli.main", "quarantine", "--spool", str(spool),
+                            "--release"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and r.stdout.startswith(f"released {3 - 3 * k} "), r
+        again = procs.replay(log, prof, "acme", port, spool, "--timeout", "60")
+        assert again.wait(90) == 0, again.log_path.read_text()
+        assert count(db, "Q1") == n + 3
+    assert sql(db, "SELECT count(*) FROM cycles WHERE machine_id = 'Q1' AND seq >= "
+                   f"{first}") == [[3]]
+
+
 def test_a_collector_that_cannot_listen_leaves_no_database_behind(procs, tmp_path):
     """The port taken: serve exits 2 with one line saying so, and a database it was to
     create is not left behind empty (one that existed is kept as it was)."""

@@ -10,7 +10,7 @@ import msgspec
 import pytest
 
 from collector.store.db import Store
-from shared import wire
+from shared import seqnum, wire
 from tests.fleet import free_port, sql
 from tests.test_rules import FakeQuery, ask, cycle
 
@@ -332,9 +332,9 @@ def test_a_forged_number_cannot_end_a_machines_sequence(store):
     key, two = "fleet/acme/P1/ingest", cycle(2)
     assert ask(store, key, wire.IngestBatch(1, "acme", "P1", [cycle(0), cycle(1)])).stored == 2
     now = time.time()
-    ceiling = wire.seq_ceiling(1, now)
-    assert wire.SEQ_JUMP < ceiling < wire.SEQ_SYNC_MAX
-    for seq in (wire.SEQ_MAX, wire.SEQ_SYNC_MAX, ceiling + 1000):
+    ceiling = seqnum.seq_ceiling(1, now)
+    assert seqnum.SEQ_JUMP < ceiling < seqnum.SEQ_SYNC_MAX
+    for seq in (wire.SEQ_MAX, seqnum.SEQ_SYNC_MAX, ceiling + 1000):
         r = ask(store, key, wire.IngestBatch(1, "acme", "P1", [two, numbered(seq)]))
         assert isinstance(r, wire.Ack) and [s for s, _ in r.rejected] == [seq], r
         assert "the most this machine may number now" in r.rejected[0][1]
@@ -346,7 +346,8 @@ def test_a_forged_number_cannot_end_a_machines_sequence(store):
     # each accepted step moves the ceiling by at most SEQ_JUMP: a chain of forgeries
     # needs about 2^20 messages (29 h at the rate limit) to reach SEQ_SYNC_MAX
     held = ceiling - 10
-    far = ask(store, key, wire.IngestBatch(1, "acme", "P1", [numbered(held + wire.SEQ_JUMP + 1)]))
-    assert [s for s, _ in far.rejected] == [held + wire.SEQ_JUMP + 1]
-    edge = ask(store, key, wire.IngestBatch(1, "acme", "P1", [numbered(held + wire.SEQ_JUMP)]))
+    jump = seqnum.SEQ_JUMP
+    far = ask(store, key, wire.IngestBatch(1, "acme", "P1", [numbered(held + jump + 1)]))
+    assert [s for s, _ in far.rejected] == [held + jump + 1]
+    edge = ask(store, key, wire.IngestBatch(1, "acme", "P1", [numbered(held + jump)]))
     assert edge.stored == 1 and not edge.rejected

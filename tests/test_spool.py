@@ -212,7 +212,7 @@ def test_a_hostile_collectors_huge_number_moves_nothing(tmp_path, caplog):
     import logging
 
     from agent.delivery.uplink import Uplink
-    from shared import wire
+    from shared import seqnum, wire
 
     class Link:
         def __init__(self, max_seq):
@@ -231,8 +231,8 @@ def test_a_hostile_collectors_huge_number_moves_nothing(tmp_path, caplog):
     assert up.implausible_max == 2**62
     assert [r.message for r in caplog.records if "2^62" in r.message or
             str(2**62) in r.message] and len(caplog.records) == 1
-    up.link = Link(wire.SEQ_SYNC_MAX)                   # the bound itself is followed
-    assert up._hello() and up.synced.is_set() and sp.next_seq() == wire.SEQ_SYNC_MAX + 1
+    up.link = Link(seqnum.SEQ_SYNC_MAX)                   # the bound itself is followed
+    assert up._hello() and up.synced.is_set() and sp.next_seq() == seqnum.SEQ_SYNC_MAX + 1
     assert up.implausible_max is None
     old = Spool(tmp_path / "old", "M1", "acme")
     old.sync(41)
@@ -240,3 +240,48 @@ def test_a_hostile_collectors_huge_number_moves_nothing(tmp_path, caplog):
     with pytest.raises(SpoolError, match="sequence bound"):
         old.register_log("huge", 0.0, block=2**53)
     assert old.next_seq() == 42
+
+
+def test_quarantine_has_a_way_back(tmp_path, capsys):
+    """Red team 3: quarantine had no way back. `loader-agent quarantine` lists a spool's
+    quarantined summaries with whether each would pass now; --release puts those back in
+    the outbox, unsent, once: a second release adds nothing. One still a day ahead, one
+    unreadable and one whose number the outbox holds with other content stay."""
+    import time
+
+    from agent.cli.main import main
+    from shared import wire
+    now = time.time()
+
+    def summary(seq, start):
+        return wire.encode(wire.CycleSummary(seq, "short_loading", start, start + 30,
+                                             "flbfub", 2.0, 5.0, 0.1))
+    sp = Spool(tmp_path, "M1", "acme")
+    sp.put([(0, summary(0, now - 600)), (1, summary(1, now + 3 * 86400)), (2, b"\xc1"),
+            (3, summary(3, now - 500)), (4, summary(4, now - 400))])
+    for seq in (0, 1, 2, 3):
+        sp.quarantine(seq, "refused by the collector: start outside 2000-01-01 .. now + 1 day")
+    sp.put([(3, summary(3, now - 450))])           # the number was used again meanwhile
+    sp.ack([4])
+    assert [s for s, _ in sp.pending(10)] == [3]
+    sp.close()
+    assert main(["quarantine", "--spool", str(tmp_path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "seq\tquarantined_at\tnow\treason" and len(out) == 6
+    assert out[1].split("\t")[2] == "passes" and "outside" in out[2].split("\t")[2]
+    assert "unreadable" in out[3] and out[-1].startswith("4 quarantined") and " 2 would" in out[-1]
+    assert main(["quarantine", "--spool", str(tmp_path), "--release"]) == 0
+    said = capsys.readouterr().out
+    assert said.startswith("released 1 summaries") and "3 stay" in said
+    assert "seq 3: the outbox holds another summary" in said
+    sp = Spool(tmp_path, "M1", "acme")
+    assert [s for s, _ in sp.pending(10)] == [0, 3]
+    assert sorted(q for q, _ in sp.quarantined()) == [1, 2, 3]
+    sp.close()
+    assert main(["quarantine", "--spool", str(tmp_path), "--release"]) == 0
+    assert capsys.readouterr().out.startswith("released 0 summaries")
+    sp = Spool(tmp_path, "M1", "acme")
+    assert [s for s, _ in sp.pending(10)] == [0, 3] and sp.acked_ranges() == [(4, 4)]
+    sp.close()
+    assert main(["quarantine", "--spool", str(tmp_path / "none")]) == 2
+    assert capsys.readouterr().err.startswith("error: ") and not (tmp_path / "none").exists()

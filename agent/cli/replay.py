@@ -54,7 +54,7 @@ Acknowledged summaries stay in the spool for --retain-days: a collector that los
 them (restored from a backup, WAL cut short) gets them again at the next hello. A
 summary that cannot be read back or that the collector refuses for good (implausible,
 or its number holds another cycle there) is quarantined in the spool with its reason
-and never blocks the others.
+and never blocks the others (`loader-agent quarantine` lists them and puts them back).
 
 exit status: 0 all acknowledged; 2 bad input; 4 --timeout ran out (the unsent
 summaries stay in the spool for the next run); 5 all delivered but some summaries

@@ -207,7 +207,8 @@ def report_quarantine(spool: Spool, before: int) -> int:
         shown = "; ".join(f"seq {q}: {why}" for q, why in new[:5])
         more = f" (and {len(new) - 5} more)" if len(new) > 5 else ""
         print(f"error: {len(new)} summaries could not be delivered and are quarantined in "
-              f"the spool {spool.dir}: {shown}{more}", file=sys.stderr)
+              f"the spool {spool.dir}: {shown}{more}; once the cause is fixed, `loader-agent "
+              f"quarantine --spool {spool.dir} --release` puts them back", file=sys.stderr)
     return len(new)
 
 

@@ -39,7 +39,8 @@ import threading
 import time
 from pathlib import Path
 
-from shared import wire
+from agent.delivery.quarantine import QuarantineWrites
+from shared import seqnum, wire
 from shared.errors import UsageError
 
 __all__ = ["Spool", "SpoolError"]
@@ -75,7 +76,27 @@ class SpoolError(UsageError):
     """A spool that cannot be used (wrong machine, unreadable)."""
 
 
-class Spool:
+class Spool(QuarantineWrites):
+    @classmethod
+    def existing(cls, directory: str | Path) -> Spool:
+        """The spool in ``directory``, whichever machine's; SpoolError when there is
+        none (nothing is created)."""
+        path = Path(directory) / "spool.sqlite3"
+        if not path.is_file():
+            raise SpoolError(f"{directory}: no spool here (no spool.sqlite3)")
+        try:
+            con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+            try:
+                meta = dict(con.execute("SELECT key, value FROM meta WHERE key IN "
+                                        "('machine', 'customer')").fetchall())
+            finally:
+                con.close()
+        except sqlite3.Error as e:
+            raise SpoolError(f"{directory}: cannot read the spool: {e}") from None
+        if "machine" not in meta or "customer" not in meta:
+            raise SpoolError(f"{directory}: the spool names no machine")
+        return cls(directory, meta["machine"], meta["customer"])
+
     def __init__(self, directory: str | Path, machine: str, customer: str,
                  max_rows: int = 2_000_000, retain_days: float = 7.0,
                  retain_max: int = 200_000) -> None:
@@ -306,10 +327,10 @@ class Spool:
         past SEQ_SYNC_MAX (a hostile collector, or a forged summary there) moves
         nothing and leaves a spool that never synced unsynced, numbering nothing: an
         error line says so (docs/wire.md#sequence-numbers)."""
-        if collector_max_seq > wire.SEQ_SYNC_MAX:
+        if collector_max_seq > seqnum.SEQ_SYNC_MAX:
             log.error("the collector claims this machine's highest sequence number is %d, "
                       "past %d: not numbering after it (%s)", collector_max_seq,
-                      wire.SEQ_SYNC_MAX, "keeping this spool's numbering" if self.synced()
+                      seqnum.SEQ_SYNC_MAX, "keeping this spool's numbering" if self.synced()
                       else "this new spool numbers nothing until a collector answers "
                            "with a plausible number")
             return False
@@ -323,22 +344,6 @@ class Spool:
             log.info("the collector holds this machine's cycles up to seq %d: numbering "
                      "from %d", collector_max_seq, collector_max_seq + 1)
         return moved
-
-    # -- quarantine ------------------------------------------------------------------------
-    def quarantine(self, seq: int, reason: str) -> None:
-        """Move an unsendable summary out of the outbox, with why."""
-        with self._tx():
-            row = self._db.execute("SELECT payload FROM outbox WHERE seq = ?",
-                                   (seq,)).fetchone()
-            self._db.execute("DELETE FROM outbox WHERE seq = ?", (seq,))
-            self._db.execute("INSERT INTO quarantine VALUES (?, ?, ?, ?)",
-                             (seq, row[0] if row else None, reason, time.time()))
-
-    def quarantined(self) -> list[tuple[int, str]]:
-        """(seq, reason) of every quarantined summary, oldest first."""
-        with self._lock:
-            return [(int(a), b) for a, b in self._db.execute(
-                "SELECT seq, reason FROM quarantine ORDER BY rowid")]
 
     # -- operating hours -------------------------------------------------------------------
     def put_operating(self, source: str, rows: list[tuple[int, float, float, float]]) -> None:

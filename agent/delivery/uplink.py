@@ -26,7 +26,7 @@ import msgspec
 
 from agent.delivery.link import Link, SendResult
 from agent.delivery.spool import Spool
-from shared import wire
+from shared import seqnum, wire
 
 __all__ = ["Uplink"]
 
@@ -76,7 +76,7 @@ class Uplink(threading.Thread):
         self.synced = threading.Event()   # the collector told where the sequence stands
         #: the start time of each log the hello asked of (hello.ask) that the collector knows
         self.known_logs: dict[str, float] = {}
-        #: the last hello's max_seq when implausible (past wire.SEQ_SYNC_MAX), else None
+        #: the last hello's max_seq when implausible (past seqnum.SEQ_SYNC_MAX), else None
         self.implausible_max: int | None = None
         self._instance = ""
 
@@ -151,7 +151,7 @@ class Uplink(threading.Thread):
         if ack is None:
             return False
         self.spool.sync(ack.max_seq)
-        self.implausible_max = ack.max_seq if ack.max_seq > wire.SEQ_SYNC_MAX else None
+        self.implausible_max = ack.max_seq if ack.max_seq > seqnum.SEQ_SYNC_MAX else None
         if ack.missing:
             n = self.spool.resend([(int(a), int(b)) for a, b in ack.missing])
             if n:

@@ -30,7 +30,7 @@ from collector.ingest.ratelimit import MAX_SOURCES, RATE_BYTES, RATE_PER_S, Rate
 from collector.store.cycles import Row
 from collector.store.db import Store
 from collector.store.rejects import Payload
-from shared import wire
+from shared import seqnum, wire
 
 __all__ = ["Ingestor", "Item"]
 
@@ -279,14 +279,14 @@ class Ingestor(threading.Thread):
         number (as committed: a batch cannot build on one of the same transaction) from
         ``plan.good`` to ``plan.bad``. The database is asked only when a number lies
         past the ceiling of a machine with no number yet, which honest batches never do."""
-        if not plan.good or max(c.seq for c in plan.good) <= wire.seq_ceiling(-1, now):
+        if not plan.good or max(c.seq for c in plan.good) <= seqnum.seq_ceiling(-1, now):
             return
-        ceiling = wire.seq_ceiling(self.store.machine_seq(machine), now)
+        ceiling = seqnum.seq_ceiling(self.store.machine_seq(machine), now)
         far = [c for c in plan.good if c.seq > ceiling]
         if far:
             plan.good = [c for c in plan.good if c.seq <= ceiling]
             plan.bad += [(c, f"seq {c.seq} past {ceiling}, the most this machine may "
-                             f"number now ({wire.SEQ_JUMP} past its highest number)")
+                             f"number now ({seqnum.SEQ_JUMP} past its highest number)")
                          for c in far]
 
     def _acknowledge(self, txn: _Txn, status: list[str]) -> None:
