@@ -16,10 +16,13 @@ import math
 
 from shared.wire import SEQ_MAX
 
-__all__ = ["SEQ_JUMP", "SEQ_SYNC_MAX", "seq_ceiling"]
+__all__ = ["SEQ_JUMP", "SEQ_SYNC_MAX", "seq_ceiling", "PAST_CEILING"]
 
 SEQ_JUMP = 2**32
 SEQ_SYNC_MAX = 2**52 - 1
+#: the words of the collector's refusal of a summary past the ceiling (an agent that
+#: releases it from quarantine gives it a new number)
+PAST_CEILING = "the most this machine may number now"
 
 
 def seq_ceiling(held: int, now: float) -> int:

@@ -117,3 +117,15 @@ def test_a_resent_cycle_is_a_duplicate_after_a_restart(tmp_path):
         assert st._run("SELECT count(*) FROM quarantine") == [(0,)]
     finally:
         st.close()
+
+
+def test_a_cycle_beside_its_conflicting_old_number_is_stored(st):
+    """A cycle the agent had quarantined (its number held another cycle here) and released
+    under a new number, sent in one batch beside its old number again (a replay of its
+    log): the old number is a conflict, and the new one must not count as a duplicate of
+    it, which would leave the cycle stored nowhere."""
+    put(st, S(0, 0))
+    assert put(st, S(0, 300), S(9, 300)) == ["conflict", "new"]
+    assert st._run("SELECT seq, epoch(started_at) - ? FROM cycles ORDER BY seq", [T0]) == [
+        (0, 0.0), (9, 300.0)]
+    assert put(st, S(0, 300), S(9, 300)) == ["duplicate", "duplicate"]   # held now

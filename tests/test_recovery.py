@@ -103,6 +103,20 @@ def test_a_number_holding_another_cycle_is_quarantined_not_dropped(procs, tmp_pa
         assert (r["start"], r["events"]) != (s["start"], s["events"])
     held = Spool(tmp_path / "s2", "M", "acme").quarantined()
     assert [s for s, _ in held] == list(range(clash))
+    # the way back: released, the clashing cycles get numbers after the collector's
+    # highest at the next hello; a replay of B again through that spool stores them, once
+    import subprocess
+
+    from tests.fleet import PY
+    for k in range(2):
+        r = subprocess.run([PY, "-m", "agent.cli.main", "quarantine", "--spool",
+                            str(tmp_path / "s2"), "--release"], capture_output=True,
+                           text=True, timeout=60)
+        assert r.returncode == 0 and r.stdout.startswith(f"released {clash * (1 - k)} "), r
+        rc, out = _replay(procs, lb, pa, port, tmp_path / "s2")
+        assert rc == 0, out
+        assert _seqs(db, "M")[::4] == [na + nb, na + nb]     # rows, distinct cycles
+    assert Spool(tmp_path / "s2", "M", "acme").quarantined() == []
 
 
 def test_a_collector_restored_from_a_backup_gets_the_lost_rows_again(procs, tmp_path, logs):

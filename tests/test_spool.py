@@ -245,11 +245,14 @@ def test_a_hostile_collectors_huge_number_moves_nothing(tmp_path, caplog):
 def test_quarantine_has_a_way_back(tmp_path, capsys):
     """Red team 3: quarantine had no way back. `loader-agent quarantine` lists a spool's
     quarantined summaries with whether each would pass now; --release puts those back in
-    the outbox, unsent, once: a second release adds nothing. One still a day ahead, one
-    unreadable and one whose number the outbox holds with other content stay."""
+    the outbox, unsent, once: a second release adds nothing. One whose number was the
+    trouble (held by another cycle at the collector, used again in the outbox) gets a
+    new number after the uplink's next hello, so after the collector's highest. One
+    still a day ahead and one unreadable stay."""
     import time
 
     from agent.cli.main import main
+    from agent.delivery.uplink import CONFLICT
     from shared import wire
     now = time.time()
 
@@ -258,30 +261,45 @@ def test_quarantine_has_a_way_back(tmp_path, capsys):
                                              "flbfub", 2.0, 5.0, 0.1))
     sp = Spool(tmp_path, "M1", "acme")
     sp.put([(0, summary(0, now - 600)), (1, summary(1, now + 3 * 86400)), (2, b"\xc1"),
-            (3, summary(3, now - 500)), (4, summary(4, now - 400))])
+            (3, summary(3, now - 500)), (4, summary(4, now - 400)), (5, summary(5, now - 300))])
     for seq in (0, 1, 2, 3):
         sp.quarantine(seq, "refused by the collector: start outside 2000-01-01 .. now + 1 day")
+    sp.quarantine(5, f"{CONFLICT} (both kept in its quarantine table)")
     sp.put([(3, summary(3, now - 450))])           # the number was used again meanwhile
     sp.ack([4])
     assert [s for s, _ in sp.pending(10)] == [3]
     sp.close()
     assert main(["quarantine", "--spool", str(tmp_path)]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0] == "seq\tquarantined_at\tnow\treason" and len(out) == 6
-    assert out[1].split("\t")[2] == "passes" and "outside" in out[2].split("\t")[2]
-    assert "unreadable" in out[3] and out[-1].startswith("4 quarantined") and " 2 would" in out[-1]
+    assert out[0] == "seq\tquarantined_at\tnow\treason" and len(out) == 7
+    assert [ln.split("\t")[2][:8] for ln in out[1:6]] == [
+        "passes", "start 17", "unreadab", "passes", "passes u"]
+    assert out[-1].startswith("5 quarantined") and " 3 would" in out[-1]
     assert main(["quarantine", "--spool", str(tmp_path), "--release"]) == 0
     said = capsys.readouterr().out
-    assert said.startswith("released 1 summaries") and "3 stay" in said
-    assert "seq 3: the outbox holds another summary" in said
+    assert said.startswith("released 3 summaries") and "2 get a new number" in said, said
+    assert "2 stay: seq 1: start" in said and "seq 2: unreadable" in said
     sp = Spool(tmp_path, "M1", "acme")
-    assert [s for s, _ in sp.pending(10)] == [0, 3]
-    assert sorted(q for q, _ in sp.quarantined()) == [1, 2, 3]
+    assert [s for s, _ in sp.pending(10)] == [0, 3] and sp.released_count() == 2
+    assert sorted(q for q, _ in sp.quarantined()) == [1, 2]
+    sp.sync(10)                   # the uplink's next hello: numbered after the collector's
+    assert sp.number_released() == 2 and sp.number_released() == 0
+    got = dict(sp.pending(10))
+    assert sorted(got) == [0, 3, 11, 12] and sp.next_seq() == 13
+    assert [msgspec_seq(got[k]) for k in (11, 12)] == [11, 12]     # renumbered inside too
     sp.close()
     assert main(["quarantine", "--spool", str(tmp_path), "--release"]) == 0
     assert capsys.readouterr().out.startswith("released 0 summaries")
     sp = Spool(tmp_path, "M1", "acme")
-    assert [s for s, _ in sp.pending(10)] == [0, 3] and sp.acked_ranges() == [(4, 4)]
+    assert sorted(dict(sp.pending(10))) == [0, 3, 11, 12]
+    assert sp.acked_ranges() == [(4, 5)]        # 5, renumbered, stays taken for replays
     sp.close()
     assert main(["quarantine", "--spool", str(tmp_path / "none")]) == 2
     assert capsys.readouterr().err.startswith("error: ") and not (tmp_path / "none").exists()
+
+
+def msgspec_seq(payload: bytes) -> int:
+    import msgspec
+
+    from shared import wire
+    return msgspec.msgpack.decode(payload, type=wire.CycleSummary).seq

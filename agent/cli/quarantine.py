@@ -10,8 +10,8 @@ from datetime import UTC, datetime
 import msgspec
 
 from agent.delivery.spool import Spool
-from agent.delivery.uplink import unreadable
-from shared import wire
+from agent.delivery.uplink import CONFLICT, unreadable
+from shared import seqnum, wire
 
 HELP = "list a spool's quarantined summaries; --release puts back those that now pass"
 DESCRIPTION = """\
@@ -42,16 +42,26 @@ def add_parser(sub) -> None:
 
 
 _summary = msgspec.msgpack.Decoder(wire.CycleSummary)
+#: the verdict on a summary that passes under a new number
+RENUMBER = "passes under a new number"
 
 
-def verdict(seq: int, payload: bytes | None, now: float) -> str | None:
-    """Why a quarantined summary would still be refused now, or None."""
+def verdict(seq: int, payload: bytes | None, reason: str, now: float) -> str | None:
+    """Why a quarantined summary would still be refused now; None when it passes as it
+    is, RENUMBER when its number was the trouble (a number holding another cycle at the
+    collector, one past the collector's ceiling or the sequence bound) and it passes
+    under another."""
     if payload is None:
         return "no summary kept"
     why = unreadable(seq, payload)
     if why is not None:
         return why
-    return wire.check_summary(_summary.decode(payload), now)
+    c = _summary.decode(payload)
+    why = wire.check_summary(c, now)
+    renumbered = wire.check_summary(msgspec.structs.replace(c, seq=0), now)
+    by_number = CONFLICT in reason or seqnum.PAST_CEILING in reason or (
+        why is not None and renumbered is None)
+    return (RENUMBER if renumbered is None else renumbered) if by_number else why
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,26 +69,29 @@ def run(args: argparse.Namespace) -> int:
     try:
         now = time.time()
         rows = spool.quarantine_rows()
-        judged = [(rid, seq, verdict(seq, payload, now), why, at)
+        judged = [(rid, seq, verdict(seq, payload, why, now), why, at)
                   for rid, seq, payload, why, at in rows]
         if not args.release:
             print("seq\tquarantined_at\tnow\treason")
             for _, seq, still, why, at in judged:
                 when = datetime.fromtimestamp(at, UTC).isoformat(timespec="seconds")
                 print(f"{seq}\t{when}\t{'passes' if still is None else still}\t{why}")
-            n_ok = sum(1 for r in judged if r[2] is None)
+            n_ok = sum(1 for r in judged if r[2] in (None, RENUMBER))
             print(f"{len(rows)} quarantined in {spool.dir}; {n_ok} would pass now "
                   "(--release puts them back)")
             return 0
-        ok = [rid for rid, _, still, _, _ in judged if still is None]
-        kept = spool.release(ok)
-        stay = [(seq, still) for _, seq, still, _, _ in judged if still is not None] + kept
-        released = len(ok) - len(kept)
+        ok = [(rid, still == RENUMBER) for rid, _, still, _, _ in judged
+              if still in (None, RENUMBER)]
+        spool.release(ok)
+        stay = [(seq, still) for _, seq, still, _, _ in judged
+                if still not in (None, RENUMBER)]
+        released = len(ok)
         shown = "; ".join(f"seq {q}: {why}" for q, why in stay[:5])
         more = f" (and {len(stay) - 5} more)" if len(stay) > 5 else ""
-        print(f"released {released} summaries to the outbox of {spool.dir} (the next "
-              f"replay or run sends them); {len(stay)} stay" + (f": {shown}{more}"
-                                                               if stay else ""))
+        print(f"released {released} summaries from {spool.dir} (the next replay or run "
+              f"sends them; {spool.released_count()} get a new number after the "
+              f"collector's highest first); {len(stay)} stay"
+              + (f": {shown}{more}" if stay else ""))
         return 0
     finally:
         spool.close()

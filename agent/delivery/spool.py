@@ -28,7 +28,8 @@ storage card or a reinstalled agent never reuses a number the collector holds.
 
 Quarantine: a summary that cannot be read back, or that the collector refuses for good
 (implausible, or a number it holds with other content), leaves the outbox for the
-``quarantine`` table with its reason, so it never blocks the ones behind it.
+``quarantine`` table with its reason, so it never blocks the ones behind it; released,
+it goes back, or through ``released`` to a new number (agent/delivery/quarantine.py).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ CREATE TABLE IF NOT EXISTS outbox (seq INTEGER PRIMARY KEY, payload BLOB NOT NUL
                                    created REAL NOT NULL, acked REAL);
 CREATE TABLE IF NOT EXISTS quarantine (seq INTEGER NOT NULL, payload BLOB,
                                        reason TEXT NOT NULL, at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS released (payload BLOB NOT NULL);
 CREATE TABLE IF NOT EXISTS logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT NULL,
                                  start_time REAL NOT NULL, n_cycles INTEGER,
                                  reported INTEGER NOT NULL DEFAULT 0);

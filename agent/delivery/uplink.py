@@ -28,7 +28,7 @@ from agent.delivery.link import Link, SendResult
 from agent.delivery.spool import Spool
 from shared import seqnum, wire
 
-__all__ = ["Uplink"]
+__all__ = ["Uplink", "unreadable", "CONFLICT"]
 
 log = logging.getLogger("agent.uplink")
 
@@ -39,6 +39,8 @@ _HELLO_RANGES = 10_000
 BUSY_WAIT = 0.5
 
 _summary = msgspec.msgpack.Decoder(wire.CycleSummary)
+#: why a summary the collector holds another cycle under its number is quarantined
+CONFLICT = "the collector holds another cycle under this number"
 
 #: an operating-hour row of the spool: (source, hour, logged_s, engine_s, fuel_l, rev)
 Operating = tuple[str, int, float, float, float, int]
@@ -152,6 +154,12 @@ class Uplink(threading.Thread):
             return False
         self.spool.sync(ack.max_seq)
         self.implausible_max = ack.max_seq if ack.max_seq > seqnum.SEQ_SYNC_MAX else None
+        if self.spool.synced():
+            n = self.spool.number_released()
+            if n:
+                log.warning("%d summaries released from the quarantine numbered after the "
+                            "collector's highest number, to be sent", n)
+                self._wake.set()
         if ack.missing:
             n = self.spool.resend([(int(a), int(b)) for a, b in ack.missing])
             if n:
@@ -192,8 +200,7 @@ class Uplink(threading.Thread):
         for seq, why in r.rejected:
             self._quarantine(seq, f"refused by the collector: {why}")
         for seq in r.conflicts:
-            self._quarantine(seq, "the collector holds another cycle under this number "
-                                  "(both kept in its quarantine table)")
+            self._quarantine(seq, f"{CONFLICT} (both kept in its quarantine table)")
 
     def _isolate(self, items: list[tuple[int, bytes]], ops: list[Operating],
                  r: SendResult) -> bool:

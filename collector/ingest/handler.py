@@ -285,8 +285,8 @@ class Ingestor(threading.Thread):
         far = [c for c in plan.good if c.seq > ceiling]
         if far:
             plan.good = [c for c in plan.good if c.seq <= ceiling]
-            plan.bad += [(c, f"seq {c.seq} past {ceiling}, the most this machine may "
-                             f"number now ({seqnum.SEQ_JUMP} past its highest number)")
+            plan.bad += [(c, f"seq {c.seq} past {ceiling}, {seqnum.PAST_CEILING} "
+                             f"({seqnum.SEQ_JUMP} past its highest number)")
                          for c in far]
 
     def _acknowledge(self, txn: _Txn, status: list[str]) -> None:

@@ -26,18 +26,19 @@ def _json(c: wire.CycleSummary) -> str:
     return msgspec.json.encode(msgspec.structs.asdict(c)).decode()
 
 
-def _batch_repeats(rows: list[Row]) -> list[str]:
+def _batch_repeats(rows: list[Row]) -> tuple[list[str], list[int]]:
     """Per row, "new", or "duplicate"/"conflict" of an earlier row of the same batch
-    (the same number, or the same cycle under another number)."""
-    status = ["new"] * len(rows)
+    (the same number, or the same cycle under another number); and per row, the row it
+    repeats (itself when new)."""
+    status, of = ["new"] * len(rows), list(range(len(rows)))
     seen: dict[tuple[Any, ...], int] = {}
     for i, (_, m, c) in enumerate(rows):
         for k in ((m, "seq", c.seq), (m, "cycle", c.start, c.events)):
             j = seen.setdefault(k, i)
             if j != i and status[i] == "new":
                 same = rows[j][2].start == c.start and rows[j][2].events == c.events
-                status[i] = "duplicate" if same else "conflict"
-    return status
+                status[i], of[i] = ("duplicate" if same else "conflict"), j
+    return status, of
 
 
 class CycleWrites(Connected):
@@ -54,13 +55,22 @@ class CycleWrites(Connected):
         this or another number: a replay, a new spool sending it again); "conflict" when
         it holds another cycle under the same (machine, seq): the new one goes to the
         ``quarantine`` table beside the stored one, nothing is overwritten."""
-        status = _batch_repeats(rows)
+        status, of = _batch_repeats(rows)
         cand = [i for i, st in enumerate(status) if st == "new"]
         conflicts = [i for i, st in enumerate(status) if st == "conflict"]
         if cand:
             conflicts += self._insert_new(rows, cand, status, now)
         for i in conflicts:
             self._quarantine(*rows[i], now)
+        # the same cycle under another number than a row of the batch whose number held
+        # another cycle (a cycle quarantined by the agent and sent again under a new
+        # number, beside its old one): it is not held yet, so it is inserted on its own
+        again = [i for i, st in enumerate(status) if st == "duplicate" and of[i] != i
+                 and status[of[i]] == "conflict" and rows[of[i]][2].seq != rows[i][2].seq]
+        if again:
+            for i, st in zip(again, self.insert_cycles([rows[i] for i in again], now),
+                             strict=True):
+                status[i] = st
         return status
 
     def _insert_new(self, rows: list[Row], cand: list[int], status: list[str],
