@@ -425,6 +425,34 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
     assert sql(db, "SELECT count(*), count(DISTINCT seq) FROM cycles") == [[n + m, n + m]]
 
 
+def test_a_hostile_collector_cannot_push_a_new_spool_past_the_bound(procs, tmp_path):
+    """Red team 3: a plain-TCP "collector" answering every hello with a highest number of
+    2^62 made a fresh spool number past the bound, so all its cycles were quarantined.
+    Now the spool numbers nothing: one error line, and replay --timeout exits 4 naming
+    the implausible number, with nothing spooled."""
+    from shared.zconfig import collector_config
+    port = free_port()
+    log, prof, _ = make_log(tmp_path / "rel", "H1", 600, 48, "short")
+    answered = []
+
+    def hello(query):
+        answered.append(1)
+        query.reply(query.key_expr, wire.encode(wire.Ack(wire.SCHEMA_VERSION, 0, 0,
+                                                         max_seq=2**62, instance="evil")))
+    with zenoh.open(collector_config([f"tcp/127.0.0.1:{port}"])) as hostile:
+        q = hostile.declare_queryable("fleet/*/*/hello", hello)
+        r = procs.replay(log, prof, "acme", port, tmp_path / "s", "--timeout", "8")
+        assert r.wait(60) == 4
+        q.undeclare()
+    out = r.log_path.read_text()
+    assert answered and out.count("not numbering after it") == len(answered), out
+    assert f"implausible highest number {2**62}" in out
+    sp = Spool(tmp_path / "s", "H1", "acme")
+    assert sp.next_seq() == 0 and sp.pending_count() == 0 and not sp.synced()
+    assert sp.quarantined() == []
+    sp.close()
+
+
 def test_a_long_relative_log_lands_before_the_replay_not_after():
     """Red team 3: a 64-hour log replayed without --start-time began at the replay's
     moment, so its cycles after now + 1 day (3,195 of 5,406) were refused and
