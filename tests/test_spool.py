@@ -252,7 +252,7 @@ def test_quarantine_has_a_way_back(tmp_path, capsys):
     import time
 
     from agent.cli.main import main
-    from agent.delivery.uplink import CONFLICT
+    from agent.delivery.quarantine import CONFLICT
     from shared import wire
     now = time.time()
 

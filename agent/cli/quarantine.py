@@ -9,8 +9,8 @@ from datetime import UTC, datetime
 
 import msgspec
 
+from agent.delivery.quarantine import CONFLICT, unreadable
 from agent.delivery.spool import Spool
-from agent.delivery.uplink import CONFLICT, unreadable
 from shared import seqnum, wire
 
 HELP = "list a spool's quarantined summaries; --release puts back those that now pass"

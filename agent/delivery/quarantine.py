@@ -14,9 +14,22 @@ import msgspec
 
 from shared import wire
 
-__all__ = ["QuarantineWrites"]
+__all__ = ["QuarantineWrites", "unreadable", "CONFLICT"]
 
 _summary = msgspec.msgpack.Decoder(wire.CycleSummary)
+#: why a summary the collector holds another cycle under its number is quarantined
+CONFLICT = "the collector holds another cycle under this number"
+
+
+def unreadable(seq: int, payload: bytes) -> str | None:
+    """Why a spooled summary cannot be sent as it is, or None."""
+    try:
+        c = _summary.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as e:
+        return f"unreadable in the spool: {e}"
+    if c.seq != seq:
+        return f"the spool entry {seq} holds summary {c.seq}"
+    return None
 
 
 class _Spool(Protocol):

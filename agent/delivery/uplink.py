@@ -25,10 +25,11 @@ import threading
 import msgspec
 
 from agent.delivery.link import Link, SendResult
+from agent.delivery.quarantine import CONFLICT, unreadable
 from agent.delivery.spool import Spool
 from shared import seqnum, wire
 
-__all__ = ["Uplink", "unreadable", "CONFLICT"]
+__all__ = ["Uplink"]
 
 log = logging.getLogger("agent.uplink")
 
@@ -38,23 +39,8 @@ _HELLO_RANGES = 10_000
 #: it refills a message's worth in a tenth of a second)
 BUSY_WAIT = 0.5
 
-_summary = msgspec.msgpack.Decoder(wire.CycleSummary)
-#: why a summary the collector holds another cycle under its number is quarantined
-CONFLICT = "the collector holds another cycle under this number"
-
 #: an operating-hour row of the spool: (source, hour, logged_s, engine_s, fuel_l, rev)
 Operating = tuple[str, int, float, float, float, int]
-
-
-def unreadable(seq: int, payload: bytes) -> str | None:
-    """Why a spooled summary cannot be sent as it is, or None."""
-    try:
-        c = _summary.decode(payload)
-    except (msgspec.DecodeError, msgspec.ValidationError) as e:
-        return f"unreadable in the spool: {e}"
-    if c.seq != seq:
-        return f"the spool entry {seq} holds summary {c.seq}"
-    return None
 
 
 class Uplink(threading.Thread):
