@@ -4,9 +4,11 @@ by killing them: everything arrives exactly once."""
 from __future__ import annotations
 
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import pytest
 import zenoh
 
@@ -404,7 +406,9 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
     q = ("SELECT count(*), epoch(min(started_at)), epoch(max(ended_at)) FROM cycles "
          "WHERE machine_id = 'R1'")
     stored = sql(db, q)[0]
-    assert stored[0] == n and before <= stored[1] - first.start <= time.time()
+    last = float(read_log(log).t[-1])        # the log ends at the moment of the replay
+    assert stored[0] == n and before <= stored[1] - first.start + last <= time.time()
+    assert stored[2] <= time.time()
     hours = sql(db, "SELECT count(*), sum(logged_s) FROM operating")[0]
     time.sleep(1.5)                                 # a later replay starts at another time
     for k, extra in enumerate(([], ["--start-time", "2026-03-01T08:00:00Z"])):
@@ -419,6 +423,108 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
     b = procs.replay(other, oprof, "acme", port, tmp_path / "new0", "--timeout", "60")
     assert b.wait(90) == 0, b.log_path.read_text()
     assert sql(db, "SELECT count(*), count(DISTINCT seq) FROM cycles") == [[n + m, n + m]]
+
+
+def test_a_hostile_collector_cannot_push_a_new_spool_past_the_bound(procs, tmp_path):
+    """Red team 3: a plain-TCP "collector" answering every hello with a highest number of
+    2^62 made a fresh spool number past the bound, so all its cycles were quarantined.
+    Now the spool numbers nothing: one error line, and replay --timeout exits 4 naming
+    the implausible number, with nothing spooled."""
+    from shared.zconfig import collector_config
+    port = free_port()
+    log, prof, _ = make_log(tmp_path / "rel", "H1", 600, 48, "short")
+    answered = []
+
+    def hello(query):
+        answered.append(1)
+        query.reply(query.key_expr, wire.encode(wire.Ack(wire.SCHEMA_VERSION, 0, 0,
+                                                         max_seq=2**62, instance="evil")))
+    with zenoh.open(collector_config([f"tcp/127.0.0.1:{port}"])) as hostile:
+        q = hostile.declare_queryable("fleet/*/*/hello", hello)
+        r = procs.replay(log, prof, "acme", port, tmp_path / "s", "--timeout", "8")
+        assert r.wait(60) == 4
+        q.undeclare()
+    out = r.log_path.read_text()
+    assert answered and out.count("not numbering after it") == len(answered), out
+    assert f"implausible highest number {2**62}" in out
+    sp = Spool(tmp_path / "s", "H1", "acme")
+    assert sp.next_seq() == 0 and sp.pending_count() == 0 and not sp.synced()
+    assert sp.quarantined() == []
+    sp.close()
+
+
+def test_a_long_relative_log_lands_before_the_replay_not_after():
+    """Red team 3: a 64-hour log replayed without --start-time began at the replay's
+    moment, so its cycles after now + 1 day (3,195 of 5,406) were refused and
+    quarantined. Without --start-time the last sample lies at the replay's moment, so
+    every time of the log passes the collector's check; a --start-time that places it
+    past now + 1 day, or before 2000, is refused with one line."""
+    from agent.cli.replay import placed_start
+    from shared.errors import UsageError
+    from tests.conftest import build
+    hours = 64
+    s = build(np.arange(0.0, hours * 3600.0 + 0.05, 0.1))
+    now = time.time()
+    start = placed_start(s, None, now)
+    assert start + float(s.t[-1]) == pytest.approx(now) and start + float(s.t[-1]) <= now
+    late = wire.CycleSummary(0, "short_loading", start + float(s.t[-1]) - 30,
+                             start + float(s.t[-1]), "flbfub", 2.0, 5.0, 0.1)
+    assert wire.check_summary(late, now) is None
+    ahead = datetime.fromtimestamp(now, UTC).isoformat()      # 64 h from now: refused
+    with pytest.raises(UsageError, match="outside 2000-01-01 .. now . 1 day"):
+        placed_start(s, ahead, now)
+    with pytest.raises(UsageError, match="--start-time 1999"):
+        placed_start(s, "1999-12-31T23:00:00Z", now)
+    fine = now - hours * 3600 + 3600                                # ends an hour ahead
+    assert placed_start(s, datetime.fromtimestamp(fine, UTC).isoformat(), now) == \
+        pytest.approx(fine)
+
+
+def test_a_kept_start_in_the_future_is_named_once(caplog):
+    import logging
+
+    from agent.cli.replay import warn_future_tail
+    from tests.conftest import build
+    s = build(np.arange(0.0, 64 * 3600.0, 1.0))
+    now = time.time()
+    with caplog.at_level(logging.WARNING, logger="agent.replay"):
+        warn_future_tail(s, now - 64 * 3600.0, now)
+        assert not caplog.records
+        warn_future_tail(s, now, now)              # as a replay before this release placed it
+    assert len(caplog.records) == 1 and "quarantine --release" in caplog.records[0].message
+
+
+def test_released_summaries_are_stored_once(procs, tmp_path):
+    """The way back from quarantine, end to end: summaries quarantined in a spool (as the
+    tail of a log placed a day ahead was) and released with `loader-agent quarantine
+    --release` are sent by the next replay through that spool and stored once; a second
+    release and replay add nothing."""
+    import subprocess
+
+    from tests.fleet import PY
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port)
+    log, prof, n = make_log(tmp_path / "rel", "Q1", 600, 47, "short")
+    spool = tmp_path / "s"
+    assert procs.replay(log, prof, "acme", port, spool, "--timeout", "60").wait(90) == 0
+    sp = Spool(spool, "Q1", "acme")
+    first, now = sp.allocate(3), time.time()
+    held = [(first + k, wire.encode(wire.CycleSummary(
+        first + k, "short_loading", now - 7200 + 40 * k, now - 7170 + 40 * k, "flbfub", 2.0,
+        5.0, 0.1))) for k in range(3)]
+    sp.put(held)
+    for seq, _ in held:
+        sp.quarantine(seq, "refused by the collector: start outside 2000-01-01 .. now + 1 day")
+    sp.close()
+    for k in range(2):
+        r = subprocess.run([PY, "-m", "agent.cli.main", "quarantine", "--spool", str(spool),
+                            "--release"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and r.stdout.startswith(f"released {3 - 3 * k} "), r
+        again = procs.replay(log, prof, "acme", port, spool, "--timeout", "60")
+        assert again.wait(90) == 0, again.log_path.read_text()
+        assert count(db, "Q1") == n + 3
+    assert sql(db, "SELECT count(*) FROM cycles WHERE machine_id = 'Q1' AND seq >= "
+                   f"{first}") == [[3]]
 
 
 def test_a_collector_that_cannot_listen_leaves_no_database_behind(procs, tmp_path):

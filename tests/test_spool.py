@@ -201,3 +201,105 @@ def test_a_spool_written_before_retention_still_opens(tmp_path):
     assert sp.pending(10) == [(0, b"\x01"), (1, b"\x02")] and not sp.synced()
     sp.ack([0])
     assert sp.acked_ranges() == [(0, 0)] and sp.next_seq() == 2
+
+
+def test_a_hostile_collectors_huge_number_moves_nothing(tmp_path, caplog):
+    """Red team 3: a plain-TCP "collector" answering a highest number of 2^62 made a
+    fresh spool number past the bound, so every cycle was quarantined. A claim past
+    SEQ_SYNC_MAX moves nothing and leaves a new spool unsynced (one error line); the
+    uplink does not report it synced, so replay numbers nothing. A spool synced before
+    keeps its numbering."""
+    import logging
+
+    from agent.delivery.uplink import Uplink
+    from shared import seqnum, wire
+
+    class Link:
+        def __init__(self, max_seq):
+            self.max_seq = max_seq
+
+        def hello(self, msg):
+            return wire.Ack(wire.SCHEMA_VERSION, 0, 0, max_seq=self.max_seq, instance="i")
+
+    hello = wire.Hello(wire.SCHEMA_VERSION, "acme", "M1", "L", 5.0, "x")
+    sp = Spool(tmp_path / "new", "M1", "acme")
+    up = Uplink(sp, ["tcp/127.0.0.1:1"], hello)
+    up.link = Link(2**62)
+    with caplog.at_level(logging.ERROR, logger="agent.spool"):
+        assert up._hello()
+    assert not up.synced.is_set() and not sp.synced() and sp.next_seq() == 0
+    assert up.implausible_max == 2**62
+    assert [r.message for r in caplog.records if "2^62" in r.message or
+            str(2**62) in r.message] and len(caplog.records) == 1
+    up.link = Link(seqnum.SEQ_SYNC_MAX)                   # the bound itself is followed
+    assert up._hello() and up.synced.is_set() and sp.next_seq() == seqnum.SEQ_SYNC_MAX + 1
+    assert up.implausible_max is None
+    old = Spool(tmp_path / "old", "M1", "acme")
+    old.sync(41)
+    assert not old.sync(2**62) and old.next_seq() == 42 and old.synced()
+    with pytest.raises(SpoolError, match="sequence bound"):
+        old.register_log("huge", 0.0, block=2**53)
+    assert old.next_seq() == 42
+
+
+def test_quarantine_has_a_way_back(tmp_path, capsys):
+    """Red team 3: quarantine had no way back. `loader-agent quarantine` lists a spool's
+    quarantined summaries with whether each would pass now; --release puts those back in
+    the outbox, unsent, once: a second release adds nothing. One whose number was the
+    trouble (held by another cycle at the collector, used again in the outbox) gets a
+    new number after the uplink's next hello, so after the collector's highest. One
+    still a day ahead and one unreadable stay."""
+    import time
+
+    from agent.cli.main import main
+    from agent.delivery.quarantine import CONFLICT
+    from shared import wire
+    now = time.time()
+
+    def summary(seq, start):
+        return wire.encode(wire.CycleSummary(seq, "short_loading", start, start + 30,
+                                             "flbfub", 2.0, 5.0, 0.1))
+    sp = Spool(tmp_path, "M1", "acme")
+    sp.put([(0, summary(0, now - 600)), (1, summary(1, now + 3 * 86400)), (2, b"\xc1"),
+            (3, summary(3, now - 500)), (4, summary(4, now - 400)), (5, summary(5, now - 300))])
+    for seq in (0, 1, 2, 3):
+        sp.quarantine(seq, "refused by the collector: start outside 2000-01-01 .. now + 1 day")
+    sp.quarantine(5, f"{CONFLICT} (both kept in its quarantine table)")
+    sp.put([(3, summary(3, now - 450))])           # the number was used again meanwhile
+    sp.ack([4])
+    assert [s for s, _ in sp.pending(10)] == [3]
+    sp.close()
+    assert main(["quarantine", "--spool", str(tmp_path)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "seq\tquarantined_at\tnow\treason" and len(out) == 7
+    assert [ln.split("\t")[2][:8] for ln in out[1:6]] == [
+        "passes", "start 17", "unreadab", "passes", "passes u"]
+    assert out[-1].startswith("5 quarantined") and " 3 would" in out[-1]
+    assert main(["quarantine", "--spool", str(tmp_path), "--release"]) == 0
+    said = capsys.readouterr().out
+    assert said.startswith("released 3 summaries") and "2 get a new number" in said, said
+    assert "2 stay: seq 1: start" in said and "seq 2: unreadable" in said
+    sp = Spool(tmp_path, "M1", "acme")
+    assert [s for s, _ in sp.pending(10)] == [0, 3] and sp.released_count() == 2
+    assert sorted(q for q, _ in sp.quarantined()) == [1, 2]
+    sp.sync(10)                   # the uplink's next hello: numbered after the collector's
+    assert sp.number_released() == 2 and sp.number_released() == 0
+    got = dict(sp.pending(10))
+    assert sorted(got) == [0, 3, 11, 12] and sp.next_seq() == 13
+    assert [msgspec_seq(got[k]) for k in (11, 12)] == [11, 12]     # renumbered inside too
+    sp.close()
+    assert main(["quarantine", "--spool", str(tmp_path), "--release"]) == 0
+    assert capsys.readouterr().out.startswith("released 0 summaries")
+    sp = Spool(tmp_path, "M1", "acme")
+    assert sorted(dict(sp.pending(10))) == [0, 3, 11, 12]
+    assert sp.acked_ranges() == [(4, 5)]        # 5, renumbered, stays taken for replays
+    sp.close()
+    assert main(["quarantine", "--spool", str(tmp_path / "none")]) == 2
+    assert capsys.readouterr().err.startswith("error: ") and not (tmp_path / "none").exists()
+
+
+def msgspec_seq(payload: bytes) -> int:
+    import msgspec
+
+    from shared import wire
+    return msgspec.msgpack.decode(payload, type=wire.CycleSummary).seq

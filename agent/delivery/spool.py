@@ -28,7 +28,8 @@ storage card or a reinstalled agent never reuses a number the collector holds.
 
 Quarantine: a summary that cannot be read back, or that the collector refuses for good
 (implausible, or a number it holds with other content), leaves the outbox for the
-``quarantine`` table with its reason, so it never blocks the ones behind it.
+``quarantine`` table with its reason, so it never blocks the ones behind it; released,
+it goes back, or through ``released`` to a new number (agent/delivery/quarantine.py).
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ import threading
 import time
 from pathlib import Path
 
+from agent.delivery.quarantine import QuarantineWrites
+from shared import seqnum, wire
 from shared.errors import UsageError
 
 __all__ = ["Spool", "SpoolError"]
@@ -51,6 +54,7 @@ CREATE TABLE IF NOT EXISTS outbox (seq INTEGER PRIMARY KEY, payload BLOB NOT NUL
                                    created REAL NOT NULL, acked REAL);
 CREATE TABLE IF NOT EXISTS quarantine (seq INTEGER NOT NULL, payload BLOB,
                                        reason TEXT NOT NULL, at REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS released (payload BLOB NOT NULL);
 CREATE TABLE IF NOT EXISTS logs (log_key TEXT PRIMARY KEY, first_seq INTEGER NOT NULL,
                                  start_time REAL NOT NULL, n_cycles INTEGER,
                                  reported INTEGER NOT NULL DEFAULT 0);
@@ -74,7 +78,27 @@ class SpoolError(UsageError):
     """A spool that cannot be used (wrong machine, unreadable)."""
 
 
-class Spool:
+class Spool(QuarantineWrites):
+    @classmethod
+    def existing(cls, directory: str | Path) -> Spool:
+        """The spool in ``directory``, whichever machine's; SpoolError when there is
+        none (nothing is created)."""
+        path = Path(directory) / "spool.sqlite3"
+        if not path.is_file():
+            raise SpoolError(f"{directory}: no spool here (no spool.sqlite3)")
+        try:
+            con = sqlite3.connect(f"file:{path}?mode=ro", uri=True, timeout=30)
+            try:
+                meta = dict(con.execute("SELECT key, value FROM meta WHERE key IN "
+                                        "('machine', 'customer')").fetchall())
+            finally:
+                con.close()
+        except sqlite3.Error as e:
+            raise SpoolError(f"{directory}: cannot read the spool: {e}") from None
+        if "machine" not in meta or "customer" not in meta:
+            raise SpoolError(f"{directory}: the spool names no machine")
+        return cls(directory, meta["machine"], meta["customer"])
+
     def __init__(self, directory: str | Path, machine: str, customer: str,
                  max_rows: int = 2_000_000, retain_days: float = 7.0,
                  retain_max: int = 200_000) -> None:
@@ -162,6 +186,7 @@ class Spool:
                 return int(row[0]), float(row[1])
             if first is None:
                 first = self.next_seq()
+            self._room(first, block)
             self._db.execute("INSERT INTO logs VALUES (?, ?, ?, NULL, ?)",
                              (log_key, first, start_time, 0 if report else 1))
             self._set("next_seq", str(max(self.next_seq(), first + block)))
@@ -200,10 +225,17 @@ class Spool:
                 self._set("next_seq", str(int(first) + n_cycles))
                 self._set("reserved_by", "")
 
+    def _room(self, first: int, n: int) -> None:
+        """SpoolError unless numbers first .. first + n - 1 are within the wire's bound."""
+        if first < 0 or first + n - 1 > wire.SEQ_MAX:
+            raise SpoolError(f"{self.dir}: numbers {first} .. {first + n - 1} would pass "
+                             f"the sequence bound {wire.SEQ_MAX} (docs/wire.md)")
+
     def allocate(self, n: int = 1) -> int:
         """Reserve n sequence numbers for live operation; returns the first."""
         with self._tx():
             first = self.next_seq()
+            self._room(first, n)
             self._set("next_seq", str(first + n))
             self._set("reserved_by", "")
             return first
@@ -293,7 +325,17 @@ class Spool:
 
     def sync(self, collector_max_seq: int) -> bool:
         """The collector holds numbers up to ``collector_max_seq`` for this machine:
-        number after it from now on. True when that moved the next number up."""
+        number after it from now on. True when that moved the next number up. A claim
+        past SEQ_SYNC_MAX (a hostile collector, or a forged summary there) moves
+        nothing and leaves a spool that never synced unsynced, numbering nothing: an
+        error line says so (docs/wire.md#sequence-numbers)."""
+        if collector_max_seq > seqnum.SEQ_SYNC_MAX:
+            log.error("the collector claims this machine's highest sequence number is %d, "
+                      "past %d: not numbering after it (%s)", collector_max_seq,
+                      seqnum.SEQ_SYNC_MAX, "keeping this spool's numbering" if self.synced()
+                      else "this new spool numbers nothing until a collector answers "
+                           "with a plausible number")
+            return False
         with self._tx():
             moved = collector_max_seq + 1 > self.next_seq()
             if moved:
@@ -304,22 +346,6 @@ class Spool:
             log.info("the collector holds this machine's cycles up to seq %d: numbering "
                      "from %d", collector_max_seq, collector_max_seq + 1)
         return moved
-
-    # -- quarantine ------------------------------------------------------------------------
-    def quarantine(self, seq: int, reason: str) -> None:
-        """Move an unsendable summary out of the outbox, with why."""
-        with self._tx():
-            row = self._db.execute("SELECT payload FROM outbox WHERE seq = ?",
-                                   (seq,)).fetchone()
-            self._db.execute("DELETE FROM outbox WHERE seq = ?", (seq,))
-            self._db.execute("INSERT INTO quarantine VALUES (?, ?, ?, ?)",
-                             (seq, row[0] if row else None, reason, time.time()))
-
-    def quarantined(self) -> list[tuple[int, str]]:
-        """(seq, reason) of every quarantined summary, oldest first."""
-        with self._lock:
-            return [(int(a), b) for a, b in self._db.execute(
-                "SELECT seq, reason FROM quarantine ORDER BY rowid")]
 
     # -- operating hours -------------------------------------------------------------------
     def put_operating(self, source: str, rows: list[tuple[int, float, float, float]]) -> None:

@@ -25,8 +25,9 @@ import threading
 import msgspec
 
 from agent.delivery.link import Link, SendResult
+from agent.delivery.quarantine import CONFLICT, unreadable
 from agent.delivery.spool import Spool
-from shared import wire
+from shared import seqnum, wire
 
 __all__ = ["Uplink"]
 
@@ -38,21 +39,8 @@ _HELLO_RANGES = 10_000
 #: it refills a message's worth in a tenth of a second)
 BUSY_WAIT = 0.5
 
-_summary = msgspec.msgpack.Decoder(wire.CycleSummary)
-
 #: an operating-hour row of the spool: (source, hour, logged_s, engine_s, fuel_l, rev)
 Operating = tuple[str, int, float, float, float, int]
-
-
-def unreadable(seq: int, payload: bytes) -> str | None:
-    """Why a spooled summary cannot be sent as it is, or None."""
-    try:
-        c = _summary.decode(payload)
-    except (msgspec.DecodeError, msgspec.ValidationError) as e:
-        return f"unreadable in the spool: {e}"
-    if c.seq != seq:
-        return f"the spool entry {seq} holds summary {c.seq}"
-    return None
 
 
 class Uplink(threading.Thread):
@@ -76,6 +64,8 @@ class Uplink(threading.Thread):
         self.synced = threading.Event()   # the collector told where the sequence stands
         #: the start time of each log the hello asked of (hello.ask) that the collector knows
         self.known_logs: dict[str, float] = {}
+        #: the last hello's max_seq when implausible (past seqnum.SEQ_SYNC_MAX), else None
+        self.implausible_max: int | None = None
         self._instance = ""
 
     @property
@@ -149,6 +139,13 @@ class Uplink(threading.Thread):
         if ack is None:
             return False
         self.spool.sync(ack.max_seq)
+        self.implausible_max = ack.max_seq if ack.max_seq > seqnum.SEQ_SYNC_MAX else None
+        if self.spool.synced():
+            n = self.spool.number_released()
+            if n:
+                log.warning("%d summaries released from the quarantine numbered after the "
+                            "collector's highest number, to be sent", n)
+                self._wake.set()
         if ack.missing:
             n = self.spool.resend([(int(a), int(b)) for a, b in ack.missing])
             if n:
@@ -162,7 +159,8 @@ class Uplink(threading.Thread):
                 self._wake.set()
         self._instance = ack.instance
         self.known_logs = {str(k): float(t) for k, t in ack.logs}
-        self.synced.set()
+        if self.spool.synced():      # not after an implausible max_seq (Spool.sync)
+            self.synced.set()
         return True
 
     def _readable(self, items: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
@@ -188,8 +186,7 @@ class Uplink(threading.Thread):
         for seq, why in r.rejected:
             self._quarantine(seq, f"refused by the collector: {why}")
         for seq in r.conflicts:
-            self._quarantine(seq, "the collector holds another cycle under this number "
-                                  "(both kept in its quarantine table)")
+            self._quarantine(seq, f"{CONFLICT} (both kept in its quarantine table)")
 
     def _isolate(self, items: list[tuple[int, bytes]], ops: list[Operating],
                  r: SendResult) -> bool:
