@@ -96,3 +96,27 @@ def test_cycles_end_and_burn_as_the_simulator_says(seed, rate, hyd):
     assert abs(float(np.median(d))) < 1.0, np.median(d)
     assert float(np.quantile(np.abs(d), 0.9)) < 1.5, np.quantile(np.abs(d), 0.9)
     assert float(np.max(np.abs(d))) < 5.0
+
+
+@pytest.mark.parametrize("seed,rate,hyd", SIMS)
+def test_r_is_bounded_by_the_travel_and_signed_as_the_truth(seed, rate, hyd):
+    """r is the net signed travel from the fill to the dump: never more than the
+    distance driven over the cycle either way, and negative where the truth is (a
+    V-cycle backed out further than it drove on: docs/method.md)."""
+    sim = simulate(Scenario("r", "intermediate", "gravel", "short", duration=600,
+                            seed=seed, rate_hz=rate, hydraulics=hyd))
+    prof = profile_of(sim)
+    ident = Identifier(prof)
+    cycles = ident.update(samples_of(sim)) + ident.flush()
+    t = sim.columns["t"]
+    speed = np.nan_to_num(sim.columns["shaft_speed"]) * prof.metres_per_shaft_rad
+    cum = np.concatenate(([0.0], np.cumsum((speed[1:] + speed[:-1]) / 2 * np.diff(t))))
+    loading = [c for c in cycles if c.distance is not None]
+    assert len(loading) >= 10
+    for c in loading:
+        travel = float(np.interp(c.end, t, cum) - np.interp(c.start, t, cum))
+        assert -travel - 0.5 <= c.distance <= travel + 0.5, (c.start, c.distance, travel)
+    truth = {round(r["start"]): r["distance"] for r in sim.truth if "distance" in r}
+    near = [(c.distance, truth[k]) for c in loading
+            for k in [min(truth, key=lambda k: abs(k - c.start))] if abs(k - c.start) < 5]
+    assert near and max(abs(a - b) for a, b in near) < 2.5
