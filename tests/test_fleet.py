@@ -3,6 +3,7 @@ by killing them: everything arrives exactly once."""
 
 from __future__ import annotations
 
+import re
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -55,6 +56,11 @@ def test_collector_down_at_start_then_replay_twice(procs, tmp_path, long_log):
     col = procs.collector(db, port)
     assert agent.wait(120) == 0, agent.log_path.read_text()
     assert_exactly_once(db, "M-LONG", n)            # through the running collector
+    # it says so on success, in one line (its stdout and stderr go to one file here)
+    done = [ln for ln in agent.log_path.read_text().splitlines() if "acknowledged by" in ln]
+    assert len(done) == 1 and re.fullmatch(
+        rf"{re.escape(str(log))}: {n} cycles and [45] operating hours acknowledged by the "
+        rf"collector at tcp/127\.0\.0\.1:{port}", done[0]), done
     again = procs.replay(log, prof, "acme", port, tmp_path / "spool", "--timeout", "60")
     assert again.wait(60) == 0
     assert count(db) == n

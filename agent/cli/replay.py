@@ -37,7 +37,8 @@ HELP = "identify a log as the on-board agent would and deliver it to a collector
 DESCRIPTION = """\
 Identify LOG in bounded memory as the on-board agent does, keep every cycle summary
 in the durable spool DIR, send the summaries to the collector at ENDPOINT and exit 0
-once the collector has acknowledged all of them as committed. The collector may be
+once the collector has acknowledged all of them as committed (saying so in one line).
+The collector may be
 down at the start or restart meanwhile: the replay waits and resends. Replaying the
 same log again (same spool) gives its cycles the same sequence numbers: no new rows.
 The log's operating hours (per UTC hour: time logged, engine running, fuel) go along,
@@ -211,6 +212,9 @@ def run(args: argparse.Namespace) -> int:
         if report_quarantine(spool, quarantined):
             return EXIT_QUARANTINED
         log.info("all %d summaries acknowledged", n)
+        print(f"{path}: {n} cycle{'s' if n != 1 else ''} and {hours} operating "
+              f"hour{'s' if hours != 1 else ''} acknowledged by the collector at "
+              f"{', '.join(args.connect)}")
         return 0
 
 
