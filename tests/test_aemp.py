@@ -607,7 +607,7 @@ def get(url, accept=None, method="GET", host=None):
 def test_http_content_negotiation(server, mixed):
     """Accept: application/xml or text/xml gets XML, application/json, */* or none JSON,
     both conforming and the same data; a type neither covers 406; links absolute from
-    the request's Host."""
+    the address served on."""
     code, h, body = get(f"{server}/Fleet/1", "application/xml")
     assert code == 200 and h["Content-Type"] == "application/xml; charset=utf-8"
     assert h["Vary"] == "Accept"
@@ -630,15 +630,15 @@ def test_http_content_negotiation(server, mixed):
     assert get(f"{server}/Fleet/2", "application/xml")[0] == 404
 
 
-def test_http_links_follow_the_host_header(server):
-    """A proxy's Host goes into the links; one that is not a plain host[:port] does not
-    (the server's own address does)."""
-    _, _, body = get(f"{server}/Fleet/1", host="fleet.office.example:8443")
-    assert json.loads(body)["Fleet"]["Links"][0]["href"] == \
-        "http://fleet.office.example:8443/Fleet/1"
-    for bad in ("evil.example/phish?", "a b", "x" * 300):
-        _, _, body = get(f"{server}/Fleet/1", host=bad)
-        assert json.loads(body)["Fleet"]["Links"][0]["href"] == f"{server}/Fleet/1", bad
+def test_http_links_ignore_the_host_header(server):
+    """The links start with the address served on, whatever Host a client sends (a
+    client's header must not decide where cached pages send the next reader); serving
+    on every address without --base-url is refused (no address to link to)."""
+    for host in ("fleet.office.example:8443", "evil.example/phish?", "a b", "x" * 300):
+        _, _, body = get(f"{server}/Fleet/1", host=host)
+        assert json.loads(body)["Fleet"]["Links"][0]["href"] == f"{server}/Fleet/1", host
+    with pytest.raises(ValueError, match="needs --base-url"):
+        aemp_http.serve_snapshot(lambda q: None, "0.0.0.0", 0, threading.Event())
 
 
 def test_http_base_url_overrides_the_host(mixed):
@@ -755,3 +755,71 @@ def test_header_fields_through_a_running_collector(tmp_path):
         assert procs.term(col) == 0
     finally:
         procs.cleanup()
+
+
+
+def _drip(s, stop: threading.Event, cut: list) -> None:
+    """Send a request's head one byte every 0.2 s: at most 40 bytes (8 s), ended early
+    by ``stop`` or by the server closing the socket."""
+    for b in b"GET /Fleet/1 HTTP/1.1\r\nX-Slow: " + b"a" * 18:
+        if stop.wait(0.2):
+            return
+        try:
+            s.send(bytes([b]))
+        except OSError:
+            cut.append(True)
+            return
+
+
+def _first_answer(url: str, within: float) -> tuple[int | None, float]:
+    """The first status an honest GET gets, retried while refused, and after how long."""
+    import time
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < within:
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                return r.status, time.monotonic() - t0
+        except OSError:
+            time.sleep(0.1)                  # refused while the slots are held
+    return None, time.monotonic() - t0
+
+
+def test_http_dripping_clients_cannot_hold_the_slots(mixed, monkeypatch):
+    """Clients that drip one header byte at a time (each read well inside the per-read
+    timeout) fill every slot; the whole-request deadline closes them, and an honest
+    request is answered within a few seconds."""
+    import socket
+    import time
+    monkeypatch.setattr(aemp_http, "MAX_CONNECTIONS", 4)
+    monkeypatch.setattr(aemp_http, "REQUEST_DEADLINE", 1.5)
+    stop, url, drip_stop = threading.Event(), [], threading.Event()
+    t = threading.Thread(target=aemp_http.serve_snapshot, args=(q(mixed), "127.0.0.1", 0, stop),
+                         kwargs={"ready": url.append}, daemon=True)
+    t.start()
+    drippers, cut = [], []
+    try:
+        for _ in range(200):
+            if url or not t.is_alive():
+                break
+            t.join(0.05)
+        host, port = url[0].split("/")[2].split(":")
+        socks = [socket.create_connection((host, int(port))) for _ in range(4)]
+        drippers = [threading.Thread(target=_drip, args=(s, drip_stop, cut), daemon=True)
+                    for s in socks]
+        for d in drippers:
+            d.start()
+        time.sleep(0.3)
+        status, took = _first_answer(url[0], 4)
+        assert status == 200 and took < 3.5, f"no honest answer within 3.5 s ({took:.1f})"
+        for s in socks:
+            s.settimeout(2)
+            try:
+                assert s.recv(1) == b""      # closed by the server
+            except ConnectionResetError:
+                pass
+    finally:
+        drip_stop.set()
+        for d in drippers:
+            d.join(5)
+        stop.set()
+        t.join(10)

@@ -45,7 +45,8 @@ def add_parser(sub: Any) -> None:
                          "left out for them)")
     ae.add_argument("--base-url", metavar="URL",
                     help="what the pages' links start with, e.g. https://office.example/"
-                         "aemp (default: with --serve the request's Host, http://HOST:PORT; "
+                         "aemp (default: with --serve http://HOST:PORT as served on, so "
+                         "0.0.0.0 needs it; "
                          "with --out the folder as a file:// URL)")
     ae.set_defaults(run=run, log_default="INFO")  # a service: a line per meaningful event
 

@@ -12,6 +12,7 @@ import ipaddress
 import json
 import logging
 import re
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -21,7 +22,8 @@ from urllib.parse import urlsplit
 from collector.publish.aemp import Snapshot, check_base_url, take, to_xml
 from shared import wire
 
-__all__ = ["serve_snapshot", "negotiate", "OFFERS", "MAX_CONNECTIONS", "REQUEST_TIMEOUT"]
+__all__ = ["serve_snapshot", "negotiate", "OFFERS", "MAX_CONNECTIONS", "REQUEST_TIMEOUT",
+           "REQUEST_DEADLINE"]
 
 #: the log lines name the module the server was part of, as before (the log format
 #: shows the logger's name)
@@ -67,14 +69,13 @@ def negotiate(accept: str | None) -> str | None:
     return best[1] if best else None
 
 
-#: a Host header that may go into a link: a name or address, an optional port
-_HOST = re.compile(r"(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+)(?::\d{1,5})?")
-
-
 #: connections served at once; more are closed at once (a slow client holds one thread)
 MAX_CONNECTIONS = 32
-#: s a connection may take to send its request (slow clients are cut off)
+#: s a connection may wait for one read or write (an idle client is cut off)
 REQUEST_TIMEOUT = 10.0
+#: s a connection may last in all, request and answer: the per-read timeout alone lets a
+#: client that drips a byte every few seconds hold its slot for ever
+REQUEST_DEADLINE = 10.0
 
 
 class _Server(ThreadingHTTPServer):
@@ -121,6 +122,29 @@ class _Handler(BaseHTTPRequestHandler):
     server_version = "fleet-collector-aemp/1"
     timeout = REQUEST_TIMEOUT
 
+    def setup(self) -> None:
+        super().setup()
+        # one timer per connection (at most MAX_CONNECTIONS): past the deadline the
+        # socket is shut down, which ends any read or write the handler is blocked in
+        self._deadline = threading.Timer(REQUEST_DEADLINE, self._expire)
+        self._deadline.daemon = True
+        self._deadline.start()
+
+    def _expire(self) -> None:
+        log.warning("%s took more than %g s: closing it", self.client_address[0],
+                    REQUEST_DEADLINE)
+        try:
+            self.connection.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass                                # already closed
+
+    def finish(self) -> None:
+        self._deadline.cancel()
+        try:
+            super().finish()
+        except OSError:
+            pass                                # the deadline shut the socket
+
     def do_GET(self) -> None:  # noqa: N802  (http.server's names)
         self._reply(body=True)
 
@@ -137,14 +161,10 @@ class _Handler(BaseHTTPRequestHandler):
         raise AttributeError(name)
 
     def _base(self) -> str:
-        """The links' base: --base-url, else this request's Host (when it is a plain
-        host[:port]), else the address the server listens on."""
-        if self.server.base_url:
-            return self.server.base_url
-        host = (self.headers.get("Host") or "").strip()
-        if len(host) > 255 or not _HOST.fullmatch(host):
-            host = self.server.own_host()
-        return f"http://{host}"
+        """The links' base: --base-url, else the address the server listens on. Never
+        the request's Host: a client's header must not decide where the pages (which a
+        proxy may cache, Cache-Control) send the next reader."""
+        return self.server.base_url or f"http://{self.server.own_host()}"
 
     def _reply(self, body: bool) -> None:
         m = re.fullmatch(r"/Fleet(?:/(\d{1,9}))?", urlsplit(self.path).path.rstrip("/"))
@@ -192,12 +212,17 @@ def serve_snapshot(query: Callable[[str], wire.SqlResult], host: str, port: int,
                    ready: Callable[[str], None] | None = None,
                    base_url: str | None = None, oem: str | None = None) -> None:
     """Serve the snapshot read-only over HTTP until ``stop`` is set; links under
-    ``base_url`` (behind a reverse proxy) or the request's Host. There is no
+    ``base_url`` (behind a reverse proxy) or the address served on (``host``, which
+    must then be one a client can reach, not 0.0.0.0 or ::). There is no
     authentication: bind to loopback, or put it behind the office's reverse proxy."""
     try:
-        public = not ipaddress.ip_address(host).is_loopback
+        ip: ipaddress.IPv4Address | ipaddress.IPv6Address | None = ipaddress.ip_address(host)
     except ValueError:
-        public = host != "localhost"
+        ip = None                                # a host name
+    if ip is not None and ip.is_unspecified and not base_url:
+        raise ValueError(f"serving on {host} (every address) needs --base-url: the "
+                         "pages' links need an address clients can reach")
+    public = not ip.is_loopback if ip is not None else host != "localhost"
     if public:
         log.warning("serving the fleet snapshot without authentication on %s: anyone who "
                     "can reach it reads every machine's counters", host)
