@@ -15,7 +15,7 @@ import zenoh
 from shared.errors import UsageError
 
 __all__ = ["agent_config", "collector_config", "client_config", "check_endpoint",
-           "open_session", "zenoh_reason", "COLLECTOR_LIMITS"]
+           "open_session", "zenoh_reason", "COLLECTOR_LIMITS", "TLS_HANDSHAKE_TIMEOUT_MS"]
 
 
 def check_endpoint(ep: str) -> str:
@@ -69,16 +69,33 @@ def tls_settings(c: zenoh.Config, ca: str, cert: str, key: str, listen: bool) ->
 
 
 #: The collector's transport limits (deploy/zenoh-collector*.json5 carry the same):
-#: a connection must finish its handshake (TLS included) within accept_timeout ms, at
-#: most accept_pending handshakes are under way at once, at most max_sessions sessions
-#: (machines and office tools) are open, and no message above max_message_size bytes is
-#: taken (the ingest refuses payloads above 4 MiB, with a reply, below that).
+#: a connection must finish Zenoh's open handshake within accept_timeout ms of its link
+#: being up, at most accept_pending handshakes are under way at once, at most
+#: max_sessions sessions (machines and office tools) are open, and no message above
+#: max_message_size bytes is taken (the ingest refuses payloads above 4 MiB, with a
+#: reply, below that).
 COLLECTOR_LIMITS = {
     "transport/unicast/accept_timeout": 5000,
     "transport/unicast/accept_pending": 1024,
     "transport/unicast/max_sessions": 10000,
     "transport/link/rx/max_message_size": 8 << 20,
 }
+
+#: ms a TLS listener gives a connection to finish its TLS handshake (Zenoh's default
+#: 10 000). Zenoh 1.10 takes it from the listen endpoint only (``tls/H:P#tls_handshake_
+#: timeout_ms=N``), not from transport/link/tls. It bounds how long a silent socket
+#: lives; it does not bound what failed handshakes cost (docs/fleet.md, Security).
+TLS_HANDSHAKE_TIMEOUT_MS = 5000
+
+
+def _listen_endpoint(ep: str) -> str:
+    """``ep`` checked; a TLS endpoint gets TLS_HANDSHAKE_TIMEOUT_MS unless it names its
+    own (Zenoh's endpoint syntax: ``#key=value;key=value``)."""
+    check_endpoint(ep)
+    if not ep.startswith("tls/") or "tls_handshake_timeout_ms=" in ep:
+        return ep
+    sep = ";" if "#" in ep else "#"
+    return f"{ep}{sep}tls_handshake_timeout_ms={TLS_HANDSHAKE_TIMEOUT_MS}"
 
 
 def _limits(c: zenoh.Config) -> None:
@@ -102,7 +119,7 @@ def collector_config(listen: list[str], file: str | None = None,
         tls_settings(c, *tls, listen=False)
     if connect:
         c.insert_json5("connect/endpoints", json.dumps([check_endpoint(e) for e in connect]))
-    c.insert_json5("listen/endpoints", json.dumps([check_endpoint(e) for e in listen]))
+    c.insert_json5("listen/endpoints", json.dumps([_listen_endpoint(e) for e in listen]))
     return c
 
 

@@ -85,3 +85,25 @@ def test_generated_access_control_is_default_deny(tmp_path):
     c = zenoh.Config()
     import json
     c.insert_json5("access_control", json.dumps(acl))   # Zenoh accepts it
+
+
+def test_nftables_limits_guard_the_tls_port():
+    """The firewall rules in front of the collector's TLS port: the port the hardened
+    configuration listens on, and all sources together held below the 10 failed
+    handshakes a second that stall Zenoh's TLS accept loop; `nft -c` accepts the file
+    where nft is installed."""
+    text = (DEPLOY / "nftables-fleet-collector.nft").read_text()
+    eps = zenoh.Config.from_file(str(DEPLOY / "zenoh-collector-tls.json5")).get_json(
+        "listen/endpoints")
+    port = re.search(r"tls/[^:]+:(\d+)", eps).group(1)
+    rules = [ln.strip() for ln in text.splitlines() if "dport" in ln and not
+             ln.strip().startswith("#")]
+    assert rules and all(f"dport {port} " in r for r in rules)
+    total = [r for r in rules if r.startswith(f"tcp dport {port} ct state new limit rate")]
+    assert len(total) == 1
+    rate = int(re.search(r"over (\d+)/second", total[0]).group(1))
+    assert rate < 10 and total[0].endswith(" drop")
+    if shutil.which("nft"):
+        r = subprocess.run(["nft", "-c", "-f", str(DEPLOY / "nftables-fleet-collector.nft")],
+                           capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0 and not r.stderr, r.stderr
