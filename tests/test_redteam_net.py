@@ -90,3 +90,45 @@ def test_a_few_failed_handshakes_delay_an_honest_session_briefly(pki_dir):
                 pass
         took = time.monotonic() - t0
     assert opened and took < 5.0, f"no honest session within 5 s ({took:.1f} s)"
+
+
+_SERVE = ["serve", "--db", "x.duckdb", "--listen", "tcp/127.0.0.1:7447"]
+
+
+@pytest.mark.parametrize("argv,flag,bad", [
+    (_SERVE, "--sql-timeout", ["nan", "inf", "0", "-1", "1e9"]),
+    (_SERVE, "--checkpoint-every", ["0", "nan", "-5", "inf"]),
+    (_SERVE, "--export-every", ["0", "nan", "inf"]),
+    (_SERVE, "--pki-poll", ["nan", "inf", "-1", "0.01"]),
+    (_SERVE, "--sql-workers", ["0", "-1", "1000"]),
+    (_SERVE, "--tenant-memory", ["nan", "0", "inf", "-1"]),
+    (["aemp", "--db", "x.duckdb", "--out", "d"], "--refresh", ["nan", "inf", "-1"]),
+    (["aemp", "--db", "x.duckdb", "--out", "d"], "--timeout", ["nan", "inf", "0"]),
+    (["report", "--db", "x.duckdb", "--customer", "a", "--out", "d"], "--timeout",
+     ["nan", "-1"]),
+    (["sql", "--db", "x.duckdb", "SELECT 1"], "--timeout", ["nan", "inf", "0"]),
+    (["bench"], "--agents", ["0", "-3", "1000000"]),
+    (["bench"], "--batch", ["0", "100000"]),
+    (["bench"], "--procs", ["0", "1000"]),
+    (["bench"], "--lake", ["-1", "1e3", "10000000000"]),
+])
+def test_nonsense_numbers_are_refused_before_anything_starts(argv, flag, bad, capsys):
+    """NaN, infinities, zero and negatives where they make no sense, and absurd sizes:
+    one error line naming the option and the accepted range, exit 2, nothing run
+    (`serve --sql-timeout nan` took the server's cap off; `--checkpoint-every 0` kept an
+    idle collector busy)."""
+    from collector.cli.main import main
+    for value in bad:
+        assert main([*argv, flag, value]) == 2, (flag, value)
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {flag} '{value}': expected "), err
+        assert len(err.strip().splitlines()) == 1, err
+
+
+def test_sensible_numbers_still_parse():
+    from collector.cli.common import SECONDS_MAX, OutOfRange, bounded
+    assert bounded(float, 0.1, SECONDS_MAX, off=0)("0") == 0
+    assert isinstance(bounded(float, 0.1, SECONDS_MAX, off=0)("0.05"), OutOfRange)
+    assert isinstance(bounded(int, 1, 64)("x"), OutOfRange)
+    assert bounded(float, 0, SECONDS_MAX, above=True)("0.5") == 0.5
+    assert bounded(int, 1, 64)("64") == 64

@@ -8,7 +8,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from collector.cli.common import office
+from collector.cli.common import SECONDS_MAX, bounded, office
 from collector.publish.aemp import check_base_url, take, write_snapshot
 from collector.publish.aemp_http import serve_snapshot
 from collector.query.run import complete
@@ -37,7 +37,8 @@ def add_parser(sub: Any) -> None:
                             "loopback, or behind the office's reverse proxy)")
     ae.add_argument("--customer", metavar="ID",
                     help="only this customer's machines (through the tenant sandbox)")
-    ae.add_argument("--refresh", type=float, default=10.0, metavar="SECONDS",
+    ae.add_argument("--refresh", type=bounded(float, 0, SECONDS_MAX, what="seconds"),
+                    default=10.0, metavar="SECONDS",
                     help="with --serve: recompute the snapshot at most this often "
                          "(default: 10)")
     ae.add_argument("--oem", metavar="NAME",

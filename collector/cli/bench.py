@@ -18,6 +18,7 @@ from collector.bench.views import (
     profile_bench,
     set_limits,
 )
+from collector.cli.common import bounded
 
 #: the --help text: the ingest benchmark's own description (collector/bench/ingest.py)
 DESCRIPTION = """\
@@ -39,21 +40,27 @@ def add_parser(sub: Any) -> None:
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--agents", type=int, default=50)
-    ap.add_argument("--per-agent", type=int, default=4000, help="summaries per agent")
-    ap.add_argument("--batch", type=int, default=500)
-    ap.add_argument("--procs", type=int, default=5, help="sender processes")
+    ap.add_argument("--agents", type=bounded(int, 1, 10_000, what="agents"), default=50)
+    ap.add_argument("--per-agent", type=bounded(int, 1, 10_000_000, what="summaries"),
+                    default=4000, help="summaries per agent")
+    ap.add_argument("--batch", type=bounded(int, 1, 10_000, what="summaries"),
+                    default=500)
+    ap.add_argument("--procs", type=bounded(int, 1, 64, what="processes"), default=5,
+                    help="sender processes")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--flood", action="store_true",
                     help="instead: one machine's ack latency, quiet and while another "
                          "floods the collector (collector/bench/flood.py)")
-    ap.add_argument("--profiles", type=int, default=0, metavar="N",
+    ap.add_argument("--profiles", type=bounded(int, 0, 100_000_000, what="cycles"), default=0,
+                    metavar="N",
                    help="instead: time the profile and matching views over N synthetic "
                         "cycles (1000 machines, 50 customers)")
-    ap.add_argument("--export", type=int, default=0, metavar="N",
+    ap.add_argument("--export", type=bounded(int, 0, 100_000_000, what="cycles"), default=0,
+                    metavar="N",
                     help="instead: time the lake export of a database of N synthetic cycles "
                          "(first, again unchanged, after one more hour of cycles)")
-    ap.add_argument("--lake", type=int, default=0, metavar="N",
+    ap.add_argument("--lake", type=bounded(int, 0, 100_000_000, what="cycles"), default=0,
+                    metavar="N",
                     help="instead: export N synthetic cycles (generated, no database file) "
                          "into a lake and time the profile views over it")
     ap.add_argument("--dir", metavar="DIR",

@@ -7,14 +7,17 @@ import argparse
 import csv
 import io
 import json
+import math
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from shared import wire
+from shared.errors import UsageError
 from shared.ids import check_id
 
-__all__ = ["CERT_HELP", "office", "cert_only", "format_result", "left_out_text",
-           "json_lines", "aligned", "pct", "num", "ids_checked"]
+__all__ = ["CERT_HELP", "office", "cert_only", "bounded", "numbers_checked", "OutOfRange",
+           "SECONDS_MAX", "format_result",
+           "left_out_text", "json_lines", "aligned", "pct", "num", "ids_checked"]
 
 CERT_HELP = ("a customer's office certificate (fleet-collector pki issue --office; its "
              "key beside it, .key): query through the running collector as that "
@@ -25,12 +28,63 @@ _NUMERIC = ("BIGINT", "INTEGER", "DOUBLE", "FLOAT", "HUGEINT", "SMALLINT", "TINY
             "UBIGINT", "DECIMAL")
 
 
+#: the longest wait or period a command takes, s (a day: more is a typo, and a NaN or
+#: an infinity would turn a deadline off or overflow the clock)
+SECONDS_MAX = 86400.0
+
+
+class OutOfRange:
+    """A number an option refused (``bounded``): kept in the parsed arguments until
+    ``numbers_checked`` turns it into one error line (argparse's own error would print
+    the whole usage first)."""
+
+    def __init__(self, text: str, expect: str) -> None:
+        self.text, self.expect = text, expect
+
+
+def bounded(kind: type[int] | type[float], lo: float, hi: float, *, above: bool = False,
+            off: float | None = None, what: str = "a number") -> Callable[[str], Any]:
+    """An argparse ``type``: ``kind`` from ``lo`` to ``hi`` (above ``lo`` with ``above``),
+    or exactly ``off`` (a value that turns a thing off, e.g. 0); NaN, infinities and
+    anything else become an OutOfRange that numbers_checked refuses."""
+    def n(x: float) -> str:
+        return f"{int(x)}" if kind is int else f"{x:g}"
+    span = f"above {n(lo)} and at most {n(hi)}" if above else f"from {n(lo)} to {n(hi)}"
+    expect = f"{what} {span}" + (f", or {n(off)} (off)" if off is not None else "")
+
+    def parse(text: str) -> Any:
+        try:
+            v = kind(text)
+        except ValueError:
+            return OutOfRange(text, expect)
+        if v == off:
+            return v
+        if not math.isfinite(v) or v > hi or v < lo or (above and v == lo):
+            return OutOfRange(text, expect)
+        return v
+    return parse
+
+
+def numbers_checked(run: Callable[[argparse.Namespace], int]
+                    ) -> Callable[[argparse.Namespace], int]:
+    """Every option parsed by ``bounded`` in range, before the command does anything
+    (else one error line naming the option, exit 2)."""
+    def checked(args: argparse.Namespace) -> int:
+        for dest, value in vars(args).items():
+            if isinstance(value, OutOfRange):
+                flag = "--" + dest.replace("_", "-")
+                raise UsageError(f"{flag} {value.text!r}: expected {value.expect}")
+        return run(args)
+    return checked
+
+
 def office(p: argparse.ArgumentParser, customer: bool = True, timeout: float = 60.0) -> None:
     """The options every office query command shares."""
     p.add_argument("--db", required=True, metavar="FILE", help="fleet database (DuckDB)")
     if customer:
         p.add_argument("--customer", required=True, metavar="ID")
-    p.add_argument("--timeout", type=float, default=timeout,
+    p.add_argument("--timeout", type=bounded(float, 0, SECONDS_MAX, above=True,
+                                             what="seconds"), default=timeout,
                    help="seconds to wait for a running collector")
     p.add_argument("--cert", metavar="PEM", help=CERT_HELP)
 

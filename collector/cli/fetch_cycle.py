@@ -9,6 +9,7 @@ from typing import Any
 import duckdb
 import numpy as np
 
+from collector.cli.common import SECONDS_MAX, bounded
 from collector.ingest.sidecar import sidecar_path
 from collector.query.remote import tls_of
 from collector.query.run import run_sql
@@ -31,7 +32,8 @@ def add_parser(sub: Any) -> None:
     fc.add_argument("--db", metavar="FILE", help="a running collector's database (to find "
                                                  "its endpoint)")
     fc.add_argument("-e", "--connect", action="append", metavar="ENDPOINT")
-    fc.add_argument("--timeout", type=float, default=10.0)
+    fc.add_argument("--timeout",
+                    type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"), default=10.0)
     fc.set_defaults(run=run)
 
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import duckdb
 
-from collector.cli.common import format_result
+from collector.cli.common import SECONDS_MAX, bounded, format_result
 from collector.ingest.admin import field_done
 from collector.query.remote import ask_admin
 from collector.query.run import run_sql
@@ -50,7 +50,8 @@ def add_parser(sub: Any) -> None:
     g = ms.add_mutually_exclusive_group()
     g.add_argument("--csv", action="store_true", help="CSV with a header row")
     g.add_argument("--json", action="store_true", help="JSON Lines, one object per row")
-    ms.add_argument("--timeout", type=float, default=30.0,
+    ms.add_argument("--timeout",
+                    type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"), default=30.0,
                     help="seconds to wait for a running collector")
     ms.set_defaults(run=run)
 

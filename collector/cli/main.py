@@ -6,7 +6,7 @@ import sys
 
 import duckdb
 
-from collector.cli.common import ids_checked
+from collector.cli.common import ids_checked, numbers_checked
 from shared.cli import command_line, run_command
 
 DESCRIPTION = """\
@@ -35,7 +35,7 @@ SUBCOMMANDS = ("serve", "sql", "machines", "pki", "match", "report", "aemp", "re
 def main(argv: list[str] | None = None) -> int:
     parsed = command_line("fleet-collector", DESCRIPTION, EPILOG, "collector.cli",
                           SUBCOMMANDS, argv)
-    parsed.run = ids_checked(parsed.run)
+    parsed.run = numbers_checked(ids_checked(parsed.run))
     return run_command(parsed, (duckdb.Error,), "collector")
 
 

@@ -6,6 +6,7 @@ import argparse
 import logging
 from typing import Any
 
+from collector.cli.common import SECONDS_MAX, bounded
 from collector.ingest.serve import ALL_KEYS, serve
 from shared.errors import UsageError
 from shared.zconfig import check_endpoint
@@ -35,7 +36,8 @@ def add_parser(sub: Any) -> None:
     s.add_argument("--export", metavar="DIR",
                    help="keep this collector's part of the Parquet lake in DIR fresh "
                         "(cycles, operating hours, machines, tickets; see `export`)")
-    s.add_argument("--export-every", type=float, default=300.0, metavar="SECONDS",
+    s.add_argument("--export-every", type=bounded(float, 1, 7 * SECONDS_MAX, what="seconds"),
+                   default=300.0, metavar="SECONDS",
                    help="how often to refresh --export (default: 300; also on stop)")
     s.add_argument("--tls-dir", metavar="PKI",
                    help="mutual TLS with the fleet CA in PKI (fleet-collector pki init): "
@@ -44,24 +46,30 @@ def add_parser(sub: Any) -> None:
                    help="with --tls-dir: the collector's private key from FILE instead of "
                         "PKI/collector.key (under systemd, LoadCredential= hands it over "
                         "as %%d/collector.key)")
-    s.add_argument("--pki-poll", type=float, default=10.0, metavar="SECONDS",
+    s.add_argument("--pki-poll", type=bounded(float, 0.1, SECONDS_MAX, off=0, what="seconds"),
+                   default=10.0, metavar="SECONDS",
                    help="with --tls-dir: how often to look for machines issued or revoked "
                         "since; a change reopens the Zenoh session with the new access "
                         "control (default: 10; 0: only at start)")
-    s.add_argument("--checkpoint-every", type=float, default=60.0, metavar="SECONDS",
+    s.add_argument("--checkpoint-every", type=bounded(float, 1, SECONDS_MAX, what="seconds"),
+                   default=60.0, metavar="SECONDS",
                    help="write DuckDB's WAL into the database file this often, so the WAL "
                         "never holds more than that much data (default: 60)")
-    s.add_argument("--sql-workers", type=int, default=2, metavar="N",
+    s.add_argument("--sql-workers", type=bounded(int, 1, 64, what="workers"), default=2,
+                   metavar="N",
                    help="queries answered at once, each on its own connection (default: "
                         "2); at most 16 more wait, the next is answered 'busy'")
-    s.add_argument("--sql-timeout", type=float, default=600.0, metavar="SECONDS",
+    s.add_argument("--sql-timeout",
+                   type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"),
+                   default=600.0, metavar="SECONDS",
                    help="the longest a query may run, whatever its --timeout (default: "
                         "600; a customer's at most 300)")
     s.add_argument("--memory-limit", metavar="SIZE",
                    help="DuckDB's memory limit for the whole collector, e.g. 8GB or 50%% "
                         "(default: DuckDB's, 80%% of RAM); a query that needs more fails, "
                         "the collector goes on")
-    s.add_argument("--tenant-memory", type=float, default=1024.0, metavar="MIB",
+    s.add_argument("--tenant-memory", type=bounded(float, 0, 2.0**20, above=True, what="MiB"),
+                   default=1024.0, metavar="MIB",
                    help="what a customer's query may use beyond the copy of its rows "
                         "(default: 1024 MiB)")
     s.add_argument("-c", "--config", metavar="FILE",
@@ -83,8 +91,6 @@ def run(args: argparse.Namespace) -> int:
             logging.getLogger("collector").warning(
                 "PLAIN TCP on a non-loopback address (%s): anyone on the network can send "
                 "and read; use TLS outside the lab", ep)
-    if args.sql_workers < 1 or args.sql_timeout <= 0 or args.tenant_memory <= 0:
-        raise UsageError("--sql-workers, --sql-timeout and --tenant-memory must be positive")
     return serve(args.db, args.listen, args.subscribe, config_file=args.config,
                  connect=args.connect, export_dir=args.export, export_every=args.export_every,
                  tls_dir=args.tls_dir, pki_poll=args.pki_poll,

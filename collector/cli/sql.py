@@ -9,7 +9,14 @@ import sys
 from contextlib import AbstractContextManager
 from typing import Any
 
-from collector.cli.common import CERT_HELP, format_result, json_lines, left_out_text
+from collector.cli.common import (
+    CERT_HELP,
+    SECONDS_MAX,
+    bounded,
+    format_result,
+    json_lines,
+    left_out_text,
+)
 from collector.publish.lake_read import lake_rows
 from collector.query.remote import TABLE_ROWS
 from collector.query.run import ResultRows, open_rows
@@ -52,7 +59,8 @@ def add_parser(sub: Any) -> None:
     q.add_argument("--customer", metavar="ID",
                    help="tenant mode: see only this customer's rows; no file access, "
                         "queries only, limited to --timeout seconds")
-    q.add_argument("--timeout", type=float, default=30.0,
+    q.add_argument("--timeout", type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"),
+                   default=30.0,
                    help="seconds for the whole answer through a running collector, and "
                         "in tenant mode (default: 30)")
     q.add_argument("--cert", metavar="PEM", help=CERT_HELP)

@@ -11,6 +11,7 @@ from typing import Any
 
 import duckdb
 
+from collector.cli.common import SECONDS_MAX, bounded
 from collector.ingest.admin import MAX_TICKETS
 from collector.query.remote import ask_admin
 from collector.store.base import held
@@ -90,7 +91,8 @@ def add_parser(sub: Any) -> None:
     im.add_argument("--skip-bad", action="store_true",
                     help="store the good rows and list the bad ones (default: a file with "
                          "a bad row stores nothing)")
-    im.add_argument("--timeout", type=float, default=30.0,
+    im.add_argument("--timeout",
+                    type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"), default=30.0,
                     help="seconds to wait for a running collector")
     tk.set_defaults(run=run)
     im.set_defaults(run=run)
