@@ -10,6 +10,10 @@
                                      common name office:<customer>#<tag of its serial>
     PKI/revoked.txt                  serial numbers taken out (one per line)
 
+Modes, whatever the umask (a hardened host's 077 included): directories 0755,
+certificates and revoked.txt 0644, private keys 0600. The collector's unprivileged
+service user reads the public half; only root reads the keys.
+
 Access: `serve --tls-dir` derives Zenoh access control from the issued certificates:
 each machine's current certificate (by its common name) may use only
 fleet/<customer>/<machine>/**; each customer's office certificate only that customer's
@@ -60,23 +64,49 @@ def _x():
     return x509, hashes, serialization, ec, NameOID, ExtendedKeyUsageOID
 
 
-def _write_key(path: Path, key) -> None:
+#: the modes the PKI gives what it writes, whatever the umask
+DIR_MODE, PUBLIC_MODE, KEY_MODE = 0o755, 0o644, 0o600
+
+
+def _mkdir(root: Path, sub: Path) -> None:
+    """``root`` (the PKI), ``sub`` below it and every directory between, created if
+    missing and each given DIR_MODE (a PKI made under an older umask is mended); missing
+    parents of ``root`` too (``pki init --dir /etc/fleet/pki`` under umask 077 would
+    otherwise leave /etc/fleet 0700). Parents that exist are left as they are."""
+    missing = []
+    p = root
+    while not p.exists():
+        missing.append(p)
+        p = p.parent
+    chain = list(reversed(missing))[:-1] + [root]    # root itself, created or not
+    q = root
+    for part in sub.relative_to(root).parts:
+        q = q / part
+        chain.append(q)
+    for p in chain:
+        p.mkdir(mode=DIR_MODE, exist_ok=True)
+        os.chmod(p, DIR_MODE)
+
+
+def _write_key(root: Path, path: Path, key) -> None:
     _, _, serialization, _, _, _ = _x()
     data = key.private_bytes(serialization.Encoding.PEM,
                              serialization.PrivateFormat.PKCS8,
                              serialization.NoEncryption())
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+    _mkdir(root, path.parent)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, KEY_MODE)
     with os.fdopen(fd, "wb") as fh:
         fh.write(data)
-    os.chmod(path, 0o600)
+    os.chmod(path, KEY_MODE)
 
 
-def _write_cert(path: Path, cert) -> None:
+def _write_cert(root: Path, path: Path, cert) -> None:
     _, _, serialization, _, _, _ = _x()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-    os.chmod(path, 0o644)
+    _mkdir(root, path.parent)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, PUBLIC_MODE)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(cert.public_bytes(serialization.Encoding.PEM))
+    os.chmod(path, PUBLIC_MODE)
 
 
 def _load(d: Path):
@@ -121,15 +151,15 @@ def _sign(subject_cn: str, issuer, issuer_key, days: int, *, ca: bool = False,
 
 def init(d: str | Path, hosts: list[str], days: int = 3650) -> None:
     """A new fleet CA and the collector's certificate for ``hosts``."""
-    d = Path(d)
+    d = Path(d).resolve()
     if (d / "ca.key").exists():
         raise UsageError(f"{d}: a fleet CA exists already; refusing to overwrite it")
     ca, ca_key = _sign("fleet CA", None, None, days, ca=True)
-    _write_key(d / "ca.key", ca_key)
-    _write_cert(d / "ca.pem", ca)
+    _write_key(d, d / "ca.key", ca_key)
+    _write_cert(d, d / "ca.pem", ca)
     srv, srv_key = _sign(OFFICE_CN, ca, ca_key, min(days, 825), hosts=hosts)
-    _write_key(d / "collector.key", srv_key)
-    _write_cert(d / "collector.pem", srv)
+    _write_key(d, d / "collector.key", srv_key)
+    _write_cert(d, d / "collector.pem", srv)
 
 
 def machine_paths(d: str | Path, customer: str, machine: str) -> tuple[Path, Path]:
@@ -172,8 +202,8 @@ def issue_machine(d: str | Path, customer: str, machine: str, days: int = 825) -
     ca, ca_key = _load(Path(d))
     cert, key = _sign(cn, ca, ca_key, days, client=True, serial=serial)
     pem, keyf = machine_paths(d, customer, machine)
-    _write_key(keyf, key)
-    _write_cert(pem, cert)
+    _write_key(Path(d).resolve(), keyf, key)
+    _write_cert(Path(d).resolve(), pem, cert)
     return pem
 
 
@@ -187,8 +217,11 @@ def _revoke(d: str | Path, pem: Path, keyf: Path, what: str) -> int:
         cert = x509.load_pem_x509_certificate(pem.read_bytes())
     except OSError:
         raise UsageError(f"no certificate of {what} in {d}") from None
-    with (Path(d) / "revoked.txt").open("a") as fh:
+    listed = Path(d) / "revoked.txt"
+    fd = os.open(listed, os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, PUBLIC_MODE)
+    with os.fdopen(fd, "a") as fh:
         fh.write(f"{cert.serial_number:x} {what}\n")
+    os.chmod(listed, PUBLIC_MODE)
     pem.rename(pem.with_suffix(".pem.revoked"))
     keyf.unlink(missing_ok=True)
     return cert.serial_number
@@ -231,8 +264,8 @@ def issue_office(d: str | Path, customer: str, days: int = 825) -> Path:
                          f"{64 - len(cn) + len(customer)} characters")
     ca, ca_key = _load(Path(d))
     cert, key = _sign(cn, ca, ca_key, days, client=True, serial=serial)
-    _write_key(keyf, key)
-    _write_cert(pem, cert)
+    _write_key(Path(d).resolve(), keyf, key)
+    _write_cert(Path(d).resolve(), pem, cert)
     return pem
 
 
