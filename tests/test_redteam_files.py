@@ -61,3 +61,113 @@ def test_issuing_mends_a_pki_made_with_0700_directories(tmp_path, umask_077):
     pki.issue_machine(d, "acme", "T2")
     for p in (d, d / "machines", d / "machines" / "acme"):
         assert stat.S_IMODE(p.stat().st_mode) == 0o755, p
+
+
+# -- outputs that must not follow a planted symbolic link ---------------------------------
+
+T0 = 1_780_000_000.0
+
+
+def _small_db(tmp_path: Path) -> Path:
+    from collector.store.db import Store
+    from shared import wire
+    db = tmp_path / "f.duckdb"
+    st = Store(db)
+    st.upsert_machine(wire.Hello(1, "c", "m1", "L120H", 6.0, "t"), T0)
+    st.insert_cycles([("c", "m1", wire.CycleSummary(i, "short_loading", T0 + 40 * i,
+                                                    T0 + 40 * i + 30, "flbfub", 2.0, 5.0,
+                                                    0.1)) for i in range(3)], T0)
+    st.close()
+    return db
+
+
+@pytest.fixture
+def victim(tmp_path):
+    """A file of someone's that a planted link points at: it must stay as it is."""
+    v = tmp_path / "victim.txt"
+    v.write_text("precious\n")
+    return v
+
+
+def test_report_replaces_a_link_at_report_html(tmp_path, victim):
+    from collector.publish.report import build_report
+    from collector.query.run import run_sql
+    db = _small_db(tmp_path)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.html").symlink_to(victim)
+    path = build_report(lambda q: run_sql(str(db), q), "c", out)
+    assert victim.read_text() == "precious\n"
+    assert not path.is_symlink() and "<html" in path.read_text()
+
+
+def test_aemp_files_replace_links_and_refuse_a_linked_folder(tmp_path, victim):
+    from collector.publish.aemp import write_snapshot
+    from collector.query.run import run_sql
+    from shared.errors import UsageError
+    db = _small_db(tmp_path)
+    out = tmp_path / "out"
+    (out / "Fleet").mkdir(parents=True)
+    (out / "Fleet" / "1.json").symlink_to(victim)
+    (out / "Fleet" / ".1.xml.tmp").symlink_to(victim)      # the name it once used
+    write_snapshot(lambda q: run_sql(str(db), q, 1_000_000), out)
+    assert victim.read_text() == "precious\n"
+    assert not (out / "Fleet" / "1.json").is_symlink()
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out2 = tmp_path / "out2"
+    out2.mkdir()
+    (out2 / "Fleet").symlink_to(elsewhere)
+    with pytest.raises(UsageError, match="symbolic link"):
+        write_snapshot(lambda q: run_sql(str(db), q, 1_000_000), out2)
+    assert list(elsewhere.iterdir()) == []
+
+
+def test_lake_export_refuses_links_in_the_lake(tmp_path, victim):
+    from collector.publish.lake import export_lake
+    from collector.publish.lake_files import LakeError
+    from collector.store.db import Store
+    from shared.errors import UsageError
+    db = _small_db(tmp_path)
+    st = Store(db)
+    try:
+        # a link at the lock file, at the manifest's name, and a partition's directory
+        out = tmp_path / "lake"
+        (out / "_manifests").mkdir(parents=True)
+        shard = export_lake(st.con, tmp_path / "first").shard
+        (out / "_manifests" / f".{shard}.lock").symlink_to(tmp_path / "planted-lock")
+        with pytest.raises(UsageError, match="symbolic link"):
+            export_lake(st.con, out)
+        assert not (tmp_path / "planted-lock").exists()
+        (out / "_manifests" / f".{shard}.lock").unlink()
+        (out / "_manifests" / f"{shard}.json").symlink_to(victim)
+        with pytest.raises(UsageError, match="symbolic link"):
+            export_lake(st.con, out)
+        assert victim.read_text() == "precious\n"
+        (out / "_manifests" / f"{shard}.json").unlink()
+        export_lake(st.con, out)                       # without the links it exports
+        assert not (out / "_manifests" / f"{shard}.json").is_symlink()
+        # a partition directory replaced by a link to elsewhere: refused, nothing there
+        elsewhere = tmp_path / "elsewhere"
+        elsewhere.mkdir()
+        out3 = tmp_path / "lake3"
+        (out3 / "cycles").mkdir(parents=True)
+        (out3 / "cycles" / "customer_id=c").symlink_to(elsewhere)
+        with pytest.raises(LakeError, match="symbolic link"):
+            export_lake(st.con, out3)
+        assert list(elsewhere.rglob("*.parquet")) == []
+    finally:
+        st.close()
+
+
+def test_a_spool_refuses_links_at_its_files(tmp_path, victim):
+    from agent.delivery.spool import Spool, SpoolError
+    for name in ("spool.sqlite3", "spool.sqlite3-wal"):
+        d = tmp_path / f"spool-{name}"
+        d.mkdir()
+        (d / name).symlink_to(victim)
+        with pytest.raises(SpoolError, match="symbolic link"):
+            Spool(d, "M1", "acme")
+        assert victim.read_text() == "precious\n"
+    s = Spool(tmp_path / "fresh", "M1", "acme")       # a spool of its own opens
+    s.close()

@@ -82,6 +82,14 @@ class Spool:
         try:
             self.dir.mkdir(parents=True, exist_ok=True)
             self.path = self.dir / "spool.sqlite3"
+            # SQLite follows a link at its file (or its journal's, WAL's, shared
+            # memory's) and would write wherever it leads: a link planted in the spool's
+            # directory is refused, never followed
+            for f in (self.path, *(self.dir / f"spool.sqlite3{x}"
+                                   for x in ("-wal", "-shm", "-journal"))):
+                if f.is_symlink():
+                    raise SpoolError(f"{f}: a symbolic link; refusing to write through it "
+                                     "(a spool's files are its own: remove the link)")
             self._db = sqlite3.connect(self.path, isolation_level=None, timeout=30,
                                        check_same_thread=False)
             self._db.execute("PRAGMA journal_mode=WAL")

@@ -31,7 +31,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import math
-import os
 import re
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
@@ -40,6 +39,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 from shared import wire
+from shared.files import check_not_link, replace_file
 
 __all__ = ["snapshot", "take", "Snapshot", "to_xml", "check_base_url", "write_snapshot",
            "PAGE", "NS", "VERSION", "KG_PER_TONNE"]
@@ -217,10 +217,9 @@ def to_xml(page: dict) -> bytes:
 
 
 def _write(path: Path, data: bytes) -> None:
-    """Replace ``path`` whole (a web server serving the folder never sends half a page)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    """Replace ``path`` whole (a web server serving the folder never sends half a page),
+    never through a link planted at it or at its temporary file (shared/files.py)."""
+    replace_file(path, data, fsync=False)
 
 
 def write_snapshot(query, out: str | Path, base_url: str | None = None,
@@ -231,6 +230,7 @@ def write_snapshot(query, out: str | Path, base_url: str | None = None,
     d = Path(out) / "Fleet"
     base = check_base_url(base_url or Path(out).resolve().as_uri())
     snap = take(query, oem)
+    check_not_link(d)                        # OUT is the user's; Fleet/ below it ours
     d.mkdir(parents=True, exist_ok=True)
     paths = []
     for k in range(1, snap.n_pages + 1):

@@ -56,11 +56,13 @@ from collector.publish.lake_files import (
     _remove_partition,
     _sweep,
     _sync_staged,
+    _unlinked,
     _write_atomic,
 )
 from collector.store.schema import SHARD_KEY
 from collector.usage.views import local_day
 from collector.usage.zone_hours import local_day_by_hour, zone_hour, zone_hours_sql
+from shared.files import check_not_link, open_nofollow
 
 __all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of", "FORMAT"]
 
@@ -168,8 +170,9 @@ def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
     shard = shard or shard_of(con)
     if not _SHARD.fullmatch(shard):
         raise LakeError(f"shard name {shard!r}: expected 12 hex digits")
-    (out / MANIFESTS).mkdir(parents=True, exist_ok=True)
-    with open(out / MANIFESTS / f".{shard}.lock", "a") as lock:
+    _unlinked(out / MANIFESTS).mkdir(parents=True, exist_ok=True)
+    fd = open_nofollow(out / MANIFESTS / f".{shard}.lock", os.O_WRONLY | os.O_CREAT)
+    with os.fdopen(fd, "w") as lock:
         # one export of a shard at a time (a serving collector may queue two)
         fcntl.flock(lock, fcntl.LOCK_EX)
         return _export_locked(con, out, shard)
@@ -177,8 +180,9 @@ def export_lake(con: duckdb.DuckDBPyConnection, out: str | Path,
 
 def _export_locked(con: duckdb.DuckDBPyConnection, out: Path, shard: str) -> ExportStats:
     mpath = out / MANIFESTS / f"{shard}.json"
+    check_not_link(mpath)                   # replaced by each save: never a planted link
     manifest = _read_manifest(mpath)
-    stage = out / STAGING / f"{shard}-{os.getpid()}"
+    stage = _unlinked(out / STAGING) / f"{shard}-{os.getpid()}"
     for old in (out / STAGING).glob(f"{shard}-*"):     # a crashed export's of this shard
         shutil.rmtree(old, ignore_errors=True)
     stage.mkdir(parents=True, exist_ok=True)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from collector.publish.lake_days import DAYS
 from collector.publish.lake_dists import DISTS
+from shared.files import replace_file
 
 __all__ = ["LAKE_TABLES", "FORMAT", "MANIFESTS", "STAGING", "LakeError", "pattern",
            "table_files"]
@@ -90,12 +91,19 @@ def _read_manifest(path: Path) -> dict:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    """Replace ``path`` whole, never through a link planted at it (shared/files.py)."""
+    _unlinked(path.parent)
+    replace_file(path, text.encode())
+
+
+def _unlinked(path: Path) -> Path:
+    """``path`` (absolute, below the lake's resolved root), if no directory on the way
+    is a symbolic link: someone who can write in the lake must not make an export
+    write elsewhere through one."""
+    if path.resolve() != path:
+        raise LakeError(f"{path}: leads through a symbolic link (to {path.resolve()}); "
+                        "refusing to write through it")
+    return path
 
 
 def _fsync(path: Path) -> None:
@@ -128,6 +136,7 @@ def _place(staged: Path, final: Path, shard: str) -> list[str]:
     never half of it); remove this shard's other files there and the previous release's.
     A partition the lake has no directory of yet gets the staged directory, renamed
     whole. The new files' names."""
+    _unlinked(final)
     new = sorted(staged.glob("*.parquet"))
     names = [f"{shard}.parquet" if i == 0 else f"{shard}-{i}.parquet"
              for i in range(len(new))]
@@ -177,6 +186,7 @@ def _place_new(staged: Path, new: list[Path], names: list[str], final: Path) -> 
 def _remove_partition(final: Path, shard: str) -> None:
     if not final.is_dir():
         return
+    _unlinked(final)                         # never remove files where a link leads
     for p in final.iterdir():
         if _ours(shard, p.name) or _LEGACY.fullmatch(p.name):
             p.unlink()
@@ -214,8 +224,8 @@ def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
     gone = 0
     for rel in sorted(found - listed):
         part, name = rel.rsplit("/", 1)
-        if not _ours(shard, name):
-            continue
+        if not _ours(shard, name) or (out / table / part).resolve() != out / table / part:
+            continue                        # not ours, or through a planted link
         try:
             (out / table / rel).unlink()
             gone += 1

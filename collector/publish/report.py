@@ -29,6 +29,7 @@ from collector.publish.report_charts import (
 from collector.publish.report_html import Query, _cell, _plural, _q, _table
 from collector.usage.match import Condition, Recommendation, load_catalog, match, rows_of
 from collector.usage.tickets import recalibration
+from shared.files import replace_file
 
 __all__ = ["build_report", "SECTIONS"]
 
@@ -275,5 +276,6 @@ dt{{font-weight:bold;margin-top:.4em}}dd{{margin-left:1.5em}}.period{{font-size:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "report.html"
-    path.write_text(page, encoding="utf-8")
+    # replaced whole, never written through a link planted at report.html
+    replace_file(path, page.encode("utf-8"))
     return path
