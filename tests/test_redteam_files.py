@@ -171,3 +171,64 @@ def test_a_spool_refuses_links_at_its_files(tmp_path, victim):
         assert victim.read_text() == "precious\n"
     s = Spool(tmp_path / "fresh", "M1", "acme")       # a spool of its own opens
     s.close()
+
+
+# -- DuckDB: no extension installed or loaded behind the user's back ----------------------
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _raw_connects() -> list[str]:
+    import re
+    found = []
+    for sub in ("agent", "collector", "shared", "tools"):
+        for p in sorted((ROOT / sub).rglob("*.py")):
+            rel = str(p.relative_to(ROOT))
+            if rel == "shared/duck.py":
+                continue
+            for n, line in enumerate(p.read_text().splitlines(), 1):
+                code = line.split("#", 1)[0]
+                if re.search(r"\bduckdb\.connect\(", code) and '"import sys, duckdb' not in code:
+                    found.append(f"{rel}:{n}")
+    return found
+
+
+@pytest.mark.xfail(strict=True, reason="collector/query/run.py (open_read_only, `sql --db`) "
+                   "still opens its connection with DuckDB's defaults: its owner moves it to "
+                   "shared.duck.connect, then this marker goes")
+def test_every_duckdb_connection_goes_through_shared_duck():
+    assert _raw_connects() == []
+
+
+def test_no_new_raw_duckdb_connection():
+    """Any connection but the query runner's (above) goes through shared.duck."""
+    assert {f.split(":")[0] for f in _raw_connects()} <= {"collector/query/run.py"}
+
+
+def test_connections_install_and_load_no_extension(tmp_path):
+    """The store's connection (and so the SQL face's cursors) and the in-memory ones:
+    autoinstall and autoload off; a query that would need httpfs fails at once with
+    DuckDB's message, fetching nothing."""
+    import time
+
+    import duckdb
+
+    from collector.store.db import Store
+    from shared import duck
+    st = Store(tmp_path / "f.duckdb")
+    try:
+        for con in (st.con, st.con.cursor(), duck.connect()):
+            assert con.execute("SELECT current_setting('autoinstall_known_extensions'), "
+                               "current_setting('autoload_known_extensions')"
+                               ).fetchall() == [(False, False)]
+            t0 = time.monotonic()
+            with pytest.raises(duckdb.Error, match="httpfs"):
+                con.execute("SELECT * FROM read_csv('https://127.0.0.1:9/x.csv')").fetchall()
+            assert time.monotonic() - t0 < 2
+        # what the project uses is linked in: time zones (icu), Parquet, JSON
+        assert st.con.execute("SELECT (TIMESTAMPTZ '2026-03-02 23:40:00+00' AT TIME ZONE "
+                              "'Europe/Stockholm')::DATE::VARCHAR, "
+                              "json_extract('{\"a\": 1}', '$.a')::INT").fetchall() == [
+            ("2026-03-03", 1)]
+    finally:
+        st.close()

@@ -27,6 +27,7 @@ from agent.events import fast
 from agent.events.frontend import make_frontend
 from agent.identifier import BLOCK, Identifier
 from agent.simulate.generate import Scenario, SimulatedLog, simulate
+from shared import duck
 from shared.profile import MachineProfile
 from shared.signals import COLUMNS, LOG_COLUMNS, Samples
 
@@ -131,11 +132,10 @@ def _profile(sim: SimulatedLog) -> MachineProfile:
 
 
 def _write_csv(s: Samples, path: Path) -> None:
-    import duckdb
     arrays = {c: getattr(s, c) for c in COLUMNS}
     arrays["lift_pressure"] = np.zeros(len(s))
     arrays["operator"] = None if s.operator is None else s.operator.text()
-    con = duckdb.connect()
+    con = duck.connect()
     con.register("sim", {c: arrays[c] for c in LOG_COLUMNS if c in arrays})
     con.execute(f"COPY (SELECT * FROM sim) TO '{path}' (FORMAT csv, HEADER)")
     con.close()

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from agent.simulate.generate import Scenario, simulate
-from shared import wire
+from shared import duck, wire
 from shared.signals import COLUMNS
 
 __all__ = ["live_agent", "can_bench"]
@@ -100,10 +100,9 @@ def live_agent(seconds: float) -> dict[str, Any]:
             wall = time.monotonic() - mono0
             feed.close()
             agent.wait(60)
-            import duckdb
             os.kill(col.pid, signal.SIGTERM)
             col.wait(60)
-            con = duckdb.connect(str(db), read_only=True)
+            con = duck.connect(str(db), read_only=True)
             row = con.execute(
                 "SELECT count(*), median(epoch(received_at) - epoch(ended_at)) "
                 "FROM cycles").fetchone()

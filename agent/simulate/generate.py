@@ -20,6 +20,7 @@ from agent.simulate.machine import (
 )
 from agent.simulate.scenario import MATERIALS, OPERATORS, build_mission, operator
 from agent.simulate.script import Script
+from shared import duck
 from shared.signals import COLUMNS, LOG_COLUMNS, Samples
 
 __all__ = ["Scenario", "SimulatedLog", "simulate", "write_log", "PAPER_SCENARIOS",
@@ -182,13 +183,12 @@ COLUMN_ORDER = LOG_COLUMNS
 def write_log(log: SimulatedLog, out_dir: str | Path, stem: str = "log",
               fmt: str = "csv") -> dict[str, Path]:
     """Write ``<stem>.csv|parquet``, ``<stem>.profile.toml`` and ``<stem>.truth.jsonl``."""
-    import duckdb
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"log": out / f"{stem}.{fmt}", "profile": out / f"{stem}.profile.toml",
              "truth": out / f"{stem}.truth.jsonl"}
-    con = duckdb.connect()
+    con = duck.connect()
     try:
         arrays = {c: log.columns[c] for c in COLUMN_ORDER if c in log.columns}
         arrays["operator"] = arrays["operator"].astype(str)

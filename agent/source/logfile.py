@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from shared import duck
 from shared.errors import LogFormatError
 from shared.signals import (
     COLUMNS,
@@ -156,7 +157,7 @@ def read_log(path: str | Path) -> Samples:
         raise LogFormatError(f"{path}: no such log file")
     with path.open("rb") as fh:            # Parquet by its name, or by its magic bytes
         is_parquet = path.suffix.lower() in (".parquet", ".pq") or fh.read(4) == b"PAR1"
-    con = duckdb.connect()
+    con = duck.connect()
     try:
         try:
             cols = _columns(con, path, is_parquet)

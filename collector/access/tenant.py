@@ -21,7 +21,7 @@ from collector.query.guard import QueryError, check_read_only
 from collector.query.rows import Rows
 from collector.store.schema import table_ddl, table_names
 from collector.usage.views import create_views
-from shared import wire
+from shared import duck, wire
 from shared.ids import id_problem
 
 __all__ = ["tenant_query", "tenant_rows", "TENANT_TABLES"]
@@ -53,7 +53,7 @@ def tenant_rows(source: duckdb.DuckDBPyConnection, customer: str, sql: str,
     why = id_problem(customer, "customer")
     if why is not None:
         raise QueryError(why)
-    box = duckdb.connect(":memory:")
+    box = duck.connect(":memory:")
     try:
         check_read_only(box, sql)
         have = table_names(source)

@@ -23,11 +23,10 @@ import threading
 import time
 from pathlib import Path
 
-import duckdb
 import zenoh
 
 from collector.bench.ingest import start_collector
-from shared import wire
+from shared import duck, wire
 from shared.zconfig import agent_config, client_config
 
 #: messages a second the flooder sends, and liveliness changes a second
@@ -137,7 +136,7 @@ def flood_bench(batches: int = 150, size: int = 100, procs: int = 1) -> dict:
         finally:
             os.kill(col.pid, signal.SIGTERM)
             col.wait(120)
-        con = duckdb.connect(str(db), read_only=True)
+        con = duck.connect(str(db), read_only=True)
         stored = con.execute("SELECT count(*) FROM cycles WHERE machine_id = 'H1'"
                              ).fetchall()[0][0]
         put_off = con.execute("SELECT coalesce(sum(count), 0) FROM rejected_counts"

@@ -20,12 +20,11 @@ import threading
 import time
 from pathlib import Path
 
-import duckdb
 import msgspec
 import zenoh
 
 from collector.ingest.sidecar import sidecar_path
-from shared import wire
+from shared import duck, wire
 from shared.zconfig import agent_config
 
 __all__ = ["start_collector", "ingest_bench"]
@@ -110,7 +109,7 @@ def ingest_bench(args: argparse.Namespace) -> int:
         finally:
             os.kill(col.pid, signal.SIGTERM)
             col.wait(120)
-        con = duckdb.connect(str(db), read_only=True)
+        con = duck.connect(str(db), read_only=True)
         n, distinct = con.execute("SELECT count(*), count(DISTINCT (machine_id, seq)) "
                                   "FROM cycles").fetchall()[0]
         con.close()

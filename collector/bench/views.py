@@ -17,6 +17,7 @@ from collector.publish.lake import export_lake
 from collector.publish.lake_read import open_lake
 from collector.store.db import Store
 from collector.store.schema import table_ddl
+from shared import duck
 
 __all__ = ["PROFILE_QUERIES", "set_limits", "profile_bench", "export_bench", "lake_bench",
            "print_export", "print_lake", "print_profiles"]
@@ -194,7 +195,7 @@ def lake_bench(n: int, where: str | None = None, keep: bool = False) -> dict[str
     try:
         res: dict[str, Any] = {"cycles": n, "export_s": None}
         if not (lake / "_manifests").is_dir():
-            con = _limited(duckdb.connect(":memory:"))
+            con = _limited(duck.connect(":memory:"))
             for name, ddl in table_ddl().items():
                 if name != "cycles":
                     con.execute(ddl).fetchall()

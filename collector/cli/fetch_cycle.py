@@ -6,14 +6,13 @@ import argparse
 import json
 from typing import Any
 
-import duckdb
 import numpy as np
 
 from collector.cli.common import SECONDS_MAX, bounded
 from collector.ingest.sidecar import sidecar_path
 from collector.query.remote import tls_of
 from collector.query.run import run_sql
-from shared import wire
+from shared import duck, wire
 from shared.errors import UsageError
 from shared.zconfig import client_config, open_session
 
@@ -70,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"machine {args.machine} answered with a {type(reply).__name__} "
                          "message, not the cycle's signals")
     cols = {c: np.asarray(v) for c, v in zip(reply.columns, reply.values, strict=True)}
-    con = duckdb.connect()
+    con = duck.connect()
     con.register("sig", cols)
     out = str(args.out).replace("'", "''")
     con.execute(f"COPY (SELECT * FROM sig) TO '{out}' (FORMAT parquet)").fetchall()

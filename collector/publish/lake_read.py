@@ -32,6 +32,7 @@ from collector.query.rows import Rows
 from collector.store.schema import table_ddl
 from collector.usage.distributions import dist_from_counts
 from collector.usage.views import create_views, machine_day_sql, machine_profile_sql
+from shared import duck
 
 __all__ = ["open_lake", "lake_rows"]
 
@@ -108,7 +109,7 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
     lake, manifests = _manifests(path)
     lake = lake.resolve()
     disk = _Disk(lake)
-    con = duckdb.connect(":memory:")
+    con = duck.connect(":memory:")
     try:
         # every view binds the tables' scans again: read each file's footer once
         con.execute("SET parquet_metadata_cache = true").fetchall()

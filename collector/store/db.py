@@ -24,7 +24,7 @@ from collector.store.fields import check_machine_field, check_zone
 from collector.store.rejects import RejectWrites
 from collector.store.schema import SHARD_KEY, migrate, new_shard_id
 from collector.usage.views import create_views
-from shared import wire
+from shared import duck, wire
 from shared.ids import check_id
 
 __all__ = ["Store", "mark_path"]
@@ -47,7 +47,7 @@ class Store(CycleWrites, RejectWrites):
             noted: int | None = int(self._mark.read_text().split()[0])
         except (OSError, ValueError, IndexError):
             noted = None
-        self.con = duckdb.connect(str(self.path))
+        self.con = duck.connect(str(self.path))
         migrate(self.con)
         create_views(self.con)
         # the SQL face's own connection to the same database, used by one thread only

@@ -6,6 +6,8 @@ import zoneinfo
 
 import duckdb
 
+from shared import duck
+
 __all__ = ["check_zone", "check_machine_field", "MACHINE_FIELDS", "MACHINE_FIELD_LEN"]
 
 
@@ -16,7 +18,7 @@ def check_zone(name: str) -> str:
         if name not in zoneinfo.available_timezones():
             raise ValueError
         zoneinfo.ZoneInfo(name)
-        with duckdb.connect() as con:
+        with duck.connect() as con:
             con.execute("SELECT timezone(?, TIMESTAMPTZ '2000-01-01 00:00:00+00')",
                         [name]).fetchall()
     except (ValueError, duckdb.Error):

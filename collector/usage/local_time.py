@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import datetime as dt
 
-import duckdb
+from shared import duck
 
 __all__ = ["IcuZone"]
 
@@ -26,7 +26,7 @@ class IcuZone:
 
     def __init__(self, key: str) -> None:
         self.key = key
-        self._con = duckdb.connect()
+        self._con = duck.connect()
         self._con.execute("SET TimeZone = 'UTC'")
 
     def close(self) -> None:
