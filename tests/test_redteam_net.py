@@ -132,3 +132,13 @@ def test_sensible_numbers_still_parse():
     assert isinstance(bounded(int, 1, 64)("x"), OutOfRange)
     assert bounded(float, 0, SECONDS_MAX, above=True)("0.5") == 0.5
     assert bounded(int, 1, 64)("64") == 64
+
+
+def test_fetch_cycle_to_a_tls_endpoint_needs_certificates(capsys):
+    """fetch-cycle documented a TLS mode without --db that had no way to be given
+    certificates: a tls/ endpoint without --tls-dir (or --db) is one error line."""
+    from collector.cli.main import main
+    assert main(["fetch-cycle", "--connect", "tls/127.0.0.1:9", "--machine", "M1",
+                 "--customer", "acme", "--seq", "1", "--out", "x.parquet"]) == 2
+    err = capsys.readouterr().err
+    assert "needs --tls-dir PKI" in err and len(err.strip().splitlines()) == 1, err

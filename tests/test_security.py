@@ -250,4 +250,12 @@ def test_fetch_cycle_through_a_tls_collector(procs, tmp_path):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr + r.stdout
     assert duckdb.sql(f"SELECT count(*) FROM '{out}'").fetchall()[0][0] > 50
+    # without --db: the endpoint, the PKI and the customer given
+    out2 = tmp_path / "c2.parquet"
+    r = subprocess.run([sys.executable, "-m", "collector.cli", "fetch-cycle", "--connect",
+                        f"tls/127.0.0.1:{port}", "--tls-dir", str(good), "--customer", "acme",
+                        "--machine", "TR1", "--seq", "1", "--out", str(out2), "--timeout", "5"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert duckdb.sql(f"SELECT count(*) FROM '{out2}'").fetchall()[0][0] > 50
     assert procs.term(agent, 60) == 0

@@ -31,6 +31,10 @@ def add_parser(sub: Any) -> None:
     fc.add_argument("--db", metavar="FILE", help="a running collector's database (to find "
                                                  "its endpoint)")
     fc.add_argument("-e", "--connect", action="append", metavar="ENDPOINT")
+    fc.add_argument("--tls-dir", metavar="PKI",
+                    help="with --connect tls/...: the fleet PKI whose collector certificate "
+                         "and key (PKI/collector.pem, .key) to present (default: --db's "
+                         "running collector's)")
     fc.add_argument("--timeout",
                     type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"), default=10.0)
     fc.set_defaults(run=run)
@@ -38,13 +42,18 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     eps = args.connect
-    info = {}
+    info = {"tls_dir": args.tls_dir} if args.tls_dir else {}
     if not eps:
         try:
             info = json.loads(sidecar_path(args.db).read_text())
         except (OSError, ValueError, TypeError):
             raise UsageError("give --connect ENDPOINT, or --db of a running collector") from None
         eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+        if args.tls_dir:
+            info["tls_dir"] = args.tls_dir
+    if any(e.startswith("tls/") for e in eps) and not info.get("tls_dir"):
+        raise UsageError(f"{', '.join(eps)}: a tls/ endpoint needs --tls-dir PKI (the "
+                         "collector's certificate), or --db of the running collector")
     customer = args.customer
     if customer is None and args.db:
         # the machine's own key: under TLS the access control passes no wildcard to it
