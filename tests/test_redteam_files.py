@@ -232,3 +232,48 @@ def test_connections_install_and_load_no_extension(tmp_path):
             ("2026-03-03", 1)]
     finally:
         st.close()
+
+
+# -- a damaged WAL: one line that says what to do -----------------------------------------
+
+_WRITE_AND_DIE = """
+import os, sys
+from collector.store.db import Store
+from shared import wire
+st = Store(sys.argv[1])
+t0 = 1_780_000_000.0
+st.upsert_machine(wire.Hello(1, "c", "m1", "L120H", 6.0, "t"), t0)
+st.insert_cycles([("c", "m1", wire.CycleSummary(i, "short_loading", t0 + 40 * i,
+                  t0 + 40 * i + 30, "flbfub", 2.0, 5.0, 0.1)) for i in range(50)], t0)
+os._exit(0)     # no checkpoint, no close: the commits live in the WAL
+"""
+
+
+def test_a_wal_with_flipped_bytes_says_what_to_do(tmp_path):
+    """serve exited with DuckDB's checksum error and no hint: the error names the WAL
+    and how to start again; done as it says, the file opens as of its last checkpoint
+    (what the agents' retention then refills)."""
+    import subprocess
+    import sys
+
+    from collector.store.db import Store
+    from shared.errors import UsageError
+    db = tmp_path / "f.duckdb"
+    subprocess.run([sys.executable, "-c", _WRITE_AND_DIE, str(db)], check=True, timeout=60,
+                   cwd=ROOT)
+    wal = Path(f"{db}.wal")
+    data = bytearray(wal.read_bytes())
+    assert len(data) > 1000
+    for i in range(len(data) // 2, len(data) // 2 + 16):
+        data[i] ^= 0xFF
+    wal.write_bytes(bytes(data))
+    with pytest.raises(UsageError) as e:
+        Store(db)
+    msg = str(e.value)
+    assert "\n" not in msg and f"mv {wal} {wal}.damaged" in msg and "checksum" in msg, msg
+    wal.rename(f"{wal}.damaged")
+    st = Store(db)
+    try:
+        assert st.con.execute("SELECT count(*) FROM cycles").fetchall() == [(0,)]
+    finally:
+        st.close()

@@ -25,6 +25,7 @@ from collector.store.rejects import RejectWrites
 from collector.store.schema import SHARD_KEY, migrate, new_shard_id
 from collector.usage.views import create_views
 from shared import duck, wire
+from shared.errors import UsageError
 from shared.ids import check_id
 
 __all__ = ["Store", "mark_path"]
@@ -34,6 +35,22 @@ def mark_path(db: str | Path) -> Path:
     """Where the collector notes how many ingest transactions it has committed."""
     return Path(str(db) + ".commits")
 
+
+
+def _wal_hint(path: Path, e: duckdb.Error) -> UsageError | None:
+    """What to do about a write-ahead log DuckDB cannot replay (flipped bytes, a bad
+    disk), in one line; None for any other error. DuckDB refuses the whole file then;
+    without the WAL the file opens as of its last checkpoint, and the agents' retention
+    sends again what the lost commits held (docs/fleet.md, Collector durability)."""
+    text = " ".join(str(e).split())
+    if "WAL" not in text or not any(w in text for w in ("Corrupt", "checksum", "replaying")):
+        return None
+    wal = f"{path}.wal"
+    return UsageError(
+        f"{wal} is damaged and cannot be replayed ({text}); to start again, move it "
+        f"aside (mv {wal} {wal}.damaged): the database then opens as of its last "
+        "checkpoint, what was only in the WAL (at most --checkpoint-every seconds of "
+        "commits) is lost, and the agents send it again from their retention")
 
 
 class Store(CycleWrites, RejectWrites):
@@ -47,7 +64,13 @@ class Store(CycleWrites, RejectWrites):
             noted: int | None = int(self._mark.read_text().split()[0])
         except (OSError, ValueError, IndexError):
             noted = None
-        self.con = duck.connect(str(self.path))
+        try:
+            self.con = duck.connect(str(self.path))
+        except duckdb.Error as e:
+            hint = _wal_hint(self.path, e)
+            if hint is None:
+                raise
+            raise hint from None
         migrate(self.con)
         create_views(self.con)
         # the SQL face's own connection to the same database, used by one thread only
