@@ -6,13 +6,13 @@ import argparse
 import json
 from typing import Any
 
-import duckdb
 import numpy as np
 
+from collector.cli.common import SECONDS_MAX, bounded
 from collector.ingest.sidecar import sidecar_path
 from collector.query.remote import tls_of
 from collector.query.run import run_sql
-from shared import wire
+from shared import duck, wire
 from shared.errors import UsageError
 from shared.ids import check_id
 from shared.zconfig import client_config, open_session
@@ -32,19 +32,29 @@ def add_parser(sub: Any) -> None:
     fc.add_argument("--db", metavar="FILE", help="a running collector's database (to find "
                                                  "its endpoint)")
     fc.add_argument("-e", "--connect", action="append", metavar="ENDPOINT")
-    fc.add_argument("--timeout", type=float, default=10.0)
+    fc.add_argument("--tls-dir", metavar="PKI",
+                    help="with --connect tls/...: the fleet PKI whose collector certificate "
+                         "and key (PKI/collector.pem, .key) to present (default: --db's "
+                         "running collector's)")
+    fc.add_argument("--timeout",
+                    type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"), default=10.0)
     fc.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
     eps = args.connect
-    info = {}
+    info = {"tls_dir": args.tls_dir} if args.tls_dir else {}
     if not eps:
         try:
             info = json.loads(sidecar_path(args.db).read_text())
         except (OSError, ValueError, TypeError):
             raise UsageError("give --connect ENDPOINT, or --db of a running collector") from None
         eps = [e.replace("0.0.0.0", "127.0.0.1") for e in info.get("listen", [])]
+        if args.tls_dir:
+            info["tls_dir"] = args.tls_dir
+    if any(e.startswith("tls/") for e in eps) and not info.get("tls_dir"):
+        raise UsageError(f"{', '.join(eps)}: a tls/ endpoint needs --tls-dir PKI (the "
+                         "collector's certificate), or --db of the running collector")
     machine = check_id(args.machine, "--machine")
     customer = args.customer
     if customer is None and args.db:
@@ -75,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"machine {args.machine} answered with a {type(reply).__name__} "
                          "message, not the cycle's signals")
     cols = {c: np.asarray(v) for c, v in zip(reply.columns, reply.values, strict=True)}
-    con = duckdb.connect()
+    con = duck.connect()
     con.register("sig", cols)
     out = str(args.out).replace("'", "''")
     con.execute(f"COPY (SELECT * FROM sig) TO '{out}' (FORMAT parquet)").fetchall()

@@ -11,7 +11,7 @@ import sys
 from contextlib import AbstractContextManager
 from typing import Any
 
-from collector.cli.common import CERT_HELP
+from collector.cli.common import CERT_HELP, SECONDS_MAX, bounded
 from collector.cli.sql_output import MODES
 from collector.cli.sql_shell import SCRIPT_MAX, Session, run_script, shell
 from collector.publish.lake_read import lake_rows
@@ -71,7 +71,8 @@ def add_parser(sub: Any) -> None:
     q.add_argument("--customer", metavar="ID",
                    help="tenant mode: see only this customer's rows; no file access, "
                         "queries only, limited to --timeout seconds")
-    q.add_argument("--timeout", type=float, default=30.0,
+    q.add_argument("--timeout", type=bounded(float, 0, SECONDS_MAX, above=True, what="seconds"),
+                   default=30.0,
                    help="seconds for the whole answer through a running collector, and "
                         "in tenant mode (default: 30)")
     q.add_argument("--cert", metavar="PEM", help=CERT_HELP)
