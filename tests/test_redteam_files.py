@@ -193,16 +193,8 @@ def _raw_connects() -> list[str]:
     return found
 
 
-@pytest.mark.xfail(strict=True, reason="collector/query/run.py (open_read_only, `sql --db`) "
-                   "still opens its connection with DuckDB's defaults: its owner moves it to "
-                   "shared.duck.connect, then this marker goes")
 def test_every_duckdb_connection_goes_through_shared_duck():
     assert _raw_connects() == []
-
-
-def test_no_new_raw_duckdb_connection():
-    """Any connection but the query runner's (above) goes through shared.duck."""
-    assert {f.split(":")[0] for f in _raw_connects()} <= {"collector/query/run.py"}
 
 
 def test_connections_install_and_load_no_extension(tmp_path):

@@ -41,6 +41,22 @@ def add_parser(sub: Any) -> None:
     fc.set_defaults(run=run)
 
 
+def _customer(args: argparse.Namespace, machine: str) -> str:
+    """The machine's customer: --customer, or from --db's registry."""
+    customer = args.customer
+    if customer is None and args.db:
+        rows = run_sql(args.db, "SELECT customer_id FROM machines WHERE machine_id = "
+                       f"'{machine}'", 1, args.timeout).rows
+        if not rows:
+            raise UsageError(f"machine {machine} is not in {args.db}'s registry; "
+                             "give --customer")
+        customer = rows[0][0]
+    if customer is None:
+        raise UsageError("give --customer ID (or --db of the collector that knows the "
+                         "machine)")
+    return check_id(customer, "--customer")
+
+
 def run(args: argparse.Namespace) -> int:
     eps = args.connect
     info = {"tls_dir": args.tls_dir} if args.tls_dir else {}
@@ -56,19 +72,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{', '.join(eps)}: a tls/ endpoint needs --tls-dir PKI (the "
                          "collector's certificate), or --db of the running collector")
     machine = check_id(args.machine, "--machine")
-    customer = args.customer
-    if customer is None and args.db:
-        rows = run_sql(args.db, "SELECT customer_id FROM machines WHERE machine_id = "
-                       f"'{machine}'", 1, args.timeout).rows
-        if not rows:
-            raise UsageError(f"machine {machine} is not in {args.db}'s registry; "
-                             "give --customer")
-        customer = rows[0][0]
-    if customer is None:
-        raise UsageError("give --customer ID (or --db of the collector that knows the "
-                         "machine)")
     # the machine's own key: an agent answers on no key expression (docs/wire.md)
-    key = wire.keys.cycle(check_id(customer, "--customer"), machine)
+    key = wire.keys.cycle(_customer(args, machine), machine)
     with open_session(client_config(eps, tls_of(info)),
                       f"cannot reach {', '.join(eps)}") as s:
         reply: wire.Message | None = None

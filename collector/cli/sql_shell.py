@@ -23,6 +23,7 @@ from collector.cli.common import left_out_text
 from collector.cli.sql_output import MODES, STREAMED, print_rows
 from collector.query.guard import QueryError, one_line
 from collector.query.remote import TABLE_ROWS
+from shared import duck
 from shared.errors import UsageError
 
 __all__ = ["Session", "statements", "script_parts", "run_script", "shell", "DOT_HELP",
@@ -69,7 +70,7 @@ def statements(sql: str) -> list[str]:
     """The statements of ``sql``, as DuckDB's parser splits them."""
     global _PARSER
     if _PARSER is None:
-        _PARSER = duckdb.connect(":memory:")
+        _PARSER = duck.connect()
     try:
         return [s.query.strip().removesuffix(";").rstrip()
                 for s in _PARSER.extract_statements(sql)]

@@ -16,7 +16,7 @@ from collector.query.remote import CollectorRows, cert_customer
 from collector.query.rows import Rows
 from collector.store.base import held
 from collector.usage.views import create_views
-from shared import wire
+from shared import duck, wire
 from shared.errors import UsageError
 
 __all__ = ["open_rows", "run_sql", "complete", "open_read_only", "Query", "ResultRows"]
@@ -33,7 +33,7 @@ def open_read_only(db: str | Path, views: bool = True) -> duckdb.DuckDBPyConnect
     False: none, for a tenant's copy, which defines its own); None when a running
     collector holds the file."""
     try:
-        con = duckdb.connect(str(db), read_only=True)
+        con = duck.connect(str(db), read_only=True)
     except duckdb.IOException as e:
         if held(e, db):                # a running collector's lock: ask it
             return None
