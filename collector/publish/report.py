@@ -21,6 +21,7 @@ from typing import Any
 
 from collector.publish.report_charts import (
     LONG_DISTANCE,
+    STYLE,
     _activity,
     _daily,
     _distributions,
@@ -150,7 +151,7 @@ def build_report(query: Query, customer: str, out: str | Path,
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    matplotlib.rcParams["svg.fonttype"] = "none"      # text stays text in the SVG
+    matplotlib.style.use(STYLE)           # text stays text in the SVG, legible sizes
 
     esc = customer.replace("'", "''")
     machines = rows_of(query(f"SELECT * FROM machine_profile WHERE customer_id = '{esc}' "
@@ -266,6 +267,7 @@ table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #ccc;paddi
 text-align:right}}th{{background:#f4f4f4}}
 tr:not(:first-child) th{{white-space:nowrap}}h2{{border-bottom:1px solid #ddd;margin-top:1.6em}}
 .note,figcaption,.basis{{color:#555;font-size:90%}}figure{{margin:1em 0}}
+.charts{{display:flex;flex-wrap:wrap;gap:1em;align-items:flex-start}}
 dt{{font-weight:bold;margin-top:.4em}}dd{{margin-left:1.5em}}.period{{font-size:110%}}
 </style></head><body>
 <h1>Wheel loader usage report: {html.escape(customer)}</h1>

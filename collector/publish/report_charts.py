@@ -14,7 +14,7 @@ import math
 from datetime import UTC, datetime
 from typing import Any
 
-from collector.publish.report_html import Query, _cell, _figure, _q, _svg
+from collector.publish.report_html import Query, _cell, _figure, _plural, _q, _svg
 from collector.usage.local_time import IcuZone
 from collector.usage.match import rows_of
 from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER
@@ -39,6 +39,18 @@ ACTIVITIES = [("short_loading_h", "short loading", "#4c72b0"),
               ("unspecified_h", "no work cycle recognised", "#dddddd")]
 #: s: the drift plot's line breaks where no truck was weighed for longer
 GAP_S = 3600
+#: the charts' text, in pt: 9.5 pt renders 12.7 px at 96 px per inch, legible at 1280 px,
+#: as no figure is wider than FIG_MAX_IN and so the page (62em) never scales one down
+STYLE: dict[str, Any] = {
+    "font.size": 10.0, "axes.titlesize": 10.0, "axes.labelsize": 10.0,
+    "xtick.labelsize": 9.5, "ytick.labelsize": 9.5, "legend.fontsize": 9.5,
+    "figure.titlesize": 10.0, "figure.labelsize": 10.0, "svg.fonttype": "none"}
+#: in: the widest figure (9.5 in = 912 px, inside the page's 62em = 992 px)
+FIG_MAX_IN = 9.5
+#: in: a histogram beside the other one (two fit side by side in the page)
+HALF_IN = 4.7
+#: in: a small multiple's height, per machine
+PANEL_IN = 1.25
 
 
 
@@ -70,7 +82,7 @@ def load_bins(lo: float, hi: float) -> tuple[float, float, int]:
 def _activity(machines: list[dict[str, Any]], names: list[str], plt: Any) -> str:
     """Time per activity (figure 14), per machine."""
     import matplotlib
-    fig, ax = plt.subplots(figsize=(8, 0.9 + 0.45 * len(machines)))
+    fig, ax = plt.subplots(figsize=(8, 1.6 + 0.45 * len(machines)), layout="constrained")
     left = [0.0] * len(machines)
     for col, label, colour in ACTIVITIES:
         share = [(m[col] or 0) / m["operating_h"] if m["operating_h"] else 0 for m in machines]
@@ -80,8 +92,7 @@ def _activity(machines: list[dict[str, Any]], names: list[str], plt: Any) -> str
     ax.invert_yaxis()
     ax.xaxis.set_major_formatter(matplotlib.ticker.PercentFormatter(1.0))
     ax.set_xlabel("share of hours of operation")
-    ax.legend(ncol=3, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.45 if
-              len(machines) < 3 else -0.2))
+    fig.legend(ncol=3, loc="outside upper center", frameon=False)
     activity = ('<section id="activity"><h2>Time per activity</h2>'
                 + _figure(_svg(fig), "How each machine's hours of operation divide between "
                           "the kinds of work (see How to read this report).",
@@ -112,12 +123,14 @@ def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
     # the instants in the machines' zone where they share one, else in UTC
     zone_names = {zones.get(m, "UTC") for m in {d["machine_id"] for d in drift}} or {"UTC"}
     zone = zone_names.pop() if len(zone_names) == 1 else "UTC"
-    fig, ax = plt.subplots(figsize=(8, 3.2))
+    fig, ax = plt.subplots(figsize=(8, 3.6), layout="constrained")
+    walls: list[datetime] = []           # every point's time, for the axis' labels
     for m in sorted({d["machine_id"] for d in drift}):
         pts = [d for d in drift if d["machine_id"] == m and d["n"] >= MIN_TRUCKS]
         if not pts:
             continue
         x = local_walls(zone, [str(d["weighed_at"]) for d in pts])
+        walls += x
         lx, ly = [], []                  # the line broken where no truck was weighed
         for i, (t, d) in enumerate(zip(x, pts, strict=True)):
             if i and (t - x[i - 1]).total_seconds() > GAP_S:
@@ -137,9 +150,16 @@ def _weighbridge(query: Query, esc: str, plt, zones: dict[str, str]) -> str:
     ax.set_ylabel(f"weighed / estimated,\nlast {DRIFT_WINDOW} trucks")
     ax.set_xlabel(f"time weighed ({zone})")
     import matplotlib.dates as mdates
-    ax.xaxis.set_major_formatter(mdates.DateFormatter("%Y-%m-%d %H:%M", tz=UTC))  # walls
-    ax.tick_params(axis="x", rotation=30, labelsize=7)
-    ax.legend(fontsize=7)
+    locator = mdates.AutoDateLocator(tz=UTC, maxticks=8)   # the walls are naive: no shift
+    ax.xaxis.set_major_locator(locator)
+    # ISO dates as in the rest of the report, at each midnight's tick; the date aside
+    # (matplotlib's offset) only when every point is on one day and no tick shows it
+    ax.xaxis.set_major_formatter(mdates.ConciseDateFormatter(
+        locator, tz=UTC, formats=["%Y", "%Y-%m", "%Y-%m-%d", "%H:%M", "%H:%M", "%S.%f"],
+        zero_formats=["", "%Y", "%Y-%m", "%Y-%m-%d", "%H:%M", "%H:%M"],
+        offset_formats=["", "%Y", "%Y-%m", "%Y-%m-%d", "%Y-%m-%d", "%Y-%m-%d %H:%M"],
+        show_offset=len({t.date() for t in walls}) == 1))
+    fig.legend(loc="outside upper center", ncol=2, frameon=False)
     svg = _svg(fig)
     head = "".join(f"<th>{html.escape(label)}</th>" for _, label, _ in RECON_COLS)
     body = []
@@ -171,115 +191,179 @@ matched trucks is flagged: its load estimate should be recalibrated, and until t
 its reconciled tonnage (the estimate times the ratio) is the one to read. A truck
 whose own ratio is more than {OUTLIER:.0%} off the machine's median of the day is left
 out as an outlier (a truck split or merged, a missed bucket). Not matched: {lost_t}
-tickets and {lost_k} trucks loaded while the tickets were weighed.</p>
+{_plural(lost["tickets"]["n"], "ticket")} and {lost_k} {_plural(lost["trucks"]["n"], "truck")}
+loaded while the tickets were weighed.</p>
 {_figure(svg, caption, view="machine_drift", col="ratio")}
 <p>Per machine and day (the machine's local day of the truck's first bucket):</p>
 {table}</section>"""
 
 
-def _distance_hist(ax: Any, names: list[str], rhist: list[dict[str, Any]],
-                   psi: str) -> dict[str, dict[str, Any]]:
-    """The loaded distance histogram in 5 m bins, per machine; the bins drawn."""
+def _panels(plt: Any, n: int) -> tuple[Any, list[Any]]:
+    """A figure of ``n`` small multiples stacked, one per machine, sharing the x axis
+    (the same bins) but each with its own count scale, so that a machine with a few
+    cycles per bin is not flattened by another's hundreds."""
+    fig, axs = plt.subplots(max(n, 1), 1, figsize=(HALF_IN, 0.9 + PANEL_IN * max(n, 1)),
+                            sharex=True, squeeze=False, layout="constrained")
+    return fig, [a[0] for a in axs]
+
+
+def _panel(ax: Any, counts: list[int], edges: list[float], colour: str, title: str) -> None:
+    """One machine's histogram: its bins filled (a lone bin, such as the -5..0 m of a
+    negative distance, shows as a block), whole counts on its own scale."""
+    from matplotlib.ticker import MaxNLocator
+    ax.stairs(counts, edges, fill=True, color=colour, alpha=0.3)
+    ax.stairs(counts, edges, color=colour, lw=1.5)
+    ax.set_ylim(0, max(counts) * 1.1)
+    ax.yaxis.set_major_locator(MaxNLocator(nbins=4, integer=True))
+    ax.set_title(title, loc="left")
+
+
+def _distance_hist(names: list[str], rhist: list[dict[str, Any]], psi: str,
+                   colours: dict[str, str], plt: Any) -> tuple[str, dict[str, dict[str, Any]]]:
+    """The loaded distance histogram in 5 m bins, a panel per machine; (SVG, the bins
+    drawn)."""
     r_drawn: dict[str, dict[str, Any]] = {}
     r_bins = sorted({float(h["r_from_m"]) for h in rhist})
-    if r_bins:
-        edges = [r_bins[0] + 5 * i for i in range(int((r_bins[-1] - r_bins[0]) / 5) + 2)]
-        for m in names:
-            got = {float(h["r_from_m"]): h["cycles"] for h in rhist if h["machine_id"] == m}
-            counts = [got.get(e, 0) for e in edges[:-1]]
-            if any(counts):
-                ax.stairs(counts, edges, label=m, lw=1.5)
-                r_drawn[m] = {"edges": edges, "counts": counts}
-        ax.axvline(LONG_DISTANCE, color="k", lw=0.8, ls=":")
-        ax.annotate(f"{psi}: short | long loading", (LONG_DISTANCE, 1), xycoords=(
-            "data", "axes fraction"), xytext=(3, -10), textcoords="offset points", fontsize=7)
-    return r_drawn
+    if not r_bins:
+        return "", r_drawn
+    edges = [r_bins[0] + 5 * i for i in range(int((r_bins[-1] - r_bins[0]) / 5) + 2)]
+    for m in names:
+        got = {float(h["r_from_m"]): h["cycles"] for h in rhist if h["machine_id"] == m}
+        counts = [got.get(e, 0) for e in edges[:-1]]
+        if any(counts):
+            r_drawn[m] = {"edges": edges, "counts": counts}
+    fig, axs = _panels(plt, len(r_drawn))
+    for k, (m, d) in enumerate(r_drawn.items()):
+        _panel(axs[k], d["counts"], edges, colours[m], m)
+        axs[k].axvline(LONG_DISTANCE, color="k", lw=0.9, ls=":",
+                       label=f"{psi}: short | long loading" if k == 0 else None)
+    axs[-1].set_xlabel("distance driven with the filled bucket,\nm (5 m bins)")
+    fig.supylabel("loading cycles")
+    fig.legend(loc="outside upper center", frameon=False)
+    return _svg(fig), r_drawn
 
 
-def _load_hist(ax: Any, query: Query, esc: str, machines: list[dict[str, Any]],
-               names: list[str]) -> dict[str, Any]:
-    """The bucket load histogram, the same bins for every machine, each machine's rated
-    payload dotted; the figure's data attributes (bins and counts)."""
+def _load_hist(query: Query, esc: str, machines: list[dict[str, Any]],
+               names: list[str], colours: dict[str, str], plt: Any) -> tuple[str, dict[str, Any]]:
+    """The bucket load histogram, the same bins for every machine, a panel per machine
+    with its rated payload dotted; (SVG, the figure's data attributes: bins and
+    counts)."""
     lim = rows_of(query(f"SELECT min(load) AS lo, max(load) AS hi FROM cycle_facts WHERE "
                         f"customer_id = '{esc}' AND is_loading AND load IS NOT NULL"))[0]
-    rated = max((m["max_load"] or 0) for m in machines)
-    bins_attr: dict[str, Any] = {}
+    if lim["hi"] is None:
+        return "", {}
+    rated = {m["machine_id"]: m["max_load"] for m in machines}
+    w, lo, n = load_bins(float(lim["lo"]), max(float(lim["hi"]),
+                                               max((r or 0) for r in rated.values())))
+    lsql = (f"SELECT machine_id, CAST(floor((load - {lo!r}) / {w!r}) AS INTEGER) AS bin, "
+            f"count(*) AS cycles FROM cycle_facts WHERE customer_id = '{esc}' AND "
+            f"is_loading AND load IS NOT NULL GROUP BY ALL ORDER BY ALL")
+    lh = rows_of(query(lsql))
+    edges = [lo + w * i for i in range(n + 1)]
     drawn: dict[str, dict] = {}        # per machine the bins drawn, for a test to read
-    if lim["hi"] is not None:
-        w, lo, n = load_bins(float(lim["lo"]), max(float(lim["hi"]), rated))
-        lsql = (f"SELECT machine_id, CAST(floor((load - {lo!r}) / {w!r}) AS INTEGER) AS bin, "
-                f"count(*) AS cycles FROM cycle_facts WHERE customer_id = '{esc}' AND "
-                f"is_loading AND load IS NOT NULL GROUP BY ALL ORDER BY ALL")
-        lh = rows_of(query(lsql))
-        edges = [lo + w * i for i in range(n + 1)]
-        for m in names:
-            counts = [0] * n
-            for h in lh:
-                if h["machine_id"] == m:
-                    counts[h["bin"]] = h["cycles"]
-            if any(counts):
-                ax.stairs(counts, edges, label=m, lw=1.5)
-                drawn[m] = {"edges": [round(e, 6) for e in edges], "counts": counts}
-        for mach in machines:          # each machine's rated payload, in its colour
-            line = [a for a in ax.patches if a.get_label() == mach["machine_id"]]
-            if mach["max_load"] and line:
-                ax.axvline(mach["max_load"], color=line[0].get_edgecolor(), lw=0.8,
-                           ls=":", label=f"{mach['machine_id']}: rated payload "
-                           f"{mach['max_load']:g} t")
-        ax.set_xlabel(f"bucket load, t ({w:g} t bins)")
-        bins_attr = {"bin-width": f"{w:g}", "first-edge": f"{lo:g}", "bins": n,
-                     "counts-sql": lsql, "drawn": json.dumps(drawn)}
-    return bins_attr
+    for m in names:
+        counts = [0] * n
+        for h in lh:
+            if h["machine_id"] == m:
+                counts[h["bin"]] = h["cycles"]
+        if any(counts):
+            drawn[m] = {"edges": [round(e, 6) for e in edges], "counts": counts}
+    fig, axs = _panels(plt, len(drawn))
+    for k, (m, d) in enumerate(drawn.items()):
+        title = f"{m}: rated payload {rated[m]:g} t" if rated.get(m) else m
+        _panel(axs[k], d["counts"], edges, colours[m], title)
+        if rated.get(m):
+            axs[k].axvline(rated[m], color="k", lw=0.9, ls=":",
+                           label="rated payload" if k == 0 else None)
+    axs[-1].set_xlabel(f"bucket load, t ({w:g} t bins)")
+    fig.supylabel("loading cycles")
+    if axs[0].get_legend_handles_labels()[0]:
+        fig.legend(loc="outside upper center", frameon=False)
+    bins_attr = {"bin-width": f"{w:g}", "first-edge": f"{lo:g}", "bins": n,
+                 "counts-sql": lsql, "drawn": json.dumps(drawn)}
+    return _svg(fig), bins_attr
 
 
 def _distributions(query: Query, esc: str, machines: list[dict[str, Any]], names: list[str],
                    rhist: list[dict[str, Any]], plt: Any) -> str:
-    """Loaded distance and bucket load histograms, the same bins for every machine."""
+    """Loaded distance and bucket load histograms, the same bins for every machine, side
+    by side: a panel per machine in each, the same machine in the same colour."""
     psi = f"{LONG_DISTANCE:.0f} m"
-    # -- distributions: the same bins for every machine -----------------------------------
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.4))
-    r_drawn = _distance_hist(axs[0], names, rhist, psi)
-    axs[0].set_xlabel("distance driven with the filled bucket, m (5 m bins)")
-    axs[0].set_ylabel("loading cycles")
-    bins_attr = _load_hist(axs[1], query, esc, machines, names)
+    colours = {m: f"C{i % 10}" for i, m in enumerate(names)}
+    r_svg, r_drawn = _distance_hist(names, rhist, psi, colours, plt)
+    l_svg, bins_attr = _load_hist(query, esc, machines, names, colours, plt)
     bins_attr["r-drawn"] = json.dumps(r_drawn)
-    axs[1].set_ylabel("loading cycles")
-    for a in axs:
-        if a.get_legend_handles_labels()[0]:
-            a.legend(fontsize=7)
     caption = (f"Left: how far each loading cycle carried the filled bucket, from the pile "
                f"to where it was emptied; at most {psi} (the dotted line) counts as short "
                f"loading (truck loading), more as long loading (load &amp; carry). Right: the "
-               f"estimated load of each bucket; dotted: each machine's rated payload. Both "
-               f"charts use the same bins for every machine.")
+               f"estimated load of each bucket; dotted: the machine's rated payload. Both "
+               f"charts use the same bins for every machine; each machine's counts have "
+               f"their own scale.")
     distributions = ('<section id="distributions"><h2>Loaded distance and bucket load</h2>'
-                     + _figure(_svg(fig), caption, view="r_histogram cycle_facts",
+                     + _figure(f'<div class="charts">{r_svg}{l_svg}</div>', caption,
+                               view="r_histogram cycle_facts",
                                col="r_from_m cycles load", **bins_attr)
                      + "</section>")
     return distributions
 
 
+def daily_layout(day_list: list[str], names: list[str],
+                 worked: set[tuple[str, str]]) -> dict[str, Any]:
+    """Where the daily chart's bars go. ``worked``: the (machine, day) pairs with a bar.
+
+    Over several days: a group per day under its date, a bar per machine in the group
+    at the machine's place, a legend naming the machines. Over one day: a bar per
+    machine under its name, the date in the axis label, no legend (grouping one day
+    would put the date under the gap between two wide bars).
+
+    Returns ``bars`` ([machine, day, x, width] each), ``ticks`` ([x, label] each),
+    ``xlabel``, ``legend`` (bool), ``xlim`` and ``width_in`` (the figure's width, in)."""
+    if len(day_list) == 1:
+        day = day_list[0]
+        mine = [m for m in names if (m, day) in worked]
+        bars = [[m, day, float(j), 0.6] for j, m in enumerate(mine)]
+        return {"bars": bars, "ticks": [[b[2], b[0]] for b in bars],
+                "xlabel": f"machine, on {day}", "legend": False,
+                "xlim": [-0.7, len(mine) - 0.3],
+                "width_in": min(FIG_MAX_IN, max(3.6, 1.8 + 1.1 * len(mine)))}
+    width = 0.8 / len(names)
+    bars = [[m, day, i - 0.4 + width * (j + 0.5), width]
+            for i, day in enumerate(day_list) for j, m in enumerate(names)
+            if (m, day) in worked]
+    step = max(1, len(day_list) // 12)
+    return {"bars": bars, "ticks": [[float(i), day_list[i]]
+                                    for i in range(0, len(day_list), step)],
+            "xlabel": "day", "legend": True, "xlim": [-0.6, len(day_list) - 0.4],
+            "width_in": min(FIG_MAX_IN, max(6.0, 2 + 0.35 * len(day_list) * len(names)))}
+
+
 def _daily(daily: list[dict[str, Any]], names: list[str], esc: str, zone_text: str,
            plt: Any) -> str:
     """Daily productivity over each machine's local days."""
-    # -- daily productivity over each machine's local days -------------------------------
     day_list = sorted({str(d["day"]) for d in daily})
-    fig, ax = plt.subplots(figsize=(max(6.0, min(12.0, 2 + 0.35 * len(day_list) *
-                                                 len(names))), 3.0))
-    width = 0.8 / len(names)
-    bars: list[list] = []          # [machine, day, t/h] of each bar, for a test to read
-    for j, m in enumerate(names):
-        mine = {str(d["day"]): d for d in daily if d["machine_id"] == m}
-        xs = [i for i, day in enumerate(day_list) if day in mine]
-        ys = [mine[day_list[i]]["tonnes"] / mine[day_list[i]]["hours"]
-              if mine[day_list[i]]["hours"] else 0 for i in xs]
-        ax.bar([x - 0.4 + width * (j + 0.5) for x in xs], ys, width=width, label=m)
-        bars += [[m, day_list[x], round(y, 3)] for x, y in zip(xs, ys, strict=True)]
-    step = max(1, len(day_list) // 15)
-    ax.set_xticks(range(0, len(day_list), step), day_list[::step], rotation=30, fontsize=7)
-    ax.set_xlim(-0.6, len(day_list) - 0.4)
+    by = {(str(d["machine_id"]), str(d["day"])): d for d in daily}
+    lay = daily_layout(day_list, names, set(by))
+    fig, ax = plt.subplots(figsize=(lay["width_in"], 3.4), layout="constrained")
+    colours = {m: f"C{i % 10}" for i, m in enumerate(names)}
+    bars: list[list] = []    # [machine, day, t/h, x, width] of each bar, for a test to read
+    for m in names:
+        mine = [b for b in lay["bars"] if b[0] == m]
+        if not mine:
+            continue
+        ys = [by[m, day]["tonnes"] / by[m, day]["hours"] if by[m, day]["hours"] else 0
+              for _, day, _, _ in mine]
+        ax.bar([b[2] for b in mine], ys, width=[b[3] for b in mine], color=colours[m],
+               label=m)
+        bars += [[m, day, round(y, 3), round(x, 6), round(w, 6)]
+                 for (_, day, x, w), y in zip(mine, ys, strict=True)]
+    rotate = lay["legend"] and len(lay["ticks"]) > 6
+    ax.set_xticks([t[0] for t in lay["ticks"]], [t[1] for t in lay["ticks"]],
+                  rotation=30 if rotate else 0, ha="right" if rotate else "center")
+    ax.set_xlim(*lay["xlim"])
+    ax.set_xlabel(lay["xlabel"])
     ax.set_ylabel("tonnes per hour\nof operation")
-    ax.legend(fontsize=7)
+    if lay["legend"]:
+        fig.legend(loc="outside upper center", ncol=min(4, len(names)), frameon=False)
     rows = []
     for d in daily:
         mid, day = str(d["machine_id"]), str(d["day"])
