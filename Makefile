@@ -34,8 +34,10 @@ bench: setup
 	$(BIN)/loader-agent bench
 
 # The usage report as a customer sees it, in headless Chromium: builds a small fleet,
-# writes report-check/report.html, fails if the text shown names a view or column, and
-# writes a screenshot per section to report-check/screens/ to look at.
+# writes report-check/report.html, fails if the text shown names a view or column or a
+# chart's label leaves its chart, overlaps another or is under 11 px at 1280 px, and
+# writes a screenshot per section to report-check/screens/ to look at (a one-day fleet's
+# too).
 report-check: setup chromium
 	$(BIN)/python -m tests.report_browser --out report-check
 

@@ -2,8 +2,11 @@
 report rendered in headless Chromium (its visible text, screenshots per section).
 
 ``python -m tests.report_browser --out DIR`` (``make report-check``) builds the fleet,
-writes DIR/report.html, checks its visible text for internal names and writes
-DIR/screens/<section>.png, one per section, to look at.
+writes DIR/report.html, checks its visible text for internal names and its charts'
+layout (every label inside its chart, no two labels overlapping, none smaller than
+MIN_PX), does the same for a one-day fleet (DIR/one-day/report.html) and writes
+DIR/screens/<section>.png and DIR/screens/one-day-<section>.png, one per section, to look
+at.
 """
 
 from __future__ import annotations
@@ -23,13 +26,22 @@ from zoneinfo import ZoneInfo
 import numpy as np
 
 #: px: the browser window's width
-WIDTH = 1100
+WIDTH = 1280
+#: px: the smallest chart text a reader at WIDTH is asked to read
+MIN_PX = 11.0
+#: px: how far a label's box may reach past its chart's or into another's (anti-aliasing)
+SLACK_PX = 0.5
 #: the customer of the built fleet
 CUSTOMER = "north-quarry"
 #: machine -> (model, max_load t, time zone, first local shift start, shift hours, work)
 MACHINES = {
     "L120-NIGHT": ("L120H", 6.0, "Europe/Stockholm", "2026-03-02T20:00", 8, "trucks"),
     "L90-CARRY": ("L90H", 4.5, "America/Chicago", "2026-03-03T07:00", 6, "carry"),
+}
+#: a one-day fleet: two machines on the same local day
+ONE_DAY = {
+    "L120-DAY": ("L120H", 6.0, "Europe/Stockholm", "2026-03-03T06:00", 8, "trucks"),
+    "L90-CARRY": ("L90H", 4.5, "Europe/Stockholm", "2026-03-03T07:00", 6, "carry"),
 }
 #: the night shift's machine reads 8% high: the weighbridge flags it
 BIAS = {"L120-NIGHT": 1.08}
@@ -44,19 +56,21 @@ def chromium() -> str | None:
     return None
 
 
-def _shift(rng, machine: str, start: float, hours: float, work: str, seq0: int):
-    """Cycles of one shift from ``start`` (Unix s): trucks of 3-6 buckets with waits, or
+def _shift(rng, max_load: float, machine: str, start: float, hours: float, work: str,
+           seq0: int):
+    """Cycles of one shift from ``start`` (Unix s): trucks of 3-6 buckets with waits (one
+    bucket in 20 emptied a little behind where it was filled: a negative distance), or
     load & carry; a little cleaning. Returns (cycles, seq after)."""
     from shared import wire
-    model, max_load, *_ = MACHINES[machine]
     out, t, seq, end = [], start, seq0, start + 3600 * hours
     bias = BIAS.get(machine, 1.0)
     while t < end - 600:
         if work == "trucks":
             for _ in range(int(rng.integers(3, 7))):
                 d = float(rng.uniform(26, 38))
+                r = float(rng.uniform(1, 25)) if seq % 20 else -float(rng.uniform(0.2, 2))
                 out.append(wire.CycleSummary(
-                    seq, "short_loading", t, t + d, "flbfub", float(rng.uniform(1, 25)),
+                    seq, "short_loading", t, t + d, "flbfub", r,
                     bias * float(np.clip(rng.normal(0.9, 0.06), 0.4, 1.05)) * max_load,
                     0.09, 0, f"op-{1 + (seq // 200) % 2}"))
                 seq, t = seq + 1, t + d + float(rng.uniform(0, 6))
@@ -79,10 +93,11 @@ def _shift(rng, machine: str, start: float, hours: float, work: str, seq0: int):
     return out, seq
 
 
-def build_fleet(path: str | Path, seed: int = 7, days: int = 2) -> Path:
-    """A fleet database: MACHINES working ``days`` shifts each in their own time zone
-    (the first a night shift over local midnight), operating hours reported, and
-    weighbridge tickets for the trucks of the first machine."""
+def build_fleet(path: str | Path, seed: int = 7, days: int = 2,
+                machines: dict | None = None) -> Path:
+    """A fleet database: ``machines`` (MACHINES: the first on a night shift over local
+    midnight) working ``days`` shifts each in their own time zone, operating hours
+    reported, and weighbridge tickets for the trucks of the truck loaders."""
     from collector.store.db import Store
     from collector.usage.tickets import Ticket, import_rows
     from shared import wire
@@ -92,14 +107,14 @@ def build_fleet(path: str | Path, seed: int = 7, days: int = 2) -> Path:
     try:
         now = dt.datetime(2026, 3, 10, tzinfo=dt.UTC).timestamp()
         tickets: list[Ticket] = []
-        for m, (model, max_load, zone, first, hours, work) in MACHINES.items():
+        for m, (model, max_load, zone, first, hours, work) in (machines or MACHINES).items():
             st.upsert_machine(wire.Hello(1, CUSTOMER, m, model, max_load, "t"), now)
             st.set_machine_tz(m, zone)
             seq, rows, ops = 0, [], []
             for k in range(days):
                 local = dt.datetime.fromisoformat(first).replace(tzinfo=ZoneInfo(zone))
                 start = (local + dt.timedelta(days=k)).timestamp()
-                cycles, seq = _shift(rng, m, start, hours, work, seq)
+                cycles, seq = _shift(rng, max_load, m, start, hours, work, seq)
                 rows += [(CUSTOMER, m, c) for c in cycles]
                 for h in range(int(start // 3600), int((start + 3600 * hours) // 3600)):
                     ops.append((CUSTOMER, m, wire.OperatingHour(f"{m}-{k}", h * 3600,
@@ -198,6 +213,80 @@ def screenshot(browser: str, page: Path, section: str | None, out: Path,
     return out
 
 
+_LAYOUT = """<script>
+document.querySelectorAll('details').forEach(d => d.open = true);
+const box = r => ({left: r.left, top: r.top, right: r.right, bottom: r.bottom});
+const charts = [...document.querySelectorAll('figure svg')].map((svg, k) => ({
+    chart: (svg.closest('section') || {}).id + ' chart ' + (k + 1), box: box(
+        svg.getBoundingClientRect()),
+    texts: [...svg.querySelectorAll('text')].filter(t => t.textContent.trim()).map(t => {
+        const m = t.getScreenCTM(), b = t.getBBox();
+        const at = (x, y) => { const p = new DOMPoint(x, y).matrixTransform(m);
+                               return [p.x, p.y]; };
+        return {text: t.textContent.trim(),
+                corners: [at(b.x, b.y), at(b.x + b.width, b.y),
+                          at(b.x + b.width, b.y + b.height), at(b.x, b.y + b.height)],
+                px: parseFloat(getComputedStyle(t).fontSize) * Math.hypot(m.a, m.b)};
+    })}));
+document.documentElement.innerHTML = '<body><pre id="dump"></pre></body>';
+document.getElementById('dump').textContent = JSON.stringify(charts);
+</script>"""
+
+
+def chart_layout(browser: str, page: Path) -> list[dict]:
+    """The charts as laid out at WIDTH px: per inline SVG its ``chart`` (section and
+    number) and ``box`` (px), and its ``texts``: each label's ``text``, the ``corners``
+    of its box as drawn (px, turned with the label) and its rendered font size ``px``."""
+    probe = _with(page, _LAYOUT, ".layout-probe.html")
+    try:
+        dom = _run(browser, [f"--window-size={WIDTH},1000", "--dump-dom", probe.as_uri()])
+    finally:
+        probe.unlink()
+    m = re.search(r'<pre id="dump">(.*)</pre>', dom, re.S)
+    if not m:
+        raise RuntimeError("the browser gave no layout of the report")
+    import html
+    return json.loads(html.unescape(m.group(1)))
+
+
+def _overlap(a: list[list[float]], b: list[list[float]]) -> float:
+    """px: how far two labels' boxes (corners, each a rectangle turned any way) reach
+    into each other, by separating axes: the least overlap of their shadows on the four
+    edges' normals (<= 0: apart)."""
+    least = float("inf")
+    for quad in (a, b):
+        for (x0, y0), (x1, y1) in zip(quad[:2], quad[1:3], strict=True):
+            nx, ny = y0 - y1, x1 - x0
+            norm = (nx * nx + ny * ny) ** 0.5 or 1.0
+            pa = [(x * nx + y * ny) / norm for x, y in a]
+            pb = [(x * nx + y * ny) / norm for x, y in b]
+            least = min(least, min(max(pa), max(pb)) - max(min(pa), min(pb)))
+    return least
+
+
+def layout_problems(charts: list[dict], min_px: float = MIN_PX,
+                    slack: float = SLACK_PX) -> list[str]:
+    """What a reader of ``charts`` (chart_layout's) could not read: a label reaching out
+    of its chart, two labels over each other, a label smaller than ``min_px``."""
+    out = []
+    for c in charts:
+        cb = c["box"]
+        for t in c["texts"]:
+            xs, ys = [p[0] for p in t["corners"]], [p[1] for p in t["corners"]]
+            if (min(xs) < cb["left"] - slack or max(xs) > cb["right"] + slack
+                    or min(ys) < cb["top"] - slack or max(ys) > cb["bottom"] + slack):
+                out.append(f"{c['chart']}: {t['text']!r} reaches out of its chart")
+            if t["px"] < min_px:
+                out.append(f"{c['chart']}: {t['text']!r} is {t['px']:.1f} px, under "
+                           f"{min_px:g} px")
+    every = [(c["chart"], t) for c in charts for t in c["texts"]]
+    for i, (ca, a) in enumerate(every):
+        for cb_, b in every[i + 1:]:
+            if _overlap(a["corners"], b["corners"]) > slack:
+                out.append(f"{ca}: {a['text']!r} overlaps {cb_}: {b['text']!r}")
+    return out
+
+
 #: what a customer must never read: the views' and columns' names, a symbol unexplained
 INTERNAL = re.compile(
     r"\b(cycle_facts|machine_day|machine_profile|machine_week|customer_profile|"
@@ -235,20 +324,34 @@ def main(argv: list[str] | None = None) -> int:
     if not args.db:
         db.unlink(missing_ok=True)
         build_fleet(db)
-    page = build_report(lambda q: run_sql(str(db), q), args.customer, out)
-    seen = visible_text(browser, page)
-    bad = internal_names(seen["text"])
+    pages = [("", build_report(lambda q: run_sql(str(db), q), args.customer, out))]
+    if not args.db:
+        one = out / "one-day" / "fleet.duckdb"
+        one.parent.mkdir(exist_ok=True)
+        one.unlink(missing_ok=True)
+        build_fleet(one, days=1, machines=ONE_DAY)
+        pages.append(("one-day-", build_report(lambda q: run_sql(str(one), q), CUSTOMER,
+                                               one.parent)))
     screens = out / "screens"
     screens.mkdir(exist_ok=True)
-    for i, (sid, _) in enumerate(SECTIONS):
-        if sid in seen["sections"]:
-            screenshot(browser, page, sid, screens / f"{i:02d}-{sid}.png",
-                       seen["heights"][sid] + 60)
-    print(f"wrote {page} and {len(list(screens.glob('*.png')))} screenshots in {screens}")
+    bad: list[str] = []
+    problems: list[str] = []
+    for prefix, page in pages:
+        seen = visible_text(browser, page)
+        bad += internal_names(seen["text"])
+        problems += [prefix + p for p in layout_problems(chart_layout(browser, page))]
+        for i, (sid, _) in enumerate(SECTIONS):
+            if sid in seen["sections"]:
+                screenshot(browser, page, sid, screens / f"{prefix}{i:02d}-{sid}.png",
+                           seen["heights"][sid] + 60)
+    print(f"wrote {', '.join(str(p) for _, p in pages)} and "
+          f"{len(list(screens.glob('*.png')))} screenshots in {screens}")
+    for p in problems:
+        print(f"error: {p}", file=sys.stderr)
     if bad:
-        print(f"error: the report shows internal names: {', '.join(bad)}", file=sys.stderr)
-        return 1
-    return 0
+        print(f"error: the report shows internal names: {', '.join(sorted(set(bad)))}",
+              file=sys.stderr)
+    return 1 if bad or problems else 0
 
 
 if __name__ == "__main__":

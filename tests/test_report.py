@@ -16,7 +16,7 @@ import duckdb
 import pytest
 
 from collector.publish.report import SECTIONS, build_report
-from collector.publish.report_charts import load_bins
+from collector.publish.report_charts import daily_layout, load_bins
 from collector.publish.report_html import _fmt
 from collector.query.run import run_sql
 from collector.store.db import Store
@@ -26,9 +26,13 @@ from shared import wire
 from tests.report_browser import (
     CUSTOMER,
     MACHINES,
+    MIN_PX,
+    ONE_DAY,
     build_fleet,
+    chart_layout,
     chromium,
     internal_names,
+    layout_problems,
     screenshot,
     visible_text,
 )
@@ -208,6 +212,43 @@ def test_a_shift_over_a_utc_midnight_is_one_local_day_and_one_bar(edges):
     assert "calendar days in the machines' time zone, Asia/Tokyo" in text
 
 
+@pytest.fixture(scope="module")
+def one_day(tmp_path_factory):
+    """Two machines on one local day."""
+    d = tmp_path_factory.mktemp("one_day")
+    db = build_fleet(d / "fleet.duckdb", days=1, machines=ONE_DAY)
+    return db, build_report(lambda q: run_sql(str(db), q), CUSTOMER, d / "out")
+
+
+def test_one_day_draws_a_bar_per_machine_under_its_name():
+    """One day, two machines: each bar centred on its own tick, named by the machine,
+    the date in the axis label; not a group of two wide bars with the date under the
+    gap between them."""
+    lay = daily_layout(["2026-03-03"], ["A", "B", "C"], {("A", "2026-03-03"),
+                                                         ("C", "2026-03-03")})
+    assert [b[:2] for b in lay["bars"]] == [["A", "2026-03-03"], ["C", "2026-03-03"]]
+    assert lay["ticks"] == [[b[2], b[0]] for b in lay["bars"]]
+    assert [b[2] for b in lay["bars"]] == [0.0, 1.0] and lay["xlim"] == [-0.7, 0.7 + 1]
+    assert all(b[3] <= 0.6 for b in lay["bars"])          # bars apart, not touching
+    assert "2026-03-03" in lay["xlabel"] and not lay["legend"]
+    assert lay["width_in"] < 6                              # narrow, not stretched
+    # over several days: groups under their dates, each bar inside its day's slot
+    lay = daily_layout(["d1", "d2"], ["A", "B"], {("A", "d1"), ("A", "d2"), ("B", "d2")})
+    assert lay["ticks"] == [[0.0, "d1"], [1.0, "d2"]] and lay["legend"]
+    for m, day, x, w in lay["bars"]:
+        i = ["d1", "d2"].index(day)
+        assert i - 0.4 - 1e-9 <= x - w / 2 and x + w / 2 <= i + 0.4 + 1e-9, (m, day)
+
+
+def test_a_one_day_report_draws_its_bars_under_the_machines(one_day):
+    db, page = one_day
+    bars, hours = _daily(page.read_text())
+    assert {(m, d) for m, d in hours} == {(m, "2026-03-03") for m in ONE_DAY}
+    assert [(b[0], b[1], b[3], b[4]) for b in bars] == [
+        (m, "2026-03-03", float(j), 0.6) for j, m in enumerate(ONE_DAY)]
+    assert "machine, on 2026-03-03" in page.read_text()
+
+
 def test_load_bins_at_their_edges():
     assert load_bins(0.0, 6.0) == (0.25, 0.0, 25)       # 6.0 in the last bin, not beyond
     assert load_bins(0.0, 7.49) == (0.25, 0.0, 30)      # 30 bins of 0.25 t at most
@@ -302,6 +343,52 @@ def test_a_reader_sees_no_internal_names(fleet, tmp_path):
     assert "2026-03-03\tL90-CARRY" in text          # the day table, opened
     png = screenshot(browser, page, "distributions", tmp_path / "d.png", 600)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+
+
+def test_charts_keep_their_labels_inside_apart_and_legible(fleet, edges, one_day,
+                                                          tmp_path):
+    """Laid out by headless Chromium at 1280 px: every chart label inside its chart's
+    SVG, no two labels over each other (the 30 m marker on a fleet whose distances end
+    short of it, too), none under 11 px."""
+    browser = chromium()
+    if browser is None:
+        pytest.skip("no chromium on PATH: make report-check installs Debian's package "
+                    "(apt-get install -y chromium)")
+    pages = {"fleet": fleet[1], "one-day": one_day[1]}
+    for name, text in edges[1].items():        # one machine, or r = 5 m for every cycle
+        (tmp_path / name).mkdir()
+        pages[name] = tmp_path / name / "report.html"
+        pages[name].write_text(text, encoding="utf-8")
+    for name, page in pages.items():
+        charts = chart_layout(browser, page)
+        assert len(charts) >= 4 and all(c["texts"] for c in charts), name
+        assert layout_problems(charts) == [], name
+        assert min(t["px"] for c in charts for t in c["texts"]) >= MIN_PX
+
+
+def test_the_layout_check_catches_what_it_is_for():
+    def label(text, x0, y0, x1, y1, px=12.0):
+        return {"text": text, "corners": [[x0, y0], [x1, y0], [x1, y1], [x0, y1]], "px": px}
+    box = {"left": 0, "top": 0, "right": 100, "bottom": 50}
+    ok = [{"chart": "c", "box": box, "texts": [label("a", 0, 0, 10, 10),
+                                                label("b", 10, 0, 20, 10)]}]
+    assert layout_problems(ok) == []                       # touching is not overlapping
+    out = [{"chart": "c", "box": box, "texts": [label("30 m", 90, 0, 130, 10)]},
+           {"chart": "d", "box": {**box, "left": 110, "right": 200},
+            "texts": [label("200", 112, 2, 130, 12)]}]
+    assert layout_problems(out) == ["c: '30 m' reaches out of its chart",
+                                    "c: '30 m' overlaps d: '200'"]
+    small = [{"chart": "c", "box": box, "texts": [label("idle", 0, 0, 10, 10, 9.3)]}]
+    assert layout_problems(small) == ["c: 'idle' is 9.3 px, under 11 px"]
+    # two labels turned 45 degrees side by side: their upright boxes overlap, they do not
+    def turned(text, x):
+        return {"text": text, "px": 12.0,
+                "corners": [[x, 20], [x + 30, -10], [x + 37, -3], [x + 7, 27]]}
+    assert layout_problems([{"chart": "c", "box": {**box, "top": -20},
+                             "texts": [turned("a", 0), turned("b", 16)]}]) == []
+    assert layout_problems([{"chart": "c", "box": {**box, "top": -20},
+                             "texts": [turned("a", 0), turned("b", 8)]}]) == [
+        "c: 'a' overlaps c: 'b'"]
 
 
 def test_the_check_catches_what_it_is_for():
