@@ -24,8 +24,9 @@ from collector.usage.distributions import DIST_FROM_CYCLES
 from collector.usage.match import load_catalog, recommendations_sql
 from collector.usage.tickets import BAND, DRIFT_WINDOW, MIN_TRUCKS, OUTLIER, TIE
 
-__all__ = ["create_views", "local_day", "utc_offset_us", "machine_day_sql", "CYCLE_DAYS",
-           "VIEWS", "TRUCK_GAP", "TICKET_VIEWS", "BAND_Z", "machine_profile_sql"]
+__all__ = ["create_views", "view_statements", "local_day", "utc_offset_us",
+           "machine_day_sql", "CYCLE_DAYS", "VIEWS", "TRUCK_GAP", "TICKET_VIEWS", "BAND_Z",
+           "machine_profile_sql"]
 
 #: the views' tonnage bands are two-sided 90% bands: +-BAND_Z standard deviations of the
 #: total, the root-sum-square of its cycles' load_sd (their random errors independent)
@@ -371,13 +372,25 @@ def create_views(con: duckdb.DuckDBPyConnection, temp: bool = False,
     # a cycles table from before schema 4 (read-only, or a tenant's copy): no load_sd
     has_sd = con.execute("SELECT count(*) FROM information_schema.columns WHERE "
                          "table_name = 'cycles' AND column_name = 'load_sd'").fetchall()[0][0]
-    kind = "TEMP VIEW" if temp else "VIEW"
+    for stmt in view_statements("TEMP VIEW" if temp else "VIEW", instead, bool(has_tz),
+                                bool(has_sd)):
+        con.execute(stmt).fetchall()
+
+
+def view_statements(kind: str = "VIEW", instead: dict[str, str] | None = None,
+                    has_tz: bool = True, has_sd: bool = True) -> list[str]:
+    """The CREATE statements of every view, in an order that creates each after those
+    it reads (``kind``: VIEW or TEMP VIEW): what ``create_views`` runs, and what a lake
+    carries as its views.sql (collector/publish/lake_views.py). ``has_tz``/``has_sd``:
+    the tables have machines.tz and cycles.load_sd (else read as NULL)."""
+    out = []
     for name, sql in VIEWS.items():
         sql = (instead or {}).get(name, sql)
         if not has_tz:
             sql = sql.replace("m.tz", "CAST(NULL AS VARCHAR)")
         if not has_sd:
             sql = sql.replace("c.load_sd", "CAST(NULL AS DOUBLE) AS load_sd")
-        con.execute(f"CREATE OR REPLACE {kind} {name} AS {sql}").fetchall()
-    con.execute(f"CREATE OR REPLACE {kind} recommendations AS "
-                + recommendations_sql(load_catalog())).fetchall()
+        out.append(f"CREATE OR REPLACE {kind} {name} AS {sql}")
+    out.append(f"CREATE OR REPLACE {kind} recommendations AS "
+               + recommendations_sql(load_catalog()))
+    return out
