@@ -187,11 +187,12 @@ def assert_files_as_listed(db: duckdb.DuckDBPyConnection, out: Path) -> None:
     for m in (out / "_manifests").glob("*.json"):
         for table, t in json.loads(m.read_text())["tables"].items():
             for part, p in t["partitions"].items():
-                got = duckdb.sql(f"SELECT count(*) FROM read_parquet("
-                                 f"{[str(out / table / part / f) for f in p['files']]})"
+                paths = [str(lake_files.table_dir(out, table) / part / f) for f in p["files"]]
+                got = duckdb.sql(f"SELECT count(*) FROM read_parquet({paths})"
                                  ).fetchall()[0][0]
                 assert got == p["rows"], (table, part)
-                listed |= {f"{table}/{part}/{f}" for f in p["files"]}
+                listed |= {str(lake_files.table_dir(Path(), table) / part / f)
+                           for f in p["files"]}
     assert set(files(out)) == listed
     got = duckdb.sql(f"SELECT machine_id, seq, local_day FROM read_parquet("
                      f"'{out}/cycles/*/*/*.parquet')").fetchall()
@@ -291,8 +292,8 @@ def test_exports_are_incremental_and_idempotent(shard_a, tmp_path):
     now = check()
     changed = {k for k in now if now[k] != before.get(k)}
     assert sorted(k.split("/")[:3] for k in changed) == [
-        ["cycle_days", "customer_id=gravel", f"{shard_of(shard_a.con)}.parquet"],
-        ["cycle_dists", "customer_id=gravel", f"{shard_of(shard_a.con)}.parquet"],
+        ["_internal", "cycle_days", "customer_id=gravel"],
+        ["_internal", "cycle_dists", "customer_id=gravel"],
         ["cycles", "customer_id=gravel", f"day={last_day}"]]
     # an operating hour replaced by a later report: its partition, no duplicate row
     h = shard_a.con.execute("SELECT epoch(min(hour)) FROM operating WHERE machine_id = 'A3'"
@@ -350,7 +351,8 @@ def test_a_crash_mid_export_leaves_a_readable_lake(shard_a, tmp_path, monkeypatc
         export_lake(shard_a.con, out)
     assert len(placed) == 3
     assert not [p for p in out.rglob("*") if p.is_file() and p.suffix != ".parquet"
-                and "_manifests" not in p.parts]                 # no staging leftovers
+                and "_manifests" not in p.parts              # no staging leftovers
+                and p.parent != out]                         # (views.sql, README.md)
     con = open_lake(out)
     try:
         assert con.execute("SELECT count(*), count(DISTINCT (machine_id, seq)) FROM cycles"
@@ -429,7 +431,7 @@ def test_the_sweep_removes_only_this_shards_unlisted_files(shard_a, tmp_path, mo
     listed = day / f"{shard}.parquet"
     stray, other = day / f"{shard}-7.parquet", day / "0123456789ab.parquet"
     new_day = out / "cycle_days" / "customer_id=acme" / "day=2020-01-01"
-    new_day.mkdir()
+    new_day.mkdir(parents=True)             # the layout before: the sweep of that
     orphan = new_day / f"{shard}.parquet"
     for p in (stray, other, orphan):
         p.write_bytes(listed.read_bytes())
@@ -509,7 +511,7 @@ def test_a_customer_without_loading_cycles_has_counts(tmp_path):
         out = tmp_path / "lake"
         s = export_lake(st.con, out)
         assert s.tables["cycle_dists"]["partitions"] == 2
-        assert duckdb.sql(f"SELECT q, n FROM read_parquet('{out}/cycle_dists/"
+        assert duckdb.sql(f"SELECT q, n FROM read_parquet('{out}/_internal/cycle_dists/"
                           "customer_id=gravel/*.parquet')").fetchall() == [(0, 0)]
         assert_lake_same(st.con, out, summaries=True, counts=True)
         assert st.con.execute("SELECT count(*) FROM machine_profile WHERE customer_id = "
@@ -608,7 +610,9 @@ def test_a_file_from_before_time_zones_and_operating_hours(tmp_path):
         export_lake(con, tmp_path / "lake", shard="0123456789ab")
         from collector.usage.views import create_views
         create_views(con, temp=True)
-        assert not (tmp_path / "lake" / "operating").exists()
+        # the table it lacks: an empty file with this release's columns
+        assert duckdb.sql(f"SELECT count(*) FROM read_parquet('{tmp_path}/lake/operating/"
+                          "*/*/*.parquet')").fetchall() == [(0,)]
         lake = open_lake(tmp_path / "lake")
         try:
             assert_same(con, lake, min_rows=0, tables=False)
@@ -694,12 +698,12 @@ def old_day_summaries(out: Path) -> list[Path]:
         customer, day = k.split("/")
         (out / "cycle_days" / k).mkdir(parents=True)
         f = out / "cycle_days" / k / f"{shard}.parquet"
-        n = duckdb.sql(f"COPY (SELECT * EXCLUDE (day) FROM read_parquet('{out}/cycle_days/"
-                       f"{customer}/{shard}.parquet') WHERE day = DATE '{day[4:]}') TO "
+        n = duckdb.sql(f"COPY (SELECT * EXCLUDE (day) FROM read_parquet('{out}/_internal/"
+                       f"cycle_days/{customer}/{shard}.parquet') WHERE day = DATE '{day[4:]}') TO "
                        f"'{f}' (FORMAT parquet, RETURN_STATS)").fetchall()[0][1]
         entries[k] = {"rows": n, "hash": "1:5", "files": [f.name], "cycles": p["hash"]}
         made.append(f)
-    for f in (out / "cycle_days").glob("*/*.parquet"):
+    for f in (out / "_internal" / "cycle_days").glob("*/*.parquet"):
         f.unlink()
     m["tables"]["cycle_days"] = {"columns": m["tables"]["cycle_days"]["columns"][1:],
                                  "partitions": entries}
@@ -903,8 +907,8 @@ def test_a_crash_after_replacing_summaries_of_the_same_cycles(shard_a, tmp_path,
     shard_a.set_machine_tz("A1", "Europe/Stockholm")
     s = export_lake(shard_a.con, out)
     assert s.tables["cycle_days"]["written"] == 1 and s.tables["cycles"]["written"] == 0
-    zones = duckdb.sql(f"SELECT DISTINCT tz FROM read_parquet('{out}/cycle_days/"
-                       "customer_id=acme/*.parquet') WHERE machine_id = 'A1'").fetchall()
+    zones = duckdb.sql(f"SELECT DISTINCT tz FROM read_parquet('{out}/_internal/"
+                       "cycle_days/customer_id=acme/*.parquet') WHERE machine_id = 'A1'").fetchall()
     assert zones == [("Europe/Stockholm",)]
     assert_lake_same(shard_a.con, out, summaries=True)
 
@@ -960,7 +964,7 @@ def test_counts_without_their_cycles_are_not_read(shard_a, tmp_path):
             del m["tables"]["cycle_dists"]
         elif broken == "a customer without":      # neither listed nor there
             for f in counts.pop(first)["files"]:
-                (out / "cycle_dists" / first / f).rename(tmp_path / f)
+                (out / "_internal" / "cycle_dists" / first / f).rename(tmp_path / f)
         elif broken == "unknown partition":
             cycles = m["tables"]["cycles"]["partitions"]
             k = next(k for k in cycles if k.startswith(first + "/"))
@@ -988,14 +992,14 @@ def test_counts_without_their_cycles_are_not_read(shard_a, tmp_path):
             continue
         assert_lake_same(shard_a.con, out, summaries=None, why=broken, counts=False)
         for f in tmp_path.glob("*.parquet"):
-            f.rename(out / "cycle_dists" / first / f.name)
+            f.rename(out / "_internal" / "cycle_dists" / first / f.name)
     mpath.write_text(json.dumps(good))
     before = files(out)
-    (out / "cycle_dists" / first / next(iter(good["tables"]["cycle_dists"]["partitions"][
-        first]["files"]))).unlink()
+    (out / "_internal" / "cycle_dists" / first / next(iter(
+        good["tables"]["cycle_dists"]["partitions"][first]["files"]))).unlink()
     assert_lake_same(shard_a.con, out, summaries=True, counts=False, why="file gone")
     s = export_lake(shard_a.con, out)
     assert s.tables["cycle_dists"]["written"] == 1 and s.written() == 1, s.summary()
     assert {k for k, v in files(out).items() if before.get(k) != v} == {
-        k for k in before if k.startswith(f"cycle_dists/{first}/")}
+        k for k in before if k.startswith(f"_internal/cycle_dists/{first}/")}
     assert_lake_same(shard_a.con, out, summaries=True, counts=True)

@@ -57,7 +57,11 @@ from collector.publish.lake_files import (
     _sweep,
     _sync_staged,
     _write_atomic,
+    empty_key,
+    sweep_old_layout,
+    table_dir,
 )
+from collector.publish.lake_views import empty_select, table_columns, write_guide
 from collector.store.schema import SHARD_KEY
 from collector.usage.views import local_day
 from collector.usage.zone_hours import local_day_by_hour, zone_hour, zone_hours_sql
@@ -192,10 +196,15 @@ def _export_locked(con: duckdb.DuckDBPyConnection, out: Path, shard: str) -> Exp
     try:
         have = _tables(con)
         for table in LAKE_TABLES:
-            if table not in have:
-                continue
-            entries = _export_table(con, table, have, out, stage, shard, tables_out,
-                                    stats, save)
+            if table in have:
+                entries = _export_table(con, table, have, out, stage, shard, tables_out,
+                                        stats, save)
+            else:               # a database of an older release: the table, empty
+                want = table_columns(table)
+                entries = {table: {"columns": [list(c) for c in want], "partitions": (
+                    _empty_file(con, table, empty_select(want), {}, want,
+                                tables_out.get(table, {}).get("partitions", {}), out,
+                                stage, shard))}}
             tables_out.update(entries)
             save({})                        # progress is kept table by table
             for t, e in entries.items():
@@ -204,6 +213,11 @@ def _export_locked(con: duckdb.DuckDBPyConnection, out: Path, shard: str) -> Exp
                 except OSError as err:      # a cleanup: it never fails the export
                     log.warning("lake: stray files of %s left in %s (%s)", t, out, err)
         save({})
+        try:
+            sweep_old_layout(out, shard)
+        except OSError as err:
+            log.warning("lake: stray files of the layout before left in %s (%s)", out, err)
+        write_guide(out)
     finally:
         con.execute("ROLLBACK").fetchall()
         shutil.rmtree(stage, ignore_errors=True)
@@ -218,6 +232,30 @@ def _manifest(shard: str, tables: dict) -> dict:
     return {"format": FORMAT, "shard": shard,
             "written_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
             "tables": tables}
+
+
+def _empty_file(con, table: str, select: str, now: dict, columns: list[tuple[str, str]],
+                held: dict, out: Path, stage: Path, shard: str) -> dict[str, dict]:
+    """Where this collector has none of ``table``'s rows (``now`` empty), the table's
+    empty file, with the columns a partition's file has (``select``: those, no rows), in the
+    partition ``empty_key`` (NULL), so that every table of the lake has a file to read:
+    its manifest entry, kept when the lake holds it with these ``columns``. Where it has
+    rows, the empty file goes (none)."""
+    key = empty_key(table)
+    if now:
+        if (table_dir(out, table) / key).is_dir():
+            _remove_partition(table_dir(out, table) / key, shard)
+        return {}
+    h = "empty:" + ",".join(f"{c} {t}" for c, t in columns)
+    if _held(held, out, table, key, 0, h):
+        return {key: held[key]}
+    staged = stage / table / key
+    staged.mkdir(parents=True, exist_ok=True)
+    con.execute(f"COPY ({select}) TO {_q(staged / 'part_0.parquet')} (FORMAT parquet)"
+                ).fetchall()
+    _sync_staged([staged])
+    return {key: {"rows": 0, "hash": h,
+                  "files": _place(staged, table_dir(out, table) / key, shard)}}
 
 
 def _fingerprints(con, src: str, parts: list[str], hashed: str, days: str | None):
@@ -339,7 +377,9 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
                        stats: ExportStats, save) -> dict[str, dict]:
     now, values, zh = _fingerprints(con, src, parts, hashed, days)
     dnow = digests(zh.items(), DAYS_VERSION)            # per customer, as the counts
-    old = before.get(table, {}).get("partitions", {})
+    # the table's empty file (this collector has none of its rows) is kept apart
+    held = before.get(table, {}).get("partitions", {})
+    old = {k: v for k, v in held.items() if k != empty_key(table)}
     dold = before.get(DAYS, {}).get("partitions", {}) if table == "cycles" else {}
     changed = sorted(k for k, (n, h) in now.items() if not _held(old, out, table, k, n, h))
     dchanged = sorted(k for k, h in dnow.items() if not _held(dold, out, DAYS, k, None, h))
@@ -371,19 +411,27 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
         for k in by_customer.get(c, []):
             if k in rows:
                 result[k] = {"rows": now[k][0], "hash": now[k][1],
-                             "files": _place(stage / table / k, out / table / k, shard)}
+                             "files": _place(stage / table / k, table_dir(out, table) / k,
+                                             shard)}
         # after the customer's cycles: the summaries and counts of those
         if c in drows:
             dresult[c] = {"rows": drows[c], "hash": dnow[c],
-                          "files": _place(stage / DAYS / c, out / DAYS / c, shard)}
+                          "files": _place(stage / DAYS / c, table_dir(out, DAYS) / c,
+                                          shard)}
         if c in xrows:
             xresult[c] = {"rows": xrows[c], "hash": xnow[c],
-                          "files": _place(stage / DISTS / c, out / DISTS / c, shard)}
+                          "files": _place(stage / DISTS / c, table_dir(out, DISTS) / c,
+                                          shard)}
     for c in set(dresult):
         dresult[c]["cycles"] = xnow[c]      # the cycles they sum (lake_read checks)
     for t, ks in ((table, gone), (DAYS, dgone), (DISTS, xgone)):
         for k in ks:
-            _remove_partition(out / t / k, shard)
+            _remove_partition(table_dir(out, t) / k, shard)
+    in_file = ", ".join([f's."{c}"' for c in cols if c != "customer_id"]
+                        + [f"s.{c}" for c in extra])
+    empty = f"SELECT {in_file} FROM ({src}) s LIMIT 0"
+    result.update(_empty_file(con, table, empty, now, _columns(con, table), held, out,
+                              stage, shard))
     stats.tables[table] = {"rows": sum(n for n, _ in now.values()), "partitions": len(now),
                            "written": len(changed), "removed": len(gone)}
     entries = {table: {"columns": [[c, t] for c, t in _columns(con, table)],

@@ -18,8 +18,8 @@ from pathlib import Path
 from collector.publish.lake_days import DAYS
 from collector.publish.lake_dists import DISTS
 
-__all__ = ["LAKE_TABLES", "FORMAT", "MANIFESTS", "STAGING", "LakeError", "pattern",
-           "table_files"]
+__all__ = ["LAKE_TABLES", "FORMAT", "MANIFESTS", "STAGING", "INTERNAL", "LakeError",
+           "pattern", "table_files", "table_dir", "empty_key"]
 
 #: the tables the views read, in the order they are written (the registry first, so a
 #: reader never meets a cycle of a machine it does not know), with the column whose UTC
@@ -31,12 +31,30 @@ LAKE_TABLES: dict[str, str | None] = {"machines": None, "operating": "hour",
 FORMAT = 1
 MANIFESTS = "_manifests"
 STAGING = "_staging"
+#: the folder of the tables only the lake's own reader uses (the day summaries and the
+#: counts): Spark, Hive and Trino skip a folder starting with ``_``; DuckDB's ``**`` does not
+INTERNAL = "_internal"
+#: the partition value Hive, Spark, Trino, Arrow and DuckDB read as NULL: the folder of
+#: a table's empty file (its columns, no rows) where a collector has none of its rows
+NULL_PARTITION = "__HIVE_DEFAULT_PARTITION__"
 #: files of the release before the lake (one data_0.parquet per partition): replaced
 _LEGACY = re.compile(r"data_\d+\.parquet")
 
 
 class LakeError(ValueError):
     """A lake that cannot be read or written as asked: its message is for the user."""
+
+
+def table_dir(lake: Path, table: str) -> Path:
+    """``table``'s folder in the lake: the internal ones under INTERNAL."""
+    return lake / INTERNAL / table if table in (DAYS, DISTS) else lake / table
+
+
+def empty_key(table: str) -> str:
+    """The partition of ``table``'s empty file (customer_id, and day where it is
+    partitioned by day, NULL)."""
+    return "/".join(f"{p}={NULL_PARTITION}" for p in
+                    ["customer_id", "day"][:pattern(table).count("/")])
 
 
 def pattern(table: str) -> str:
@@ -50,7 +68,7 @@ def table_files(lake: Path, table: str) -> set[str]:
     """``table``'s Parquet files in the lake, as the glob of ``pattern`` reads them, as
     paths relative to its directory (``customer_id=<c>[/day=<d>]/<file>``); a directory
     that is gone or cannot be read meanwhile holds none."""
-    return _files_under(lake / table, pattern(table).count("/"))
+    return _files_under(table_dir(lake, table), pattern(table).count("/"))
 
 
 def _files_under(root: Path, depth: int) -> set[str]:
@@ -196,7 +214,7 @@ def _held(before: dict, out: Path, table: str, k: str, n: int | None, h: str) ->
         return False
     names = b.get("files")
     return isinstance(names, list) and bool(names) and all(
-        isinstance(f, str) and (out / table / k / f).is_file() for f in names)
+        isinstance(f, str) and (table_dir(out, table) / k / f).is_file() for f in names)
 
 
 def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
@@ -207,21 +225,44 @@ def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
     listed = {f"{k}/{f}" for k, p in entry.get("partitions", {}).items()
               for f in p.get("files", [])}
     found = table_files(out, table)
-    if table == DAYS:
-        # the release before's, a file per cycles partition (customer_id=<c>/day=<d>/),
-        # which no reader's glob sees: left by an export that died replacing them
-        found |= _files_under(out / table, 2)
+    root = table_dir(out, table)
     gone = 0
     for rel in sorted(found - listed):
         part, name = rel.rsplit("/", 1)
         if not _ours(shard, name):
             continue
         try:
-            (out / table / rel).unlink()
+            (root / rel).unlink()
             gone += 1
         except FileNotFoundError:
             continue
-        if not _scan(str(out / table / part)):
-            _remove_partition(out / table / part, shard)     # an emptied directory goes too
+        if not _scan(str(root / part)):
+            _remove_partition(root / part, shard)     # an emptied directory goes too
     return gone
 
+
+def sweep_old_layout(out: Path, shard: str) -> int:
+    """Remove this shard's files of the internal tables where the releases before kept
+    them, at the lake's root (``cycle_days/customer_id=<c>/`` and ``cycle_dists/...``,
+    and the day summaries' file per cycles partition, ``cycle_days/customer_id=<c>/
+    day=<d>/``), which this release's reader no longer reads: once their replacements
+    under INTERNAL are placed. The files removed."""
+    gone = 0
+    for table in (DAYS, DISTS):
+        root = out / table
+        for rel in sorted(_files_under(root, 1) | _files_under(root, 2)):
+            part, name = rel.rsplit("/", 1)
+            if not _ours(shard, name):
+                continue
+            try:
+                (root / rel).unlink()
+                gone += 1
+            except FileNotFoundError:
+                continue
+            if not _scan(str(root / part)):
+                _remove_partition(root / part, shard)
+        try:
+            root.rmdir()
+        except OSError:
+            pass
+    return gone

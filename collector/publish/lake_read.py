@@ -4,7 +4,9 @@ writes it are collector/publish/lake.py's.
 ``open_lake``: each table becomes a view over its files with exactly the columns and
 types of the DuckDB table (a column missing from older files reads as NULL, a table
 missing from the lake as empty), the registry deduplicated across collectors (a
-machine's latest row), then this release's views are defined over them unchanged.
+machine's latest row): the SQL the lake's views.sql carries (lake_views.py), here with
+the lake's absolute path; then this release's views are defined over them unchanged,
+over the internal day summaries and counts where the manifests prove them current.
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ from pathlib import Path
 import duckdb
 
 from collector.access.tenant import tenant_rows
-from collector.publish.lake import _columns
 from collector.publish.lake_days import DAY_COLUMNS, DAYS, lake_cycle_days
 from collector.publish.lake_dists import DIST_COLUMNS, DISTS, digests
 from collector.publish.lake_files import (
@@ -25,9 +26,12 @@ from collector.publish.lake_files import (
     LakeError,
     _q,
     _read_manifest,
+    empty_key,
     pattern,
+    table_dir,
     table_files,
 )
+from collector.publish.lake_views import table_view_sql
 from collector.query.rows import Rows
 from collector.store.schema import table_ddl
 from collector.usage.distributions import dist_from_counts
@@ -55,7 +59,7 @@ def _lake_files(disk: _Disk, table: str) -> str | None:
     """The glob of ``table``'s files, or None when the lake has none."""
     if not disk(table):
         return None
-    return str(disk.lake / table / pattern(table))
+    return str(table_dir(disk.lake, table) / pattern(table))
 
 
 def _manifests(path: str | Path) -> tuple[Path, list[dict]]:
@@ -117,23 +121,8 @@ def open_lake(path: str | Path, confine: bool = True) -> duckdb.DuckDBPyConnecti
             if files is None:
                 con.execute(ddl).fetchall()    # not in the lake (yet): an empty table
                 continue
-            con.execute(ddl.replace(f"CREATE TABLE IF NOT EXISTS {table}",
-                                    f"CREATE TEMP TABLE _shape_{table}", 1)).fetchall()
-            want = _columns(con, f"_shape_{table}")
-            con.execute(f"DROP TABLE _shape_{table}").fetchall()
-            found = _shape(disk, table, manifests)
             # files of one shape (as the manifests say) need not all be opened to bind
-            scan = (f"read_parquet({_q(files)}, hive_partitioning = true, "
-                    f"hive_types_autocast = false, union_by_name = {found is None})")
-            if found is None:
-                found = {c for c, _ in _columns_of(con, f"SELECT * FROM {scan}")}
-            sel = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"' if c in found
-                            else f'CAST(NULL AS {t}) AS "{c}"' for c, t in want)
-            body = f"SELECT {sel} FROM {scan}"
-            if table == "machines":             # one row per machine: its latest
-                body += (" QUALIFY row_number() OVER (PARTITION BY machine_id ORDER BY "
-                         "last_seen DESC NULLS LAST, first_seen DESC NULLS LAST, "
-                         "customer_id) = 1")
+            body = table_view_sql(table, _q(files), _shape(disk, table, manifests))
             con.execute(f"CREATE VIEW {table} AS {body}").fetchall()
         instead = {}
         if _summarised(disk, manifests):
@@ -168,7 +157,8 @@ def _beside_cycles(disk: _Disk, manifests: list[dict],
     pairs = []
     for m in manifests:
         tables = m.get("tables", {})
-        cycles = tables.get("cycles", {}).get("partitions", {})
+        cycles = {k: p for k, p in tables.get("cycles", {}).get("partitions", {}).items()
+                  if k != empty_key("cycles")}     # an empty file: no cycles to sum
         if not all(_all_there(disk, "cycles", k, p) for k, p in cycles.items()):
             return None
         pairs.append((cycles, tables.get(table, {}).get("partitions", {})))
@@ -187,7 +177,7 @@ def _use_days(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
     every cycle (its SQL)."""
     cols = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"'
                      for c, t in [("customer_id", "VARCHAR"), *DAY_COLUMNS])
-    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DAYS / pattern(DAYS)))}, "
+    body = (f"SELECT {cols} FROM read_parquet({_q(str(table_dir(lake, DAYS) / pattern(DAYS)))}, "
             "hive_partitioning = true, hive_types_autocast = false)")
     con.execute(f"CREATE VIEW {DAYS} AS {body}").fetchall()
     return machine_day_sql(lake_cycle_days())
@@ -219,14 +209,10 @@ def _use_counts(con: duckdb.DuckDBPyConnection, lake: Path) -> str:
     from them instead of every loading cycle (its SQL)."""
     cols = ", ".join(f'CAST("{c}" AS {t}) AS "{c}"'
                      for c, t in [("customer_id", "VARCHAR"), *DIST_COLUMNS])
-    body = (f"SELECT {cols} FROM read_parquet({_q(str(lake / DISTS / pattern(DISTS)))}, "
+    body = (f"SELECT {cols} FROM read_parquet({_q(str(table_dir(lake, DISTS) / pattern(DISTS)))}, "
             "hive_partitioning = true, hive_types_autocast = false)")
     con.execute(f"CREATE VIEW {DISTS} AS {body}").fetchall()
     return machine_profile_sql(dist_from_counts(DISTS))
-
-
-def _columns_of(con: duckdb.DuckDBPyConnection, sql: str) -> list[tuple[str, str]]:
-    return [(r[0], r[1]) for r in con.execute(f"DESCRIBE {sql}").fetchall()]
 
 
 @contextmanager
