@@ -8,9 +8,10 @@ Layout (one file per partition and collector; ``day`` is the UTC day of the row'
     DIR/operating/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet     (by ``hour``)
     DIR/cycles/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet        (by ``started_at``)
     DIR/tickets/customer_id=<c>/day=<YYYY-MM-DD>/<shard>.parquet       (by ``weighed_at``)
-    DIR/cycle_days/customer_id=<c>/<shard>.parquet                     (lake_days.py)
-    DIR/cycle_dists/customer_id=<c>/<shard>.parquet                    (lake_dists.py)
+    DIR/_internal/cycle_days/customer_id=<c>/<shard>.parquet           (lake_days.py)
+    DIR/_internal/cycle_dists/customer_id=<c>/<shard>.parquet          (lake_dists.py)
     DIR/_manifests/<shard>.json
+    DIR/views.sql, DIR/README.md                                       (lake_views.py)
 
 ``<shard>`` names the collector database the rows come from (an id kept in its
 ``collector_state``), so several collectors write into one lake side by side, never
@@ -21,7 +22,11 @@ a later report, a machine's time zone set), removes those that are gone, and wri
 nothing when nothing changed. Files are written under ``DIR/_staging`` first and moved
 into place with a rename, so a reader sees each partition whole, before or after; a
 crash leaves the previous files readable and the next export finishes the work.
-Directories starting with ``_`` are ignored by Spark, Hive and Trino.
+Directories starting with ``_`` are ignored by Spark, Hive and Trino. A table this
+database has no rows of (or lacks) gets an empty file with its columns in the NULL
+partition (``empty_key``), so every table has a file to read; the export of the release
+before kept the internal tables at the root, which the next export moves
+(``sweep_old_layout``).
 
 Reading the lake (``open_lake``, ``lake_rows``): collector/publish/lake_read.py; the
 manifests and placing the files: lake_files.py.

@@ -21,7 +21,7 @@ list.
 
 Layout::
 
-    DIR/cycle_days/customer_id=<c>/<shard>.parquet
+    DIR/_internal/cycle_days/customer_id=<c>/<shard>.parquet
 """
 
 from __future__ import annotations

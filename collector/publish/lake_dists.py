@@ -18,7 +18,7 @@ reader uses the counts only when every customer's matches the cycles the manifes
 
 Layout::
 
-    DIR/cycle_dists/customer_id=<c>/<shard>.parquet
+    DIR/_internal/cycle_dists/customer_id=<c>/<shard>.parquet
 """
 
 from __future__ import annotations
