@@ -121,7 +121,8 @@ def readme() -> str:
     """The lake's README.md."""
     out = [_INTRO]
     for t in LAKE_TABLES:
-        out.append(f"### {t}/\n\n{TABLE_ROWS[t]}. Files: `{_glob(t)}`.\n\n"
+        rows = TABLE_ROWS[t][0].upper() + TABLE_ROWS[t][1:]
+        out.append(f"### {t}/\n\n{rows}. Files: `{_glob(t)}`.\n\n"
                    "| column | unit | meaning |\n| --- | --- | --- |\n")
         out.extend(f"| {c} | {u} | {m} |\n" for c, (u, m) in COLUMNS[t].items())
         if LAKE_TABLES[t] is not None:
@@ -198,6 +199,8 @@ tables, whose columns differ.
 
 _VIEWS = """\
 ## The views (views.sql)
+
+Each view's columns, with their types: `DESCRIBE <view>` once the views are created.
 
 | view | rows |
 | --- | --- |
