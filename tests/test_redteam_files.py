@@ -179,17 +179,20 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def _raw_connects() -> list[str]:
-    import re
+    """Every call of duckdb.connect in the project's code (its parse tree: a command or
+    an example inside a string is no call) but shared/duck.py's."""
+    import ast
     found = []
     for sub in ("agent", "collector", "shared", "tools"):
         for p in sorted((ROOT / sub).rglob("*.py")):
             rel = str(p.relative_to(ROOT))
             if rel == "shared/duck.py":
                 continue
-            for n, line in enumerate(p.read_text().splitlines(), 1):
-                code = line.split("#", 1)[0]
-                if re.search(r"\bduckdb\.connect\(", code) and '"import sys, duckdb' not in code:
-                    found.append(f"{rel}:{n}")
+            for node in ast.walk(ast.parse(p.read_text(), rel)):
+                f = node.func if isinstance(node, ast.Call) else None
+                if isinstance(f, ast.Attribute) and f.attr == "connect" and \
+                        isinstance(f.value, ast.Name) and f.value.id == "duckdb":
+                    found.append(f"{rel}:{node.lineno}")
     return found
 
 

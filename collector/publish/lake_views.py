@@ -10,12 +10,11 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
-import duckdb
-
 from collector.publish.lake_files import LAKE_TABLES, _q, _write_atomic, pattern
 from collector.publish.lake_readme import readme
 from collector.store.schema import table_ddl
 from collector.usage.views import view_statements
+from shared import duck
 
 __all__ = ["VIEWS_FILE", "README_FILE", "table_columns", "table_view_sql", "empty_select",
            "views_sql", "write_guide"]
@@ -30,7 +29,7 @@ _SCAN = "hive_partitioning = true, hive_types_autocast = false"
 @functools.cache
 def table_columns(table: str) -> list[tuple[str, str]]:
     """``table``'s columns and types in this release's database (collector/store/schema.py)."""
-    con = duckdb.connect(":memory:")
+    con = duck.connect()
     try:
         con.execute(table_ddl()[table]).fetchall()
         return [(r[0], r[1]) for r in con.execute(f"DESCRIBE {table}").fetchall()]
