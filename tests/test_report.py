@@ -410,3 +410,22 @@ def test_the_drift_plot_draws_times_by_the_views_zone_rules():
             .fetchall()[0][0] for t in ("2026-12-15 20:00:00+00", "2026-07-01 20:00:00+00")]
     assert got == want and got[1] == dt.datetime(2026, 7, 1, 13, 0)
     assert local_walls("UTC", ["2026-12-15T20:00:00+00:00"]) == [dt.datetime(2026, 12, 15, 20)]
+
+
+def test_as_of_is_the_newest_data_or_later():
+    """The report says when it was made and when its newest cycle ended; a cycle that
+    ends after that moment (a machine's clock ahead) is said, never hidden behind an
+    earlier "as of"."""
+    from collector.publish.report import as_of
+
+    def query(newest):
+        return lambda sql: wire.SqlResult(wire.SCHEMA_VERSION, ["t"], ["DOUBLE"],
+                                          [[newest]])
+    now = 1_790_000_000.0                      # 2026-09-21 14:13:20 UTC
+    assert as_of(query(now - 3600), "c", now) == (
+        "Made 2026-09-21 14:13 UTC from the fleet database; its newest cycle ended "
+        "2026-09-21 13:13 UTC.")
+    assert as_of(query(now), "c", now).endswith("its newest cycle ended 2026-09-21 14:13 UTC.")
+    ahead = as_of(query(now + 2 * 3600), "c", now)
+    assert "ends 2026-09-21 16:13 UTC, after that: a machine's clock runs ahead" in ahead
+    assert as_of(query(None), "c", now) == "Made 2026-09-21 14:13 UTC from the fleet database."

@@ -28,7 +28,8 @@ partition (``empty_key``), so every table has a file to read; the export of the 
 before kept the internal tables at the root, which the next export moves
 (``sweep_old_layout``).
 
-Reading the lake (``open_lake``, ``lake_rows``): collector/publish/lake_read.py; the
+Reading the lake (``open_lake``, ``lake_rows``): collector/publish/lake_read.py; what the
+database gives it: lake_source.py; the
 manifests and placing the files: lake_files.py.
 """
 
@@ -67,10 +68,16 @@ from collector.publish.lake_files import (
     sweep_old_layout,
     table_dir,
 )
+from collector.publish.lake_source import (
+    columns_of,
+    part_key,
+    shard_of,
+    source_select,
+    tables_of,
+    zoned,
+)
 from collector.publish.lake_views import empty_select, table_columns, write_guide
-from collector.store.schema import SHARD_KEY
-from collector.usage.views import local_day
-from collector.usage.zone_hours import local_day_by_hour, zone_hour, zone_hours_sql
+from collector.usage.zone_hours import zone_hours_sql
 from shared.files import check_not_link, open_nofollow
 
 __all__ = ["LAKE_TABLES", "LakeError", "ExportStats", "export_lake", "shard_of", "FORMAT"]
@@ -82,71 +89,6 @@ _SHARD = re.compile(r"[0-9a-f]{12}")
 #: sequence numbers to throw it away (a sixth of a first export's cycles COPY)
 DICTIONARY = 256
 log = logging.getLogger("collector.lake")
-
-
-def shard_of(con: duckdb.DuckDBPyConnection) -> str:
-    """The lake name of the database behind ``con`` (12 hex digits)."""
-    try:
-        rows = con.execute("SELECT value FROM collector_state WHERE key = ?",
-                           [SHARD_KEY]).fetchall()
-    except duckdb.CatalogException:
-        rows = []
-    if not rows:
-        raise LakeError("the database has no lake name yet: open it once with this release "
-                        "(fleet-collector export or serve do)")
-    return f"{int(rows[0][0]) & (2**48 - 1):012x}"
-
-
-def _columns(con: duckdb.DuckDBPyConnection, table: str) -> list[tuple[str, str]]:
-    return [(r[0], r[1]) for r in con.execute(f"DESCRIBE {table}").fetchall()]
-
-
-def _tables(con: duckdb.DuckDBPyConnection) -> set[str]:
-    return {r[0] for r in con.execute(
-        "SELECT table_name FROM information_schema.tables").fetchall()}
-
-
-def _source(con: duckdb.DuckDBPyConnection, table: str, have: set[str],
-            zones: str | None = None) -> tuple[str, list[str]]:
-    """The SELECT whose rows go into ``table``'s files (its columns, ``day`` where it is
-    partitioned by day, ``local_day`` for cycles), and the partition columns. Days are
-    floored from the epoch seconds (the UTC day, as strftime of the UTC wall time gives
-    it, at a fraction of the cost), local days as the views compute them, with
-    ``zones`` (the cycles: a table of ``zone_hours_sql``) from its offsets."""
-    cols = [c for c, _ in _columns(con, table)]
-    sel = ", ".join(f't."{c}"' for c in cols)
-    when = LAKE_TABLES[table]
-    join = ""
-    parts = ["customer_id"]
-    if when is not None:
-        sel += f", DATE '1970-01-01' + CAST(floor(epoch(t.{when}) / 86400) AS INTEGER) AS day"
-        parts.append("day")
-    if table == "cycles":
-        # the local calendar day the views count the cycle on (machines.tz; UTC: none)
-        zone = "m.tz" if _zoned(con, have) else "CAST(NULL AS VARCHAR)"
-        if "machines" in have:
-            join = " LEFT JOIN machines m USING (machine_id)"
-        day = local_day("t.started_at", zone)
-        if zones is not None:
-            join += (f" LEFT JOIN {zones} z ON z.tz = m.tz AND "
-                     f"z.h = {zone_hour('t.started_at')}")
-            day = local_day_by_hour("t.started_at", zone, "z")
-        sel += f", DATE '1970-01-01' + {day} AS local_day"
-        # for the day summaries (lake_days.py): the zone, a load_sd a file before schema
-        # 4 lacks
-        sel += f", {zone} AS zone" + ("" if "load_sd" in cols else
-                                      ", CAST(NULL AS DOUBLE) AS load_sd")
-    return f"SELECT {sel} FROM {table} t{join}", parts
-
-
-def _zoned(con: duckdb.DuckDBPyConnection, have: set[str]) -> bool:
-    """The registry gives the machines' time zones (``machines.tz``)."""
-    return "machines" in have and "tz" in {c for c, _ in _columns(con, "machines")}
-
-
-def _key(parts: list[str], values: tuple) -> str:
-    """A partition's directory, e.g. customer_id=acme/day=2026-03-02."""
-    return "/".join(f"{p}={v}" for p, v in zip(parts, values, strict=True))
 
 
 @dataclass
@@ -203,7 +145,7 @@ def _export_locked(con: duckdb.DuckDBPyConnection, out: Path, shard: str) -> Exp
 
     con.execute("BEGIN TRANSACTION READ ONLY").fetchall()
     try:
-        have = _tables(con)
+        have = tables_of(con)
         for table in LAKE_TABLES:
             if table in have:
                 entries = _export_table(con, table, have, out, stage, shard, tables_out,
@@ -286,7 +228,7 @@ def _fingerprints(con, src: str, parts: list[str], hashed: str, days: str | None
     now, values, dnow = {}, {}, {}
     for r in con.execute(sql).fetchall():
         v, rest = list(r[:len(parts)]), r[len(parts):]
-        k = _key(parts, tuple(v))
+        k = part_key(parts, tuple(v))
         now[k], values[k] = (int(rest[0]), str(rest[1])), v
         if days is not None:
             dnow[k] = str(rest[2])
@@ -308,7 +250,7 @@ def _stage(con, select: str, target: Path, parts: list[str], keys: list[str],
                          f"({', '.join(parts)}), FILENAME_PATTERN 'part_{{i}}', "
                          f"DICTIONARY_SIZE_LIMIT {DICTIONARY}, RETURN_STATS)",
                          params if every else lists).fetchall():
-        k = _key(parts, tuple(r[5][p] for p in parts))
+        k = part_key(parts, tuple(r[5][p] for p in parts))
         rows[k] = rows.get(k, 0) + int(r[1])
     for k in keys:
         if not (target / k).is_dir():
@@ -342,15 +284,15 @@ def _export_table(con, table: str, have: set[str], out: Path, stage: Path, shard
     counts too, each customer's right after its cycles'): the manifest entries."""
     # the cycles: temporary tables of the zones' offsets hour by hour, and of the day
     # summaries
-    zones = f"_lake_zones_{os.getpid()}" if table == "cycles" and _zoned(con, have) else None
+    zones = f"_lake_zones_{os.getpid()}" if table == "cycles" and zoned(con, have) else None
     days = f"_lake_days_{os.getpid()}" if table == "cycles" else None
-    cols = [c for c, _ in _columns(con, table)]
+    cols = [c for c, _ in columns_of(con, table)]
     extra = ["local_day"] if table == "cycles" else []
     hashed = ", ".join(f'"{c}"' for c in cols + extra)
     try:
         if zones is not None:
             con.execute(zone_hours_sql(zones)).fetchall()
-        src, parts = _source(con, table, have, zones)
+        src, parts = source_select(con, table, have, zones)
         return _export_partitions(con, table, src, parts, cols, extra, hashed, days, out,
                                   stage, shard, before, stats, save)
     finally:
@@ -439,11 +381,11 @@ def _export_partitions(con, table: str, src: str, parts: list[str], cols: list[s
     in_file = ", ".join([f's."{c}"' for c in cols if c != "customer_id"]
                         + [f"s.{c}" for c in extra])
     empty = f"SELECT {in_file} FROM ({src}) s LIMIT 0"
-    result.update(_empty_file(con, table, empty, now, _columns(con, table), held, out,
+    result.update(_empty_file(con, table, empty, now, columns_of(con, table), held, out,
                               stage, shard))
     stats.tables[table] = {"rows": sum(n for n, _ in now.values()), "partitions": len(now),
                            "written": len(changed), "removed": len(gone)}
-    entries = {table: {"columns": [[c, t] for c, t in _columns(con, table)],
+    entries = {table: {"columns": [[c, t] for c, t in columns_of(con, table)],
                        "partitions": dict(sorted(result.items()))}}
     if table == "cycles":
         stats.tables[DAYS] = {"rows": sum(p["rows"] for p in dresult.values()),

@@ -15,6 +15,7 @@ labels as text.
 from __future__ import annotations
 
 import html
+import time
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -147,6 +148,26 @@ def _machines_section(query: Query, esc: str, machines: list[dict[str, Any]],
     return machines_html
 
 
+def as_of(query: Query, esc: str, now: float | None = None) -> str:
+    """When the report was made and how far its data goes: the newest cycle's end, which
+    a machine whose clock runs ahead may put after the moment the report is made (said,
+    never hidden behind an earlier "as of")."""
+    made = time.time() if now is None else now
+    res = rows_of(query("SELECT epoch(max(ended_at)) AS t FROM cycles "
+                        f"WHERE customer_id = '{esc}'"))
+    newest = res[0]["t"] if res and res[0]["t"] is not None else None
+
+    def utc(t: float) -> str:
+        return datetime.fromtimestamp(t, UTC).strftime("%Y-%m-%d %H:%M UTC")
+    text = f"Made {utc(made)} from the fleet database"
+    if newest is None:
+        return text + "."
+    if newest <= made:
+        return text + f"; its newest cycle ended {utc(newest)}."
+    return text + (f"; its newest cycle ends {utc(newest)}, after that: a machine's clock "
+                   "runs ahead of the office's.")
+
+
 def build_report(query: Query, customer: str, out: str | Path,
                  catalog_path: str | None = None) -> Path:
     import matplotlib
@@ -195,13 +216,13 @@ def build_report(query: Query, customer: str, out: str | Path,
     used = sorted({zones.get(m, "UTC") for m in names})
     zone_text = (f"the machines' time zone, {html.escape(used[0])}" if len(used) == 1 else
                  "each machine's own time zone (listed under Machines)")
-    made = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    made = as_of(query, esc)
     period = f"""<section id="period"><h2>Period covered</h2>
 <p class="period">From {first} to {last}: {ndays} {_plural(len(day_set), 'day')} with work, {nmach}
 {_plural(cust['machines'], 'machine')}, {hours} hours of operation. Days are calendar
 days in {zone_text}: a shift past midnight counts its hours before midnight on the
 first day, the rest on the next.</p>
-<p class="note">Made {made} from the fleet database, with every figure up to then.</p>
+<p class="note">{made}</p>
 </section>"""
 
     # -- how to read it -----------------------------------------------------------------
