@@ -17,6 +17,7 @@ from typing import Any, Literal
 import msgspec
 
 from shared.errors import ProfileError
+from shared.wire import HELLO_LOAD_MAX, HELLO_LOAD_MIN, LOAD_MAX
 
 __all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "PUMP_MARGINS", "dump_profile",
            "load_profile", "parse_profile", "SYMBOLS"]
@@ -110,6 +111,14 @@ class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
 #: as the standby pressure (boom and bucket at rest) and subtracts.
 PUMP_MARGINS = ("none", "standby")
 
+
+#: t: a machine's rated payload (``max_load``); the collector refuses a hello outside it
+MAX_LOAD_RANGE = (HELLO_LOAD_MIN, HELLO_LOAD_MAX)
+#: m/rad: ``metres_per_shaft_rad``, a tyre radius (0.3 to 2 m) over a final drive ratio
+#: (1, a wheel-shaft sensor, to 40)
+METRES_PER_SHAFT_RAD_RANGE = (0.005, 2.5)
+#: bar: a calibration point's pressure
+PRESSURE_RANGE = (0.0, 1000.0)
 
 #: degC: a ``temp_ref`` outside this range is refused (shared.signals.OIL_TEMP_RANGE)
 TEMP_REF_RANGE = (-50.0, 150.0)
@@ -222,23 +231,39 @@ def _check_temp_term(lm: _LoadTable, source: str) -> None:
                            f"temp_ref ({lm.temp_ref:g} degC)")
 
 
-def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachineProfile:
-    """Validate a decoded TOML document; errors name the file and the key."""
-    try:
-        raw = msgspec.convert(data, _ProfileFile)
-    except msgspec.ValidationError as e:
-        raise ProfileError(f"{source}: {e}") from None
-    m = raw.machine
-    if not (m.max_load > 0 and math.isfinite(m.max_load)):
-        raise ProfileError(f"{source}: machine.max_load must be > 0 tonnes, got {m.max_load}")
-    if not (m.metres_per_shaft_rad > 0 and math.isfinite(m.metres_per_shaft_rad)):
-        raise ProfileError(
-            f"{source}: machine.metres_per_shaft_rad must be > 0, got {m.metres_per_shaft_rad}")
-    lm = raw.load_model
-    if lm.pump_margin not in PUMP_MARGINS:
-        raise ProfileError(f"{source}: load_model.pump_margin must be one of "
-                           f"{', '.join(PUMP_MARGINS)}, got {lm.pump_margin!r}")
-    _check_temp_term(lm, source)
+def _check_machine(m: _MachineTable, source: str) -> None:
+    lo, hi = MAX_LOAD_RANGE
+    if not lo <= m.max_load <= hi:      # NaN fails too
+        raise ProfileError(f"{source}: machine.max_load must lie in {lo:g} to {hi:g} t (the "
+                           f"rated bucket payload), got {m.max_load}")
+    lo, hi = METRES_PER_SHAFT_RAD_RANGE
+    if not lo <= m.metres_per_shaft_rad <= hi:
+        raise ProfileError(f"{source}: machine.metres_per_shaft_rad must lie in {lo:g} to "
+                           f"{hi:g} m/rad (tyre radius over the final drive ratio), got "
+                           f"{m.metres_per_shaft_rad}")
+
+
+def _check_calibration(points: list[tuple[float, float]], source: str) -> None:
+    """Every [bar, t] point finite and in range; sorted by pressure, the mass rises with
+    it (a map that falls or stays flat fits a slope <= 0: every load one constant)."""
+    plo, phi = PRESSURE_RANGE
+    for i, (p, m) in enumerate(points):
+        if not (plo <= p <= phi and 0.0 <= m <= LOAD_MAX):     # NaN fails too
+            raise ProfileError(f"{source}: load_model.calibration[{i}] must be [bar, t] with "
+                               f"{plo:g} to {phi:g} bar and 0 to {LOAD_MAX:g} t, got "
+                               f"[{p}, {m}]")
+    order = sorted(range(len(points)), key=lambda i: points[i])
+    for i, j in zip(order, order[1:], strict=False):
+        if not (points[j][0] > points[i][0] and points[j][1] > points[i][1]):
+            raise ProfileError(
+                f"{source}: load_model.calibration[{j}] {list(points[j])} does not follow "
+                f"calibration[{i}] {list(points[i])}: the mass must rise with the pressure "
+                "(one mass per pressure)")
+
+
+def _load_map(lm: _LoadTable, source: str) -> tuple[float, float]:
+    """a (t/bar) and b (t) of equation (8): given, or fitted to the calibration."""
+    _check_calibration(lm.calibration, source)
     a, b = lm.a, lm.b
     if a is None or b is None:
         if (a is None) != (b is None):
@@ -247,6 +272,28 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
             a, b = fit_affine(lm.calibration)
         except ValueError as e:
             raise ProfileError(f"{source}: load_model: {e}") from None
+    if not (a > 0 and math.isfinite(a)):
+        raise ProfileError(f"{source}: load_model.a must be a positive number of t/bar (the "
+                           f"load rises with the pressure), got {a}")
+    if not math.isfinite(b):
+        raise ProfileError(f"{source}: load_model.b must be a finite number of t, got {b}")
+    return a, b
+
+
+def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachineProfile:
+    """Validate a decoded TOML document; errors name the file and the key."""
+    try:
+        raw = msgspec.convert(data, _ProfileFile)
+    except msgspec.ValidationError as e:
+        raise ProfileError(f"{source}: {e}") from None
+    m = raw.machine
+    _check_machine(m, source)
+    lm = raw.load_model
+    if lm.pump_margin not in PUMP_MARGINS:
+        raise ProfileError(f"{source}: load_model.pump_margin must be one of "
+                           f"{', '.join(PUMP_MARGINS)}, got {lm.pump_margin!r}")
+    _check_temp_term(lm, source)
+    a, b = _load_map(lm, source)
     try:
         ident = msgspec.convert(_by_names(raw.identifier, source), IdentifierParams)
     except (msgspec.ValidationError, ValueError) as e:

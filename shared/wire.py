@@ -248,8 +248,9 @@ EVENTS_MAX = 4096
 #: a cycle's kind names its pattern: short_/long_<kind> for patterns split by distance
 _KIND = re.compile(r"[a-z][a-z0-9_]{0,63}")
 _EVENTS = re.compile(r"[abdflu]+")
-#: Bounds of a plausible hello: max_load in tonnes, text fields in characters
-HELLO_LOAD_MAX = 100.0
+#: Bounds of a plausible hello: max_load in tonnes (a machine's rated payload, which the
+#: machine profile holds to the same range: shared/profile.py), text fields in characters
+HELLO_LOAD_MIN, HELLO_LOAD_MAX = 0.1, 100.0
 MODEL_MAX = 64
 SOFTWARE_MAX = 128
 #: replayed logs' registrations per message, and a content key's length; the earliest
@@ -332,8 +333,8 @@ def check_hello(h: Hello) -> str | None:
         why = id_problem(part, what)
         if why:
             return why
-    if not (math.isfinite(h.max_load) and 0.0 < h.max_load <= HELLO_LOAD_MAX):
-        return f"max_load {h.max_load} t outside (0, {HELLO_LOAD_MAX:g}]"
+    if not (math.isfinite(h.max_load) and HELLO_LOAD_MIN <= h.max_load <= HELLO_LOAD_MAX):
+        return f"max_load {h.max_load} t outside {HELLO_LOAD_MIN:g}..{HELLO_LOAD_MAX:g}"
     if not _text_ok(h.model, MODEL_MAX):
         return f"model must be at most {MODEL_MAX} printable characters"
     if not _text_ok(h.software, SOFTWARE_MAX):

@@ -164,7 +164,7 @@ def test_hello_checks_never_raise(model, max_load, software, acked):
     h = wire.Hello(3, "acme", "m1", model, max_load, software, acked)
     why = wire.check_hello(h)
     if why is None:   # what a passed hello holds
-        assert math.isfinite(max_load) and 0.0 < max_load <= wire.HELLO_LOAD_MAX
+        assert math.isfinite(max_load) and wire.HELLO_LOAD_MIN <= max_load <= wire.HELLO_LOAD_MAX
         assert len(model) <= wire.MODEL_MAX and len(software) <= wire.SOFTWARE_MAX
         assert all(0 <= a <= wire.SEQ_MAX and 0 <= b <= wire.SEQ_MAX for a, b in acked)
     else:
