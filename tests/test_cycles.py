@@ -177,7 +177,7 @@ def test_new_cycle_type_from_the_pattern_file_alone(tmp_path):
 def test_pattern_file_errors(tmp_path):
     p = tmp_path / "p.toml"
     p.write_text('[[pattern]]\nkind = "x"\nregex = "f b"\npriority = "high"\n')
-    with pytest.raises(PatternError, match="'priority' must be a int"):
+    with pytest.raises(PatternError, match="'priority' must be an integer"):
         load_patterns(p)
     p.write_text('[[pattern]]\nkind = "x"\nregex = "f b"\npriority = 1\ncolour = 3\n')
     with pytest.raises(PatternError, match="unknown key"):

@@ -9,6 +9,7 @@ plain set of positions.
 from __future__ import annotations
 
 import re
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -124,27 +125,63 @@ class _Parser:
         raise self.error(f"{c!r} is not an event letter (expected one of a b d f l u)")
 
 
+#: caps on one pattern, so that a pattern file's compile time and the matcher's tables
+#: stay bounded (the shipped patterns: at most 57 characters, 2 levels, 17 letters):
+#: characters of its regular expression, nesting of its parentheses, letters (automaton
+#: states, one per letter occurrence; the tables grow with their square)
+REGEX_MAX, DEPTH_MAX, STATES_MAX = 1000, 32, 256
+#: patterns in a file, their states together; the range of a priority
+PATTERNS_MAX, FILE_STATES_MAX, PRIORITY_MAX = 64, 1024, 1_000_000
+
+
+def _check_size(regex: str, where: str) -> None:
+    """The caps, checked by one pass over the text before it is parsed (the parser
+    recurses per parenthesis)."""
+    if len(regex) > REGEX_MAX:
+        raise PatternError(f"{where}: regex of {len(regex)} characters (at most {REGEX_MAX})")
+    depth = most = letters = 0
+    for c in regex:
+        depth += (c == "(") - (c == ")")
+        most = max(most, depth)
+        letters += c in ALPHABET
+    if most > DEPTH_MAX:
+        raise PatternError(f"{where}: parentheses nested {most} deep (at most {DEPTH_MAX})")
+    if letters > STATES_MAX:
+        raise PatternError(f"{where}: {letters} event letters, one automaton state each (at "
+                           f"most {STATES_MAX})")
+
+
 def compile_regex(regex: str, where: str = "pattern") -> Automaton:
+    _check_size(regex, where)
     ps = _Parser(regex, where)
     nullable, first, last = ps.parse()
     if nullable:
         raise PatternError(f"{where}: {regex!r} matches the empty word; a cycle needs events")
     n = len(ps.sym)
     follow = [frozenset(first)] + [frozenset(ps.follow[q]) for q in range(1, n)]
-    # fewest letters to acceptance, by backwards BFS over follow
-    inf = 10**9
-    dist = [inf] * n
-    for q in last:
+    return Automaton(tuple(ps.sym), frozenset(first), frozenset(last), tuple(follow),
+                     _to_accept(follow, last))
+
+
+def _to_accept(follow: list[frozenset[int]], last: set[int]) -> tuple[int, ...]:
+    """Fewest letters from each state to an accepting one: breadth first from the
+    accepting states over the reversed follow edges, each edge once."""
+    n = len(follow)
+    back: list[list[int]] = [[] for _ in range(n)]
+    for q in range(n):
+        for r in follow[q]:
+            back[r].append(q)
+    dist = [10**9] * n
+    todo = deque(sorted(last))
+    for q in todo:
         dist[q] = 0
-    changed = True
-    while changed:
-        changed = False
-        for q in range(n):
-            for r in follow[q]:
-                if dist[r] + 1 < dist[q]:
-                    dist[q] = dist[r] + 1
-                    changed = True
-    return Automaton(tuple(ps.sym), frozenset(first), frozenset(last), tuple(follow), tuple(dist))
+    while todo:
+        r = todo.popleft()
+        for q in back[r]:
+            if dist[q] > dist[r] + 1:
+                dist[q] = dist[r] + 1
+                todo.append(q)
+    return tuple(dist)
 
 
 #: a kind, with short_/long_ in front, fits the collector's rule (shared/wire.py)
@@ -157,7 +194,13 @@ def parse_patterns(data: dict[str, Any], source: str) -> list[Pattern]:
     items = data.get("pattern")
     if not isinstance(items, list) or not items:
         raise PatternError(f"{source}: expected one or more [[pattern]] tables")
+    if len(items) > PATTERNS_MAX:
+        raise PatternError(f"{source}: {len(items)} patterns (at most {PATTERNS_MAX})")
     out = [_parse_pattern(it, f"{source}: pattern[{i}]") for i, it in enumerate(items)]
+    states = sum(len(p.automaton.sym) - 1 for p in out)
+    if states > FILE_STATES_MAX:
+        raise PatternError(f"{source}: {states} event letters in all patterns together (at "
+                           f"most {FILE_STATES_MAX})")
     kinds = [p.kind for p in out]
     if len(set(kinds)) != len(kinds):
         raise PatternError(f"{source}: pattern kinds must be unique, got {kinds}")
@@ -171,9 +214,13 @@ def _parse_pattern(it: object, where: str) -> Pattern:
     unknown = set(it) - _KEYS
     if unknown:
         raise PatternError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
-    for key, typ in (("kind", str), ("regex", str), ("priority", int)):
-        if not isinstance(it.get(key), typ):
-            raise PatternError(f"{where}: '{key}' must be a {typ.__name__}")
+    for key, typ in (("kind", "a string"), ("regex", "a string"), ("priority", "an integer")):
+        v = it.get(key)
+        if not (isinstance(v, str) if typ == "a string" else type(v) is int):
+            raise PatternError(f"{where}: '{key}' must be {typ}, got {v!r:.40}")
+    if not -PRIORITY_MAX <= it["priority"] <= PRIORITY_MAX:
+        raise PatternError(f"{where}: 'priority' must lie in {-PRIORITY_MAX} to "
+                           f"{PRIORITY_MAX}, got {it['priority']:.3g}")
     if not _KIND.fullmatch(it["kind"]):
         raise PatternError(f"{where}: 'kind' must be 1-58 of a-z 0-9 _ beginning with a "
                            f"letter (the collector's rule for a cycle's kind), got "
@@ -188,8 +235,10 @@ def _check_options(kw: dict[str, Any], where: str) -> None:
     """The optional keys: durations to floats, edits and their letters in range."""
     for key in ("pause_max", "max_duration", "min_lead"):
         if key in kw:
-            if not isinstance(kw[key], int | float) or kw[key] < 0:
-                raise PatternError(f"{where}: '{key}' must be a number of seconds >= 0")
+            v = kw[key]
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0 <= v <= 1e9:
+                raise PatternError(f"{where}: '{key}' must be a number of seconds in 0 to "
+                                   f"1e9, got {v!r:.40}")
             kw[key] = float(kw[key])
     if not isinstance(kw.get("max_edits", 0), int) or not 0 <= kw.get("max_edits", 0) <= 2:
         raise PatternError(f"{where}: 'max_edits' must be 0, 1 or 2")

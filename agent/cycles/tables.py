@@ -22,14 +22,17 @@ def transition_tables(patterns: list[Pattern]) -> tuple[Table, Table]:
     skip_tab: Table = []
     for p in patterns:
         A = p.automaton
-        step: list[dict[str, list[int]]] = [{} for _ in A.sym]
-        skip: list[dict[str, list[int]]] = [{} for _ in A.sym]
+        # dicts as ordered sets: a state reached by skipping either of two letters is
+        # listed once (the same thread twice; a list of each would grow with the cube of
+        # the states)
+        step: list[dict[str, dict[int, None]]] = [{} for _ in A.sym]
+        skip: list[dict[str, dict[int, None]]] = [{} for _ in A.sym]
         for q0 in range(len(A.sym)):
             for q in A.follow[q0]:
-                step[q0].setdefault(A.sym[q], []).append(q)
+                step[q0].setdefault(A.sym[q], {})[q] = None
                 if A.sym[q] in p.edit_letters:
                     for r in A.follow[q]:
-                        skip[q0].setdefault(A.sym[r], []).append(r)
+                        skip[q0].setdefault(A.sym[r], {})[r] = None
         step_tab.append([{k: tuple(v) for k, v in d.items()} for d in step])
         skip_tab.append([{k: tuple(v) for k, v in d.items()} for d in skip])
     return step_tab, skip_tab
