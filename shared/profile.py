@@ -10,13 +10,13 @@ and machines of any size. A profile may override any of them in its
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
 
 from shared.errors import ProfileError
+from shared.tomlfile import parse_toml
 from shared.wire import HELLO_LOAD_MAX, HELLO_LOAD_MIN, LOAD_MAX
 
 __all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "PUMP_MARGINS", "dump_profile",
@@ -318,10 +318,10 @@ def load_profile(path: str | Path) -> MachineProfile:
     except OSError as e:
         raise ProfileError(f"{p}: cannot read machine profile: {e.strerror}") from None
     try:
-        data = tomllib.loads(text.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        decoded = text.decode("utf-8")
+    except UnicodeDecodeError as e:
         raise ProfileError(f"{p}: not valid TOML: {e}") from None
-    return parse_profile(data, str(p))
+    return parse_profile(parse_toml(decoded, str(p), ProfileError), str(p))
 
 
 def _toml_value(v: Any) -> str:

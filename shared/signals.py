@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 __all__ = ["REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "COLUMNS", "LOG_COLUMNS", "SENSOR_COLUMNS",
-           "Samples", "OperatorColumn", "EPOCH_THRESHOLD", "OIL_TEMP_RANGE"]
+           "Samples", "OperatorColumn", "EPOCH_THRESHOLD", "OIL_TEMP_RANGE", "TIME_MAX",
+           "GAP_MAX"]
 
 #: Columns every log must have, with their unit, in contract order.
 REQUIRED_COLUMNS: dict[str, str] = {
@@ -44,6 +45,12 @@ SENSOR_COLUMNS = tuple(c for c in REQUIRED_COLUMNS if c != "t") + ("lift_pressur
 OIL_TEMP_RANGE = (-50.0, 150.0)
 #: ``t`` values above this are Unix epoch seconds, below it relative to the log start.
 EPOCH_THRESHOLD = 1e9
+#: s: no ``t`` lies beyond this either way (2100-01-01 in Unix s; a relative log is far
+#: below it); a larger stamp is corrupt, and the work on it would be unbounded
+TIME_MAX = 4102444800.0
+#: s: the longest time between two samples of a log (a day): a longer one is a corrupt
+#: stamp, never a pause (a cycle would span it, its fuel counted over it)
+GAP_MAX = 86400.0
 
 
 @dataclass(frozen=True, slots=True, eq=False)

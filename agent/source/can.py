@@ -17,7 +17,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,8 @@ import numpy as np
 from agent.source import CAN_SUFFIXES
 from shared.errors import LogFormatError, UsageError
 from shared.extras import existing_log, need
-from shared.signals import EPOCH_THRESHOLD, Samples
+from shared.signals import EPOCH_THRESHOLD, TIME_MAX, Samples
+from shared.tomlfile import parse_toml
 
 __all__ = ["CanMapping", "Resampler", "read_can_log", "CanBusSource", "CAN_SUFFIXES"]
 
@@ -40,6 +40,40 @@ Signal = tuple[str, str, float, float]
 Frame = tuple[float, int, bytes]
 #: optional log columns a CAN mapping may feed (docs/log-format.md)
 OPTIONAL = ("oil_temp",)
+#: s: the longest silence a recorded log may hold: the resampler writes a gap sample per
+#: grid time through it (an hour at 50 Hz: 180 000 samples, a second's work)
+SILENCE_MAX = 3600.0
+
+
+#: Hz: the resampling grid's rate; s: how long a value holds (a wider grid or hold is no
+#: resampling, a finer grid unbounded work)
+RATE_RANGE, HOLD_RANGE = (1.0, 1000.0), (0.001, 60.0)
+
+
+def _number(mapping: str | Path, key: str, v: object, lo: float = -math.inf,
+            hi: float = math.inf) -> float:
+    """A mapping's number ``key``: finite and within lo..hi, else refused naming it."""
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+            or not lo <= v <= hi:
+        rng = f" in {lo:g} to {hi:g}" if math.isfinite(lo) else ""
+        raise UsageError(f"{mapping}: {key} must be a finite number{rng}, got {v!r}")
+    return float(v)
+
+
+def _names(mapping: str | Path, label: str, spec: object) -> tuple[str, str]:
+    """(message, signal) of a mapping's entry."""
+    if not isinstance(spec, dict) or not isinstance(spec.get("message"), str) \
+            or not isinstance(spec.get("signal"), str):
+        raise UsageError(f"{mapping}: {label} needs message and signal")
+    return spec["message"], spec["signal"]
+
+
+def _resample(mapping: str | Path, r: Any) -> tuple[float, float]:
+    """The [resample] table's rate_hz and hold."""
+    if not isinstance(r, dict):
+        raise UsageError(f"{mapping}: [resample] must be a table")
+    return (_number(mapping, "[resample] rate_hz", r.get("rate_hz", 50.0), *RATE_RANGE),
+            _number(mapping, "[resample] hold", r.get("hold", 0.5), *HOLD_RANGE))
 
 
 def _cantools():
@@ -68,9 +102,10 @@ class CanMapping:
         except (OSError, ValueError, Exception) as e:  # cantools raises several kinds
             raise UsageError(f"{dbc}: cannot load the DBC: {e}") from None
         try:
-            m = tomllib.loads(Path(mapping).read_text("utf-8"))
-        except (OSError, tomllib.TOMLDecodeError) as e:
+            text = Path(mapping).read_text("utf-8")
+        except (OSError, UnicodeDecodeError) as e:
             raise UsageError(f"{mapping}: cannot read the CAN mapping: {e}") from None
+        m = parse_toml(text, f"{mapping}: the CAN mapping", UsageError)
         by_id: dict[int, tuple[Any, list[Signal]]] = {}
 
         def add(col: str, msg_name: str, sig: str, scale: float, offset: float) -> None:
@@ -82,28 +117,27 @@ class CanMapping:
                 raise UsageError(f"{mapping}: {col}: no signal {sig!r} in {msg_name}")
             by_id.setdefault(msg.frame_id, (msg, []))[1].append((col, sig, scale, offset))
 
+        def column(col: str, spec: Any) -> None:
+            add(col, *_names(mapping, f"[columns] {col}", spec),
+                _number(mapping, f"[columns] {col}.scale", spec.get("scale", 1.0)),
+                _number(mapping, f"[columns] {col}.offset", spec.get("offset", 0.0)))
+
         cols = m.get("columns", {})
         for col in ("shaft_speed", "fuel_rate", "lift_angle", "tilt_angle", "ls_pressure"):
-            spec = cols.get(col)
-            if spec is None:
+            if col not in cols:
                 raise UsageError(f"{mapping}: [columns] has no {col}")
-            add(col, spec["message"], spec["signal"], float(spec.get("scale", 1.0)),
-                float(spec.get("offset", 0.0)))
+            column(col, cols[col])
         optional = tuple(c for c in OPTIONAL if c in cols)
         holds = {}
         for col in optional:
-            spec = cols[col]
-            add(col, spec["message"], spec["signal"], float(spec.get("scale", 1.0)),
-                float(spec.get("offset", 0.0)))
-            if "hold" in spec:
-                holds[col] = float(spec["hold"])
-        g = m.get("gear", {})
-        if "message" not in g or "signal" not in g:
-            raise UsageError(f"{mapping}: [gear] needs message and signal")
-        add("_gear", g["message"], g["signal"], 1.0, 0.0)
-        r = m.get("resample", {})
-        return CanMapping(db, by_id, (g["message"], g["signal"]), float(r.get("rate_hz", 50.0)),
-                          float(r.get("hold", 0.5)), optional, holds)
+            column(col, cols[col])
+            if "hold" in cols[col]:
+                holds[col] = _number(mapping, f"[columns] {col}.hold", cols[col]["hold"],
+                                     *HOLD_RANGE)
+        gear = _names(mapping, "[gear]", m.get("gear", {}))
+        add("_gear", *gear, 1.0, 0.0)
+        rate, hold = _resample(mapping, m.get("resample", {}))
+        return CanMapping(db, by_id, gear, rate, hold, optional, holds)
 
 
 @dataclass
@@ -219,14 +253,15 @@ def read_can_log(path: str | Path, mapping: CanMapping) -> Samples:
     last_t = -math.inf
     try:
         for msg in can.LogReader(str(path)):
-            if msg.timestamp < last_t:
-                raise LogFormatError(f"{path}: frame at {msg.timestamp} goes back in time")
+            _check_stamp(path, rs.stats["frames"] + 1, msg.timestamp, last_t)
             last_t = msg.timestamp
             rs.feed(msg.timestamp, msg.arbitration_id, msg.data)
             if rs.stats["frames"] % 5000 == 0:
                 s = rs.samples_until(last_t)
                 if s is not None:
                     parts.append(s)
+    except LogFormatError:
+        raise
     except (ValueError, OSError) as e:
         raise LogFormatError(f"{path}: cannot read CAN log: {e}") from None
     s = rs.samples_until(last_t)
@@ -241,6 +276,21 @@ def read_can_log(path: str | Path, mapping: CanMapping) -> Samples:
         from agent.source.logfile import check_oil_temp
         check_oil_temp(out.oil_temp, str(path))
     return out
+
+
+def _check_stamp(path: Path, n: int, t: float, last: float) -> None:
+    """Frame ``n`` (1-based: a candump log's line, blank lines aside) stamped ``t`` after a
+    frame stamped ``last``: refused if absurd, before any work is done on it."""
+    if not -TIME_MAX <= t <= TIME_MAX:          # NaN too
+        raise LogFormatError(f"{path}: frame {n}: time stamp {t} lies beyond 2100-01-01 "
+                             f"({TIME_MAX:.0f} Unix s)")
+    if t < last:
+        raise LogFormatError(f"{path}: frame {n}: time stamp {t} goes back in time "
+                             f"(after {last})")
+    if math.isfinite(last) and t - last > SILENCE_MAX:
+        raise LogFormatError(f"{path}: frame {n}: time stamp {t} comes {t - last:.0f} s after "
+                             f"the frame before (a silence of at most {SILENCE_MAX:.0f} s; a "
+                             "corrupt stamp, or split the log there)")
 
 
 class CanBusSource:
@@ -276,7 +326,9 @@ class CanBusSource:
         while end is None or time.monotonic() < end:
             msg = self.bus.recv(timeout=max(next_out - time.time(), 0.0))
             if msg is not None:
-                ts = msg.timestamp if msg.timestamp > EPOCH_THRESHOLD else time.time()
+                # an adapter's epoch stamp, else (relative, or corrupt) the time of reading
+                ts = msg.timestamp if EPOCH_THRESHOLD < msg.timestamp <= TIME_MAX \
+                    else time.time()
                 newest = (time.time(), self._data_time(ts))
                 self.resampler.feed(newest[1], msg.arbitration_id, msg.data)
             now = time.time()

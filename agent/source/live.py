@@ -20,7 +20,14 @@ import numpy as np
 
 from agent.source.logfile import read_log, validate
 from shared.errors import LogFormatError
-from shared.signals import COLUMNS, EPOCH_THRESHOLD, REQUIRED_COLUMNS, OperatorColumn, Samples
+from shared.signals import (
+    COLUMNS,
+    EPOCH_THRESHOLD,
+    GAP_MAX,
+    REQUIRED_COLUMNS,
+    OperatorColumn,
+    Samples,
+)
 
 __all__ = ["Source", "RealtimeLog", "StdinCsv"]
 
@@ -71,7 +78,29 @@ def _optional_number(rec: list[str], idx: dict[str, int], col: str,
         return float(cell) if cell else math.nan
     except (ValueError, IndexError):
         raise LogFormatError(f"stdin: line {line}, column {col}: expected a number, "
-                             f"got {rec!r}") from None
+                             f"got {rec!r:.200}") from None
+
+
+#: characters of one line on stdin (a sample line is about 100): a longer one is refused
+#: before it is read whole, whatever the stream holds
+LINE_MAX = 8192
+
+
+def _lines(stream: TextIO) -> Iterator[str]:
+    """The stream's lines, none longer than LINE_MAX; text that is not UTF-8 is refused
+    naming its line."""
+    n = 0
+    while True:
+        n += 1
+        try:
+            line = stream.readline(LINE_MAX + 1)
+        except UnicodeDecodeError:
+            raise LogFormatError(f"stdin: line {n}: not UTF-8 text") from None
+        if not line:
+            return
+        if len(line) > LINE_MAX and not line.endswith("\n"):
+            raise LogFormatError(f"stdin: line {n}: longer than {LINE_MAX} characters")
+        yield line
 
 
 class StdinCsv:
@@ -86,7 +115,14 @@ class StdinCsv:
         self._start_time = start_time
 
     def chunks(self) -> Iterator[Samples]:
-        reader = csv.reader(self.stream)
+        reader = csv.reader(_lines(self.stream))
+        try:
+            yield from self._chunks(reader)
+        except csv.Error as e:          # a NUL byte, an unclosed quote at the end
+            raise LogFormatError(f"stdin: line {reader.line_num}: not a CSV line: {e}") \
+                from None
+
+    def _chunks(self, reader: Iterator[list[str]]) -> Iterator[Samples]:
         header = next(reader, None)
         if header is None:
             return
@@ -97,20 +133,28 @@ class StdinCsv:
         idx = {c: header.index(c) for c in header}
         line = 1
         first = True
+        last_t = math.nan
         for rec in reader:
             line += 1
             try:
                 vals = [float(rec[idx[c]]) if rec[idx[c]].strip() else math.nan for c in COLUMNS]
             except (ValueError, IndexError):
                 raise LogFormatError(f"stdin: line {line}: expected numbers in columns "
-                                     f"{', '.join(COLUMNS)}, got {rec!r}") from None
+                                     f"{', '.join(COLUMNS)}, got {rec!r:.200}") from None
+            # one line, one chunk: a live stream must not wait for the next line
+            oil = _optional_number(rec, idx, "oil_temp", line)
+            chunk = self._chunk(vals, rec[idx["operator"]] if "operator" in idx else "", line,
+                                oil)
+            if vals[0] - last_t > GAP_MAX:
+                raise LogFormatError(f"stdin: line {line}, column t: {vals[0] - last_t:.0f} s "
+                                     f"after the line before (at most {GAP_MAX:.0f} s: a "
+                                     "corrupt time stamp?)")
+            last_t = vals[0]
             if first:
                 self.offset = 0.0 if vals[0] > EPOCH_THRESHOLD else (
                     self._start_time or time.time()) - vals[0]
                 first = False
-            # one line, one chunk: a live stream must not wait for the next line
-            oil = _optional_number(rec, idx, "oil_temp", line)
-            yield self._chunk(vals, rec[idx["operator"]] if "operator" in idx else "", line, oil)
+            yield chunk
 
     @staticmethod
     def _chunk(row: list[float], op: str, line: int, oil: float | None = None) -> Samples:

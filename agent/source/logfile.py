@@ -21,9 +21,11 @@ import numpy as np
 from shared.errors import LogFormatError
 from shared.signals import (
     COLUMNS,
+    GAP_MAX,
     OIL_TEMP_RANGE,
     REQUIRED_COLUMNS,
     SENSOR_COLUMNS,
+    TIME_MAX,
     OperatorColumn,
     Samples,
 )
@@ -38,7 +40,10 @@ def _columns(con, path: Path, is_parquet: bool) -> list[str]:
         rel = con.sql("SELECT * FROM read_parquet(?) LIMIT 0", params=[str(path)])
         return list(rel.columns)
     with path.open(newline="", encoding="utf-8-sig", errors="replace") as fh:   # a BOM
-        header = next(csv.reader(fh), None)
+        try:
+            header = next(csv.reader(fh), None)
+        except csv.Error as e:        # a field past csv's limit (128 KiB), a NUL
+            raise LogFormatError(f"{path}: line 1: not a CSV header row: {e}") from None
     if not header:
         raise LogFormatError(f"{path}: empty file, expected a CSV header row")
     return [h.strip() for h in header]
@@ -130,8 +135,15 @@ def _sampled_names(path: Path, cols: list[str], head: int = 1000, spread: int = 
             fh.seek(size * i // spread)
             fh.readline()                       # the rest of a line cut by the seek
             lines.append(fh.readline())
-    rows = csv.reader(line.decode("utf-8", "replace") for line in lines if line)
-    return {row[k] for row in rows if len(row) > k}
+    names = set()
+    for line in lines:
+        try:            # line by line: one past csv's field limit is no name to guess
+            row = next(csv.reader([line.decode("utf-8", "replace")]), [])
+        except csv.Error:
+            continue
+        if len(row) > k:
+            names.add(row[k])
+    return names
 
 
 def _operator_names(con, path: Path, is_parquet: bool, src: str, cols: list[str]) -> list[str]:
@@ -230,6 +242,17 @@ def _first(mask: np.ndarray) -> int:
     return int(np.argmax(mask)) + 1  # 1-based data row
 
 
+def _first_gap(t: np.ndarray, block: int = 1 << 20) -> int:
+    """The 1-based row of the first sample more than GAP_MAX after the one before, or 0
+    (by blocks: a float per row of a whole log is not needed)."""
+    for i in range(0, len(t) - 1, block):
+        a = t[i:i + block + 1]
+        gap = a[1:] - a[:-1] > GAP_MAX
+        if gap.any():
+            return i + _first(gap) + 1
+    return 0
+
+
 def validate(s: Samples, where: str) -> None:
     """Check the contract's hard rules; NaN sensor cells are gaps and pass."""
     t = s.t
@@ -239,12 +262,22 @@ def validate(s: Samples, where: str) -> None:
     if bad.any():
         r = _first(bad)
         raise LogFormatError(f"{where}: column 't', row {r}: time is missing or not finite")
+    far = np.abs(t) > TIME_MAX
+    if far.any():
+        r = _first(far)
+        raise LogFormatError(f"{where}: column 't', row {r}: time {float(t[r - 1])} lies "
+                             f"beyond 2100-01-01 ({TIME_MAX:.0f} Unix s)")
     back = t[1:] < t[:-1]              # no array of differences: a bool per row
     if back.any():
         r = _first(back) + 1
         raise LogFormatError(
             f"{where}: column 't', row {r}: time goes backwards "
             f"({float(t[r - 1])} after {float(t[r - 2])})")
+    r = _first_gap(t)
+    if r:
+        raise LogFormatError(
+            f"{where}: column 't', row {r}: {float(t[r - 1] - t[r - 2]):.0f} s after the "
+            f"sample before (at most {GAP_MAX:.0f} s: a corrupt time stamp?)")
     with np.errstate(invalid="ignore"):
         neg = s.shaft_speed < 0
     if neg.any():
