@@ -5,7 +5,18 @@ from __future__ import annotations
 import sys
 import time
 
-__all__ = ["Progress"]
+from shared.errors import UsageError
+
+__all__ = ["Progress", "check_number"]
+
+
+def check_number(flag: str, value: float, lo: float, hi: float, above: bool = False) -> None:
+    """A numeric option within lo..hi (above lo, with ``above``), else a UsageError naming
+    it: NaN, inf and a zero where it means nothing are refused before any work."""
+    ok = (lo < value if above else lo <= value) and value <= hi    # NaN fails
+    if not ok:
+        low = f"above {lo:g} and at most" if above else f"{lo:g} to"
+        raise UsageError(f"{flag} must be {low} {hi:g}, got {value}")
 
 
 class Progress:

@@ -10,7 +10,7 @@ import time
 from datetime import UTC, datetime
 from pathlib import Path
 
-from agent.cli.common import Progress
+from agent.cli.common import Progress, check_number
 from agent.cycles.patterns import load_patterns
 from agent.delivery.service import (
     WAIT_NOTICE,
@@ -118,6 +118,13 @@ def parse_time(text: str | None) -> float:
     return dt.timestamp()
 
 
+def check_fleet_numbers(args: argparse.Namespace) -> None:
+    """The numbers of add_fleet_options within reason, before any work."""
+    check_number("--batch", args.batch, 1, 10_000)
+    check_number("--retain-days", args.retain_days, 0, 3650)
+    check_number("--retain-max", args.retain_max, 0, 100_000_000)
+
+
 def fleet_settings(args: argparse.Namespace) -> FleetSettings:
     """The fleet options (add_fleet_options) as delivery settings."""
     return FleetSettings(customer=args.customer, connect=args.connect, spool=args.spool,
@@ -127,6 +134,9 @@ def fleet_settings(args: argparse.Namespace) -> FleetSettings:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_fleet_numbers(args)
+    if args.timeout is not None:
+        check_number("--timeout", args.timeout, 0, 1e7, above=True)
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
     check_fleet_ids(args.customer, profile, args.machine)

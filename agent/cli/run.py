@@ -9,7 +9,8 @@ import sys
 import time
 from pathlib import Path
 
-from agent.cli.replay import add_fleet_options, fleet_settings, parse_time
+from agent.cli.common import check_number
+from agent.cli.replay import add_fleet_options, check_fleet_numbers, fleet_settings, parse_time
 from agent.cycles.patterns import load_patterns
 from agent.delivery.service import (
     check_fleet_ids,
@@ -156,6 +157,10 @@ class LiveRun:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_fleet_numbers(args)
+    check_number("--speed", args.speed, 0, 10_000, above=True)
+    check_number("--cycle-ring", args.cycle_ring, 0, 86_400, above=True)
+    check_number("--drain", args.drain, 0, 3600)
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
     check_fleet_ids(args.customer, profile, args.machine)
