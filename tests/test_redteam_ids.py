@@ -125,7 +125,7 @@ def test_the_agent_refuses_what_the_collector_would(tmp_path):
     r = cli("agent.cli.main", "replay", str(tmp_path / "none.csv"), "--machine", str(prof),
             "--customer", "acme", "--connect", "tcp/127.0.0.1:9", "--spool",
             str(tmp_path / "s"))
-    one_line_error(r, "max_load 150.0")
+    one_line_error(r, "machine.max_load", "150.0")
     p = tmp_path / "p.toml"
     p.write_text('[[pattern]]\nkind = "Timber"\nregex = "f b"\npriority = 1\n')
     with pytest.raises(PatternError, match="'kind' must be"):
