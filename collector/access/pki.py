@@ -38,6 +38,7 @@ from pathlib import Path
 
 from shared import wire
 from shared.errors import UsageError
+from shared.extras import need
 from shared.ids import check_id, is_id
 
 __all__ = ["init", "issue_machine", "machine_cn", "common_name", "revoke", "revoked_serials",
@@ -53,6 +54,8 @@ _ROOT = wire.keys.ROOT
 
 
 def _x():
+    need("cryptography", "office", "the fleet's certificates (fleet-collector pki, "
+         "serve --tls-dir)")
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec

@@ -36,6 +36,11 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not 0 <= args.seq <= wire.SEQ_MAX:
+        raise UsageError(f"--seq must be a cycle's number, 0 to {wire.SEQ_MAX}, got {args.seq}")
+    if not 0 < args.timeout <= 3600:        # NaN too
+        raise UsageError(f"--timeout must be a number of seconds above 0 and at most 3600, "
+                         f"got {args.timeout}")
     eps = args.connect
     info = {}
     if not eps:

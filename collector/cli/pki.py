@@ -11,6 +11,20 @@ from collector.access import pki
 from collector.cli.common import aligned
 from shared.ids import ID_RULE
 
+#: the longest validity a certificate is issued for (a hundred years)
+DAYS_MAX = 36500
+
+
+def _days(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of days, got {text!r}") \
+            from None
+    if not 1 <= n <= DAYS_MAX:
+        raise argparse.ArgumentTypeError(f"must be 1 to {DAYS_MAX} days, got {n}")
+    return n
+
 
 def add_parser(sub: Any) -> None:
     pk = sub.add_parser("pki", help="the fleet CA: init, issue, revoke certificates, status",
@@ -34,8 +48,8 @@ def add_parser(sub: Any) -> None:
                               "query the collector with it (sql/report/match/aemp --cert) "
                               "and see only this customer's rows")
         if name == "issue":
-            px.add_argument("--days", type=int, default=825,
-                            help="validity in days (default: 825)")
+            px.add_argument("--days", type=_days, default=825,
+                            help=f"validity in days, 1 to {DAYS_MAX} (default: 825)")
     ps = pks.add_parser("status", help="list the certificates and when they expire",
                         description="List the CA's, the collector's and every machine's "
                                     "certificate with its expiry. Exit status 1 if one is "

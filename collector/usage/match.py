@@ -7,6 +7,7 @@ give ``fleet-collector match`` and the ``recommendations`` view.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,29 +65,62 @@ class Recommendation:
         return f"{facts} -> {self.option.name}: {self.option.why}"
 
 
+#: the range of an option's weight
+WEIGHT_MAX = 1_000_000
+
+
 def load_catalog(path: str | Path | None = None) -> list[Option]:
     data, where = read_toml(path, "collector.usage", "catalog.toml", "the catalog", UsageError)
-    out = []
-    for i, o in enumerate(data.get("option", [])):
-        at = f"{where}: option[{i}]"
-        try:
-            conds = tuple(Condition(**c) for c in o["conditions"])
-            opt = Option(o["id"], o["name"], o.get("group", ""), int(o.get("weight", 50)),
-                         o.get("why", ""), conds)
-        except (KeyError, TypeError) as e:
-            raise UsageError(f"{at}: {e}") from None
-        for c in conds:
-            if c.figure not in FIGURES:
-                raise UsageError(f"{at}: unknown figure {c.figure!r}; expected one of "
-                                 f"{', '.join(FIGURES)}")
-            if c.op not in _OPS:
-                raise UsageError(f"{at}: op must be one of {', '.join(sorted(_OPS))}")
-        if not opt.id.replace("_", "").isalnum():
-            raise UsageError(f"{at}: id {opt.id!r} must be letters, digits and _")
-        out.append(opt)
+    items = data.get("option", [])
+    if not isinstance(items, list):
+        raise UsageError(f"{where}: option must be [[option]] tables")
+    out = [_option(o, f"{where}: option[{i}]") for i, o in enumerate(items)]
     if not out:
         raise UsageError(f"{where}: no [[option]] tables")
     return out
+
+
+def _option(o: object, at: str) -> Option:
+    """One [[option]] table, checked key by key (its text and numbers become SQL)."""
+    if not isinstance(o, dict) or not isinstance(o.get("conditions"), list):
+        raise UsageError(f"{at}: expected a table with a list of conditions")
+    try:
+        conds = tuple(Condition(**c) for c in o["conditions"])
+        opt = Option(o["id"], o["name"], o.get("group", ""), o.get("weight", 50),
+                     o.get("why", ""), conds)
+    except (KeyError, TypeError) as e:
+        raise UsageError(f"{at}: {e}") from None
+    for k in ("id", "name", "group", "why"):
+        if not isinstance(getattr(opt, k), str):
+            raise UsageError(f"{at}: {k} must be a string")
+    w = opt.weight
+    if isinstance(w, bool) or not isinstance(w, int | float) or not -WEIGHT_MAX <= w <= WEIGHT_MAX \
+            or w != int(w):
+        raise UsageError(f"{at}: weight must be a whole number, {-WEIGHT_MAX} to "
+                         f"{WEIGHT_MAX}, got {w!r:.40}")
+    for j, c in enumerate(conds):
+        _check_condition(c, f"{at}: conditions[{j}]")
+    if not opt.id.replace("_", "").isalnum():
+        raise UsageError(f"{at}: id {opt.id!r} must be letters, digits and _")
+    return Option(opt.id, opt.name, opt.group, int(w), opt.why, conds)
+
+
+def _check_condition(c: Condition, at: str) -> None:
+    if c.figure not in FIGURES:
+        raise UsageError(f"{at}: unknown figure {c.figure!r:.40}; expected one of "
+                         f"{', '.join(FIGURES)}")
+    if c.op not in _OPS:
+        raise UsageError(f"{at}: op must be one of {', '.join(sorted(_OPS))}")
+    v = c.value
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise UsageError(f"{at}: value must be a finite number, got {v!r:.40}")
+    if not (isinstance(c.label, str) and isinstance(c.unit, str) and isinstance(c.format, str)):
+        raise UsageError(f"{at}: label, unit and format must be strings")
+    try:
+        format(1.0, c.format)
+    except ValueError:
+        raise UsageError(f"{at}: format {c.format!r:.40} is no format for a number (e.g. "
+                         "\".2f\", \".0%\")") from None
 
 
 def recommendations_sql(catalog: list[Option]) -> str:
