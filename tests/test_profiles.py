@@ -232,7 +232,7 @@ def test_report_numbers_trace_to_the_views(fleet_db, tmp_path):
     path, _ = fleet_db
     out = build_report(lambda q: run_sql(str(path), q), "pit", tmp_path)
     page = out.read_text()
-    assert page.count("<svg") == 3
+    assert page.count("<svg") == 4        # the charts, the histograms two side by side
     assert "Lock-up torque converter" in page
     cells = re.findall(r'data-view="(\w+)" data-key="([^"]+)" data-col="(\w+)">([^<]*)</td>',
                        page)

@@ -496,7 +496,7 @@ def test_report_and_match_show_the_drift(fleet, tmp_path):
     f.st.close()
     db = tmp_path / "f0.duckdb"
     page = build_report(lambda q: run_sql(str(db), q), "c", tmp_path / "rep").read_text()
-    assert "Weighbridge reconciliation" in page and page.count("<svg") == 4
+    assert "Weighbridge reconciliation" in page and page.count("<svg") == 5
     cells = re.findall(r'data-view="machine_reconciliation" data-machine="([^"]+)" '
                        r'data-day="([^"]+)" data-col="(\w+)">([^<]*)<', page)
     assert len(cells) == 2 * len(RECON_COLS)
