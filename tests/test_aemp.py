@@ -328,7 +328,7 @@ def test_conformance_xml_and_json(mixed, tmp_path):
     assert sorted(p.name for p in (out / "Fleet").iterdir()) == ["1.json", "1.xml"]
     page = check_json(json.loads((out / "Fleet" / "1.json").read_text()))
     doc = check_xml((out / "Fleet" / "1.xml").read_bytes())
-    assert etree.QName(doc).namespace == NS and doc.get("version") == "1"
+    assert etree.QName(doc).namespace == NS and doc.get("version") == "20161201"
     assert _strip_suffix(xml_as_json(doc), ".xml") == _strip_suffix(page, ".json")
     fleet = page["Fleet"]
     assert fleet["Links"] == [{"rel": "self", "href": "https://office.example/aemp/Fleet/1.json"},
@@ -336,17 +336,25 @@ def test_conformance_xml_and_json(mixed, tmp_path):
     items = {i["EquipmentHeader"]["EquipmentID"]: i for i in fleet["Equipment"]}
     assert list(items) == ["m1", "m2", "m3", "m4", "m5"]
     assert items["m1"]["EquipmentHeader"] == {
+        "UnitInstallDateTime": "2025-12-06T05:46:40Z",        # its first cycle's start
         "OEMName": "Volvo", "Model": "L120H", "EquipmentID": "m1",
         "SerialNumber": "L120H-4711", "PIN": "VCEL120HV00004711"}
-    assert items["m2"]["EquipmentHeader"] == {"Model": "L120H", "EquipmentID": "m2"}
-    assert items["m3"]["EquipmentHeader"] == {"EquipmentID": "m3"}
+    assert items["m2"]["EquipmentHeader"] == {"UnitInstallDateTime": "2025-12-06T05:46:40Z",
+                                              "Model": "L120H", "EquipmentID": "m2"}
+    assert items["m3"]["EquipmentHeader"] == {"UnitInstallDateTime": "2025-12-06T05:46:40Z",
+                                              "EquipmentID": "m3"}
+    # operating reports only: installed at the start of the first reported hour
+    assert items["m5"]["EquipmentHeader"]["UnitInstallDateTime"] == "2025-12-06T05:00:00Z"
     assert items["m4"] == {"EquipmentHeader": {"Model": "L120H", "EquipmentID": "m4"}}
     m1 = items["m1"]
     end = "2025-12-06T05:56:00Z"          # the dormant cycle's end, T0 + 200 + 360
     assert {k: v["datetime"] for k, v in m1.items() if k != "EquipmentHeader"} == dict.fromkeys(
-        ["CumulativeOperatingHours", "FuelUsed", "CumulativeIdleHours",
-         "CumulativeLoadCount", "CumulativePayloadTotals"], end)
-    assert m1["CumulativeIdleHours"]["Hour"] == 0.1                    # 360 s
+        ["CumulativeOperatingHours", "FuelUsed", "CumulativeLoadCount",
+         "CumulativePayloadTotals"], end)
+    # what is not measured is absent, never approximated: no idle (engine running,
+    # machine still; a dormant cycle says nothing of the engine), no distance driven
+    # (only the loaded distance r of the loading cycles is known)
+    assert "CumulativeIdleHours" not in m1 and "Distance" not in m1
     assert m1["CumulativeLoadCount"]["Count"] == 3
     assert m1["CumulativePayloadTotals"] == {"datetime": end, "PayloadUnits": "kilogram",
                                              "Payload": 15000.0}       # 3 x 5 t
@@ -456,7 +464,7 @@ def test_hours_and_litres(tmp_path):
     st.close()
     item = aemp.snapshot(q(db), "http://h")[0]["Fleet"]["Equipment"][0]
     assert item["CumulativeOperatingHours"]["Hour"] == 2.0
-    assert item["CumulativeIdleHours"]["Hour"] == 1.5
+    assert "CumulativeIdleHours" not in item        # dormant time is not engine idle
     assert item["FuelUsed"]["FuelConsumed"] == 3.75
 
 
@@ -518,7 +526,8 @@ def test_an_old_database_file_still_gives_a_snapshot(tmp_path):
         check_json(page)
         check_xml(aemp.to_xml(page))
         item = page["Fleet"]["Equipment"][0]
-        assert item["EquipmentHeader"] == {"Model": "L120", "EquipmentID": "m1"}
+        assert item["EquipmentHeader"] == {"UnitInstallDateTime": "2026-03-02T23:30:00Z",
+                                           "Model": "L120", "EquipmentID": "m1"}
         assert item["CumulativeLoadCount"]["Count"] == 1
     r = cli("aemp", "--db", str(db), "--out", str(tmp_path / "o"), "--oem", "Volvo")
     assert r.returncode == 0, r.stderr
@@ -529,7 +538,8 @@ def test_an_old_database_file_still_gives_a_snapshot(tmp_path):
     r = machines_cli(db, "--serial", "m1", "S-1")
     assert (r.returncode, r.stdout.strip()) == (0, "machine m1: serial number S-1"), r.stderr
     header = aemp.snapshot(q(db), "http://h")[0]["Fleet"]["Equipment"][0]["EquipmentHeader"]
-    assert header == {"Model": "L120", "EquipmentID": "m1", "SerialNumber": "S-1"}
+    assert header == {"UnitInstallDateTime": "2026-03-02T23:30:00Z", "Model": "L120",
+                      "EquipmentID": "m1", "SerialNumber": "S-1"}
 
 
 def test_oem_option_is_a_fallback_only(mixed, tmp_path):
@@ -557,13 +567,14 @@ def test_aemp_bad_options(mixed, tmp_path, args, msg):
 
 def test_negotiate():
     n = aemp_http.negotiate
-    assert n(None) == n("") == n("*/*") == n("application/json") == "application/json"
-    assert n("application/xml") == "application/xml" and n("text/xml") == "text/xml"
-    assert n("text/*") == "text/xml" and n("application/*") == "application/json"
-    assert n("application/xml, */*") == "application/xml"      # the explicit one
+    # XML unless JSON is asked for: no Accept and */* (requests' default) get XML
+    assert n(None) == n("") == n("*/*") == n("application/xml") == "application/xml"
+    assert n("application/json") == "application/json" and n("text/xml") == "text/xml"
+    assert n("text/*") == "text/xml" and n("application/*") == "application/xml"
+    assert n("application/json, */*") == "application/json"    # the explicit one
     assert n("application/json;q=0.5, application/xml") == "application/xml"
     assert n("application/xml;q=0.4, application/json;q=0.9") == "application/json"
-    assert n("application/json;q=0, */*") == "application/xml"
+    assert n("application/xml;q=0, text/xml;q=0, */*") == "application/json"
     assert n("TEXT/XML; charset=utf-8") == "text/xml"
     for refused in ("text/html", "application/json;q=0", "image/*", "nonsense",
                     "application/xml;q=0, application/json;q=0, text/xml;q=0",
@@ -605,18 +616,27 @@ def get(url, accept=None, method="GET", host=None):
 
 
 def test_http_content_negotiation(server, mixed):
-    """Accept: application/xml or text/xml gets XML, application/json, */* or none JSON,
-    both conforming and the same data; a type neither covers 406; links absolute from
-    the address served on."""
+    """XML unless JSON is asked for: no Accept, */*, application/xml or text/xml get XML,
+    Accept: application/json or ?format=json JSON, both conforming and the same data;
+    ?format=xml wins over Accept; a type neither covers 406; links absolute from the
+    address served on."""
     code, h, body = get(f"{server}/Fleet/1", "application/xml")
     assert code == 200 and h["Content-Type"] == "application/xml; charset=utf-8"
     assert h["Vary"] == "Accept"
     as_xml = xml_as_json(check_xml(body))
-    code, h, body = get(f"{server}/Fleet/1", "text/xml")
-    assert code == 200 and h["Content-Type"] == "text/xml; charset=utf-8"
-    check_xml(body)
-    for accept in (None, "application/json", "*/*", "application/json, text/xml;q=0.5"):
+    for accept, ctype in (("text/xml", "text/xml"), (None, "application/xml"),
+                          ("*/*", "application/xml"), ("application/*", "application/xml")):
         code, h, body = get(f"{server}/Fleet/1", accept)
+        assert code == 200 and h["Content-Type"] == f"{ctype}; charset=utf-8", accept
+        check_xml(body)
+    code, h, body = get(f"{server}/Fleet/1?format=xml", "application/json")
+    assert code == 200 and h["Content-Type"] == "application/xml; charset=utf-8"
+    assert get(f"{server}/Fleet/1?format=yaml")[0] == 406
+    for url, accept in ((f"{server}/Fleet/1", "application/json"),
+                        (f"{server}/Fleet/1", "application/json, text/xml;q=0.5"),
+                        (f"{server}/Fleet/1?format=json", None),
+                        (f"{server}/Fleet/1?format=JSON", "application/xml")):
+        code, h, body = get(url, accept)
         assert code == 200 and h["Content-Type"] == "application/json", accept
         as_json = check_json(json.loads(body))
     as_xml["Fleet"]["snapshotTime"] = as_json["Fleet"]["snapshotTime"]
@@ -624,6 +644,8 @@ def test_http_content_negotiation(server, mixed):
     assert as_json["Fleet"]["Links"][0] == {"rel": "self", "href": f"{server}/Fleet/1"}
     code, h, body = get(f"{server}/Fleet/1", "text/html")
     assert code == 406 and "application/xml" in json.loads(body)["error"]
+    code, h, body = get(f"{server}/Fleet/1", "text/html;q=0.9, application/json;q=0.1")
+    assert code == 200 and h["Content-Type"] == "application/json"
     code, h, body = get(f"{server}/Fleet/1", "application/xml", method="HEAD")
     assert code == 200 and body == b"" and h["Content-Type"].startswith("application/xml")
     assert get(f"{server}/Fleet/1", "application/xml", method="POST")[0] == 405
@@ -635,7 +657,7 @@ def test_http_links_ignore_the_host_header(server):
     client's header must not decide where cached pages send the next reader); serving
     on every address without --base-url is refused (no address to link to)."""
     for host in ("fleet.office.example:8443", "evil.example/phish?", "a b", "x" * 300):
-        _, _, body = get(f"{server}/Fleet/1", host=host)
+        _, _, body = get(f"{server}/Fleet/1", "application/json", host=host)
         assert json.loads(body)["Fleet"]["Links"][0]["href"] == f"{server}/Fleet/1", host
     with pytest.raises(ValueError, match="needs --base-url"):
         aemp_http.serve_snapshot(lambda q: None, "0.0.0.0", 0, threading.Event())
@@ -652,7 +674,7 @@ def test_http_base_url_overrides_the_host(mixed):
             if url or not t.is_alive():
                 break
             t.join(0.05)
-        _, _, body = get(url[0], host="elsewhere.example")
+        _, _, body = get(url[0], "application/json", host="elsewhere.example")
         fleet = check_json(json.loads(body))["Fleet"]
         assert fleet["Links"][0]["href"] == "https://proxy.example/aemp/Fleet/1"
         assert fleet["Equipment"][1]["EquipmentHeader"]["OEMName"] == "Acme"
@@ -678,8 +700,8 @@ def test_machines_sets_the_header_fields(mixed):
     r = machines_cli(mixed, "--pin", "m2", "")
     assert (r.returncode, r.stdout.strip()) == (0, "machine m2: PIN cleared")
     header = aemp.snapshot(q(mixed), "http://h")[0]["Fleet"]["Equipment"][1]["EquipmentHeader"]
-    assert header == {"OEMName": "Volvo", "Model": "L120H", "EquipmentID": "m2",
-                      "SerialNumber": "SN-2"}
+    assert header == {"UnitInstallDateTime": "2025-12-06T05:46:40Z", "OEMName": "Volvo",
+                      "Model": "L120H", "EquipmentID": "m2", "SerialNumber": "SN-2"}
     for args, msg in ((("--pin", "m9", "X"), "error: no machine 'm9' in the registry"),
                       (("--serial", "m2", " SN"), "error: --serial m2: serial_number ' SN'"),
                       (("--oem", "m2", "a\nb"), "error: --oem m2: oem_name 'a\\nb'"),
@@ -749,8 +771,8 @@ def test_header_fields_through_a_running_collector(tmp_path):
         assert r.returncode == 0, r.stderr
         page = check_json(json.loads((out / "Fleet" / "1.json").read_text()))
         assert page["Fleet"]["Equipment"][0]["EquipmentHeader"] == {
-            "OEMName": "Volvo", "Model": "L120", "EquipmentID": "m1", "SerialNumber": "S1",
-            "PIN": "P1"}
+            "UnitInstallDateTime": "2025-12-06T05:46:40Z", "OEMName": "Volvo",
+            "Model": "L120", "EquipmentID": "m1", "SerialNumber": "S1", "PIN": "P1"}
         check_xml((out / "Fleet" / "1.xml").read_bytes())
         assert procs.term(col) == 0
     finally:

@@ -293,8 +293,8 @@ def test_aemp_counters_are_cumulative(tmp_path):
     st.close()
     second = snapshot(lambda q: run_sql(str(tmp_path / "a.duckdb"), q), "http://h")
     a, b = first[0]["Fleet"]["Equipment"][0], second[0]["Fleet"]["Equipment"][0]
-    for key, field in (("CumulativeOperatingHours", "Hour"), ("CumulativeIdleHours", "Hour"),
-                       ("FuelUsed", "FuelConsumed"), ("CumulativeLoadCount", "Count"),
+    for key, field in (("CumulativeOperatingHours", "Hour"), ("FuelUsed", "FuelConsumed"),
+                        ("CumulativeLoadCount", "Count"),
                        ("CumulativePayloadTotals", "Payload")):
         assert b[key][field] >= a[key][field], key
     assert b["CumulativeLoadCount"]["Count"] == 11
@@ -346,7 +346,8 @@ def test_aemp_snapshot_served_over_http(tmp_path):
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
     def get(path, method="GET"):
-        req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", method=method)
+        req = urllib.request.Request(f"http://127.0.0.1:{port}{path}", method=method,
+                                     headers={"Accept": "application/json"})
         try:
             with urllib.request.urlopen(req, timeout=10) as r:
                 return r.status, json.loads(r.read() or b"null")

@@ -8,19 +8,20 @@ cumulative sums over every cycle the database holds, so a late cycle can only ra
 them. ``--customer`` limits either to one customer's machines (through the tenant
 sandbox). The HTTP server is collector/publish/aemp_http.py.
 
-The structure follows the standard's Fleet snapshot (ISO/TS 15143-3, first edition):
-the ``Fleet`` root in the namespace ``http://standards.iso.org/iso/15143/-3`` with the
-attributes ``version`` (the schema's version, 1) and ``snapshotTime`` (when the
-snapshot was taken, UTC); repeated ``Links`` (``rel``, ``href``: self, prev, next,
-last, absolute); one ``Equipment`` per machine: ``EquipmentHeader`` (OEMName, Model,
-EquipmentID, SerialNumber, PIN), then dated sections, each with its own ``datetime``
-(an attribute in XML, a key in JSON): CumulativeOperatingHours (Hour), FuelUsed
-(FuelUnits litre, FuelConsumed), CumulativeIdleHours (Hour), CumulativeLoadCount
-(Count), CumulativePayloadTotals (PayloadUnits kilogram, Payload). No official schema
-file was at hand: the element names, their nesting, the units' spelling and the paging
-links were taken from the standard's element list as the published vendor feeds and
-client libraries spell them; tests/test_aemp.py holds that structure as an XML Schema
-and a JSON Schema and validates both representations against it.
+The structure follows the standard's Fleet snapshot, ISO/TS 15143-3:2016 (first edition,
+2016-12-01), in ISO's namespace ``http://standards.iso.org/iso/15143/-3``: the ``Fleet``
+root with the attributes ``version`` (the edition followed, written as makers' feeds
+write theirs, the edition's date: 20161201; JCMA's members write 20190501 in JCMA's own
+namespace) and ``snapshotTime`` (when the snapshot was taken, UTC); repeated ``Links``
+(``rel``, ``href``: self, prev, next, last, absolute); one ``Equipment`` per machine:
+``EquipmentHeader`` (UnitInstallDateTime, OEMName, Model, EquipmentID, SerialNumber,
+PIN), then dated sections, each with its own ``datetime`` (an attribute in XML, a key in
+JSON): CumulativeOperatingHours (Hour), FuelUsed (FuelUnits litre, FuelConsumed),
+CumulativeLoadCount (Count), CumulativePayloadTotals (PayloadUnits kilogram, Payload).
+What the collector cannot measure is left out, never approximated: Distance (the agent
+knows only the loaded distance r of its loading cycles, not the distance driven) and
+CumulativeIdleHours (engine running, machine still: the operating hours carry engine
+time but not standstill). The time series are collector/publish/aemp_series.py.
 
 The JSON form is the same tree: ``{"Fleet": {"version": ..., "snapshotTime": ...,
 "Links": [...], "Equipment": [...]}}``, each section an object with ``datetime``.
@@ -42,30 +43,35 @@ from shared import wire
 from shared.files import check_not_link, replace_file
 
 __all__ = ["snapshot", "take", "Snapshot", "to_xml", "check_base_url", "write_snapshot",
-           "PAGE", "NS", "VERSION", "KG_PER_TONNE"]
+           "page_links", "PAGE", "NS", "VERSION", "KG_PER_TONNE", "FUEL_UNITS",
+           "PAYLOAD_UNITS"]
 
 #: equipment items per page (the standard's page size)
 PAGE = 100
 #: the standard's XML namespace
 NS = "http://standards.iso.org/iso/15143/-3"
-#: the schema version the Fleet root's ``version`` attribute names (first edition)
-VERSION = "1"
+#: the edition followed, as the root's ``version`` names it: ISO/TS 15143-3:2016, first
+#: edition, by its date (makers' feeds write their edition's date: JCMA's 20190501)
+VERSION = "20161201"
 FUEL_UNITS = "litre"
 PAYLOAD_UNITS = "kilogram"
 #: the views count loads in tonnes; the standard's payload unit is the kilogram
 KG_PER_TONNE = 1000
 
 _AT = "'%Y-%m-%dT%H:%M:%SZ'"
-#: per machine with data: the counters, and the instant each counts to (the last cycle's
-#: end; for hours and fuel also the end of the logged time of the last operating hour)
+#: per machine with data: the counters, the instant each counts to (the last cycle's end;
+#: for hours and fuel also the end of the logged time of the last operating hour), and the
+#: start of its first summary (a cycle or an operating hour: the agent was at work then)
 _SQL = f"""
-WITH c AS (SELECT machine_id, max(ended_at) AS c_end FROM cycles GROUP BY 1),
-     o AS (SELECT machine_id, max(hour + to_seconds(logged_s)) AS o_end
+WITH c AS (SELECT machine_id, min(started_at) AS c_first, max(ended_at) AS c_end
+           FROM cycles GROUP BY 1),
+     o AS (SELECT machine_id, min(hour) AS o_first,
+                  max(hour + to_seconds(logged_s)) AS o_end
            FROM operating GROUP BY 1)
-SELECT p.machine_id, p.operating_h, p.dormant_h, p.fuel_total_l AS fuel_l, p.loads,
-       p.tonnes,
+SELECT p.machine_id, p.operating_h, p.fuel_total_l AS fuel_l, p.loads, p.tonnes,
        strftime(timezone('UTC', c.c_end), {_AT}) AS cycles_at,
-       strftime(timezone('UTC', greatest(c.c_end, o.o_end)), {_AT}) AS hours_at
+       strftime(timezone('UTC', greatest(c.c_end, o.o_end)), {_AT}) AS hours_at,
+       strftime(timezone('UTC', least(c.c_first, o.o_first)), {_AT}) AS installed_at
 FROM machine_profile p LEFT JOIN c USING (machine_id) LEFT JOIN o USING (machine_id)
 ORDER BY p.machine_id
 """
@@ -100,8 +106,11 @@ def _num(x, digits: int) -> float:
 
 def _equipment(machine: str, reg: dict, r: dict | None, oem: str | None) -> dict:
     """One Equipment item: the header from the registry (a field it does not know is
-    left out, never invented; OEMName falls back to ``oem``), the counters if any."""
+    left out, never invented; OEMName falls back to ``oem``) and UnitInstallDateTime
+    from the machine's first summary, the counters if any."""
     header = {}
+    if r is not None and r["installed_at"]:
+        header["UnitInstallDateTime"] = r["installed_at"]
     if reg.get("oem_name") or oem:
         header["OEMName"] = reg.get("oem_name") or oem
     if reg.get("model"):
@@ -121,12 +130,23 @@ def _equipment(machine: str, reg: dict, r: dict | None, oem: str | None) -> dict
                             "FuelConsumed": _num(r["fuel_l"], 2)}
     if r["cycles_at"]:
         at = r["cycles_at"]
-        item["CumulativeIdleHours"] = {"datetime": at, "Hour": _num(r["dormant_h"], 2)}
         item["CumulativeLoadCount"] = {"datetime": at, "Count": int(r["loads"] or 0)}
         item["CumulativePayloadTotals"] = {
             "datetime": at, "PayloadUnits": PAYLOAD_UNITS,
             "Payload": _num((r["tonnes"] or 0.0) * KG_PER_TONNE, 3)}
     return item
+
+
+def page_links(k: int, n: int, href: Callable[[int], str]) -> list[dict]:
+    """The Links of page ``k`` of ``n`` (the standard's paging): self, prev and next
+    where there is one, last; ``href(i)`` is page i's URL."""
+    links = [{"rel": "self", "href": href(k)}]
+    if k > 1:
+        links.append({"rel": "prev", "href": href(k - 1)})
+    if k < n:
+        links.append({"rel": "next", "href": href(k + 1)})
+    links.append({"rel": "last", "href": href(n)})
+    return links
 
 
 @dataclass(frozen=True)
@@ -147,14 +167,7 @@ class Snapshot:
         if not 1 <= k <= n:
             raise IndexError(f"no page {k}; pages 1 to {n}")
 
-        def href(i: int) -> str:
-            return f"{base}/Fleet/{i}{suffix}"
-        links = [{"rel": "self", "href": href(k)}]
-        if k > 1:
-            links.append({"rel": "prev", "href": href(k - 1)})
-        if k < n:
-            links.append({"rel": "next", "href": href(k + 1)})
-        links.append({"rel": "last", "href": href(n)})
+        links = page_links(k, n, lambda i: f"{base}/Fleet/{i}{suffix}")
         return {"Fleet": {"version": VERSION, "snapshotTime": self.taken, "Links": links,
                           "Equipment": list(self.equipment[(k - 1) * PAGE:k * PAGE])}}
 
@@ -204,14 +217,19 @@ def _element(parent: ET.Element, name: str, value) -> None:
         el.text = _text(value)
 
 
+#: the root's attributes (in JSON, keys beside the children)
+_ROOT_ATTRIBUTES = ("version", "snapshotTime")
+
+
 def to_xml(page: dict) -> bytes:
-    """A page's XML form: the same tree as its JSON form, in the standard's namespace,
-    with version, snapshotTime and each section's datetime as attributes."""
-    fleet = page["Fleet"]
-    root = ET.Element(f"{{{NS}}}Fleet", {"version": fleet["version"],
-                                          "snapshotTime": fleet["snapshotTime"]})
-    for key in ("Links", "Equipment"):
-        _element(root, key, fleet[key])
+    """A page's XML form (a Fleet page or a time series'): the same tree as its JSON
+    form, in the standard's namespace, with version, snapshotTime and each section's
+    datetime as attributes."""
+    ((name, body),) = page.items()
+    root = ET.Element(f"{{{NS}}}{name}", {k: body[k] for k in _ROOT_ATTRIBUTES if k in body})
+    for key, value in body.items():
+        if key not in _ROOT_ATTRIBUTES:
+            _element(root, key, value)
     ET.register_namespace("", NS)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)
 

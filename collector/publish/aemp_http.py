@@ -1,9 +1,11 @@
-"""The AEMP fleet snapshot served read-only over HTTP (``fleet-collector aemp --serve
-HOST:PORT``): GET or HEAD /Fleet/1, /Fleet/2, ..., JSON or XML by the request's ``Accept``
-header, the snapshot taken again at most every ``--refresh`` seconds; every other
-method is answered 405. The pages and their two forms are collector/publish/aemp.py's.
-There is no authentication: bind to loopback, or put it behind the office's reverse
-proxy.
+"""The AEMP feed served read-only over HTTP (``fleet-collector aemp --serve HOST:PORT``):
+GET or HEAD the fleet snapshot at /Fleet/1, /Fleet/2, ... and the time series at
+/Fleet/Equipment/ID/{id}/{Series}/{startDateUTC}/{endDateUTC}/{pageNumber}; XML unless
+JSON is asked for (``Accept: application/json`` preferred to XML, or ``?format=json``),
+as published feeds answer a client that sends no Accept or ``*/*``; the snapshot taken
+again at most every ``--refresh`` seconds; every other method is answered 405. The pages
+and their two forms are collector/publish/aemp.py's and aemp_series.py's. There is no
+authentication: bind to loopback, or put it behind the office's reverse proxy.
 """
 
 from __future__ import annotations
@@ -17,20 +19,25 @@ import threading
 import time
 from collections.abc import Callable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from urllib.parse import urlsplit
+from urllib.parse import parse_qs, unquote, urlsplit
 
 from collector.publish.aemp import Snapshot, check_base_url, take, to_xml
+from collector.publish.aemp_series import Window, parse_instant, series_page
 from shared import wire
 
-__all__ = ["serve_snapshot", "negotiate", "OFFERS", "MAX_CONNECTIONS", "REQUEST_TIMEOUT",
-           "REQUEST_DEADLINE"]
+__all__ = ["serve_snapshot", "negotiate", "OFFERS", "FORMATS", "MAX_CONNECTIONS",
+           "REQUEST_TIMEOUT", "REQUEST_DEADLINE"]
 
 #: the log lines name the module the server was part of, as before (the log format
 #: shows the logger's name)
 log = logging.getLogger("collector.publish.aemp")
 
-#: the media types served, the first the default (no Accept, */*)
-OFFERS = ("application/json", "application/xml", "text/xml")
+#: the media types served, the first the default (no Accept, */*): XML, as the standard's
+#: feeds answer clients that send requests' default ``Accept: */*``
+OFFERS = ("application/xml", "text/xml", "application/json")
+JSON = "application/json"
+#: ``?format=`` names and the type each asks for (above any Accept)
+FORMATS = {"xml": "application/xml", "json": JSON}
 
 
 def negotiate(accept: str | None) -> str | None:
@@ -87,6 +94,8 @@ class _Server(ThreadingHTTPServer):
         self.query, self.refresh, self.base_url, self.oem = query, refresh, base_url, oem
         self._slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
         self._lock = threading.Lock()
+        #: one query at a time on the query function (a file or the running collector)
+        self.query_lock = self._lock
         self._snap: Snapshot | None = None
         self._at = 0.0
 
@@ -166,28 +175,65 @@ class _Handler(BaseHTTPRequestHandler):
         proxy may cache, Cache-Control) send the next reader."""
         return self.server.base_url or f"http://{self.server.own_host()}"
 
+    def _ctype(self, query: str) -> str | None:
+        """The type to answer with: ``?format=`` if given, else by ``Accept``; None: 406."""
+        fmt = parse_qs(query).get("format")
+        if fmt:
+            return FORMATS.get(fmt[-1].lower())
+        return negotiate(self.headers.get("Accept"))
+
     def _reply(self, body: bool) -> None:
-        m = re.fullmatch(r"/Fleet(?:/(\d{1,9}))?", urlsplit(self.path).path.rstrip("/"))
-        if not m:
-            return self._send(404, {"error": "not found; the snapshot is at /Fleet/1"}, body)
-        ctype = negotiate(self.headers.get("Accept"))
+        url = urlsplit(self.path)
+        path = url.path.rstrip("/")
+        fleet = re.fullmatch(r"/Fleet(?:/(\d{1,9}))?", path)
+        series = re.fullmatch(r"/Fleet/Equipment/ID/([^/]+)/([^/]+)/([^/]+)/([^/]+)"
+                              r"(?:/(\d{1,9}))?", path)
+        if not fleet and not series:
+            return self._send(404, {"error": "not found; the snapshot is at /Fleet/1, the "
+                                             "time series at /Fleet/Equipment/ID/{id}/"
+                                             "{Series}/{startDateUTC}/{endDateUTC}/{page}"},
+                              body)
+        ctype = self._ctype(url.query)
         if ctype is None:
-            return self._send(406, {"error": "not acceptable: the snapshot is served as "
-                                             + ", ".join(OFFERS)}, body)
+            return self._send(406, {"error": "not acceptable: the feed is served as "
+                                             + ", ".join(OFFERS) + " (?format=xml or json)"},
+                              body)
         try:
             snap = self.server.snapshot()
         except (ValueError, OSError) as e:
             log.warning("snapshot failed: %s", e)
             return self._send(503, {"error": f"snapshot unavailable: {e}"}, body)
-        k = int(m.group(1) or 1)
-        if not 1 <= k <= snap.n_pages:
-            return self._send(404, {"error": f"no page {k}; pages 1 to {snap.n_pages}"},
-                              body)
-        page = snap.page(k, self._base())
-        data = json.dumps(page).encode() if ctype == OFFERS[0] else to_xml(page)
+        if fleet:
+            k = int(fleet.group(1) or 1)
+            if not 1 <= k <= snap.n_pages:
+                return self._send(404, {"error": f"no page {k}; pages 1 to {snap.n_pages}"},
+                                  body)
+            page = snap.page(k, self._base())
+        else:
+            machine, name, start, end, k_text = (unquote(g) if g else g
+                                                 for g in series.groups())
+            try:
+                w = Window(machine, name, parse_instant(start, "startDateUTC"),
+                           parse_instant(end, "endDateUTC"))
+            except LookupError as e:
+                return self._send(404, {"error": str(e)}, body)
+            except ValueError as e:
+                return self._send(400, {"error": str(e)}, body)
+            if not any(i["EquipmentHeader"]["EquipmentID"] == machine for i in snap.equipment):
+                return self._send(404, {"error": f"no equipment {machine!r}"}, body)
+            try:
+                with self.server.query_lock:
+                    page = series_page(self.server.query, w, int(k_text or 1), self._base(),
+                                       snap.taken)
+            except IndexError as e:
+                return self._send(404, {"error": str(e)}, body)
+            except OSError as e:
+                log.warning("time series failed: %s", e)
+                return self._send(503, {"error": f"time series unavailable: {e}"}, body)
+        data = json.dumps(page).encode() if ctype == JSON else to_xml(page)
         self._send(200, page, body, {"Cache-Control": f"max-age={int(self.server.refresh)}",
                                      "Vary": "Accept"},
-                   data=data, ctype=ctype if ctype == OFFERS[0] else f"{ctype}; charset=utf-8")
+                   data=data, ctype=ctype if ctype == JSON else f"{ctype}; charset=utf-8")
 
     def _send(self, code: int, obj: dict, body: bool, headers: dict | None = None,
               data: bytes | None = None, ctype: str = "application/json") -> None:
