@@ -8,7 +8,10 @@ use them, the Fleet root in the namespace http://standards.iso.org/iso/15143/-3 
 ``version`` and ``snapshotTime``, each dated section with its own ``datetime`` (an XML
 attribute; a JSON key), repeated ``Links`` of ``rel`` and ``href``. It is held twice: as
 an XML Schema (validated with lxml) and as a JSON Schema (validated with jsonschema),
-both strict about names (no element the standard does not have), cardinality and types.
+both strict about names (no element the standard does not have), cardinality and types;
+the XML Schema also holds the time series' pages ({Series}Messages). A schema written
+here can only check what its authors believed: tests/test_aemp_client.py reads the
+served feed with a client built like the public AEMP adapters, sharing no code with it.
 """
 
 from __future__ import annotations
@@ -159,6 +162,47 @@ FLEET_XSD = b"""<?xml version="1.0" encoding="UTF-8"?>
       <xs:sequence>
         <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
         <xs:element name="Equipment" type="Equipment" minOccurs="0" maxOccurs="unbounded"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="CumulativeOperatingHoursMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="CumulativeOperatingHours" type="Hours" minOccurs="0" maxOccurs="100"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="FuelUsedMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="FuelUsed" type="Fuel" minOccurs="0" maxOccurs="100"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="CumulativeLoadCountMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="CumulativeLoadCount" type="LoadCount" minOccurs="0" maxOccurs="100"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="CumulativePayloadTotalsMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="CumulativePayloadTotals" type="PayloadTotals"
+                    minOccurs="0" maxOccurs="100"/>
       </xs:sequence>
       <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
       <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
@@ -845,3 +889,133 @@ def test_http_dripping_clients_cannot_hold_the_slots(mixed, monkeypatch):
             d.join(5)
         stop.set()
         t.join(10)
+
+
+@pytest.fixture
+def busy(tmp_path):
+    """m1 with 250 loading cycles (5, 6, 7 t in turn) and 3 operating hours; m2 idle."""
+    db = tmp_path / "s.duckdb"
+    st = Store(db)
+    st.upsert_machine(wire.Hello(1, "c", "m2", "L120H", 6.0, "t"), T0)
+    st.insert_cycles([("c", "m1", cyc(i, T0 + 40 * i, load=5.0 + i % 3)) for i in range(250)]
+                     + [("c", "m1", cyc(250, T0 + 40 * 250, "dormant", length=600))], T0)
+    hour0 = int(T0 // 3600 * 3600)
+    st.upsert_operating([("c", "m1", wire.OperatingHour("s", hour0 + 3600 * h, 3000.0, 2800.0,
+                                                       9.5)) for h in range(3)]
+                        + [("c", "m1", wire.OperatingHour("live", hour0, 3600.0, 3000.0, 1.0))],
+                        T0)
+    st.close()
+    return db
+
+
+def serving(db):
+    """serve_snapshot on a free loopback port in this process: (base URL, stop)."""
+    stop, url = threading.Event(), []
+    t = threading.Thread(target=aemp_http.serve_snapshot, args=(q(db), "127.0.0.1", 0, stop),
+                         kwargs={"ready": url.append, "refresh": 0.0}, daemon=True)
+    t.start()
+    for _ in range(200):
+        if url or not t.is_alive():
+            break
+        t.join(0.05)
+    assert url, "the AEMP server did not start"
+
+    def end():
+        stop.set()
+        t.join(10)
+        assert not t.is_alive()
+    return url[0].rsplit("/Fleet/", 1)[0], end
+
+
+def messages(doc: etree._Element) -> tuple[dict[str, str], list[dict]]:
+    """A series page's links (rel -> href) and points (datetime and leaves)."""
+    links = {el.findtext(f"{{{NS}}}rel"): el.findtext(f"{{{NS}}}href")
+             for el in doc if etree.QName(el).localname == "Links"}
+    points = [{"datetime": el.get("datetime"),
+               **{etree.QName(k).localname: k.text for k in el}}
+              for el in doc if etree.QName(el).localname != "Links"]
+    return links, points
+
+
+def test_time_series_with_paging(busy):
+    """The standard's time series: 100 points a page with self/prev/next/last, XML by
+    default and conforming, JSON when asked; every point cumulative, the last equal to
+    the snapshot's value; the window filters by the points' instants."""
+    base, end = serving(busy)
+    try:
+        start, stop = "2025-12-06T00:00:00Z", "2025-12-07T00:00:00Z"
+        url = f"{base}/Fleet/Equipment/ID/m1/CumulativeLoadCount/{start}/{stop}"
+        pages = []
+        for k in (1, 2, 3):
+            code, h, body = get(f"{url}/{k}")
+            assert code == 200 and h["Content-Type"] == "application/xml; charset=utf-8"
+            doc = check_xml(body)
+            assert etree.QName(doc).localname == "CumulativeLoadCountMessages"
+            assert doc.get("version") == "20161201"
+            pages.append(messages(doc))
+        assert [len(p) for _, p in pages] == [100, 100, 50]
+        assert pages[0][0] == {"self": f"{url}/1", "next": f"{url}/2", "last": f"{url}/3"}
+        assert pages[1][0] == {"self": f"{url}/2", "prev": f"{url}/1", "next": f"{url}/3",
+                               "last": f"{url}/3"}
+        assert pages[2][0] == {"self": f"{url}/3", "prev": f"{url}/2", "last": f"{url}/3"}
+        points = [pt for _, p in pages for pt in p]
+        assert [int(pt["Count"]) for pt in points] == list(range(1, 251))
+        assert points[0]["datetime"] == "2025-12-06T05:47:10Z"      # the first cycle's end
+        assert get(f"{url}/4")[0] == 404
+        assert messages(check_xml(get(url)[2])) == pages[0]           # the page defaults to 1
+        snap = aemp.snapshot(q(busy), base)[0]["Fleet"]["Equipment"][0]
+        code, _, body = get(f"{url.replace('CumulativeLoadCount', 'CumulativePayloadTotals')}/3",
+                            "application/json")
+        last = json.loads(body)["CumulativePayloadTotalsMessages"]["CumulativePayloadTotals"][-1]
+        assert last["Payload"] == snap["CumulativePayloadTotals"]["Payload"] == 1499000.0
+        assert last["PayloadUnits"] == "kilogram"
+        # hours and fuel: a point per measured hour (two sources of one hour summed), at
+        # the end of its logged time; the last equals the snapshot
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m1/CumulativeOperatingHours/"
+                            f"{start}/{stop}/1")
+        _, hours = messages(check_xml(body))
+        assert [pt["Hour"] for pt in hours] == ["1.83", "2.67", "3.5"]
+        assert hours[-1]["datetime"] == "2025-12-06T07:50:00Z"
+        assert float(hours[-1]["Hour"]) == snap["CumulativeOperatingHours"]["Hour"]
+        _, fuel = messages(check_xml(get(f"{base}/Fleet/Equipment/ID/m1/FuelUsed/"
+                                         f"{start}/{stop}/1")[2]))
+        assert [pt["FuelConsumed"] for pt in fuel] == ["10.5", "20.0", "29.5"]
+        # a window: only its points, still counted from the first cycle
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m1/CumulativeLoadCount/"
+                            "2025-12-06T06:00:00Z/2025-12-06T06:10:00+00:00/1")
+        links, pts = messages(check_xml(body))
+        assert [int(p["Count"]) for p in pts] == list(range(21, 36))   # cycles 20 to 34
+        assert links["self"].endswith("/2025-12-06T06:00:00Z/2025-12-06T06:10:00Z/1")
+        # no point in the window: one page, no points; a machine without data alike
+        for path in ("m1/CumulativeLoadCount/2020-01-01T00:00:00Z/2020-01-02T00:00:00Z/1",
+                     "m2/CumulativeOperatingHours/2025-12-06T00:00:00Z/2025-12-07T00:00:00Z/1"):
+            links, pts = messages(check_xml(get(f"{base}/Fleet/Equipment/ID/{path}")[2]))
+            assert pts == [] and links["self"] == links["last"], path
+    finally:
+        end()
+
+
+def test_time_series_refusals(busy):
+    """Unknown series or machine 404 (naming what is served), a bad instant or window
+    400, a machine id that is no id (a quote for the SQL) 400: one JSON error each."""
+    base, end = serving(busy)
+    day = "2025-12-06T00:00:00Z/2025-12-07T00:00:00Z/1"
+    try:
+        for path, code, msg in (
+                (f"m1/Distance/{day}", 404, "no time series 'Distance'; served: "
+                                            "CumulativeOperatingHours, FuelUsed"),
+                (f"m1/CumulativeIdleHours/{day}", 404, "no time series"),
+                (f"m9/CumulativeLoadCount/{day}", 404, "no equipment 'm9'"),
+                (f"m1'%20OR%201=1--/CumulativeLoadCount/{day}", 400, "is not an id"),
+                ("m1/CumulativeLoadCount/yesterday/2025-12-07T00:00:00Z/1", 400,
+                 "startDateUTC 'yesterday': expected an ISO 8601 UTC instant"),
+                ("m1/CumulativeLoadCount/2025-12-06T00:00:00/2025-12-07T00:00:00Z/1", 400,
+                 "startDateUTC"),
+                ("m1/CumulativeLoadCount/2025-12-07T00:00:00Z/2025-12-06T00:00:00Z/1", 400,
+                 "startDateUTC is after endDateUTC"),
+                (f"m1/CumulativeLoadCount/{day[:-2]}/0", 404, "no page 0")):
+            c, h, body = get(f"{base}/Fleet/Equipment/ID/{path}")
+            assert c == code and h["Content-Type"] == "application/json", (path, c)
+            assert msg in json.loads(body)["error"], (path, body)
+    finally:
+        end()

@@ -228,3 +228,27 @@ def test_a_missing_page_raises(feed):
     with pytest.raises(urllib.error.HTTPError) as e:
         fetch(f"{base}/Fleet/4")
     assert e.value.code == 404
+
+
+@pytest.mark.parametrize("parse", [strip_lxml, strip_et], ids=["lxml", "ElementTree"])
+def test_a_default_client_follows_a_time_series(feed, parse):
+    """The standard's time-series URL answers: the client follows next until self == last
+    and gets every loading cycle of the day once, each point cumulative, the last equal
+    to the snapshot's count and to the database's."""
+    base, db = feed
+    url = (f"{base}/Fleet/Equipment/ID/m000/CumulativeLoadCount/"
+           "2025-12-06T00:00:00Z/2025-12-07T00:00:00Z/1")
+    roots, points = crawl(url, parse, "CumulativeLoadCount")
+    assert [r.tag for r in roots] == ["CumulativeLoadCountMessages"] * 3
+    counts = [int(p["Count"]) for p in points]
+    assert counts == list(range(1, BUSY + 1))
+    stamps = [utc(p["datetime"].replace("Z", "+00:00")) for p in points]
+    assert stamps == sorted(stamps)
+    ((n,),) = sql(db, "SELECT count(*) FROM cycles WHERE machine_id = 'm000' "
+                      "AND kind LIKE '%loading'")
+    _, items = crawl(f"{base}/Fleet/1", parse, "Equipment")
+    m000 = next(i for i in items if i["EquipmentHeader"]["EquipmentID"] == "m000")
+    assert counts[-1] == n == int(m000["CumulativeLoadCount"]["Count"])
+    _, hours = crawl(url.replace("CumulativeLoadCount", "CumulativeOperatingHours"), parse,
+                     "CumulativeOperatingHours")
+    assert [float(p["Hour"]) for p in hours] == [0.83, 1.67, 2.5]

@@ -210,6 +210,7 @@ class _Handler(BaseHTTPRequestHandler):
                                   body)
             page = snap.page(k, self._base())
         else:
+            assert series is not None                # (one of the two matched)
             machine, name, start, end, k_text = (unquote(g) if g else g
                                                  for g in series.groups())
             try:

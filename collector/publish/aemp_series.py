@@ -43,7 +43,7 @@ _AT = "'%Y-%m-%dT%H:%M:%SZ'"
 _HOURS = """
 WITH h AS (SELECT hour, sum(logged_s) AS s, max(logged_s) AS l, sum(fuel_l) AS f
            FROM operating WHERE machine_id = {m} GROUP BY hour),
-     p AS (SELECT hour + to_seconds(l) AS at,
+     p AS (SELECT hour + to_seconds(l) AS ts,
                   sum(s) OVER (ORDER BY hour) / 3600 AS hours,
                   sum(f) OVER (ORDER BY hour) AS litres
            FROM h)
@@ -51,7 +51,7 @@ WITH h AS (SELECT hour, sum(logged_s) AS s, max(logged_s) AS l, sum(fuel_l) AS f
 _LOADS = """
 WITH l AS (SELECT ended_at, seq, load FROM cycles
            WHERE machine_id = {m} AND kind LIKE '%loading'),
-     p AS (SELECT ended_at AS at,
+     p AS (SELECT ended_at AS ts,
                   count(*) OVER w AS loads, coalesce(sum(load) OVER w, 0) AS tonnes
            FROM l WINDOW w AS (ORDER BY ended_at, seq ROWS UNBOUNDED PRECEDING))
 """
@@ -73,7 +73,7 @@ def _payload(v) -> dict:
     return {"PayloadUnits": PAYLOAD_UNITS, "Payload": round(float(v) * KG_PER_TONNE, 3)}
 
 
-#: the series served: name -> (the CTEs ending in p(at, ...), p's column, the children)
+#: the series served: name -> (the CTEs ending in p(ts, ...), p's column, the children)
 SERIES: dict[str, tuple[str, str, Callable[[object], dict]]] = {
     "CumulativeOperatingHours": (_HOURS, "hours", _hour),
     "FuelUsed": (_HOURS, "litres", _fuel),
@@ -134,15 +134,15 @@ def series_page(query: Callable[[str], wire.SqlResult], w: Window, k: int, base:
     IndexError past the last page (an empty window has one page without points)."""
     ctes, column, children = SERIES[w.name]
     lit = "'" + w.machine + "'"                   # an id: no quote can be in it
-    where = (f"at BETWEEN TIMESTAMPTZ '{w.start.isoformat()}' "
+    where = (f"ts BETWEEN TIMESTAMPTZ '{w.start.isoformat()}' "
              f"AND TIMESTAMPTZ '{w.end.isoformat()}'")
     head = ctes.format(m=lit)
     ((total,),) = _rows(query, f"{head} SELECT count(*) FROM p WHERE {where}")
     n = max(1, math.ceil(total / PAGE))
     if not 1 <= k <= n:
         raise IndexError(f"no page {k}; pages 1 to {n}")
-    points = _rows(query, f"{head} SELECT strftime(timezone('UTC', at), {_AT}), {column} "
-                          f"FROM p WHERE {where} ORDER BY at, {column} "
+    points = _rows(query, f"{head} SELECT strftime(timezone('UTC', ts), {_AT}), {column} "
+                          f"FROM p WHERE {where} ORDER BY ts, {column} "
                           f"LIMIT {PAGE} OFFSET {(k - 1) * PAGE}")
     body: dict = {"version": VERSION, "snapshotTime": taken,
                   "Links": page_links(k, n, lambda i: w.href(base, i))}
