@@ -1019,3 +1019,31 @@ def test_time_series_refusals(busy):
             assert msg in json.loads(body)["error"], (path, body)
     finally:
         end()
+
+
+def test_time_series_keep_to_the_customer(busy):
+    """With --customer (the tenant sandbox), another customer's machine has no series:
+    404 as for a machine that does not exist, its data never read."""
+    st = Store(busy)
+    st.insert_cycles([("d", "m3", cyc(0, T0))], T0)
+    st.close()
+    stop, url = threading.Event(), []
+    t = threading.Thread(target=aemp_http.serve_snapshot,
+                         args=(lambda s: run_sql(str(busy), s, 1_000_000, customer="c"),
+                               "127.0.0.1", 0, stop),
+                         kwargs={"ready": url.append, "refresh": 0.0}, daemon=True)
+    t.start()
+    try:
+        for _ in range(200):
+            if url or not t.is_alive():
+                break
+            t.join(0.05)
+        base = url[0].rsplit("/Fleet/", 1)[0]
+        day = "2025-12-06T00:00:00Z/2025-12-07T00:00:00Z/1"
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m3/CumulativeLoadCount/{day}")
+        assert code == 404 and json.loads(body)["error"] == "no equipment 'm3'"
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m1/CumulativeLoadCount/{day}")
+        assert code == 200 and len(messages(check_xml(body))[1]) == 100
+    finally:
+        stop.set()
+        t.join(10)

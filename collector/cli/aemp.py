@@ -33,8 +33,10 @@ def add_parser(sub: Any) -> None:
     where = ae.add_mutually_exclusive_group(required=True)
     where.add_argument("--out", metavar="DIR", help="write the pages as files")
     where.add_argument("--serve", metavar="HOST:PORT",
-                       help="serve them over HTTP, e.g. 127.0.0.1:8015 (no authentication: "
-                            "loopback, or behind the office's reverse proxy)")
+                       help="serve them over HTTP, e.g. 127.0.0.1:8015, with the time "
+                            "series at /Fleet/Equipment/ID/{id}/{Series}/{start}/{end}/{page} "
+                            "(no authentication: loopback, or behind the office's reverse "
+                            "proxy)")
     ae.add_argument("--customer", metavar="ID",
                     help="only this customer's machines (through the tenant sandbox)")
     ae.add_argument("--refresh", type=bounded(float, 0, SECONDS_MAX, what="seconds"),
