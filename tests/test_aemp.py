@@ -8,7 +8,10 @@ use them, the Fleet root in the namespace http://standards.iso.org/iso/15143/-3 
 ``version`` and ``snapshotTime``, each dated section with its own ``datetime`` (an XML
 attribute; a JSON key), repeated ``Links`` of ``rel`` and ``href``. It is held twice: as
 an XML Schema (validated with lxml) and as a JSON Schema (validated with jsonschema),
-both strict about names (no element the standard does not have), cardinality and types.
+both strict about names (no element the standard does not have), cardinality and types;
+the XML Schema also holds the time series' pages ({Series}Messages). A schema written
+here can only check what its authors believed: tests/test_aemp_client.py reads the
+served feed with a client built like the public AEMP adapters, sharing no code with it.
 """
 
 from __future__ import annotations
@@ -159,6 +162,47 @@ FLEET_XSD = b"""<?xml version="1.0" encoding="UTF-8"?>
       <xs:sequence>
         <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
         <xs:element name="Equipment" type="Equipment" minOccurs="0" maxOccurs="unbounded"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="CumulativeOperatingHoursMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="CumulativeOperatingHours" type="Hours" minOccurs="0" maxOccurs="100"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="FuelUsedMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="FuelUsed" type="Fuel" minOccurs="0" maxOccurs="100"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="CumulativeLoadCountMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="CumulativeLoadCount" type="LoadCount" minOccurs="0" maxOccurs="100"/>
+      </xs:sequence>
+      <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
+      <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
+    </xs:complexType>
+  </xs:element>
+  <xs:element name="CumulativePayloadTotalsMessages">
+    <xs:complexType>
+      <xs:sequence>
+        <xs:element name="Links" type="Links" maxOccurs="unbounded"/>
+        <xs:element name="CumulativePayloadTotals" type="PayloadTotals"
+                    minOccurs="0" maxOccurs="100"/>
       </xs:sequence>
       <xs:attribute name="version" type="xs:positiveInteger" use="required"/>
       <xs:attribute name="snapshotTime" type="UtcDateTime" use="required"/>
@@ -328,7 +372,7 @@ def test_conformance_xml_and_json(mixed, tmp_path):
     assert sorted(p.name for p in (out / "Fleet").iterdir()) == ["1.json", "1.xml"]
     page = check_json(json.loads((out / "Fleet" / "1.json").read_text()))
     doc = check_xml((out / "Fleet" / "1.xml").read_bytes())
-    assert etree.QName(doc).namespace == NS and doc.get("version") == "1"
+    assert etree.QName(doc).namespace == NS and doc.get("version") == "20161201"
     assert _strip_suffix(xml_as_json(doc), ".xml") == _strip_suffix(page, ".json")
     fleet = page["Fleet"]
     assert fleet["Links"] == [{"rel": "self", "href": "https://office.example/aemp/Fleet/1.json"},
@@ -336,17 +380,25 @@ def test_conformance_xml_and_json(mixed, tmp_path):
     items = {i["EquipmentHeader"]["EquipmentID"]: i for i in fleet["Equipment"]}
     assert list(items) == ["m1", "m2", "m3", "m4", "m5"]
     assert items["m1"]["EquipmentHeader"] == {
+        "UnitInstallDateTime": "2025-12-06T05:46:40Z",        # its first cycle's start
         "OEMName": "Volvo", "Model": "L120H", "EquipmentID": "m1",
         "SerialNumber": "L120H-4711", "PIN": "VCEL120HV00004711"}
-    assert items["m2"]["EquipmentHeader"] == {"Model": "L120H", "EquipmentID": "m2"}
-    assert items["m3"]["EquipmentHeader"] == {"EquipmentID": "m3"}
+    assert items["m2"]["EquipmentHeader"] == {"UnitInstallDateTime": "2025-12-06T05:46:40Z",
+                                              "Model": "L120H", "EquipmentID": "m2"}
+    assert items["m3"]["EquipmentHeader"] == {"UnitInstallDateTime": "2025-12-06T05:46:40Z",
+                                              "EquipmentID": "m3"}
+    # operating reports only: installed at the start of the first reported hour
+    assert items["m5"]["EquipmentHeader"]["UnitInstallDateTime"] == "2025-12-06T05:00:00Z"
     assert items["m4"] == {"EquipmentHeader": {"Model": "L120H", "EquipmentID": "m4"}}
     m1 = items["m1"]
     end = "2025-12-06T05:56:00Z"          # the dormant cycle's end, T0 + 200 + 360
     assert {k: v["datetime"] for k, v in m1.items() if k != "EquipmentHeader"} == dict.fromkeys(
-        ["CumulativeOperatingHours", "FuelUsed", "CumulativeIdleHours",
-         "CumulativeLoadCount", "CumulativePayloadTotals"], end)
-    assert m1["CumulativeIdleHours"]["Hour"] == 0.1                    # 360 s
+        ["CumulativeOperatingHours", "FuelUsed", "CumulativeLoadCount",
+         "CumulativePayloadTotals"], end)
+    # what is not measured is absent, never approximated: no idle (engine running,
+    # machine still; a dormant cycle says nothing of the engine), no distance driven
+    # (only the loaded distance r of the loading cycles is known)
+    assert "CumulativeIdleHours" not in m1 and "Distance" not in m1
     assert m1["CumulativeLoadCount"]["Count"] == 3
     assert m1["CumulativePayloadTotals"] == {"datetime": end, "PayloadUnits": "kilogram",
                                              "Payload": 15000.0}       # 3 x 5 t
@@ -456,7 +508,7 @@ def test_hours_and_litres(tmp_path):
     st.close()
     item = aemp.snapshot(q(db), "http://h")[0]["Fleet"]["Equipment"][0]
     assert item["CumulativeOperatingHours"]["Hour"] == 2.0
-    assert item["CumulativeIdleHours"]["Hour"] == 1.5
+    assert "CumulativeIdleHours" not in item        # dormant time is not engine idle
     assert item["FuelUsed"]["FuelConsumed"] == 3.75
 
 
@@ -518,7 +570,8 @@ def test_an_old_database_file_still_gives_a_snapshot(tmp_path):
         check_json(page)
         check_xml(aemp.to_xml(page))
         item = page["Fleet"]["Equipment"][0]
-        assert item["EquipmentHeader"] == {"Model": "L120", "EquipmentID": "m1"}
+        assert item["EquipmentHeader"] == {"UnitInstallDateTime": "2026-03-02T23:30:00Z",
+                                           "Model": "L120", "EquipmentID": "m1"}
         assert item["CumulativeLoadCount"]["Count"] == 1
     r = cli("aemp", "--db", str(db), "--out", str(tmp_path / "o"), "--oem", "Volvo")
     assert r.returncode == 0, r.stderr
@@ -529,7 +582,8 @@ def test_an_old_database_file_still_gives_a_snapshot(tmp_path):
     r = machines_cli(db, "--serial", "m1", "S-1")
     assert (r.returncode, r.stdout.strip()) == (0, "machine m1: serial number S-1"), r.stderr
     header = aemp.snapshot(q(db), "http://h")[0]["Fleet"]["Equipment"][0]["EquipmentHeader"]
-    assert header == {"Model": "L120", "EquipmentID": "m1", "SerialNumber": "S-1"}
+    assert header == {"UnitInstallDateTime": "2026-03-02T23:30:00Z", "Model": "L120",
+                      "EquipmentID": "m1", "SerialNumber": "S-1"}
 
 
 def test_oem_option_is_a_fallback_only(mixed, tmp_path):
@@ -557,13 +611,14 @@ def test_aemp_bad_options(mixed, tmp_path, args, msg):
 
 def test_negotiate():
     n = aemp_http.negotiate
-    assert n(None) == n("") == n("*/*") == n("application/json") == "application/json"
-    assert n("application/xml") == "application/xml" and n("text/xml") == "text/xml"
-    assert n("text/*") == "text/xml" and n("application/*") == "application/json"
-    assert n("application/xml, */*") == "application/xml"      # the explicit one
+    # XML unless JSON is asked for: no Accept and */* (requests' default) get XML
+    assert n(None) == n("") == n("*/*") == n("application/xml") == "application/xml"
+    assert n("application/json") == "application/json" and n("text/xml") == "text/xml"
+    assert n("text/*") == "text/xml" and n("application/*") == "application/xml"
+    assert n("application/json, */*") == "application/json"    # the explicit one
     assert n("application/json;q=0.5, application/xml") == "application/xml"
     assert n("application/xml;q=0.4, application/json;q=0.9") == "application/json"
-    assert n("application/json;q=0, */*") == "application/xml"
+    assert n("application/xml;q=0, text/xml;q=0, */*") == "application/json"
     assert n("TEXT/XML; charset=utf-8") == "text/xml"
     for refused in ("text/html", "application/json;q=0", "image/*", "nonsense",
                     "application/xml;q=0, application/json;q=0, text/xml;q=0",
@@ -605,18 +660,27 @@ def get(url, accept=None, method="GET", host=None):
 
 
 def test_http_content_negotiation(server, mixed):
-    """Accept: application/xml or text/xml gets XML, application/json, */* or none JSON,
-    both conforming and the same data; a type neither covers 406; links absolute from
-    the address served on."""
+    """XML unless JSON is asked for: no Accept, */*, application/xml or text/xml get XML,
+    Accept: application/json or ?format=json JSON, both conforming and the same data;
+    ?format=xml wins over Accept; a type neither covers 406; links absolute from the
+    address served on."""
     code, h, body = get(f"{server}/Fleet/1", "application/xml")
     assert code == 200 and h["Content-Type"] == "application/xml; charset=utf-8"
     assert h["Vary"] == "Accept"
     as_xml = xml_as_json(check_xml(body))
-    code, h, body = get(f"{server}/Fleet/1", "text/xml")
-    assert code == 200 and h["Content-Type"] == "text/xml; charset=utf-8"
-    check_xml(body)
-    for accept in (None, "application/json", "*/*", "application/json, text/xml;q=0.5"):
+    for accept, ctype in (("text/xml", "text/xml"), (None, "application/xml"),
+                          ("*/*", "application/xml"), ("application/*", "application/xml")):
         code, h, body = get(f"{server}/Fleet/1", accept)
+        assert code == 200 and h["Content-Type"] == f"{ctype}; charset=utf-8", accept
+        check_xml(body)
+    code, h, body = get(f"{server}/Fleet/1?format=xml", "application/json")
+    assert code == 200 and h["Content-Type"] == "application/xml; charset=utf-8"
+    assert get(f"{server}/Fleet/1?format=yaml")[0] == 406
+    for url, accept in ((f"{server}/Fleet/1", "application/json"),
+                        (f"{server}/Fleet/1", "application/json, text/xml;q=0.5"),
+                        (f"{server}/Fleet/1?format=json", None),
+                        (f"{server}/Fleet/1?format=JSON", "application/xml")):
+        code, h, body = get(url, accept)
         assert code == 200 and h["Content-Type"] == "application/json", accept
         as_json = check_json(json.loads(body))
     as_xml["Fleet"]["snapshotTime"] = as_json["Fleet"]["snapshotTime"]
@@ -624,6 +688,8 @@ def test_http_content_negotiation(server, mixed):
     assert as_json["Fleet"]["Links"][0] == {"rel": "self", "href": f"{server}/Fleet/1"}
     code, h, body = get(f"{server}/Fleet/1", "text/html")
     assert code == 406 and "application/xml" in json.loads(body)["error"]
+    code, h, body = get(f"{server}/Fleet/1", "text/html;q=0.9, application/json;q=0.1")
+    assert code == 200 and h["Content-Type"] == "application/json"
     code, h, body = get(f"{server}/Fleet/1", "application/xml", method="HEAD")
     assert code == 200 and body == b"" and h["Content-Type"].startswith("application/xml")
     assert get(f"{server}/Fleet/1", "application/xml", method="POST")[0] == 405
@@ -635,7 +701,7 @@ def test_http_links_ignore_the_host_header(server):
     client's header must not decide where cached pages send the next reader); serving
     on every address without --base-url is refused (no address to link to)."""
     for host in ("fleet.office.example:8443", "evil.example/phish?", "a b", "x" * 300):
-        _, _, body = get(f"{server}/Fleet/1", host=host)
+        _, _, body = get(f"{server}/Fleet/1", "application/json", host=host)
         assert json.loads(body)["Fleet"]["Links"][0]["href"] == f"{server}/Fleet/1", host
     with pytest.raises(ValueError, match="needs --base-url"):
         aemp_http.serve_snapshot(lambda q: None, "0.0.0.0", 0, threading.Event())
@@ -652,7 +718,7 @@ def test_http_base_url_overrides_the_host(mixed):
             if url or not t.is_alive():
                 break
             t.join(0.05)
-        _, _, body = get(url[0], host="elsewhere.example")
+        _, _, body = get(url[0], "application/json", host="elsewhere.example")
         fleet = check_json(json.loads(body))["Fleet"]
         assert fleet["Links"][0]["href"] == "https://proxy.example/aemp/Fleet/1"
         assert fleet["Equipment"][1]["EquipmentHeader"]["OEMName"] == "Acme"
@@ -678,8 +744,8 @@ def test_machines_sets_the_header_fields(mixed):
     r = machines_cli(mixed, "--pin", "m2", "")
     assert (r.returncode, r.stdout.strip()) == (0, "machine m2: PIN cleared")
     header = aemp.snapshot(q(mixed), "http://h")[0]["Fleet"]["Equipment"][1]["EquipmentHeader"]
-    assert header == {"OEMName": "Volvo", "Model": "L120H", "EquipmentID": "m2",
-                      "SerialNumber": "SN-2"}
+    assert header == {"UnitInstallDateTime": "2025-12-06T05:46:40Z", "OEMName": "Volvo",
+                      "Model": "L120H", "EquipmentID": "m2", "SerialNumber": "SN-2"}
     for args, msg in ((("--pin", "m9", "X"), "error: no machine 'm9' in the registry"),
                       (("--serial", "m2", " SN"), "error: --serial m2: serial_number ' SN'"),
                       (("--oem", "m2", "a\nb"), "error: --oem m2: oem_name 'a\\nb'"),
@@ -749,8 +815,8 @@ def test_header_fields_through_a_running_collector(tmp_path):
         assert r.returncode == 0, r.stderr
         page = check_json(json.loads((out / "Fleet" / "1.json").read_text()))
         assert page["Fleet"]["Equipment"][0]["EquipmentHeader"] == {
-            "OEMName": "Volvo", "Model": "L120", "EquipmentID": "m1", "SerialNumber": "S1",
-            "PIN": "P1"}
+            "UnitInstallDateTime": "2025-12-06T05:46:40Z", "OEMName": "Volvo",
+            "Model": "L120", "EquipmentID": "m1", "SerialNumber": "S1", "PIN": "P1"}
         check_xml((out / "Fleet" / "1.xml").read_bytes())
         assert procs.term(col) == 0
     finally:
@@ -821,5 +887,163 @@ def test_http_dripping_clients_cannot_hold_the_slots(mixed, monkeypatch):
         drip_stop.set()
         for d in drippers:
             d.join(5)
+        stop.set()
+        t.join(10)
+
+
+@pytest.fixture
+def busy(tmp_path):
+    """m1 with 250 loading cycles (5, 6, 7 t in turn) and 3 operating hours; m2 idle."""
+    db = tmp_path / "s.duckdb"
+    st = Store(db)
+    st.upsert_machine(wire.Hello(1, "c", "m2", "L120H", 6.0, "t"), T0)
+    st.insert_cycles([("c", "m1", cyc(i, T0 + 40 * i, load=5.0 + i % 3)) for i in range(250)]
+                     + [("c", "m1", cyc(250, T0 + 40 * 250, "dormant", length=600))], T0)
+    hour0 = int(T0 // 3600 * 3600)
+    st.upsert_operating([("c", "m1", wire.OperatingHour("s", hour0 + 3600 * h, 3000.0, 2800.0,
+                                                       9.5)) for h in range(3)]
+                        + [("c", "m1", wire.OperatingHour("live", hour0, 3600.0, 3000.0, 1.0))],
+                        T0)
+    st.close()
+    return db
+
+
+def serving(db):
+    """serve_snapshot on a free loopback port in this process: (base URL, stop)."""
+    stop, url = threading.Event(), []
+    t = threading.Thread(target=aemp_http.serve_snapshot, args=(q(db), "127.0.0.1", 0, stop),
+                         kwargs={"ready": url.append, "refresh": 0.0}, daemon=True)
+    t.start()
+    for _ in range(200):
+        if url or not t.is_alive():
+            break
+        t.join(0.05)
+    assert url, "the AEMP server did not start"
+
+    def end():
+        stop.set()
+        t.join(10)
+        assert not t.is_alive()
+    return url[0].rsplit("/Fleet/", 1)[0], end
+
+
+def messages(doc: etree._Element) -> tuple[dict[str, str], list[dict]]:
+    """A series page's links (rel -> href) and points (datetime and leaves)."""
+    links = {el.findtext(f"{{{NS}}}rel"): el.findtext(f"{{{NS}}}href")
+             for el in doc if etree.QName(el).localname == "Links"}
+    points = [{"datetime": el.get("datetime"),
+               **{etree.QName(k).localname: k.text for k in el}}
+              for el in doc if etree.QName(el).localname != "Links"]
+    return links, points
+
+
+def test_time_series_with_paging(busy):
+    """The standard's time series: 100 points a page with self/prev/next/last, XML by
+    default and conforming, JSON when asked; every point cumulative, the last equal to
+    the snapshot's value; the window filters by the points' instants."""
+    base, end = serving(busy)
+    try:
+        start, stop = "2025-12-06T00:00:00Z", "2025-12-07T00:00:00Z"
+        url = f"{base}/Fleet/Equipment/ID/m1/CumulativeLoadCount/{start}/{stop}"
+        pages = []
+        for k in (1, 2, 3):
+            code, h, body = get(f"{url}/{k}")
+            assert code == 200 and h["Content-Type"] == "application/xml; charset=utf-8"
+            doc = check_xml(body)
+            assert etree.QName(doc).localname == "CumulativeLoadCountMessages"
+            assert doc.get("version") == "20161201"
+            pages.append(messages(doc))
+        assert [len(p) for _, p in pages] == [100, 100, 50]
+        assert pages[0][0] == {"self": f"{url}/1", "next": f"{url}/2", "last": f"{url}/3"}
+        assert pages[1][0] == {"self": f"{url}/2", "prev": f"{url}/1", "next": f"{url}/3",
+                               "last": f"{url}/3"}
+        assert pages[2][0] == {"self": f"{url}/3", "prev": f"{url}/2", "last": f"{url}/3"}
+        points = [pt for _, p in pages for pt in p]
+        assert [int(pt["Count"]) for pt in points] == list(range(1, 251))
+        assert points[0]["datetime"] == "2025-12-06T05:47:10Z"      # the first cycle's end
+        assert get(f"{url}/4")[0] == 404
+        assert messages(check_xml(get(url)[2])) == pages[0]           # the page defaults to 1
+        snap = aemp.snapshot(q(busy), base)[0]["Fleet"]["Equipment"][0]
+        code, _, body = get(f"{url.replace('CumulativeLoadCount', 'CumulativePayloadTotals')}/3",
+                            "application/json")
+        last = json.loads(body)["CumulativePayloadTotalsMessages"]["CumulativePayloadTotals"][-1]
+        assert last["Payload"] == snap["CumulativePayloadTotals"]["Payload"] == 1499000.0
+        assert last["PayloadUnits"] == "kilogram"
+        # hours and fuel: a point per measured hour (two sources of one hour summed), at
+        # the end of its logged time; the last equals the snapshot
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m1/CumulativeOperatingHours/"
+                            f"{start}/{stop}/1")
+        _, hours = messages(check_xml(body))
+        assert [pt["Hour"] for pt in hours] == ["1.83", "2.67", "3.5"]
+        assert hours[-1]["datetime"] == "2025-12-06T07:50:00Z"
+        assert float(hours[-1]["Hour"]) == snap["CumulativeOperatingHours"]["Hour"]
+        _, fuel = messages(check_xml(get(f"{base}/Fleet/Equipment/ID/m1/FuelUsed/"
+                                         f"{start}/{stop}/1")[2]))
+        assert [pt["FuelConsumed"] for pt in fuel] == ["10.5", "20.0", "29.5"]
+        # a window: only its points, still counted from the first cycle
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m1/CumulativeLoadCount/"
+                            "2025-12-06T06:00:00Z/2025-12-06T06:10:00+00:00/1")
+        links, pts = messages(check_xml(body))
+        assert [int(p["Count"]) for p in pts] == list(range(21, 36))   # cycles 20 to 34
+        assert links["self"].endswith("/2025-12-06T06:00:00Z/2025-12-06T06:10:00Z/1")
+        # no point in the window: one page, no points; a machine without data alike
+        for path in ("m1/CumulativeLoadCount/2020-01-01T00:00:00Z/2020-01-02T00:00:00Z/1",
+                     "m2/CumulativeOperatingHours/2025-12-06T00:00:00Z/2025-12-07T00:00:00Z/1"):
+            links, pts = messages(check_xml(get(f"{base}/Fleet/Equipment/ID/{path}")[2]))
+            assert pts == [] and links["self"] == links["last"], path
+    finally:
+        end()
+
+
+def test_time_series_refusals(busy):
+    """Unknown series or machine 404 (naming what is served), a bad instant or window
+    400, a machine id that is no id (a quote for the SQL) 400: one JSON error each."""
+    base, end = serving(busy)
+    day = "2025-12-06T00:00:00Z/2025-12-07T00:00:00Z/1"
+    try:
+        for path, code, msg in (
+                (f"m1/Distance/{day}", 404, "no time series 'Distance'; served: "
+                                            "CumulativeOperatingHours, FuelUsed"),
+                (f"m1/CumulativeIdleHours/{day}", 404, "no time series"),
+                (f"m9/CumulativeLoadCount/{day}", 404, "no equipment 'm9'"),
+                (f"m1'%20OR%201=1--/CumulativeLoadCount/{day}", 400, "is not an id"),
+                ("m1/CumulativeLoadCount/yesterday/2025-12-07T00:00:00Z/1", 400,
+                 "startDateUTC 'yesterday': expected an ISO 8601 UTC instant"),
+                ("m1/CumulativeLoadCount/2025-12-06T00:00:00/2025-12-07T00:00:00Z/1", 400,
+                 "startDateUTC"),
+                ("m1/CumulativeLoadCount/2025-12-07T00:00:00Z/2025-12-06T00:00:00Z/1", 400,
+                 "startDateUTC is after endDateUTC"),
+                (f"m1/CumulativeLoadCount/{day[:-2]}/0", 404, "no page 0")):
+            c, h, body = get(f"{base}/Fleet/Equipment/ID/{path}")
+            assert c == code and h["Content-Type"] == "application/json", (path, c)
+            assert msg in json.loads(body)["error"], (path, body)
+    finally:
+        end()
+
+
+def test_time_series_keep_to_the_customer(busy):
+    """With --customer (the tenant sandbox), another customer's machine has no series:
+    404 as for a machine that does not exist, its data never read."""
+    st = Store(busy)
+    st.insert_cycles([("d", "m3", cyc(0, T0))], T0)
+    st.close()
+    stop, url = threading.Event(), []
+    t = threading.Thread(target=aemp_http.serve_snapshot,
+                         args=(lambda s: run_sql(str(busy), s, 1_000_000, customer="c"),
+                               "127.0.0.1", 0, stop),
+                         kwargs={"ready": url.append, "refresh": 0.0}, daemon=True)
+    t.start()
+    try:
+        for _ in range(200):
+            if url or not t.is_alive():
+                break
+            t.join(0.05)
+        base = url[0].rsplit("/Fleet/", 1)[0]
+        day = "2025-12-06T00:00:00Z/2025-12-07T00:00:00Z/1"
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m3/CumulativeLoadCount/{day}")
+        assert code == 404 and json.loads(body)["error"] == "no equipment 'm3'"
+        code, _, body = get(f"{base}/Fleet/Equipment/ID/m1/CumulativeLoadCount/{day}")
+        assert code == 200 and len(messages(check_xml(body))[1]) == 100
+    finally:
         stop.set()
         t.join(10)

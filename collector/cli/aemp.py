@@ -21,9 +21,9 @@ def add_parser(sub: Any) -> None:
                         description="Write OUT/Fleet/1.json and 1.xml, 2.json and 2.xml, "
                                     "... (--out), or serve the same pages read-only over "
                                     "HTTP at /Fleet/1, /Fleet/2, ... (--serve, until "
-                                    "SIGTERM/SIGINT), XML for Accept: application/xml or "
-                                    "text/xml, JSON otherwise (406 for a type neither "
-                                    "covers): the equipment header from the machine "
+                                    "SIGTERM/SIGINT), XML unless JSON is asked for (Accept: "
+                                    "application/json or ?format=json; 406 for a type "
+                                    "neither covers): the equipment header from the machine "
                                     "registry (fleet-collector machines --oem/--serial/"
                                     "--pin) and cumulative counters in hours, litres and "
                                     "kilograms, each with its own datetime; snapshotTime "
@@ -33,8 +33,10 @@ def add_parser(sub: Any) -> None:
     where = ae.add_mutually_exclusive_group(required=True)
     where.add_argument("--out", metavar="DIR", help="write the pages as files")
     where.add_argument("--serve", metavar="HOST:PORT",
-                       help="serve them over HTTP, e.g. 127.0.0.1:8015 (no authentication: "
-                            "loopback, or behind the office's reverse proxy)")
+                       help="serve them over HTTP, e.g. 127.0.0.1:8015, with the time "
+                            "series at /Fleet/Equipment/ID/{id}/{Series}/{start}/{end}/{page} "
+                            "(no authentication: loopback, or behind the office's reverse "
+                            "proxy)")
     ae.add_argument("--customer", metavar="ID",
                     help="only this customer's machines (through the tenant sandbox)")
     ae.add_argument("--refresh", type=bounded(float, 0, SECONDS_MAX, what="seconds"),
