@@ -29,7 +29,7 @@ a collector that cannot be reached, a refused or failed query); 3 internal error
 
 #: the subcommands (modules of collector.cli), in the order --help lists them
 SUBCOMMANDS = ("serve", "sql", "machines", "pki", "match", "report", "aemp", "representative",
-               "fetch-cycle", "export", "bench", "tickets", "web")
+               "fetch-cycle", "export", "bench", "tickets", "web", "watch")
 
 
 def main(argv: list[str] | None = None) -> int:
