@@ -137,3 +137,30 @@ def test_a_collector_gone_is_one_line_exit_2(tmp_path):
                        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
     assert r.returncode == 2 and "error: cannot reach the collector at tcp/127.0.0.1:" \
         in r.stderr, r.stderr
+
+
+def test_watch_through_a_tls_collector(procs, tmp_path):
+    """With mutual TLS: the watch speaks it with the collector's own certificate (as
+    `sql` does), which the access control lets see every machine's status."""
+    from tests.test_security import pki
+    good = tmp_path / "pki"
+    pki("init", "--dir", str(good))
+    pki("issue", "--dir", str(good), "--customer", "acme", "--machine", "TW1")
+    port, db = free_port(), tmp_path / "fleet.duckdb"
+    procs.collector(db, port, tls_dir=good)
+    log, prof, _ = make_log(tmp_path / "logs", "TW1", 300, 8, "short")
+    js, out, err = _watch(db, tmp_path, "--json", "--count", "3", "--duration", "40")
+    try:
+        run = procs.start("agent.cli.main", "run", "--realtime", str(log), "--speed", "30",
+                          "--machine", str(prof), "--customer", "acme", "--connect",
+                          f"tls/127.0.0.1:{port}", "--spool", str(tmp_path / "spool"),
+                          "--tls-dir", str(good), name="run")
+        assert js.wait(100) == 0, err.read_text()
+        procs.term(run, 60)
+    finally:
+        if js.poll() is None:
+            os.kill(js.pid, signal.SIGKILL)
+            js.wait(10)
+    rows = [json.loads(x) for x in out.read_text().splitlines()]
+    assert [r["machine"] for r in rows if r["type"] == "status"] == ["TW1"] * 3
+    assert "tls/127.0.0.1:" in err.read_text()

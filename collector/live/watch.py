@@ -2,12 +2,12 @@
 a bus.
 
 Subscribes, through the running collector that holds a database (its sidecar file,
-collector/query/remote.py), to every machine's ``status`` messages
-(``fleet/<customer>/*/status``, wire.Status) and to their presence (the liveliness
-tokens ``fleet/<customer>/*/alive`` the agents hold while connected; those present when
-the watch starts are said first). Zenoh's callbacks only put what arrives on a bounded
-queue (a slow terminal must not stall Zenoh's threads); what does not fit is counted as
-dropped and said at the end.
+collector/query/remote.py), to the machines' presence (the liveliness tokens
+``fleet/<customer>/*/alive`` the agents hold while connected; those present when the
+watch starts are said first) and, for each machine online, to its ``status`` messages
+(``fleet/<customer>/<machine>/status``, wire.Status). Zenoh's callbacks only put what
+arrives on a bounded queue (a slow terminal must not stall Zenoh's threads); what does
+not fit is counted as dropped and said at the end.
 """
 
 from __future__ import annotations
@@ -32,10 +32,13 @@ from shared.ids import RESERVED_CUSTOMERS
 from shared.zconfig import client_config, open_session
 
 __all__ = ["Event", "watch_endpoints", "status_event", "presence_event", "line", "as_json",
-           "watch", "QUEUE_MAX"]
+           "watch", "QUEUE_MAX",
+           "MACHINES_MAX"]
 
 #: messages waiting to be printed; past it they are dropped (and counted)
 QUEUE_MAX = 10000
+#: machines followed at once (a subscriber each)
+MACHINES_MAX = 10000
 
 
 @dataclass(frozen=True)
@@ -162,6 +165,20 @@ def _event(kind: str, key: str, data: Any, err: TextIO, bad: int) -> Event | Non
         return None
 
 
+def _follow(s: zenoh.Session, subs: dict[tuple[str, str], Any], e: Event,
+            box: _Inbox) -> None:
+    """Subscribe to a machine's status when it comes online, and end that when it goes
+    offline. One subscriber per machine on its own key, not one on a wildcard: with
+    TLS the collector's access control lets each machine see declarations on its own
+    keys only, so a wildcard subscriber never reaches the agent, which then publishes
+    nothing."""
+    who = (e.customer, e.machine)
+    if e.online and who not in subs and len(subs) < MACHINES_MAX:
+        subs[who] = s.declare_subscriber(wire.keys.status(*who), box.on_status)
+    elif not e.online and who in subs:
+        subs.pop(who).undeclare()
+
+
 def watch(db: str, customer: str | None, out: TextIO, err: TextIO, as_lines: bool = True,
           count: int | None = None, duration: float | None = None,
           stop: threading.Event | None = None,
@@ -177,9 +194,9 @@ def watch(db: str, customer: str | None, out: TextIO, err: TextIO, as_lines: boo
     end = None if duration is None else time.monotonic() + duration
     with open_session(client_config(eps, tls),
                       f"cannot reach the collector at {', '.join(eps)}") as s:
-        subs = [s.declare_subscriber(wire.keys.every_machine(who, "status"), box.on_status),
-                s.liveliness().declare_subscriber(wire.keys.every_machine(who, "alive"),
-                                                  box.on_alive, history=True)]
+        alive = s.liveliness().declare_subscriber(wire.keys.every_machine(who, "alive"),
+                                                  box.on_alive, history=True)
+        subs: dict[tuple[str, str], Any] = {}
         print(f"watching {'every customer' if customer is None else 'customer ' + customer}"
               f"'s machines through the collector at {', '.join(eps)}", file=err, flush=True)
         if ready is not None:
@@ -197,11 +214,13 @@ def watch(db: str, customer: str | None, out: TextIO, err: TextIO, as_lines: boo
                 if e is None:
                     bad += 1
                     continue
+                if e.kind == "presence":
+                    _follow(s, subs, e, box)
                 out.write((line(e) if as_lines else as_json(e)) + "\n")
                 out.flush()
                 shown += e.kind == "status"
         finally:
-            for sub in subs:
+            for sub in [alive, *subs.values()]:
                 sub.undeclare()
     if box.dropped:
         print(f"note: {box.dropped} messages dropped: they came faster than they were "
