@@ -17,7 +17,7 @@ import urllib.parse
 
 import pytest
 
-from collector.publish import httpd, web
+from collector.publish import httpd, web, web_html
 from collector.store.db import Store
 from tests.webpages import Server, get, q, serving, two_customers
 
@@ -180,6 +180,18 @@ def test_read_only_methods_and_host(two_db, serve):
     port = s.url.rsplit(":", 1)[1]
     for host in (f"localhost:{port}", f"127.0.0.1:{port}", f"[::1]:{port}", "localhost"):
         assert get(s.url + "/", host=host)[0] == 200, host
+
+
+def test_a_fault_or_a_crowded_query_string_is_an_answer(two_db, serve, monkeypatch):
+    s = serve(db=str(two_db))
+    code, _, body = get(s.url + "/query?" + "&".join(f"a{i}=1" for i in range(9)))
+    assert code == 400 and "more than 8 fields" in body
+
+    def boom(*a, **k):
+        raise RuntimeError("a bug")
+    monkeypatch.setattr(web_html, "query_body", boom)
+    code, _, body = get(s.url + q("SELECT 1"))
+    assert code == 500 and "internal error" in body
 
 
 def test_host_check_parsing():

@@ -192,7 +192,10 @@ class _Handler(DeadlineHandler):
             return self._text(421, "this server answers requests for its own address "
                                    f"only ({self.server.own_host()})")
         url = urlsplit(self.path)
-        query = parse_qs(url.query, max_num_fields=8)
+        try:
+            query = parse_qs(url.query, max_num_fields=8)
+        except ValueError:
+            return self._text(400, "more than 8 fields in the query string")
         try:
             route = self._route(url.path)
             if route is None:
@@ -203,6 +206,9 @@ class _Handler(DeadlineHandler):
             log.info("%s: %s", self.path[:200], e)
             self._page(400, "refused", html.error_body(str(e)),
                        (query.get("sql") or [""])[0], box_first=url.path == "/query")
+        except Exception:      # a fault of this server: said, with its trace in the log
+            log.exception("%s: internal error", self.path[:200])
+            self._text(500, "internal error (the server's log has it)")
 
     do_HEAD = do_GET
 
