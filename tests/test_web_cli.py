@@ -178,3 +178,29 @@ def test_pages_in_headless_chromium(two_db, serve, tmp_path):
         _browse(browser, s.url + path, f"--screenshot={shot}")
         data = shot.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
+
+
+def test_web_with_a_customer_s_office_certificate(two_db, tmp_path, procs):
+    """--cert: through the TLS collector as the certificate's customer, whatever the
+    pages ask; another customer's id with it is refused before serving."""
+    from tests.test_security import pki
+    d = tmp_path / "pki"
+    pki("init", "--dir", str(d))
+    pki("issue", "--dir", str(d), "--customer", "acme", "--office")
+    procs.collector(two_db, free_port(), tls_dir=d)
+    cert = str(d / "office" / "acme.pem")
+    p, url = _web("--db", str(two_db), "--cert", cert, tmp=tmp_path)
+    try:
+        code, _, text = get(url + "/table/machines")
+        assert code == 200 and "m1" in text and "b7" not in text
+        code, _, text = get(url + q("SELECT DISTINCT customer_id FROM cycles", "csv"))
+        assert code == 200 and text == "customer_id\nacme\n"
+        code, _, text = get(url + q("COPY cycles TO 'out.csv'"))
+        assert code == 400 and "not COPY" in text
+    finally:
+        assert _stop(p) == 0
+    r = subprocess.run([PY, "-m", "collector.cli", "web", "--db", str(two_db), "--cert", cert,
+                        "--customer", "beta", "--listen", "127.0.0.1:0"],
+                       capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert r.returncode == 2 and "is customer acme's: it cannot query customer beta" \
+        in r.stderr, r.stderr

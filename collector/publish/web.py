@@ -29,8 +29,8 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import AbstractContextManager
-from dataclasses import dataclass
+from contextlib import AbstractContextManager, ExitStack, contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 from urllib.parse import parse_qs, unquote, urlsplit
@@ -64,6 +64,8 @@ CATALOG_TTL = 10.0
 COUNT_FOR = 1.0
 #: s a connection may last beyond the query's --timeout (to write its answer)
 WRITE_MARGIN = 10.0
+#: s a certificate's query is asked again while the collector still says "busy"
+BUSY_WAIT = 3.0
 
 _CATALOG_SQL = """\
 SELECT t.table_catalog, t.table_name, lower(t.table_type), c.column_name, c.data_type
@@ -85,15 +87,50 @@ class Source:
     cert: str | None = None
     timeout: float = 30.0
 
+    #: a certificate's queries one at a time (the collector answers a customer's office
+    #: one query at a time and refuses the next as busy)
+    one_at_a_time: threading.Lock = field(default_factory=threading.Lock, compare=False,
+                                          repr=False)
+
     def rows(self, sql: str, max_rows: int | None,
              count_for: float = COUNT_FOR) -> AbstractContextManager[Any]:
         """A read-only query's rows (collector.query.rows.Rows or its remote twin)."""
+        if self.cert is not None:
+            return self._in_turn(sql, max_rows, count_for)
+        return self._open(sql, max_rows, count_for)
+
+    def _open(self, sql: str, max_rows: int | None,
+              count_for: float) -> AbstractContextManager[Any]:
         if self.lake is not None:
             return lake_rows(self.lake, sql, max_rows, self.timeout, self.customer,
                              count_for)
         assert self.db is not None
         return open_rows(self.db, sql, max_rows, self.timeout, self.customer, count_for,
                          cert=self.cert)
+
+    @contextmanager
+    def _in_turn(self, sql: str, max_rows: int | None, count_for: float) -> Iterator[Any]:
+        """The query once the one before it has ended, here and at the collector (which
+        lets the customer go a moment after its last rows: "busy" is asked again for up
+        to BUSY_WAIT s)."""
+        if not self.one_at_a_time.acquire(timeout=self.timeout):
+            raise QueryError(f"busy: this certificate's queries run one at a time and the "
+                             f"one before did not end within {self.timeout:g} s")
+        try:
+            with ExitStack() as stack:
+                end = time.monotonic() + BUSY_WAIT
+                while True:
+                    try:
+                        rows = stack.enter_context(self._open(sql, max_rows, count_for))
+                        break
+                    except QueryError as e:
+                        if not str(e).startswith("busy: a query of customer") or \
+                                time.monotonic() >= end:
+                            raise
+                        time.sleep(0.1)
+                yield rows
+        finally:
+            self.one_at_a_time.release()
 
     def where(self) -> str:
         """What is served, for the pages' header (the file's name, not its path)."""
