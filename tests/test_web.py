@@ -167,6 +167,33 @@ def test_a_download_that_breaks_off_is_incomplete_for_the_client(two_db, serve,
         get(s.url + q("SELECT 1", fmt))
 
 
+class _SlowClose(_Breaking):
+    """Rows whose closing (DuckDB's, after the answer went out) takes a while."""
+
+    closed = threading.Event()
+
+    def chunks(self):
+        yield [[1]]
+
+    def __exit__(self, *exc):
+        time.sleep(1.0)
+        self.closed.set()
+
+
+def test_stopping_waits_for_the_connections_being_served(two_db, monkeypatch):
+    """A handler thread still closing its query when the process exits would be stopped
+    inside DuckDB's C++, which aborts the process (seen: exit -6 after SIGTERM): the
+    server returns only once its connections ended."""
+    s = Server(web.Source(db=str(two_db)))
+    slow = _SlowClose()
+    monkeypatch.setattr(web.Source, "rows", lambda self, sql, cap, count_for=0: slow)
+    try:
+        assert get(s.url + q("SELECT 1", "csv"))[0] == 200
+    finally:
+        s.close()
+    assert slow.closed.is_set()
+
+
 def test_read_only_methods_and_host(two_db, serve):
     s = serve(db=str(two_db))
     for method in ("POST", "PUT", "DELETE", "OPTIONS", "PROPFIND"):

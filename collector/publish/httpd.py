@@ -14,6 +14,7 @@ import ipaddress
 import logging
 import socket
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
@@ -64,6 +65,23 @@ class BoundedServer(ThreadingHTTPServer):
             super().process_request_thread(request, client_address)
         finally:
             self._slots.release()
+
+    def drain(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for the connections being served to end (True: all
+        did). A handler thread left running when the interpreter exits is stopped
+        wherever it is, and one stopped inside DuckDB's C++ (closing a connection after
+        its answer went out) aborts the whole process."""
+        end = time.monotonic() + timeout
+        taken = 0
+        try:
+            while taken < self.max_connections:
+                if not self._slots.acquire(timeout=max(end - time.monotonic(), 0.0)):
+                    return False
+                taken += 1
+            return True
+        finally:
+            for _ in range(taken):
+                self._slots.release()
 
     def own_host(self) -> str:
         """HOST:PORT this server listens on ([HOST]:PORT for IPv6)."""
@@ -126,7 +144,8 @@ class DeadlineHandler(BaseHTTPRequestHandler):
 
 def serve_until(srv: BoundedServer, stop: threading.Event, name: str) -> None:
     """Serve ``srv`` in a thread of its own until ``stop`` is set; then stop it, close
-    its socket and wait (a few seconds) for the serving thread."""
+    its socket, wait (a few seconds) for the serving thread and (at most a connection's
+    deadline) for the connections still being served."""
     t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.2},
                          name=name, daemon=True)
     t.start()
@@ -136,3 +155,5 @@ def serve_until(srv: BoundedServer, stop: threading.Event, name: str) -> None:
         srv.shutdown()
         srv.server_close()
         t.join(timeout=5)
+        if not srv.drain(srv.deadline):
+            log.warning("connections still open after %g s: stopping anyway", srv.deadline)
