@@ -28,8 +28,8 @@ for good by the collector); 130 interrupted.
 """
 
 #: the subcommands (modules of agent.cli), in the order --help lists them
-SUBCOMMANDS = ("identify", "calibrate", "replay", "run", "quarantine", "simulate", "evaluate",
-               "bench")
+SUBCOMMANDS = ("identify", "calibrate", "replay", "run", "quarantine", "convert", "simulate",
+               "evaluate", "bench")
 
 
 def main(argv: list[str] | None = None) -> int:
