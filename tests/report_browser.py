@@ -185,16 +185,7 @@ def visible_text(browser: str, page: Path) -> dict:
     """What the browser shows of the report, as the reader sees it: ``text`` (innerText:
     laid out, CSS applied, every <details> opened, the charts' labels included), the
     ``sections`` in page order and their ``heights`` (px, every <details> open)."""
-    probe = _with(page, _DUMP, ".visible-probe.html")
-    try:
-        dom = _run(browser, [f"--window-size={WIDTH},1000", "--dump-dom", probe.as_uri()])
-    finally:
-        probe.unlink()
-    m = re.search(r'<pre id="dump">(.*)</pre>', dom, re.S)
-    if not m:
-        raise RuntimeError("the browser gave no text of the report")
-    import html
-    return json.loads(html.unescape(m.group(1)))
+    return _probed(browser, page, _DUMP, ".visible-probe.html", "text")
 
 
 def screenshot(browser: str, page: Path, section: str | None, out: Path,
@@ -237,14 +228,20 @@ def chart_layout(browser: str, page: Path) -> list[dict]:
     """The charts as laid out at WIDTH px: per inline SVG its ``chart`` (section and
     number) and ``box`` (px), and its ``texts``: each label's ``text``, the ``corners``
     of its box as drawn (px, turned with the label) and its rendered font size ``px``."""
-    probe = _with(page, _LAYOUT, ".layout-probe.html")
+    return _probed(browser, page, _LAYOUT, ".layout-probe.html", "layout")
+
+
+def _probed(browser: str, page: Path, script: str, suffix: str, what: str):
+    """What ``script`` (added to a copy of ``page``) wrote into its <pre id="dump">, as
+    JSON, from the DOM the browser dumps at WIDTH px."""
+    probe = _with(page, script, suffix)
     try:
         dom = _run(browser, [f"--window-size={WIDTH},1000", "--dump-dom", probe.as_uri()])
     finally:
         probe.unlink()
     m = re.search(r'<pre id="dump">(.*)</pre>', dom, re.S)
     if not m:
-        raise RuntimeError("the browser gave no layout of the report")
+        raise RuntimeError(f"the browser gave no {what} of the report")
     import html
     return json.loads(html.unescape(m.group(1)))
 

@@ -234,12 +234,18 @@ def _sweep(out: Path, table: str, shard: str, entry: dict) -> int:
     cleanup) are passed over."""
     listed = {f"{k}/{f}" for k, p in entry.get("partitions", {}).items()
               for f in p.get("files", [])}
-    found = table_files(out, table)
-    root = table_dir(out, table)
+    return _unlink_ours(table_dir(out, table), table_files(out, table) - listed, shard)
+
+
+def _unlink_ours(root: Path, rels: set[str], shard: str) -> int:
+    """Remove the files ``rels`` (``part/name`` under ``root``) that are this shard's,
+    never through a planted link; a partition directory emptied goes too. The files
+    removed; files and directories that vanish meanwhile (another collector's cleanup)
+    are passed over."""
     gone = 0
-    for rel in sorted(found - listed):
+    for rel in sorted(rels):
         part, name = rel.rsplit("/", 1)
-        if not _ours(shard, name) or (out / table / part).resolve() != out / table / part:
+        if not _ours(shard, name) or (root / part).resolve() != root / part:
             continue                        # not ours, or through a planted link
         try:
             (root / rel).unlink()
@@ -260,17 +266,7 @@ def sweep_old_layout(out: Path, shard: str) -> int:
     gone = 0
     for table in (DAYS, DISTS):
         root = out / table
-        for rel in sorted(_files_under(root, 1) | _files_under(root, 2)):
-            part, name = rel.rsplit("/", 1)
-            if not _ours(shard, name):
-                continue
-            try:
-                (root / rel).unlink()
-                gone += 1
-            except FileNotFoundError:
-                continue
-            if not _scan(str(root / part)):
-                _remove_partition(root / part, shard)
+        gone += _unlink_ours(root, _files_under(root, 1) | _files_under(root, 2), shard)
         try:
             root.rmdir()
         except OSError:
