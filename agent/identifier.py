@@ -24,6 +24,7 @@ from agent.estimates.temperature import OilTemperature
 from agent.estimates.uncertainty import load_sd
 from agent.events.detector import Event
 from agent.events.frontend import make_frontend
+from agent.health import RESTS_ON, Finding, Health
 from agent.operators import OperatorTrack
 from shared.profile import MachineProfile
 from shared.signals import Samples
@@ -64,6 +65,9 @@ class Cycle(msgspec.Struct, kw_only=True, omit_defaults=False):
     #: degC, the hydraulic oil at the cycle's load window (agent/estimates/temperature.py);
     #: None without a load window or without the log's oil_temp column
     oil_temp: float | None = None
+    #: the log columns under a health finding (agent/health.py) while the cycle ran;
+    #: an estimate resting on one of them (health.RESTS_ON) is None
+    suspect: list[str] = []
 
 
 class LiveState(msgspec.Struct, kw_only=True):
@@ -94,6 +98,7 @@ class Identifier:
         self._last_event: Event | None = None
         self._operators = OperatorTrack()
         self._oil = OilTemperature(self.params.history)
+        self.health = Health(profile)
         self.n_samples = 0
 
     def reset(self) -> None:
@@ -108,7 +113,13 @@ class Identifier:
             out += self._update(part)
         return out
 
+    @property
+    def findings(self) -> list[Finding]:
+        """The health findings so far, in the order raised (agent/health.py)."""
+        return self.health.findings
+
     def _update(self, chunk: Samples) -> list[Cycle]:
+        self.health.update(chunk)
         k, events = self._front.update(chunk)
         if len(k):
             self._load.update(k.t, k.lift, k.pls, k.steady)
@@ -122,6 +133,7 @@ class Identifier:
         return self._push(events)
 
     def flush(self) -> list[Cycle]:
+        self.health.flush()
         out = self._push(self._front.flush())
         out += [self._finish(m) for m in self._match.flush()]
         return out
@@ -185,15 +197,22 @@ class Identifier:
         if est is not None and est.load is not None:
             sd = load_sd(self.profile.load_model, self.profile.max_load, est.spread,
                          est.samples, est.rate, m.cost, self.params.load_method != "paper")
+        suspect = self.health.suspect(first.t, end_t)
+        load = m.extra.get("load")
+        pressure = m.extra.get("pressure")
+        if any(s in suspect for s in RESTS_ON["load"]):
+            load, sd, pressure = None, None, None
+        if r is not None and any(s in suspect for s in RESTS_ON["distance"]):
+            r = None
         return Cycle(
             kind=kind, start=first.t, end=end_t, events=m.word,
             distance=None if r is None else round(r, 3),
-            load=_round(m.extra.get("load"), 3),
+            load=_round(load, 3),
             fuel=round(end_fuel - first.fuel, 5),
             duration=round(end_t - first.t, 3), edits=m.cost,
-            pressure=_round(m.extra.get("pressure"), 1),
+            pressure=_round(pressure, 1),
             operator=self._operators.at(first.t), load_sd=_round(sd, 3),
-            oil_temp=_round(m.extra.get("oil_temp"), 1),
+            oil_temp=_round(m.extra.get("oil_temp"), 1), suspect=suspect,
         )
 
 

@@ -8,6 +8,7 @@ import msgspec
 import numpy as np
 
 from agent.estimates.uncertainty import Z90
+from agent.health import Finding
 from agent.identifier import Cycle
 from shared.signals import OperatorColumn, Samples
 
@@ -40,6 +41,13 @@ class Summary(msgspec.Struct):
     #: root-sum-square of the cycles' load_sd; None where a load has no load_sd)
     tonnes_band: float | None = None
     tonnes_per_hour_band: float | None = None
+    #: the health findings of the log (agent/health.py); with one on fuel_rate the t/l
+    #: figures are None
+    findings: list[Finding] = []
+    #: loading cycles with a load (weighed by the pressure), and without one (unknown:
+    #: the load rests on a signal under a finding); tonnes counts the weighed only
+    loads_weighed: int = 0
+    loads_unknown: int = 0
 
 
 def _time_and_fuel(t: np.ndarray, fuel_rate: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -72,7 +80,8 @@ def _operator_figures(op: OperatorColumn, dt: np.ndarray, fuel: np.ndarray,
     return ops
 
 
-def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
+def summarize(samples: Samples, cycles: list[Cycle],
+              findings: list[Finding] | None = None) -> Summary:
     t = samples.t
     total_s = float(t[-1] - t[0]) if len(t) else 0.0
     dt, fuel = _time_and_fuel(t, samples.fuel_rate)
@@ -93,6 +102,11 @@ def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
     fuel_total = float(fuel.sum())
     ops = ([] if samples.operator is None or not len(t)
            else _operator_figures(samples.operator, dt, fuel, cycles))
+    findings = list(findings or [])
+    fuel_ok = not any(f.signal == "fuel_rate" for f in findings)
+    if not fuel_ok:
+        ops = [msgspec.structs.replace(o, tonnes_per_litre=None) for o in ops]
+    loading = [c for c in cycles if c.kind.endswith("_loading")]
     return Summary(
         hours=round(hours, 3), fuel=round(fuel_total, 2),
         time_share={k: round(v, 4) for k, v in share.items()},
@@ -100,16 +114,26 @@ def summarize(samples: Samples, cycles: list[Cycle]) -> Summary:
         cycles_per_hour={k: round(count[k] / hours, 1) if hours else 0.0 for k in kinds},
         tonnes=round(tonnes, 2),
         tonnes_per_hour=round(tonnes / hours, 1) if hours else None,
-        tonnes_per_litre=round(tonnes / fuel_total, 2) if fuel_total > 0 else None,
+        tonnes_per_litre=round(tonnes / fuel_total, 2) if fuel_total > 0 and fuel_ok else None,
         mean_load=round(tonnes / len(loads), 2) if loads else None,
         operators=ops,
         tonnes_band=None if band is None else round(band, 2),
         tonnes_per_hour_band=None if band is None or not hours else round(band / hours, 1),
+        findings=findings, loads_weighed=sum(c.load is not None for c in loading),
+        loads_unknown=sum(c.load is None for c in loading),
     )
 
 
 def format_summary(s: Summary) -> str:
-    lines = [f"Usage summary: {s.hours:.2f} h, {s.fuel:.1f} l fuel", "",
+    lines = []
+    if s.findings:
+        lines += [f"SENSOR HEALTH: {len(s.findings)} finding(s); figures resting on these "
+                  "signals are unknown (docs/health.md)"]
+        lines += [f"  {f.signal} {f.fault} since {f.start:.0f} s"
+                  + ("" if f.end is None else f" until {f.end:.0f} s") + f": {f.detail}"
+                  for f in s.findings]
+        lines.append("")
+    lines += [f"Usage summary: {s.hours:.2f} h, {s.fuel:.1f} l fuel", "",
              f"{'activity':<16} {'time share':>10} {'cycles':>7} {'per hour':>9}",
              "-" * 45]
     for k, v in s.time_share.items():
@@ -119,6 +143,7 @@ def format_summary(s: Summary) -> str:
     lines += ["", f"material moved   {s.tonnes:.1f} t"
               + ("" if s.tonnes_band is None else f" +- {s.tonnes_band:.1f}")
               + (f" (mean bucket {s.mean_load:.2f} t)" if s.mean_load else ""),
+              f"loading cycles   {s.loads_weighed} weighed, {s.loads_unknown} load unknown",
               f"productivity     {_fmt(s.tonnes_per_hour, 't/h')}"
               + ("" if s.tonnes_per_hour_band is None or s.tonnes_per_hour is None
                  else f" +- {s.tonnes_per_hour_band:g} (90% band)"),

@@ -49,6 +49,10 @@ def add_parser(sub) -> None:
                    help="print a usage summary (time share per kind, cycles/h, t/h, t/l, "
                         "per operator) instead of the cycles")
     p.add_argument("--json", action="store_true", help="with --summary: print it as JSON")
+    p.add_argument("--health", metavar="FILE",
+                   help="write the sensor-health findings to FILE as JSON Lines (signal, "
+                        "fault, start, end, detail; docs/health.md); each is also logged "
+                        "on stderr when found")
     p.set_defaults(run=run)
 
 
@@ -100,6 +104,17 @@ def _read_stdin():
             raise type(e)(str(e).replace(tmp.name, "<stdin>")) from None
 
 
+def write_findings(path: str, findings: list) -> None:
+    """The findings as JSON Lines, one a line (- : standard error)."""
+    from shared.files import replace_file
+    enc = msgspec.json.Encoder()
+    text = "".join(enc.encode(f).decode() + "\n" for f in findings)
+    if path == "-":
+        sys.stderr.write(text)
+    else:
+        replace_file(path, text.encode(), fsync=False)
+
+
 def run(args: argparse.Namespace) -> int:
     profile = load_profile(args.machine)
     patterns = load_patterns(args.patterns)
@@ -121,8 +136,10 @@ def run(args: argparse.Namespace) -> int:
     found = ident.flush()
     prog.close()
     cycles += found
+    if args.health:
+        write_findings(args.health, ident.findings)
     if args.summary:
-        s = summarize(samples, cycles)
+        s = summarize(samples, cycles, ident.findings)
         if args.json:
             out.write(msgspec.json.format(enc.encode(s)) + b"\n")
         else:

@@ -1,0 +1,416 @@
+"""The sensor-health rules (agent/health.py, docs/health.md): each rule pinned at its
+threshold on hand-built signals (a finding just past it, none just short of it, so a
+threshold that moves fails one side), chunk invariance, a parked machine never stuck,
+and the findings reaching the cycles, the summary and the command line."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import msgspec
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agent.health import Health
+from agent.identifier import Identifier
+from agent.simulate.faults import FAULTS, apply_fault, parse_fault
+from agent.simulate.generate import Scenario, simulate
+from agent.summary import format_summary, summarize
+from shared.errors import ProfileError
+from shared.profile import HealthParams, LoadModel, MachineProfile, dump_profile, parse_profile
+from shared.signals import COLUMNS, Samples
+from tests.conftest import profile_of
+
+HZ = 10.0
+MPS = 0.03   # metres_per_shaft_rad of the hand-built machine
+PROFILE = MachineProfile(id="m1", model="test", max_load=5.0, metres_per_shaft_rad=MPS,
+                         load_model=LoadModel(a=0.02, b=0.0))
+
+
+def working(duration: float, **over: np.ndarray | float) -> dict[str, np.ndarray]:
+    """A machine at work, every signal moving in each 10 s window, all well inside every
+    bound; ``over``: columns replaced (an array, or a constant)."""
+    t = np.arange(0.0, duration, 1 / HZ)
+    v = 2.0 * np.abs(np.sin(2 * np.pi * t / 16))                 # m/s, within gear 1
+    cols = {"t": t, "shaft_speed": v / MPS, "direction": np.ones_like(t),
+            "gear": np.ones_like(t),
+            "lift_angle": 20 * np.sin(2 * np.pi * t / 9),
+            "tilt_angle": 30 * np.sin(2 * np.pi * t / 7),
+            "ls_pressure": 120 + 80 * np.sin(2 * np.pi * t / 8),
+            "fuel_rate": 20 + 6 * np.sin(2 * np.pi * t / 6)}
+    for k, x in over.items():
+        cols[k] = np.broadcast_to(np.asarray(x, dtype=float), t.shape).copy()
+    return cols
+
+
+def findings(cols: dict[str, np.ndarray], profile: MachineProfile = PROFILE,
+             chunks: list[int] | None = None, **health: object):
+    if health:
+        profile = msgspec.structs.replace(
+            profile, health=msgspec.structs.replace(profile.health, **health))
+    s = Samples.from_columns(cols)
+    h = Health(profile)
+    if chunks is None:
+        h.update(s)
+    else:
+        edges = sorted({0, len(s), *[c % (len(s) + 1) for c in chunks]})
+        for a, b in zip(edges[:-1], edges[1:], strict=True):
+            h.update(s.slice(a, b))
+    h.flush()
+    return h.findings
+
+
+def kinds(fs) -> set[tuple[str, str]]:
+    return {(f.signal, f.fault) for f in fs}
+
+
+P = HealthParams()
+
+
+def test_healthy_working_machine_has_no_findings():
+    assert findings(working(1200)) == []
+
+
+# -- flat and range -------------------------------------------------------------------
+
+def test_flat_after_work_time_of_work_not_before():
+    # lift stuck from the start: flagged once work_time s of work have passed
+    w = P.window
+    assert kinds(findings(working(P.work_time - w, lift_angle=5.0))) == set()
+    fs = findings(working(P.work_time + w, lift_angle=5.0))
+    assert kinds(fs) == {("lift_angle", "flat")}
+    assert fs[0].start == 0.0 and fs[0].end is None
+
+
+@pytest.mark.parametrize("col,key,centre", [
+    ("lift_angle", "lift_span", 30.0), ("tilt_angle", "tilt_span", 30.0),
+    ("ls_pressure", "pressure_span", 150.0), ("fuel_rate", "fuel_span", 20.0),
+    ("shaft_speed", "speed_span", 2.0)])
+def test_span_threshold(col, key, centre):
+    """A signal spanning just less than its *_span over the work is `range`, just more
+    is healthy (the other signals keep working)."""
+    need = getattr(P, key)
+    t = np.arange(0.0, 400.0, 1 / HZ)
+    scale = 1 / MPS if col == "shaft_speed" else 1.0
+
+    def with_span(span):
+        x = (centre + span / 2 * np.sin(2 * np.pi * t / 40)) * scale
+        return working(400.0, **{col: x})
+    assert ("range" in {f.fault for f in findings(with_span(0.9 * need)) if f.signal == col})
+    assert [f for f in findings(with_span(1.1 * need)) if f.signal == col] == []
+
+
+def test_flat_share_splits_flat_from_range():
+    t = np.arange(0.0, 400.0, 1 / HZ)
+
+    def lift(span):
+        return findings(working(400.0, lift_angle=30 + span / 2 * np.sin(t)))
+    share = P.flat_share * P.lift_span
+    assert kinds(lift(0.8 * share)) == {("lift_angle", "flat")}
+    assert kinds(lift(1.2 * share)) == {("lift_angle", "range")}
+
+
+def test_unit_hint_makes_a_small_span_range():
+    fs = findings(working(400.0, lift_angle=working(400.0)["lift_angle"] * math.pi / 180))
+    assert kinds(fs) == {("lift_angle", "range")} and "radians" in fs[0].detail
+
+
+@pytest.mark.parametrize("idle,work,expect", [
+    (4.0, 4.0 * P.idle_factor * 0.95, set()),
+    (4.0, 4.0 * P.idle_factor * 1.05, {("lift_angle", "flat")}),
+    (1.0, P.fuel_work * 0.95, set()),
+    (1.0, P.fuel_work * 1.05, {("lift_angle", "flat")})])
+def test_idle_engine_is_not_work(idle, work, expect):
+    """The engine works above idle_factor x its idle (the lowest window mean seen), and
+    above fuel_work whatever the idle; a stuck lift is judged only then."""
+    t = working(400.0)["t"]
+    fuel = np.where(t < 30, idle, work) + 2.5 * np.sin(2 * np.pi * t / 5) * (t >= 30)
+    cols = working(400.0, lift_angle=5.0, fuel_rate=fuel)
+    assert kinds(findings(cols)) == expect
+
+
+@pytest.mark.parametrize("work,expect", [(P.idle_max * P.idle_factor * 0.95, set()),
+                                         (P.idle_max * P.idle_factor * 1.05,
+                                          {("lift_angle", "flat")})])
+def test_idle_is_at_most_idle_max(work, expect):
+    t = working(400.0)["t"]
+    cols = working(400.0, lift_angle=5.0, fuel_rate=work + 2.5 * np.sin(2 * np.pi * t / 5))
+    assert kinds(findings(cols)) == expect
+
+
+def test_work_needs_other_signals_moving():
+    # lift stuck; only the tilt moves of the others: not work (work_signals 2)
+    cols = working(400.0, lift_angle=5.0, ls_pressure=150.0, shaft_speed=0.0)
+    assert ("lift_angle", "flat") not in kinds(findings(cols))
+    assert ("lift_angle", "flat") in kinds(findings(cols, work_signals=1))
+
+
+@pytest.mark.parametrize("key,col,low,high", [
+    ("lift_move", "tilt_angle", 0.0, 0.0), ("pressure_move", "ls_pressure", 0.0, 0.0)])
+def test_moving_thresholds(key, col, low, high):
+    """A window's range just above *_move counts the signal as moving (showing work for
+    the stuck lift), just below does not."""
+    del low, high
+    t = np.arange(0.0, 400.0, 1 / HZ)
+    move = getattr(P, {"lift_move": "tilt_move"}.get(key, key))
+    centre = 150.0 if col == "ls_pressure" else 0.0
+    # the speed is parked, so the lift's work rests on the tilt and the pressure
+    base = {"lift_angle": 5.0, "shaft_speed": 0.0}
+
+    def run(r):
+        # the span over a window r, but over the whole log beyond the *_span (healthy)
+        slow = 40 * np.sign(np.sin(2 * np.pi * t / 300))
+        x = centre + slow + r / 2 * np.sin(2 * np.pi * t / 3)
+        return kinds(findings(working(400.0, **base, **{col: x})))
+    assert ("lift_angle", "flat") in run(move * 1.3)
+    assert ("lift_angle", "flat") not in run(move * 0.7)
+
+
+# -- bounds and gear ------------------------------------------------------------------
+
+@pytest.mark.parametrize("col,key", [("ls_pressure", "pressure_max"),
+                                     ("fuel_rate", "fuel_max"),
+                                     ("lift_angle", "angle_max")])
+def test_bounds(col, key):
+    bound = getattr(P, key)
+    assert kinds(findings(working(300.0, **{col: bound * 0.98}))) - {(col, "flat")} == set()
+    assert (col, "range") in kinds(findings(working(300.0, **{col: bound * 1.02})))
+
+
+def test_out_windows_in_a_row():
+    t = working(300.0)["t"]
+    n = P.out_windows
+    for k, expect in ((n - 1, False), (n, True)):
+        p = np.where((t >= 100) & (t < 100 + k * P.window), 700.0, 150 + 50 * np.sin(t))
+        assert (("ls_pressure", "range") in kinds(findings(working(300.0, ls_pressure=p)))) \
+            is expect
+
+
+def test_gear_speed():
+    top = P.gear_speed[0]
+    for v, expect in ((top * 0.97, False), (top * 1.03, True)):
+        cols = working(300.0, shaft_speed=v / MPS + np.sin(working(300.0)["t"]))
+        assert (("shaft_speed", "gear") in kinds(findings(cols))) is expect
+
+
+# -- spikes, dropouts -----------------------------------------------------------------
+
+def _spiky(n_spikes: int, height: float) -> dict[str, np.ndarray]:
+    cols = working(600.0, lift_angle=10.0 + np.sin(working(600.0)["t"] / 30))
+    lift = cols["lift_angle"]
+    for k in range(n_spikes):
+        lift[1000 + 600 * k] += height    # up and back: two jumps each
+    return cols
+
+
+def test_spike_threshold():
+    dt = 1 / HZ
+    jump = P.lift_rate * dt + P.lift_step
+    assert ("lift_angle", "spike") not in kinds(findings(_spiky(3, jump * 0.9)))
+    assert ("lift_angle", "spike") in kinds(findings(_spiky(3, jump * 1.1)))
+
+
+def test_spike_count():
+    # one spike is two jumps (there and back); spikes=3 jumps within spike_time
+    assert ("lift_angle", "spike") not in kinds(findings(_spiky(1, 80.0)))
+    assert ("lift_angle", "spike") in kinds(findings(_spiky(2, 80.0)))
+    fs = findings(_spiky(2, 80.0), spikes=5)
+    assert ("lift_angle", "spike") not in kinds(fs)
+
+
+def test_spike_time():
+    cols = working(1200.0, lift_angle=10.0 + np.sin(working(1200.0)["t"] / 30))
+    gap = P.spike_time + 2 * P.window     # two spikes further apart than the span
+    cols["lift_angle"][1000] += 80
+    cols["lift_angle"][1000 + int(gap * HZ)] += 80
+    assert ("lift_angle", "spike") not in kinds(findings(cols))
+    assert ("lift_angle", "spike") in kinds(findings(cols, spike_time=gap + 3 * P.window))
+
+
+def test_dropout_share():
+    rng = np.random.default_rng(1)
+    for share, expect in ((P.dropout_share - 0.03, False), (P.dropout_share + 0.03, True)):
+        cols = working(600.0)
+        cols["ls_pressure"][rng.random(len(cols["t"])) < share] = np.nan
+        assert (("ls_pressure", "dropout") in kinds(findings(cols))) is expect
+
+
+# -- sign -----------------------------------------------------------------------------
+
+def _fills(n_fwd: int, n_rev: int) -> dict[str, np.ndarray]:
+    """Fills every 30 s (tilt from 0 to 40 with the boom at -30), each made moving
+    forward or in reverse."""
+    n = n_fwd + n_rev
+    cols = working(30.0 * n + 5)
+    t = cols["t"]
+    phase = t % 30.0
+    cols["tilt_angle"] = np.where(phase < 10, -40 + 8 * phase, 40 - 4 * (phase - 10))
+    cols["lift_angle"] = np.interp(phase, [0, 12, 21, 30], [-30, -30, 15, -30])
+    k = (t // 30).astype(int)
+    cols["direction"] = np.where(k < n_rev, -1.0, 1.0)
+    return cols
+
+
+def test_reverse_share():
+    # 12 fills (the default), 10 of them reversing (83%): inverted; 9 (75%): not
+    assert ("direction", "sign") in kinds(findings(_fills(2, 10)))
+    assert ("direction", "sign") not in kinds(findings(_fills(3, 9)))
+
+
+def test_fills_counted():
+    assert ("direction", "sign") not in kinds(findings(_fills(0, P.fills - 1)))
+    assert ("direction", "sign") in kinds(findings(_fills(0, P.fills + 1)))
+
+
+# -- never stuck when parked ----------------------------------------------------------
+
+@pytest.mark.parametrize("fuel", [0.0, 3.5])
+def test_parked_machine_is_never_stuck(fuel):
+    cols = working(3600.0, shaft_speed=0.0, lift_angle=-35.0, tilt_angle=2.0,
+                   ls_pressure=25.0, fuel_rate=fuel)
+    assert findings(cols) == []
+
+
+# -- streaming ------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def faulty():
+    sim = simulate(Scenario("health", "beginner", "gravel", "short", duration=900,
+                            rate_hz=20, seed=3))
+    cols = {k: np.array(v, copy=True) for k, v in sim.columns.items() if k in COLUMNS}
+    apply_fault(cols, "lift_spikes", 100.0)
+    apply_fault(cols, "pressure_dropout", 200.0)
+    apply_fault(cols, "tilt_stuck", 500.0)
+    return cols, profile_of(sim)
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(cuts=st.lists(st.integers(0, 18000), max_size=12))
+def test_any_chunking_gives_the_same_findings(faulty, cuts):
+    cols, profile = faulty
+    whole = findings(cols, profile)
+    assert len(kinds(whole)) >= 3
+    assert findings(cols, profile, chunks=cuts) == whole
+
+
+def test_one_sample_chunks_and_reset(faulty):
+    cols, profile = faulty
+    short = {k: v[:6000] for k, v in cols.items()}
+    whole = findings(short, profile)
+    assert findings(short, profile, chunks=list(range(0, 6000, 1))[:3000] +
+                    list(range(3000, 6000, 7))) == whole
+    h = Health(profile)
+    h.update(Samples.from_columns(short))
+    h.reset()
+    h.update(Samples.from_columns(short).slice(0, 0))
+    assert h.flush() == [] and h.findings == []
+
+
+# -- what the findings do -------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def dead_pressure():
+    sim = simulate(Scenario("dead", "experienced", "gravel", "short", duration=1200,
+                            rate_hz=10, seed=4))
+    cols = {k: np.array(v, copy=True) for k, v in sim.columns.items()}
+    apply_fault(cols, "pressure_zero", 300.0)
+    s = Samples.from_columns({k: cols[k].astype(float) for k in COLUMNS})
+    ident = Identifier(profile_of(sim))
+    cycles = ident.update(s) + ident.flush()
+    return s, ident, cycles
+
+
+def test_loads_after_the_pressure_died_are_null(dead_pressure):
+    s, ident, cycles = dead_pressure
+    (f,) = ident.findings
+    assert (f.signal, f.fault) == ("ls_pressure", "flat")
+    raised_by = f.start + P.work_time + 6 * P.window
+    late = [c for c in cycles if c.kind.endswith("loading") and c.start > raised_by]
+    assert late and all(c.load is None and c.load_sd is None and c.pressure is None
+                        and "ls_pressure" in c.suspect for c in late)
+    early = [c for c in cycles if c.kind.endswith("loading") and c.end < f.start]
+    assert early and all(c.load is not None and c.suspect == [] for c in early)
+    sm = summarize(s, cycles, ident.findings)
+    assert sm.loads_unknown >= len(late) and sm.loads_weighed >= len(early)
+    text = format_summary(sm)
+    assert text.startswith("SENSOR HEALTH: 1 finding") and "load unknown" in text
+
+
+def test_fuel_finding_nulls_tonnes_per_litre():
+    sim = simulate(Scenario("fuel", "experienced", "gravel", "short", duration=900,
+                            rate_hz=10, seed=6))
+    cols = {k: np.array(v, copy=True) for k, v in sim.columns.items()}
+    apply_fault(cols, "fuel_lps", 100.0)
+    s = Samples.from_columns({k: cols[k].astype(float) for k in COLUMNS})
+    ident = Identifier(profile_of(sim))
+    cycles = ident.update(s) + ident.flush()
+    assert ("fuel_rate", "range") in kinds(ident.findings)
+    assert summarize(s, cycles, ident.findings).tonnes_per_litre is None
+    assert summarize(s, cycles).tonnes_per_litre is not None
+
+
+def test_distance_null_after_the_speed_died():
+    sim = simulate(Scenario("speed", "experienced", "gravel", "long", duration=1200,
+                            rate_hz=10, seed=2))
+    cols = {k: np.array(v, copy=True) for k, v in sim.columns.items()}
+    apply_fault(cols, "speed_zero", 300.0)
+    s = Samples.from_columns({k: cols[k].astype(float) for k in COLUMNS})
+    ident = Identifier(profile_of(sim))
+    cycles = ident.update(s) + ident.flush()
+    (f,) = [f for f in ident.findings if f.signal == "shaft_speed"]
+    late = [c for c in cycles if c.start > f.start + 300 and c.kind.endswith("loading")]
+    assert all(c.distance is None for c in late)
+
+
+# -- profile, faults, command line ----------------------------------------------------
+
+def test_health_table_in_the_profile():
+    text = dump_profile(msgspec.structs.replace(
+        PROFILE, health=HealthParams(fuel_work=4.0, gear_speed=(3.0, 6.0))))
+    assert "[health]" in text
+    import tomllib
+    p = parse_profile(tomllib.loads(text))
+    assert p.health.fuel_work == 4.0 and p.health.gear_speed == (3.0, 6.0)
+    with pytest.raises(ProfileError, match=r"\[health\].*fuel_wrok"):
+        parse_profile({**tomllib.loads(text), "health": {"fuel_wrok": 1.0}})
+    with pytest.raises(ProfileError, match=r"health.window must be a positive"):
+        parse_profile({**tomllib.loads(text), "health": {"window": 0}})
+
+
+def test_parse_fault():
+    assert parse_fault("lift_stuck@120", 600) == ("lift_stuck", 120.0)
+    assert parse_fault("lift_stuck", 600) == ("lift_stuck", 200.0)
+    for bad in ("nope", "lift_stuck@x", "lift_stuck@900"):
+        with pytest.raises(ValueError, match="--fault"):
+            parse_fault(bad, 600)
+
+
+def test_identify_health_file_and_simulate_fault(tmp_path, capsys):
+    from agent.cli.main import main
+    assert main(["simulate", "--out", str(tmp_path), "--duration", "900", "--rate", "10",
+                 "--seed", "3", "--fault", "pressure_zero@200"]) == 0
+    truth = [json.loads(x) for x in (tmp_path / "log.truth.jsonl").read_text().splitlines()]
+    assert {"kind": "fault", "fault": "pressure_zero", "start": 200.0, "end": None,
+            "expect": [["ls_pressure", "flat"]]} in truth
+    capsys.readouterr()
+    out = tmp_path / "health.jsonl"
+    assert main(["identify", str(tmp_path / "log.csv"), "--machine",
+                 str(tmp_path / "log.profile.toml"), "--health", str(out)]) == 0
+    cyc = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert all("suspect" in c for c in cyc)
+    rows = [json.loads(x) for x in out.read_text().splitlines()]
+    assert [(r["signal"], r["fault"]) for r in rows] == [("ls_pressure", "flat")]
+    assert set(rows[0]) == {"signal", "fault", "start", "end", "detail"}
+    assert rows[0]["start"] >= 200.0
+
+
+def test_every_fault_is_known_to_a_rule():
+    from agent.health import FAULTS as WORDS
+    from agent.health import JUDGED
+    for _fn, expect in FAULTS.values():
+        for signal, fault in expect:
+            assert fault in WORDS and (signal in JUDGED or signal == "direction")
