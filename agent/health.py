@@ -324,7 +324,10 @@ class Health:
         if math.isnan(tr.since):
             tr.since = w.t0
         tr.work += dt
-        if has:
+        if has and tr.work > dt:
+            # the flat-or-range verdict leaves out the first window of work: the fault
+            # may have begun inside it, a healthy part of it would make a stuck signal
+            # look as if it moved
             tr.wlo, tr.whi = min(tr.wlo, w.lo[s]), max(tr.whi, w.hi[s])
         if tr.work >= p.work_time and not any((s, f) in self._open for f in ("flat", "range")):
             lo, hi = (tr.wlo, tr.whi) if tr.whi >= tr.wlo else (lo, hi)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from types import SimpleNamespace
 
 import msgspec
 import numpy as np
@@ -67,7 +68,18 @@ def kinds(fs) -> set[tuple[str, str]]:
     return {(f.signal, f.fault) for f in fs}
 
 
-P = HealthParams()
+#: the documented defaults (docs/machine-profile.md), written out: the tests below put
+#: each rule at its threshold from these, so a default that moves fails them
+P = SimpleNamespace(
+    window=10.0, fuel_work=2.0, idle_factor=1.25, idle_max=8.0, work_signals=2,
+    lift_move=3.0, tilt_move=6.0, pressure_move=30.0, fuel_move=3.0, speed_move=0.5,
+    work_time=150.0, lift_span=15.0, tilt_span=20.0, pressure_span=60.0, fuel_span=4.0,
+    speed_span=1.0, flat_share=0.05, angle_max=100.0, pressure_min=-5.0,
+    pressure_max=600.0, fuel_max=400.0, speed_max=15.0, out_windows=3,
+    gear_speed=(4.5, 8.0, 12.0, 15.0), lift_rate=40.0, lift_step=3.0, tilt_rate=150.0,
+    tilt_step=10.0, speed_rate=6.0, speed_step=1.0, spikes=3, spike_time=300.0,
+    dropout_share=0.2, dropout_time=300.0, fill_tilt=20.0, fill_lift=-10.0, fills=8,
+    reverse_share=0.8)
 
 
 def test_healthy_working_machine_has_no_findings():
@@ -255,9 +267,9 @@ def _fills(n_fwd: int, n_rev: int) -> dict[str, np.ndarray]:
 
 
 def test_reverse_share():
-    # 12 fills (the default), 10 of them reversing (83%): inverted; 9 (75%): not
-    assert ("direction", "sign") in kinds(findings(_fills(2, 10)))
-    assert ("direction", "sign") not in kinds(findings(_fills(3, 9)))
+    # 8 fills (the default): 7 of them reversing (88%) is inverted, 6 (75%) is not
+    assert ("direction", "sign") in kinds(findings(_fills(1, 7)))
+    assert ("direction", "sign") not in kinds(findings(_fills(2, 6)))
 
 
 def test_fills_counted():
@@ -414,3 +426,18 @@ def test_every_fault_is_known_to_a_rule():
     for _fn, expect in FAULTS.values():
         for signal, fault in expect:
             assert fault in WORDS and (signal in JUDGED or signal == "direction")
+
+
+def test_evaluate_faults_table(tmp_path, capsys):
+    from agent.cli.main import main
+    assert main(["simulate", "--out", str(tmp_path / "a"), "--duration", "900", "--rate",
+                 "10", "--seed", "5"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(tmp_path / "a"), "--faults", "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert set(got["faults"]) == set(FAULTS) and got["healthy_logs"] == 1
+    assert got["false_healthy"] == 0
+    assert all(v["runs"] == 1 for v in got["faults"].values())
+    assert got["faults"]["pressure_zero"]["flagged"] == 1
+    z = got["faults"]["pressure_zero"]
+    assert z["loads"] and z["loads_null"] >= z["loads"] // 2

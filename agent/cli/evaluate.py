@@ -76,6 +76,13 @@ def add_parser(sub) -> None:
                         "detector extensions off (see agent.evaluate.PAPER_SETTINGS)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--check", action="store_true", help="exit 1 if a target is missed")
+    p.add_argument("--faults", action="store_true",
+                   help="score the sensor-health checks instead (docs/health.md): each log "
+                        "identified healthy (every finding false) and with each fault of "
+                        "`simulate --fault` from a third of the way in: flagged, delay, "
+                        "estimates nulled; with --check, exit 1 unless every fault is "
+                        "flagged on >= 95%% of logs within 300 s and no healthy log has a "
+                        "finding")
     p.set_defaults(run=run)
 
 
@@ -96,6 +103,7 @@ def _cases(args):
             profile = load_profile(d / f"{args.name}.profile.toml")
             with (d / f"{args.name}.truth.jsonl").open() as fh:
                 truth = [json.loads(line) for line in fh if line.strip()]
+            truth = [r for r in truth if r.get("kind") != "fault"]   # simulate --fault
             yield d.name, samples, profile, truth
         return
     for k, sc in enumerate(SCENARIO_SETS[getattr(args, "scenario_set", "paper")]):
@@ -119,7 +127,43 @@ def _with(profile, overrides):
         profile, identifier=msgspec.structs.replace(profile.identifier, **overrides))
 
 
+def run_faults(args: argparse.Namespace) -> int:
+    from agent.evaluate_health import FaultScore, fault_run, format_faults, healthy_run
+    from agent.simulate.faults import FAULTS
+    from shared.signals import COLUMNS
+    scores = {f: FaultScore(f) for f in FAULTS}
+    false_healthy, healthy, false_faulty = 0, 0, 0
+    n = len(args.dirs) or len(SCENARIO_SETS[getattr(args, "scenario_set", "paper")])
+    prog = Progress(n, "evaluate")
+    for i, (_name, samples, profile, _truth) in enumerate(_cases(args)):
+        cols = {c: getattr(samples, c) for c in COLUMNS}
+        false_healthy += len(healthy_run(cols, profile))
+        healthy += 1
+        at = float(samples.t[-1] - samples.t[0]) / 3 if len(samples) else 0.0
+        for f in FAULTS:
+            false_faulty += len(fault_run(cols, profile, f, at, scores[f], args.seed + i))
+        prog.update(i + 1)
+    prog.close()
+    rows = list(scores.values())
+    ok = false_healthy == 0 and all(
+        sum(d <= 300.0 for d in s.delays) >= 0.95 * s.runs for s in rows)
+    if args.json:
+        print(json.dumps({
+            "faults": {s.fault: {"runs": s.runs, "flagged": s.flagged, "delays": s.delays,
+                                 "loads": s.loads, "loads_null": s.loads_null,
+                                 "distances": s.distances,
+                                 "distances_null": s.distances_null} for s in rows},
+            "false_healthy": false_healthy, "healthy_logs": healthy,
+            "false_faulty": false_faulty, "targets_met": ok}, indent=2))
+    else:
+        print(format_faults(rows, false_healthy, healthy, false_faulty))
+        print(f"targets              {'met' if ok else 'MISSED'}")
+    return 1 if (args.check and not ok) else 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "faults", False):
+        return run_faults(args)
     baseline = getattr(args, "baseline", None) == "paper"
     patterns = load_patterns("paper" if baseline else args.patterns)
     overrides = PAPER_SETTINGS if baseline else {}

@@ -7,6 +7,7 @@ import dataclasses
 import logging
 
 from agent.cli.common import Progress
+from agent.simulate.faults import FAULTS, apply_fault, parse_fault
 from agent.simulate.formats import FORMATS, write_format
 from agent.simulate.generate import SCENARIO_SETS, Scenario, simulate, write_log
 from agent.simulate.machine import FRICTION_LAWS
@@ -108,6 +109,10 @@ def add_parser(sub) -> None:
     p.add_argument("--load-bias", type=float, default=0.0, metavar="FRACTION",
                    help="write the profile with its load model off by FRACTION (0.08: "
                         "every bucket reads 8%% high; default 0)")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME[@SECONDS]",
+                   help="put a sensor or mapping fault into the log from SECONDS on "
+                        "(default: a third of the way in), recorded in the truth file "
+                        "(repeatable; docs/health.md): " + ", ".join(FAULTS))
     p.add_argument("--all", action="store_true",
                    help="write every evaluation scenario, one subdirectory each")
     p.add_argument("--set", dest="scenario_set", choices=sorted(SCENARIO_SETS), default="paper",
@@ -139,8 +144,9 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 <= args.flag_prob <= 1.0:
         raise ValueError(f"--flag-prob must lie in 0-1, got {args.flag_prob}")
     _check_oil(args)
-    if args.all and (args.tickets or args.load_bias):
-        raise ValueError("--tickets and --load-bias are for one log, not with --all")
+    if args.all and (args.tickets or args.load_bias or args.fault):
+        raise ValueError("--tickets, --load-bias and --fault are for one log, not with --all")
+    faults = [parse_fault(f, args.duration) for f in args.fault]
     if args.all:
         scenarios = SCENARIO_SETS[getattr(args, "scenario_set", "paper")]
         prog = Progress(len(scenarios), "simulate")
@@ -163,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
     if not -0.5 < args.load_bias < 0.5:
         raise ValueError(f"--load-bias must lie in (-0.5, 0.5), got {args.load_bias}")
     sim = simulate(sc)
+    for name, at in faults:
+        sim.truth.append(apply_fault(sim.columns, name, at, args.seed))
     paths = write_log(sim, args.out, args.name, "parquet" if args.format == "parquet"
                       else "csv")
     if args.format in FORMATS:
