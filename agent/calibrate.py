@@ -159,6 +159,10 @@ def pair(buckets: list[Bucket], cycles: list[Cycle]) -> list[Cycle]:
         if id(c) in owner:
             raise UsageError(f"{bk.name()} and {owner[id(c)].name()} cover the same "
                              f"loading cycle ({c.start:g} s)")
+        if c.pressure is None and c.suspect:
+            raise UsageError(f"{bk.name()}: its cycle ({c.start:g} s) has no pressure "
+                             f"estimate: {', '.join(c.suspect)} under a sensor-health "
+                             "finding (docs/health.md); fix the sensor and log again")
         if c.pressure is None:
             raise UsageError(f"{bk.name()}: its cycle ({c.start:g} s) has no pressure "
                              "estimate (no lift to dump height seen)")

@@ -20,7 +20,7 @@ from agent.identifier import Identifier
 from agent.simulate.faults import FAULTS, apply_fault, parse_fault
 from agent.simulate.generate import Scenario, simulate
 from agent.summary import format_summary, summarize
-from shared.errors import ProfileError
+from shared.errors import ProfileError, UsageError
 from shared.profile import HealthParams, LoadModel, MachineProfile, dump_profile, parse_profile
 from shared.signals import COLUMNS, Samples
 from tests.conftest import profile_of
@@ -441,3 +441,12 @@ def test_evaluate_faults_table(tmp_path, capsys):
     assert got["faults"]["pressure_zero"]["flagged"] == 1
     z = got["faults"]["pressure_zero"]
     assert z["loads"] and z["loads_null"] >= z["loads"] // 2
+
+
+def test_calibrate_says_a_bucket_rests_on_a_flagged_signal():
+    from agent.calibrate import Bucket, pair
+    from agent.identifier import Cycle
+    c = Cycle(kind="short_loading", start=10.0, end=40.0, events="flbfub", distance=None,
+              load=None, fuel=0.1, duration=30.0, suspect=["ls_pressure"])
+    with pytest.raises(UsageError, match="sensor-health finding"):
+        pair([Bucket(line=2, start=12.0, end=38.0, load=3.0)], [c])
