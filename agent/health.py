@@ -39,6 +39,10 @@ FAULTS = ("flat", "range", "gear", "spike", "dropout", "sign")
 #: one of them has that estimate null
 RESTS_ON = {"load": ("ls_pressure", "lift_angle"), "distance": ("shaft_speed", "direction")}
 
+#: the findings kept (``Health.findings``): beyond, the oldest closed one is dropped (it
+#: was logged when raised), so a sensor flapping for weeks of ``run`` stays bounded
+MAX_FINDINGS = 4096
+
 #: a window is out of bounds when more than this share of its readings are (a single
 #: spike is not: that is the spike rule's)
 OUT_SHARE = 0.2
@@ -428,6 +432,9 @@ class Health:
         f = Finding(signal=signal, fault=fault, start=round(start, 3), end=None, detail=detail)
         self._open[(signal, key or fault)] = f
         self.findings.append(f)
+        if len(self.findings) > MAX_FINDINGS:
+            closed = next((i for i, g in enumerate(self.findings) if g.end is not None), 0)
+            del self.findings[closed]
         self._new.append(f)
         log.warning("health: %s %s since t=%.1f s: %s", signal, fault, start, detail)
 

@@ -450,3 +450,14 @@ def test_calibrate_says_a_bucket_rests_on_a_flagged_signal():
               load=None, fuel=0.1, duration=30.0, suspect=["ls_pressure"])
     with pytest.raises(UsageError, match="sensor-health finding"):
         pair([Bucket(line=2, start=12.0, end=38.0, load=3.0)], [c])
+
+
+def test_findings_stay_bounded(monkeypatch):
+    import agent.health as health
+    monkeypatch.setattr(health, "MAX_FINDINGS", 4)
+    cols = working(4000.0)
+    for k in range(10):                       # a spike every 400 s: each opens and closes
+        cols["lift_angle"][1000 + 4000 * k] += 80
+    fs = findings(cols, spikes=2)
+    assert len(fs) == 4 and all(f.fault == "spike" for f in fs)
+    assert fs[-1].start > 3000
