@@ -453,7 +453,7 @@ def test_calibrate_says_a_bucket_rests_on_a_flagged_signal():
 
 
 def test_findings_stay_bounded(monkeypatch):
-    import agent.health as health
+    import agent.health.rules as health
     monkeypatch.setattr(health, "MAX_FINDINGS", 4)
     cols = working(4000.0)
     for k in range(10):                       # a spike every 400 s: each opens and closes
