@@ -16,7 +16,7 @@ import numpy as np
 
 from agent.health import RESTS_ON, Finding
 from agent.identifier import Cycle, Identifier
-from agent.simulate.faults import FAULTS, apply_fault
+from agent.simulate.faults import apply_fault
 from shared.profile import MachineProfile
 from shared.signals import COLUMNS, Samples
 
@@ -98,8 +98,8 @@ def fault_run(cols: dict[str, np.ndarray], profile: MachineProfile, name: str, a
 
 
 def _related(name: str) -> set[str]:
-    """Signals a fault may flag besides its own: an angle stuck stops the fills the
-    sign rule counts, a speed fault its fills too."""
+    """Signals a fault may rightly flag besides its own: the sign rule takes a fill's
+    direction from the speed, so a speed fault may reach the direction."""
     if name.startswith("speed"):
         return {"direction"}
     return set()
@@ -119,7 +119,3 @@ def format_faults(scores: list[FaultScore], false_healthy: int, healthy_logs: in
     lines.append(f"false findings: {false_healthy} on {healthy_logs} healthy logs, "
                  f"{false_faulty} on other signals of the faulty ones")
     return "\n".join(lines)
-
-
-def all_faults() -> list[str]:
-    return list(FAULTS)

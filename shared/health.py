@@ -30,7 +30,6 @@ class HealthParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     lift_move: float = 3.0      # deg
     tilt_move: float = 6.0      # deg
     pressure_move: float = 30.0  # bar
-    fuel_move: float = 3.0      # l/h
     speed_move: float = 0.5     # m/s (the shaft speed times metres_per_shaft_rad)
     #: s of work (windows judged as work) a signal may span less than its ``*_span``
     #: before a ``flat`` or ``range`` finding

@@ -72,7 +72,7 @@ def kinds(fs) -> set[tuple[str, str]]:
 #: each rule at its threshold from these, so a default that moves fails them
 P = SimpleNamespace(
     window=10.0, fuel_work=2.0, idle_factor=1.25, idle_max=8.0, work_signals=2,
-    lift_move=3.0, tilt_move=6.0, pressure_move=30.0, fuel_move=3.0, speed_move=0.5,
+    lift_move=3.0, tilt_move=6.0, pressure_move=30.0, speed_move=0.5,
     work_time=150.0, lift_span=15.0, tilt_span=20.0, pressure_span=60.0, fuel_span=4.0,
     speed_span=1.0, flat_share=0.05, angle_max=100.0, pressure_min=-5.0,
     pressure_max=600.0, fuel_max=400.0, speed_max=15.0, out_windows=3,
@@ -160,25 +160,30 @@ def test_work_needs_other_signals_moving():
     assert ("lift_angle", "flat") in kinds(findings(cols, work_signals=1))
 
 
-@pytest.mark.parametrize("key,col,low,high", [
-    ("lift_move", "tilt_angle", 0.0, 0.0), ("pressure_move", "ls_pressure", 0.0, 0.0)])
-def test_moving_thresholds(key, col, low, high):
-    """A window's range just above *_move counts the signal as moving (showing work for
-    the stuck lift), just below does not."""
-    del low, high
+@pytest.mark.parametrize("col,key,stuck,other", [
+    ("lift_angle", "lift_move", "tilt_angle", "ls_pressure"),
+    ("tilt_angle", "tilt_move", "lift_angle", "ls_pressure"),
+    ("ls_pressure", "pressure_move", "lift_angle", "tilt_angle"),
+    ("shaft_speed", "speed_move", "lift_angle", "tilt_angle")])
+def test_moving_thresholds(col, key, stuck, other):
+    """A window's range (the speed: its top) just above *_move counts the signal as
+    moving, showing work for a stuck one; just below it does not. Every 150 s the
+    signal also takes a big step, so that over the log it spans what a healthy one does."""
     t = np.arange(0.0, 400.0, 1 / HZ)
-    move = getattr(P, {"lift_move": "tilt_move"}.get(key, key))
-    centre = 150.0 if col == "ls_pressure" else 0.0
-    # the speed is parked, so the lift's work rests on the tilt and the pressure
-    base = {"lift_angle": 5.0, "shaft_speed": 0.0}
+    move = getattr(P, key)
+    step = (t % 150.0) < 10.0
+    parked = {"lift_angle": 5.0, "tilt_angle": 5.0, "ls_pressure": 150.0, "shaft_speed": 0.0}
+    parked.pop(other)
 
-    def run(r):
-        # the span over a window r, but over the whole log beyond the *_span (healthy)
-        slow = 40 * np.sign(np.sin(2 * np.pi * t / 300))
-        x = centre + slow + r / 2 * np.sin(2 * np.pi * t / 3)
-        return kinds(findings(working(400.0, **base, **{col: x})))
-    assert ("lift_angle", "flat") in run(move * 1.3)
-    assert ("lift_angle", "flat") not in run(move * 0.7)
+    def run(k):
+        if col == "shaft_speed":
+            x = (move * k * np.abs(np.sin(2 * np.pi * t / 3)) + 2.0 * step) / MPS
+        else:
+            x = 40.0 * ((t % 300.0) > 150.0) + move * k / 2 * np.sin(2 * np.pi * t / 3)
+            x = x + (150.0 if col == "ls_pressure" else 0.0)
+        return kinds(findings(working(400.0, **{**parked, col: x})))
+    assert (stuck, "flat") in run(1.1)
+    assert (stuck, "flat") not in run(0.9)
 
 
 # -- bounds and gear ------------------------------------------------------------------

@@ -52,12 +52,12 @@ class Rules:
         p = self.p
         span = {s: (w.hi[s] - w.lo[s]) if w.hi[s] >= w.lo[s] else 0.0 for s in JUDGED}
         move = {"lift_angle": p.lift_move, "tilt_angle": p.tilt_move,
-                "ls_pressure": p.pressure_move, "fuel_rate": p.fuel_move,
-                "shaft_speed": p.speed_move}
+                "ls_pressure": p.pressure_move, "shaft_speed": p.speed_move}
         flagged = {s for (s, f) in self._open if f in ("flat", "range", "bounds")}
         # a signal vouches for another's work unless it does not measure (flat, range)
         # or jumped in this window (a spike's range is not motion)
-        moving = {s for s in JUDGED if s not in flagged and not w.jumps.get(s) and (
+        # (the fuel rate is the engine's evidence, below, not a moving signal's)
+        moving = {s for s in move if s not in flagged and not w.jumps.get(s) and (
             w.hi["shaft_speed"] > p.speed_move if s == "shaft_speed" else span[s] > move[s])}
         n_fuel = w.n - w.nan["fuel_rate"]
         mean = w.fuel_sum / n_fuel if n_fuel else math.nan
@@ -67,7 +67,7 @@ class Rules:
             and "fuel_rate" not in flagged
         dt = p.window
         for s in JUDGED:
-            others = len(moving - {s, "fuel_rate"})
+            others = len(moving - {s})
             need = p.work_signals + (0 if engine or s == "fuel_rate" else 1)
             work = others >= need and (engine or s == "fuel_rate" or "fuel_rate" in flagged)
             self._span_rule(s, w, span[s], work, dt)
