@@ -74,8 +74,8 @@ class HealthParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     fill_lift: float = -10.0
     #: of the last ``fills`` fills, a share above ``reverse_share`` made while reversing
     #: is a ``sign`` finding on direction (the loader fills driving into the pile)
-    fills: int = 8
-    reverse_share: float = 0.8
+    fills: int = 4
+    reverse_share: float = 0.7
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:

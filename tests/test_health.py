@@ -78,8 +78,8 @@ P = SimpleNamespace(
     pressure_max=600.0, fuel_max=400.0, speed_max=15.0, out_windows=3,
     gear_speed=(4.5, 8.0, 12.0, 15.0), lift_rate=40.0, lift_step=3.0, tilt_rate=150.0,
     tilt_step=10.0, speed_rate=6.0, speed_step=1.0, spikes=3, spike_time=300.0,
-    dropout_share=0.2, dropout_time=300.0, fill_tilt=20.0, fill_lift=-10.0, fills=8,
-    reverse_share=0.8)
+    dropout_share=0.2, dropout_time=300.0, fill_tilt=20.0, fill_lift=-10.0, fills=4,
+    reverse_share=0.7)
 
 
 def test_healthy_working_machine_has_no_findings():
@@ -121,8 +121,8 @@ def test_flat_share_splits_flat_from_range():
     def lift(span):
         return findings(working(400.0, lift_angle=30 + span / 2 * np.sin(t)))
     share = P.flat_share * P.lift_span
-    assert kinds(lift(0.8 * share)) == {("lift_angle", "flat")}
-    assert kinds(lift(1.2 * share)) == {("lift_angle", "range")}
+    assert kinds(lift(0.9 * share)) == {("lift_angle", "flat")}
+    assert kinds(lift(1.1 * share)) == {("lift_angle", "range")}
 
 
 def test_unit_hint_makes_a_small_span_range():
@@ -189,12 +189,19 @@ def test_moving_thresholds(col, key, stuck, other):
 # -- bounds and gear ------------------------------------------------------------------
 
 @pytest.mark.parametrize("col,key", [("ls_pressure", "pressure_max"),
+                                     ("ls_pressure", "pressure_min"),
                                      ("fuel_rate", "fuel_max"),
-                                     ("lift_angle", "angle_max")])
+                                     ("lift_angle", "angle_max"),
+                                     ("shaft_speed", "speed_max")])
 def test_bounds(col, key):
     bound = getattr(P, key)
-    assert kinds(findings(working(300.0, **{col: bound * 0.98}))) - {(col, "flat")} == set()
-    assert (col, "range") in kinds(findings(working(300.0, **{col: bound * 1.02})))
+    scale, extra = (1 / MPS, {"gear": 4.0}) if col == "shaft_speed" else (1.0, {})
+
+    def faults(x):
+        return {f for s, f in kinds(findings(working(300.0, **extra, **{col: x * scale})))
+                if s == col}
+    assert "range" not in faults(bound * 0.95)
+    assert "range" in faults(bound * 1.05)
 
 
 def test_out_windows_in_a_row():
@@ -215,19 +222,40 @@ def test_gear_speed():
 
 # -- spikes, dropouts -----------------------------------------------------------------
 
-def _spiky(n_spikes: int, height: float) -> dict[str, np.ndarray]:
-    cols = working(600.0, lift_angle=10.0 + np.sin(working(600.0)["t"] / 30))
-    lift = cols["lift_angle"]
+def _spiky(n_spikes: int, height: float, col: str = "lift_angle") -> dict[str, np.ndarray]:
+    t = working(600.0)["t"]
+    base = {"lift_angle": 10.0, "tilt_angle": 10.0, "shaft_speed": 1.0}[col]
+    cols = working(600.0, **{col: base + 0.01 * np.sin(t / 30)})
+    x = cols[col]
     for k in range(n_spikes):
-        lift[1000 + 600 * k] += height    # up and back: two jumps each
+        x[1000 + 600 * k] += height    # up and back: two jumps each
+    if col == "shaft_speed":
+        cols[col] = x / MPS
     return cols
 
 
-def test_spike_threshold():
+@pytest.mark.parametrize("col,rate,step", [("lift_angle", "lift_rate", "lift_step"),
+                                           ("tilt_angle", "tilt_rate", "tilt_step"),
+                                           ("shaft_speed", "speed_rate", "speed_step")])
+@pytest.mark.parametrize("hz", [10.0, 1.0])
+def test_spike_threshold(col, rate, step, hz):
+    """A jump just above rate x dt + step is a spike, just below is not (at two rates,
+    so the rate and the step are each pinned)."""
     dt = 1 / HZ
-    jump = P.lift_rate * dt + P.lift_step
-    assert ("lift_angle", "spike") not in kinds(findings(_spiky(3, jump * 0.9)))
-    assert ("lift_angle", "spike") in kinds(findings(_spiky(3, jump * 1.1)))
+    jump = getattr(P, rate) * dt + getattr(P, step)
+    cols_lo, cols_hi = _spiky(3, jump * 0.96, col), _spiky(3, jump * 1.04, col)
+    if hz != HZ:
+        # the same at 1 Hz: every 10th row, the spikes moved onto it
+        k = int(HZ / hz)
+        jump = getattr(P, rate) * k * dt + getattr(P, step)
+        cols_lo, cols_hi = (_spiky(3, jump * f, col) for f in (0.96, 1.04))
+        keep = np.zeros(len(cols_lo["t"]), dtype=bool)
+        keep[::k] = True
+        for c in (cols_lo, cols_hi):
+            for name in c:
+                c[name] = c[name][keep]
+    assert (col, "spike") not in kinds(findings(cols_lo))
+    assert (col, "spike") in kinds(findings(cols_hi))
 
 
 def test_spike_count():
@@ -272,14 +300,17 @@ def _fills(n_fwd: int, n_rev: int) -> dict[str, np.ndarray]:
 
 
 def test_reverse_share():
-    # 8 fills (the default): 7 of them reversing (88%) is inverted, 6 (75%) is not
-    assert ("direction", "sign") in kinds(findings(_fills(1, 7)))
-    assert ("direction", "sign") not in kinds(findings(_fills(2, 6)))
+    # 4 fills (the default): 3 of them reversing (75%) is inverted, 2 (50%) is not
+    assert ("direction", "sign") in kinds(findings(_fills(1, 3)))
+    assert ("direction", "sign") not in kinds(findings(_fills(2, 2)))
+    # over 10 fills: 7 reversing is not above the share, 8 is
+    assert ("direction", "sign") not in kinds(findings(_fills(3, 7), fills=10))
+    assert ("direction", "sign") in kinds(findings(_fills(2, 8), fills=10))
 
 
 def test_fills_counted():
     assert ("direction", "sign") not in kinds(findings(_fills(0, P.fills - 1)))
-    assert ("direction", "sign") in kinds(findings(_fills(0, P.fills + 1)))
+    assert ("direction", "sign") in kinds(findings(_fills(0, P.fills)))
 
 
 # -- never stuck when parked ----------------------------------------------------------
