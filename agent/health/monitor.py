@@ -41,6 +41,8 @@ class Health(Rules):
         self._drop: dict[str, deque[tuple[float, int, int]]] = {
             s: deque(maxlen=n_drop) for s in JUDGED}
         self._fills: deque[tuple[float, int]] = deque(maxlen=self.p.fills)
+        self._drop_sum = {s: [0, 0] for s in JUDGED}
+        self._spk_sum = dict.fromkeys(SPIKED, 0)
         # sample-to-sample carry: the last finite reading of each spiked signal, the
         # direction last moving, the tilt a fill's rate is taken from
         self._last: dict[str, tuple[float, float]] = {}

@@ -44,6 +44,8 @@ class Rules:
     _gearrun: int
     _spk: dict[str, deque[tuple[float, int]]]
     _drop: dict[str, deque[tuple[float, int, int]]]
+    _drop_sum: dict[str, list[int]]
+    _spk_sum: dict[str, int]
     _fills: deque[tuple[float, int]]
     _idle: float
     _new: list[Finding]
@@ -139,10 +141,14 @@ class Rules:
         if not w.n:
             return
         q = self._drop[s]
+        run = self._drop_sum[s]          # the NaN and all readings in q, kept as q moves
+        if len(q) == q.maxlen:
+            run[0] -= q[0][1]
+            run[1] -= q[0][2]
         q.append((w.t0, w.nan[s], w.n))
-        nan = sum(x[1] for x in q)
-        tot = sum(x[2] for x in q)
-        share = nan / tot
+        run[0] += w.nan[s]
+        run[1] += w.n
+        share = run[0] / run[1]
         if 2 * len(q) >= q.maxlen and share > self.p.dropout_share:  # type: ignore[operator]
             if (s, "dropout") not in self._open:
                 first = next(x[0] for x in q if x[1] > self.p.dropout_share * x[2])
@@ -154,8 +160,11 @@ class Rules:
 
     def _spike_rule(self, s: str, w: Win) -> None:
         q = self._spk[s]
+        if len(q) == q.maxlen:
+            self._spk_sum[s] -= q[0][1]
         q.append((w.t0, w.jumps[s]))
-        n = sum(x[1] for x in q)
+        self._spk_sum[s] += w.jumps[s]
+        n = self._spk_sum[s]
         if n >= self.p.spikes:
             if (s, "spike") not in self._open:
                 first = next(x[0] for x in q if x[1])
