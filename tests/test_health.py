@@ -264,6 +264,11 @@ def test_spike_count():
     assert ("lift_angle", "spike") in kinds(findings(_spiky(2, 80.0)))
     fs = findings(_spiky(2, 80.0), spikes=5)
     assert ("lift_angle", "spike") not in kinds(fs)
+    # exactly `spikes` jumps: a spike (there and back) and a step that stays
+    cols = _spiky(1, 80.0)
+    cols["lift_angle"][2000:] += 60.0
+    assert ("lift_angle", "spike") in kinds(findings(cols))
+    assert ("lift_angle", "spike") not in kinds(findings(_spiky(1, 80.0)))
 
 
 def test_spike_time():
@@ -273,6 +278,11 @@ def test_spike_time():
     cols["lift_angle"][1000 + int(gap * HZ)] += 80
     assert ("lift_angle", "spike") not in kinds(findings(cols))
     assert ("lift_angle", "spike") in kinds(findings(cols, spike_time=gap + 3 * P.window))
+    # two spikes 3 windows less than spike_time apart: within it
+    cols = working(1200.0, lift_angle=10.0 + np.sin(working(1200.0)["t"] / 30))
+    cols["lift_angle"][1000] += 80
+    cols["lift_angle"][1000 + int((P.spike_time - 3 * P.window) * HZ)] += 80
+    assert ("lift_angle", "spike") in kinds(findings(cols))
 
 
 def test_dropout_share():
