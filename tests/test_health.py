@@ -286,24 +286,34 @@ def test_spike_time():
 
 
 def test_dropout_share():
-    rng = np.random.default_rng(1)
-    for share, expect in ((P.dropout_share - 0.03, False), (P.dropout_share + 0.03, True)):
+    for per50, expect in ((9, False), (11, True)):     # 18% and 22% of the readings
         cols = working(600.0)
-        cols["ls_pressure"][rng.random(len(cols["t"])) < share] = np.nan
+        cols["ls_pressure"][(np.arange(len(cols["t"])) % 50) < per50] = np.nan
+        assert (("ls_pressure", "dropout") in kinds(findings(cols))) is expect
+
+
+def test_dropout_time():
+    """A burst of L s with no reading is L / dropout_time of the span: a finding above
+    dropout_share (60 s of 300), none below."""
+    for burst, expect in ((56.0, False), (64.0, True)):
+        cols = working(900.0)
+        t = cols["t"]
+        cols["ls_pressure"][(t >= 400.0) & (t < 400.0 + burst)] = np.nan
         assert (("ls_pressure", "dropout") in kinds(findings(cols))) is expect
 
 
 # -- sign -----------------------------------------------------------------------------
 
-def _fills(n_fwd: int, n_rev: int) -> dict[str, np.ndarray]:
-    """Fills every 30 s (tilt from 0 to 40 with the boom at -30), each made moving
-    forward or in reverse."""
+def _fills(n_fwd: int, n_rev: int, top: float = 40.0,
+           boom: float = -30.0) -> dict[str, np.ndarray]:
+    """Fills every 30 s (tilt from -40 to ``top`` with the boom at ``boom``), each made
+    moving forward or in reverse."""
     n = n_fwd + n_rev
     cols = working(30.0 * n + 5)
     t = cols["t"]
     phase = t % 30.0
-    cols["tilt_angle"] = np.where(phase < 10, -40 + 8 * phase, 40 - 4 * (phase - 10))
-    cols["lift_angle"] = np.interp(phase, [0, 12, 21, 30], [-30, -30, 15, -30])
+    cols["tilt_angle"] = np.interp(phase, [0, 10, 30], [-40, top, -40])
+    cols["lift_angle"] = np.interp(phase, [0, 12, 21, 30], [boom, boom, 15, boom])
     k = (t // 30).astype(int)
     cols["direction"] = np.where(k < n_rev, -1.0, 1.0)
     return cols
@@ -316,6 +326,15 @@ def test_reverse_share():
     # over 10 fills: 7 reversing is not above the share, 8 is
     assert ("direction", "sign") not in kinds(findings(_fills(3, 7), fills=10))
     assert ("direction", "sign") in kinds(findings(_fills(2, 8), fills=10))
+
+
+def test_what_a_fill_is():
+    """A fill rolls the bucket back across fill_tilt with the boom below fill_lift."""
+    sign = ("direction", "sign")
+    assert sign in kinds(findings(_fills(0, 6, top=P.fill_tilt + 2)))
+    assert sign not in kinds(findings(_fills(0, 6, top=P.fill_tilt - 2)))
+    assert sign in kinds(findings(_fills(0, 6, boom=P.fill_lift - 1)))
+    assert sign not in kinds(findings(_fills(0, 6, boom=P.fill_lift + 1)))
 
 
 def test_fills_counted():
