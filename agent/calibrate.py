@@ -159,7 +159,7 @@ def pair(buckets: list[Bucket], cycles: list[Cycle]) -> list[Cycle]:
         if id(c) in owner:
             raise UsageError(f"{bk.name()} and {owner[id(c)].name()} cover the same "
                              f"loading cycle ({c.start:g} s)")
-        if c.pressure is None and c.suspect:
+        if c.pressure is None and getattr(c, "suspect", None):
             raise UsageError(f"{bk.name()}: its cycle ({c.start:g} s) has no pressure "
                              f"estimate: {', '.join(c.suspect)} under a sensor-health "
                              "finding (docs/health.md); fix the sensor and log again")
