@@ -143,7 +143,8 @@ def format_summary(s: Summary) -> str:
     lines += ["", f"material moved   {s.tonnes:.1f} t"
               + ("" if s.tonnes_band is None else f" +- {s.tonnes_band:.1f}")
               + (f" (mean bucket {s.mean_load:.2f} t)" if s.mean_load else ""),
-              f"loading cycles   {s.loads_weighed} weighed, {s.loads_unknown} load unknown",
+              f"loading cycles   {s.loads_weighed} weighed, {s.loads_unknown} load unknown"
+              + (" (tonnes, t/h and t/l count the weighed only)" if s.loads_unknown else ""),
               f"productivity     {_fmt(s.tonnes_per_hour, 't/h')}"
               + ("" if s.tonnes_per_hour_band is None or s.tonnes_per_hour is None
                  else f" +- {s.tonnes_per_hour_band:g} (90% band)"),

@@ -415,6 +415,7 @@ def test_loads_after_the_pressure_died_are_null(dead_pressure):
     assert sm.loads_unknown >= len(late) and sm.loads_weighed >= len(early)
     text = format_summary(sm)
     assert text.startswith("SENSOR HEALTH: 1 finding") and "load unknown" in text
+    assert "count the weighed only" in text
 
 
 def test_fuel_finding_nulls_tonnes_per_litre():
