@@ -431,17 +431,31 @@ def test_fuel_finding_nulls_tonnes_per_litre():
     assert summarize(s, cycles).tonnes_per_litre is not None
 
 
-def test_distance_null_after_the_speed_died():
-    sim = simulate(Scenario("speed", "experienced", "gravel", "long", duration=1200,
-                            rate_hz=10, seed=2))
+def _identified(fault: str, mission: str = "short", seed: int = 6):
+    sim = simulate(Scenario("f", "experienced", "gravel", mission, duration=1200,
+                            rate_hz=10, seed=seed))
     cols = {k: np.array(v, copy=True) for k, v in sim.columns.items()}
-    apply_fault(cols, "speed_zero", 300.0)
+    apply_fault(cols, fault, 300.0)
     s = Samples.from_columns({k: cols[k].astype(float) for k in COLUMNS})
     ident = Identifier(profile_of(sim))
-    cycles = ident.update(s) + ident.flush()
-    (f,) = [f for f in ident.findings if f.signal == "shaft_speed"]
-    late = [c for c in cycles if c.start > f.start + 300 and c.kind.endswith("loading")]
-    assert all(c.distance is None for c in late)
+    return ident, ident.update(s) + ident.flush()
+
+
+def test_loads_in_mpa_are_null_not_a_tenth():
+    """Pressure in MPa still gives loads (near 0 t) unless the finding nulls them."""
+    ident, cycles = _identified("pressure_mpa")
+    (f,) = [f for f in ident.findings if f.signal == "ls_pressure"]
+    late = [c for c in cycles if c.kind.endswith("loading") and c.start > f.start + 400]
+    assert len(late) >= 5 and all(c.load is None and "ls_pressure" in c.suspect
+                                  for c in late)
+
+
+def test_distance_null_after_the_speed_went_wrong():
+    ident, cycles = _identified("speed_rpm")
+    (f,) = [f for f in ident.findings if f.signal == "shaft_speed"][:1]
+    late = [c for c in cycles if c.kind.endswith("loading") and c.start > f.start + 100]
+    assert len(late) >= 5 and all(c.distance is None and "shaft_speed" in c.suspect
+                                  for c in late)
 
 
 # -- profile, faults, command line ----------------------------------------------------
