@@ -16,11 +16,12 @@ from typing import Any, Literal
 import msgspec
 
 from shared.errors import ProfileError
+from shared.health import HealthParams
 from shared.tomlfile import parse_toml
 from shared.wire import HELLO_LOAD_MAX, HELLO_LOAD_MIN, LOAD_MAX
 
-__all__ = ["IdentifierParams", "LoadModel", "MachineProfile", "PUMP_MARGINS", "dump_profile",
-           "load_profile", "parse_profile", "SYMBOLS"]
+__all__ = ["HealthParams", "IdentifierParams", "LoadModel", "MachineProfile", "PUMP_MARGINS",
+           "dump_profile", "load_profile", "parse_profile", "SYMBOLS"]
 
 
 class IdentifierParams(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -168,6 +169,7 @@ class MachineProfile(msgspec.Struct, frozen=True, kw_only=True):
     metres_per_shaft_rad: float
     load_model: LoadModel
     identifier: IdentifierParams = IdentifierParams()
+    health: HealthParams = HealthParams()
 
 
 class _MachineTable(msgspec.Struct, kw_only=True):
@@ -192,6 +194,7 @@ class _ProfileFile(msgspec.Struct, kw_only=True):
     machine: _MachineTable
     load_model: _LoadTable
     identifier: dict[str, Any] = {}
+    health: dict[str, Any] = {}
 
 
 def fit_affine(calibration: list[tuple[float, float]]) -> tuple[float, float]:
@@ -299,6 +302,11 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
     except (msgspec.ValidationError, ValueError) as e:
         msg = str(e).replace("$.", "identifier.")
         raise ProfileError(f"{source}: [identifier] {msg}") from None
+    try:
+        health = msgspec.convert(raw.health, HealthParams)
+    except (msgspec.ValidationError, ValueError) as e:
+        msg = str(e).replace("$.", "health.")
+        raise ProfileError(f"{source}: [health] {msg}") from None
     return MachineProfile(
         id=m.id, model=m.model, max_load=m.max_load,
         metres_per_shaft_rad=m.metres_per_shaft_rad,
@@ -306,7 +314,7 @@ def parse_profile(data: dict[str, Any], source: str = "<profile>") -> MachinePro
                              pump_margin=lm.pump_margin, fitted=tuple(lm.fitted.items()),
                              temp_coeff=lm.temp_coeff, temp_ref=lm.temp_ref,
                              temp_max=lm.temp_max),
-        identifier=ident,
+        identifier=ident, health=health,
     )
 
 
@@ -383,4 +391,9 @@ def dump_profile(p: MachineProfile, identifier: dict[str, Any] | None = None) ->
         out += ["", "[load_model.fitted]"] + [f"{k} = {_toml_value(v)}" for k, v in m.fitted]
     if identifier:
         out += ["", "[identifier]"] + [f"{k} = {_toml_value(v)}" for k, v in identifier.items()]
+    hb = HealthParams()
+    health = {f: getattr(p.health, f) for f in p.health.__struct_fields__
+              if getattr(p.health, f) != getattr(hb, f)}
+    if health:
+        out += ["", "[health]"] + [f"{k} = {_toml_value(v)}" for k, v in health.items()]
     return "\n".join(out) + "\n"
