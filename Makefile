@@ -9,10 +9,8 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-# editable in setuptools' compat mode (a path entry for the checkout): its default mode
-# warns on every install that folders named like the packages may shadow them
 setup: $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e '.[dev]' --config-settings editable_mode=compat
+	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	@# pip hides the build's own words: name any compiled core that was not built
 	@$(BIN)/python -m agent.accel >/dev/null 2>&1 || $(BIN)/python -m agent.accel || true
 
