@@ -4,8 +4,10 @@ GET or HEAD the fleet snapshot at /Fleet/1, /Fleet/2, ... and the time series at
 JSON is asked for (``Accept: application/json`` preferred to XML, or ``?format=json``),
 as published feeds answer a client that sends no Accept or ``*/*``; the snapshot taken
 again at most every ``--refresh`` seconds; every other method is answered 405. The pages
-and their two forms are collector/publish/aemp.py's and aemp_series.py's. There is no
-authentication: bind to loopback, or put it behind the office's reverse proxy.
+and their two forms are collector/publish/aemp.py's and aemp_series.py's; the server (at
+most MAX_CONNECTIONS at once, REQUEST_DEADLINE per connection) is collector/publish/
+httpd.py's. There is no authentication: bind to loopback, or put it behind the office's
+reverse proxy.
 """
 
 from __future__ import annotations
@@ -14,15 +16,14 @@ import ipaddress
 import json
 import logging
 import re
-import socket
 import threading
 import time
 from collections.abc import Callable
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from urllib.parse import parse_qs, unquote, urlsplit
 
 from collector.publish.aemp import Snapshot, check_base_url, take, to_xml
 from collector.publish.aemp_series import Window, parse_instant, series_page
+from collector.publish.httpd import BoundedServer, DeadlineHandler, serve_until
 from shared import wire
 
 __all__ = ["serve_snapshot", "negotiate", "OFFERS", "FORMATS", "MAX_CONNECTIONS",
@@ -85,32 +86,17 @@ REQUEST_TIMEOUT = 10.0
 REQUEST_DEADLINE = 10.0
 
 
-class _Server(ThreadingHTTPServer):
-    daemon_threads = True
-
-    def __init__(self, addr, query, refresh: float, base_url: str | None = None,
-                 oem: str | None = None) -> None:
-        super().__init__(addr, _Handler)
+class _Server(BoundedServer):
+    def __init__(self, addr: tuple[str, int], query: Callable[[str], wire.SqlResult],
+                 refresh: float, base_url: str | None, oem: str | None,
+                 max_connections: int, deadline: float) -> None:
+        super().__init__(addr, _Handler, max_connections, deadline, log)
         self.query, self.refresh, self.base_url, self.oem = query, refresh, base_url, oem
-        self._slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
         self._lock = threading.Lock()
         #: one query at a time on the query function (a file or the running collector)
         self.query_lock = self._lock
         self._snap: Snapshot | None = None
         self._at = 0.0
-
-    def process_request(self, request, client_address) -> None:
-        if not self._slots.acquire(blocking=False):
-            log.warning("%d connections open: refusing %s", MAX_CONNECTIONS, client_address[0])
-            self.shutdown_request(request)
-            return
-        super().process_request(request, client_address)
-
-    def process_request_thread(self, request, client_address) -> None:
-        try:
-            super().process_request_thread(request, client_address)
-        finally:
-            self._slots.release()
 
     def snapshot(self) -> Snapshot:
         """The snapshot, taken again when older than ``refresh`` seconds."""
@@ -120,39 +106,11 @@ class _Server(ThreadingHTTPServer):
                 self._at = time.monotonic()
             return self._snap
 
-    def own_host(self) -> str:
-        addr, port = self.server_address[:2]
-        host = addr.decode() if isinstance(addr, bytes) else addr    # (a str on IP sockets)
-        return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
 
-
-class _Handler(BaseHTTPRequestHandler):
+class _Handler(DeadlineHandler):
     server: _Server
     server_version = "fleet-collector-aemp/1"
     timeout = REQUEST_TIMEOUT
-
-    def setup(self) -> None:
-        super().setup()
-        # one timer per connection (at most MAX_CONNECTIONS): past the deadline the
-        # socket is shut down, which ends any read or write the handler is blocked in
-        self._deadline = threading.Timer(REQUEST_DEADLINE, self._expire)
-        self._deadline.daemon = True
-        self._deadline.start()
-
-    def _expire(self) -> None:
-        log.warning("%s took more than %g s: closing it", self.client_address[0],
-                    REQUEST_DEADLINE)
-        try:
-            self.connection.shutdown(socket.SHUT_RDWR)
-        except OSError:
-            pass                                # already closed
-
-    def finish(self) -> None:
-        self._deadline.cancel()
-        try:
-            super().finish()
-        except OSError:
-            pass                                # the deadline shut the socket
 
     def do_GET(self) -> None:  # noqa: N802  (http.server's names)
         self._reply(body=True)
@@ -160,14 +118,9 @@ class _Handler(BaseHTTPRequestHandler):
     def do_HEAD(self) -> None:  # noqa: N802
         self._reply(body=False)
 
-    def _refuse(self) -> None:
+    def refuse_method(self) -> None:
+        """405, its error as JSON like the feed's other errors."""
         self._send(405, {"error": "read-only: GET or HEAD"}, True, {"Allow": "GET, HEAD"})
-
-    def __getattr__(self, name: str):
-        # every method but GET and HEAD (OPTIONS, TRACE, PROPFIND, ...): 405, not 501
-        if name.startswith("do_"):
-            return self._refuse
-        raise AttributeError(name)
 
     def _base(self) -> str:
         """The links' base: --base-url, else the address the server listens on. Never
@@ -274,18 +227,11 @@ def serve_snapshot(query: Callable[[str], wire.SqlResult], host: str, port: int,
         log.warning("serving the fleet snapshot without authentication on %s: anyone who "
                     "can reach it reads every machine's counters", host)
     srv = _Server((host, port), query, refresh,
-                  check_base_url(base_url) if base_url else None, oem)
+                  check_base_url(base_url) if base_url else None, oem,
+                  MAX_CONNECTIONS, REQUEST_DEADLINE)
     url = f"http://{host}:{srv.server_address[1]}/Fleet/1"
-    t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.2},
-                         name="aemp-http", daemon=True)
-    t.start()
     log.info("AEMP snapshot served at %s (recomputed at most every %g s)", url, refresh)
     if ready is not None:
         ready(url)
-    try:
-        stop.wait()
-    finally:
-        srv.shutdown()
-        srv.server_close()
-        t.join(timeout=5)
+    serve_until(srv, stop, "aemp-http")
     log.info("AEMP server stopped")

@@ -5,7 +5,8 @@ connection lasts at most ``deadline`` seconds in all (the per-read ``timeout`` a
 lets a client that drips a byte every few seconds hold its slot for ever), answering
 405 to every method but GET and HEAD.
 
-Used by ``fleet-collector web`` (collector/publish/web.py).
+Used by ``fleet-collector web`` (collector/publish/web.py) and ``fleet-collector aemp
+--serve`` (collector/publish/aemp_http.py).
 """
 
 from __future__ import annotations
@@ -38,20 +39,23 @@ def is_loopback_host(host: str) -> bool:
 class BoundedServer(ThreadingHTTPServer):
     """A ThreadingHTTPServer of at most ``max_connections`` connections (threads) at
     once; a connection past them is closed unanswered and logged. Each connection lasts
-    at most ``deadline`` seconds (with a DeadlineHandler)."""
+    at most ``deadline`` seconds (with a DeadlineHandler). The server's, its handlers'
+    and serve_until's log lines go to ``logger`` (default: this module's)."""
 
     daemon_threads = True
 
     def __init__(self, addr: tuple[str, int], handler: type[BaseHTTPRequestHandler],
-                 max_connections: int, deadline: float) -> None:
+                 max_connections: int, deadline: float,
+                 logger: logging.Logger | None = None) -> None:
         super().__init__(addr, handler)
         self.max_connections, self.deadline = max_connections, deadline
+        self.log = log if logger is None else logger
         self._slots = threading.BoundedSemaphore(max_connections)
 
     def process_request(self, request: Any, client_address: Any) -> None:
         if not self._slots.acquire(blocking=False):
-            log.warning("%d connections open: refusing %s", self.max_connections,
-                        client_address[0])
+            self.log.warning("%d connections open: refusing %s", self.max_connections,
+                             client_address[0])
             self.shutdown_request(request)
             return
         try:
@@ -109,8 +113,8 @@ class DeadlineHandler(BaseHTTPRequestHandler):
         self._deadline.start()
 
     def _expire(self) -> None:
-        log.warning("%s took more than %g s: closing it", self.client_address[0],
-                    self.server.deadline)
+        self.server.log.warning("%s took more than %g s: closing it",
+                                self.client_address[0], self.server.deadline)
         try:
             self.connection.shutdown(socket.SHUT_RDWR)
         except OSError:
@@ -156,4 +160,5 @@ def serve_until(srv: BoundedServer, stop: threading.Event, name: str) -> None:
         srv.server_close()
         t.join(timeout=5)
         if not srv.drain(srv.deadline):
-            log.warning("connections still open after %g s: stopping anyway", srv.deadline)
+            srv.log.warning("connections still open after %g s: stopping anyway",
+                            srv.deadline)
