@@ -116,6 +116,7 @@ class Identifier:
     @property
     def findings(self) -> list[Finding]:
         """The health findings so far, in the order raised (agent/health.py)."""
+        self.health.drain()
         return self.health.findings
 
     def _update(self, chunk: Samples) -> list[Cycle]:

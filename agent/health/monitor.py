@@ -19,7 +19,10 @@ from agent.health.rules import Rules
 from shared.profile import HealthParams, MachineProfile
 from shared.signals import Samples
 
-__all__ = ["Health"]
+__all__ = ["Health", "PENDING_MAX"]
+
+#: samples gathered at most before they are reduced, whatever their span
+PENDING_MAX = 1 << 16
 
 
 class Health(Rules):
@@ -51,18 +54,38 @@ class Health(Rules):
         self._idle = math.inf      # l/h: the lowest window mean of the engine running
         self._crowd = True     # the tilt was last above fill_tilt: not armed
         self._new: list[Finding] = []
+        # chunks gathered until they span a window (the rules' cost is per reduction,
+        # not per sample: 1-s chunks of a live stream would pay it fifty times a window)
+        self._pending: list[Samples] = []
+        self._pending_n = 0
 
     def reset(self) -> None:
         self.__init__(self.profile)  # type: ignore[misc]
 
     # -- streaming -------------------------------------------------------------------
     def update(self, chunk: Samples) -> list[Finding]:
+        """Take ``chunk``; the findings raised meanwhile. Chunks are reduced together
+        once they span a window (or PENDING_MAX samples): the same findings whatever the
+        chunking, raised at most a window later; ``drain``, ``suspect`` and ``flush``
+        reduce what is pending first."""
         if len(chunk):
-            self._reduce(chunk)
+            self._pending.append(chunk)
+            self._pending_n += len(chunk)
+            span = float(chunk.t[-1]) - float(self._pending[0].t[0])
+            if span >= self.p.window or self._pending_n >= PENDING_MAX:
+                self.drain()
         out, self._new = self._new, []
         return out
 
+    def drain(self) -> None:
+        """Reduce the chunks pending."""
+        if not self._pending:
+            return
+        parts, self._pending, self._pending_n = self._pending, [], 0
+        self._reduce(parts[0] if len(parts) == 1 else Samples.concat(parts))
+
     def flush(self) -> list[Finding]:
+        self.drain()
         if self._win is not None:
             self._judge(self._win)
             self._win = None
@@ -71,6 +94,7 @@ class Health(Rules):
 
     def suspect(self, t0: float, t1: float) -> list[str]:
         """The signals with a finding overlapping [t0, t1], sorted."""
+        self.drain()
         return sorted({f.signal for f in self.findings
                        if f.start <= t1 and (f.end is None or f.end >= t0)})
 
