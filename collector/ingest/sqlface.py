@@ -88,21 +88,16 @@ class SqlFace:
     def export(self, directory: str) -> None:
         self.q.put((_EXPORT, directory, time.monotonic()))
 
-    def _refuse(self, query: Any, why: str) -> None:
-        try:
-            query.reply(query.key_expr, wire.encode(
-                wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=why)))
-        finally:
-            query.drop()
-
     @staticmethod
-    def _refuse_expression(query: Any) -> None:
-        """An error reply (a key expression is no key to answer on), then done."""
+    def _refuse(query: Any, why: str, on_key: bool = True) -> None:
+        """An error answer, then done: a reply on the query's key, or (``on_key`` false:
+        a key expression is no key to answer on) an error reply."""
+        res = wire.encode(wire.SqlResult(wire.SCHEMA_VERSION, [], [], [], error=why))
         try:
-            query.reply_err(wire.encode(wire.SqlResult(
-                wire.SCHEMA_VERSION, [], [], [],
-                error="the SQL face answers on one concrete key "
-                      "(<collector>/sql/<customer>), not a key expression")))
+            if on_key:
+                query.reply(query.key_expr, res)
+            else:
+                query.reply_err(res)
         finally:
             query.drop()
 
@@ -113,7 +108,9 @@ class SqlFace:
             # before any tenant is chosen: the access control passes a wildcard that
             # lies inside a customer's allowed key (fleet/collector/t$*/sql/acme)
             log.warning("sql: a query on the key expression %r refused", key[:200])
-            self._refuse_expression(query)
+            self._refuse(query, "the SQL face answers on one concrete key "
+                                "(<collector>/sql/<customer>), not a key expression",
+                         on_key=False)
             return
         if key != self.sql_key:
             tenant = key.removeprefix(self.sql_key + "/")
