@@ -412,9 +412,8 @@ def test_the_same_relative_log_through_a_new_spool_adds_nothing(procs, tmp_path)
     q = ("SELECT count(*), epoch(min(started_at)), epoch(max(ended_at)) FROM cycles "
          "WHERE machine_id = 'R1'")
     stored = sql(db, q)[0]
-    last = float(read_log(log).t[-1])        # the log ends at the moment of the replay
-    assert stored[0] == n and before <= stored[1] - first.start + last <= time.time()
-    assert stored[2] <= time.time()
+    # t = 0 at the moment of the replay (the log contract's default)
+    assert stored[0] == n and before <= stored[1] - first.start <= time.time()
     hours = sql(db, "SELECT count(*), sum(logged_s) FROM operating")[0]
     time.sleep(1.5)                                 # a later replay starts at another time
     for k, extra in enumerate(([], ["--start-time", "2026-03-01T08:00:00Z"])):
@@ -462,8 +461,9 @@ def test_a_hostile_collector_cannot_push_a_new_spool_past_the_bound(procs, tmp_p
 def test_a_long_relative_log_lands_before_the_replay_not_after():
     """Red team 3: a 64-hour log replayed without --start-time began at the replay's
     moment, so its cycles after now + 1 day (3,195 of 5,406) were refused and
-    quarantined. Without --start-time the last sample lies at the replay's moment, so
-    every time of the log passes the collector's check; a --start-time that places it
+    quarantined. Without --start-time a log starts at the replay's moment, as the log
+    contract says, unless it is longer than a day: then its last sample lies at that
+    moment, so every time of the log passes the collector's check; a --start-time that places it
     past now + 1 day, or before 2000, is refused with one line."""
     from agent.cli.replay import placed_start
     from shared.errors import UsageError
@@ -473,6 +473,9 @@ def test_a_long_relative_log_lands_before_the_replay_not_after():
     now = time.time()
     start = placed_start(s, None, now)
     assert start + float(s.t[-1]) == pytest.approx(now) and start + float(s.t[-1]) <= now
+    day = build(np.arange(0.0, 86400.0 - 0.05, 0.1))             # not past a day: t = 0 now
+    assert placed_start(day, None, now) == now
+    assert placed_start(build(np.arange(0.0, 86400.0 + 0.05, 0.1)), None, now) < now
     late = wire.CycleSummary(0, "short_loading", start + float(s.t[-1]) - 30,
                              start + float(s.t[-1]), "flbfub", 2.0, 5.0, 0.1)
     assert wire.check_summary(late, now) is None

@@ -42,8 +42,9 @@ The collector may be
 down at the start or restart meanwhile: the replay waits and resends. Replaying the
 same log again (same spool) gives its cycles the same sequence numbers: no new rows.
 The log's operating hours (per UTC hour: time logged, engine running, fuel) go along,
-keyed by the log's content, so they too are stored once. A log in relative time ends
-at the moment it is first replayed, unless --start-time places it.
+keyed by the log's content, so they too are stored once. A log in relative time starts
+at the moment it is first replayed (one longer than a day ends then instead, so that
+none of it lies more than a day ahead), unless --start-time places it.
 
 example:
   loader-agent replay shift.csv --machine m.toml --customer acme \\
@@ -73,8 +74,8 @@ def add_parser(sub) -> None:
     p.add_argument("log", help="sensor log, .csv or .parquet")
     add_fleet_options(p)
     p.add_argument("--start-time", help="ISO 8601 time of t = 0 for a log with relative time "
-                                        "(default: the log's last sample at the moment the "
-                                        "replay first ran; a log the collector has from "
+                                        "(default: the moment the replay first ran; a log "
+                                        "longer than a day ends then; one the collector has from "
                                         "another spool keeps its start)")
     from agent.cli.identify import add_can_options
     add_can_options(p)
@@ -123,22 +124,27 @@ def parse_time(text: str | None) -> float:
     return dt.timestamp()
 
 
+#: s: how far ahead of its clock the collector takes a summary (shared/wire.py)
+AHEAD_MAX = 86400.0
+
+
 def placed_start(samples: Samples, text: str | None, now: float) -> float:
     """The time of t = 0 for a log in relative time: ``--start-time`` (``text``), or
-    without it ``now`` less the last sample's t, so the log ends at the moment it is
-    replayed and none of its cycles lies ahead (the collector refuses those more than a
-    day ahead). UsageError when --start-time places a sample before 2000-01-01 or past
-    now + 1 day, the times a summary may have."""
+    without it ``now``, the moment of the replay (the log contract's default). A log
+    too long for that, whose tail would lie more than AHEAD_MAX ahead, where the
+    collector refuses cycles, ends at ``now`` instead, so none of it is quarantined.
+    UsageError when --start-time places a sample before 2000-01-01 or past now + 1 day,
+    the times a summary may have."""
     last = float(samples.t[-1])
     if text is None:
-        return now - last
+        return now if last < AHEAD_MAX else now - last
     start = parse_time(text)
     first_at, last_at = start + float(samples.t[0]), start + last
     if first_at < wire.EPOCH_MIN or last_at > now + 86400.0:
         raise UsageError(
             f"--start-time {text}: places the log at {_iso(first_at)} .. {_iso(last_at)}, "
             "outside 2000-01-01 .. now + 1 day, where the collector refuses cycles "
-            "(without --start-time the log ends now)")
+            "(without --start-time it starts now, or ends now if longer than a day)")
     return start
 
 
